@@ -1,0 +1,123 @@
+//! Steady-state Kalman filter (predictor–corrector form), the estimator of the offset-free
+//! controllers once their model is augmented with disturbance states.
+
+use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::linalg::{dare, ensure_shape, ensure_square};
+use nalgebra::{DMatrix, DVector};
+
+#[derive(Clone, Debug)]
+pub struct SteadyStateKalman {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    c: DMatrix<f64>,
+    /// Filter gain: x̂(k|k) = x̂(k|k−1) + L (y − C x̂(k|k−1)).
+    gain: DMatrix<f64>,
+    prior: DVector<f64>,
+    posterior: DVector<f64>,
+}
+
+impl SteadyStateKalman {
+    /// Gain from the stationary prior covariance, DARE(Aᵀ, Cᵀ, W, V); W and V are the process and
+    /// measurement noise covariances. Fails with a clear error if (C, A) is not detectable.
+    pub fn new(a: DMatrix<f64>, b: DMatrix<f64>, c: DMatrix<f64>, w: &DMatrix<f64>, v: &DMatrix<f64>) -> Result<Self> {
+        ensure_square("a", &a)?;
+        let nx = a.nrows();
+        ensure_shape("b", &b, nx, b.ncols())?;
+        ensure_shape("c", &c, c.nrows(), nx)?;
+        ensure_finite("b", b.iter())?;
+        ensure_finite("c", c.iter())?;
+        let prior_cov = dare(&a.transpose(), &c.transpose(), w, v).map_err(|e| match e {
+            HdmpcError::NotStabilizable { .. } => HdmpcError::NotStabilizable {
+                what: "(c, a): expected a detectable pair; a mode that does not decay is not seen in y".into(),
+            },
+            HdmpcError::InvalidValue { arg: "q", expected } => HdmpcError::InvalidValue { arg: "w", expected },
+            HdmpcError::InvalidValue { arg: "r", expected } => HdmpcError::InvalidValue { arg: "v", expected },
+            HdmpcError::Dimension { arg: "q", expected, got } => HdmpcError::Dimension { arg: "w", expected, got },
+            HdmpcError::Dimension { arg: "r", expected, got } => HdmpcError::Dimension { arg: "v", expected, got },
+            other => other,
+        })?;
+        let innovation_cov = &c * &prior_cov * c.transpose() + v;
+        let gain = innovation_cov
+            .lu()
+            .solve(&(&c * &prior_cov))
+            .map(|g| g.transpose())
+            .ok_or_else(|| HdmpcError::invalid("v", "a positive definite measurement covariance"))?;
+        Ok(Self {
+            prior: DVector::zeros(nx),
+            posterior: DVector::zeros(nx),
+            a,
+            b,
+            c,
+            gain,
+        })
+    }
+
+    pub fn gain(&self) -> &DMatrix<f64> {
+        &self.gain
+    }
+
+    pub fn reset(&mut self, prior: &[f64]) -> Result<()> {
+        if prior.len() != self.prior.len() {
+            return Err(HdmpcError::dimension("x0", format!("({},)", self.prior.len()), format!("({},)", prior.len())));
+        }
+        ensure_finite("x0", prior.iter())?;
+        self.prior.copy_from_slice(prior);
+        self.posterior.copy_from(&self.prior);
+        Ok(())
+    }
+
+    /// Measurement update with y; returns x̂(k|k).
+    pub fn correct(&mut self, y: &[f64]) -> Result<&[f64]> {
+        if y.len() != self.c.nrows() {
+            return Err(HdmpcError::dimension("y", format!("({},)", self.c.nrows()), format!("({},)", y.len())));
+        }
+        ensure_finite("y", y.iter())?;
+        let innovation = DVector::from_column_slice(y) - &self.c * &self.prior;
+        self.posterior = &self.prior + &self.gain * innovation;
+        Ok(self.posterior.as_slice())
+    }
+
+    /// Time update with the applied input: x̂(k+1|k) = A x̂(k|k) + B u.
+    pub fn predict(&mut self, u: &[f64]) -> Result<()> {
+        if u.len() != self.b.ncols() {
+            return Err(HdmpcError::dimension("u", format!("({},)", self.b.ncols()), format!("({},)", u.len())));
+        }
+        ensure_finite("u", u.iter())?;
+        self.prior = &self.a * &self.posterior + &self.b * DVector::from_column_slice(u);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn estimates_constant_offset_of_integrating_disturbance() {
+        // x⁺ = 0.9 x + u + d, d⁺ = d, y = x: the augmented filter must recover d = 0.5.
+        let a = DMatrix::from_row_slice(2, 2, &[0.9, 1.0, 0.0, 1.0]);
+        let b = DMatrix::from_row_slice(2, 1, &[1.0, 0.0]);
+        let c = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+        let w = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-4, 1e-2]));
+        let v = DMatrix::from_element(1, 1, 1e-4);
+        let mut kf = SteadyStateKalman::new(a, b, c, &w, &v).unwrap();
+        let (mut x, d) = (0.0, 0.5);
+        for _ in 0..300 {
+            let est = kf.correct(&[x]).unwrap().to_vec();
+            let u = -0.2 * est[0];
+            kf.predict(&[u]).unwrap();
+            x = 0.9 * x + u + d;
+        }
+        let est = kf.correct(&[x]).unwrap();
+        assert!((est[1] - d).abs() < 1e-6, "{est:?}");
+    }
+
+    #[test]
+    fn refuses_undetectable_pair() {
+        let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.5]);
+        let c = DMatrix::from_row_slice(1, 2, &[0.0, 1.0]);
+        let err = SteadyStateKalman::new(a, DMatrix::zeros(2, 1), c, &DMatrix::identity(2, 2), &DMatrix::identity(1, 1))
+            .unwrap_err();
+        assert!(matches!(err, HdmpcError::NotStabilizable { .. }), "{err}");
+    }
+}

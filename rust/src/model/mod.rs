@@ -1,0 +1,140 @@
+//! Linear time-invariant models: zero-order-hold discretisation and steady-state targets.
+
+use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::linalg::{ensure_shape, ensure_square, expm};
+use nalgebra::{DMatrix, DVector};
+
+/// x⁺ = A x + B u (discrete) or ẋ = A x + B u (continuous), y = C x + D u.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearModel {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    pub c: DMatrix<f64>,
+    pub d: DMatrix<f64>,
+}
+
+impl LinearModel {
+    /// Checks shapes and finiteness; every error names the offending matrix.
+    pub fn new(a: DMatrix<f64>, b: DMatrix<f64>, c: DMatrix<f64>, d: DMatrix<f64>) -> Result<Self> {
+        ensure_square("a", &a)?;
+        let (nx, nu, ny) = (a.nrows(), b.ncols(), c.nrows());
+        ensure_shape("b", &b, nx, nu)?;
+        ensure_shape("c", &c, ny, nx)?;
+        ensure_shape("d", &d, ny, nu)?;
+        for (name, m) in [("a", &a), ("b", &b), ("c", &c), ("d", &d)] {
+            ensure_finite(name, m.iter())?;
+        }
+        Ok(Self { a, b, c, d })
+    }
+
+    pub fn nx(&self) -> usize {
+        self.a.nrows()
+    }
+
+    pub fn nu(&self) -> usize {
+        self.b.ncols()
+    }
+
+    /// Exact discretisation for inputs held constant over each sample of `ts` seconds:
+    /// exp([[A, B], [0, 0]] ts) = [[Ad, Bd], [0, I]].
+    pub fn discretize_zoh(&self, ts: f64) -> Result<Self> {
+        if !(ts.is_finite() && ts > 0.0) {
+            return Err(HdmpcError::invalid("ts", "a finite sampling time > 0 s"));
+        }
+        let (nx, nu) = (self.nx(), self.nu());
+        let mut block = DMatrix::zeros(nx + nu, nx + nu);
+        block.view_mut((0, 0), (nx, nx)).copy_from(&(&self.a * ts));
+        block.view_mut((0, nx), (nx, nu)).copy_from(&(&self.b * ts));
+        let e = expm(&block)?;
+        Ok(Self {
+            a: e.view((0, 0), (nx, nx)).into_owned(),
+            b: e.view((0, nx), (nx, nu)).into_owned(),
+            c: self.c.clone(),
+            d: self.d.clone(),
+        })
+    }
+}
+
+/// Steady state (x_s, u_s) of x⁺ = A x + B u + c with H x_s = r:
+/// [I − A, −B; H, 0] [x_s; u_s] = [c; r], solved in the least-squares, minimum-norm sense when the
+/// system is not square. Returns the pair and the residual norm of the equations.
+pub fn steady_state_target(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    h: &DMatrix<f64>,
+    c: &DVector<f64>,
+    r: &DVector<f64>,
+) -> Result<(DVector<f64>, DVector<f64>, f64)> {
+    ensure_square("a", a)?;
+    let (nx, nu, nr) = (a.nrows(), b.ncols(), h.nrows());
+    ensure_shape("b", b, nx, nu)?;
+    ensure_shape("h", h, nr, nx)?;
+    if c.len() != nx {
+        return Err(HdmpcError::dimension("c", format!("({nx},)"), format!("({},)", c.len())));
+    }
+    if r.len() != nr {
+        return Err(HdmpcError::dimension("r", format!("({nr},)"), format!("({},)", r.len())));
+    }
+    for (name, v) in [("c", c.as_slice()), ("r", r.as_slice())] {
+        ensure_finite(name, v.iter())?;
+    }
+    let mut m = DMatrix::zeros(nx + nr, nx + nu);
+    m.view_mut((0, 0), (nx, nx))
+        .copy_from(&(DMatrix::identity(nx, nx) - a));
+    m.view_mut((0, nx), (nx, nu)).copy_from(&(-b));
+    m.view_mut((nx, 0), (nr, nx)).copy_from(h);
+    let mut rhs = DVector::zeros(nx + nr);
+    rhs.rows_mut(0, nx).copy_from(c);
+    rhs.rows_mut(nx, nr).copy_from(r);
+    let sol = m
+        .clone()
+        .svd(true, true)
+        .solve(&rhs, 1e-12 * m.amax().max(1.0))
+        .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+    let residual = (&m * &sol - &rhs).norm();
+    Ok((sol.rows(0, nx).into_owned(), sol.rows(nx, nu).into_owned(), residual))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zoh_of_scalar_lag_is_exact() {
+        let m = LinearModel::new(
+            DMatrix::from_element(1, 1, -0.5),
+            DMatrix::from_element(1, 1, 2.0),
+            DMatrix::identity(1, 1),
+            DMatrix::zeros(1, 1),
+        )
+        .unwrap();
+        let d = m.discretize_zoh(3.0).unwrap();
+        let ad = (-1.5f64).exp();
+        assert!((d.a[(0, 0)] - ad).abs() < 1e-15);
+        assert!((d.b[(0, 0)] - 2.0 * (1.0 - ad) / 0.5).abs() < 1e-14);
+    }
+
+    #[test]
+    fn target_solves_square_system() {
+        let a = DMatrix::from_row_slice(2, 2, &[0.9, 0.1, 0.0, 0.8]);
+        let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+        let h = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+        let (xs, us, res) =
+            steady_state_target(&a, &b, &h, &DVector::zeros(2), &DVector::from_element(1, 2.0)).unwrap();
+        assert!(res < 1e-12);
+        assert!((xs[0] - 2.0).abs() < 1e-12);
+        assert!((&a * &xs + &b * &us - &xs).norm() < 1e-12);
+    }
+
+    #[test]
+    fn bad_sampling_time_is_refused() {
+        let m = LinearModel::new(
+            DMatrix::zeros(1, 1),
+            DMatrix::zeros(1, 1),
+            DMatrix::zeros(1, 1),
+            DMatrix::zeros(1, 1),
+        )
+        .unwrap();
+        assert!(matches!(m.discretize_zoh(-1.0), Err(HdmpcError::InvalidValue { arg: "ts", .. })));
+    }
+}

@@ -1,0 +1,129 @@
+//! MPC quadratic programs over Clarabel.
+//!
+//! One description of the MPC problem (`MpcSpec`) is stacked once into a parametric QP whose
+//! Hessian and constraint matrix are fixed and whose gradient and right-hand side are affine in a
+//! parameter vector p = (x0, references, disturbances, ...): q(p) = q0 + F p, b(p) = b0 + E p.
+//! The sparse form keeps the predicted states as variables (banded KKT); the condensed form
+//! eliminates them by substitution. Per sample only two sparse mat-vecs and Clarabel's in-place
+//! `update_q`/`update_b` run.
+
+mod csc;
+mod problem;
+mod solver;
+
+pub use csc::{csc_from_dense, csc_matvec_add};
+pub use problem::{Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TrackingSpec};
+pub use solver::{MpcSolution, QpSolver, QpStatus, SolverOptions};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    fn spec(horizon: usize) -> MpcSpec {
+        MpcSpec {
+            a: DMatrix::from_row_slice(2, 2, &[0.95, 0.1, 0.0, 0.9]),
+            b: DMatrix::from_row_slice(2, 1, &[0.0, 0.1]),
+            q: DMatrix::identity(2, 2),
+            r: DMatrix::from_element(1, 1, 0.1),
+            p: DMatrix::identity(2, 2) * 5.0,
+            horizon,
+            x_min: DVector::from_vec(vec![-0.5, f64::NEG_INFINITY]),
+            x_max: DVector::from_vec(vec![0.5, f64::INFINITY]),
+            u_min: DVector::from_element(1, -1.0),
+            u_max: DVector::from_element(1, 1.0),
+            terminal: Terminal::Free,
+            tracking: None,
+            soft_linear: 1e4,
+            soft_quadratic: 1e2,
+        }
+    }
+
+    fn solve(spec: &MpcSpec, form: Form, params: &MpcParams) -> MpcSolution {
+        let qp = ParametricQp::build(spec, form).unwrap();
+        let mut solver = QpSolver::new(qp, &SolverOptions::default()).unwrap();
+        solver.solve(params).unwrap()
+    }
+
+    fn params(x0: [f64; 2]) -> MpcParams {
+        MpcParams { x0: x0.to_vec(), c: vec![0.01, 0.0], ..Default::default() }
+    }
+
+    #[test]
+    fn condensed_and_sparse_agree() {
+        let s = spec(8);
+        for x0 in [[0.3, 0.2], [0.45, -1.0], [-0.2, 2.0]] {
+            let a = solve(&s, Form::Sparse, &params(x0));
+            let b = solve(&s, Form::Condensed, &params(x0));
+            assert_eq!(a.status, QpStatus::Solved);
+            assert_eq!(b.status, QpStatus::Solved);
+            let du = a.inputs.iter().zip(&b.inputs).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+            let dx = a.states.iter().zip(&b.states).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+            assert!(du < 1e-5 && dx < 1e-5, "du {du} dx {dx}");
+            assert!((a.objective - b.objective).abs() < 1e-6 * a.objective.abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn predicted_states_follow_the_model() {
+        let s = spec(6);
+        let sol = solve(&s, Form::Condensed, &params([0.3, -0.5]));
+        let mut x = DVector::from_vec(vec![0.3, -0.5]);
+        for k in 0..6 {
+            x = &s.a * &x + &s.b * sol.inputs[k] + DVector::from_vec(vec![0.01, 0.0]);
+            assert!((x[0] - sol.states[2 * k]).abs() < 1e-9 && (x[1] - sol.states[2 * k + 1]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn objective_is_the_true_cost() {
+        let s = spec(4);
+        let x0 = [0.2, 0.1];
+        let sol = solve(&s, Form::Sparse, &params(x0));
+        let mut cost = x0[0] * x0[0] + x0[1] * x0[1];
+        let mut x = DVector::from_vec(x0.to_vec());
+        for k in 0..4 {
+            let u = sol.inputs[k];
+            cost += 0.1 * u * u;
+            x = &s.a * &x + &s.b * u + DVector::from_vec(vec![0.01, 0.0]);
+            cost += if k == 3 { 5.0 } else { 1.0 } * x.norm_squared();
+        }
+        assert!((sol.objective - cost).abs() < 1e-7, "{} vs {cost}", sol.objective);
+    }
+
+    #[test]
+    fn infeasible_start_is_softened_and_reported() {
+        let s = spec(5);
+        let sol = solve(&s, Form::Sparse, &params([1.5, 0.0]));
+        assert!(sol.status.is_usable());
+        assert!(sol.slack > 0.5, "slack {}", sol.slack);
+        assert!(sol.inputs.iter().all(|u| u.abs() <= 1.0 + 1e-7));
+    }
+
+    #[test]
+    fn tracking_reaches_admissible_target_with_terminal_equality() {
+        let mut s = spec(10);
+        s.terminal = Terminal::Equality;
+        s.tracking = Some(TrackingSpec { h: DMatrix::from_row_slice(1, 2, &[1.0, 0.0]), weight: DMatrix::from_element(1, 1, 100.0) });
+        for form in [Form::Sparse, Form::Condensed] {
+            let p = MpcParams { x0: vec![0.0, 0.0], y_target: vec![0.3], c_ss: vec![0.0, 0.0], ..Default::default() };
+            let sol = solve(&s, form, &p);
+            assert!(sol.status.is_usable());
+            let xs = DVector::from_vec(sol.x_s.clone());
+            let steady = &s.a * &xs + &s.b * sol.u_s[0] - &xs;
+            assert!(steady.amax() < 1e-7);
+            let xn = &sol.states[18..20];
+            assert!((xn[0] - xs[0]).abs() < 1e-7 && (xn[1] - xs[1]).abs() < 1e-7);
+        }
+    }
+
+    #[test]
+    fn bad_params_are_reported_by_name() {
+        let qp = ParametricQp::build(&spec(3), Form::Sparse).unwrap();
+        let mut solver = QpSolver::new(qp, &SolverOptions::default()).unwrap();
+        let err = solver.solve(&MpcParams { x0: vec![0.0], ..Default::default() }).unwrap_err();
+        assert!(err.to_string().starts_with("x0"), "{err}");
+        let err = solver.solve(&MpcParams { x0: vec![f64::NAN, 0.0], ..Default::default() }).unwrap_err();
+        assert_eq!(err, crate::HdmpcError::NonFinite { arg: "x0" });
+    }
+}

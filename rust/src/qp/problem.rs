@@ -1,0 +1,599 @@
+//! The MPC problem description and its stacking into a parametric QP (sparse or condensed).
+
+use super::csc::csc_from_dense;
+use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::linalg::{ensure_shape, ensure_square};
+use clarabel::algebra::CscMatrix;
+use nalgebra::{DMatrix, DVector};
+use std::ops::Range;
+
+/// How the QP is laid out for the solver.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Form {
+    /// Inputs and predicted states are variables; dynamics are equality rows (banded KKT).
+    Sparse,
+    /// States eliminated through the prediction matrices; inputs (and targets) only.
+    Condensed,
+}
+
+/// Terminal ingredient besides the terminal cost ‖x_N − x_ref‖²_P.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Terminal {
+    Free,
+    /// x_N equals the reference (the artificial steady state when tracking).
+    Equality,
+}
+
+/// MPC for tracking (Limon et al., Automatica 44(9), 2008): the reference (x_s, u_s) becomes a
+/// decision variable constrained to be a steady state, and ‖h x_s − y_target‖²_weight is added.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackingSpec {
+    pub h: DMatrix<f64>,
+    pub weight: DMatrix<f64>,
+}
+
+/// Linear MPC with model x⁺ = A x + B u + c_k, cost
+/// Σ_{k<N} ‖x_k − x_ref‖²_Q + ‖u_k − u_ref‖²_R + ‖x_N − x_ref‖²_P + u_linᵀU + ρ ε + ρ₂ ε²,
+/// hard input bounds and state bounds softened by one slack ε ≥ 0 (an exact ℓ∞ penalty).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MpcSpec {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    pub q: DMatrix<f64>,
+    pub r: DMatrix<f64>,
+    pub p: DMatrix<f64>,
+    pub horizon: usize,
+    pub x_min: DVector<f64>,
+    pub x_max: DVector<f64>,
+    pub u_min: DVector<f64>,
+    pub u_max: DVector<f64>,
+    pub terminal: Terminal,
+    pub tracking: Option<TrackingSpec>,
+    pub soft_linear: f64,
+    pub soft_quadratic: f64,
+}
+
+fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
+    if v.len() == n {
+        Ok(())
+    } else {
+        Err(HdmpcError::dimension(arg, format!("({n},)"), format!("({},)", v.len())))
+    }
+}
+
+fn ensure_bounds(lo_arg: &'static str, lo: &DVector<f64>, hi: &DVector<f64>) -> Result<()> {
+    if lo.iter().chain(hi.iter()).any(|v| v.is_nan()) {
+        return Err(HdmpcError::NonFinite { arg: lo_arg });
+    }
+    if lo.iter().zip(hi.iter()).any(|(l, h)| l > h || *l == f64::INFINITY || *h == f64::NEG_INFINITY) {
+        return Err(HdmpcError::invalid(lo_arg, "lower bounds ≤ upper bounds, neither +inf below nor -inf above"));
+    }
+    Ok(())
+}
+
+impl MpcSpec {
+    pub fn nx(&self) -> usize {
+        self.a.nrows()
+    }
+
+    pub fn nu(&self) -> usize {
+        self.b.ncols()
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        ensure_square("a", &self.a)?;
+        let (nx, nu) = (self.nx(), self.nu());
+        ensure_shape("b", &self.b, nx, nu)?;
+        ensure_shape("q", &self.q, nx, nx)?;
+        ensure_shape("r", &self.r, nu, nu)?;
+        ensure_shape("p", &self.p, nx, nx)?;
+        for (name, m) in [("a", &self.a), ("b", &self.b), ("q", &self.q), ("r", &self.r), ("p", &self.p)] {
+            ensure_finite(name, m.iter())?;
+        }
+        if self.horizon == 0 {
+            return Err(HdmpcError::invalid("horizon", "an integer ≥ 1"));
+        }
+        ensure_len("x_min", &self.x_min, nx)?;
+        ensure_len("x_max", &self.x_max, nx)?;
+        ensure_len("u_min", &self.u_min, nu)?;
+        ensure_len("u_max", &self.u_max, nu)?;
+        ensure_bounds("x_min", &self.x_min, &self.x_max)?;
+        ensure_bounds("u_min", &self.u_min, &self.u_max)?;
+        ensure_psd("q", &self.q)?;
+        ensure_psd("p", &self.p)?;
+        if (&self.r + self.r.transpose()).cholesky().is_none() {
+            return Err(HdmpcError::invalid("r", "a symmetric positive definite matrix"));
+        }
+        if !(self.soft_linear.is_finite() && self.soft_linear > 0.0) {
+            return Err(HdmpcError::invalid("soft_penalty", "a finite penalty > 0"));
+        }
+        if !(self.soft_quadratic.is_finite() && self.soft_quadratic >= 0.0) {
+            return Err(HdmpcError::invalid("soft_quadratic", "a finite weight ≥ 0"));
+        }
+        if let Some(t) = &self.tracking {
+            if t.h.ncols() != nx {
+                return Err(HdmpcError::dimension("tracking.h", format!("(nt, {nx})"), format!("{:?}", t.h.shape())));
+            }
+            ensure_shape("tracking.weight", &t.weight, t.h.nrows(), t.h.nrows())?;
+            ensure_finite("tracking.h", t.h.iter())?;
+            ensure_psd("tracking.weight", &t.weight)?;
+        }
+        Ok(())
+    }
+}
+
+fn ensure_psd(arg: &'static str, m: &DMatrix<f64>) -> Result<()> {
+    let scale = m.amax().max(1.0);
+    if (m - m.transpose()).amax() > 1e-9 * scale {
+        return Err(HdmpcError::invalid(arg, "a symmetric matrix"));
+    }
+    if m.nrows() > 0 && m.clone().symmetric_eigenvalues().min() < -1e-10 * scale {
+        return Err(HdmpcError::invalid(arg, "a positive semidefinite matrix"));
+    }
+    Ok(())
+}
+
+/// Where each parameter block sits in the packed parameter vector p.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ParamLayout {
+    pub x0: Range<usize>,
+    pub x_ref: Range<usize>,
+    pub u_ref: Range<usize>,
+    /// c_0..c_{N−1}, the known affine term of each predicted step.
+    pub c: Range<usize>,
+    /// Linear cost on u_0..u_{N−1}.
+    pub u_lin: Range<usize>,
+    pub y_target: Range<usize>,
+    /// Affine term of the steady-state equation (tracking only).
+    pub c_ss: Range<usize>,
+    pub len: usize,
+}
+
+impl ParamLayout {
+    fn new(nx: usize, nu: usize, horizon: usize, nt: usize, tracking: bool) -> Self {
+        let mut at = 0;
+        let mut block = |len: usize| {
+            let r = at..at + len;
+            at += len;
+            r
+        };
+        let x0 = block(nx);
+        let x_ref = block(nx);
+        let u_ref = block(nu);
+        let c = block(horizon * nx);
+        let u_lin = block(horizon * nu);
+        let y_target = block(nt);
+        let c_ss = block(if tracking { nx } else { 0 });
+        Self { x0, x_ref, u_ref, c, u_lin, y_target, c_ss, len: at }
+    }
+}
+
+/// Per-solve data. `c` may hold one vector for every step (length nx) or one per step (N·nx);
+/// `u_lin` may be empty (no linear term) or N·nu long.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MpcParams {
+    pub x0: Vec<f64>,
+    pub x_ref: Vec<f64>,
+    pub u_ref: Vec<f64>,
+    pub c: Vec<f64>,
+    pub u_lin: Vec<f64>,
+    pub y_target: Vec<f64>,
+    pub c_ss: Vec<f64>,
+}
+
+fn put(arg: &'static str, dst: &mut [f64], src: &[f64], allow_empty: bool) -> Result<()> {
+    if src.is_empty() && allow_empty {
+        dst.iter_mut().for_each(|v| *v = 0.0);
+        return Ok(());
+    }
+    if src.len() != dst.len() {
+        return Err(HdmpcError::dimension(arg, format!("({},)", dst.len()), format!("({},)", src.len())));
+    }
+    ensure_finite(arg, src.iter())?;
+    dst.copy_from_slice(src);
+    Ok(())
+}
+
+impl MpcParams {
+    /// Writes the blocks into `p` (length `layout.len`), checking lengths and finiteness.
+    pub fn pack_into(&self, layout: &ParamLayout, p: &mut [f64]) -> Result<()> {
+        put("x0", &mut p[layout.x0.clone()], &self.x0, false)?;
+        put("x_ref", &mut p[layout.x_ref.clone()], &self.x_ref, true)?;
+        put("u_ref", &mut p[layout.u_ref.clone()], &self.u_ref, true)?;
+        let nx = layout.x0.len();
+        if self.c.len() == nx && layout.c.len() != nx {
+            ensure_finite("c", self.c.iter())?;
+            for chunk in p[layout.c.clone()].chunks_mut(nx) {
+                chunk.copy_from_slice(&self.c);
+            }
+        } else {
+            put("c", &mut p[layout.c.clone()], &self.c, true)?;
+        }
+        put("u_lin", &mut p[layout.u_lin.clone()], &self.u_lin, true)?;
+        put("y_target", &mut p[layout.y_target.clone()], &self.y_target, true)?;
+        put("c_ss", &mut p[layout.c_ss.clone()], &self.c_ss, true)?;
+        Ok(())
+    }
+}
+
+/// Where each variable block sits in the solver's decision vector.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct VarLayout {
+    pub u: Range<usize>,
+    /// Empty in the condensed form.
+    pub x: Range<usize>,
+    pub xs: Range<usize>,
+    pub us: Range<usize>,
+    pub slack: Option<usize>,
+    pub len: usize,
+}
+
+/// The stacked QP: min ½zᵀHz + (q0 + F p)ᵀz + pᵀKp s.t. A z + s = b0 + E p, s ∈ {0}^n_eq × ℝ₊^n_ineq.
+#[derive(Clone, Debug)]
+pub struct ParametricQp {
+    pub form: Form,
+    pub vars: VarLayout,
+    pub params: ParamLayout,
+    pub nx: usize,
+    pub nu: usize,
+    pub horizon: usize,
+    pub hessian_upper: CscMatrix<f64>,
+    pub q0: Vec<f64>,
+    pub f: CscMatrix<f64>,
+    /// pᵀ K p is the part of the cost that does not depend on z (so `objective` is the true cost).
+    pub k: CscMatrix<f64>,
+    pub a: CscMatrix<f64>,
+    pub b0: Vec<f64>,
+    pub e: CscMatrix<f64>,
+    pub n_eq: usize,
+    pub n_ineq: usize,
+    /// Predicted states x_1..x_N = S_z z + S_p p.
+    pub state_z: CscMatrix<f64>,
+    pub state_p: CscMatrix<f64>,
+}
+
+/// Rows of the stacked problem in the sparse variable space, each an affine map of (z, p).
+struct Rows {
+    z: DMatrix<f64>,
+    p: DMatrix<f64>,
+    rhs: DVector<f64>,
+}
+
+impl Rows {
+    fn new(nz: usize, np: usize) -> Self {
+        Self { z: DMatrix::zeros(0, nz), p: DMatrix::zeros(0, np), rhs: DVector::zeros(0) }
+    }
+
+    /// Appends `count` zero rows and returns their first index.
+    fn grow(&mut self, count: usize) -> usize {
+        let at = self.z.nrows();
+        let (nz, np) = (self.z.ncols(), self.p.ncols());
+        self.z = std::mem::replace(&mut self.z, DMatrix::zeros(0, 0)).resize(at + count, nz, 0.0);
+        self.p = std::mem::replace(&mut self.p, DMatrix::zeros(0, 0)).resize(at + count, np, 0.0);
+        self.rhs = std::mem::replace(&mut self.rhs, DVector::zeros(0)).resize_vertically(at + count, 0.0);
+        at
+    }
+}
+
+fn set_block(m: &mut DMatrix<f64>, row: usize, col: usize, block: &DMatrix<f64>) {
+    m.view_mut((row, col), block.shape()).copy_from(block);
+}
+
+fn block_diag(blocks: &[DMatrix<f64>]) -> DMatrix<f64> {
+    let n = blocks.iter().map(|b| b.nrows()).sum();
+    let mut out = DMatrix::zeros(n, n);
+    let mut at = 0;
+    for b in blocks {
+        set_block(&mut out, at, at, b);
+        at += b.nrows();
+    }
+    out
+}
+
+struct Stacked {
+    vars: VarLayout,
+    params: ParamLayout,
+    /// Least-squares residuals e = Rz z + Rp p with weight W: the quadratic cost is Σ eᵀWe.
+    residual: Rows,
+    weight: DMatrix<f64>,
+    /// Linear cost (q0 + G p)ᵀ z.
+    lin_z: DVector<f64>,
+    lin_p: DMatrix<f64>,
+    slack_quadratic: f64,
+    dynamics: Rows,
+    equality: Rows,
+    inequality: Rows,
+}
+
+impl Stacked {
+    fn build(spec: &MpcSpec) -> Self {
+        let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
+        let nt = spec.tracking.as_ref().map_or(0, |t| t.h.nrows());
+        let tracking = spec.tracking.is_some();
+        let soft = spec.x_min.iter().chain(spec.x_max.iter()).any(|v| v.is_finite());
+        let u = 0..n * nu;
+        let x = u.end..u.end + n * nx;
+        let xs = x.end..x.end + if tracking { nx } else { 0 };
+        let us = xs.end..xs.end + if tracking { nu } else { 0 };
+        let slack = soft.then_some(us.end);
+        let nz = us.end + usize::from(soft);
+        let vars = VarLayout { u, x, xs, us, slack, len: nz };
+        let params = ParamLayout::new(nx, nu, n, nt, tracking);
+        let np = params.len;
+        let id_x = DMatrix::<f64>::identity(nx, nx);
+        let id_u = DMatrix::<f64>::identity(nu, nu);
+        let ucol = |k: usize| vars.u.start + k * nu;
+        // x_k for k ≥ 1 is a variable; x_0 is the parameter.
+        let xcol = |k: usize| vars.x.start + (k - 1) * nx;
+
+        let mut residual = Rows::new(nz, np);
+        let mut weights = Vec::new();
+        let mut add_state_residual = |res: &mut Rows, k: usize, w: &DMatrix<f64>| {
+            let r = res.grow(nx);
+            if k == 0 {
+                set_block(&mut res.p, r, params.x0.start, &id_x);
+            } else {
+                set_block(&mut res.z, r, xcol(k), &id_x);
+            }
+            if tracking {
+                set_block(&mut res.z, r, vars.xs.start, &(-&id_x));
+            } else {
+                set_block(&mut res.p, r, params.x_ref.start, &(-&id_x));
+            }
+            weights.push(w.clone());
+        };
+        for k in 0..n {
+            add_state_residual(&mut residual, k, &spec.q);
+        }
+        add_state_residual(&mut residual, n, &spec.p);
+        for k in 0..n {
+            let r = residual.grow(nu);
+            set_block(&mut residual.z, r, ucol(k), &id_u);
+            if tracking {
+                set_block(&mut residual.z, r, vars.us.start, &(-&id_u));
+            } else {
+                set_block(&mut residual.p, r, params.u_ref.start, &(-&id_u));
+            }
+            weights.push(spec.r.clone());
+        }
+        if let Some(t) = &spec.tracking {
+            let r = residual.grow(nt);
+            set_block(&mut residual.z, r, vars.xs.start, &t.h);
+            set_block(&mut residual.p, r, params.y_target.start, &(-DMatrix::<f64>::identity(nt, nt)));
+            weights.push(t.weight.clone());
+        }
+
+        let mut lin_z = DVector::zeros(nz);
+        let mut lin_p = DMatrix::zeros(nz, np);
+        set_block(&mut lin_p, vars.u.start, params.u_lin.start, &DMatrix::identity(n * nu, n * nu));
+        if let Some(s) = slack {
+            lin_z[s] = spec.soft_linear;
+        }
+
+        let mut dynamics = Rows::new(nz, np);
+        for k in 0..n {
+            let r = dynamics.grow(nx);
+            set_block(&mut dynamics.z, r, xcol(k + 1), &id_x);
+            set_block(&mut dynamics.z, r, ucol(k), &(-&spec.b));
+            if k == 0 {
+                set_block(&mut dynamics.p, r, params.x0.start, &spec.a);
+            } else {
+                set_block(&mut dynamics.z, r, xcol(k), &(-&spec.a));
+            }
+            set_block(&mut dynamics.p, r, params.c.start + k * nx, &id_x);
+        }
+
+        let mut equality = Rows::new(nz, np);
+        if tracking {
+            let r = equality.grow(nx);
+            set_block(&mut equality.z, r, vars.xs.start, &(&id_x - &spec.a));
+            set_block(&mut equality.z, r, vars.us.start, &(-&spec.b));
+            set_block(&mut equality.p, r, params.c_ss.start, &id_x);
+        }
+        if spec.terminal == Terminal::Equality {
+            let r = equality.grow(nx);
+            set_block(&mut equality.z, r, xcol(n), &id_x);
+            if tracking {
+                set_block(&mut equality.z, r, vars.xs.start, &(-&id_x));
+            } else {
+                set_block(&mut equality.p, r, params.x_ref.start, &id_x);
+            }
+        }
+
+        let mut inequality = Rows::new(nz, np);
+        let bound = |rows: &mut Rows, col: usize, lo: f64, hi: f64, slack: Option<usize>| {
+            for (sign, limit) in [(1.0, hi), (-1.0, -lo)] {
+                if limit.is_finite() {
+                    let r = rows.grow(1);
+                    rows.z[(r, col)] = sign;
+                    if let Some(s) = slack {
+                        rows.z[(r, s)] = -1.0;
+                    }
+                    rows.rhs[r] = limit;
+                }
+            }
+        };
+        for k in 0..n {
+            for i in 0..nu {
+                bound(&mut inequality, ucol(k) + i, spec.u_min[i], spec.u_max[i], None);
+            }
+        }
+        for k in 1..=n {
+            for i in 0..nx {
+                bound(&mut inequality, xcol(k) + i, spec.x_min[i], spec.x_max[i], slack);
+            }
+        }
+        if tracking {
+            for i in 0..nx {
+                bound(&mut inequality, vars.xs.start + i, spec.x_min[i], spec.x_max[i], slack);
+            }
+            for i in 0..nu {
+                bound(&mut inequality, vars.us.start + i, spec.u_min[i], spec.u_max[i], None);
+            }
+        }
+        if let Some(s) = slack {
+            let r = inequality.grow(1);
+            inequality.z[(r, s)] = -1.0;
+        }
+
+        Self {
+            vars,
+            params,
+            residual,
+            weight: block_diag(&weights),
+            lin_z,
+            lin_p,
+            slack_quadratic: spec.soft_quadratic,
+            dynamics,
+            equality,
+            inequality,
+        }
+    }
+
+    /// Substitutes z = T w + T_p p, where w drops the predicted states (they follow from the
+    /// dynamics rows, which disappear). Returns the new problem and the state map rows.
+    fn condense(self, spec: &MpcSpec) -> (Self, DMatrix<f64>, DMatrix<f64>) {
+        let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
+        let old = &self.vars;
+        let nw = old.len - old.x.len();
+        let np = self.params.len;
+        let shift = |col: usize| if col >= old.x.end { col - old.x.len() } else { col };
+        let mut t = DMatrix::zeros(old.len, nw);
+        let mut tp = DMatrix::zeros(old.len, np);
+        for col in (0..old.len).filter(|c| !old.x.contains(c)) {
+            t[(col, shift(col))] = 1.0;
+        }
+        // x_k = A x_{k−1} + B u_{k−1} + c_{k−1}, starting from x_0 = p[x0].
+        let mut prev_w = DMatrix::zeros(nx, nw);
+        let mut prev_p = DMatrix::zeros(nx, np);
+        set_block(&mut prev_p, 0, self.params.x0.start, &DMatrix::identity(nx, nx));
+        for k in 0..n {
+            let mut next_w = &spec.a * &prev_w;
+            let mut u_block = next_w.view_mut((0, old.u.start + k * nu), (nx, nu));
+            u_block += &spec.b;
+            let mut next_p = &spec.a * &prev_p;
+            let mut c_block = next_p.view_mut((0, self.params.c.start + k * nx), (nx, nx));
+            c_block += DMatrix::<f64>::identity(nx, nx);
+            set_block(&mut t, old.x.start + k * nx, 0, &next_w);
+            set_block(&mut tp, old.x.start + k * nx, 0, &next_p);
+            prev_w = next_w;
+            prev_p = next_p;
+        }
+        let substitute = |rows: Rows| Rows {
+            p: &rows.p + &rows.z * &tp,
+            z: &rows.z * &t,
+            rhs: rows.rhs,
+        };
+        let negate_p = |rows: Rows| Rows { p: -rows.p, ..rows };
+        // Constraint rows read A z ≤ rhs + E p: moving A T_p p to the right flips its sign.
+        let substitute_constraint = |rows: Rows| negate_p(substitute(negate_p(rows)));
+        let state_w = t.rows(old.x.start, old.x.len()).into_owned();
+        let state_p = tp.rows(old.x.start, old.x.len()).into_owned();
+        let vars = VarLayout {
+            u: old.u.clone(),
+            x: old.u.end..old.u.end,
+            xs: shift(old.xs.start)..shift(old.xs.end),
+            us: shift(old.us.start)..shift(old.us.end),
+            slack: old.slack.map(shift),
+            len: nw,
+        };
+        let condensed = Self {
+            vars,
+            params: self.params,
+            residual: substitute(self.residual),
+            weight: self.weight,
+            lin_z: t.transpose() * &self.lin_z,
+            lin_p: t.transpose() * &self.lin_p,
+            slack_quadratic: self.slack_quadratic,
+            dynamics: Rows::new(nw, np),
+            equality: substitute_constraint(self.equality),
+            inequality: substitute_constraint(self.inequality),
+        };
+        (condensed, state_w, state_p)
+    }
+
+    fn into_qp(self, form: Form, spec: &MpcSpec, state_z: DMatrix<f64>, state_p: DMatrix<f64>) -> ParametricQp {
+        let wr = &self.weight * &self.residual.z;
+        let mut hessian = self.residual.z.transpose() * &wr * 2.0;
+        if let Some(s) = self.vars.slack {
+            hessian[(s, s)] += 2.0 * self.slack_quadratic;
+        }
+        let f = wr.transpose() * &self.residual.p * 2.0 + &self.lin_p;
+        let k = self.residual.p.transpose() * &self.weight * &self.residual.p;
+        let eq_rows = self.dynamics.z.nrows() + self.equality.z.nrows();
+        let n_ineq = self.inequality.z.nrows();
+        let stack = |parts: [&DMatrix<f64>; 3]| {
+            let cols = parts[0].ncols();
+            let mut out = DMatrix::zeros(eq_rows + n_ineq, cols);
+            let mut at = 0;
+            for m in parts {
+                set_block(&mut out, at, 0, m);
+                at += m.nrows();
+            }
+            out
+        };
+        let a = stack([&self.dynamics.z, &self.equality.z, &self.inequality.z]);
+        let e = stack([&self.dynamics.p, &self.equality.p, &self.inequality.p]);
+        let b0: Vec<f64> = self
+            .dynamics
+            .rhs
+            .iter()
+            .chain(self.equality.rhs.iter())
+            .chain(self.inequality.rhs.iter())
+            .copied()
+            .collect();
+        ParametricQp {
+            form,
+            vars: self.vars,
+            params: self.params,
+            nx: spec.nx(),
+            nu: spec.nu(),
+            horizon: spec.horizon,
+            hessian_upper: csc_from_dense(&hessian, true),
+            q0: self.lin_z.iter().copied().collect(),
+            f: csc_from_dense(&f, false),
+            k: csc_from_dense(&k, false),
+            a: csc_from_dense(&a, false),
+            b0,
+            e: csc_from_dense(&e, false),
+            n_eq: eq_rows,
+            n_ineq,
+            state_z: csc_from_dense(&state_z, false),
+            state_p: csc_from_dense(&state_p, false),
+        }
+    }
+}
+
+impl ParametricQp {
+    /// Stacks `spec` once, in the requested form.
+    pub fn build(spec: &MpcSpec, form: Form) -> Result<Self> {
+        spec.validate()?;
+        let stacked = Stacked::build(spec);
+        Ok(match form {
+            Form::Sparse => {
+                let nz = stacked.vars.len;
+                let x = stacked.vars.x.clone();
+                let mut select = DMatrix::zeros(x.len(), nz);
+                for (row, col) in x.enumerate() {
+                    select[(row, col)] = 1.0;
+                }
+                let zero_p = DMatrix::zeros(select.nrows(), stacked.params.len);
+                stacked.into_qp(form, spec, select, zero_p)
+            }
+            Form::Condensed => {
+                let (condensed, sw, sp) = stacked.condense(spec);
+                condensed.into_qp(form, spec, sw, sp)
+            }
+        })
+    }
+
+    /// Number of decision variables.
+    pub fn n_variables(&self) -> usize {
+        self.vars.len
+    }
+
+    /// Number of constraint rows (equalities and inequalities).
+    pub fn n_constraints(&self) -> usize {
+        self.n_eq + self.n_ineq
+    }
+}
