@@ -22,7 +22,11 @@ pub enum HdmpcError {
 }
 
 impl HdmpcError {
-    pub fn dimension(arg: &'static str, expected: impl Into<String>, got: impl Into<String>) -> Self {
+    pub fn dimension(
+        arg: &'static str,
+        expected: impl Into<String>,
+        got: impl Into<String>,
+    ) -> Self {
         Self::Dimension {
             arg,
             expected: expected.into(),
@@ -57,7 +61,10 @@ impl std::error::Error for HdmpcError {}
 pub type Result<T> = std::result::Result<T, HdmpcError>;
 
 /// Checks that every entry is finite; the name goes into the error.
-pub fn ensure_finite<'a>(arg: &'static str, values: impl IntoIterator<Item = &'a f64>) -> Result<()> {
+pub fn ensure_finite<'a>(
+    arg: &'static str,
+    values: impl IntoIterator<Item = &'a f64>,
+) -> Result<()> {
     if values.into_iter().all(|v| v.is_finite()) {
         Ok(())
     } else {

@@ -19,7 +19,13 @@ pub struct SteadyStateKalman {
 impl SteadyStateKalman {
     /// Gain from the stationary prior covariance, DARE(Aᵀ, Cᵀ, W, V); W and V are the process and
     /// measurement noise covariances. Fails with a clear error if (C, A) is not detectable.
-    pub fn new(a: DMatrix<f64>, b: DMatrix<f64>, c: DMatrix<f64>, w: &DMatrix<f64>, v: &DMatrix<f64>) -> Result<Self> {
+    pub fn new(
+        a: DMatrix<f64>,
+        b: DMatrix<f64>,
+        c: DMatrix<f64>,
+        w: &DMatrix<f64>,
+        v: &DMatrix<f64>,
+    ) -> Result<Self> {
         ensure_square("a", &a)?;
         let nx = a.nrows();
         ensure_shape("b", &b, nx, b.ncols())?;
@@ -41,7 +47,9 @@ impl SteadyStateKalman {
             .lu()
             .solve(&(&c * &prior_cov))
             .map(|g| g.transpose())
-            .ok_or_else(|| HdmpcError::invalid("v", "a positive definite measurement covariance"))?;
+            .ok_or_else(|| {
+                HdmpcError::invalid("v", "a positive definite measurement covariance")
+            })?;
         Ok(Self {
             prior: DVector::zeros(nx),
             posterior: DVector::zeros(nx),
@@ -58,7 +66,11 @@ impl SteadyStateKalman {
 
     pub fn reset(&mut self, prior: &[f64]) -> Result<()> {
         if prior.len() != self.prior.len() {
-            return Err(HdmpcError::dimension("x0", format!("({},)", self.prior.len()), format!("({},)", prior.len())));
+            return Err(HdmpcError::dimension(
+                "x0",
+                format!("({},)", self.prior.len()),
+                format!("({},)", prior.len()),
+            ));
         }
         ensure_finite("x0", prior.iter())?;
         self.prior.copy_from_slice(prior);
@@ -69,7 +81,11 @@ impl SteadyStateKalman {
     /// Measurement update with y; returns x̂(k|k).
     pub fn correct(&mut self, y: &[f64]) -> Result<&[f64]> {
         if y.len() != self.c.nrows() {
-            return Err(HdmpcError::dimension("y", format!("({},)", self.c.nrows()), format!("({},)", y.len())));
+            return Err(HdmpcError::dimension(
+                "y",
+                format!("({},)", self.c.nrows()),
+                format!("({},)", y.len()),
+            ));
         }
         ensure_finite("y", y.iter())?;
         let innovation = DVector::from_column_slice(y) - &self.c * &self.prior;
@@ -80,7 +96,11 @@ impl SteadyStateKalman {
     /// Time update with the applied input: x̂(k+1|k) = A x̂(k|k) + B u.
     pub fn predict(&mut self, u: &[f64]) -> Result<()> {
         if u.len() != self.b.ncols() {
-            return Err(HdmpcError::dimension("u", format!("({},)", self.b.ncols()), format!("({},)", u.len())));
+            return Err(HdmpcError::dimension(
+                "u",
+                format!("({},)", self.b.ncols()),
+                format!("({},)", u.len()),
+            ));
         }
         ensure_finite("u", u.iter())?;
         self.prior = &self.a * &self.posterior + &self.b * DVector::from_column_slice(u);
@@ -116,8 +136,14 @@ mod tests {
     fn refuses_undetectable_pair() {
         let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.5]);
         let c = DMatrix::from_row_slice(1, 2, &[0.0, 1.0]);
-        let err = SteadyStateKalman::new(a, DMatrix::zeros(2, 1), c, &DMatrix::identity(2, 2), &DMatrix::identity(1, 1))
-            .unwrap_err();
+        let err = SteadyStateKalman::new(
+            a,
+            DMatrix::zeros(2, 1),
+            c,
+            &DMatrix::identity(2, 2),
+            &DMatrix::identity(1, 1),
+        )
+        .unwrap_err();
         assert!(matches!(err, HdmpcError::NotStabilizable { .. }), "{err}");
     }
 }

@@ -66,7 +66,10 @@ pub fn expm(m: &DMatrix<f64>) -> Result<DMatrix<f64>> {
     if r.iter().all(|v| v.is_finite()) {
         Ok(r)
     } else {
-        Err(HdmpcError::invalid("a", "a matrix whose exponential is finite in f64"))
+        Err(HdmpcError::invalid(
+            "a",
+            "a matrix whose exponential is finite in f64",
+        ))
     }
 }
 

@@ -5,7 +5,7 @@ mod expm;
 mod riccati;
 
 pub use expm::expm;
-pub use riccati::{dare, dlqr, is_stabilizable, spectral_radius};
+pub use riccati::{dare, dlqr, eigenvalues, is_stabilizable, spectral_radius};
 
 use crate::error::{HdmpcError, Result};
 use nalgebra::DMatrix;

@@ -3,25 +3,34 @@
 
 use super::{ensure_shape, ensure_square, symmetrize};
 use crate::error::{ensure_finite, HdmpcError, Result};
-use nalgebra::{Complex, DMatrix};
+use nalgebra::{Complex, DMatrix, Schur};
 
 const MAX_DOUBLINGS: usize = 100;
 const DOUBLING_TOL: f64 = 1e-13;
 
+/// Eigenvalues by the real Schur form with an iteration cap: nalgebra's uncapped
+/// `complex_eigenvalues` can cycle forever on matrices with repeated unit eigenvalues (the
+/// disturbance-augmented models). Looser deflation thresholds are tried before giving up.
+pub fn eigenvalues(a: &DMatrix<f64>) -> Result<Vec<Complex<f64>>> {
+    let cap = 200 * a.nrows().max(1);
+    [f64::EPSILON, 1e-13, 1e-11]
+        .into_iter()
+        .find_map(|eps| Schur::try_new(a.clone(), eps, cap))
+        .map(|s| s.complex_eigenvalues().iter().copied().collect())
+        .ok_or_else(|| HdmpcError::Solver("eigenvalue iteration did not converge".into()))
+}
+
 /// Largest modulus among the eigenvalues of a square matrix.
-pub fn spectral_radius(a: &DMatrix<f64>) -> f64 {
-    a.complex_eigenvalues()
-        .iter()
-        .map(|l| l.norm())
-        .fold(0.0, f64::max)
+pub fn spectral_radius(a: &DMatrix<f64>) -> Result<f64> {
+    Ok(eigenvalues(a)?.iter().map(|l| l.norm()).fold(0.0, f64::max))
 }
 
 /// PBH test: (A, B) is stabilisable iff rank [A − λI, B] = n for every eigenvalue |λ| ≥ 1.
-pub fn is_stabilizable(a: &DMatrix<f64>, b: &DMatrix<f64>) -> bool {
+pub fn is_stabilizable(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Result<bool> {
     let n = a.nrows();
     let m = b.ncols();
     let scale = a.amax().max(b.amax()).max(1.0);
-    a.complex_eigenvalues()
+    Ok(eigenvalues(a)?
         .iter()
         .filter(|l| l.norm() >= 1.0 - 1e-10)
         .all(|&lambda| {
@@ -36,10 +45,15 @@ pub fn is_stabilizable(a: &DMatrix<f64>, b: &DMatrix<f64>) -> bool {
                 }
             }
             pbh.svd(false, false).rank(1e-9 * scale) == n
-        })
+        }))
 }
 
-fn check_lq_data(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<()> {
+fn check_lq_data(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<()> {
     ensure_square("a", a)?;
     let n = a.nrows();
     ensure_shape("b", b, n, b.ncols())?;
@@ -52,18 +66,29 @@ fn check_lq_data(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatr
         return Err(HdmpcError::invalid("q", "a symmetric matrix"));
     }
     if symmetrize(r).cholesky().is_none() {
-        return Err(HdmpcError::invalid("r", "a symmetric positive definite matrix"));
+        return Err(HdmpcError::invalid(
+            "r",
+            "a symmetric positive definite matrix",
+        ));
     }
     if symmetrize(q).symmetric_eigenvalues().min() < -1e-10 * q.amax().max(1.0) {
-        return Err(HdmpcError::invalid("q", "a symmetric positive semidefinite matrix"));
+        return Err(HdmpcError::invalid(
+            "q",
+            "a symmetric positive semidefinite matrix",
+        ));
     }
     Ok(())
 }
 
 /// Stabilising solution X of X = AᵀXA − AᵀXB(R + BᵀXB)⁻¹BᵀXA + Q.
-pub fn dare(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+pub fn dare(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<DMatrix<f64>> {
     check_lq_data(a, b, q, r)?;
-    if !is_stabilizable(a, b) {
+    if !is_stabilizable(a, b)? {
         return Err(HdmpcError::NotStabilizable {
             what: "(a, b): expected a stabilisable pair; an unstable mode is not reachable".into(),
         });
@@ -91,7 +116,7 @@ pub fn dare(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f6
         }
         if step <= DOUBLING_TOL * hk.amax().max(1.0) {
             let gain = lqr_gain(a, b, r, &hk)?;
-            if spectral_radius(&(a - b * gain)) < 1.0 {
+            if spectral_radius(&(a - b * gain))? < 1.0 {
                 return Ok(hk);
             }
             return Err(not_stabilizing());
@@ -102,11 +127,17 @@ pub fn dare(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f6
 
 fn not_stabilizing() -> HdmpcError {
     HdmpcError::NotStabilizable {
-        what: "(a, b, q): expected data with a stabilising Riccati solution ((q, a) detectable)".into(),
+        what: "(a, b, q): expected data with a stabilising Riccati solution ((q, a) detectable)"
+            .into(),
     }
 }
 
-fn lqr_gain(a: &DMatrix<f64>, b: &DMatrix<f64>, r: &DMatrix<f64>, x: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+fn lqr_gain(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+) -> Result<DMatrix<f64>> {
     let bt_x = b.transpose() * x;
     (r + &bt_x * b)
         .lu()
@@ -129,7 +160,13 @@ pub fn dlqr(
 mod tests {
     use super::*;
 
-    fn residual(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>, x: &DMatrix<f64>) -> f64 {
+    fn residual(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+        x: &DMatrix<f64>,
+    ) -> f64 {
         let bt_x = b.transpose() * x;
         let k = (r + &bt_x * b).lu().solve(&(&bt_x * a)).unwrap();
         (a.transpose() * x * a - a.transpose() * x * b * k + q - x).amax()
@@ -143,7 +180,7 @@ mod tests {
         let r = DMatrix::from_element(1, 1, 0.1);
         let (k, x) = dlqr(&a, &b, &q, &r).unwrap();
         assert!(residual(&a, &b, &q, &r, &x) < 1e-9);
-        assert!(spectral_radius(&(&a - &b * k)) < 1.0);
+        assert!(spectral_radius(&(&a - &b * k)).unwrap() < 1.0);
     }
 
     #[test]
@@ -168,6 +205,23 @@ mod tests {
         let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
         let err = dare(&a, &b, &DMatrix::identity(2, 2), &DMatrix::identity(1, 1)).unwrap_err();
         assert!(matches!(err, HdmpcError::NotStabilizable { .. }));
+    }
+
+    #[test]
+    fn terminates_on_repeated_unit_eigenvalues() {
+        // The transpose of a disturbance-augmented model [[A, I], [0, I]], which made nalgebra's
+        // uncapped Schur iteration cycle.
+        let mut aug = DMatrix::<f64>::identity(8, 8);
+        for (i, v) in [0.97, 0.966, 0.979, 0.98].into_iter().enumerate() {
+            aug[(i, i)] = v;
+            aug[(i, i + 4)] = 1.0;
+        }
+        aug[(0, 2)] = 0.02;
+        aug[(1, 3)] = 0.019;
+        let at = aug.transpose();
+        let c = DMatrix::<f64>::identity(8, 4);
+        let x = dare(&at, &c, &DMatrix::identity(8, 8), &DMatrix::identity(4, 4)).unwrap();
+        assert!(x.iter().all(|v| v.is_finite()));
     }
 
     #[test]

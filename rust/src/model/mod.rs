@@ -70,10 +70,18 @@ pub fn steady_state_target(
     ensure_shape("b", b, nx, nu)?;
     ensure_shape("h", h, nr, nx)?;
     if c.len() != nx {
-        return Err(HdmpcError::dimension("c", format!("({nx},)"), format!("({},)", c.len())));
+        return Err(HdmpcError::dimension(
+            "c",
+            format!("({nx},)"),
+            format!("({},)", c.len()),
+        ));
     }
     if r.len() != nr {
-        return Err(HdmpcError::dimension("r", format!("({nr},)"), format!("({},)", r.len())));
+        return Err(HdmpcError::dimension(
+            "r",
+            format!("({nr},)"),
+            format!("({},)", r.len()),
+        ));
     }
     for (name, v) in [("c", c.as_slice()), ("r", r.as_slice())] {
         ensure_finite(name, v.iter())?;
@@ -92,7 +100,11 @@ pub fn steady_state_target(
         .solve(&rhs, 1e-12 * m.amax().max(1.0))
         .map_err(|e| HdmpcError::Solver(e.to_string()))?;
     let residual = (&m * &sol - &rhs).norm();
-    Ok((sol.rows(0, nx).into_owned(), sol.rows(nx, nu).into_owned(), residual))
+    Ok((
+        sol.rows(0, nx).into_owned(),
+        sol.rows(nx, nu).into_owned(),
+        residual,
+    ))
 }
 
 #[cfg(test)]
@@ -119,8 +131,14 @@ mod tests {
         let a = DMatrix::from_row_slice(2, 2, &[0.9, 0.1, 0.0, 0.8]);
         let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
         let h = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
-        let (xs, us, res) =
-            steady_state_target(&a, &b, &h, &DVector::zeros(2), &DVector::from_element(1, 2.0)).unwrap();
+        let (xs, us, res) = steady_state_target(
+            &a,
+            &b,
+            &h,
+            &DVector::zeros(2),
+            &DVector::from_element(1, 2.0),
+        )
+        .unwrap();
         assert!(res < 1e-12);
         assert!((xs[0] - 2.0).abs() < 1e-12);
         assert!((&a * &xs + &b * &us - &xs).norm() < 1e-12);
@@ -135,6 +153,9 @@ mod tests {
             DMatrix::zeros(1, 1),
         )
         .unwrap();
-        assert!(matches!(m.discretize_zoh(-1.0), Err(HdmpcError::InvalidValue { arg: "ts", .. })));
+        assert!(matches!(
+            m.discretize_zoh(-1.0),
+            Err(HdmpcError::InvalidValue { arg: "ts", .. })
+        ));
     }
 }

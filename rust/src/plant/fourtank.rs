@@ -54,14 +54,28 @@ impl FourTankParams {
             .chain(self.q_max_m3h)
             .collect::<Vec<_>>();
         ensure_finite("params", all.iter())?;
-        if self.area_m2 <= 0.0 || self.gravity_m_s2 <= 0.0 || self.outlet_m2.iter().any(|&a| a <= 0.0) {
-            return Err(HdmpcError::invalid("params", "positive area_m2, outlet_m2 and gravity_m_s2"));
+        if self.area_m2 <= 0.0
+            || self.gravity_m_s2 <= 0.0
+            || self.outlet_m2.iter().any(|&a| a <= 0.0)
+        {
+            return Err(HdmpcError::invalid(
+                "params",
+                "positive area_m2, outlet_m2 and gravity_m_s2",
+            ));
         }
         if self.gamma.iter().any(|&g| !(0.0..=1.0).contains(&g)) {
-            return Err(HdmpcError::invalid("params.gamma", "valve ratios in [0, 1]"));
+            return Err(HdmpcError::invalid(
+                "params.gamma",
+                "valve ratios in [0, 1]",
+            ));
         }
-        if (0..4).any(|i| self.h_min_m[i] >= self.h_max_m[i]) || (0..2).any(|i| self.q_min_m3h[i] >= self.q_max_m3h[i]) {
-            return Err(HdmpcError::invalid("params", "lower limits below upper limits"));
+        if (0..4).any(|i| self.h_min_m[i] >= self.h_max_m[i])
+            || (0..2).any(|i| self.q_min_m3h[i] >= self.q_max_m3h[i])
+        {
+            return Err(HdmpcError::invalid(
+                "params",
+                "lower limits below upper limits",
+            ));
         }
         Ok(())
     }
@@ -88,7 +102,8 @@ impl FourTank {
     /// integrator stage) is treated as empty, so the square root never sees a negative number.
     pub fn derivative(&self, h: &[f64; 4], q: &[f64; 2]) -> [f64; 4] {
         let p = &self.params;
-        let out: [f64; 4] = std::array::from_fn(|i| p.outlet_m2[i] * (2.0 * p.gravity_m_s2 * h[i].max(0.0)).sqrt());
+        let out: [f64; 4] =
+            std::array::from_fn(|i| p.outlet_m2[i] * (2.0 * p.gravity_m_s2 * h[i].max(0.0)).sqrt());
         let (qa, qb) = (q[0] / SECONDS_PER_HOUR, q[1] / SECONDS_PER_HOUR);
         let [ga, gb] = p.gamma;
         [
@@ -120,11 +135,23 @@ impl FourTank {
     pub fn step(&self, h: &[f64; 4], q: &[f64; 2], dt: f64) -> Result<[f64; 4]> {
         Self::check_step_args(h, q, dt)?;
         let q = self.saturate(q);
-        Ok(rk4(|x| self.derivative(x, &q), *h, dt, self.substeps, clamp_empty))
+        Ok(rk4(
+            |x| self.derivative(x, &q),
+            *h,
+            dt,
+            self.substeps,
+            clamp_empty,
+        ))
     }
 
     /// The same step by adaptive Dormand–Prince with tolerance `tol`: the accuracy reference.
-    pub fn step_reference(&self, h: &[f64; 4], q: &[f64; 2], dt: f64, tol: f64) -> Result<[f64; 4]> {
+    pub fn step_reference(
+        &self,
+        h: &[f64; 4],
+        q: &[f64; 2],
+        dt: f64,
+        tol: f64,
+    ) -> Result<[f64; 4]> {
         Self::check_step_args(h, q, dt)?;
         if !(tol.is_finite() && tol > 0.0) {
             return Err(HdmpcError::invalid("tol", "a tolerance > 0"));
@@ -147,7 +174,10 @@ impl FourTank {
         let [ga, gb] = p.gamma;
         let det = 1.0 - ga - gb;
         if det.abs() < 1e-12 {
-            return Err(HdmpcError::invalid("params.gamma", "γa + γb ≠ 1 (else no unique steady flow)"));
+            return Err(HdmpcError::invalid(
+                "params.gamma",
+                "γa + γb ≠ 1 (else no unique steady flow)",
+            ));
         }
         let f1 = p.outlet_m2[0] * (g2 * h1s).sqrt();
         let f2 = p.outlet_m2[1] * (g2 * h2s).sqrt();
@@ -155,17 +185,25 @@ impl FourTank {
         let qb = ((1.0 - ga) * f1 - ga * f2) / det;
         let h3 = ((1.0 - gb) * qb).powi(2) / (g2 * p.outlet_m2[2].powi(2));
         let h4 = ((1.0 - ga) * qa).powi(2) / (g2 * p.outlet_m2[3].powi(2));
-        Ok(([h1s, h2s, h3, h4], [qa * SECONDS_PER_HOUR, qb * SECONDS_PER_HOUR]))
+        Ok((
+            [h1s, h2s, h3, h4],
+            [qa * SECONDS_PER_HOUR, qb * SECONDS_PER_HOUR],
+        ))
     }
 
     /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 > 0 m.
     pub fn linearize(&self, h0: &[f64; 4]) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
         ensure_finite("h0", h0.iter())?;
         if h0.iter().any(|&v| v <= 0.0) {
-            return Err(HdmpcError::invalid("h0", "levels > 0 m (the outflow is not differentiable at 0 m)"));
+            return Err(HdmpcError::invalid(
+                "h0",
+                "levels > 0 m (the outflow is not differentiable at 0 m)",
+            ));
         }
         let p = &self.params;
-        let slope: [f64; 4] = std::array::from_fn(|i| p.outlet_m2[i] / p.area_m2 * (p.gravity_m_s2 / (2.0 * h0[i])).sqrt());
+        let slope: [f64; 4] = std::array::from_fn(|i| {
+            p.outlet_m2[i] / p.area_m2 * (p.gravity_m_s2 / (2.0 * h0[i])).sqrt()
+        });
         let mut a = DMatrix::zeros(4, 4);
         for i in 0..4 {
             a[(i, i)] = -slope[i];
@@ -174,7 +212,20 @@ impl FourTank {
         a[(1, 3)] = slope[3];
         let s = SECONDS_PER_HOUR * p.area_m2;
         let [ga, gb] = p.gamma;
-        let b = DMatrix::from_row_slice(4, 2, &[ga / s, 0.0, 0.0, gb / s, 0.0, (1.0 - gb) / s, (1.0 - ga) / s, 0.0]);
+        let b = DMatrix::from_row_slice(
+            4,
+            2,
+            &[
+                ga / s,
+                0.0,
+                0.0,
+                gb / s,
+                0.0,
+                (1.0 - gb) / s,
+                (1.0 - ga) / s,
+                0.0,
+            ],
+        );
         Ok((a, b))
     }
 }
@@ -204,9 +255,20 @@ mod tests {
         }
         // Notes §4 table, computed from the 3-digit outlet areas: (0.5, 0.75) → qa 2.2011, qb 1.3613 m³/h,
         // h3 0.3053, h4 1.2001 m.
-        let params = FourTankParams { outlet_m2: [1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5], ..Default::default() };
-        let (h, q) = FourTank::new(params, 5).unwrap().steady_state(0.5, 0.75).unwrap();
-        for (got, want) in [(q[0], 2.2011), (q[1], 1.3613), (h[2], 0.3053), (h[3], 1.2001)] {
+        let params = FourTankParams {
+            outlet_m2: [1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5],
+            ..Default::default()
+        };
+        let (h, q) = FourTank::new(params, 5)
+            .unwrap()
+            .steady_state(0.5, 0.75)
+            .unwrap();
+        for (got, want) in [
+            (q[0], 2.2011),
+            (q[1], 1.3613),
+            (h[2], 0.3053),
+            (h[3], 1.2001),
+        ] {
             assert!((got - want).abs() < 5e-5, "{got} vs {want}");
         }
     }
@@ -215,7 +277,12 @@ mod tests {
     fn rk4_step_within_1e7_of_adaptive_reference() {
         let p = plant();
         let mut worst: f64 = 0.0;
-        for &h in &[[0.2, 0.2, 0.2, 0.2], [0.65, 0.66, 0.65, 0.66], [1.36, 1.36, 1.3, 1.3], [0.2, 1.36, 1.3, 0.2]] {
+        for &h in &[
+            [0.2, 0.2, 0.2, 0.2],
+            [0.65, 0.66, 0.65, 0.66],
+            [1.36, 1.36, 1.3, 1.3],
+            [0.2, 1.36, 1.3, 0.2],
+        ] {
             for &q in &[[0.0, 0.0], [3.26, 4.0], [1.63, 2.0], [3.26, 0.0]] {
                 let fast = p.step(&h, &q, 5.0).unwrap();
                 let exact = p.step_reference(&h, &q, 5.0, 1e-13).unwrap();
@@ -242,15 +309,29 @@ mod tests {
     #[test]
     fn zoh_model_matches_published_digits() {
         // Notes §5.2 computed these digits from the 3-digit outlet areas of the public copies.
-        let params = FourTankParams { outlet_m2: [1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5], ..Default::default() };
+        let params = FourTankParams {
+            outlet_m2: [1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5],
+            ..Default::default()
+        };
         let p = FourTank::new(params, 5).unwrap();
         let h0 = [0.65, 0.66, 0.65, 0.66];
         let (a, b) = p.linearize(&h0).unwrap();
         let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2)).unwrap();
         let d = m.discretize_zoh(5.0).unwrap();
-        let expected_a = [(0, 0, 0.97045682), (1, 1, 0.96627783), (2, 2, 0.97900280), (3, 3, 0.98016231), (0, 2, 0.02068439), (1, 3, 0.01950018)];
+        let expected_a = [
+            (0, 0, 0.97045682),
+            (1, 1, 0.96627783),
+            (2, 2, 0.97900280),
+            (3, 3, 0.98016231),
+            (0, 2, 0.02068439),
+            (1, 3, 0.01950018),
+        ];
         for (i, j, v) in expected_a {
-            assert!((d.a[(i, j)] - v).abs() < 1e-7, "Ad[{i},{j}] = {}", d.a[(i, j)]);
+            assert!(
+                (d.a[(i, j)] - v).abs() < 1e-7,
+                "Ad[{i},{j}] = {}",
+                d.a[(i, j)]
+            );
         }
         assert!((d.b[(0, 0)] - 0.00684135).abs() < 1e-8);
         assert!((d.b[(3, 0)] - 0.01604244).abs() < 1e-8);
@@ -259,8 +340,21 @@ mod tests {
     #[test]
     fn refuses_bad_input() {
         let p = plant();
-        assert!(matches!(p.step(&[f64::NAN, 0.0, 0.0, 0.0], &[0.0, 0.0], 5.0), Err(HdmpcError::NonFinite { arg: "h" })));
-        assert!(matches!(p.step(&[0.1; 4], &[0.0, 0.0], 0.0), Err(HdmpcError::InvalidValue { arg: "dt", .. })));
-        assert!(FourTank::new(FourTankParams { area_m2: -1.0, ..Default::default() }, 5).is_err());
+        assert!(matches!(
+            p.step(&[f64::NAN, 0.0, 0.0, 0.0], &[0.0, 0.0], 5.0),
+            Err(HdmpcError::NonFinite { arg: "h" })
+        ));
+        assert!(matches!(
+            p.step(&[0.1; 4], &[0.0, 0.0], 0.0),
+            Err(HdmpcError::InvalidValue { arg: "dt", .. })
+        ));
+        assert!(FourTank::new(
+            FourTankParams {
+                area_m2: -1.0,
+                ..Default::default()
+            },
+            5
+        )
+        .is_err());
     }
 }

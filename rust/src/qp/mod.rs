@@ -46,7 +46,11 @@ mod tests {
     }
 
     fn params(x0: [f64; 2]) -> MpcParams {
-        MpcParams { x0: x0.to_vec(), c: vec![0.01, 0.0], ..Default::default() }
+        MpcParams {
+            x0: x0.to_vec(),
+            c: vec![0.01, 0.0],
+            ..Default::default()
+        }
     }
 
     #[test]
@@ -57,8 +61,18 @@ mod tests {
             let b = solve(&s, Form::Condensed, &params(x0));
             assert_eq!(a.status, QpStatus::Solved);
             assert_eq!(b.status, QpStatus::Solved);
-            let du = a.inputs.iter().zip(&b.inputs).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-            let dx = a.states.iter().zip(&b.states).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+            let du = a
+                .inputs
+                .iter()
+                .zip(&b.inputs)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max);
+            let dx = a
+                .states
+                .iter()
+                .zip(&b.states)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max);
             assert!(du < 1e-5 && dx < 1e-5, "du {du} dx {dx}");
             assert!((a.objective - b.objective).abs() < 1e-6 * a.objective.abs().max(1.0));
         }
@@ -71,7 +85,10 @@ mod tests {
         let mut x = DVector::from_vec(vec![0.3, -0.5]);
         for k in 0..6 {
             x = &s.a * &x + &s.b * sol.inputs[k] + DVector::from_vec(vec![0.01, 0.0]);
-            assert!((x[0] - sol.states[2 * k]).abs() < 1e-9 && (x[1] - sol.states[2 * k + 1]).abs() < 1e-9);
+            assert!(
+                (x[0] - sol.states[2 * k]).abs() < 1e-9
+                    && (x[1] - sol.states[2 * k + 1]).abs() < 1e-9
+            );
         }
     }
 
@@ -88,7 +105,11 @@ mod tests {
             x = &s.a * &x + &s.b * u + DVector::from_vec(vec![0.01, 0.0]);
             cost += if k == 3 { 5.0 } else { 1.0 } * x.norm_squared();
         }
-        assert!((sol.objective - cost).abs() < 1e-7, "{} vs {cost}", sol.objective);
+        assert!(
+            (sol.objective - cost).abs() < 1e-7,
+            "{} vs {cost}",
+            sol.objective
+        );
     }
 
     #[test]
@@ -104,9 +125,17 @@ mod tests {
     fn tracking_reaches_admissible_target_with_terminal_equality() {
         let mut s = spec(10);
         s.terminal = Terminal::Equality;
-        s.tracking = Some(TrackingSpec { h: DMatrix::from_row_slice(1, 2, &[1.0, 0.0]), weight: DMatrix::from_element(1, 1, 100.0) });
+        s.tracking = Some(TrackingSpec {
+            h: DMatrix::from_row_slice(1, 2, &[1.0, 0.0]),
+            weight: DMatrix::from_element(1, 1, 100.0),
+        });
         for form in [Form::Sparse, Form::Condensed] {
-            let p = MpcParams { x0: vec![0.0, 0.0], y_target: vec![0.3], c_ss: vec![0.0, 0.0], ..Default::default() };
+            let p = MpcParams {
+                x0: vec![0.0, 0.0],
+                y_target: vec![0.3],
+                c_ss: vec![0.0, 0.0],
+                ..Default::default()
+            };
             let sol = solve(&s, form, &p);
             assert!(sol.status.is_usable());
             let xs = DVector::from_vec(sol.x_s.clone());
@@ -121,9 +150,19 @@ mod tests {
     fn bad_params_are_reported_by_name() {
         let qp = ParametricQp::build(&spec(3), Form::Sparse).unwrap();
         let mut solver = QpSolver::new(qp, &SolverOptions::default()).unwrap();
-        let err = solver.solve(&MpcParams { x0: vec![0.0], ..Default::default() }).unwrap_err();
+        let err = solver
+            .solve(&MpcParams {
+                x0: vec![0.0],
+                ..Default::default()
+            })
+            .unwrap_err();
         assert!(err.to_string().starts_with("x0"), "{err}");
-        let err = solver.solve(&MpcParams { x0: vec![f64::NAN, 0.0], ..Default::default() }).unwrap_err();
+        let err = solver
+            .solve(&MpcParams {
+                x0: vec![f64::NAN, 0.0],
+                ..Default::default()
+            })
+            .unwrap_err();
         assert_eq!(err, crate::HdmpcError::NonFinite { arg: "x0" });
     }
 }

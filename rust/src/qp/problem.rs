@@ -57,7 +57,11 @@ fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
     if v.len() == n {
         Ok(())
     } else {
-        Err(HdmpcError::dimension(arg, format!("({n},)"), format!("({},)", v.len())))
+        Err(HdmpcError::dimension(
+            arg,
+            format!("({n},)"),
+            format!("({},)", v.len()),
+        ))
     }
 }
 
@@ -65,8 +69,15 @@ fn ensure_bounds(lo_arg: &'static str, lo: &DVector<f64>, hi: &DVector<f64>) -> 
     if lo.iter().chain(hi.iter()).any(|v| v.is_nan()) {
         return Err(HdmpcError::NonFinite { arg: lo_arg });
     }
-    if lo.iter().zip(hi.iter()).any(|(l, h)| l > h || *l == f64::INFINITY || *h == f64::NEG_INFINITY) {
-        return Err(HdmpcError::invalid(lo_arg, "lower bounds ≤ upper bounds, neither +inf below nor -inf above"));
+    if lo
+        .iter()
+        .zip(hi.iter())
+        .any(|(l, h)| l > h || *l == f64::INFINITY || *h == f64::NEG_INFINITY)
+    {
+        return Err(HdmpcError::invalid(
+            lo_arg,
+            "lower bounds ≤ upper bounds, neither +inf below nor -inf above",
+        ));
     }
     Ok(())
 }
@@ -87,7 +98,13 @@ impl MpcSpec {
         ensure_shape("q", &self.q, nx, nx)?;
         ensure_shape("r", &self.r, nu, nu)?;
         ensure_shape("p", &self.p, nx, nx)?;
-        for (name, m) in [("a", &self.a), ("b", &self.b), ("q", &self.q), ("r", &self.r), ("p", &self.p)] {
+        for (name, m) in [
+            ("a", &self.a),
+            ("b", &self.b),
+            ("q", &self.q),
+            ("r", &self.r),
+            ("p", &self.p),
+        ] {
             ensure_finite(name, m.iter())?;
         }
         if self.horizon == 0 {
@@ -102,7 +119,10 @@ impl MpcSpec {
         ensure_psd("q", &self.q)?;
         ensure_psd("p", &self.p)?;
         if (&self.r + self.r.transpose()).cholesky().is_none() {
-            return Err(HdmpcError::invalid("r", "a symmetric positive definite matrix"));
+            return Err(HdmpcError::invalid(
+                "r",
+                "a symmetric positive definite matrix",
+            ));
         }
         if !(self.soft_linear.is_finite() && self.soft_linear > 0.0) {
             return Err(HdmpcError::invalid("soft_penalty", "a finite penalty > 0"));
@@ -112,7 +132,11 @@ impl MpcSpec {
         }
         if let Some(t) = &self.tracking {
             if t.h.ncols() != nx {
-                return Err(HdmpcError::dimension("tracking.h", format!("(nt, {nx})"), format!("{:?}", t.h.shape())));
+                return Err(HdmpcError::dimension(
+                    "tracking.h",
+                    format!("(nt, {nx})"),
+                    format!("{:?}", t.h.shape()),
+                ));
             }
             ensure_shape("tracking.weight", &t.weight, t.h.nrows(), t.h.nrows())?;
             ensure_finite("tracking.h", t.h.iter())?;
@@ -164,7 +188,16 @@ impl ParamLayout {
         let u_lin = block(horizon * nu);
         let y_target = block(nt);
         let c_ss = block(if tracking { nx } else { 0 });
-        Self { x0, x_ref, u_ref, c, u_lin, y_target, c_ss, len: at }
+        Self {
+            x0,
+            x_ref,
+            u_ref,
+            c,
+            u_lin,
+            y_target,
+            c_ss,
+            len: at,
+        }
     }
 }
 
@@ -187,7 +220,11 @@ fn put(arg: &'static str, dst: &mut [f64], src: &[f64], allow_empty: bool) -> Re
         return Ok(());
     }
     if src.len() != dst.len() {
-        return Err(HdmpcError::dimension(arg, format!("({},)", dst.len()), format!("({},)", src.len())));
+        return Err(HdmpcError::dimension(
+            arg,
+            format!("({},)", dst.len()),
+            format!("({},)", src.len()),
+        ));
     }
     ensure_finite(arg, src.iter())?;
     dst.copy_from_slice(src);
@@ -210,7 +247,12 @@ impl MpcParams {
             put("c", &mut p[layout.c.clone()], &self.c, true)?;
         }
         put("u_lin", &mut p[layout.u_lin.clone()], &self.u_lin, true)?;
-        put("y_target", &mut p[layout.y_target.clone()], &self.y_target, true)?;
+        put(
+            "y_target",
+            &mut p[layout.y_target.clone()],
+            &self.y_target,
+            true,
+        )?;
         put("c_ss", &mut p[layout.c_ss.clone()], &self.c_ss, true)?;
         Ok(())
     }
@@ -261,7 +303,11 @@ struct Rows {
 
 impl Rows {
     fn new(nz: usize, np: usize) -> Self {
-        Self { z: DMatrix::zeros(0, nz), p: DMatrix::zeros(0, np), rhs: DVector::zeros(0) }
+        Self {
+            z: DMatrix::zeros(0, nz),
+            p: DMatrix::zeros(0, np),
+            rhs: DVector::zeros(0),
+        }
     }
 
     /// Appends `count` zero rows and returns their first index.
@@ -270,7 +316,8 @@ impl Rows {
         let (nz, np) = (self.z.ncols(), self.p.ncols());
         self.z = std::mem::replace(&mut self.z, DMatrix::zeros(0, 0)).resize(at + count, nz, 0.0);
         self.p = std::mem::replace(&mut self.p, DMatrix::zeros(0, 0)).resize(at + count, np, 0.0);
-        self.rhs = std::mem::replace(&mut self.rhs, DVector::zeros(0)).resize_vertically(at + count, 0.0);
+        self.rhs =
+            std::mem::replace(&mut self.rhs, DVector::zeros(0)).resize_vertically(at + count, 0.0);
         at
     }
 }
@@ -310,14 +357,25 @@ impl Stacked {
         let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
         let nt = spec.tracking.as_ref().map_or(0, |t| t.h.nrows());
         let tracking = spec.tracking.is_some();
-        let soft = spec.x_min.iter().chain(spec.x_max.iter()).any(|v| v.is_finite());
+        let soft = spec
+            .x_min
+            .iter()
+            .chain(spec.x_max.iter())
+            .any(|v| v.is_finite());
         let u = 0..n * nu;
         let x = u.end..u.end + n * nx;
         let xs = x.end..x.end + if tracking { nx } else { 0 };
         let us = xs.end..xs.end + if tracking { nu } else { 0 };
         let slack = soft.then_some(us.end);
         let nz = us.end + usize::from(soft);
-        let vars = VarLayout { u, x, xs, us, slack, len: nz };
+        let vars = VarLayout {
+            u,
+            x,
+            xs,
+            us,
+            slack,
+            len: nz,
+        };
         let params = ParamLayout::new(nx, nu, n, nt, tracking);
         let np = params.len;
         let id_x = DMatrix::<f64>::identity(nx, nx);
@@ -359,13 +417,23 @@ impl Stacked {
         if let Some(t) = &spec.tracking {
             let r = residual.grow(nt);
             set_block(&mut residual.z, r, vars.xs.start, &t.h);
-            set_block(&mut residual.p, r, params.y_target.start, &(-DMatrix::<f64>::identity(nt, nt)));
+            set_block(
+                &mut residual.p,
+                r,
+                params.y_target.start,
+                &(-DMatrix::<f64>::identity(nt, nt)),
+            );
             weights.push(t.weight.clone());
         }
 
         let mut lin_z = DVector::zeros(nz);
         let mut lin_p = DMatrix::zeros(nz, np);
-        set_block(&mut lin_p, vars.u.start, params.u_lin.start, &DMatrix::identity(n * nu, n * nu));
+        set_block(
+            &mut lin_p,
+            vars.u.start,
+            params.u_lin.start,
+            &DMatrix::identity(n * nu, n * nu),
+        );
         if let Some(s) = slack {
             lin_z[s] = spec.soft_linear;
         }
@@ -415,20 +483,44 @@ impl Stacked {
         };
         for k in 0..n {
             for i in 0..nu {
-                bound(&mut inequality, ucol(k) + i, spec.u_min[i], spec.u_max[i], None);
+                bound(
+                    &mut inequality,
+                    ucol(k) + i,
+                    spec.u_min[i],
+                    spec.u_max[i],
+                    None,
+                );
             }
         }
         for k in 1..=n {
             for i in 0..nx {
-                bound(&mut inequality, xcol(k) + i, spec.x_min[i], spec.x_max[i], slack);
+                bound(
+                    &mut inequality,
+                    xcol(k) + i,
+                    spec.x_min[i],
+                    spec.x_max[i],
+                    slack,
+                );
             }
         }
         if tracking {
             for i in 0..nx {
-                bound(&mut inequality, vars.xs.start + i, spec.x_min[i], spec.x_max[i], slack);
+                bound(
+                    &mut inequality,
+                    vars.xs.start + i,
+                    spec.x_min[i],
+                    spec.x_max[i],
+                    slack,
+                );
             }
             for i in 0..nu {
-                bound(&mut inequality, vars.us.start + i, spec.u_min[i], spec.u_max[i], None);
+                bound(
+                    &mut inequality,
+                    vars.us.start + i,
+                    spec.u_min[i],
+                    spec.u_max[i],
+                    None,
+                );
             }
         }
         if let Some(s) = slack {
@@ -457,7 +549,13 @@ impl Stacked {
         let old = &self.vars;
         let nw = old.len - old.x.len();
         let np = self.params.len;
-        let shift = |col: usize| if col >= old.x.end { col - old.x.len() } else { col };
+        let shift = |col: usize| {
+            if col >= old.x.end {
+                col - old.x.len()
+            } else {
+                col
+            }
+        };
         let mut t = DMatrix::zeros(old.len, nw);
         let mut tp = DMatrix::zeros(old.len, np);
         for col in (0..old.len).filter(|c| !old.x.contains(c)) {
@@ -466,7 +564,12 @@ impl Stacked {
         // x_k = A x_{k−1} + B u_{k−1} + c_{k−1}, starting from x_0 = p[x0].
         let mut prev_w = DMatrix::zeros(nx, nw);
         let mut prev_p = DMatrix::zeros(nx, np);
-        set_block(&mut prev_p, 0, self.params.x0.start, &DMatrix::identity(nx, nx));
+        set_block(
+            &mut prev_p,
+            0,
+            self.params.x0.start,
+            &DMatrix::identity(nx, nx),
+        );
         for k in 0..n {
             let mut next_w = &spec.a * &prev_w;
             let mut u_block = next_w.view_mut((0, old.u.start + k * nu), (nx, nu));
@@ -512,7 +615,13 @@ impl Stacked {
         (condensed, state_w, state_p)
     }
 
-    fn into_qp(self, form: Form, spec: &MpcSpec, state_z: DMatrix<f64>, state_p: DMatrix<f64>) -> ParametricQp {
+    fn into_qp(
+        self,
+        form: Form,
+        spec: &MpcSpec,
+        state_z: DMatrix<f64>,
+        state_p: DMatrix<f64>,
+    ) -> ParametricQp {
         let wr = &self.weight * &self.residual.z;
         let mut hessian = self.residual.z.transpose() * &wr * 2.0;
         if let Some(s) = self.vars.slack {

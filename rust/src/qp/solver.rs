@@ -4,8 +4,8 @@ use super::csc::csc_matvec_add;
 use super::problem::{MpcParams, ParametricQp};
 use crate::error::{HdmpcError, Result};
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
-    SupportedConeT, ZeroConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus, SupportedConeT, ZeroConeT,
 };
 use std::time::Instant;
 
@@ -16,11 +16,19 @@ pub struct SolverOptions {
     /// Used for the absolute and relative gap and the feasibility tolerance.
     pub tolerance: f64,
     pub equilibrate: bool,
+    /// Clarabel's KKT iterative refinement: robust on ill-conditioned KKT systems, and ~40 % of
+    /// the solve time on the small four-tank QPs (measured, benches/README.md).
+    pub iterative_refinement: bool,
 }
 
 impl Default for SolverOptions {
     fn default() -> Self {
-        Self { max_iter: 100, tolerance: 1e-8, equilibrate: true }
+        Self {
+            max_iter: 100,
+            tolerance: 1e-8,
+            equilibrate: true,
+            iterative_refinement: true,
+        }
     }
 }
 
@@ -42,6 +50,7 @@ impl SolverOptions {
             .tol_gap_rel(self.tolerance)
             .tol_feas(self.tolerance)
             .equilibrate_enable(self.equilibrate)
+            .iterative_refinement_enable(self.iterative_refinement)
             .build()
             .map_err(|e| HdmpcError::Solver(e.to_string()))
     }
@@ -116,8 +125,15 @@ pub struct QpSolver {
 impl QpSolver {
     pub fn new(qp: ParametricQp, options: &SolverOptions) -> Result<Self> {
         let cones: [SupportedConeT<f64>; 2] = [ZeroConeT(qp.n_eq), NonnegativeConeT(qp.n_ineq)];
-        let solver = DefaultSolver::new(&qp.hessian_upper, &qp.q0, &qp.a, &qp.b0, &cones, options.settings()?)
-            .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+        let solver = DefaultSolver::new(
+            &qp.hessian_upper,
+            &qp.q0,
+            &qp.a,
+            &qp.b0,
+            &cones,
+            options.settings()?,
+        )
+        .map_err(|e| HdmpcError::Solver(e.to_string()))?;
         Ok(Self {
             p: vec![0.0; qp.params.len],
             q: qp.q0.clone(),

@@ -1,0 +1,1 @@
+"""Reproductions of the spec's experiments."""

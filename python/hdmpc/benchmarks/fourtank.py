@@ -1,0 +1,228 @@
+"""The HD-MPC four-tank experiment (spec section 2.1) and the benchmark table (Table 2.2).
+
+Schedule: set-points (0.65, 0.65) m until 3000 s, (0.30, 0.30) until 6000 s, (0.50, 0.75) until
+9000 s, (0.90, 0.75) until 12000 s; Ts = 5 s; 2400 samples from t = 0; J over [2700, 12000) s.
+
+Start: every run starts at the benchmark operating point h⁰ = (0.65, 0.66, 0.65, 0.66) m, the
+linearisation point (notes §2). It is close to, but not exactly, the steady state of the first
+set-point, so the first 2700 s do what the real experiment did: steer the plant to the operating
+point and let the estimators converge before the index window opens ("identical initial
+conditions for each controller", spec 2.1).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .._validate import FloatArray, as_vector
+from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
+from ..metrics import change_times, performance_index, settling_times, transient_index
+from ..plants import FourTank, FourTankParams, fourtank_partition
+
+PUBLISHED_TABLE_2_2 = {
+    # name: (J, J_t, t_s [s], N, floats, transmissions) — real-plant experiments (spec Table 2.2)
+    "centralized-tracking": (28.4, 28.12, 3280, 5, None, None),
+    "centralized-regulation": (25.46, 23.78, 2735, 5, None, None),
+    "decentralized": (39.54, 21.2, 1685, 5, 0, 0),
+    "cooperative-game": (30.71, 28.19, 2410, 5, 20, 3),
+    "sd-dmpc": (35.65, 23.28, 2505, 100, 33, 10),
+    "sd-dmpc-kf": (28.61, 28.26, 1895, 100, 33, 10),
+    "bargaining-game": (46.32, 39.52, 3715, 5, 6, 2),
+    "serial": (44.59, 41.94, 3130, 5, 10, "[2,7]"),
+}
+
+
+@dataclass(frozen=True)
+class FourTankExperiment:
+    """The benchmark test; every field is a parameter a user may change."""
+
+    ts_s: float = 5.0
+    n_samples: int = 2400
+    schedule: tuple[tuple[float, float, float], ...] = (
+        (0.0, 0.65, 0.65),
+        (3000.0, 0.30, 0.30),
+        (6000.0, 0.50, 0.75),
+        (9000.0, 0.90, 0.75),
+    )
+    """(start time s, s1 m, s2 m) of each phase."""
+    index_window_s: tuple[float, float] = (2700.0, 12000.0)
+    initial_levels_m: Optional[tuple[float, float, float, float]] = None
+    """Default: the operating point h⁰ of the plant parameters."""
+    settle_band_fraction: float = 0.05
+
+    def times(self) -> FloatArray:
+        return np.arange(self.n_samples) * self.ts_s
+
+    def setpoints(self) -> FloatArray:
+        """(n_samples, 2) set-points in m."""
+        t = self.times()
+        starts = np.array([p[0] for p in self.schedule])
+        levels = np.array([p[1:] for p in self.schedule])
+        return levels[np.searchsorted(starts, t, side="right") - 1]
+
+
+def fourtank_design(params: FourTankParams, ts_s: float) -> PlantDesign:
+    """Linear model at h⁰ (ZOH, all levels measured), limits, tracked h1, h2, two-agent partition."""
+    plant = FourTank(params)
+    model = plant.linear_model(ts_s)
+    return PlantDesign(
+        model=model,
+        x_op=np.array(params.h0_m),
+        u_op=np.array(params.q0_m3h),
+        x_min=np.array(params.h_min_m),
+        x_max=np.array(params.h_max_m),
+        u_min=np.array(params.q_min_m3h),
+        u_max=np.array(params.q_max_m3h),
+        tracked=np.eye(2, 4),
+        partition=fourtank_partition(model),
+    )
+
+
+@dataclass
+class RunResult:
+    """One controller's closed-loop run: logs (t s, h m, q m³/h, s m, q^s m³/h) and indices."""
+
+    name: str
+    t: FloatArray
+    h: FloatArray
+    q: FloatArray
+    s: FloatArray
+    q_steady: FloatArray
+    report: ControllerReport
+    wall_s: float
+    horizon: int
+    window_s: tuple[float, float]
+    settle_band_fraction: float
+    J: float = field(init=False)
+    J_t: float = field(init=False)
+    t_s: float = field(init=False)
+    settling_s: list[float] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.J = performance_index(self.t, self.h[:, :2], self.s, self.q, self.q_steady, self.window_s)
+        changes = change_times(self.t, self.s, after_s=self.window_s[0])
+        self.settling_s = settling_times(self.t, self.h[:, :2], self.s, changes, self.settle_band_fraction)
+        self.t_s = float(sum(self.settling_s))
+        self.J_t = transient_index(self.t, self.h[:, :2], self.s, self.q, self.q_steady, changes, self.settling_s)
+
+    def summary(self) -> dict[str, object]:
+        r = self.report
+        return {
+            "J": self.J,
+            "J_t": self.J_t,
+            "t_s": self.t_s,
+            "settling_s": self.settling_s,
+            "N": self.horizon,
+            "floats": r.floats,
+            "transmissions": r.transmissions,
+            "qps_per_step": r.qps_per_step,
+            "qp_variables": r.qp_variables,
+            "qp_constraints": r.qp_constraints,
+            "wall_s": self.wall_s,
+            "solver_s": r.solver_time_s,
+            "solver_iterations_per_qp": r.solver_iterations_per_qp,
+            "fallbacks": r.fallbacks,
+            "soft_violations": r.soft_violations,
+            "max_level_violation_m": self.max_level_violation_m(),
+        }
+
+    def max_level_violation_m(self, params: Optional[FourTankParams] = None) -> float:
+        p = params or FourTankParams()
+        over = np.maximum(self.h - np.array(p.h_max_m), np.array(p.h_min_m) - self.h)
+        return float(max(0.0, over.max()))
+
+    def write_csv(self, path: str) -> None:
+        """Columns t,h1,h2,h3,h4,qa,qb,s1,s2; q is the flow applied during [t, t + Ts)."""
+        data = np.column_stack([self.t, self.h, self.q, self.s])
+        np.savetxt(path, data, delimiter=",", header="t,h1,h2,h3,h4,qa,qb,s1,s2", comments="", fmt="%.10g")
+
+
+Progress = Callable[[str, int, int], None]
+
+
+def run_controller(
+    name: str,
+    experiment: FourTankExperiment = FourTankExperiment(),
+    params: FourTankParams = FourTankParams(),
+    tuning: MpcTuning = MpcTuning(),
+    progress: Optional[Progress] = None,
+) -> RunResult:
+    """Runs one controller on the nonlinear plant through the whole schedule."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+    plant = FourTank(params)
+    design = fourtank_design(params, experiment.ts_s)
+    controller: Controller = CONTROLLERS[name](design, tuning)
+    t = experiment.times()
+    s = experiment.setpoints()
+    steady = {tuple(sp): plant.steady_state(*sp)[1] for sp in np.unique(s, axis=0)}
+    q_steady = np.array([steady[tuple(sp)] for sp in s])
+    h = as_vector("initial_levels_m", experiment.initial_levels_m or params.h0_m, 4)
+    n = experiment.n_samples
+    log_h, log_q = np.empty((n, 4)), np.empty((n, 2))
+    u_lo, u_hi = plant.input_bounds()
+    every = max(1, n // 20)
+    start = time.perf_counter()
+    for k in range(n):
+        q = np.clip(controller.step(h, s[k]), u_lo, u_hi)
+        log_h[k], log_q[k] = h, q
+        h = plant.step(h, q, experiment.ts_s)
+        if progress is not None and (k + 1) % every == 0:
+            progress(name, k + 1, n)
+    wall = time.perf_counter() - start
+    return RunResult(
+        name, t, log_h, log_q, s, q_steady, controller.report(), wall, tuning.horizon,
+        experiment.index_window_s, experiment.settle_band_fraction,
+    )
+
+
+@dataclass
+class BenchmarkResult:
+    runs: dict[str, RunResult]
+    experiment: FourTankExperiment
+    params: FourTankParams
+
+    def to_json_dict(self) -> dict[str, object]:
+        return {
+            "controllers": {name: run.summary() for name, run in self.runs.items()},
+            "experiment": asdict(self.experiment),
+            "plant": asdict(self.params),
+            "published": {
+                "note": "spec Table 2.2: experiments on the real plant; ours are simulations",
+                "columns": ["J", "J_t", "t_s", "N", "floats", "transmissions"],
+                "rows": PUBLISHED_TABLE_2_2,
+            },
+        }
+
+    def table(self) -> str:
+        """Table 2.2 with our simulated indices beside the published (real-plant) ones."""
+        head = (f"{'controller':<24}{'J':>8}{'J_t':>8}{'t_s [s]':>9}{'N':>5}{'floats':>8}{'trans':>7}"
+                f"{'QPs/step':>9}{'vars':>6}{'wall [s]':>10}{'solver [s]':>11}   published J / J_t / t_s")
+        lines = [head, "-" * len(head)]
+        for name, run in self.runs.items():
+            r = run.report
+            pub = PUBLISHED_TABLE_2_2.get(name)
+            pub_txt = f"{pub[0]:.2f} / {pub[1]:.2f} / {pub[2]}" if pub else "-"
+            lines.append(
+                f"{name:<24}{run.J:>8.2f}{run.J_t:>8.2f}{run.t_s:>9.0f}{run.horizon:>5}"
+                f"{r.floats:>8.1f}{r.transmissions:>7.1f}{r.qps_per_step:>9.2f}{r.qp_variables:>6}"
+                f"{run.wall_s:>10.2f}{r.solver_time_s:>11.2f}   {pub_txt}"
+            )
+        lines.append("Ours: nominal simulation of eq. (2.1). Published: real-plant experiments (spec Table 2.2).")
+        return "\n".join(lines)
+
+
+def run_benchmark(
+    names: Sequence[str],
+    experiment: FourTankExperiment = FourTankExperiment(),
+    params: FourTankParams = FourTankParams(),
+    tuning: MpcTuning = MpcTuning(),
+    progress: Optional[Progress] = None,
+) -> BenchmarkResult:
+    runs = {n: run_controller(n, experiment, params, tuning, progress) for n in names}
+    return BenchmarkResult(runs, experiment, params)

@@ -1,0 +1,110 @@
+"""The `hdmpc` command line.
+
+    hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--no-plots]
+
+Bad arguments print one line naming what is allowed and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from typing import NoReturn, Optional
+
+from .controllers import CONTROLLERS, MpcTuning
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"hdmpc: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def _usage_error(message: str) -> NoReturn:
+    print(f"hdmpc: {message}", file=sys.stderr)
+    raise SystemExit(EXIT_USAGE)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="hdmpc", description="Hierarchical and distributed MPC benchmarks.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    ft = sub.add_parser("fourtank", help="run the HD-MPC four-tank benchmark (spec chapter 2)")
+    ft.add_argument("--controllers", default=",".join(CONTROLLERS),
+                    help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: all)")
+    ft.add_argument("--out", default="hdmpc-out", help="folder for results.json, CSV and PNG files")
+    ft.add_argument("--horizon", default="5", help="prediction horizon N in samples (default 5)")
+    ft.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    return p
+
+
+def _controllers(arg: str) -> list[str]:
+    names = [n.strip() for n in arg.split(",") if n.strip()]
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if unknown or not names:
+        _usage_error(f"unknown controller {', '.join(unknown) or '(none given)'}; "
+                     f"allowed: {', '.join(CONTROLLERS)}")
+    return names
+
+
+def _horizon(arg: str) -> int:
+    try:
+        n = int(arg)
+    except ValueError:
+        _usage_error(f"--horizon: expected an integer ≥ 1, got {arg!r}")
+    if n < 1:
+        _usage_error(f"--horizon: expected an integer ≥ 1, got {n}")
+    return n
+
+
+def _writable_folder(path: str) -> str:
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        _usage_error(f"--out: expected a writable folder, got {path!r} ({exc.strerror})")
+    return path
+
+
+def _progress(name: str, done: int, total: int) -> None:
+    end = "\n" if done == total else "\r"
+    if sys.stderr.isatty() or done == total:
+        print(f"  {name:<24} {100 * done // total:3d} %", end=end, file=sys.stderr, flush=True)
+
+
+def fourtank(args: argparse.Namespace) -> int:
+    from .benchmarks.fourtank import run_benchmark
+
+    names = _controllers(args.controllers)
+    horizon = _horizon(args.horizon)
+    out = _writable_folder(args.out)
+    print(f"hdmpc fourtank: {len(names)} controller(s), N = {horizon}, results in {out}", file=sys.stderr)
+    result = run_benchmark(names, tuning=MpcTuning(horizon=horizon), progress=_progress)
+    with open(os.path.join(out, "results.json"), "w") as fh:
+        json.dump(result.to_json_dict(), fh, indent=2)
+    for name, run in result.runs.items():
+        run.write_csv(os.path.join(out, f"{name}.csv"))
+    if not args.no_plots:
+        from .plots import plot_runs, plot_setpoints
+
+        plot_setpoints(result.experiment, os.path.join(out, "setpoints.png"))
+        plot_runs(result.runs, result.params, out)
+    print(result.table())
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "fourtank":
+        return fourtank(args)
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

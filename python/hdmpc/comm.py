@@ -1,0 +1,84 @@
+"""The message channel: the only way an agent learns anything about another agent.
+
+It counts what crosses it: floats and transmissions (messages) per agent per sample. These are
+the communication columns of the benchmark table, measured rather than declared.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import FloatArray
+
+
+@dataclass(frozen=True)
+class Message:
+    sender: str
+    receiver: str
+    topic: str
+    payload: FloatArray
+
+    @property
+    def floats(self) -> int:
+        return int(self.payload.size)
+
+
+class Channel:
+    """Point-to-point mailboxes between named agents, with counters.
+
+    Call `end_sample()` once per sample; `mean_floats_per_agent()` and
+    `mean_transmissions_per_agent()` average over the samples closed so far and over agents.
+    """
+
+    def __init__(self, agents: Sequence[str]) -> None:
+        if len(set(agents)) != len(agents):
+            raise ValueError(f"agents: expected distinct names, got {list(agents)}")
+        self.agents = tuple(agents)
+        self._inbox: dict[str, list[Message]] = defaultdict(list)
+        self._floats = dict.fromkeys(self.agents, 0)
+        self._messages = dict.fromkeys(self.agents, 0)
+        self._samples = 0
+        self._total_floats = 0
+        self._total_messages = 0
+
+    def send(self, sender: str, receiver: str, topic: str, payload: object) -> None:
+        for role, name in (("sender", sender), ("receiver", receiver)):
+            if name not in self._floats:
+                raise ValueError(f"{role}: expected one of {list(self.agents)}, got {name!r}")
+        if sender == receiver:
+            raise ValueError(f"receiver: an agent does not message itself ({sender!r})")
+        msg = Message(sender, receiver, topic, np.array(payload, dtype=np.float64, ndmin=1))
+        self._inbox[receiver].append(msg)
+        self._floats[sender] += msg.floats
+        self._messages[sender] += 1
+
+    def receive(self, receiver: str, topic: str) -> list[Message]:
+        """Takes the receiver's messages on `topic` out of its mailbox, oldest first."""
+        box = self._inbox[receiver]
+        taken = [m for m in box if m.topic == topic]
+        self._inbox[receiver] = [m for m in box if m.topic != topic]
+        return taken
+
+    def end_sample(self) -> None:
+        self._samples += 1
+        self._total_floats += sum(self._floats.values())
+        self._total_messages += sum(self._messages.values())
+        self._floats = dict.fromkeys(self.agents, 0)
+        self._messages = dict.fromkeys(self.agents, 0)
+        self._inbox.clear()
+
+    @property
+    def samples(self) -> int:
+        return self._samples
+
+    def mean_floats_per_agent(self) -> float:
+        """Floats sent per agent per sample, averaged over the run."""
+        return self._total_floats / max(1, self._samples * len(self.agents))
+
+    def mean_transmissions_per_agent(self) -> float:
+        """Messages sent per agent per sample, averaged over the run."""
+        return self._total_messages / max(1, self._samples * len(self.agents))

@@ -1,0 +1,24 @@
+"""The benchmark controllers, by their command-line names."""
+
+from __future__ import annotations
+
+from .base import Controller, ControllerReport, MpcTuning, PlantDesign
+from .centralized_regulation import CentralizedRegulation
+from .centralized_tracking import CentralizedTracking
+from .decentralized import Decentralized
+
+CONTROLLERS: dict[str, type[Controller]] = {
+    c.name: c for c in (CentralizedTracking, CentralizedRegulation, Decentralized)
+}
+"""Controller classes by CLI name, in the order of Table 2.2."""
+
+__all__ = [
+    "CONTROLLERS",
+    "CentralizedRegulation",
+    "CentralizedTracking",
+    "Controller",
+    "ControllerReport",
+    "Decentralized",
+    "MpcTuning",
+    "PlantDesign",
+]

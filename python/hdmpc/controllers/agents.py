@@ -1,0 +1,98 @@
+"""Single-agent MPC building blocks: one estimator and one QP over the agent's own model.
+
+The centralized controllers are one such agent over the full plant; the decentralized one is
+several, each over its own subsystem.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._validate import FloatArray
+from ..estimators import OffsetFreeEstimator
+from ..models import steady_state_target
+from ..mpc import MpcProblem, Plan, TerminalKind
+from .base import MpcTuning, PlantDesign
+
+
+class _EstimatingAgent:
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, offset_free: bool) -> None:
+        self.design = design
+        self.estimator = OffsetFreeEstimator(
+            design.model,
+            tuning.state_noise,
+            tuning.disturbance_noise,
+            tuning.measurement_noise,
+            disturbance=offset_free,
+        )
+        self.plan: Plan | None = None
+
+    def estimate(self, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return self.estimator.correct(y - self.design.y_op)
+
+    def apply(self, plan: Plan) -> FloatArray:
+        """Keeps the plan, tells the estimator the input, returns the absolute input."""
+        self.plan = plan
+        u = plan.inputs[0]
+        self.estimator.predict(u)
+        return self.design.u_op + u
+
+    def reset(self) -> None:
+        self.estimator.reset(np.zeros(self.design.model.nx))
+        self.plan = None
+
+
+class RegulationAgent(_EstimatingAgent):
+    """Offset-free MPC for regulation (Maeder & Morari, CDC 2007):
+
+    1. (x̂, d̂) ← estimator(y)
+    2. (x_s, u_s) ← x_s = A x_s + B u_s + d̂,  H x_s = s
+    3. plan ← argmin MPC(x̂; x_s, u_s; c = d̂)
+    4. apply u_0
+    """
+
+    def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
+        super().__init__(design, tuning, offset_free=True)
+        self.problem = tuning.problem(design)
+        self.targets_outside_bounds = 0
+
+    def step(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
+        x_hat, d_hat = self.estimate(y)
+        m = self.design.model
+        r = setpoint - self.design.tracked @ self.design.x_op
+        x_s, u_s, _ = steady_state_target(m.a, m.b, self.design.tracked, r, c=d_hat)
+        self._count_target(x_s, u_s)
+        plan = self.problem.solve(x_hat, x_ref=x_s, u_ref=u_s, c=d_hat)
+        return self.apply(plan)
+
+    def _count_target(self, x_s: FloatArray, u_s: FloatArray) -> None:
+        (x_lo, x_hi), (u_lo, u_hi) = self.design.deviation_bounds()
+        if (x_s < x_lo).any() or (x_s > x_hi).any() or (u_s < u_lo).any() or (u_s > u_hi).any():
+            self.targets_outside_bounds += 1
+
+
+class TrackingAgent(_EstimatingAgent):
+    """MPC for tracking (Limon, Alvarado, Alamo, Camacho, Automatica 44(9), 2008):
+
+    1. x̂ (and d̂ when offset-free) ← estimator(y)
+    2. plan, (x_s, u_s) ← argmin MPC with the artificial steady state (x_s, u_s) as decision
+       variables, x_N = x_s (terminal equality) and offset cost ‖H x_s − s‖²_T with
+       T = offset_weight · H P Hᵀ (the paper's T = 100 P, seen from the tracked outputs)
+    3. apply u_0
+    """
+
+    def __init__(
+        self, design: PlantDesign, tuning: MpcTuning, offset_free: bool, terminal: TerminalKind = "equality"
+    ) -> None:
+        super().__init__(design, tuning, offset_free)
+        p = tuning.terminal_weight(design)
+        h = design.tracked
+        self.problem: MpcProblem = tuning.problem(
+            design, p=p, terminal=terminal, tracking=(h, tuning.offset_weight * (h @ p @ h.T))
+        )
+
+    def step(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
+        x_hat, d_hat = self.estimate(y)
+        r = setpoint - self.design.tracked @ self.design.x_op
+        plan = self.problem.solve(x_hat, c=d_hat, y_target=r, c_ss=d_hat)
+        return self.apply(plan)

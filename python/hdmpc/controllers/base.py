@@ -1,0 +1,193 @@
+"""What every controller shares: the plant design it is given, its tuning, and its report.
+
+A controller maps a measurement y (absolute units) and set-points s of the tracked outputs to
+an input u (absolute units). Internally models are in deviation from the operating point.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar, Optional
+
+import numpy as np
+
+from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from ..comm import Channel
+from ..models import LinearModel, PartitionedModel, dare
+from ..mpc import Form, MpcProblem
+
+
+@dataclass(frozen=True)
+class PlantDesign:
+    """The plant as a controller designer sees it.
+
+    `model` is discrete and in deviation variables x − x_op, u − u_op, y − C x_op. Bounds are
+    absolute (the four-tank: levels in m, flows in m³/h). `tracked` (n_t × n_x) selects the
+    outputs that follow set-points (the four-tank: h1, h2).
+    """
+
+    model: LinearModel
+    x_op: FloatArray
+    u_op: FloatArray
+    x_min: FloatArray
+    x_max: FloatArray
+    u_min: FloatArray
+    u_max: FloatArray
+    tracked: FloatArray
+    partition: Optional[PartitionedModel] = None
+
+    def __post_init__(self) -> None:
+        nx, nu = self.model.nx, self.model.nu
+        for name, n in (("x_op", nx), ("u_op", nu)):
+            object.__setattr__(self, name, as_vector(name, getattr(self, name), n))
+        for name, n in (("x_min", nx), ("x_max", nx), ("u_min", nu), ("u_max", nu)):
+            object.__setattr__(self, name, as_vector(name, getattr(self, name), n, allow_inf=True))
+        object.__setattr__(self, "tracked", as_matrix("tracked", self.tracked, cols=nx))
+
+    @property
+    def y_op(self) -> FloatArray:
+        return self.model.c @ self.x_op
+
+    def deviation_bounds(self) -> tuple[tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]:
+        return (self.x_min - self.x_op, self.x_max - self.x_op), (self.u_min - self.u_op, self.u_max - self.u_op)
+
+    def local(self, agent: str) -> PlantDesign:
+        """The design an agent of the partition sees: its own states, inputs, outputs and the
+        tracked outputs that are its own states; the couplings are dropped."""
+        if self.partition is None:
+            raise ValueError("partition: this design has no partition into agents")
+        sub = self.partition.subsystem(agent)
+        xs, us = list(sub.states), list(sub.inputs)
+        rows = [i for i in range(self.tracked.shape[0]) if not np.delete(self.tracked[i], xs).any()]
+        return PlantDesign(
+            model=self.partition.local_model(agent),
+            x_op=self.x_op[xs],
+            u_op=self.u_op[us],
+            x_min=self.x_min[xs],
+            x_max=self.x_max[xs],
+            u_min=self.u_min[us],
+            u_max=self.u_max[us],
+            tracked=self.tracked[np.ix_(rows, xs)],
+        )
+
+    def tracked_rows(self, agent: str) -> list[int]:
+        """Indices of the set-points that belong to `agent`."""
+        if self.partition is None:
+            raise ValueError("partition: this design has no partition into agents")
+        xs = list(self.partition.subsystem(agent).states)
+        return [i for i in range(self.tracked.shape[0]) if not np.delete(self.tracked[i], xs).any()]
+
+
+@dataclass(frozen=True)
+class MpcTuning:
+    """Weights and solver choices. Defaults mirror the benchmark index J (notes: controllers.md):
+    Q = Hᵀ H on the tracked outputs, R = 0.01 I; the paper's own tuning is not public."""
+
+    horizon: int = 5
+    q: Optional[FloatArray] = None
+    """State weight (n_x × n_x); default Hᵀ H."""
+    r_scale: float = 0.01
+    """R = r_scale · I, in 1/(m³/h)² relative to the level weight."""
+    offset_weight: float = 100.0
+    """Tracking MPC: T = offset_weight · H P Hᵀ on ‖H x_s − y_t‖² (Limon et al. 2008 take
+    T = 100 P; P is the LQR cost-to-go)."""
+    form: Form = "sparse"
+    soft_penalty: float = 1e4
+    """Linear (exact) penalty on the state-bound slack, per m."""
+    state_noise: float = 1e-8
+    """Estimator: process noise variance on x, m²."""
+    disturbance_noise: float = 1e-6
+    """Estimator: random-walk variance of the disturbance, m² per sample."""
+    measurement_noise: float = 1e-6
+    """Estimator: measurement noise variance, m²."""
+
+    def __post_init__(self) -> None:
+        positive_int("horizon", self.horizon)
+        positive_float("r_scale", self.r_scale)
+        positive_float("offset_weight", self.offset_weight)
+
+    def weights(self, design: PlantDesign) -> tuple[FloatArray, FloatArray]:
+        nx, nu = design.model.nx, design.model.nu
+        q = design.tracked.T @ design.tracked if self.q is None else as_matrix("q", self.q, nx, nx)
+        return q, self.r_scale * np.eye(nu)
+
+    def terminal_weight(self, design: PlantDesign) -> FloatArray:
+        """P: the unconstrained LQR cost-to-go of (A, B, Q, R)."""
+        q, r = self.weights(design)
+        return dare(design.model.a, design.model.b, q, r)
+
+    def problem(self, design: PlantDesign, **kwargs: object) -> MpcProblem:
+        q, r = self.weights(design)
+        x_bounds, u_bounds = design.deviation_bounds()
+        return MpcProblem(
+            design.model, self.horizon, q, r, x_bounds, u_bounds,
+            form=self.form, soft_penalty=self.soft_penalty, **kwargs,  # type: ignore[arg-type]
+        )
+
+
+@dataclass(frozen=True)
+class ControllerReport:
+    """Computation and communication of one run, measured."""
+
+    samples: int
+    qps_per_step: float
+    qp_variables: int
+    qp_constraints: int
+    solver_time_s: float
+    solver_iterations_per_qp: float
+    fallbacks: int
+    soft_violations: int
+    floats: float
+    transmissions: float
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class Controller(ABC):
+    """Base of the benchmark controllers; subclasses implement `step` like their paper's box."""
+
+    name: ClassVar[str]
+
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, agents: Sequence[str]) -> None:
+        self.design = design
+        self.tuning = tuning
+        self.channel = Channel(agents)
+        self.samples = 0
+
+    @abstractmethod
+    def problems(self) -> Sequence[MpcProblem]:
+        """Every QP the controller solves, for accounting."""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Forget all state (estimates, previous plans)."""
+
+    @abstractmethod
+    def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
+        """One sample of the algorithm: absolute measurement and set-points → absolute input."""
+
+    def step(self, y: object, setpoint: object) -> FloatArray:
+        """Validates, runs one sample, and closes the sample on the channel."""
+        y_ = as_vector("y", y, self.design.model.ny)
+        s_ = as_vector("setpoint", setpoint, self.design.tracked.shape[0])
+        u = self.compute(y_, s_)
+        self.channel.end_sample()
+        self.samples += 1
+        return u
+
+    def report(self) -> ControllerReport:
+        probs = self.problems()
+        solves = sum(p.counters.solves for p in probs)
+        return ControllerReport(
+            samples=self.samples,
+            qps_per_step=solves / max(1, self.samples),
+            qp_variables=max(p.n_variables for p in probs),
+            qp_constraints=max(p.n_constraints for p in probs),
+            solver_time_s=sum(p.counters.solver_time_s for p in probs),
+            solver_iterations_per_qp=sum(p.counters.iterations for p in probs) / max(1, solves),
+            fallbacks=sum(p.counters.fallbacks for p in probs),
+            soft_violations=sum(p.counters.soft_violations for p in probs),
+            floats=self.channel.mean_floats_per_agent(),
+            transmissions=self.channel.mean_transmissions_per_agent(),
+        )

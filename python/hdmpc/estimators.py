@@ -1,0 +1,83 @@
+"""State and disturbance estimators (steady-state Kalman filters computed in the Rust core)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _core
+from ._validate import FloatArray, as_matrix, as_vector, positive_float
+from .models import LinearModel
+
+
+class KalmanFilter:
+    """Steady-state Kalman filter for x⁺ = A x + B u + w, y = C x + v (cov w = W, cov v = V)."""
+
+    def __init__(self, a: object, b: object, c: object, w: object, v: object) -> None:
+        a_ = as_matrix("a", a)
+        nx = a_.shape[0]
+        c_ = as_matrix("c", c, cols=nx)
+        self._core = _core.KalmanFilter(
+            a_,
+            as_matrix("b", b, rows=nx),
+            c_,
+            as_matrix("w", w, nx, nx),
+            as_matrix("v", v, c_.shape[0], c_.shape[0]),
+        )
+        self.nx = nx
+
+    @property
+    def gain(self) -> FloatArray:
+        return self._core.gain
+
+    def reset(self, x0: object) -> None:
+        self._core.reset(as_vector("x0", x0, self.nx))
+
+    def correct(self, y: object) -> FloatArray:
+        return self._core.correct(np.asarray(y, dtype=np.float64))
+
+    def predict(self, u: object) -> None:
+        self._core.predict(np.asarray(u, dtype=np.float64))
+
+
+class OffsetFreeEstimator:
+    """Estimates x and a constant disturbance d of x⁺ = A x + B u + d, y = C x.
+
+    The disturbance enters every state equation (B_d = I, C_d = 0; Maeder & Morari, CDC 2007,
+    with n_d = n_x). With all states measured, the estimate absorbs any steady plant–model
+    mismatch, which the target calculation then compensates. With `disturbance=False` the
+    filter estimates x only and d̂ is always 0 (no offset removal).
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        state_noise: float = 1e-8,
+        disturbance_noise: float = 1e-6,
+        measurement_noise: float = 1e-6,
+        disturbance: bool = True,
+    ) -> None:
+        nx, nu, ny = model.nx, model.nu, model.ny
+        nd = nx if disturbance else 0
+        a = np.block([[model.a, np.eye(nx, nd)], [np.zeros((nd, nx)), np.eye(nd)]])
+        b = np.vstack([model.b, np.zeros((nd, nu))])
+        c = np.hstack([model.c, np.zeros((ny, nd))])
+        w = np.diag(
+            [positive_float("state_noise", state_noise)] * nx
+            + [positive_float("disturbance_noise", disturbance_noise)] * nd
+        )
+        v = positive_float("measurement_noise", measurement_noise) * np.eye(ny)
+        self._filter = KalmanFilter(a, b, c, w, v)
+        self.nx, self.nd = nx, nd
+        self.reset(np.zeros(nx))
+
+    def reset(self, x0: object) -> None:
+        self._filter.reset(np.concatenate([as_vector("x0", x0, self.nx), np.zeros(self.nd)]))
+
+    def correct(self, y: object) -> tuple[FloatArray, FloatArray]:
+        """Measurement update: returns (x̂, d̂); d̂ is zeros without a disturbance model."""
+        est = self._filter.correct(y)
+        d = est[self.nx :] if self.nd else np.zeros(self.nx)
+        return est[: self.nx], d
+
+    def predict(self, u: object) -> None:
+        self._filter.predict(u)

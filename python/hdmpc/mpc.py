@@ -1,0 +1,185 @@
+"""Linear MPC problems solved by Clarabel in the Rust core, with per-problem accounting.
+
+An `MpcProblem` is built once (QP structure, factorisation pattern) and re-solved each sample
+with new vectors only. Every solve is counted; a solve without a usable solution falls back to
+the shifted previous plan, so the controller always has an input, and the event is counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+import numpy as np
+
+from . import _core
+from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from .models import LinearModel, dare
+
+Form = Literal["sparse", "condensed"]
+TerminalKind = Literal["free", "equality"]
+
+
+@dataclass
+class SolveCounters:
+    """What one QP did over a run: counts, sizes and time inside Clarabel (s)."""
+
+    solves: int = 0
+    iterations: int = 0
+    solver_time_s: float = 0.0
+    fallbacks: int = 0
+    soft_violations: int = 0
+
+
+@dataclass(frozen=True)
+class Plan:
+    """An input plan u_0..u_{N−1} (N, nu) with its predicted states x_1..x_N (N, nx)."""
+
+    inputs: FloatArray
+    states: FloatArray
+    objective: float
+    status: str
+    slack: float
+    x_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    u_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    fallback: bool = False
+
+    def shifted(self) -> Plan:
+        """The plan one sample later: drop u_0, repeat the last input."""
+        inputs = np.vstack([self.inputs[1:], self.inputs[-1:]])
+        states = np.vstack([self.states[1:], self.states[-1:]])
+        return Plan(inputs, states, self.objective, "shifted", self.slack, self.x_s, self.u_s, True)
+
+
+def _vec(name: str, value: Optional[object]) -> Optional[FloatArray]:
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.ndim == 1:
+        return value
+    return as_vector(name, value)
+
+
+class MpcProblem:
+    """min Σ_{k<N} ‖x_k − x_ref‖²_Q + ‖u_k − u_ref‖²_R + ‖x_N − x_ref‖²_P + u_linᵀU + ρ ε + ρ₂ ε²
+    s.t. x_{k+1} = A x_k + B u_k + c_k, u_min ≤ u_k ≤ u_max, x_min − ε ≤ x_k ≤ x_max + ε, ε ≥ 0.
+
+    With `tracking=(H, T)` the reference becomes the artificial steady state (x_s, u_s) of
+    Limon et al. (Automatica 44(9), 2008), with (I − A) x_s − B u_s = c_ss and the offset cost
+    ‖H x_s − y_target‖²_T. `terminal="equality"` adds x_N = x_ref (or x_s).
+
+    Units are those of the model (the four-tank: m and m³/h in deviation from the operating point).
+    `p` defaults to the LQR Riccati solution, so the terminal cost is the unconstrained cost-to-go.
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        horizon: int,
+        q: object,
+        r: object,
+        x_bounds: tuple[object, object],
+        u_bounds: tuple[object, object],
+        p: Optional[object] = None,
+        terminal: TerminalKind = "free",
+        tracking: Optional[tuple[object, object]] = None,
+        form: Form = "sparse",
+        soft_penalty: float = 1e4,
+        soft_quadratic: float = 1e2,
+        max_iter: int = 100,
+        tolerance: float = 1e-8,
+    ) -> None:
+        nx, nu = model.nx, model.nu
+        q_ = as_matrix("q", q, nx, nx)
+        r_ = as_matrix("r", r, nu, nu)
+        p_ = dare(model.a, model.b, q_, r_) if p is None else as_matrix("p", p, nx, nx)
+        if form not in ("sparse", "condensed"):
+            raise ValueError(f"form: expected 'sparse' or 'condensed', got {form!r}")
+        if terminal not in ("free", "equality"):
+            raise ValueError(f"terminal: expected 'free' or 'equality', got {terminal!r}")
+        tracking_h = tracking_w = None
+        if tracking is not None:
+            tracking_h = as_matrix("tracking[0]", tracking[0], cols=nx)
+            nt = tracking_h.shape[0]
+            tracking_w = as_matrix("tracking[1]", tracking[1], nt, nt)
+        self.model = model
+        self.horizon = positive_int("horizon", horizon)
+        self._qp = _core.MpcQp(
+            model.a,
+            model.b,
+            q_,
+            r_,
+            p_,
+            self.horizon,
+            as_vector("x_bounds[0]", x_bounds[0], nx, allow_inf=True),
+            as_vector("x_bounds[1]", x_bounds[1], nx, allow_inf=True),
+            as_vector("u_bounds[0]", u_bounds[0], nu, allow_inf=True),
+            as_vector("u_bounds[1]", u_bounds[1], nu, allow_inf=True),
+            terminal=terminal,
+            tracking_h=tracking_h,
+            tracking_weight=tracking_w,
+            soft_penalty=positive_float("soft_penalty", soft_penalty),
+            soft_quadratic=positive_float("soft_quadratic", soft_quadratic, allow_zero=True),
+            form=form,
+            max_iter=positive_int("max_iter", max_iter),
+            tolerance=positive_float("tolerance", tolerance),
+        )
+        self.u_bounds = (np.asarray(u_bounds[0], float), np.asarray(u_bounds[1], float))
+        self.counters = SolveCounters()
+        self._last: Optional[Plan] = None
+
+    @property
+    def n_variables(self) -> int:
+        return self._qp.n_variables
+
+    @property
+    def n_constraints(self) -> int:
+        return self._qp.n_constraints
+
+    @property
+    def form(self) -> str:
+        return self._qp.form
+
+    def reset(self) -> None:
+        self._last = None
+
+    def solve(
+        self,
+        x0: object,
+        x_ref: Optional[object] = None,
+        u_ref: Optional[object] = None,
+        c: Optional[object] = None,
+        u_lin: Optional[object] = None,
+        y_target: Optional[object] = None,
+        c_ss: Optional[object] = None,
+    ) -> Plan:
+        """Solve for the current state; a failed solve returns the shifted previous plan."""
+        sol = self._qp.solve(
+            _vec("x0", x0),
+            _vec("x_ref", x_ref),
+            _vec("u_ref", u_ref),
+            _vec("c", c),
+            _vec("u_lin", u_lin),
+            _vec("y_target", y_target),
+            _vec("c_ss", c_ss),
+        )
+        n = self.counters
+        n.solves += 1
+        n.iterations += sol.iterations
+        n.solver_time_s += sol.solve_time_s
+        if not sol.usable:
+            n.fallbacks += 1
+            plan = self._fallback(sol.status)
+        else:
+            plan = Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s)
+            if sol.slack > 1e-6:
+                n.soft_violations += 1
+        self._last = plan
+        return plan
+
+    def _fallback(self, status: str) -> Plan:
+        if self._last is not None:
+            return self._last.shifted()
+        nx, nu = self.model.nx, self.model.nu
+        hold = np.clip(np.zeros(nu), *self.u_bounds)
+        return Plan(np.tile(hold, (self.horizon, 1)), np.zeros((self.horizon, nx)), np.inf, status, 0.0,
+                    fallback=True)

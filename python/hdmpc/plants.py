@@ -1,0 +1,95 @@
+"""The HD-MPC four-tank plant (spec eq. 2.1) and its linearised, partitioned model.
+
+Parameters: Alvarado et al., J. Process Control 21(5) (2011) 800–815, Table 1, as collected in
+shared/notes/fourtank-benchmark.md §2. Levels in m, flows in m³/h, time in s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _core
+from ._validate import FloatArray, as_vector, positive_int
+from .models import LinearModel, PartitionedModel, Subsystem
+
+
+@dataclass(frozen=True)
+class FourTankParams:
+    """Physical parameters and operating limits of the four-tank plant."""
+
+    area_m2: float = 0.06
+    """Cross-section S of every tank, m²."""
+    outlet_m2: tuple[float, float, float, float] = (1.310e-4, 1.507e-4, 9.267e-5, 8.816e-5)
+    """Discharge constants a1..a4, m² (4-digit values of the paper's Table 1, notes §2)."""
+    gamma: tuple[float, float] = (0.3, 0.4)
+    """Three-way valve ratios γa, γb: fraction of pump a (b) flow sent to tank 1 (2)."""
+    gravity_m_s2: float = 9.81
+    h_min_m: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 0.2)
+    h_max_m: tuple[float, float, float, float] = (1.36, 1.36, 1.30, 1.30)
+    q_min_m3h: tuple[float, float] = (0.0, 0.0)
+    q_max_m3h: tuple[float, float] = (3.26, 4.0)
+    h0_m: tuple[float, float, float, float] = (0.65, 0.66, 0.65, 0.66)
+    """Operating point h⁰ of the benchmark (notes §2): the linearisation point."""
+    q0_m3h: tuple[float, float] = (1.63, 2.00)
+    """Operating flows q⁰ (notes §2)."""
+
+
+@dataclass
+class FourTank:
+    """Nonlinear four-tank plant integrated by RK4 in `substeps` steps per call (Rust core)."""
+
+    params: FourTankParams = field(default_factory=FourTankParams)
+    substeps: int = 5
+
+    def __post_init__(self) -> None:
+        p = self.params
+        self._core = _core.FourTank(
+            float(p.area_m2),
+            as_vector("outlet_m2", p.outlet_m2, 4),
+            as_vector("gamma", p.gamma, 2),
+            float(p.gravity_m_s2),
+            as_vector("h_min_m", p.h_min_m, 4),
+            as_vector("h_max_m", p.h_max_m, 4),
+            as_vector("q_min_m3h", p.q_min_m3h, 2),
+            as_vector("q_max_m3h", p.q_max_m3h, 2),
+            positive_int("substeps", self.substeps),
+        )
+
+    @property
+    def core(self) -> _core.FourTank:
+        return self._core
+
+    def step(self, h_m: object, q_m3h: object, dt_s: float) -> FloatArray:
+        """Levels (m) after dt_s seconds with flows q_m3h held (clamped to the pump limits)."""
+        return self._core.step(as_vector("h_m", h_m, 4), as_vector("q_m3h", q_m3h, 2), float(dt_s))
+
+    def steady_state(self, h1s_m: float, h2s_m: float) -> tuple[FloatArray, FloatArray]:
+        """Steady levels (m) and flows (m³/h) of the nonlinear model for set-points h1s, h2s."""
+        return self._core.steady_state(float(h1s_m), float(h2s_m))
+
+    def linear_model(self, ts_s: float, h0_m: object = None) -> LinearModel:
+        """ZOH model at h0_m (default: the benchmark operating point), in deviation variables
+        x = h − h0 (m), u = q − q0 (m³/h); all four levels are measured (C = I)."""
+        h0 = as_vector("h0_m", self.params.h0_m if h0_m is None else h0_m, 4)
+        a, b = self._core.linearize(h0)
+        return LinearModel(a, b, np.eye(4)).discretize(ts_s)
+
+    def state_bounds(self) -> tuple[FloatArray, FloatArray]:
+        return np.array(self.params.h_min_m), np.array(self.params.h_max_m)
+
+    def input_bounds(self) -> tuple[FloatArray, FloatArray]:
+        return np.array(self.params.q_min_m3h), np.array(self.params.q_max_m3h)
+
+
+FOURTANK_AGENTS = (
+    Subsystem("agent1", states=(0, 2), inputs=(0,), outputs=(0, 2)),
+    Subsystem("agent2", states=(1, 3), inputs=(1,), outputs=(1, 3)),
+)
+"""Agent 1: h1, h3 and qa; agent 2: h2, h4 and qb (notes §6). Each measures its own two levels."""
+
+
+def fourtank_partition(model: LinearModel) -> PartitionedModel:
+    """The two-agent partition of the benchmark; the states are decoupled, the inputs are not."""
+    return PartitionedModel(model, FOURTANK_AGENTS)

@@ -1,0 +1,73 @@
+"""Figures of the four-tank benchmark (matplotlib, written as PNG files).
+
+- setpoints.png: the set-point schedule (spec Figure 2.1);
+- levels.png: h1, h2 of every controller with the set-points;
+- lower_tanks.png: h3, h4 with their limits (the (0.50, 0.75) phase runs close to h4max);
+- inputs.png: qa, qb with the pump limits.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from .benchmarks.fourtank import FourTankExperiment, RunResult  # noqa: E402
+from .plants import FourTankParams  # noqa: E402
+
+
+def _save(fig: plt.Figure, path: str) -> str:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_setpoints(experiment: FourTankExperiment, path: str) -> str:
+    t = experiment.times()
+    s = experiment.setpoints()
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.step(t, s[:, 0], where="post", label="s1 (h1)")
+    ax.step(t, s[:, 1], where="post", label="s2 (h2)", linestyle="--")
+    ax.axvspan(*experiment.index_window_s, color="0.93", zorder=0, label="J window")
+    ax.set(xlabel="time [s]", ylabel="set-point [m]", title="Set-point signals (spec Figure 2.1)")
+    ax.legend(loc="upper left")
+    return _save(fig, path)
+
+
+def _overlay(
+    runs: Mapping[str, RunResult], columns: list[tuple[str, str, int]], title: str, path: str,
+    limits: list[tuple[float, float]], setpoints: bool = False,
+) -> str:
+    fig, axes = plt.subplots(len(columns), 1, figsize=(9, 2.6 * len(columns)), sharex=True)
+    for ax, (attr, label, col), (lo, hi) in zip(axes, columns, limits):
+        for name, run in runs.items():
+            ax.plot(run.t, getattr(run, attr)[:, col], label=name, linewidth=1.1)
+        if setpoints:
+            first = next(iter(runs.values()))
+            ax.step(first.t, first.s[:, col], where="post", color="k", linestyle=":", label="set-point")
+        for v in (lo, hi):
+            ax.axhline(v, color="r", linewidth=0.7, linestyle="--")
+        ax.set_ylabel(label)
+    axes[0].set_title(title)
+    axes[0].legend(fontsize=8, ncol=2, loc="upper left")
+    axes[-1].set_xlabel("time [s]")
+    return _save(fig, path)
+
+
+def plot_runs(runs: Mapping[str, RunResult], params: FourTankParams, out_dir: str) -> list[str]:
+    """Level, lower-tank and input figures for all runs; returns the paths written."""
+    h_lo, h_hi, q_lo, q_hi = params.h_min_m, params.h_max_m, params.q_min_m3h, params.q_max_m3h
+    return [
+        _overlay(runs, [("h", "h1 [m]", 0), ("h", "h2 [m]", 1)], "Controlled levels",
+                 os.path.join(out_dir, "levels.png"), [(h_lo[0], h_hi[0]), (h_lo[1], h_hi[1])],
+                 setpoints=True),
+        _overlay(runs, [("h", "h3 [m]", 2), ("h", "h4 [m]", 3)], "Upper tanks (limits dashed)",
+                 os.path.join(out_dir, "lower_tanks.png"), [(h_lo[2], h_hi[2]), (h_lo[3], h_hi[3])]),
+        _overlay(runs, [("q", "qa [m³/h]", 0), ("q", "qb [m³/h]", 1)], "Pump flows (limits dashed)",
+                 os.path.join(out_dir, "inputs.png"), [(q_lo[0], q_hi[0]), (q_lo[1], q_hi[1])]),
+    ]

@@ -1,0 +1,56 @@
+use super::convert::{matrix, py_matrix, py_vector, IntoPyResult};
+use crate::estimate::SteadyStateKalman;
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::prelude::*;
+
+/// Steady-state Kalman filter x̂(k|k) = x̂(k|k−1) + L (y − C x̂(k|k−1)), x̂(k+1|k) = A x̂(k|k) + B u.
+#[pyclass(module = "hdmpc._core")]
+pub struct KalmanFilter {
+    inner: SteadyStateKalman,
+}
+
+#[pymethods]
+impl KalmanFilter {
+    #[new]
+    fn new(
+        a: PyReadonlyArray2<'_, f64>,
+        b: PyReadonlyArray2<'_, f64>,
+        c: PyReadonlyArray2<'_, f64>,
+        w: PyReadonlyArray2<'_, f64>,
+        v: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Self> {
+        let inner =
+            SteadyStateKalman::new(matrix(&a), matrix(&b), matrix(&c), &matrix(&w), &matrix(&v))
+                .py()?;
+        Ok(Self { inner })
+    }
+
+    #[getter]
+    fn gain<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        py_matrix(py, self.inner.gain())
+    }
+
+    /// Sets the prior estimate x̂(0|−1).
+    fn reset(&mut self, x0: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
+        self.inner.reset(x0.as_slice()?).py()
+    }
+
+    /// Measurement update; returns x̂(k|k).
+    fn correct<'py>(
+        &mut self,
+        py: Python<'py>,
+        y: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let est = self.inner.correct(y.as_slice()?).py()?;
+        Ok(py_vector(py, est))
+    }
+
+    /// Time update with the input applied over the coming sample.
+    fn predict(&mut self, u: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
+        self.inner.predict(u.as_slice()?).py()
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<KalmanFilter>()
+}

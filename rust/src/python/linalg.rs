@@ -1,0 +1,112 @@
+use super::convert::{matrix, py_matrix, vector, IntoPyResult};
+use crate::{linalg, model};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::prelude::*;
+
+type Mat<'py> = Bound<'py, PyArray2<f64>>;
+
+/// Matrix exponential e^A (Padé 13, scaling and squaring).
+#[pyfunction]
+fn expm<'py>(py: Python<'py>, a: PyReadonlyArray2<'py, f64>) -> PyResult<Mat<'py>> {
+    let e = linalg::expm(&matrix(&a)).py()?;
+    Ok(py_matrix(py, &e))
+}
+
+/// Zero-order-hold discretisation of (A, B) with sampling time `ts` in s: returns (Ad, Bd).
+#[pyfunction]
+fn discretize_zoh<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    ts: f64,
+) -> PyResult<(Mat<'py>, Mat<'py>)> {
+    let (a, b) = (matrix(&a), matrix(&b));
+    let ny = a.nrows();
+    let c = nalgebra::DMatrix::identity(ny, ny);
+    let d = nalgebra::DMatrix::zeros(ny, b.ncols());
+    let m = model::LinearModel::new(a, b, c, d)
+        .py()?
+        .discretize_zoh(ts)
+        .py()?;
+    Ok((py_matrix(py, &m.a), py_matrix(py, &m.b)))
+}
+
+/// Stabilising solution of the discrete algebraic Riccati equation.
+#[pyfunction]
+fn dare<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Mat<'py>> {
+    let x = linalg::dare(&matrix(&a), &matrix(&b), &matrix(&q), &matrix(&r)).py()?;
+    Ok(py_matrix(py, &x))
+}
+
+/// Discrete LQR: returns (K, X) with u = −K x.
+#[pyfunction]
+fn dlqr<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+) -> PyResult<(Mat<'py>, Mat<'py>)> {
+    let (k, x) = linalg::dlqr(&matrix(&a), &matrix(&b), &matrix(&q), &matrix(&r)).py()?;
+    Ok((py_matrix(py, &k), py_matrix(py, &x)))
+}
+
+#[pyfunction]
+fn is_stabilizable(a: PyReadonlyArray2<'_, f64>, b: PyReadonlyArray2<'_, f64>) -> PyResult<bool> {
+    let (a, b) = (matrix(&a), matrix(&b));
+    linalg::ensure_square("a", &a).py()?;
+    linalg::ensure_shape("b", &b, a.nrows(), b.ncols()).py()?;
+    crate::error::ensure_finite("a", a.iter()).py()?;
+    crate::error::ensure_finite("b", b.iter()).py()?;
+    linalg::is_stabilizable(&a, &b).py()
+}
+
+#[pyfunction]
+fn spectral_radius(a: PyReadonlyArray2<'_, f64>) -> PyResult<f64> {
+    let a = matrix(&a);
+    linalg::ensure_square("a", &a).py()?;
+    crate::error::ensure_finite("a", a.iter()).py()?;
+    linalg::spectral_radius(&a).py()
+}
+
+/// Steady state (x_s, u_s) of x⁺ = A x + B u + c with H x_s = r; returns (x_s, u_s, residual).
+#[pyfunction]
+fn steady_state_target<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    h: PyReadonlyArray2<'py, f64>,
+    c: PyReadonlyArray1<'py, f64>,
+    r: PyReadonlyArray1<'py, f64>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>, f64)> {
+    let (xs, us, res) = model::steady_state_target(
+        &matrix(&a),
+        &matrix(&b),
+        &matrix(&h),
+        &vector(&c),
+        &vector(&r),
+    )
+    .py()?;
+    Ok((
+        PyArray1::from_slice(py, xs.as_slice()),
+        PyArray1::from_slice(py, us.as_slice()),
+        res,
+    ))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(expm, m)?)?;
+    m.add_function(wrap_pyfunction!(discretize_zoh, m)?)?;
+    m.add_function(wrap_pyfunction!(dare, m)?)?;
+    m.add_function(wrap_pyfunction!(dlqr, m)?)?;
+    m.add_function(wrap_pyfunction!(is_stabilizable, m)?)?;
+    m.add_function(wrap_pyfunction!(spectral_radius, m)?)?;
+    m.add_function(wrap_pyfunction!(steady_state_target, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,19 @@
+//! The PyO3 bindings: the only place Python types appear. Builds the private `hdmpc._core`.
+
+mod convert;
+mod estimate;
+mod linalg;
+mod plant;
+mod qp;
+
+use pyo3::prelude::*;
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    linalg::register(m)?;
+    plant::register(m)?;
+    qp::register(m)?;
+    estimate::register(m)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

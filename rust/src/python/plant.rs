@@ -1,0 +1,124 @@
+use super::convert::{fixed, py_matrix, py_vector, IntoPyResult};
+use crate::plant::{FourTank as CoreFourTank, FourTankParams};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1};
+use pyo3::prelude::*;
+
+type Vec1<'py> = Bound<'py, PyArray1<f64>>;
+
+/// The nonlinear four-tank plant (eq. 2.1); levels in m, flows in m³/h, time in s.
+#[pyclass(module = "hdmpc._core", frozen)]
+pub struct FourTank {
+    inner: CoreFourTank,
+}
+
+#[pymethods]
+impl FourTank {
+    #[new]
+    #[pyo3(signature = (area_m2, outlet_m2, gamma, gravity_m_s2, h_min_m, h_max_m, q_min_m3h, q_max_m3h, substeps))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        area_m2: f64,
+        outlet_m2: PyReadonlyArray1<'_, f64>,
+        gamma: PyReadonlyArray1<'_, f64>,
+        gravity_m_s2: f64,
+        h_min_m: PyReadonlyArray1<'_, f64>,
+        h_max_m: PyReadonlyArray1<'_, f64>,
+        q_min_m3h: PyReadonlyArray1<'_, f64>,
+        q_max_m3h: PyReadonlyArray1<'_, f64>,
+        substeps: usize,
+    ) -> PyResult<Self> {
+        let params = FourTankParams {
+            area_m2,
+            outlet_m2: fixed("outlet_m2", &outlet_m2)?,
+            gamma: fixed("gamma", &gamma)?,
+            gravity_m_s2,
+            h_min_m: fixed("h_min_m", &h_min_m)?,
+            h_max_m: fixed("h_max_m", &h_max_m)?,
+            q_min_m3h: fixed("q_min_m3h", &q_min_m3h)?,
+            q_max_m3h: fixed("q_max_m3h", &q_max_m3h)?,
+        };
+        Ok(Self {
+            inner: CoreFourTank::new(params, substeps).py()?,
+        })
+    }
+
+    /// Levels (m) after `dt` s with flows `q` (m³/h, clamped to the pump limits) held constant.
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        h: PyReadonlyArray1<'py, f64>,
+        q: PyReadonlyArray1<'py, f64>,
+        dt: f64,
+    ) -> PyResult<Vec1<'py>> {
+        let next = self
+            .inner
+            .step(&fixed("h", &h)?, &fixed("q", &q)?, dt)
+            .py()?;
+        Ok(py_vector(py, &next))
+    }
+
+    /// The same step by adaptive Dormand–Prince with tolerance `tol` (accuracy reference).
+    fn step_reference<'py>(
+        &self,
+        py: Python<'py>,
+        h: PyReadonlyArray1<'py, f64>,
+        q: PyReadonlyArray1<'py, f64>,
+        dt: f64,
+        tol: f64,
+    ) -> PyResult<Vec1<'py>> {
+        let next = self
+            .inner
+            .step_reference(&fixed("h", &h)?, &fixed("q", &q)?, dt, tol)
+            .py()?;
+        Ok(py_vector(py, &next))
+    }
+
+    /// dh/dt in m/s.
+    fn derivative<'py>(
+        &self,
+        py: Python<'py>,
+        h: PyReadonlyArray1<'py, f64>,
+        q: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Vec1<'py>> {
+        let (h, q) = (fixed::<4>("h", &h)?, fixed::<2>("q", &q)?);
+        crate::error::ensure_finite("h", h.iter()).py()?;
+        crate::error::ensure_finite("q", q.iter()).py()?;
+        Ok(py_vector(py, &self.inner.derivative(&h, &q)))
+    }
+
+    /// Steady levels (m) and flows (m³/h) for set-points h1s, h2s in m.
+    fn steady_state<'py>(
+        &self,
+        py: Python<'py>,
+        h1s: f64,
+        h2s: f64,
+    ) -> PyResult<(Vec1<'py>, Vec1<'py>)> {
+        let (h, q) = self.inner.steady_state(h1s, h2s).py()?;
+        Ok((py_vector(py, &h), py_vector(py, &q)))
+    }
+
+    /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 (m).
+    fn linearize<'py>(
+        &self,
+        py: Python<'py>,
+        h0: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+        let (a, b) = self.inner.linearize(&fixed("h0", &h0)?).py()?;
+        Ok((py_matrix(py, &a), py_matrix(py, &b)))
+    }
+
+    #[getter]
+    fn substeps(&self) -> usize {
+        self.inner.substeps
+    }
+}
+
+impl FourTank {
+    pub fn core(&self) -> &CoreFourTank {
+        &self.inner
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<FourTank>()
+}

@@ -1,0 +1,234 @@
+use super::convert::{matrix, py_rows, py_vector, vec_of, vector, IntoPyResult};
+use crate::error::HdmpcError;
+use crate::qp::{
+    Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, ParametricQp, QpSolver, SolverOptions,
+    Terminal, TrackingSpec,
+};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::prelude::*;
+
+fn parse_form(form: &str) -> PyResult<Form> {
+    match form {
+        "sparse" => Ok(Form::Sparse),
+        "condensed" => Ok(Form::Condensed),
+        _ => Err(super::convert::to_py_err(HdmpcError::invalid(
+            "form",
+            format!("'sparse' or 'condensed', got '{form}'"),
+        ))),
+    }
+}
+
+fn parse_terminal(terminal: &str) -> PyResult<Terminal> {
+    match terminal {
+        "free" => Ok(Terminal::Free),
+        "equality" => Ok(Terminal::Equality),
+        _ => Err(super::convert::to_py_err(HdmpcError::invalid(
+            "terminal",
+            format!("'free' or 'equality', got '{terminal}'"),
+        ))),
+    }
+}
+
+/// A linear MPC problem stacked once into a Clarabel QP and re-solved with new parameters.
+#[pyclass(module = "hdmpc._core")]
+pub struct MpcQp {
+    solver: QpSolver,
+}
+
+#[pymethods]
+impl MpcQp {
+    #[new]
+    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        a: PyReadonlyArray2<'_, f64>,
+        b: PyReadonlyArray2<'_, f64>,
+        q: PyReadonlyArray2<'_, f64>,
+        r: PyReadonlyArray2<'_, f64>,
+        p: PyReadonlyArray2<'_, f64>,
+        horizon: i64,
+        x_min: PyReadonlyArray1<'_, f64>,
+        x_max: PyReadonlyArray1<'_, f64>,
+        u_min: PyReadonlyArray1<'_, f64>,
+        u_max: PyReadonlyArray1<'_, f64>,
+        terminal: &str,
+        tracking_h: Option<PyReadonlyArray2<'_, f64>>,
+        tracking_weight: Option<PyReadonlyArray2<'_, f64>>,
+        soft_penalty: f64,
+        soft_quadratic: f64,
+        form: &str,
+        max_iter: u32,
+        tolerance: f64,
+        equilibrate: bool,
+        iterative_refinement: bool,
+    ) -> PyResult<Self> {
+        let horizon = usize::try_from(horizon).map_err(|_| {
+            super::convert::to_py_err(HdmpcError::invalid("horizon", "an integer ≥ 1"))
+        })?;
+        let tracking = match (tracking_h, tracking_weight) {
+            (Some(h), Some(w)) => Some(TrackingSpec {
+                h: matrix(&h),
+                weight: matrix(&w),
+            }),
+            (None, None) => None,
+            _ => {
+                return Err(super::convert::to_py_err(HdmpcError::invalid(
+                    "tracking_weight",
+                    "tracking_h and tracking_weight given together or not at all",
+                )))
+            }
+        };
+        let spec = MpcSpec {
+            a: matrix(&a),
+            b: matrix(&b),
+            q: matrix(&q),
+            r: matrix(&r),
+            p: matrix(&p),
+            horizon,
+            x_min: vector(&x_min),
+            x_max: vector(&x_max),
+            u_min: vector(&u_min),
+            u_max: vector(&u_max),
+            terminal: parse_terminal(terminal)?,
+            tracking,
+            soft_linear: soft_penalty,
+            soft_quadratic,
+        };
+        let qp = ParametricQp::build(&spec, parse_form(form)?).py()?;
+        let options = SolverOptions {
+            max_iter,
+            tolerance,
+            equilibrate,
+            iterative_refinement,
+        };
+        Ok(Self {
+            solver: QpSolver::new(qp, &options).py()?,
+        })
+    }
+
+    /// Solves for the current state and references; omitted arguments are zero.
+    #[pyo3(signature = (x0, x_ref=None, u_ref=None, c=None, u_lin=None, y_target=None, c_ss=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn solve(
+        &mut self,
+        x0: PyReadonlyArray1<'_, f64>,
+        x_ref: Option<PyReadonlyArray1<'_, f64>>,
+        u_ref: Option<PyReadonlyArray1<'_, f64>>,
+        c: Option<PyReadonlyArray1<'_, f64>>,
+        u_lin: Option<PyReadonlyArray1<'_, f64>>,
+        y_target: Option<PyReadonlyArray1<'_, f64>>,
+        c_ss: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<MpcSolution> {
+        let params = MpcParams {
+            x0: x0.as_array().iter().copied().collect(),
+            x_ref: vec_of(&x_ref),
+            u_ref: vec_of(&u_ref),
+            c: vec_of(&c),
+            u_lin: vec_of(&u_lin),
+            y_target: vec_of(&y_target),
+            c_ss: vec_of(&c_ss),
+        };
+        let inner = self.solver.solve(&params).py()?;
+        let qp = self.solver.qp();
+        Ok(MpcSolution {
+            inner,
+            nx: qp.nx,
+            nu: qp.nu,
+        })
+    }
+
+    #[getter]
+    fn n_variables(&self) -> usize {
+        self.solver.qp().n_variables()
+    }
+
+    #[getter]
+    fn n_constraints(&self) -> usize {
+        self.solver.qp().n_constraints()
+    }
+
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.solver.qp().horizon
+    }
+
+    #[getter]
+    fn form(&self) -> &'static str {
+        match self.solver.qp().form {
+            Form::Sparse => "sparse",
+            Form::Condensed => "condensed",
+        }
+    }
+}
+
+/// One solve's result: inputs (N, nu), states x_1..x_N (N, nx), status, timing in s.
+#[pyclass(module = "hdmpc._core", frozen)]
+pub struct MpcSolution {
+    inner: CoreSolution,
+    nx: usize,
+    nu: usize,
+}
+
+#[pymethods]
+impl MpcSolution {
+    #[getter]
+    fn status(&self) -> &'static str {
+        self.inner.status.as_str()
+    }
+
+    #[getter]
+    fn usable(&self) -> bool {
+        self.inner.status.is_usable()
+    }
+
+    #[getter]
+    fn iterations(&self) -> u32 {
+        self.inner.iterations
+    }
+
+    #[getter]
+    fn solve_time_s(&self) -> f64 {
+        self.inner.solve_time_s
+    }
+
+    #[getter]
+    fn objective(&self) -> f64 {
+        self.inner.objective
+    }
+
+    #[getter]
+    fn slack(&self) -> f64 {
+        self.inner.slack
+    }
+
+    #[getter]
+    fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        py_rows(py, &self.inner.inputs, self.nu)
+    }
+
+    #[getter]
+    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        py_rows(py, &self.inner.states, self.nx)
+    }
+
+    /// u_0, the input to apply now.
+    #[getter]
+    fn first_input<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        py_vector(py, &self.inner.inputs[..self.nu])
+    }
+
+    #[getter]
+    fn x_s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        py_vector(py, &self.inner.x_s)
+    }
+
+    #[getter]
+    fn u_s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        py_vector(py, &self.inner.u_s)
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<MpcQp>()?;
+    m.add_class::<MpcSolution>()
+}
