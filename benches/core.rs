@@ -1,12 +1,13 @@
 //! Criterion benchmarks of the per-sample kernels: plant step, QP update + solve (both forms),
 //! and the one-off stacking of the condensed and sparse QPs. Results: benches/README.md.
 
-use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use hdmpc::linalg::dare;
 use hdmpc::model::LinearModel;
 use hdmpc::plant::{FourTank, FourTankParams};
 use hdmpc::qp::{Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal};
 use nalgebra::{DMatrix, DVector};
+use std::hint::black_box;
 
 fn fourtank_spec(horizon: usize) -> MpcSpec {
     let params = FourTankParams::default();

@@ -87,6 +87,7 @@ class MpcProblem:
         soft_quadratic: float = 1e2,
         max_iter: int = 100,
         tolerance: float = 1e-8,
+        iterative_refinement: bool = True,
     ) -> None:
         nx, nu = model.nx, model.nu
         q_ = as_matrix("q", q, nx, nx)
@@ -122,6 +123,7 @@ class MpcProblem:
             form=form,
             max_iter=positive_int("max_iter", max_iter),
             tolerance=positive_float("tolerance", tolerance),
+            iterative_refinement=bool(iterative_refinement),
         )
         self.u_bounds = (np.asarray(u_bounds[0], float), np.asarray(u_bounds[1], float))
         self.counters = SolveCounters()

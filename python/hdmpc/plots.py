@@ -14,10 +14,10 @@ from collections.abc import Mapping
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from .benchmarks.fourtank import FourTankExperiment, RunResult  # noqa: E402
-from .plants import FourTankParams  # noqa: E402
+from .benchmarks.fourtank import FourTankExperiment, RunResult
+from .plants import FourTankParams
 
 
 def _save(fig: plt.Figure, path: str) -> str:

@@ -108,7 +108,9 @@ class RunResult:
         changes = change_times(self.t, self.s, after_s=self.window_s[0])
         self.settling_s = settling_times(self.t, self.h[:, :2], self.s, changes, self.settle_band_fraction)
         self.t_s = float(sum(self.settling_s))
-        self.J_t = transient_index(self.t, self.h[:, :2], self.s, self.q, self.q_steady, changes, self.settling_s)
+        self.J_t = transient_index(
+            self.t, self.h[:, :2], self.s, self.q, self.q_steady, changes, self.settling_s
+        )
 
     def summary(self) -> dict[str, object]:
         r = self.report
@@ -147,12 +149,16 @@ Progress = Callable[[str, int, int], None]
 
 def run_controller(
     name: str,
-    experiment: FourTankExperiment = FourTankExperiment(),
-    params: FourTankParams = FourTankParams(),
-    tuning: MpcTuning = MpcTuning(),
+    experiment: Optional[FourTankExperiment] = None,
+    params: Optional[FourTankParams] = None,
+    tuning: Optional[MpcTuning] = None,
     progress: Optional[Progress] = None,
 ) -> RunResult:
-    """Runs one controller on the nonlinear plant through the whole schedule."""
+    """Runs one controller on the nonlinear plant through the whole schedule (defaults: the
+    benchmark's experiment, plant and tuning)."""
+    experiment = experiment or FourTankExperiment()
+    params = params or FourTankParams()
+    tuning = tuning or MpcTuning()
     if name not in CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     plant = FourTank(params)
@@ -213,16 +219,19 @@ class BenchmarkResult:
                 f"{r.floats:>8.1f}{r.transmissions:>7.1f}{r.qps_per_step:>9.2f}{r.qp_variables:>6}"
                 f"{run.wall_s:>10.2f}{r.solver_time_s:>11.2f}   {pub_txt}"
             )
-        lines.append("Ours: nominal simulation of eq. (2.1). Published: real-plant experiments (spec Table 2.2).")
+        lines.append("Ours: nominal simulation of eq. (2.1). "
+                     "Published: real-plant experiments (spec Table 2.2).")
         return "\n".join(lines)
 
 
 def run_benchmark(
     names: Sequence[str],
-    experiment: FourTankExperiment = FourTankExperiment(),
-    params: FourTankParams = FourTankParams(),
-    tuning: MpcTuning = MpcTuning(),
+    experiment: Optional[FourTankExperiment] = None,
+    params: Optional[FourTankParams] = None,
+    tuning: Optional[MpcTuning] = None,
     progress: Optional[Progress] = None,
 ) -> BenchmarkResult:
+    experiment = experiment or FourTankExperiment()
+    params = params or FourTankParams()
     runs = {n: run_controller(n, experiment, params, tuning, progress) for n in names}
     return BenchmarkResult(runs, experiment, params)

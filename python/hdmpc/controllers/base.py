@@ -51,7 +51,8 @@ class PlantDesign:
         return self.model.c @ self.x_op
 
     def deviation_bounds(self) -> tuple[tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]:
-        return (self.x_min - self.x_op, self.x_max - self.x_op), (self.u_min - self.u_op, self.u_max - self.u_op)
+        x = (self.x_min - self.x_op, self.x_max - self.x_op)
+        return x, (self.u_min - self.u_op, self.u_max - self.u_op)
 
     def local(self, agent: str) -> PlantDesign:
         """The design an agent of the partition sees: its own states, inputs, outputs and the
@@ -94,6 +95,8 @@ class MpcTuning:
     """Tracking MPC: T = offset_weight · H P Hᵀ on ‖H x_s − y_t‖² (Limon et al. 2008 take
     T = 100 P; P is the LQR cost-to-go)."""
     form: Form = "sparse"
+    iterative_refinement: bool = True
+    """Clarabel's KKT refinement (off: ~40 % faster solves here; see benches/README.md)."""
     soft_penalty: float = 1e4
     """Linear (exact) penalty on the state-bound slack, per m."""
     state_noise: float = 1e-8
@@ -123,7 +126,8 @@ class MpcTuning:
         x_bounds, u_bounds = design.deviation_bounds()
         return MpcProblem(
             design.model, self.horizon, q, r, x_bounds, u_bounds,
-            form=self.form, soft_penalty=self.soft_penalty, **kwargs,  # type: ignore[arg-type]
+            form=self.form, soft_penalty=self.soft_penalty,
+            iterative_refinement=self.iterative_refinement, **kwargs,  # type: ignore[arg-type]
         )
 
 

@@ -2,12 +2,16 @@
 
 Each agent runs the MPC for tracking on its own subsystem model (A_ii, B_ii), ignoring the
 coupling through the other agent's input, with its own measurement and set-point. The agents
-never use the channel. The terminal ingredient is the cost ‖x_N − x_s‖²_P only: in agent 1's
-local model h3 is driven by the other agent's pump alone, so a terminal equality x_N = x_s
-would be infeasible whenever h3 is away from its steady value. By default there is no disturbance model (`offset_free=False`): with the
-wrong-way steady-state pairing of the four-tank (RGA λ11 = −0.40) independent integral action
-destabilises the loop, and the spec reports the decentralized scheme settling fast to an
-equilibrium away from the set-point, which is what a controller without offset removal does.
+never use the channel.
+
+Choices: the terminal ingredient is the cost ‖x_N − x_s‖²_P only, because in agent 1's local
+model h3 is driven by the other agent's pump alone, so a terminal equality x_N = x_s is
+infeasible whenever h3 is away from its steady value (measured: every solve failed). By default
+there is no disturbance model (`offset_free=False`): the spec reports the decentralized scheme
+settling fast to an equilibrium away from the set-point, which is what a controller without
+offset removal does; with local disturbance models J was worse still in our simulation
+(617 against 547). The four-tank's wrong-way steady-state pairing (RGA λ11 = −0.40) makes
+any design that ignores the coupling poor.
 """
 
 from __future__ import annotations
@@ -30,7 +34,9 @@ class Decentralized(Controller):
             raise ValueError("design.partition: the decentralized controller needs a partition into agents")
         names = tuple(s.name for s in design.partition.subsystems)
         super().__init__(design, tuning, agents=names)
-        self.agents = {n: TrackingAgent(design.local(n), tuning, offset_free, terminal="free") for n in names}
+        self.agents = {
+            n: TrackingAgent(design.local(n), tuning, offset_free, terminal="free") for n in names
+        }
         self._outputs = {n: list(design.partition.subsystem(n).outputs) for n in names}
         self._inputs = {n: list(design.partition.subsystem(n).inputs) for n in names}
         self._setpoints = {n: design.tracked_rows(n) for n in names}

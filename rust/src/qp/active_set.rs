@@ -1,0 +1,724 @@
+//! Dense dual active-set QP solver (Goldfarb & Idnani, Math. Programming 27, 1983) for the tiny,
+//! strictly convex QPs of MPC:
+//!
+//! ```text
+//! minimise ½ xᵀHx + gᵀx   subject to   A_eq x = b_eq,   A_in x ≤ b_in
+//! ```
+//!
+//! The dual method starts from the unconstrained minimiser, which is dual feasible, and adds
+//! violated constraints one at a time while keeping the multipliers non-negative. So no phase-one
+//! problem is needed, infeasibility shows up as a dual step without bound, and H is factorised
+//! once for the life of the solver. The active set lives in J = L⁻ᵀQ and an upper-triangular R
+//! with JᵀN = [R; 0] (H = LLᵀ, N the active normals); Givens rotations update both on every add
+//! or drop, so an iteration costs O(n²) plus O(mn) for pricing the constraints.
+//!
+//! Internally every row reads nᵢᵀx ≥ βᵢ with nᵢ = −aᵢ, βᵢ = −bᵢ, the orientation of the paper, so
+//! Hx + g = Σ uᵢnᵢ with u ≥ 0 on the inequalities.
+
+use crate::error::{ensure_finite, HdmpcError, Result};
+use nalgebra::{Cholesky, DMatrix};
+
+/// Violation allowed on a row, relative to ‖aᵢ‖·max(1, ‖x‖∞) + |bᵢ|: a few hundred ulps of the
+/// terms that make up aᵢᵀx − bᵢ, so rounding alone never makes a satisfied row look violated.
+const FEAS_TOL: f64 = 1e-10;
+/// A normal whose component outside the span of the active normals (in the H⁻¹ metric) is below
+/// this fraction of its length is treated as dependent: adding it would put a near-zero pivot on
+/// the diagonal of R and blow up the multipliers.
+const DEP_TOL: f64 = 1e-10;
+/// Relative asymmetry tolerated in H; Cholesky reads one triangle only, so a larger asymmetry
+/// would silently solve a different problem.
+const SYM_TOL: f64 = 1e-10;
+
+/// Goldfarb–Idnani solver for one fixed (H, A_eq, A_in); g, b_eq and b_in change per solve.
+pub struct ActiveSetQp {
+    n: usize,
+    m_eq: usize,
+    m_in: usize,
+    max_iter: u32,
+    /// L⁻ᵀ for H = LLᵀ: the J of the empty active set, and H⁻¹ = L⁻ᵀL⁻¹ for the start point.
+    l_inv_t: DMatrix<f64>,
+    /// Column i is nᵢ, equalities first, so every product nᵢᵀv reads contiguous memory.
+    normals: DMatrix<f64>,
+    row_norm: Vec<f64>,
+    /// βᵢ of the current solve.
+    beta: Vec<f64>,
+    j: DMatrix<f64>,
+    /// Only the leading q×q upper triangle is meaningful, q = active.len().
+    r: DMatrix<f64>,
+    x: Vec<f64>,
+    /// Jᵀnₚ for the constraint being added; its tail d₂ spans the null space of the active set.
+    d: Vec<f64>,
+    /// Primal step direction J₂d₂.
+    z: Vec<f64>,
+    /// R⁻¹d₁: the active multipliers fall by t·step_u for a dual step of length t.
+    step_u: Vec<f64>,
+    /// Multipliers of the active constraints, in the order of `active`.
+    u: Vec<f64>,
+    active: Vec<usize>,
+    is_active: Vec<bool>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActiveSetSolution {
+    pub x: Vec<f64>,
+    /// Constraint additions (equalities included) plus drops.
+    pub iterations: u32,
+    /// False if infeasible or the iteration cap was hit.
+    pub converged: bool,
+    pub infeasible: bool,
+    /// Indices into the rows of A_in active at the solution, ascending.
+    pub active: Vec<usize>,
+}
+
+enum Outcome {
+    Optimal,
+    Infeasible,
+    IterationLimit,
+}
+
+impl ActiveSetQp {
+    /// Fails (HdmpcError::invalid("hessian", "a symmetric positive definite matrix")) if H is not
+    /// SPD; dimension errors via HdmpcError::dimension(arg, expected, got). A constraint block
+    /// without rows may have any number of columns, so callers can pass a 0×0 matrix for "none".
+    pub fn new(
+        h: DMatrix<f64>,
+        a_eq: DMatrix<f64>,
+        a_in: DMatrix<f64>,
+        max_iter: u32,
+    ) -> Result<Self> {
+        let n = h.nrows();
+        if n == 0 || h.ncols() != n {
+            return Err(HdmpcError::dimension(
+                "hessian",
+                "(n, n) with n ≥ 1",
+                format!("({}, {})", h.nrows(), h.ncols()),
+            ));
+        }
+        for (arg, a) in [("a_eq", &a_eq), ("a_in", &a_in)] {
+            if a.nrows() > 0 && a.ncols() != n {
+                return Err(HdmpcError::dimension(
+                    arg,
+                    format!("(m, {n})"),
+                    format!("({}, {})", a.nrows(), a.ncols()),
+                ));
+            }
+        }
+        ensure_finite("hessian", h.iter())?;
+        ensure_finite("a_eq", a_eq.iter())?;
+        ensure_finite("a_in", a_in.iter())?;
+
+        let not_spd = || HdmpcError::invalid("hessian", "a symmetric positive definite matrix");
+        let scale = h.amax();
+        if (0..n).any(|i| (0..i).any(|k| (h[(i, k)] - h[(k, i)]).abs() > SYM_TOL * scale)) {
+            return Err(not_spd());
+        }
+        let max_diag = h.diagonal().max();
+        let l = Cholesky::new(h).ok_or_else(not_spd)?.unpack();
+        // Cholesky succeeds on matrices that are singular to working precision; a pivot that small
+        // would make L⁻¹ and every step meaningless.
+        let min_pivot = l.diagonal().min();
+        if min_pivot * min_pivot <= n as f64 * f64::EPSILON * max_diag {
+            return Err(not_spd());
+        }
+        let l_inv_t = l
+            .solve_lower_triangular(&DMatrix::identity(n, n))
+            .ok_or_else(not_spd)?
+            .transpose();
+
+        let (m_eq, m_in) = (a_eq.nrows(), a_in.nrows());
+        let m = m_eq + m_in;
+        let mut normals = DMatrix::zeros(n, m);
+        for (i, row) in a_eq.row_iter().chain(a_in.row_iter()).enumerate() {
+            for (k, v) in row.iter().enumerate() {
+                normals[(k, i)] = -v;
+            }
+        }
+        let row_norm = normals.column_iter().map(|c| c.norm()).collect();
+        Ok(Self {
+            n,
+            m_eq,
+            m_in,
+            max_iter,
+            l_inv_t,
+            normals,
+            row_norm,
+            beta: vec![0.0; m],
+            j: DMatrix::zeros(n, n),
+            r: DMatrix::zeros(n, n),
+            x: vec![0.0; n],
+            d: vec![0.0; n],
+            z: vec![0.0; n],
+            step_u: vec![0.0; n],
+            u: Vec::with_capacity(n),
+            active: Vec::with_capacity(n),
+            is_active: vec![false; m],
+        })
+    }
+
+    pub fn n_variables(&self) -> usize {
+        self.n
+    }
+
+    /// Equality plus inequality rows.
+    pub fn n_constraints(&self) -> usize {
+        self.m_eq + self.m_in
+    }
+
+    /// Solves with new vectors. Never panics on finite input; returns converged = false on
+    /// failure (infeasible, or the iteration cap hit with x the last dual-feasible iterate).
+    pub fn solve(&mut self, g: &[f64], b_eq: &[f64], b_in: &[f64]) -> Result<ActiveSetSolution> {
+        for (arg, v, len) in [
+            ("g", g, self.n),
+            ("b_eq", b_eq, self.m_eq),
+            ("b_in", b_in, self.m_in),
+        ] {
+            if v.len() != len {
+                return Err(HdmpcError::dimension(
+                    arg,
+                    format!("({len},)"),
+                    format!("({},)", v.len()),
+                ));
+            }
+            ensure_finite(arg, v.iter())?;
+        }
+        for (beta, b) in self.beta.iter_mut().zip(b_eq.iter().chain(b_in)) {
+            *beta = -b;
+        }
+        self.j.copy_from(&self.l_inv_t);
+        self.u.clear();
+        self.active.clear();
+        self.is_active.fill(false);
+
+        let n = self.n;
+        let js = self.j.as_slice();
+        for (dk, col) in self.d.iter_mut().zip(js.chunks_exact(n)) {
+            *dk = dot(col, g);
+        }
+        self.x.fill(0.0);
+        for (&dk, col) in self.d.iter().zip(js.chunks_exact(n)) {
+            axpy(-dk, col, &mut self.x);
+        }
+
+        let mut iterations = 0;
+        let outcome = self.run(&mut iterations);
+        let infeasible = matches!(outcome, Outcome::Infeasible);
+        let converged = matches!(outcome, Outcome::Optimal) && self.x.iter().all(|v| v.is_finite());
+        let mut active: Vec<usize> = self
+            .active
+            .iter()
+            .filter(|&&i| i >= self.m_eq)
+            .map(|&i| i - self.m_eq)
+            .collect();
+        active.sort_unstable();
+        Ok(ActiveSetSolution {
+            x: self.x.clone(),
+            iterations,
+            converged,
+            infeasible,
+            active,
+        })
+    }
+
+    fn run(&mut self, iterations: &mut u32) -> Outcome {
+        // Equalities go in first with full steps of either sign; their multipliers are free, so
+        // they never block a dual step and are never dropped.
+        for e in 0..self.m_eq {
+            let x_scale = self.x_scale();
+            let slack = self.slack(e);
+            match self.directions(e) {
+                // A dependent equality is either implied by the earlier ones or contradicts them.
+                None if slack.abs() <= self.tolerance(e, x_scale) => continue,
+                None => return Outcome::Infeasible,
+                Some(d2sq) => {
+                    if *iterations >= self.max_iter {
+                        return Outcome::IterationLimit;
+                    }
+                    let t = -slack / d2sq;
+                    self.dual_step(t, self.active.len());
+                    axpy(t, &self.z, &mut self.x);
+                    self.add(e, t);
+                    *iterations += 1;
+                }
+            }
+        }
+        let n_eq_active = self.active.len();
+
+        loop {
+            let Some(p) = self.most_violated() else {
+                return Outcome::Optimal;
+            };
+            let mut u_p = 0.0;
+            loop {
+                if *iterations >= self.max_iter {
+                    return Outcome::IterationLimit;
+                }
+                let full = self
+                    .directions(p)
+                    .map(|d2sq| (-self.slack(p) / d2sq).max(0.0));
+                let q = self.active.len();
+                let blocking = (n_eq_active..q)
+                    .filter(|&pos| self.step_u[pos] > 0.0)
+                    .map(|pos| (self.u[pos] / self.step_u[pos], pos))
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                let (t, drop) = match (full, blocking) {
+                    // nₚ is a non-negative combination of the active normals (Farkas): no x
+                    // satisfies them and nₚᵀx ≥ βₚ together.
+                    (None, None) => return Outcome::Infeasible,
+                    (None, Some((t1, pos))) => (t1, Some(pos)),
+                    (Some(t2), Some((t1, pos))) if t1 < t2 => (t1, Some(pos)),
+                    (Some(t2), _) => (t2, None),
+                };
+                self.dual_step(t, n_eq_active);
+                u_p += t;
+                if full.is_some() {
+                    axpy(t, &self.z, &mut self.x);
+                }
+                *iterations += 1;
+                match drop {
+                    Some(pos) => self.remove(pos),
+                    None => {
+                        self.add(p, u_p);
+                        break;
+                    }
+                }
+            }
+        }
+    }
+
+    fn x_scale(&self) -> f64 {
+        self.x.iter().fold(1.0, |acc, v| acc.max(v.abs()))
+    }
+
+    fn tolerance(&self, i: usize, x_scale: f64) -> f64 {
+        FEAS_TOL * (self.row_norm[i] * x_scale + self.beta[i].abs())
+    }
+
+    /// nᵢᵀx − βᵢ = bᵢ − aᵢᵀx: negative when row i is violated.
+    fn slack(&self, i: usize) -> f64 {
+        let n = self.n;
+        dot(&self.normals.as_slice()[i * n..(i + 1) * n], &self.x) - self.beta[i]
+    }
+
+    /// The inactive inequality with the largest violation per unit row norm, so that the choice
+    /// does not depend on how the rows are scaled.
+    fn most_violated(&self) -> Option<usize> {
+        let x_scale = self.x_scale();
+        let mut best = None;
+        let mut worst = 0.0;
+        for i in self.m_eq..self.m_eq + self.m_in {
+            if self.is_active[i] {
+                continue;
+            }
+            let slack = self.slack(i);
+            if slack < -self.tolerance(i, x_scale) {
+                // A zero row with bᵢ < 0 goes first: it proves infeasibility at once.
+                let score = if self.row_norm[i] > 0.0 {
+                    -slack / self.row_norm[i]
+                } else {
+                    f64::INFINITY
+                };
+                if score > worst {
+                    worst = score;
+                    best = Some(i);
+                }
+            }
+        }
+        best
+    }
+
+    /// Fills d = Jᵀnₚ and step_u = R⁻¹d₁ and, when nₚ is independent of the active normals, the
+    /// primal direction z = J₂d₂; returns ‖d₂‖² = zᵀnₚ in that case.
+    fn directions(&mut self, p: usize) -> Option<f64> {
+        let (n, q) = (self.n, self.active.len());
+        let np = &self.normals.as_slice()[p * n..(p + 1) * n];
+        let js = self.j.as_slice();
+        for (dk, col) in self.d.iter_mut().zip(js.chunks_exact(n)) {
+            *dk = dot(col, np);
+        }
+
+        let rs = self.r.as_slice();
+        self.step_u[..q].copy_from_slice(&self.d[..q]);
+        for c in (0..q).rev() {
+            let col = &rs[c * n..c * n + c + 1];
+            self.step_u[c] /= col[c];
+            let v = self.step_u[c];
+            for (s, &rij) in self.step_u[..c].iter_mut().zip(&col[..c]) {
+                *s -= rij * v;
+            }
+        }
+
+        let d2sq: f64 = self.d[q..].iter().map(|v| v * v).sum();
+        let d1sq: f64 = self.d[..q].iter().map(|v| v * v).sum();
+        if d2sq <= DEP_TOL * DEP_TOL * (d1sq + d2sq) {
+            return None;
+        }
+        self.z.fill(0.0);
+        for (&dk, col) in self.d[q..].iter().zip(js[q * n..].chunks_exact(n)) {
+            axpy(dk, col, &mut self.z);
+        }
+        Some(d2sq)
+    }
+
+    /// Moves the active multipliers by −t·step_u; the inequality ones are clamped at zero so that
+    /// rounding never hands the ratio test a negative step.
+    fn dual_step(&mut self, t: f64, n_eq_active: usize) {
+        for (pos, (u, s)) in self.u.iter_mut().zip(&self.step_u).enumerate() {
+            *u -= t * s;
+            if pos >= n_eq_active && *u < 0.0 {
+                *u = 0.0;
+            }
+        }
+    }
+
+    /// Appends constraint p, whose d = Jᵀnₚ was just computed: rotations fold d₂ into its first
+    /// entry, which becomes the new diagonal of R.
+    fn add(&mut self, p: usize, u_p: f64) {
+        let (n, q) = (self.n, self.active.len());
+        for i in (q + 1..n).rev() {
+            if let Some((c, s, h)) = givens(self.d[i - 1], self.d[i]) {
+                self.d[i - 1] = h;
+                self.d[i] = 0.0;
+                rotate_columns(self.j.as_mut_slice(), n, i - 1, c, s);
+            }
+        }
+        self.r.as_mut_slice()[q * n..q * n + q + 1].copy_from_slice(&self.d[..=q]);
+        self.u.push(u_p);
+        self.active.push(p);
+        self.is_active[p] = true;
+    }
+
+    /// Removes the active constraint at position `pos`: deleting its column leaves R upper
+    /// Hessenberg from there on, and rotations of adjacent rows (mirrored on J's columns) restore
+    /// the triangle.
+    fn remove(&mut self, pos: usize) {
+        let (n, q) = (self.n, self.active.len());
+        let rs = self.r.as_mut_slice();
+        for c in pos..q - 1 {
+            rs.copy_within((c + 1) * n..(c + 1) * n + c + 2, c * n);
+        }
+        for c in pos..q - 1 {
+            if let Some((cos, sin, h)) = givens(rs[c * n + c], rs[c * n + c + 1]) {
+                rs[c * n + c] = h;
+                rs[c * n + c + 1] = 0.0;
+                for cc in c + 1..q - 1 {
+                    let (a, b) = (rs[cc * n + c], rs[cc * n + c + 1]);
+                    rs[cc * n + c] = cos * a + sin * b;
+                    rs[cc * n + c + 1] = -sin * a + cos * b;
+                }
+                rotate_columns(self.j.as_mut_slice(), n, c, cos, sin);
+            }
+        }
+        let dropped = self.active.remove(pos);
+        self.u.remove(pos);
+        self.is_active[dropped] = false;
+    }
+}
+
+/// (cos, sin, r) with [cos sin; −sin cos]·(a, b) = (r, 0); None when b is already zero.
+fn givens(a: f64, b: f64) -> Option<(f64, f64, f64)> {
+    if b == 0.0 {
+        return None;
+    }
+    let h = a.hypot(b);
+    Some((a / h, b / h, h))
+}
+
+/// Applies the rotation to columns k and k + 1 of the column-major n×n matrix in `m`, so that
+/// (Jᵀv)ₖ, (Jᵀv)ₖ₊₁ transform exactly as the rotated vector does.
+fn rotate_columns(m: &mut [f64], n: usize, k: usize, cos: f64, sin: f64) {
+    let (left, right) = m.split_at_mut((k + 1) * n);
+    for (a, b) in left[k * n..].iter_mut().zip(&mut right[..n]) {
+        let (va, vb) = (*a, *b);
+        *a = cos * va + sin * vb;
+        *b = -sin * va + cos * vb;
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += alpha * xi;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DVector;
+
+    /// Uniform in [−1, 1) from a 64-bit LCG (Knuth's MMIX constants).
+    struct Lcg(u64);
+
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+
+        fn matrix(&mut self, rows: usize, cols: usize) -> DMatrix<f64> {
+            DMatrix::from_fn(rows, cols, |_, _| self.next())
+        }
+
+        fn vector(&mut self, len: usize) -> Vec<f64> {
+            (0..len).map(|_| self.next()).collect()
+        }
+
+        fn spd(&mut self, n: usize) -> DMatrix<f64> {
+            let m = self.matrix(n, n);
+            m.transpose() * m + DMatrix::identity(n, n)
+        }
+    }
+
+    fn none(n: usize) -> DMatrix<f64> {
+        DMatrix::zeros(0, n)
+    }
+
+    fn boxed(dense: &DMatrix<f64>) -> DMatrix<f64> {
+        let (m, n) = dense.shape();
+        let mut a = DMatrix::zeros(m + 2 * n, n);
+        a.view_mut((0, 0), (m, n)).copy_from(dense);
+        for k in 0..n {
+            a[(m + 2 * k, k)] = 1.0;
+            a[(m + 2 * k + 1, k)] = -1.0;
+        }
+        a
+    }
+
+    struct Problem {
+        h: DMatrix<f64>,
+        a_eq: DMatrix<f64>,
+        a_in: DMatrix<f64>,
+    }
+
+    /// Checks the KKT conditions with the solver's own multipliers: together they certify that
+    /// x is the minimiser, whatever path the solver took.
+    fn assert_kkt(
+        qp: &ActiveSetQp,
+        pb: &Problem,
+        g: &[f64],
+        b_eq: &[f64],
+        b_in: &[f64],
+        sol: &ActiveSetSolution,
+    ) {
+        assert!(sol.converged && !sol.infeasible, "{sol:?}");
+        let x = DVector::from_column_slice(&sol.x);
+        let r_eq = &pb.a_eq * &x - DVector::from_column_slice(b_eq);
+        assert!(r_eq.amax() <= 1e-9, "equality residual {}", r_eq.amax());
+        let r_in = &pb.a_in * &x - DVector::from_column_slice(b_in);
+        assert!(r_in.max() <= 1e-8, "inequality violation {}", r_in.max());
+
+        let mut grad = &pb.h * &x + DVector::from_column_slice(g);
+        for (&i, &u) in qp.active.iter().zip(&qp.u) {
+            if i < qp.m_eq {
+                grad += pb.a_eq.row(i).transpose() * u;
+            } else {
+                let k = i - qp.m_eq;
+                assert!(u >= -1e-10, "negative multiplier {u} on row {k}");
+                assert!((u * r_in[k]).abs() <= 1e-8, "complementarity on row {k}");
+                grad += pb.a_in.row(k).transpose() * u;
+            }
+        }
+        assert!(grad.amax() <= 1e-7, "stationarity {}", grad.amax());
+        let mut reported: Vec<usize> = qp
+            .active
+            .iter()
+            .filter(|&&i| i >= qp.m_eq)
+            .map(|&i| i - qp.m_eq)
+            .collect();
+        reported.sort_unstable();
+        assert_eq!(reported, sol.active);
+    }
+
+    #[test]
+    fn unconstrained_is_the_newton_point() {
+        let mut rng = Lcg(1);
+        let n = 7;
+        let h = rng.spd(n);
+        let g = rng.vector(n);
+        let mut qp = ActiveSetQp::new(h.clone(), none(n), none(n), 10).unwrap();
+        let sol = qp.solve(&g, &[], &[]).unwrap();
+        let expected = -h.cholesky().unwrap().solve(&DVector::from_column_slice(&g));
+        assert!(sol.converged && sol.iterations == 0 && sol.active.is_empty());
+        let err = (DVector::from_column_slice(&sol.x) - expected).amax();
+        assert!(err < 1e-12, "{err}");
+    }
+
+    #[test]
+    fn two_dimensional_problem_solved_by_hand() {
+        // min (x₁ − 2)² + ½(x₂ − 2)² s.t. x₁ + x₂ ≤ 1, x₁ ≤ 5. Stationarity 2x₁ − 4 + λ = 0,
+        // x₂ − 2 + λ = 0 with x₁ + x₂ = 1 gives λ = 2, x = (1, 0).
+        let h = DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 1.0]);
+        let a_in = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 0.0]);
+        let mut qp = ActiveSetQp::new(h, none(2), a_in, 10).unwrap();
+        assert_eq!((qp.n_variables(), qp.n_constraints()), (2, 2));
+        let sol = qp.solve(&[-4.0, -2.0], &[], &[1.0, 5.0]).unwrap();
+        assert!(sol.converged && !sol.infeasible);
+        assert_eq!(sol.active, vec![0]);
+        assert_eq!(sol.iterations, 1);
+        assert!(
+            (sol.x[0] - 1.0).abs() < 1e-13 && sol.x[1].abs() < 1e-13,
+            "{sol:?}"
+        );
+        assert!((qp.u[0] - 2.0).abs() < 1e-13);
+    }
+
+    #[test]
+    fn degenerate_vertex_is_handled() {
+        // Three rows through the origin, pulled towards (1, 1): the first two suffice, and the
+        // third one is then weakly active or dropped.
+        let a_in = DMatrix::from_row_slice(3, 2, &[1.0, 1.0, 1.0, 0.0, 0.0, 1.0]);
+        let pb = Problem {
+            h: DMatrix::identity(2, 2),
+            a_eq: none(2),
+            a_in: a_in.clone(),
+        };
+        let mut qp = ActiveSetQp::new(pb.h.clone(), none(2), a_in, 10).unwrap();
+        let (g, b) = ([-1.0, -2.0], [0.0; 3]);
+        let sol = qp.solve(&g, &[], &b).unwrap();
+        assert_kkt(&qp, &pb, &g, &[], &b, &sol);
+        assert!(sol.x.iter().all(|v| v.abs() < 1e-12));
+    }
+
+    #[test]
+    fn random_box_constrained_problems_satisfy_kkt() {
+        let mut rng = Lcg(42);
+        let (n, m) = (10, 40);
+        let mut total_active = 0;
+        for trial in 0..40 {
+            let m_eq = if trial % 2 == 0 { 0 } else { 2 };
+            let pb = Problem {
+                h: rng.spd(n),
+                a_eq: rng.matrix(m_eq, n),
+                a_in: boxed(&rng.matrix(m, n)),
+            };
+            let mut qp =
+                ActiveSetQp::new(pb.h.clone(), pb.a_eq.clone(), pb.a_in.clone(), 500).unwrap();
+            // Several right-hand sides per solver, so stale workspace state would show.
+            for _ in 0..5 {
+                let x_feas = DVector::from_vec(rng.vector(n)) * 0.5;
+                let b_eq: Vec<f64> = (&pb.a_eq * &x_feas).iter().copied().collect();
+                let dense = (&pb.a_in * &x_feas).rows(0, m).into_owned();
+                let mut b_in: Vec<f64> =
+                    dense.iter().map(|v| v + 0.5 * (rng.next() + 1.0)).collect();
+                b_in.resize(m + 2 * n, 1.0);
+                let g: Vec<f64> = rng.vector(n).iter().map(|v| 20.0 * v).collect();
+                let sol = qp.solve(&g, &b_eq, &b_in).unwrap();
+                assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &sol);
+                total_active += sol.active.len();
+            }
+        }
+        // The test means little unless constraints actually bind.
+        assert!(total_active > 200 * 3, "only {total_active} active rows");
+    }
+
+    #[test]
+    fn contradictory_bounds_are_infeasible() {
+        let a_in = DMatrix::from_row_slice(2, 1, &[1.0, -1.0]);
+        let mut qp = ActiveSetQp::new(DMatrix::identity(1, 1), none(1), a_in, 10).unwrap();
+        let sol = qp.solve(&[0.0], &[], &[-1.0, -1.0]).unwrap();
+        assert!(sol.infeasible && !sol.converged, "{sol:?}");
+        // The same solver still works once the data are consistent.
+        let sol = qp.solve(&[0.0], &[], &[-1.0, 2.0]).unwrap();
+        assert!(sol.converged && (sol.x[0] + 1.0).abs() < 1e-14);
+    }
+
+    #[test]
+    fn infeasibility_needing_several_rows_is_detected() {
+        // x₁ + x₂ ≥ 3 against the box |xᵢ| ≤ 1, plus a contradictory pair of equalities.
+        let mut a_in = boxed(&DMatrix::from_row_slice(1, 2, &[-1.0, -1.0]));
+        a_in.swap_rows(0, 4);
+        let mut b_in = vec![1.0; 5];
+        b_in[4] = -3.0;
+        let mut qp = ActiveSetQp::new(DMatrix::identity(2, 2), none(2), a_in.clone(), 20).unwrap();
+        let sol = qp.solve(&[0.3, -0.1], &[], &b_in).unwrap();
+        assert!(sol.infeasible && !sol.converged, "{sol:?}");
+
+        let a_eq = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 2.0, 0.0]);
+        let mut qp = ActiveSetQp::new(DMatrix::identity(2, 2), a_eq, none(2), 20).unwrap();
+        let sol = qp.solve(&[0.0, 0.0], &[1.0, 3.0], &[]).unwrap();
+        assert!(sol.infeasible && !sol.converged, "{sol:?}");
+        let sol = qp.solve(&[0.0, 0.0], &[1.0, 2.0], &[]).unwrap();
+        assert!(sol.converged && (sol.x[0] - 1.0).abs() < 1e-14, "{sol:?}");
+    }
+
+    #[test]
+    fn equality_constraints_hold_to_1e_9() {
+        let mut rng = Lcg(7);
+        let n = 12;
+        for m_eq in [1, 4, 8] {
+            let mut a_eq = rng.matrix(m_eq, n);
+            // A redundant copy of the first row must be skipped, not reported infeasible.
+            a_eq = a_eq.insert_row(m_eq, 0.0);
+            let first = a_eq.row(0).clone_owned() * 3.0;
+            a_eq.set_row(m_eq, &first);
+            let pb = Problem {
+                h: rng.spd(n) * 100.0,
+                a_eq: a_eq.clone(),
+                a_in: boxed(&rng.matrix(20, n)),
+            };
+            let mut qp = ActiveSetQp::new(pb.h.clone(), a_eq, pb.a_in.clone(), 200).unwrap();
+            let x_feas = DVector::from_vec(rng.vector(n)) * 0.3;
+            let b_eq: Vec<f64> = (&pb.a_eq * &x_feas).iter().copied().collect();
+            let b_in: Vec<f64> = (&pb.a_in * &x_feas).iter().map(|v| v + 0.2).collect();
+            let g: Vec<f64> = rng.vector(n).iter().map(|v| 1e3 * v).collect();
+            let sol = qp.solve(&g, &b_eq, &b_in).unwrap();
+            assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &sol);
+        }
+    }
+
+    #[test]
+    fn iteration_cap_is_reported() {
+        let mut qp =
+            ActiveSetQp::new(DMatrix::identity(2, 2), none(2), DMatrix::identity(2, 2), 1).unwrap();
+        let sol = qp.solve(&[-1.0, -1.0], &[], &[0.0, 0.0]).unwrap();
+        assert!(
+            !sol.converged && !sol.infeasible && sol.iterations == 1,
+            "{sol:?}"
+        );
+    }
+
+    #[test]
+    fn bad_data_is_rejected() {
+        let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        let unsymmetric = DMatrix::from_row_slice(2, 2, &[1.0, 0.5, 0.0, 1.0]);
+        let singular = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]);
+        for h in [indefinite, unsymmetric, singular] {
+            let err = ActiveSetQp::new(h, none(2), none(2), 10).err();
+            assert_eq!(
+                err,
+                Some(HdmpcError::invalid(
+                    "hessian",
+                    "a symmetric positive definite matrix"
+                ))
+            );
+        }
+        let id = || DMatrix::identity(2, 2);
+        assert!(matches!(
+            ActiveSetQp::new(id(), DMatrix::zeros(1, 3), none(2), 10),
+            Err(HdmpcError::Dimension { arg: "a_eq", .. })
+        ));
+        assert!(matches!(
+            ActiveSetQp::new(DMatrix::zeros(2, 3), none(2), none(2), 10),
+            Err(HdmpcError::Dimension { arg: "hessian", .. })
+        ));
+        let mut qp = ActiveSetQp::new(id(), DMatrix::zeros(0, 0), id(), 10).unwrap();
+        assert!(matches!(
+            qp.solve(&[0.0], &[], &[1.0, 1.0]),
+            Err(HdmpcError::Dimension { arg: "g", .. })
+        ));
+        assert!(matches!(
+            qp.solve(&[0.0, 0.0], &[], &[1.0]),
+            Err(HdmpcError::Dimension { arg: "b_in", .. })
+        ));
+        assert_eq!(
+            qp.solve(&[0.0, f64::NAN], &[], &[1.0, 1.0]),
+            Err(HdmpcError::NonFinite { arg: "g" })
+        );
+    }
+}

@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+
+from hdmpc import Channel, FourTank, OffsetFreeEstimator
+from hdmpc.metrics import change_times, settling_times, transient_index
+
+
+def test_channel_counts_floats_and_transmissions_per_agent_per_sample():
+    ch = Channel(["a", "b"])
+    ch.send("a", "b", "plan", np.zeros(5))
+    ch.send("b", "a", "cost", 1.0)
+    assert [m.floats for m in ch.receive("b", "plan")] == [5]
+    assert ch.receive("b", "plan") == []
+    ch.end_sample()
+    ch.end_sample()
+    assert ch.mean_floats_per_agent() == pytest.approx(6 / 4)
+    assert ch.mean_transmissions_per_agent() == pytest.approx(2 / 4)
+    with pytest.raises(ValueError, match="receiver"):
+        ch.send("a", "c", "x", 1.0)
+
+
+def test_settling_is_measured_against_the_final_value():
+    t = np.arange(0, 100.0, 1.0)
+    s = np.where(t < 50, 0.0, 1.0)[:, None]
+    h = np.where(t < 50, 0.0, 0.8 * (1 - np.exp(-(t - 50) / 5.0)))[:, None]  # offset of 0.2
+    changes = change_times(t, s)
+    assert changes == [50.0]
+    (ts,) = settling_times(t, h, s, changes, band_fraction=0.05)
+    # |0.8 e^{-τ/5} − 0.8 e^{-49/5}| ≤ 0.05 from τ ≈ 5 ln(16) ≈ 13.9 s on.
+    assert ts == pytest.approx(14.0)
+    jt = transient_index(t, h, s, np.zeros((100, 1)), np.zeros((100, 1)), changes, [ts])
+    assert jt == pytest.approx(float(((h - s)[50:64] ** 2).sum()))
+
+
+def test_offset_free_estimator_recovers_plant_model_mismatch():
+    plant = FourTank()
+    model = plant.linear_model(5.0)
+    est = OffsetFreeEstimator(model)
+    h0 = np.array(plant.params.h0_m)
+    q0 = np.array(plant.params.q0_m3h)
+    h = h0.copy()
+    u = np.array([0.3, -0.2])
+    for _ in range(600):
+        x_hat, d_hat = est.correct(h - h0)
+        est.predict(u)
+        h = plant.step(h, q0 + u, 5.0)
+    x_hat, d_hat = est.correct(h - h0)
+    # At steady state the disturbance closes the gap between the linear model and the plant.
+    np.testing.assert_allclose(x_hat, h - h0, atol=1e-6)
+    np.testing.assert_allclose(model.a @ x_hat + model.b @ u + d_hat, x_hat, atol=1e-6)

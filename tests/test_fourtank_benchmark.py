@@ -1,0 +1,119 @@
+"""The four-tank experiment end to end: closed loop, indices, CSV/JSON contract, CLI errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hdmpc import FourTankParams
+from hdmpc.benchmarks.fourtank import FourTankExperiment, run_controller
+from hdmpc.metrics import performance_index
+
+CENTRALIZED = ("centralized-tracking", "centralized-regulation")
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {name: run_controller(name) for name in (*CENTRALIZED, "decentralized")}
+
+
+def test_schedule_and_window_match_the_spec():
+    exp = FourTankExperiment()
+    t, s = exp.times(), exp.setpoints()
+    assert t[0] == 0 and t[-1] == 11995 and len(t) == 2400
+    assert ((t >= 2700) & (t < 12000)).sum() == 1860
+    np.testing.assert_array_equal(s[t == 2995][0], [0.65, 0.65])
+    np.testing.assert_array_equal(s[t == 3000][0], [0.30, 0.30])
+    np.testing.assert_array_equal(s[t == 6000][0], [0.50, 0.75])
+    np.testing.assert_array_equal(s[t == 11995][0], [0.90, 0.75])
+
+
+@pytest.mark.parametrize("name", CENTRALIZED)
+def test_centralized_closed_loop_satisfies_the_constraints(runs, name):
+    run, p = runs[name], FourTankParams()
+    assert (run.h >= np.array(p.h_min_m) - 1e-3).all() and (run.h <= np.array(p.h_max_m) + 1e-3).all()
+    assert (run.q >= 0).all() and (run.q <= np.array(p.q_max_m3h)).all()
+    assert run.report.fallbacks == 0
+
+
+@pytest.mark.parametrize("name", CENTRALIZED)
+def test_offset_free_controllers_reach_every_setpoint(runs, name):
+    run = runs[name]
+    for end in (2995, 5995, 8995, 11995):
+        k = int(np.flatnonzero(run.t == end)[0])
+        np.testing.assert_allclose(run.h[k, :2], run.s[k], atol=2e-3)
+
+
+def test_regulation_beats_decentralized(runs):
+    assert runs["centralized-regulation"].J < runs["decentralized"].J
+
+
+def test_reported_j_equals_j_recomputed_from_the_log(runs, tmp_path):
+    for name, run in runs.items():
+        path = tmp_path / f"{name}.csv"
+        run.write_csv(str(path))
+        data = np.genfromtxt(path, delimiter=",", names=True)
+        t, h = data["t"], np.column_stack([data["h1"], data["h2"]])
+        q, s = np.column_stack([data["qa"], data["qb"]]), np.column_stack([data["s1"], data["s2"]])
+        j = performance_index(t, h, s, q, run.q_steady)
+        assert j == pytest.approx(run.J, rel=1e-8)
+        by_hand = sum(
+            (h[k] - s[k]) @ (h[k] - s[k]) + 0.01 * (q[k] - run.q_steady[k]) @ (q[k] - run.q_steady[k])
+            for k in range(len(t)) if 2700 <= t[k] < 12000
+        )
+        assert by_hand == pytest.approx(run.J, rel=1e-8)
+
+
+def test_computation_is_measured(runs):
+    assert runs["centralized-regulation"].report.qps_per_step == 1.0
+    assert runs["decentralized"].report.qps_per_step == 2.0
+    assert runs["decentralized"].report.floats == 0.0
+    assert runs["centralized-regulation"].report.solver_time_s > 0
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "hdmpc", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_cli_writes_the_csv_and_json_contract(tmp_path):
+    out = tmp_path / "res"
+    proc = _cli("fourtank", "--controllers", "centralized-regulation", "--out", str(out), "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    assert "centralized-regulation" in proc.stdout
+    doc = json.loads((out / "results.json").read_text())
+    row = doc["controllers"]["centralized-regulation"]
+    for key in ("J", "J_t", "t_s", "N", "floats", "transmissions", "qps_per_step", "qp_variables",
+                "wall_s", "solver_s"):
+        assert key in row
+    assert row["N"] == 5
+    lines = (out / "centralized-regulation.csv").read_text().splitlines()
+    assert lines[0] == "t,h1,h2,h3,h4,qa,qb,s1,s2"
+    assert len(lines) == 2401
+    assert lines[1].startswith("0,") and lines[-1].startswith("11995,")
+    assert not list(out.glob("*.png"))
+
+
+def test_cli_draws_figures(tmp_path):
+    proc = _cli("fourtank", "--controllers", "decentralized", "--out", str(tmp_path), "--horizon", "3")
+    assert proc.returncode == 0, proc.stderr
+    for fig in ("setpoints.png", "levels.png", "inputs.png", "lower_tanks.png"):
+        assert (tmp_path / fig).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("args", "allowed"),
+    [
+        (["--controllers", "nope"], "centralized-regulation"),
+        (["--horizon", "0"], "integer ≥ 1"),
+        (["--horizon", "x"], "integer ≥ 1"),
+        (["--out", "/proc/forbidden/dir"], "writable folder"),
+    ],
+)
+def test_cli_bad_arguments_exit_2_with_one_line(args, allowed):
+    proc = _cli("fourtank", *args)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert allowed in proc.stderr

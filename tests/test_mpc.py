@@ -1,0 +1,116 @@
+import numpy as np
+import pytest
+from hypothesis import assume, event, given
+from hypothesis import strategies as st
+
+from hdmpc import LinearModel, MpcProblem
+
+
+@st.composite
+def stable_problems(draw):
+    nx = draw(st.integers(2, 4))
+    nu = draw(st.integers(1, 2))
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(nx, nx))
+    a *= draw(st.floats(0.3, 0.95)) / max(abs(np.linalg.eigvals(a)))
+    b = rng.normal(size=(nx, nu))
+    x_hi = rng.uniform(0.2, 2.0, nx)
+    x_lo = -rng.uniform(0.2, 2.0, nx)
+    u_hi = rng.uniform(0.1, 1.0, nu)
+    u_lo = -rng.uniform(0.1, 1.0, nu)
+    spread = draw(st.sampled_from([0.9, 1.3]))
+    x0 = rng.uniform(spread * x_lo, spread * x_hi)
+    horizon = draw(st.integers(1, 8))
+    return LinearModel(a, b, np.eye(nx), 1.0), horizon, (x_lo, x_hi), (u_lo, u_hi), x0
+
+
+@given(stable_problems())
+def test_condensed_and_sparse_give_the_same_optimum(case):
+    """Same optimal cost always; same plan when no state bound has to be violated. With the
+    slack active the cost is dominated by the 1e4 penalty and the inputs are determined only to
+    the solver's relative gap, so there only the costs are compared."""
+    model, horizon, xb, ub, x0 = case
+    q, r = np.eye(model.nx), 0.1 * np.eye(model.nu)
+    plans = []
+    for form in ("sparse", "condensed"):
+        prob = MpcProblem(model, horizon, q, r, xb, ub, form=form)
+        plans.append(prob.solve(x0))
+    sparse, condensed = plans
+    assume(sparse.status == condensed.status == "solved")
+    scale = max(1.0, abs(sparse.objective))
+    assert abs(sparse.objective - condensed.objective) <= 1e-6 * scale
+    if max(sparse.slack, condensed.slack) < 1e-7:
+        event("inputs compared")
+        np.testing.assert_allclose(sparse.inputs, condensed.inputs, atol=1e-5)
+    assert (sparse.inputs <= ub[1] + 1e-7).all() and (sparse.inputs >= ub[0] - 1e-7).all()
+
+
+def _double_integrator():
+    a = np.array([[1.0, 1.0], [0.0, 1.0]])
+    b = np.array([[0.5], [1.0]])
+    return LinearModel(a, b, np.eye(2), 1.0)
+
+
+def test_infeasible_solve_leaves_an_input_and_counts_it():
+    model = _double_integrator()
+    # Terminal equality at x_ref far away with |u| ≤ 0.01 in 2 steps: primal infeasible.
+    prob = MpcProblem(model, 2, np.eye(2), np.eye(1), ([-np.inf] * 2, [np.inf] * 2), ([-0.01], [0.01]),
+                      terminal="equality")
+    plan = prob.solve([0.0, 0.0], x_ref=[5.0, 0.0])
+    assert plan.fallback and plan.inputs.shape == (2, 1)
+    assert np.isfinite(plan.inputs).all() and abs(plan.inputs).max() <= 0.01
+    assert prob.counters.fallbacks == 1
+    ok = prob.solve([0.0, 0.0], x_ref=[0.0, 0.0])
+    assert not ok.fallback and prob.counters.solves == 2
+
+
+def test_soft_state_bound_violation_is_counted_not_fatal():
+    model = _double_integrator()
+    prob = MpcProblem(model, 5, np.eye(2), np.eye(1), ([-1.0, -1.0], [1.0, 1.0]), ([-0.1], [0.1]))
+    plan = prob.solve([0.5, 1.0])  # the velocity cannot be braked inside the bound in one step
+    assert plan.slack > 0 and prob.counters.soft_violations == 1
+    assert abs(plan.inputs).max() <= 0.1 + 1e-7
+
+
+def test_unconstrained_plan_matches_lqr_when_p_is_the_riccati_solution():
+    model = _double_integrator()
+    q, r = np.eye(2), np.eye(1)
+    inf = np.full(2, np.inf)
+    prob = MpcProblem(model, 3, q, r, (-inf, inf), ([-np.inf], [np.inf]))
+    from hdmpc import dlqr
+
+    k, _ = dlqr(model.a, model.b, q, r)
+    x0 = np.array([1.0, -0.5])
+    np.testing.assert_allclose(prob.solve(x0).inputs[0], -k @ x0, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "exc", "match"),
+    [
+        ({"horizon": 0}, ValueError, "horizon"),
+        ({"horizon": 2.5}, TypeError, "horizon"),
+        ({"form": "dense"}, ValueError, "form"),
+        ({"terminal": "set"}, ValueError, "terminal"),
+        ({"q": np.ones((3, 3))}, ValueError, "q"),
+        ({"r": -np.eye(1)}, ValueError, "r"),
+        ({"soft_penalty": 0.0}, ValueError, "soft_penalty"),
+        ({"u_bounds": ([1.0], [-1.0])}, ValueError, "u_min"),
+    ],
+)
+def test_bad_configuration_is_refused_by_name(kwargs, exc, match):
+    args = {"model": _double_integrator(), "horizon": 3, "q": np.eye(2), "r": np.eye(1),
+            "x_bounds": ([-1.0] * 2, [1.0] * 2), "u_bounds": ([-1.0], [1.0])}
+    args.update(kwargs)
+    with pytest.raises(exc, match=match):
+        MpcProblem(**args)
+
+
+def test_bad_solve_arguments_are_refused_by_name():
+    prob = MpcProblem(_double_integrator(), 3, np.eye(2), np.eye(1), ([-1.0] * 2, [1.0] * 2), ([-1.0], [1.0]))
+    with pytest.raises(ValueError, match="x0"):
+        prob.solve([0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="x0"):
+        prob.solve([np.nan, 0.0])
+    with pytest.raises(ValueError, match="c"):
+        prob.solve([0.0, 0.0], c=[1.0, 2.0, 3.0])

@@ -1,0 +1,66 @@
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hdmpc import FourTank, FourTankParams
+
+PLANT = FourTank()
+levels = st.tuples(*[st.floats(0.2, 1.36)] * 4).map(np.array)
+flows = st.tuples(st.floats(0.0, 3.26), st.floats(0.0, 4.0)).map(np.array)
+
+
+@given(levels, flows)
+def test_rk4_step_within_1e7_m_of_tight_adaptive_reference(h, q):
+    fast = PLANT.step(h, q, 5.0)
+    exact = PLANT.core.step_reference(h, q, 5.0, 1e-13)
+    assert np.abs(fast - exact).max() <= 1e-7
+
+
+@pytest.mark.parametrize("s", [(0.65, 0.65), (0.3, 0.3), (0.5, 0.75), (0.9, 0.75)])
+def test_steady_state_is_equilibrium_and_inside_limits(s):
+    h, q = PLANT.steady_state(*s)
+    assert np.abs(PLANT.core.derivative(h, q)).max() < 1e-15
+    p = FourTankParams()
+    assert (h >= np.array(p.h_min_m)).all() and (h <= np.array(p.h_max_m)).all()
+    assert (q >= 0).all() and (q <= np.array(p.q_max_m3h)).all()
+    np.testing.assert_allclose(PLANT.step(h, q, 5.0), h, atol=1e-12)
+
+
+def test_empty_tank_never_gives_nan():
+    h = np.zeros(4)
+    for _ in range(100):
+        h = PLANT.step(h, np.zeros(2), 5.0)
+        assert np.isfinite(h).all() and (h >= 0).all()
+    h = PLANT.step(np.array([1e-12, 0.0, 1e-9, 0.0]), np.array([0.5, 0.0]), 5.0)
+    assert np.isfinite(h).all() and (h >= 0).all()
+
+
+def test_pumps_saturate_at_their_limits():
+    h = np.full(4, 0.5)
+    np.testing.assert_array_equal(PLANT.step(h, [10.0, 10.0], 5.0), PLANT.step(h, [3.26, 4.0], 5.0))
+
+
+@pytest.mark.parametrize(
+    ("h", "q", "dt", "exc", "name"),
+    [
+        ([0.5, 0.5, 0.5], [1.0, 1.0], 5.0, ValueError, "h_m"),
+        ([0.5, 0.5, 0.5, np.nan], [1.0, 1.0], 5.0, ValueError, "h_m"),
+        ([0.5] * 4, [1.0, np.inf], 5.0, ValueError, "q_m3h"),
+        ([0.5] * 4, [1.0, 1.0], -5.0, ValueError, "dt"),
+        ([0.5, -0.1, 0.5, 0.5], [1.0, 1.0], 5.0, ValueError, "h"),
+        ("abcd", [1.0, 1.0], 5.0, TypeError, "h_m"),
+    ],
+)
+def test_bad_step_input_names_the_argument(h, q, dt, exc, name):
+    with pytest.raises(exc, match=name):
+        PLANT.step(h, q, dt)
+
+
+def test_bad_parameters_are_refused():
+    with pytest.raises(ValueError, match="params"):
+        FourTank(FourTankParams(area_m2=-1.0))
+    with pytest.raises(ValueError, match="outlet_m2"):
+        FourTank(FourTankParams(outlet_m2=(1.0, 2.0)))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="substeps"):
+        FourTank(substeps=0)
