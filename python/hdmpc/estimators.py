@@ -45,7 +45,9 @@ class OffsetFreeEstimator:
     The disturbance enters every state equation (B_d = I, C_d = 0; Maeder & Morari, CDC 2007,
     with n_d = n_x). With all states measured, the estimate absorbs any steady plant–model
     mismatch, which the target calculation then compensates. With `disturbance=False` the
-    filter estimates x only and d̂ is always 0 (no offset removal).
+    filter estimates x only and d̂ is always 0 (no offset removal). Variances in model units
+    (the four-tank: m²): `state_noise` on x, `disturbance_noise` on d per sample,
+    `measurement_noise` on y.
     """
 
     def __init__(
@@ -56,28 +58,27 @@ class OffsetFreeEstimator:
         measurement_noise: float = 1e-6,
         disturbance: bool = True,
     ) -> None:
-        nx, nu, ny = model.nx, model.nu, model.ny
-        nd = nx if disturbance else 0
-        a = np.block([[model.a, np.eye(nx, nd)], [np.zeros((nd, nx)), np.eye(nd)]])
-        b = np.vstack([model.b, np.zeros((nd, nu))])
-        c = np.hstack([model.c, np.zeros((ny, nd))])
-        w = np.diag(
-            [positive_float("state_noise", state_noise)] * nx
-            + [positive_float("disturbance_noise", disturbance_noise)] * nd
+        self._filter = _core.KalmanFilter.offset_free(
+            model.a,
+            model.b,
+            model.c,
+            positive_float("state_noise", state_noise),
+            positive_float("disturbance_noise", disturbance_noise),
+            positive_float("measurement_noise", measurement_noise),
+            disturbance,
         )
-        v = positive_float("measurement_noise", measurement_noise) * np.eye(ny)
-        self._filter = KalmanFilter(a, b, c, w, v)
-        self.nx, self.nd = nx, nd
-        self.reset(np.zeros(nx))
+        self.nx = model.nx
+        self.nd = self._filter.n_states - model.nx
+        self._zero_d = np.zeros(self.nx)
+        self.reset(np.zeros(self.nx))
 
     def reset(self, x0: object) -> None:
         self._filter.reset(np.concatenate([as_vector("x0", x0, self.nx), np.zeros(self.nd)]))
 
     def correct(self, y: object) -> tuple[FloatArray, FloatArray]:
         """Measurement update: returns (x̂, d̂); d̂ is zeros without a disturbance model."""
-        est = self._filter.correct(y)
-        d = est[self.nx :] if self.nd else np.zeros(self.nx)
-        return est[: self.nx], d
+        est = self._filter.correct(np.asarray(y, dtype=np.float64))
+        return est[: self.nx], (est[self.nx :] if self.nd else self._zero_d)
 
     def predict(self, u: object) -> None:
-        self._filter.predict(u)
+        self._filter.predict(np.asarray(u, dtype=np.float64))

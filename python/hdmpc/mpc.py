@@ -17,6 +17,7 @@ from ._validate import FloatArray, as_matrix, as_vector, positive_float, positiv
 from .models import LinearModel, dare
 
 Form = Literal["sparse", "condensed"]
+SolverKind = Literal["auto", "clarabel", "active-set"]
 TerminalKind = Literal["free", "equality"]
 
 
@@ -69,6 +70,10 @@ class MpcProblem:
 
     Units are those of the model (the four-tank: m and m³/h in deviation from the operating point).
     `p` defaults to the LQR Riccati solution, so the terminal cost is the unconstrained cost-to-go.
+
+    `solver`: "clarabel" (interior point, any problem), "active-set" (dense Goldfarb–Idnani, needs
+    a positive definite Hessian: use with `form="condensed"`), or "auto" (active-set when it
+    applies and the QP has ≤ 150 variables, else Clarabel). `solver_name` tells what is used.
     """
 
     def __init__(
@@ -88,6 +93,7 @@ class MpcProblem:
         max_iter: int = 100,
         tolerance: float = 1e-8,
         iterative_refinement: bool = True,
+        solver: SolverKind = "clarabel",
     ) -> None:
         nx, nu = model.nx, model.nu
         q_ = as_matrix("q", q, nx, nx)
@@ -124,6 +130,7 @@ class MpcProblem:
             max_iter=positive_int("max_iter", max_iter),
             tolerance=positive_float("tolerance", tolerance),
             iterative_refinement=bool(iterative_refinement),
+            solver=solver,
         )
         self.u_bounds = (np.asarray(u_bounds[0], float), np.asarray(u_bounds[1], float))
         self.counters = SolveCounters()
@@ -140,6 +147,15 @@ class MpcProblem:
     @property
     def form(self) -> str:
         return self._qp.form
+
+    @property
+    def solver_name(self) -> str:
+        return self._qp.solver
+
+    @property
+    def core(self) -> _core.MpcQp:
+        """The Rust QP object (to build composite Rust controllers from this problem)."""
+        return self._qp
 
     def reset(self) -> None:
         self._last = None

@@ -131,6 +131,7 @@ class RunResult:
             "fallbacks": r.fallbacks,
             "soft_violations": r.soft_violations,
             "max_level_violation_m": self.max_level_violation_m(),
+            "qp_solvers": r.solvers,
         }
 
     def max_level_violation_m(self, params: Optional[FourTankParams] = None) -> float:
@@ -169,22 +170,36 @@ def run_controller(
     steady = {tuple(sp): plant.steady_state(*sp)[1] for sp in np.unique(s, axis=0)}
     q_steady = np.array([steady[tuple(sp)] for sp in s])
     h = as_vector("initial_levels_m", experiment.initial_levels_m or params.h0_m, 4)
-    n = experiment.n_samples
-    log_h, log_q = np.empty((n, 4)), np.empty((n, 2))
-    u_lo, u_hi = plant.input_bounds()
-    every = max(1, n // 20)
     start = time.perf_counter()
-    for k in range(n):
-        q = np.clip(controller.step(h, s[k]), u_lo, u_hi)
-        log_h[k], log_q[k] = h, q
-        h = plant.step(h, q, experiment.ts_s)
-        if progress is not None and (k + 1) % every == 0:
-            progress(name, k + 1, n)
+    simulate = getattr(controller, "simulate", None)
+    if simulate is not None:
+        log_h, log_q = simulate(plant, s, h, experiment.ts_s)
+        if progress is not None:
+            progress(name, experiment.n_samples, experiment.n_samples)
+    else:
+        log_h, log_q = _python_loop(name, controller, plant, s, h, experiment.ts_s, progress)
     wall = time.perf_counter() - start
     return RunResult(
         name, t, log_h, log_q, s, q_steady, controller.report(), wall, tuning.horizon,
         experiment.index_window_s, experiment.settle_band_fraction,
     )
+
+
+def _python_loop(
+    name: str, controller: Controller, plant: FourTank, s: FloatArray, h: FloatArray, ts_s: float,
+    progress: Optional[Progress],
+) -> tuple[FloatArray, FloatArray]:
+    n = len(s)
+    log_h, log_q = np.empty((n, 4)), np.empty((n, 2))
+    u_lo, u_hi = plant.input_bounds()
+    every = max(1, n // 20)
+    for k in range(n):
+        q = np.clip(controller.step(h, s[k]), u_lo, u_hi)
+        log_h[k], log_q[k] = h, q
+        h = plant.step(h, q, ts_s)
+        if progress is not None and (k + 1) % every == 0:
+            progress(name, k + 1, n)
+    return log_h, log_q
 
 
 @dataclass
@@ -217,7 +232,7 @@ class BenchmarkResult:
             lines.append(
                 f"{name:<24}{run.J:>8.2f}{run.J_t:>8.2f}{run.t_s:>9.0f}{run.horizon:>5}"
                 f"{r.floats:>8.1f}{r.transmissions:>7.1f}{r.qps_per_step:>9.2f}{r.qp_variables:>6}"
-                f"{run.wall_s:>10.2f}{r.solver_time_s:>11.2f}   {pub_txt}"
+                f"{run.wall_s:>10.3f}{r.solver_time_s:>11.3f}   {pub_txt}"
             )
         lines.append("Ours: nominal simulation of eq. (2.1). "
                      "Published: real-plant experiments (spec Table 2.2).")

@@ -1,7 +1,7 @@
 """Single-agent MPC building blocks: one estimator and one QP over the agent's own model.
 
-The centralized controllers are one such agent over the full plant; the decentralized one is
-several, each over its own subsystem.
+The centralized tracking controller is one such agent over the full plant; the decentralized one
+is several, each over its own subsystem.
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ import numpy as np
 
 from .._validate import FloatArray
 from ..estimators import OffsetFreeEstimator
-from ..models import steady_state_target
 from ..mpc import MpcProblem, Plan, TerminalKind
 from .base import MpcTuning, PlantDesign
 
@@ -40,35 +39,6 @@ class _EstimatingAgent:
     def reset(self) -> None:
         self.estimator.reset(np.zeros(self.design.model.nx))
         self.plan = None
-
-
-class RegulationAgent(_EstimatingAgent):
-    """Offset-free MPC for regulation (Maeder & Morari, CDC 2007):
-
-    1. (x̂, d̂) ← estimator(y)
-    2. (x_s, u_s) ← x_s = A x_s + B u_s + d̂,  H x_s = s
-    3. plan ← argmin MPC(x̂; x_s, u_s; c = d̂)
-    4. apply u_0
-    """
-
-    def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
-        super().__init__(design, tuning, offset_free=True)
-        self.problem = tuning.problem(design)
-        self.targets_outside_bounds = 0
-
-    def step(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        x_hat, d_hat = self.estimate(y)
-        m = self.design.model
-        r = setpoint - self.design.tracked @ self.design.x_op
-        x_s, u_s, _ = steady_state_target(m.a, m.b, self.design.tracked, r, c=d_hat)
-        self._count_target(x_s, u_s)
-        plan = self.problem.solve(x_hat, x_ref=x_s, u_ref=u_s, c=d_hat)
-        return self.apply(plan)
-
-    def _count_target(self, x_s: FloatArray, u_s: FloatArray) -> None:
-        (x_lo, x_hi), (u_lo, u_hi) = self.design.deviation_bounds()
-        if (x_s < x_lo).any() or (x_s > x_hi).any() or (u_s < u_lo).any() or (u_s > u_hi).any():
-            self.targets_outside_bounds += 1
 
 
 class TrackingAgent(_EstimatingAgent):

@@ -9,14 +9,14 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Optional
+from typing import ClassVar, Optional, Protocol
 
 import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel
 from ..models import LinearModel, PartitionedModel, dare
-from ..mpc import Form, MpcProblem
+from ..mpc import Form, MpcProblem, SolveCounters, SolverKind
 
 
 @dataclass(frozen=True)
@@ -94,9 +94,12 @@ class MpcTuning:
     offset_weight: float = 100.0
     """Tracking MPC: T = offset_weight · H P Hᵀ on ‖H x_s − y_t‖² (Limon et al. 2008 take
     T = 100 P; P is the LQR cost-to-go)."""
-    form: Form = "sparse"
+    form: Form = "condensed"
+    solver: SolverKind = "auto"
+    """"auto": the dense active-set solver where the condensed Hessian is positive definite,
+    Clarabel elsewhere (measured per problem, benches/README.md)."""
     iterative_refinement: bool = True
-    """Clarabel's KKT refinement (off: ~40 % faster solves here; see benches/README.md)."""
+    """Clarabel's KKT refinement (off: ~40 % faster Clarabel solves here)."""
     soft_penalty: float = 1e4
     """Linear (exact) penalty on the state-bound slack, per m."""
     state_noise: float = 1e-8
@@ -127,7 +130,8 @@ class MpcTuning:
         return MpcProblem(
             design.model, self.horizon, q, r, x_bounds, u_bounds,
             form=self.form, soft_penalty=self.soft_penalty,
-            iterative_refinement=self.iterative_refinement, **kwargs,  # type: ignore[arg-type]
+            iterative_refinement=self.iterative_refinement, solver=self.solver,
+            **kwargs,  # type: ignore[arg-type]
         )
 
 
@@ -145,7 +149,23 @@ class ControllerReport:
     soft_violations: int
     floats: float
     transmissions: float
-    extra: dict[str, float] = field(default_factory=dict)
+    solvers: list[str] = field(default_factory=list)
+
+
+class Accounted(Protocol):
+    """Anything that solves QPs for a controller and counts what it did."""
+
+    @property
+    def counters(self) -> SolveCounters: ...
+
+    @property
+    def n_variables(self) -> int: ...
+
+    @property
+    def n_constraints(self) -> int: ...
+
+    @property
+    def solver_name(self) -> str: ...
 
 
 class Controller(ABC):
@@ -160,7 +180,7 @@ class Controller(ABC):
         self.samples = 0
 
     @abstractmethod
-    def problems(self) -> Sequence[MpcProblem]:
+    def problems(self) -> Sequence[Accounted]:
         """Every QP the controller solves, for accounting."""
 
     @abstractmethod
@@ -194,4 +214,5 @@ class Controller(ABC):
             soft_violations=sum(p.counters.soft_violations for p in probs),
             floats=self.channel.mean_floats_per_agent(),
             transmissions=self.channel.mean_transmissions_per_agent(),
+            solvers=sorted({p.solver_name for p in probs}),
         )

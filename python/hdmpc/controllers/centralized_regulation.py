@@ -1,17 +1,53 @@
 """Centralized standard MPC for regulation, offset-free (spec section 2.2, row 2 of Table 2.2).
 
-One agent holds the full linear model; per sample it estimates state and disturbance, computes
-the steady-state target of the set-points, and solves one QP (see `RegulationAgent`).
+Per sample (Maeder & Morari, CDC 2007):
+
+1. (x̂, d̂) ← steady-state Kalman filter on x⁺ = A x + B u + d, d⁺ = d, y = C x
+2. (x_s, u_s) ← x_s = A x_s + B u_s + d̂,  H x_s = s      (square here; least squares otherwise)
+3. plan ← argmin Σ ‖x_k − x_s‖²_Q + ‖u_k − u_s‖²_R + ‖x_N − x_s‖²_P  s.t. x⁺ = A x + B u + d̂,
+   pump limits, softened level limits
+4. apply u_0 (the shifted previous plan if the QP fails, counted)
+
+The whole sample is one call into the Rust core (`_core.OffsetFreeRegulator`), and a whole run
+can stay there (`simulate`): this controller is the speed reference of the benchmark, so its
+loop is kept free of Python overhead. The QP is the one `MpcTuning.problem` describes.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
+from .. import _core
 from .._validate import FloatArray
-from ..mpc import MpcProblem
-from .agents import RegulationAgent
-from .base import Controller, MpcTuning, PlantDesign
+from ..mpc import SolveCounters
+from ..plants import FourTank
+from .base import Accounted, Controller, MpcTuning, PlantDesign
+
+
+class _RegulatorAccount:
+    """Presents the Rust regulator's counters like an `MpcProblem`'s."""
+
+    def __init__(self, core: _core.OffsetFreeRegulator) -> None:
+        self._core = core
+
+    @property
+    def counters(self) -> SolveCounters:
+        solves, iterations, solver_s, fallbacks, soft, _ = self._core.counters()
+        return SolveCounters(solves, iterations, solver_s, fallbacks, soft)
+
+    @property
+    def n_variables(self) -> int:
+        return self._core.n_variables
+
+    @property
+    def n_constraints(self) -> int:
+        return self._core.n_constraints
+
+    @property
+    def solver_name(self) -> str:
+        return self._core.solver
 
 
 class CentralizedRegulation(Controller):
@@ -19,13 +55,34 @@ class CentralizedRegulation(Controller):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
         super().__init__(design, tuning, agents=("central",))
-        self.agent = RegulationAgent(design, tuning)
+        qp = tuning.problem(design).core
+        self.core = _core.OffsetFreeRegulator(
+            qp, design.model.c, design.tracked, design.x_op, design.u_op,
+            tuning.state_noise, tuning.disturbance_noise, tuning.measurement_noise,
+        )
 
-    def problems(self) -> Sequence[MpcProblem]:
-        return (self.agent.problem,)
+    def problems(self) -> Sequence[Accounted]:
+        return (_RegulatorAccount(self.core),)
+
+    @property
+    def targets_outside_bounds(self) -> int:
+        return self.core.counters()[5]
 
     def reset(self) -> None:
-        self.agent.reset()
+        self.core.reset()
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        return self.agent.step(y, setpoint)
+        return self.core.step(y, setpoint)
+
+    def simulate(
+        self, plant: FourTank, setpoints: FloatArray, h0_m: FloatArray, ts_s: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """A whole closed-loop run in Rust: (levels m, applied flows m³/h) per sample."""
+        h, q = _core.simulate_fourtank_regulator(
+            plant.core, self.core, np.ascontiguousarray(setpoints, dtype=float),
+            np.asarray(h0_m, dtype=float), float(ts_s),
+        )
+        self.samples += len(setpoints)
+        for _ in range(len(setpoints)):
+            self.channel.end_sample()
+        return h, q

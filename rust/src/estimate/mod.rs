@@ -60,6 +60,60 @@ impl SteadyStateKalman {
         })
     }
 
+    /// Filter for x⁺ = A x + B u + d, d⁺ = d, y = C x: a disturbance on every state equation
+    /// (B_d = I, C_d = 0; Maeder & Morari, CDC 2007, with n_d = n_x), or none when
+    /// `disturbance` is false. Variances: `state_noise` on x, `disturbance_noise` on d (random
+    /// walk per sample), `measurement_noise` on y.
+    pub fn offset_free(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        c: &DMatrix<f64>,
+        noise: [f64; 3],
+        disturbance: bool,
+    ) -> Result<Self> {
+        ensure_square("a", a)?;
+        let [state_noise, disturbance_noise, measurement_noise] = noise;
+        for (arg, v) in [
+            ("state_noise", state_noise),
+            ("disturbance_noise", disturbance_noise),
+            ("measurement_noise", measurement_noise),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(HdmpcError::invalid(arg, "a finite variance > 0"));
+            }
+        }
+        let nx = a.nrows();
+        let nd = if disturbance { nx } else { 0 };
+        let (nu, ny) = (b.ncols(), c.nrows());
+        ensure_shape("b", b, nx, nu)?;
+        ensure_shape("c", c, ny, nx)?;
+        let mut aa = DMatrix::identity(nx + nd, nx + nd);
+        aa.view_mut((0, 0), (nx, nx)).copy_from(a);
+        for i in 0..nd {
+            aa[(i, nx + i)] = 1.0;
+        }
+        let mut ba = DMatrix::zeros(nx + nd, nu);
+        ba.view_mut((0, 0), (nx, nu)).copy_from(b);
+        let mut ca = DMatrix::zeros(ny, nx + nd);
+        ca.view_mut((0, 0), (ny, nx)).copy_from(c);
+        let w = DMatrix::from_diagonal(&DVector::from_iterator(
+            nx + nd,
+            (0..nx + nd).map(|i| {
+                if i < nx {
+                    state_noise
+                } else {
+                    disturbance_noise
+                }
+            }),
+        ));
+        let v = DMatrix::identity(ny, ny) * measurement_noise;
+        Self::new(aa, ba, ca, &w, &v)
+    }
+
+    pub fn n_states(&self) -> usize {
+        self.prior.len()
+    }
+
     pub fn gain(&self) -> &DMatrix<f64> {
         &self.gain
     }

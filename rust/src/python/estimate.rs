@@ -25,6 +25,36 @@ impl KalmanFilter {
         Ok(Self { inner })
     }
 
+    /// Filter for x⁺ = A x + B u + d, d⁺ = d, y = C x (a disturbance on every state), or for
+    /// x alone when `disturbance` is false; the arguments are the three noise variances.
+    #[staticmethod]
+    #[pyo3(signature = (a, b, c, state_noise, disturbance_noise, measurement_noise, disturbance=true))]
+    fn offset_free(
+        a: PyReadonlyArray2<'_, f64>,
+        b: PyReadonlyArray2<'_, f64>,
+        c: PyReadonlyArray2<'_, f64>,
+        state_noise: f64,
+        disturbance_noise: f64,
+        measurement_noise: f64,
+        disturbance: bool,
+    ) -> PyResult<Self> {
+        let noise = [state_noise, disturbance_noise, measurement_noise];
+        let inner = SteadyStateKalman::offset_free(
+            &matrix(&a),
+            &matrix(&b),
+            &matrix(&c),
+            noise,
+            disturbance,
+        )
+        .py()?;
+        Ok(Self { inner })
+    }
+
+    #[getter]
+    fn n_states(&self) -> usize {
+        self.inner.n_states()
+    }
+
     #[getter]
     fn gain<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         py_matrix(py, self.inner.gain())

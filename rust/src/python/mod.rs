@@ -1,5 +1,6 @@
 //! The PyO3 bindings: the only place Python types appear. Builds the private `hdmpc._core`.
 
+mod control;
 mod convert;
 mod estimate;
 mod linalg;
@@ -14,6 +15,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     plant::register(m)?;
     qp::register(m)?;
     estimate::register(m)?;
+    control::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

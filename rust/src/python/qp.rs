@@ -1,5 +1,6 @@
 use super::convert::{matrix, py_rows, py_vector, vec_of, vector, IntoPyResult};
 use crate::error::HdmpcError;
+use crate::qp::Backend;
 use crate::qp::{
     Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, ParametricQp, QpSolver, SolverOptions,
     Terminal, TrackingSpec,
@@ -7,13 +8,25 @@ use crate::qp::{
 use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
-fn parse_form(form: &str) -> PyResult<Form> {
+pub fn parse_form(form: &str) -> PyResult<Form> {
     match form {
         "sparse" => Ok(Form::Sparse),
         "condensed" => Ok(Form::Condensed),
         _ => Err(super::convert::to_py_err(HdmpcError::invalid(
             "form",
             format!("'sparse' or 'condensed', got '{form}'"),
+        ))),
+    }
+}
+
+pub fn parse_backend(solver: &str) -> PyResult<Backend> {
+    match solver {
+        "clarabel" => Ok(Backend::Clarabel),
+        "active-set" => Ok(Backend::ActiveSet),
+        "auto" => Ok(Backend::Auto),
+        _ => Err(super::convert::to_py_err(HdmpcError::invalid(
+            "solver",
+            format!("'auto', 'clarabel' or 'active-set', got '{solver}'"),
         ))),
     }
 }
@@ -33,12 +46,16 @@ fn parse_terminal(terminal: &str) -> PyResult<Terminal> {
 #[pyclass(module = "hdmpc._core")]
 pub struct MpcQp {
     solver: QpSolver,
+    // Kept so that composite controllers (the Rust regulator) can be built from a validated QP.
+    pub spec: MpcSpec,
+    pub form: Form,
+    pub options: SolverOptions,
 }
 
 #[pymethods]
 impl MpcQp {
     #[new]
-    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true))]
+    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         a: PyReadonlyArray2<'_, f64>,
@@ -61,6 +78,7 @@ impl MpcQp {
         tolerance: f64,
         equilibrate: bool,
         iterative_refinement: bool,
+        solver: &str,
     ) -> PyResult<Self> {
         let horizon = usize::try_from(horizon).map_err(|_| {
             super::convert::to_py_err(HdmpcError::invalid("horizon", "an integer ≥ 1"))
@@ -94,15 +112,20 @@ impl MpcQp {
             soft_linear: soft_penalty,
             soft_quadratic,
         };
-        let qp = ParametricQp::build(&spec, parse_form(form)?).py()?;
+        let form = parse_form(form)?;
         let options = SolverOptions {
+            backend: parse_backend(solver)?,
             max_iter,
             tolerance,
             equilibrate,
             iterative_refinement,
         };
+        let qp = ParametricQp::build(&spec, form).py()?;
         Ok(Self {
             solver: QpSolver::new(qp, &options).py()?,
+            spec,
+            form,
+            options,
         })
     }
 
@@ -152,8 +175,14 @@ impl MpcQp {
         self.solver.qp().horizon
     }
 
+    /// The algorithm in use: "clarabel" or "active-set" (what "auto" chose).
     #[getter]
-    fn form(&self) -> &'static str {
+    fn solver(&self) -> &'static str {
+        self.solver.backend_name()
+    }
+
+    #[getter(form)]
+    fn form_name(&self) -> &'static str {
         match self.solver.qp().form {
             Form::Sparse => "sparse",
             Form::Condensed => "condensed",

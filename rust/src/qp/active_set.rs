@@ -18,8 +18,9 @@
 use crate::error::{ensure_finite, HdmpcError, Result};
 use nalgebra::{Cholesky, DMatrix};
 
-/// Violation allowed on a row, relative to ‖aᵢ‖·max(1, ‖x‖∞) + |bᵢ|: a few hundred ulps of the
-/// terms that make up aᵢᵀx − bᵢ, so rounding alone never makes a satisfied row look violated.
+/// Violation allowed on a row, relative to ‖aᵢ‖·max(1, ‖x‖∞) + |bᵢ|: far above the rounding in
+/// aᵢᵀx − bᵢ for n ≤ ~100, so a row just added never looks violated again, yet far below any
+/// violation that matters to a controller.
 const FEAS_TOL: f64 = 1e-10;
 /// A normal whose component outside the span of the active normals (in the H⁻¹ metric) is below
 /// this fraction of its length is treated as dependent: adding it would put a near-zero pivot on
@@ -46,7 +47,8 @@ pub struct ActiveSetQp {
     /// Only the leading q×q upper triangle is meaningful, q = active.len().
     r: DMatrix<f64>,
     x: Vec<f64>,
-    /// Jᵀnₚ for the constraint being added; its tail d₂ spans the null space of the active set.
+    /// Jᵀnₚ for the constraint being added; its tail d₂ holds the coordinates of nₚ in the null
+    /// space basis J₂ of the active set.
     d: Vec<f64>,
     /// Primal step direction J₂d₂.
     z: Vec<f64>,
@@ -58,6 +60,7 @@ pub struct ActiveSetQp {
     is_active: Vec<bool>,
 }
 
+/// Result of one solve.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ActiveSetSolution {
     pub x: Vec<f64>,

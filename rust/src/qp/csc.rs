@@ -25,6 +25,17 @@ pub fn csc_from_dense(m: &DMatrix<f64>, upper: bool) -> CscMatrix<f64> {
     CscMatrix::new(rows, cols, colptr, rowval, nzval)
 }
 
+/// Dense copy of a CSC matrix (set-up time only).
+pub fn csc_to_dense(m: &CscMatrix<f64>) -> DMatrix<f64> {
+    let mut out = DMatrix::zeros(m.m, m.n);
+    for j in 0..m.n {
+        for k in m.colptr[j]..m.colptr[j + 1] {
+            out[(m.rowval[k], j)] += m.nzval[k];
+        }
+    }
+    out
+}
+
 /// y += M x.
 pub fn csc_matvec_add(m: &CscMatrix<f64>, x: &[f64], y: &mut [f64]) {
     debug_assert_eq!(x.len(), m.n);

@@ -7,13 +7,14 @@
 //! eliminates them by substitution. Per sample only two sparse mat-vecs and Clarabel's in-place
 //! `update_q`/`update_b` run.
 
+pub mod active_set;
 mod csc;
 mod problem;
 mod solver;
 
-pub use csc::{csc_from_dense, csc_matvec_add};
+pub use csc::{csc_from_dense, csc_matvec_add, csc_to_dense};
 pub use problem::{Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TrackingSpec};
-pub use solver::{MpcSolution, QpSolver, QpStatus, SolverOptions};
+pub use solver::{Backend, MpcSolution, QpSolver, QpStatus, SolverOptions};
 
 #[cfg(test)]
 mod tests {
@@ -164,5 +165,100 @@ mod tests {
             })
             .unwrap_err();
         assert_eq!(err, crate::HdmpcError::NonFinite { arg: "x0" });
+    }
+}
+
+#[cfg(test)]
+mod backend_tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    #[test]
+    fn active_set_and_clarabel_agree_on_condensed_mpc() {
+        let spec = MpcSpec {
+            a: DMatrix::from_row_slice(2, 2, &[0.95, 0.1, 0.0, 0.9]),
+            b: DMatrix::from_row_slice(2, 1, &[0.0, 0.1]),
+            q: DMatrix::identity(2, 2),
+            r: DMatrix::from_element(1, 1, 0.1),
+            p: DMatrix::identity(2, 2) * 5.0,
+            horizon: 8,
+            x_min: DVector::from_vec(vec![-0.5, -1.0]),
+            x_max: DVector::from_vec(vec![0.5, 1.0]),
+            u_min: DVector::from_element(1, -1.0),
+            u_max: DVector::from_element(1, 1.0),
+            terminal: Terminal::Free,
+            tracking: None,
+            soft_linear: 1e4,
+            soft_quadratic: 1e2,
+        };
+        let solver = |backend| {
+            let qp = ParametricQp::build(&spec, Form::Condensed).unwrap();
+            QpSolver::new(
+                qp,
+                &SolverOptions {
+                    backend,
+                    ..Default::default()
+                },
+            )
+            .unwrap()
+        };
+        let (mut ip, mut asq) = (solver(Backend::Clarabel), solver(Backend::ActiveSet));
+        for x0 in [[0.3, 0.2], [0.45, -1.0], [-0.2, 0.9], [0.7, 0.0]] {
+            let p = MpcParams {
+                x0: x0.to_vec(),
+                c: vec![0.01, 0.0],
+                ..Default::default()
+            };
+            let (a, b) = (ip.solve(&p).unwrap(), asq.solve(&p).unwrap());
+            assert_eq!(b.status, QpStatus::Solved);
+            assert!((a.objective - b.objective).abs() < 1e-6 * a.objective.abs().max(1.0));
+            // With the slack active the penalty dominates the cost and Clarabel pins the inputs
+            // only to its relative gap; the exact active-set plan is compared where it is not.
+            if a.slack < 1e-7 {
+                let du = a
+                    .inputs
+                    .iter()
+                    .zip(&b.inputs)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f64::max);
+                assert!(du < 1e-5, "du {du}");
+            }
+        }
+    }
+
+    #[test]
+    fn active_set_refuses_a_singular_hessian_with_a_clear_error() {
+        let mut spec = MpcSpec {
+            a: DMatrix::from_row_slice(1, 1, &[0.9]),
+            b: DMatrix::from_row_slice(1, 1, &[1.0]),
+            // x_s appears in no cost term: the Hessian is singular along it.
+            q: DMatrix::zeros(1, 1),
+            r: DMatrix::identity(1, 1),
+            p: DMatrix::zeros(1, 1),
+            horizon: 3,
+            x_min: DVector::from_element(1, f64::NEG_INFINITY),
+            x_max: DVector::from_element(1, f64::INFINITY),
+            u_min: DVector::from_element(1, -1.0),
+            u_max: DVector::from_element(1, 1.0),
+            terminal: Terminal::Free,
+            tracking: None,
+            soft_linear: 1.0,
+            soft_quadratic: 0.0,
+        };
+        spec.tracking = Some(TrackingSpec {
+            h: DMatrix::zeros(1, 1),
+            weight: DMatrix::identity(1, 1),
+        });
+        let qp = ParametricQp::build(&spec, Form::Condensed).unwrap();
+        let err = QpSolver::new(
+            qp,
+            &SolverOptions {
+                backend: Backend::ActiveSet,
+                ..Default::default()
+            },
+        )
+        .err()
+        .unwrap();
+        assert!(err.to_string().starts_with("solver"), "{err}");
     }
 }

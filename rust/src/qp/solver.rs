@@ -1,17 +1,35 @@
 //! A Clarabel solver that lives as long as its controller: built once, updated in place.
 
-use super::csc::csc_matvec_add;
+use super::active_set::ActiveSetQp;
+use super::csc::{csc_matvec_add, csc_to_dense};
 use super::problem::{MpcParams, ParametricQp};
 use crate::error::{HdmpcError, Result};
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
     SolverStatus, SupportedConeT, ZeroConeT,
 };
+use nalgebra::{DMatrix, DVector};
 use std::time::Instant;
 
-/// Clarabel settings hdmpc exposes; the rest keep Clarabel's defaults.
+/// Which algorithm solves the QP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// Clarabel's interior-point method: any convex QP, sparse or condensed.
+    Clarabel,
+    /// The dense Goldfarb–Idnani dual active-set method of `active_set`: needs a positive
+    /// definite Hessian, fastest on the small condensed QPs of MPC.
+    ActiveSet,
+    /// The active-set method when the Hessian allows it and the problem is small (≤ 150
+    /// variables), Clarabel otherwise.
+    Auto,
+}
+
+const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 150;
+
+/// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SolverOptions {
+    pub backend: Backend,
     pub max_iter: u32,
     /// Used for the absolute and relative gap and the feasibility tolerance.
     pub tolerance: f64,
@@ -24,6 +42,7 @@ pub struct SolverOptions {
 impl Default for SolverOptions {
     fn default() -> Self {
         Self {
+            backend: Backend::Clarabel,
             max_iter: 100,
             tolerance: 1e-8,
             equilibrate: true,
@@ -114,9 +133,127 @@ pub struct MpcSolution {
     pub slack: f64,
 }
 
+enum Engine {
+    Clarabel(Box<DefaultSolver<f64>>),
+    ActiveSet {
+        solver: ActiveSetQp,
+        hessian: DMatrix<f64>,
+    },
+}
+
+/// The raw outcome of one engine solve, before it is mapped back to MPC quantities.
+struct EngineResult {
+    z: Vec<f64>,
+    status: QpStatus,
+    iterations: u32,
+    objective: f64,
+}
+
+impl Engine {
+    fn new(qp: &ParametricQp, options: &SolverOptions) -> Result<Self> {
+        match options.backend {
+            Backend::Auto if qp.n_variables() > AUTO_ACTIVE_SET_MAX_VARIABLES => Self::new(
+                qp,
+                &SolverOptions {
+                    backend: Backend::Clarabel,
+                    ..options.clone()
+                },
+            ),
+            Backend::Auto => Self::new(
+                qp,
+                &SolverOptions {
+                    backend: Backend::ActiveSet,
+                    ..options.clone()
+                },
+            )
+            .or_else(|_| {
+                Self::new(
+                    qp,
+                    &SolverOptions {
+                        backend: Backend::Clarabel,
+                        ..options.clone()
+                    },
+                )
+            }),
+            Backend::Clarabel => {
+                let cones: [SupportedConeT<f64>; 2] =
+                    [ZeroConeT(qp.n_eq), NonnegativeConeT(qp.n_ineq)];
+                let solver = DefaultSolver::new(
+                    &qp.hessian_upper,
+                    &qp.q0,
+                    &qp.a,
+                    &qp.b0,
+                    &cones,
+                    options.settings()?,
+                )
+                .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+                Ok(Self::Clarabel(Box::new(solver)))
+            }
+            Backend::ActiveSet => {
+                options.settings()?;
+                let upper = csc_to_dense(&qp.hessian_upper);
+                let hessian =
+                    &upper + upper.transpose() - DMatrix::from_diagonal(&upper.diagonal());
+                let a = csc_to_dense(&qp.a);
+                let a_eq = a.rows(0, qp.n_eq).into_owned();
+                let a_in = a.rows(qp.n_eq, qp.n_ineq).into_owned();
+                // The dual method adds or drops one row per iteration: allow every row twice.
+                let cap = (2 * (qp.n_eq + qp.n_ineq)).max(options.max_iter as usize) as u32;
+                let solver = ActiveSetQp::new(hessian.clone(), a_eq, a_in, cap).map_err(|e| match e {
+                    HdmpcError::InvalidValue { .. } => HdmpcError::invalid(
+                        "solver",
+                        "'clarabel' for this problem: the active-set solver needs a positive definite \
+                         Hessian (the artificial steady state of a tracking MPC makes it singular)",
+                    ),
+                    other => other,
+                })?;
+                Ok(Self::ActiveSet { solver, hessian })
+            }
+        }
+    }
+
+    // Vec, not a slice: Clarabel's update_* are generic over a Sized data type.
+    #[allow(clippy::ptr_arg)]
+    fn solve(&mut self, q: &Vec<f64>, b: &Vec<f64>, n_eq: usize) -> Result<EngineResult> {
+        match self {
+            Self::Clarabel(solver) => {
+                solver
+                    .update_q(q)
+                    .and_then(|_| solver.update_b(b))
+                    .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+                solver.solve();
+                let sol = &solver.solution;
+                Ok(EngineResult {
+                    z: sol.x.clone(),
+                    status: QpStatus::from_clarabel(sol.status),
+                    iterations: sol.iterations,
+                    objective: sol.obj_val,
+                })
+            }
+            Self::ActiveSet { solver, hessian } => {
+                let sol = solver.solve(q, &b[..n_eq], &b[n_eq..])?;
+                let z = DVector::from_column_slice(&sol.x);
+                let linear: f64 = z.iter().zip(q).map(|(a, b)| a * b).sum();
+                let objective = 0.5 * z.dot(&(&*hessian * &z)) + linear;
+                let status = match (sol.converged, sol.infeasible) {
+                    (true, _) => QpStatus::Solved,
+                    (false, true) => QpStatus::Infeasible,
+                    (false, false) => QpStatus::MaxIterations,
+                };
+                Ok(EngineResult {
+                    z: sol.x,
+                    status,
+                    iterations: sol.iterations,
+                    objective,
+                })
+            }
+        }
+    }
+}
+
 pub struct QpSolver {
     qp: ParametricQp,
-    solver: DefaultSolver<f64>,
+    engine: Engine,
     p: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
@@ -124,27 +261,26 @@ pub struct QpSolver {
 
 impl QpSolver {
     pub fn new(qp: ParametricQp, options: &SolverOptions) -> Result<Self> {
-        let cones: [SupportedConeT<f64>; 2] = [ZeroConeT(qp.n_eq), NonnegativeConeT(qp.n_ineq)];
-        let solver = DefaultSolver::new(
-            &qp.hessian_upper,
-            &qp.q0,
-            &qp.a,
-            &qp.b0,
-            &cones,
-            options.settings()?,
-        )
-        .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+        let engine = Engine::new(&qp, options)?;
         Ok(Self {
             p: vec![0.0; qp.params.len],
             q: qp.q0.clone(),
             b: qp.b0.clone(),
             qp,
-            solver,
+            engine,
         })
     }
 
     pub fn qp(&self) -> &ParametricQp {
         &self.qp
+    }
+
+    /// The algorithm actually in use ("clarabel" or "active-set").
+    pub fn backend_name(&self) -> &'static str {
+        match self.engine {
+            Engine::Clarabel(_) => "clarabel",
+            Engine::ActiveSet { .. } => "active-set",
+        }
     }
 
     /// Solves for the given parameters; only q and b change.
@@ -159,16 +295,10 @@ impl QpSolver {
         csc_matvec_add(&qp.f, &self.p, &mut self.q);
         self.b.copy_from_slice(&qp.b0);
         csc_matvec_add(&qp.e, &self.p, &mut self.b);
-        self.solver
-            .update_q(&self.q)
-            .and_then(|_| self.solver.update_b(&self.b))
-            .map_err(|e| HdmpcError::Solver(e.to_string()))?;
         let start = Instant::now();
-        self.solver.solve();
+        let sol = self.engine.solve(&self.q, &self.b, qp.n_eq)?;
         let solve_time_s = start.elapsed().as_secs_f64();
-        let sol = &self.solver.solution;
-        let status = QpStatus::from_clarabel(sol.status);
-        let z = &sol.x;
+        let z = &sol.z;
         let mut constant = vec![0.0; self.p.len()];
         csc_matvec_add(&qp.k, &self.p, &mut constant);
         let constant: f64 = constant.iter().zip(&self.p).map(|(a, b)| a * b).sum();
@@ -176,10 +306,10 @@ impl QpSolver {
         csc_matvec_add(&qp.state_z, z, &mut states);
         csc_matvec_add(&qp.state_p, &self.p, &mut states);
         Ok(MpcSolution {
-            status,
+            status: sol.status,
             iterations: sol.iterations,
             solve_time_s,
-            objective: sol.obj_val + constant,
+            objective: sol.objective + constant,
             inputs: z[qp.vars.u.clone()].to_vec(),
             states,
             x_s: z[qp.vars.xs.clone()].to_vec(),

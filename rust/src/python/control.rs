@@ -1,0 +1,131 @@
+use super::convert::{fixed, matrix, py_rows, py_vector, vector, IntoPyResult};
+use super::plant::FourTank;
+use super::qp::MpcQp;
+use crate::control::{OffsetFreeRegulator as CoreRegulator, RegulatorDesign};
+use crate::sim::simulate_fourtank;
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+
+/// Offset-free regulation MPC whose whole sample runs in Rust: Kalman filter on the
+/// disturbance-augmented model, steady-state target, QP (the one described by `qp`).
+#[pyclass(module = "hdmpc._core")]
+pub struct OffsetFreeRegulator {
+    inner: CoreRegulator,
+}
+
+#[pymethods]
+impl OffsetFreeRegulator {
+    #[new]
+    #[pyo3(signature = (qp, c, tracked, x_op, u_op, state_noise, disturbance_noise, measurement_noise))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        qp: PyRef<'_, MpcQp>,
+        c: PyReadonlyArray2<'_, f64>,
+        tracked: PyReadonlyArray2<'_, f64>,
+        x_op: PyReadonlyArray1<'_, f64>,
+        u_op: PyReadonlyArray1<'_, f64>,
+        state_noise: f64,
+        disturbance_noise: f64,
+        measurement_noise: f64,
+    ) -> PyResult<Self> {
+        let design = RegulatorDesign {
+            spec: qp.spec.clone(),
+            c: matrix(&c),
+            tracked: matrix(&tracked),
+            x_op: vector(&x_op),
+            u_op: vector(&u_op),
+            noise: [state_noise, disturbance_noise, measurement_noise],
+            form: qp.form,
+            options: qp.options.clone(),
+        };
+        Ok(Self {
+            inner: CoreRegulator::new(design).py()?,
+        })
+    }
+
+    /// One sample: absolute measurement and set-points → absolute input.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        y: PyReadonlyArray1<'py, f64>,
+        setpoint: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let u = self.inner.step(y.as_slice()?, setpoint.as_slice()?).py()?;
+        Ok(py_vector(py, &u))
+    }
+
+    fn reset(&mut self) -> PyResult<()> {
+        self.inner.reset().py()
+    }
+
+    /// Counters of the run so far: solves, iterations, solver_time_s, fallbacks,
+    /// soft_violations, targets_outside_bounds.
+    fn counters(&self) -> (u64, u64, f64, u64, u64, u64) {
+        let s = &self.inner.stats;
+        (
+            s.solves,
+            s.iterations,
+            s.solver_time_s,
+            s.fallbacks,
+            s.soft_violations,
+            s.targets_outside_bounds,
+        )
+    }
+
+    #[getter]
+    fn n_variables(&self) -> usize {
+        self.inner.qp().n_variables()
+    }
+
+    #[getter]
+    fn n_constraints(&self) -> usize {
+        self.inner.qp().n_constraints()
+    }
+
+    #[getter]
+    fn solver(&self) -> &'static str {
+        self.inner.backend_name()
+    }
+}
+
+/// Runs the regulator on the four-tank plant, one sample per row of `setpoints` (m), from
+/// levels `h0` (m): returns (h, q), the measured levels and the applied flows (m³/h).
+#[pyfunction]
+fn simulate_fourtank_regulator<'py>(
+    py: Python<'py>,
+    plant: PyRef<'py, FourTank>,
+    controller: PyRefMut<'py, OffsetFreeRegulator>,
+    setpoints: PyReadonlyArray2<'py, f64>,
+    h0: PyReadonlyArray1<'py, f64>,
+    ts: f64,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    if setpoints.shape()[1] != 2 {
+        return Err(super::convert::to_py_err(crate::HdmpcError::dimension(
+            "setpoints",
+            "(n, 2)",
+            format!("{:?}", setpoints.shape()),
+        )));
+    }
+    let s = setpoints.as_array();
+    let rows: Vec<[f64; 2]> = (0..setpoints.shape()[0])
+        .map(|i| [s[[i, 0]], s[[i, 1]]])
+        .collect();
+    crate::error::ensure_finite("setpoints", rows.iter().flatten()).py()?;
+    let mut controller = controller;
+    let log = simulate_fourtank(
+        plant.core(),
+        &mut controller.inner,
+        &rows,
+        fixed("h0", &h0)?,
+        ts,
+    )
+    .py()?;
+    let h: Vec<f64> = log.h.iter().flatten().copied().collect();
+    let q: Vec<f64> = log.q.iter().flatten().copied().collect();
+    Ok((py_rows(py, &h, 4)?, py_rows(py, &q, 2)?))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<OffsetFreeRegulator>()?;
+    m.add_function(wrap_pyfunction!(simulate_fourtank_regulator, m)?)
+}
