@@ -117,3 +117,40 @@ def test_cli_bad_arguments_exit_2_with_one_line(args, allowed):
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert allowed in proc.stderr
+
+
+def test_regulator_step_by_step_matches_the_rust_loop():
+    from hdmpc.benchmarks.fourtank import fourtank_design
+    from hdmpc.controllers import CentralizedRegulation, MpcTuning
+    from hdmpc.plants import FourTank
+
+    exp = FourTankExperiment(n_samples=300)
+    plant = FourTank()
+    design = fourtank_design(plant.params, exp.ts_s)
+    s = exp.setpoints()
+    s[150:] = (0.3, 0.3)
+    h0 = np.array(plant.params.h0_m)
+    fast_h, fast_q = CentralizedRegulation(design, MpcTuning()).simulate(plant, s, h0, exp.ts_s)
+    ctrl = CentralizedRegulation(design, MpcTuning())
+    h = h0.copy()
+    for k in range(len(s)):
+        q = ctrl.step(h, s[k])
+        np.testing.assert_allclose(q, fast_q[k], atol=1e-12)
+        np.testing.assert_allclose(h, fast_h[k], atol=1e-12)
+        h = plant.step(h, q, exp.ts_s)
+
+
+@pytest.mark.parametrize("name", CENTRALIZED)
+def test_clarabel_and_active_set_give_the_same_closed_loop(runs, name):
+    """The decentralized run is left out: its plans lean on the level slack in over half of the
+    solves, where an interior-point plan is fixed only to the solver gap and the loop (pumps at
+    their limits) amplifies it; per-QP agreement is tested in tests/test_mpc.py."""
+    from hdmpc.controllers import MpcTuning
+
+    # Inputs are not compared sample by sample: in flat valleys of the tracking cost Clarabel's
+    # 1e-8 gap leaves the plan uncertain by ~1e-3 m³/h while the active-set plan is exact
+    # (its objective is lower, tests/test_mpc.py); the indices must agree.
+    ipm = run_controller(name, tuning=MpcTuning(solver="clarabel", form="sparse"))
+    assert runs[name].report.solvers == ["active-set"] and ipm.report.solvers == ["clarabel"]
+    assert ipm.J == pytest.approx(runs[name].J, rel=1e-4)
+    assert ipm.t_s == pytest.approx(runs[name].t_s, abs=10.0)

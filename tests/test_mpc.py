@@ -46,6 +46,33 @@ def test_condensed_and_sparse_give_the_same_optimum(case):
     assert (sparse.inputs <= ub[1] + 1e-7).all() and (sparse.inputs >= ub[0] - 1e-7).all()
 
 
+@given(stable_problems())
+def test_active_set_finds_the_clarabel_optimum_or_better(case):
+    model, horizon, xb, ub, x0 = case
+    q, r = np.eye(model.nx), 0.1 * np.eye(model.nu)
+    exact = MpcProblem(model, horizon, q, r, xb, ub, form="condensed", solver="active-set")
+    ipm = MpcProblem(model, horizon, q, r, xb, ub, form="sparse", solver="clarabel")
+    assert exact.solver_name == "active-set"
+    a, b = exact.solve(x0), ipm.solve(x0)
+    assume(b.status == "solved")
+    assert a.status == "solved"
+    scale = max(1.0, abs(b.objective))
+    assert a.objective <= b.objective + 1e-9 * scale
+    assert b.objective - a.objective <= 1e-6 * scale
+    assert (a.inputs <= ub[1] + 1e-9).all() and (a.inputs >= ub[0] - 1e-9).all()
+
+
+def test_auto_solver_falls_back_to_clarabel_for_a_singular_hessian():
+    model = _double_integrator()
+    bounds = ([-1.0] * 2, [1.0] * 2), ([-1.0], [1.0])
+    sparse = MpcProblem(model, 3, np.diag([1.0, 0.0]), np.eye(1), *bounds, form="sparse", solver="auto")
+    assert sparse.solver_name == "clarabel"  # the sparse Hessian is singular along x2
+    condensed = MpcProblem(model, 3, np.eye(2), np.eye(1), *bounds, form="condensed", solver="auto")
+    assert condensed.solver_name == "active-set"
+    with pytest.raises(ValueError, match="solver"):
+        MpcProblem(model, 3, np.diag([1.0, 0.0]), np.eye(1), *bounds, form="sparse", solver="active-set")
+
+
 def _double_integrator():
     a = np.array([[1.0, 1.0], [0.0, 1.0]])
     b = np.array([[0.5], [1.0]])

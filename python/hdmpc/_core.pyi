@@ -13,12 +13,14 @@ __all__ = [
     "KalmanFilter",
     "MpcQp",
     "MpcSolution",
+    "OffsetFreeRegulator",
     "__version__",
     "dare",
     "discretize_zoh",
     "dlqr",
     "expm",
     "is_stabilizable",
+    "simulate_fourtank_regulator",
     "spectral_radius",
     "steady_state_target",
 ]
@@ -56,6 +58,18 @@ class FourTank:
 @final
 class KalmanFilter:
     def __new__(cls, a: _F, b: _F, c: _F, w: _F, v: _F) -> KalmanFilter: ...
+    @staticmethod
+    def offset_free(
+        a: _F,
+        b: _F,
+        c: _F,
+        state_noise: float,
+        disturbance_noise: float,
+        measurement_noise: float,
+        disturbance: bool = True,
+    ) -> KalmanFilter: ...
+    @property
+    def n_states(self) -> int: ...
     @property
     def gain(self) -> _F: ...
     def reset(self, x0: _F) -> None: ...
@@ -111,6 +125,7 @@ class MpcQp:
         tolerance: float = 1e-8,
         equilibrate: bool = True,
         iterative_refinement: bool = True,
+        solver: str = "clarabel",
     ) -> MpcQp: ...
     def solve(
         self,
@@ -130,3 +145,32 @@ class MpcQp:
     def horizon(self) -> int: ...
     @property
     def form(self) -> str: ...
+    @property
+    def solver(self) -> str: ...
+
+@final
+class OffsetFreeRegulator:
+    def __new__(
+        cls,
+        qp: MpcQp,
+        c: _F,
+        tracked: _F,
+        x_op: _F,
+        u_op: _F,
+        state_noise: float,
+        disturbance_noise: float,
+        measurement_noise: float,
+    ) -> OffsetFreeRegulator: ...
+    def step(self, y: _F, setpoint: _F) -> _F: ...
+    def reset(self) -> None: ...
+    def counters(self) -> tuple[int, int, float, int, int, int]: ...
+    @property
+    def n_variables(self) -> int: ...
+    @property
+    def n_constraints(self) -> int: ...
+    @property
+    def solver(self) -> str: ...
+
+def simulate_fourtank_regulator(
+    plant: FourTank, controller: OffsetFreeRegulator, setpoints: _F, h0: _F, ts: float
+) -> tuple[_F, _F]: ...
