@@ -152,5 +152,5 @@ def test_clarabel_and_active_set_give_the_same_closed_loop(runs, name):
     # (its objective is lower, tests/test_mpc.py); the indices must agree.
     ipm = run_controller(name, tuning=MpcTuning(solver="clarabel", form="sparse"))
     assert runs[name].report.solvers == ["active-set"] and ipm.report.solvers == ["clarabel"]
-    assert ipm.J == pytest.approx(runs[name].J, rel=1e-4)
+    assert pytest.approx(runs[name].J, rel=1e-4) == ipm.J
     assert ipm.t_s == pytest.approx(runs[name].t_s, abs=10.0)

@@ -1,9 +1,9 @@
-use super::convert::{fixed, matrix, py_rows, py_vector, vector, IntoPyResult};
+use super::convert::{fixed, matrix, py_rows, py_vector, vector, IntoPyResult, Mat, Vec1};
 use super::plant::FourTank;
 use super::qp::MpcQp;
 use crate::control::{OffsetFreeRegulator as CoreRegulator, RegulatorDesign};
 use crate::sim::simulate_fourtank;
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
 /// Offset-free regulation MPC whose whole sample runs in Rust: Kalman filter on the
@@ -49,7 +49,7 @@ impl OffsetFreeRegulator {
         py: Python<'py>,
         y: PyReadonlyArray1<'py, f64>,
         setpoint: PyReadonlyArray1<'py, f64>,
-    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    ) -> PyResult<Vec1<'py>> {
         let u = self.inner.step(y.as_slice()?, setpoint.as_slice()?).py()?;
         Ok(py_vector(py, &u))
     }
@@ -98,7 +98,7 @@ fn simulate_fourtank_regulator<'py>(
     setpoints: PyReadonlyArray2<'py, f64>,
     h0: PyReadonlyArray1<'py, f64>,
     ts: f64,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+) -> PyResult<(Mat<'py>, Mat<'py>)> {
     if setpoints.shape()[1] != 2 {
         return Err(super::convert::to_py_err(crate::HdmpcError::dimension(
             "setpoints",

@@ -8,6 +8,9 @@ use numpy::{
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
+pub type Mat<'py> = Bound<'py, PyArray2<f64>>;
+pub type Vec1<'py> = Bound<'py, PyArray1<f64>>;
+
 pub fn to_py_err(e: HdmpcError) -> PyErr {
     match e {
         HdmpcError::Solver(_) => PyRuntimeError::new_err(e.to_string()),

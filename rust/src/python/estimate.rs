@@ -1,6 +1,6 @@
-use super::convert::{matrix, py_matrix, py_vector, IntoPyResult};
+use super::convert::{matrix, py_matrix, py_vector, IntoPyResult, Mat, Vec1};
 use crate::estimate::SteadyStateKalman;
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
 /// Steady-state Kalman filter x̂(k|k) = x̂(k|k−1) + L (y − C x̂(k|k−1)), x̂(k+1|k) = A x̂(k|k) + B u.
@@ -56,7 +56,7 @@ impl KalmanFilter {
     }
 
     #[getter]
-    fn gain<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+    fn gain<'py>(&self, py: Python<'py>) -> Mat<'py> {
         py_matrix(py, self.inner.gain())
     }
 
@@ -70,7 +70,7 @@ impl KalmanFilter {
         &mut self,
         py: Python<'py>,
         y: PyReadonlyArray1<'py, f64>,
-    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    ) -> PyResult<Vec1<'py>> {
         let est = self.inner.correct(y.as_slice()?).py()?;
         Ok(py_vector(py, est))
     }

@@ -1,9 +1,7 @@
-use super::convert::{matrix, py_matrix, vector, IntoPyResult};
+use super::convert::{matrix, py_matrix, py_vector, vector, IntoPyResult, Mat, Vec1};
 use crate::{linalg, model};
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
-
-type Mat<'py> = Bound<'py, PyArray2<f64>>;
 
 /// Matrix exponential e^A (Padé 13, scaling and squaring).
 #[pyfunction]
@@ -84,7 +82,7 @@ fn steady_state_target<'py>(
     h: PyReadonlyArray2<'py, f64>,
     c: PyReadonlyArray1<'py, f64>,
     r: PyReadonlyArray1<'py, f64>,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>, f64)> {
+) -> PyResult<(Vec1<'py>, Vec1<'py>, f64)> {
     let (xs, us, res) = model::steady_state_target(
         &matrix(&a),
         &matrix(&b),
@@ -94,8 +92,8 @@ fn steady_state_target<'py>(
     )
     .py()?;
     Ok((
-        PyArray1::from_slice(py, xs.as_slice()),
-        PyArray1::from_slice(py, us.as_slice()),
+        py_vector(py, xs.as_slice()),
+        py_vector(py, us.as_slice()),
         res,
     ))
 }

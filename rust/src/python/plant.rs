@@ -1,9 +1,7 @@
-use super::convert::{fixed, py_matrix, py_vector, IntoPyResult};
+use super::convert::{fixed, py_matrix, py_vector, IntoPyResult, Mat, Vec1};
 use crate::plant::{FourTank as CoreFourTank, FourTankParams};
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1};
+use numpy::PyReadonlyArray1;
 use pyo3::prelude::*;
-
-type Vec1<'py> = Bound<'py, PyArray1<f64>>;
 
 /// The nonlinear four-tank plant (eq. 2.1); levels in m, flows in m³/h, time in s.
 #[pyclass(module = "hdmpc._core", frozen)]
@@ -102,7 +100,7 @@ impl FourTank {
         &self,
         py: Python<'py>,
         h0: PyReadonlyArray1<'py, f64>,
-    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    ) -> PyResult<(Mat<'py>, Mat<'py>)> {
         let (a, b) = self.inner.linearize(&fixed("h0", &h0)?).py()?;
         Ok((py_matrix(py, &a), py_matrix(py, &b)))
     }

@@ -1,11 +1,11 @@
-use super::convert::{matrix, py_rows, py_vector, vec_of, vector, IntoPyResult};
+use super::convert::{matrix, py_rows, py_vector, vec_of, vector, IntoPyResult, Mat, Vec1};
 use crate::error::HdmpcError;
 use crate::qp::Backend;
 use crate::qp::{
     Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, ParametricQp, QpSolver, SolverOptions,
     Terminal, TrackingSpec,
 };
-use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
 pub fn parse_form(form: &str) -> PyResult<Form> {
@@ -231,28 +231,28 @@ impl MpcSolution {
     }
 
     #[getter]
-    fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Mat<'py>> {
         py_rows(py, &self.inner.inputs, self.nu)
     }
 
     #[getter]
-    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn states<'py>(&self, py: Python<'py>) -> PyResult<Mat<'py>> {
         py_rows(py, &self.inner.states, self.nx)
     }
 
     /// u_0, the input to apply now.
     #[getter]
-    fn first_input<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn first_input<'py>(&self, py: Python<'py>) -> Vec1<'py> {
         py_vector(py, &self.inner.inputs[..self.nu])
     }
 
     #[getter]
-    fn x_s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn x_s<'py>(&self, py: Python<'py>) -> Vec1<'py> {
         py_vector(py, &self.inner.x_s)
     }
 
     #[getter]
-    fn u_s<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn u_s<'py>(&self, py: Python<'py>) -> Vec1<'py> {
         py_vector(py, &self.inner.u_s)
     }
 }

@@ -133,12 +133,14 @@ pub struct MpcSolution {
     pub slack: f64,
 }
 
+struct DenseEngine {
+    solver: ActiveSetQp,
+    hessian: DMatrix<f64>,
+}
+
 enum Engine {
     Clarabel(Box<DefaultSolver<f64>>),
-    ActiveSet {
-        solver: ActiveSetQp,
-        hessian: DMatrix<f64>,
-    },
+    ActiveSet(Box<DenseEngine>),
 }
 
 /// The raw outcome of one engine solve, before it is mapped back to MPC quantities.
@@ -207,7 +209,7 @@ impl Engine {
                     ),
                     other => other,
                 })?;
-                Ok(Self::ActiveSet { solver, hessian })
+                Ok(Self::ActiveSet(Box::new(DenseEngine { solver, hessian })))
             }
         }
     }
@@ -230,7 +232,8 @@ impl Engine {
                     objective: sol.obj_val,
                 })
             }
-            Self::ActiveSet { solver, hessian } => {
+            Self::ActiveSet(dense) => {
+                let DenseEngine { solver, hessian } = dense.as_mut();
                 let sol = solver.solve(q, &b[..n_eq], &b[n_eq..])?;
                 let z = DVector::from_column_slice(&sol.x);
                 let linear: f64 = z.iter().zip(q).map(|(a, b)| a * b).sum();
@@ -279,7 +282,7 @@ impl QpSolver {
     pub fn backend_name(&self) -> &'static str {
         match self.engine {
             Engine::Clarabel(_) => "clarabel",
-            Engine::ActiveSet { .. } => "active-set",
+            Engine::ActiveSet(_) => "active-set",
         }
     }
 
