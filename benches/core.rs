@@ -2,10 +2,14 @@
 //! and the one-off stacking of the condensed and sparse QPs. Results: benches/README.md.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use hdmpc::control::{OffsetFreeRegulator, RegulatorDesign};
 use hdmpc::linalg::dare;
 use hdmpc::model::LinearModel;
 use hdmpc::plant::{FourTank, FourTankParams};
-use hdmpc::qp::{Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal};
+use hdmpc::qp::{
+    Backend, Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal,
+};
+use hdmpc::sim::simulate_fourtank;
 use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
 
@@ -73,28 +77,53 @@ fn plant_step(c: &mut Criterion) {
 fn qp_solve(c: &mut Criterion) {
     let mut group = c.benchmark_group("qp_update_solve");
     let xs = states(64);
+    let variants = [
+        (Form::Sparse, Backend::Clarabel, true, "clarabel_sparse"),
+        (
+            Form::Sparse,
+            Backend::Clarabel,
+            false,
+            "clarabel_sparse_noir",
+        ),
+        (
+            Form::Condensed,
+            Backend::Clarabel,
+            true,
+            "clarabel_condensed",
+        ),
+        (
+            Form::Condensed,
+            Backend::Clarabel,
+            false,
+            "clarabel_condensed_noir",
+        ),
+        (
+            Form::Condensed,
+            Backend::ActiveSet,
+            true,
+            "active_set_condensed",
+        ),
+    ];
     for horizon in [5, 10, 25] {
-        for (form, label) in [(Form::Sparse, "sparse"), (Form::Condensed, "condensed")] {
-            for refine in [true, false] {
-                let qp = ParametricQp::build(&fourtank_spec(horizon), form).unwrap();
-                let options = SolverOptions {
-                    iterative_refinement: refine,
-                    ..Default::default()
-                };
-                let mut solver = QpSolver::new(qp, &options).unwrap();
-                let id = format!("{label}{}", if refine { "" } else { "_noir" });
-                let mut i = 0;
-                group.bench_with_input(BenchmarkId::new(id, horizon), &horizon, |bench, _| {
-                    bench.iter(|| {
-                        i = (i + 1) % xs.len();
-                        let params = MpcParams {
-                            x0: xs[i].clone(),
-                            ..Default::default()
-                        };
-                        solver.solve(black_box(&params)).unwrap()
-                    })
-                });
-            }
+        for (form, backend, iterative_refinement, id) in variants {
+            let qp = ParametricQp::build(&fourtank_spec(horizon), form).unwrap();
+            let options = SolverOptions {
+                backend,
+                iterative_refinement,
+                ..Default::default()
+            };
+            let mut solver = QpSolver::new(qp, &options).unwrap();
+            let mut i = 0;
+            group.bench_with_input(BenchmarkId::new(id, horizon), &horizon, |bench, _| {
+                bench.iter(|| {
+                    i = (i + 1) % xs.len();
+                    let params = MpcParams {
+                        x0: xs[i].clone(),
+                        ..Default::default()
+                    };
+                    solver.solve(black_box(&params)).unwrap()
+                })
+            });
         }
     }
     group.finish();
@@ -113,9 +142,50 @@ fn qp_build(c: &mut Criterion) {
     group.finish();
 }
 
+fn closed_loop(c: &mut Criterion) {
+    let plant = FourTank::new(FourTankParams::default(), 5).unwrap();
+    let mut schedule = vec![[0.65, 0.65]; 600];
+    for s in [[0.3, 0.3], [0.5, 0.75], [0.9, 0.75]] {
+        schedule.extend(vec![s; 600]);
+    }
+    let mut group = c.benchmark_group("regulation_closed_loop_2400");
+    for (form, backend, id) in [
+        (Form::Condensed, Backend::ActiveSet, "active_set_condensed"),
+        (Form::Sparse, Backend::Clarabel, "clarabel_sparse"),
+    ] {
+        group.bench_function(id, |bench| {
+            bench.iter(|| {
+                let mut reg = regulator(form, backend);
+                simulate_fourtank(&plant, &mut reg, &schedule, [0.65, 0.66, 0.65, 0.66], 5.0)
+                    .unwrap()
+            })
+        });
+    }
+    group.finish();
+}
+
+fn regulator(form: Form, backend: Backend) -> OffsetFreeRegulator {
+    let spec = fourtank_spec(5);
+    let x_op = DVector::from_vec(vec![0.65, 0.66, 0.65, 0.66]);
+    OffsetFreeRegulator::new(RegulatorDesign {
+        spec,
+        c: DMatrix::identity(4, 4),
+        tracked: DMatrix::identity(2, 4),
+        x_op,
+        u_op: DVector::from_vec(vec![1.63, 2.0]),
+        noise: [1e-8, 1e-6, 1e-6],
+        form,
+        options: SolverOptions {
+            backend,
+            ..Default::default()
+        },
+    })
+    .unwrap()
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(2));
-    targets = plant_step, qp_solve, qp_build
+    targets = plant_step, qp_solve, qp_build, closed_loop
 }
 criterion_main!(benches);
