@@ -57,7 +57,8 @@ def test_active_set_finds_the_clarabel_optimum_or_better(case):
     assume(b.status == "solved")
     assert a.status == "solved"
     scale = max(1.0, abs(b.objective))
-    assert a.objective <= b.objective + 1e-9 * scale
+    # Clarabel stops at a 1e-8 gap / feasibility tolerance, so it may sit that far below or above.
+    assert a.objective <= b.objective + 1e-8 * scale
     assert b.objective - a.objective <= 1e-6 * scale
     assert (a.inputs <= ub[1] + 1e-9).all() and (a.inputs >= ub[0] - 1e-9).all()
 
@@ -141,3 +142,22 @@ def test_bad_solve_arguments_are_refused_by_name():
         prob.solve([np.nan, 0.0])
     with pytest.raises(ValueError, match="c"):
         prob.solve([0.0, 0.0], c=[1.0, 2.0, 3.0])
+
+
+@given(stable_problems(), st.sampled_from(["clarabel", "active-set"]))
+def test_nominal_closed_loop_respects_the_constraints(case, solver):
+    """On its own model the loop applies u_0 and lands on the predicted x_1: inputs stay in their
+    box, and a level-type bound is exceeded by no more than the slack the plan declared."""
+    model, horizon, (x_lo, x_hi), (u_lo, u_hi), x0 = case
+    prob = MpcProblem(model, horizon, np.eye(model.nx), 0.1 * np.eye(model.nu), (x_lo, x_hi),
+                      (u_lo, u_hi), form="condensed", solver=solver)
+    x = np.clip(x0, 0.5 * x_lo, 0.5 * x_hi)
+    x_ref = 0.3 * x_hi
+    for _ in range(25):
+        plan = prob.solve(x, x_ref=x_ref)
+        assert not plan.fallback
+        u = plan.inputs[0]
+        assert (u >= u_lo - 1e-9).all() and (u <= u_hi + 1e-9).all()
+        x = model.a @ x + model.b @ u
+        violation = max(0.0, (x - x_hi).max(), (x_lo - x).max())
+        assert violation <= plan.slack + 1e-6
