@@ -15,7 +15,7 @@ use std::hint::black_box;
 
 fn fourtank_spec(horizon: usize) -> MpcSpec {
     let params = FourTankParams::default();
-    let plant = FourTank::new(params.clone(), 5).unwrap();
+    let plant = FourTank::new(params.clone(), 1.0).unwrap();
     let h0 = [0.65, 0.66, 0.65, 0.66];
     let (a, b) = plant.linearize(&h0).unwrap();
     let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2))
@@ -62,7 +62,7 @@ fn states(count: usize) -> Vec<Vec<f64>> {
 }
 
 fn plant_step(c: &mut Criterion) {
-    let plant = FourTank::new(FourTankParams::default(), 5).unwrap();
+    let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
     c.bench_function("plant_step_5s", |bench| {
         bench.iter(|| {
             plant.step(
@@ -143,7 +143,7 @@ fn qp_build(c: &mut Criterion) {
 }
 
 fn closed_loop(c: &mut Criterion) {
-    let plant = FourTank::new(FourTankParams::default(), 5).unwrap();
+    let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
     let mut schedule = vec![[0.65, 0.65]; 600];
     for s in [[0.3, 0.3], [0.5, 0.75], [0.9, 0.75]] {
         schedule.extend(vec![s; 600]);

@@ -48,3 +48,13 @@ def test_offset_free_estimator_recovers_plant_model_mismatch():
     # At steady state the disturbance closes the gap between the linear model and the plant.
     np.testing.assert_allclose(x_hat, h - h0, atol=1e-6)
     np.testing.assert_allclose(model.a @ x_hat + model.b @ u + d_hat, x_hat, atol=1e-6)
+
+
+def test_estimator_accepts_strided_arrays():
+    plant = FourTank()
+    est = OffsetFreeEstimator(plant.linear_model(5.0))
+    y = np.asfortranarray(np.zeros((3, 4)))[1]
+    u = np.zeros((4, 2), order="F")[0]
+    assert not u.flags.c_contiguous
+    est.correct(y)
+    est.predict(u)

@@ -46,6 +46,13 @@ def test_offset_free_controllers_reach_every_setpoint(runs, name):
         np.testing.assert_allclose(run.h[k, :2], run.s[k], atol=2e-3)
 
 
+def test_experiment_refuses_a_window_outside_the_run():
+    with pytest.raises(ValueError, match="index_window_s"):
+        FourTankExperiment(n_samples=400)
+    with pytest.raises(ValueError, match="schedule"):
+        FourTankExperiment(schedule=((100.0, 0.5, 0.5),))
+
+
 def test_regulation_beats_decentralized(runs):
     assert runs["centralized-regulation"].J < runs["decentralized"].J
 
@@ -98,7 +105,7 @@ def test_cli_writes_the_csv_and_json_contract(tmp_path):
 def test_cli_draws_figures(tmp_path):
     proc = _cli("fourtank", "--controllers", "decentralized", "--out", str(tmp_path), "--horizon", "3")
     assert proc.returncode == 0, proc.stderr
-    for fig in ("setpoints.png", "levels.png", "inputs.png", "lower_tanks.png"):
+    for fig in ("setpoints.png", "levels.png", "inputs.png", "upper_tanks.png"):
         assert (tmp_path / fig).stat().st_size > 10_000
 
 
@@ -124,7 +131,7 @@ def test_regulator_step_by_step_matches_the_rust_loop():
     from hdmpc.controllers import CentralizedRegulation, MpcTuning
     from hdmpc.plants import FourTank
 
-    exp = FourTankExperiment(n_samples=300)
+    exp = FourTankExperiment(n_samples=300, index_window_s=(0.0, 1500.0))
     plant = FourTank()
     design = fourtank_design(plant.params, exp.ts_s)
     s = exp.setpoints()

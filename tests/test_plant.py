@@ -62,5 +62,19 @@ def test_bad_parameters_are_refused():
         FourTank(FourTankParams(area_m2=-1.0))
     with pytest.raises(ValueError, match="outlet_m2"):
         FourTank(FourTankParams(outlet_m2=(1.0, 2.0)))  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="substeps"):
-        FourTank(substeps=0)
+    with pytest.raises(ValueError, match="max_substep_s"):
+        FourTank(max_substep_s=0.0)
+
+
+def test_steady_state_refuses_setpoints_needing_negative_flow():
+    with pytest.raises(ValueError, match="setpoint"):
+        PLANT.steady_state(0.9, 0.1)
+
+
+def test_equilibrium_inverts_the_steady_state_map():
+    for s in [(0.65, 0.65), (0.5, 0.75)]:
+        h, q = PLANT.steady_state(*s)
+        np.testing.assert_allclose(PLANT.equilibrium(q), h, rtol=1e-12)
+    h_eq = PLANT.equilibrium(PLANT.params.q0_m3h)
+    # notes §3: the printed h⁰ is close to, not at, the equilibrium of q⁰
+    assert 1e-3 < np.abs(h_eq - np.array(PLANT.params.h0_m)).max() < 2e-2

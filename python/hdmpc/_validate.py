@@ -50,11 +50,11 @@ def as_vector(name: str, value: Any, length: Optional[int] = None, allow_inf: bo
     return as_array(name, value, 1, (length,), allow_inf=allow_inf)
 
 
-def positive_int(name: str, value: Any, minimum: int = 1) -> int:
+def positive_int(name: str, value: Any, minimum: int = 1, maximum: int = 10**9) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name}: expected an integer ≥ {minimum}, got {type(value).__name__}")
-    if value < minimum:
-        raise ValueError(f"{name}: expected an integer ≥ {minimum}, got {value}")
+        raise TypeError(f"{name}: expected an integer in {minimum}..{maximum}, got {type(value).__name__}")
+    if not minimum <= value <= maximum:
+        raise ValueError(f"{name}: expected an integer in {minimum}..{maximum}, got {value}")
     return int(value)
 
 

@@ -18,6 +18,7 @@ from typing import NoReturn, Optional
 from .controllers import CONTROLLERS, MpcTuning
 
 EXIT_USAGE = 2
+MAX_HORIZON = 1000
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,8 +58,8 @@ def _horizon(arg: str) -> int:
         n = int(arg)
     except ValueError:
         _usage_error(f"--horizon: expected an integer ≥ 1, got {arg!r}")
-    if n < 1:
-        _usage_error(f"--horizon: expected an integer ≥ 1, got {n}")
+    if not 1 <= n <= MAX_HORIZON:
+        _usage_error(f"--horizon: expected an integer ≥ 1 and ≤ {MAX_HORIZON}, got {n}")
     return n
 
 

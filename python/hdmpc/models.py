@@ -5,7 +5,6 @@ Matrices are numpy arrays; the numerics run in the Rust core.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -132,13 +131,14 @@ class PartitionedModel:
         names = [s.name for s in self.subsystems]
         if len(set(names)) != len(names):
             raise ValueError(f"subsystems: expected distinct names, got {names}")
-
-    @classmethod
-    def from_blocks(cls, model: LinearModel, subsystems: Sequence[Subsystem]) -> PartitionedModel:
-        return cls(model, tuple(subsystems))
+        bad = [s.name for s in self.subsystems if any(not 0 <= i < self.model.ny for i in s.outputs)]
+        if bad:
+            raise ValueError(f"subsystems: outputs of {bad} outside 0..{self.model.ny - 1}")
 
     def subsystem(self, name_or_index: str | int) -> Subsystem:
         if isinstance(name_or_index, int):
+            if not 0 <= name_or_index < len(self.subsystems):
+                raise ValueError(f"subsystem: expected an index in 0..{len(self.subsystems) - 1}")
             return self.subsystems[name_or_index]
         for s in self.subsystems:
             if s.name == name_or_index:

@@ -1,8 +1,10 @@
-"""Linear MPC problems solved by Clarabel in the Rust core, with per-problem accounting.
+"""Linear MPC problems solved in the Rust core (Clarabel or the dense active-set solver), with
+per-problem accounting.
 
 An `MpcProblem` is built once (QP structure, factorisation pattern) and re-solved each sample
 with new vectors only. Every solve is counted; a solve without a usable solution falls back to
-the shifted previous plan, so the controller always has an input, and the event is counted.
+the shifted previous plan (done in the Rust QP layer), so the controller always has an input,
+and the event is counted.
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ TerminalKind = Literal["free", "equality"]
 
 @dataclass
 class SolveCounters:
-    """What one QP did over a run: counts, sizes and time inside Clarabel (s)."""
+    """What one QP did over a run: solves, solver iterations (interior-point iterations for
+    Clarabel, constraint additions and drops for the active-set solver), time inside the solver
+    (s), fallbacks and plans that lean on the state-bound slack."""
 
     solves: int = 0
     iterations: int = 0
@@ -44,12 +48,7 @@ class Plan:
     x_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     u_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     fallback: bool = False
-
-    def shifted(self) -> Plan:
-        """The plan one sample later: drop u_0, repeat the last input."""
-        inputs = np.vstack([self.inputs[1:], self.inputs[-1:]])
-        states = np.vstack([self.states[1:], self.states[-1:]])
-        return Plan(inputs, states, self.objective, "shifted", self.slack, self.x_s, self.u_s, True)
+    """The solver gave no usable plan (`status` says why); this is the previous plan shifted."""
 
 
 def _vec(name: str, value: Optional[object]) -> Optional[FloatArray]:
@@ -109,7 +108,7 @@ class MpcProblem:
             nt = tracking_h.shape[0]
             tracking_w = as_matrix("tracking[1]", tracking[1], nt, nt)
         self.model = model
-        self.horizon = positive_int("horizon", horizon)
+        self.horizon = positive_int("horizon", horizon, maximum=1000)
         self._qp = _core.MpcQp(
             model.a,
             model.b,
@@ -132,9 +131,7 @@ class MpcProblem:
             iterative_refinement=bool(iterative_refinement),
             solver=solver,
         )
-        self.u_bounds = (np.asarray(u_bounds[0], float), np.asarray(u_bounds[1], float))
         self.counters = SolveCounters()
-        self._last: Optional[Plan] = None
 
     @property
     def n_variables(self) -> int:
@@ -158,7 +155,8 @@ class MpcProblem:
         return self._qp
 
     def reset(self) -> None:
-        self._last = None
+        """Forget the previous plan (used by the fallback)."""
+        self._qp.reset()
 
     def solve(
         self,
@@ -184,20 +182,7 @@ class MpcProblem:
         n.solves += 1
         n.iterations += sol.iterations
         n.solver_time_s += sol.solve_time_s
-        if not sol.usable:
-            n.fallbacks += 1
-            plan = self._fallback(sol.status)
-        else:
-            plan = Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s)
-            if sol.slack > 1e-6:
-                n.soft_violations += 1
-        self._last = plan
-        return plan
-
-    def _fallback(self, status: str) -> Plan:
-        if self._last is not None:
-            return self._last.shifted()
-        nx, nu = self.model.nx, self.model.nu
-        hold = np.clip(np.zeros(nu), *self.u_bounds)
-        return Plan(np.tile(hold, (self.horizon, 1)), np.zeros((self.horizon, nx)), np.inf, status, 0.0,
-                    fallback=True)
+        n.fallbacks += sol.fallback
+        n.soft_violations += sol.soft_violation
+        return Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s,
+                    sol.fallback)

@@ -1,7 +1,8 @@
 """The HD-MPC four-tank plant (spec eq. 2.1) and its linearised, partitioned model.
 
-Parameters: Alvarado et al., J. Process Control 21(5) (2011) 800–815, Table 1, as collected in
-shared/notes/fourtank-benchmark.md §2. Levels in m, flows in m³/h, time in s.
+Parameters: Alvarado et al., J. Process Control 21(5) (2011) 800–815, as collected (third-party
+and partly recalled, see the field docs) in shared/notes/fourtank-benchmark.md §2. Levels in m,
+flows in m³/h, time in s.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _core
-from ._validate import FloatArray, as_vector, positive_int
+from ._validate import FloatArray, as_vector, positive_float
 from .models import LinearModel, PartitionedModel, Subsystem
 
 
@@ -22,7 +23,8 @@ class FourTankParams:
     area_m2: float = 0.06
     """Cross-section S of every tank, m²."""
     outlet_m2: tuple[float, float, float, float] = (1.310e-4, 1.507e-4, 9.267e-5, 8.816e-5)
-    """Discharge constants a1..a4, m² (4-digit values of the paper's Table 1, notes §2)."""
+    """Discharge constants a1..a4, m²: 4-digit values recalled for the paper's Table 1 and not
+    verified against it (notes §2); public copies print 1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5."""
     gamma: tuple[float, float] = (0.3, 0.4)
     """Three-way valve ratios γa, γb: fraction of pump a (b) flow sent to tank 1 (2)."""
     gravity_m_s2: float = 9.81
@@ -38,10 +40,11 @@ class FourTankParams:
 
 @dataclass
 class FourTank:
-    """Nonlinear four-tank plant integrated by RK4 in `substeps` steps per call (Rust core)."""
+    """Nonlinear four-tank plant integrated by RK4 with substeps of at most `max_substep_s`
+    seconds (Rust core); with 1 s a 5 s sample is within 1e-7 m of a tight adaptive reference."""
 
     params: FourTankParams = field(default_factory=FourTankParams)
-    substeps: int = 5
+    max_substep_s: float = 1.0
 
     def __post_init__(self) -> None:
         p = self.params
@@ -54,7 +57,7 @@ class FourTank:
             as_vector("h_max_m", p.h_max_m, 4),
             as_vector("q_min_m3h", p.q_min_m3h, 2),
             as_vector("q_max_m3h", p.q_max_m3h, 2),
-            positive_int("substeps", self.substeps),
+            positive_float("max_substep_s", self.max_substep_s),
         )
 
     @property
@@ -69,9 +72,24 @@ class FourTank:
         """Steady levels (m) and flows (m³/h) of the nonlinear model for set-points h1s, h2s."""
         return self._core.steady_state(float(h1s_m), float(h2s_m))
 
+    def equilibrium(self, q_m3h: object) -> FloatArray:
+        """Steady levels (m) for constant flows q_m3h (m³/h): each tank's outflow equals its
+        inflow, a_i √(2 g h_i) = inflow_i."""
+        q = as_vector("q_m3h", q_m3h, 2) / 3600.0
+        p = self.params
+        (ga, gb), a, g2 = p.gamma, np.array(p.outlet_m2), 2.0 * p.gravity_m_s2
+        if (q < 0).any():
+            raise ValueError(f"q_m3h: expected flows ≥ 0 m³/h, got {q * 3600.0}")
+        upper = np.array([(1 - gb) * q[1], (1 - ga) * q[0]])
+        lower = np.array([ga * q[0], gb * q[1]]) + upper
+        return np.concatenate([lower, upper]) ** 2 / (g2 * a**2)
+
     def linear_model(self, ts_s: float, h0_m: object = None) -> LinearModel:
-        """ZOH model at h0_m (default: the benchmark operating point), in deviation variables
-        x = h − h0 (m), u = q − q0 (m³/h); all four levels are measured (C = I)."""
+        """ZOH model of the Jacobians at h0_m (default: the benchmark operating point h⁰), in
+        deviation variables x = h − h0 (m), u = q − q0 (m³/h); all four levels are measured
+        (C = I). The printed h⁰ is not an exact equilibrium for q⁰ (notes §3): the small drift
+        f(h⁰, q⁰) ≠ 0 is left out, and the offset-free estimators absorb it like any other
+        plant–model mismatch. Pass h0_m = `equilibrium(q0)` for a drift-free model."""
         h0 = as_vector("h0_m", self.params.h0_m if h0_m is None else h0_m, 4)
         a, b = self._core.linearize(h0)
         return LinearModel(a, b, np.eye(4)).discretize(ts_s)

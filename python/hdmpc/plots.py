@@ -2,7 +2,7 @@
 
 - setpoints.png: the set-point schedule (spec Figure 2.1);
 - levels.png: h1, h2 of every controller with the set-points;
-- lower_tanks.png: h3, h4 with their limits (the (0.50, 0.75) phase runs close to h4max);
+- upper_tanks.png: h3, h4 with their limits (the (0.50, 0.75) phase runs close to h4max);
 - inputs.png: qa, qb with the pump limits.
 """
 
@@ -67,7 +67,7 @@ def plot_runs(runs: Mapping[str, RunResult], params: FourTankParams, out_dir: st
                  os.path.join(out_dir, "levels.png"), [(h_lo[0], h_hi[0]), (h_lo[1], h_hi[1])],
                  setpoints=True),
         _overlay(runs, [("h", "h3 [m]", 2), ("h", "h4 [m]", 3)], "Upper tanks (limits dashed)",
-                 os.path.join(out_dir, "lower_tanks.png"), [(h_lo[2], h_hi[2]), (h_lo[3], h_hi[3])]),
+                 os.path.join(out_dir, "upper_tanks.png"), [(h_lo[2], h_hi[2]), (h_lo[3], h_hi[3])]),
         _overlay(runs, [("q", "qa [m³/h]", 0), ("q", "qb [m³/h]", 1)], "Pump flows (limits dashed)",
                  os.path.join(out_dir, "inputs.png"), [(q_lo[0], q_hi[0]), (q_lo[1], q_hi[1])]),
     ]

@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from .._validate import FloatArray, as_vector
+from .._validate import FloatArray, as_vector, positive_float, positive_int
 from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
 from ..metrics import change_times, performance_index, settling_times, transient_index
 from ..plants import FourTank, FourTankParams, fourtank_partition
@@ -54,6 +54,23 @@ class FourTankExperiment:
     initial_levels_m: Optional[tuple[float, float, float, float]] = None
     """Default: the operating point h⁰ of the plant parameters."""
     settle_band_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        positive_float("ts_s", self.ts_s)
+        positive_int("n_samples", self.n_samples)
+        if not 0 < self.settle_band_fraction < 1:
+            raise ValueError(
+                f"settle_band_fraction: expected a value in (0, 1), got {self.settle_band_fraction}"
+            )
+        starts = [p[0] for p in self.schedule]
+        if not starts or starts[0] != 0.0 or starts != sorted(starts):
+            raise ValueError("schedule: expected phases in time order, the first starting at 0 s")
+        lo, hi = self.index_window_s
+        if not 0 <= lo < hi <= self.n_samples * self.ts_s:
+            raise ValueError(
+                f"index_window_s: expected 0 ≤ start < end ≤ {self.n_samples * self.ts_s} s "
+                f"(the run's length), got {self.index_window_s}"
+            )
 
     def times(self) -> FloatArray:
         return np.arange(self.n_samples) * self.ts_s
@@ -98,6 +115,7 @@ class RunResult:
     horizon: int
     window_s: tuple[float, float]
     settle_band_fraction: float
+    params: FourTankParams
     J: float = field(init=False)
     J_t: float = field(init=False)
     t_s: float = field(init=False)
@@ -132,10 +150,12 @@ class RunResult:
             "soft_violations": r.soft_violations,
             "max_level_violation_m": self.max_level_violation_m(),
             "qp_solvers": r.solvers,
+            "events": r.events,
         }
 
-    def max_level_violation_m(self, params: Optional[FourTankParams] = None) -> float:
-        p = params or FourTankParams()
+    def max_level_violation_m(self) -> float:
+        """Largest excursion of any level outside its limits over the run, m."""
+        p = self.params
         over = np.maximum(self.h - np.array(p.h_max_m), np.array(p.h_min_m) - self.h)
         return float(max(0.0, over.max()))
 
@@ -181,7 +201,7 @@ def run_controller(
     wall = time.perf_counter() - start
     return RunResult(
         name, t, log_h, log_q, s, q_steady, controller.report(), wall, tuning.horizon,
-        experiment.index_window_s, experiment.settle_band_fraction,
+        experiment.index_window_s, experiment.settle_band_fraction, params,
     )
 
 

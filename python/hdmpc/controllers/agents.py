@@ -25,9 +25,11 @@ class _EstimatingAgent:
             disturbance=offset_free,
         )
         self.plan: Plan | None = None
+        self._y_op = design.y_op
+        self._r_op = design.tracked @ design.x_op
 
     def estimate(self, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return self.estimator.correct(y - self.design.y_op)
+        return self.estimator.correct(y - self._y_op)
 
     def apply(self, plan: Plan) -> FloatArray:
         """Keeps the plan, tells the estimator the input, returns the absolute input."""
@@ -63,6 +65,5 @@ class TrackingAgent(_EstimatingAgent):
 
     def step(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         x_hat, d_hat = self.estimate(y)
-        r = setpoint - self.design.tracked @ self.design.x_op
-        plan = self.problem.solve(x_hat, c=d_hat, y_target=r, c_ss=d_hat)
+        plan = self.problem.solve(x_hat, c=d_hat, y_target=setpoint - self._r_op, c_ss=d_hat)
         return self.apply(plan)

@@ -61,7 +61,7 @@ class PlantDesign:
             raise ValueError("partition: this design has no partition into agents")
         sub = self.partition.subsystem(agent)
         xs, us = list(sub.states), list(sub.inputs)
-        rows = [i for i in range(self.tracked.shape[0]) if not np.delete(self.tracked[i], xs).any()]
+        rows = self.tracked_rows(agent)
         return PlantDesign(
             model=self.partition.local_model(agent),
             x_op=self.x_op[xs],
@@ -145,11 +145,16 @@ class ControllerReport:
     qp_constraints: int
     solver_time_s: float
     solver_iterations_per_qp: float
+    """Interior-point iterations (Clarabel) or constraint additions and drops (active set)."""
     fallbacks: int
     soft_violations: int
     floats: float
+    """Floats sent per agent per sample, mean over the run."""
     transmissions: float
+    """Messages sent per agent per sample, mean over the run."""
     solvers: list[str] = field(default_factory=list)
+    events: dict[str, int] = field(default_factory=dict)
+    """Controller-specific counted events (e.g. targets outside the constraints)."""
 
 
 class Accounted(Protocol):
@@ -215,4 +220,9 @@ class Controller(ABC):
             floats=self.channel.mean_floats_per_agent(),
             transmissions=self.channel.mean_transmissions_per_agent(),
             solvers=sorted({p.solver_name for p in probs}),
+            events=self.events(),
         )
+
+    def events(self) -> dict[str, int]:
+        """Counted events beyond fallbacks and soft-constraint use; none by default."""
+        return {}

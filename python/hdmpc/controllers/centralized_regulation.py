@@ -64,9 +64,8 @@ class CentralizedRegulation(Controller):
     def problems(self) -> Sequence[Accounted]:
         return (_RegulatorAccount(self.core),)
 
-    @property
-    def targets_outside_bounds(self) -> int:
-        return self.core.counters()[5]
+    def events(self) -> dict[str, int]:
+        return {"targets_outside_bounds": self.core.counters()[5]}
 
     def reset(self) -> None:
         self.core.reset()

@@ -1,9 +1,11 @@
 """Centralized MPC for tracking (Limon et al., Automatica 44(9), 2008; row 1 of Table 2.2).
 
 Terminal ingredient: the terminal *equality* x_N = x_s on the artificial steady state, instead of
-the invariant set for tracking of the paper (allowed by the issue; recursively feasible for any
-set-point change). Offset removal: the same disturbance estimator as the regulation MPC, whose
-estimate shifts both the prediction model and the steady-state equation.
+the invariant set for tracking of the paper. For a fixed model this keeps the problem feasible
+under any set-point change (the set-point enters the cost only); here the disturbance estimate
+d̂ moves the model and the steady-state equation every sample, so that guarantee no longer holds
+and a failed solve is caught by the counted fallback. Offset removal: the same disturbance
+estimator as the regulation MPC.
 """
 
 from __future__ import annotations

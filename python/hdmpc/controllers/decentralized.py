@@ -6,12 +6,11 @@ never use the channel.
 
 Choices: the terminal ingredient is the cost ‖x_N − x_s‖²_P only, because in agent 1's local
 model h3 is driven by the other agent's pump alone, so a terminal equality x_N = x_s is
-infeasible whenever h3 is away from its steady value (measured: every solve failed). By default
-there is no disturbance model (`offset_free=False`): the spec reports the decentralized scheme
-settling fast to an equilibrium away from the set-point, which is what a controller without
-offset removal does; with local disturbance models J was worse still in our simulation
-(617 against 547). The four-tank's wrong-way steady-state pairing (RGA λ11 = −0.40) makes
-any design that ignores the coupling poor.
+infeasible whenever h3 is away from its steady value. By default there is no disturbance model
+(`offset_free=False`): the spec reports the decentralized scheme settling fast to an equilibrium
+away from the set-point, which is what a controller without offset removal does. The
+four-tank's wrong-way steady-state pairing (RGA λ11 = −0.40) makes any design that ignores the
+coupling poor; the variants' measured indices are in benches/README.md.
 """
 
 from __future__ import annotations

@@ -3,11 +3,13 @@
 //! 1. (x̂, d̂) ← steady-state Kalman filter on the disturbance-augmented model
 //! 2. (x_s, u_s) ← [I − A, −B; H, 0]⁺ [d̂; s − H x_op]   (pseudo-inverse computed once)
 //! 3. plan ← MPC QP with x0 = x̂, references (x_s, u_s), affine term c = d̂
-//! 4. apply u_0 (or the shifted previous plan if the solve failed); tell the filter u_0
+//! 4. apply u_0 (the QP layer substitutes the shifted previous plan if the solve failed);
+//!    tell the filter u_0
 
 use crate::error::{ensure_finite, HdmpcError, Result};
 use crate::estimate::SteadyStateKalman;
 use crate::linalg::ensure_shape;
+use crate::model::{pseudo_inverse, target_matrix};
 use crate::qp::{Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal};
 use nalgebra::{DMatrix, DVector};
 
@@ -47,44 +49,38 @@ pub struct OffsetFreeRegulator {
     kalman: SteadyStateKalman,
     solver: QpSolver,
     params: MpcParams,
-    plan: Option<Vec<f64>>,
     pub stats: SolveStats,
 }
 
 impl OffsetFreeRegulator {
     pub fn new(design: RegulatorDesign) -> Result<Self> {
-        let mut spec = design.spec;
-        spec.terminal = Terminal::Free;
-        spec.tracking = None;
+        let spec = design.spec;
+        if spec.terminal != Terminal::Free || spec.tracking.is_some() {
+            return Err(HdmpcError::invalid(
+                "qp",
+                "a regulation QP (terminal 'free', no tracking): the target comes from the estimator",
+            ));
+        }
         spec.validate()?;
         let (nx, nu) = (spec.nx(), spec.nu());
         let nr = design.tracked.nrows();
         ensure_shape("tracked", &design.tracked, nr, nx)?;
+        ensure_finite("tracked", design.tracked.iter())?;
         ensure_shape("c", &design.c, design.c.nrows(), nx)?;
-        for (arg, v) in [("x_op", &design.x_op), ("u_op", &design.u_op)] {
+        ensure_finite("c", design.c.iter())?;
+        for (arg, v, n) in [("x_op", &design.x_op, nx), ("u_op", &design.u_op, nu)] {
+            if v.len() != n {
+                return Err(HdmpcError::dimension(
+                    arg,
+                    format!("({n},)"),
+                    format!("({},)", v.len()),
+                ));
+            }
             ensure_finite(arg, v.iter())?;
-        }
-        if design.x_op.len() != nx || design.u_op.len() != nu {
-            return Err(HdmpcError::dimension(
-                "x_op/u_op",
-                format!("({nx},)/({nu},)"),
-                "other lengths",
-            ));
         }
         let kalman =
             SteadyStateKalman::offset_free(&spec.a, &spec.b, &design.c, design.noise, true)?;
-        let mut target = DMatrix::zeros(nx + nr, nx + nu);
-        target
-            .view_mut((0, 0), (nx, nx))
-            .copy_from(&(DMatrix::identity(nx, nx) - &spec.a));
-        target.view_mut((0, nx), (nx, nu)).copy_from(&(-&spec.b));
-        target
-            .view_mut((nx, 0), (nr, nx))
-            .copy_from(&design.tracked);
-        let target_map = target
-            .svd(true, true)
-            .pseudo_inverse(1e-12)
-            .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+        let target_map = pseudo_inverse(&target_matrix(&spec.a, &spec.b, &design.tracked)?)?;
         let bounds = [
             spec.x_min.clone(),
             spec.x_max.clone(),
@@ -103,7 +99,6 @@ impl OffsetFreeRegulator {
             kalman,
             solver: QpSolver::new(qp, &design.options)?,
             params: MpcParams::default(),
-            plan: None,
             stats: SolveStats::default(),
         })
     }
@@ -122,7 +117,7 @@ impl OffsetFreeRegulator {
     }
 
     pub fn reset(&mut self) -> Result<()> {
-        self.plan = None;
+        self.solver.reset();
         self.stats = SolveStats::default();
         self.kalman.reset(&vec![0.0; self.kalman.n_states()])
     }
@@ -168,17 +163,9 @@ impl OffsetFreeRegulator {
         self.stats.solves += 1;
         self.stats.iterations += u64::from(sol.iterations);
         self.stats.solver_time_s += sol.solve_time_s;
-        let inputs = if sol.status.is_usable() {
-            if sol.slack > 1e-6 {
-                self.stats.soft_violations += 1;
-            }
-            sol.inputs
-        } else {
-            self.stats.fallbacks += 1;
-            self.fallback_plan(nu)
-        };
-        let u = inputs[..nu].to_vec();
-        self.plan = Some(inputs);
+        self.stats.fallbacks += u64::from(sol.fallback);
+        self.stats.soft_violations += u64::from(sol.violates_soft_bounds());
+        let u = sol.inputs[..nu].to_vec();
         self.kalman.predict(&u)?;
         Ok(u.iter().zip(self.u_op.iter()).map(|(a, b)| a + b).collect())
     }
@@ -190,22 +177,6 @@ impl OffsetFreeRegulator {
         let u_out = (0..u_lo.len()).any(|i| outside(target[nx + i], u_lo[i], u_hi[i]));
         if x_out || u_out {
             self.stats.targets_outside_bounds += 1;
-        }
-    }
-
-    /// The previous plan shifted by one sample (last input repeated), or the operating input.
-    fn fallback_plan(&self, nu: usize) -> Vec<f64> {
-        match &self.plan {
-            Some(prev) => {
-                let mut shifted = prev[nu..].to_vec();
-                shifted.extend_from_slice(&prev[prev.len() - nu..]);
-                shifted
-            }
-            None => {
-                let [.., u_lo, u_hi] = &self.bounds;
-                let hold: Vec<f64> = (0..nu).map(|i| 0.0f64.clamp(u_lo[i], u_hi[i])).collect();
-                hold.repeat(self.qp().horizon)
-            }
         }
     }
 }

@@ -32,16 +32,7 @@ impl SteadyStateKalman {
         ensure_shape("c", &c, c.nrows(), nx)?;
         ensure_finite("b", b.iter())?;
         ensure_finite("c", c.iter())?;
-        let prior_cov = dare(&a.transpose(), &c.transpose(), w, v).map_err(|e| match e {
-            HdmpcError::NotStabilizable { .. } => HdmpcError::NotStabilizable {
-                what: "(c, a): expected a detectable pair; a mode that does not decay is not seen in y".into(),
-            },
-            HdmpcError::InvalidValue { arg: "q", expected } => HdmpcError::InvalidValue { arg: "w", expected },
-            HdmpcError::InvalidValue { arg: "r", expected } => HdmpcError::InvalidValue { arg: "v", expected },
-            HdmpcError::Dimension { arg: "q", expected, got } => HdmpcError::Dimension { arg: "w", expected, got },
-            HdmpcError::Dimension { arg: "r", expected, got } => HdmpcError::Dimension { arg: "v", expected, got },
-            other => other,
-        })?;
+        let prior_cov = dare(&a.transpose(), &c.transpose(), w, v).map_err(dual_names)?;
         let innovation_cov = &c * &prior_cov * c.transpose() + v;
         let gain = innovation_cov
             .lu()
@@ -159,6 +150,35 @@ impl SteadyStateKalman {
         ensure_finite("u", u.iter())?;
         self.prior = &self.a * &self.posterior + &self.b * DVector::from_column_slice(u);
         Ok(())
+    }
+}
+
+/// The filter's DARE runs on the dual pair (Aᵀ, Cᵀ, W, V): errors must name the filter's
+/// arguments, not the regulator's.
+fn dual_names(e: HdmpcError) -> HdmpcError {
+    let rename = |arg: &'static str| match arg {
+        "a" => "a",
+        "b" => "c",
+        "q" => "w",
+        "r" => "v",
+        other => other,
+    };
+    match e {
+        HdmpcError::NotStabilizable { .. } => HdmpcError::NotStabilizable {
+            what: "(c, a): expected a detectable pair; a mode that does not decay is not seen in y"
+                .into(),
+        },
+        HdmpcError::InvalidValue { arg, expected } => HdmpcError::InvalidValue {
+            arg: rename(arg),
+            expected,
+        },
+        HdmpcError::Dimension { arg, expected, got } => HdmpcError::Dimension {
+            arg: rename(arg),
+            expected,
+            got,
+        },
+        HdmpcError::NonFinite { arg } => HdmpcError::NonFinite { arg: rename(arg) },
+        other => other,
     }
 }
 

@@ -1,7 +1,7 @@
 //! Discrete algebraic Riccati equation by the structure-preserving doubling algorithm
 //! (Chu, Fan, Lin, Wang, J. Phys. A 2004): quadratic convergence, no eigen-decomposition.
 
-use super::{ensure_shape, ensure_square, symmetrize};
+use super::{ensure_shape, ensure_square, ensure_symmetric_pd, ensure_symmetric_psd, symmetrize};
 use crate::error::{ensure_finite, HdmpcError, Result};
 use nalgebra::{Complex, DMatrix, Schur};
 
@@ -59,25 +59,10 @@ fn check_lq_data(
     ensure_shape("b", b, n, b.ncols())?;
     ensure_shape("q", q, n, n)?;
     ensure_shape("r", r, b.ncols(), b.ncols())?;
-    for (name, m) in [("a", a), ("b", b), ("q", q), ("r", r)] {
-        ensure_finite(name, m.iter())?;
-    }
-    if (q - q.transpose()).amax() > 1e-9 * q.amax().max(1.0) {
-        return Err(HdmpcError::invalid("q", "a symmetric matrix"));
-    }
-    if symmetrize(r).cholesky().is_none() {
-        return Err(HdmpcError::invalid(
-            "r",
-            "a symmetric positive definite matrix",
-        ));
-    }
-    if symmetrize(q).symmetric_eigenvalues().min() < -1e-10 * q.amax().max(1.0) {
-        return Err(HdmpcError::invalid(
-            "q",
-            "a symmetric positive semidefinite matrix",
-        ));
-    }
-    Ok(())
+    ensure_finite("a", a.iter())?;
+    ensure_finite("b", b.iter())?;
+    ensure_symmetric_psd("q", q)?;
+    ensure_symmetric_pd("r", r)
 }
 
 /// Stabilising solution X of X = AᵀXA − AᵀXB(R + BᵀXB)⁻¹BᵀXA + Q.

@@ -55,6 +55,38 @@ impl LinearModel {
     }
 }
 
+/// The steady-state equations' matrix [I − A, −B; H, 0] (rows: n_x + n_r, columns: n_x + n_u),
+/// after checking shapes and finiteness of A, B and H.
+pub fn target_matrix(a: &DMatrix<f64>, b: &DMatrix<f64>, h: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+    ensure_square("a", a)?;
+    let (nx, nu, nr) = (a.nrows(), b.ncols(), h.nrows());
+    ensure_shape("b", b, nx, nu)?;
+    ensure_shape("h", h, nr, nx)?;
+    for (name, m) in [("a", a), ("b", b), ("h", h)] {
+        ensure_finite(name, m.iter())?;
+    }
+    let mut m = DMatrix::zeros(nx + nr, nx + nu);
+    m.view_mut((0, 0), (nx, nx))
+        .copy_from(&(DMatrix::identity(nx, nx) - a));
+    m.view_mut((0, nx), (nx, nu)).copy_from(&(-b));
+    m.view_mut((nx, 0), (nr, nx)).copy_from(h);
+    Ok(m)
+}
+
+/// Pseudo-inverse of a finite matrix; the SVD iteration is capped, so no input can hang it.
+pub fn pseudo_inverse(m: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+    let svd = nalgebra::SVD::try_new(
+        m.clone(),
+        true,
+        true,
+        f64::EPSILON,
+        100 * (m.nrows() + m.ncols()),
+    )
+    .ok_or_else(|| HdmpcError::Solver("singular value decomposition did not converge".into()))?;
+    svd.pseudo_inverse(1e-12 * m.amax().max(1.0))
+        .map_err(|e| HdmpcError::Solver(e.to_string()))
+}
+
 /// Steady state (x_s, u_s) of x⁺ = A x + B u + c with H x_s = r:
 /// [I − A, −B; H, 0] [x_s; u_s] = [c; r], solved in the least-squares, minimum-norm sense when the
 /// system is not square. Returns the pair and the residual norm of the equations.
@@ -65,40 +97,22 @@ pub fn steady_state_target(
     c: &DVector<f64>,
     r: &DVector<f64>,
 ) -> Result<(DVector<f64>, DVector<f64>, f64)> {
-    ensure_square("a", a)?;
+    let m = target_matrix(a, b, h)?;
     let (nx, nu, nr) = (a.nrows(), b.ncols(), h.nrows());
-    ensure_shape("b", b, nx, nu)?;
-    ensure_shape("h", h, nr, nx)?;
-    if c.len() != nx {
-        return Err(HdmpcError::dimension(
-            "c",
-            format!("({nx},)"),
-            format!("({},)", c.len()),
-        ));
+    for (arg, v, n) in [("c", c, nx), ("r", r, nr)] {
+        if v.len() != n {
+            return Err(HdmpcError::dimension(
+                arg,
+                format!("({n},)"),
+                format!("({},)", v.len()),
+            ));
+        }
+        ensure_finite(arg, v.iter())?;
     }
-    if r.len() != nr {
-        return Err(HdmpcError::dimension(
-            "r",
-            format!("({nr},)"),
-            format!("({},)", r.len()),
-        ));
-    }
-    for (name, v) in [("c", c.as_slice()), ("r", r.as_slice())] {
-        ensure_finite(name, v.iter())?;
-    }
-    let mut m = DMatrix::zeros(nx + nr, nx + nu);
-    m.view_mut((0, 0), (nx, nx))
-        .copy_from(&(DMatrix::identity(nx, nx) - a));
-    m.view_mut((0, nx), (nx, nu)).copy_from(&(-b));
-    m.view_mut((nx, 0), (nr, nx)).copy_from(h);
     let mut rhs = DVector::zeros(nx + nr);
     rhs.rows_mut(0, nx).copy_from(c);
     rhs.rows_mut(nx, nr).copy_from(r);
-    let sol = m
-        .clone()
-        .svd(true, true)
-        .solve(&rhs, 1e-12 * m.amax().max(1.0))
-        .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+    let sol = pseudo_inverse(&m)? * &rhs;
     let residual = (&m * &sol - &rhs).norm();
     Ok((
         sol.rows(0, nx).into_owned(),

@@ -6,6 +6,8 @@ use crate::error::{ensure_finite, HdmpcError, Result};
 use nalgebra::DMatrix;
 
 const SECONDS_PER_HOUR: f64 = 3600.0;
+/// Longest single call of `step`: one day, far beyond any sampling time.
+const MAX_STEP_S: f64 = 86400.0;
 
 /// Physical parameters and limits; defaults are the benchmark's (notes §2).
 #[derive(Debug, Clone, PartialEq)]
@@ -85,17 +87,28 @@ impl FourTankParams {
 #[derive(Debug, Clone)]
 pub struct FourTank {
     pub params: FourTankParams,
-    /// RK4 substeps per call of `step`; 5 keeps the error per 5 s sample far below 1e-7 m.
-    pub substeps: usize,
+    /// Longest RK4 substep, s: each `step` of dt seconds takes ⌈dt / max_substep_s⌉ substeps.
+    /// 1 s keeps the error of a 5 s sample ≤ 1e-7 m over the operating range (tested).
+    pub max_substep_s: f64,
 }
 
 impl FourTank {
-    pub fn new(params: FourTankParams, substeps: usize) -> Result<Self> {
+    pub fn new(params: FourTankParams, max_substep_s: f64) -> Result<Self> {
         params.validate()?;
-        if substeps == 0 {
-            return Err(HdmpcError::invalid("substeps", "at least 1"));
+        if !(max_substep_s.is_finite() && max_substep_s > 0.0) {
+            return Err(HdmpcError::invalid(
+                "max_substep_s",
+                "a finite substep > 0 s",
+            ));
         }
-        Ok(Self { params, substeps })
+        Ok(Self {
+            params,
+            max_substep_s,
+        })
+    }
+
+    fn substeps(&self, dt: f64) -> usize {
+        (dt / self.max_substep_s).ceil().max(1.0) as usize
     }
 
     /// dh/dt in m/s for levels h (m) and flows q (m³/h). A level below 0 m (only reachable inside an
@@ -122,8 +135,11 @@ impl FourTank {
     fn check_step_args(h: &[f64; 4], q: &[f64; 2], dt: f64) -> Result<()> {
         ensure_finite("h", h.iter())?;
         ensure_finite("q", q.iter())?;
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(HdmpcError::invalid("dt", "a finite step > 0 s"));
+        if !(dt.is_finite() && dt > 0.0 && dt <= MAX_STEP_S) {
+            return Err(HdmpcError::invalid(
+                "dt",
+                format!("a step in (0, {MAX_STEP_S}] s"),
+            ));
         }
         if h.iter().any(|&v| v < 0.0) {
             return Err(HdmpcError::invalid("h", "levels ≥ 0 m"));
@@ -139,7 +155,7 @@ impl FourTank {
             |x| self.derivative(x, &q),
             *h,
             dt,
-            self.substeps,
+            self.substeps(dt),
             clamp_empty,
         ))
     }
@@ -183,6 +199,16 @@ impl FourTank {
         let f2 = p.outlet_m2[1] * (g2 * h2s).sqrt();
         let qa = (-gb * f1 + (1.0 - gb) * f2) / det;
         let qb = ((1.0 - ga) * f1 - ga * f2) / det;
+        if qa < 0.0 || qb < 0.0 {
+            return Err(HdmpcError::invalid(
+                "setpoint",
+                format!(
+                    "levels held by non-negative flows; ({h1s}, {h2s}) m needs qa = {:.3}, qb = {:.3} m³/h",
+                    qa * SECONDS_PER_HOUR,
+                    qb * SECONDS_PER_HOUR
+                ),
+            ));
+        }
         let h3 = ((1.0 - gb) * qb).powi(2) / (g2 * p.outlet_m2[2].powi(2));
         let h4 = ((1.0 - ga) * qa).powi(2) / (g2 * p.outlet_m2[3].powi(2));
         Ok((
@@ -242,7 +268,7 @@ mod tests {
     use crate::model::LinearModel;
 
     fn plant() -> FourTank {
-        FourTank::new(FourTankParams::default(), 5).unwrap()
+        FourTank::new(FourTankParams::default(), 1.0).unwrap()
     }
 
     #[test]
@@ -259,7 +285,7 @@ mod tests {
             outlet_m2: [1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5],
             ..Default::default()
         };
-        let (h, q) = FourTank::new(params, 5)
+        let (h, q) = FourTank::new(params, 1.0)
             .unwrap()
             .steady_state(0.5, 0.75)
             .unwrap();
@@ -313,7 +339,7 @@ mod tests {
             outlet_m2: [1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5],
             ..Default::default()
         };
-        let p = FourTank::new(params, 5).unwrap();
+        let p = FourTank::new(params, 1.0).unwrap();
         let h0 = [0.65, 0.66, 0.65, 0.66];
         let (a, b) = p.linearize(&h0).unwrap();
         let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2)).unwrap();
@@ -353,7 +379,7 @@ mod tests {
                 area_m2: -1.0,
                 ..Default::default()
             },
-            5
+            1.0
         )
         .is_err());
     }

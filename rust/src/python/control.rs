@@ -1,4 +1,4 @@
-use super::convert::{fixed, matrix, py_rows, py_vector, vector, IntoPyResult, Mat, Vec1};
+use super::convert::{fixed, matrix, py_rows, py_vector, values, vector, IntoPyResult, Mat, Vec1};
 use super::plant::FourTank;
 use super::qp::MpcQp;
 use crate::control::{OffsetFreeRegulator as CoreRegulator, RegulatorDesign};
@@ -50,7 +50,7 @@ impl OffsetFreeRegulator {
         y: PyReadonlyArray1<'py, f64>,
         setpoint: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<Vec1<'py>> {
-        let u = self.inner.step(y.as_slice()?, setpoint.as_slice()?).py()?;
+        let u = self.inner.step(&values(&y), &values(&setpoint)).py()?;
         Ok(py_vector(py, &u))
     }
 

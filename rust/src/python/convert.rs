@@ -39,6 +39,11 @@ pub fn vector(a: &PyReadonlyArray1<'_, f64>) -> DVector<f64> {
     DVector::from_iterator(a.len(), a.as_array().iter().copied())
 }
 
+/// The entries of a 1-D array of any strides (a column of a Fortran-ordered array, say).
+pub fn values(a: &PyReadonlyArray1<'_, f64>) -> Vec<f64> {
+    a.as_array().iter().copied().collect()
+}
+
 pub fn vec_of(a: &Option<PyReadonlyArray1<'_, f64>>) -> Vec<f64> {
     a.as_ref()
         .map_or_else(Vec::new, |a| a.as_array().iter().copied().collect())
@@ -60,12 +65,9 @@ pub fn fixed<const N: usize>(
     Ok(std::array::from_fn(|i| v[i]))
 }
 
-pub fn py_matrix<'py>(py: Python<'py>, m: &DMatrix<f64>) -> Bound<'py, PyArray2<f64>> {
-    let rows: Vec<Vec<f64>> = (0..m.nrows())
-        .map(|i| m.row(i).iter().copied().collect())
-        .collect();
-    PyArray2::from_vec2(py, &rows)
-        .unwrap_or_else(|_| PyArray2::zeros(py, [m.nrows(), m.ncols()], false))
+pub fn py_matrix<'py>(py: Python<'py>, m: &DMatrix<f64>) -> PyResult<Mat<'py>> {
+    // nalgebra is column-major: the transpose's buffer is the row-major layout numpy expects.
+    py_rows(py, m.transpose().as_slice(), m.ncols())
 }
 
 pub fn py_vector<'py>(py: Python<'py>, v: &[f64]) -> Bound<'py, PyArray1<f64>> {

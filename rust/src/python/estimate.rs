@@ -1,4 +1,4 @@
-use super::convert::{matrix, py_matrix, py_vector, IntoPyResult, Mat, Vec1};
+use super::convert::{matrix, py_matrix, py_vector, values, IntoPyResult, Mat, Vec1};
 use crate::estimate::SteadyStateKalman;
 use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
@@ -56,13 +56,13 @@ impl KalmanFilter {
     }
 
     #[getter]
-    fn gain<'py>(&self, py: Python<'py>) -> Mat<'py> {
+    fn gain<'py>(&self, py: Python<'py>) -> PyResult<Mat<'py>> {
         py_matrix(py, self.inner.gain())
     }
 
     /// Sets the prior estimate x̂(0|−1).
     fn reset(&mut self, x0: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
-        self.inner.reset(x0.as_slice()?).py()
+        self.inner.reset(&values(&x0)).py()
     }
 
     /// Measurement update; returns x̂(k|k).
@@ -71,13 +71,13 @@ impl KalmanFilter {
         py: Python<'py>,
         y: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<Vec1<'py>> {
-        let est = self.inner.correct(y.as_slice()?).py()?;
+        let est = self.inner.correct(&values(&y)).py()?;
         Ok(py_vector(py, est))
     }
 
     /// Time update with the input applied over the coming sample.
     fn predict(&mut self, u: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
-        self.inner.predict(u.as_slice()?).py()
+        self.inner.predict(&values(&u)).py()
     }
 }
 

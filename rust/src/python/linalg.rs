@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 #[pyfunction]
 fn expm<'py>(py: Python<'py>, a: PyReadonlyArray2<'py, f64>) -> PyResult<Mat<'py>> {
     let e = linalg::expm(&matrix(&a)).py()?;
-    Ok(py_matrix(py, &e))
+    py_matrix(py, &e)
 }
 
 /// Zero-order-hold discretisation of (A, B) with sampling time `ts` in s: returns (Ad, Bd).
@@ -26,7 +26,7 @@ fn discretize_zoh<'py>(
         .py()?
         .discretize_zoh(ts)
         .py()?;
-    Ok((py_matrix(py, &m.a), py_matrix(py, &m.b)))
+    Ok((py_matrix(py, &m.a)?, py_matrix(py, &m.b)?))
 }
 
 /// Stabilising solution of the discrete algebraic Riccati equation.
@@ -39,7 +39,7 @@ fn dare<'py>(
     r: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Mat<'py>> {
     let x = linalg::dare(&matrix(&a), &matrix(&b), &matrix(&q), &matrix(&r)).py()?;
-    Ok(py_matrix(py, &x))
+    py_matrix(py, &x)
 }
 
 /// Discrete LQR: returns (K, X) with u = −K x.
@@ -52,7 +52,7 @@ fn dlqr<'py>(
     r: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<(Mat<'py>, Mat<'py>)> {
     let (k, x) = linalg::dlqr(&matrix(&a), &matrix(&b), &matrix(&q), &matrix(&r)).py()?;
-    Ok((py_matrix(py, &k), py_matrix(py, &x)))
+    Ok((py_matrix(py, &k)?, py_matrix(py, &x)?))
 }
 
 #[pyfunction]

@@ -12,7 +12,7 @@ pub struct FourTank {
 #[pymethods]
 impl FourTank {
     #[new]
-    #[pyo3(signature = (area_m2, outlet_m2, gamma, gravity_m_s2, h_min_m, h_max_m, q_min_m3h, q_max_m3h, substeps))]
+    #[pyo3(signature = (area_m2, outlet_m2, gamma, gravity_m_s2, h_min_m, h_max_m, q_min_m3h, q_max_m3h, max_substep_s))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         area_m2: f64,
@@ -23,7 +23,7 @@ impl FourTank {
         h_max_m: PyReadonlyArray1<'_, f64>,
         q_min_m3h: PyReadonlyArray1<'_, f64>,
         q_max_m3h: PyReadonlyArray1<'_, f64>,
-        substeps: usize,
+        max_substep_s: f64,
     ) -> PyResult<Self> {
         let params = FourTankParams {
             area_m2,
@@ -36,7 +36,7 @@ impl FourTank {
             q_max_m3h: fixed("q_max_m3h", &q_max_m3h)?,
         };
         Ok(Self {
-            inner: CoreFourTank::new(params, substeps).py()?,
+            inner: CoreFourTank::new(params, max_substep_s).py()?,
         })
     }
 
@@ -102,12 +102,12 @@ impl FourTank {
         h0: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<(Mat<'py>, Mat<'py>)> {
         let (a, b) = self.inner.linearize(&fixed("h0", &h0)?).py()?;
-        Ok((py_matrix(py, &a), py_matrix(py, &b)))
+        Ok((py_matrix(py, &a)?, py_matrix(py, &b)?))
     }
 
     #[getter]
-    fn substeps(&self) -> usize {
-        self.inner.substeps
+    fn max_substep_s(&self) -> f64 {
+        self.inner.max_substep_s
     }
 }
 

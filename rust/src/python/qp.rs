@@ -160,6 +160,11 @@ impl MpcQp {
         })
     }
 
+    /// Forget the previous plan used by the fallback.
+    fn reset(&mut self) {
+        self.solver.reset();
+    }
+
     #[getter]
     fn n_variables(&self) -> usize {
         self.solver.qp().n_variables()
@@ -228,6 +233,18 @@ impl MpcSolution {
     #[getter]
     fn slack(&self) -> f64 {
         self.inner.slack
+    }
+
+    /// No usable plan came out of the solver; the previous plan shifted is returned instead.
+    #[getter]
+    fn fallback(&self) -> bool {
+        self.inner.fallback
+    }
+
+    /// The plan relies on the state-bound slack (beyond 1e-6 in the state's units).
+    #[getter]
+    fn soft_violation(&self) -> bool {
+        self.inner.violates_soft_bounds()
     }
 
     #[getter]

@@ -2,7 +2,7 @@
 
 use super::csc::csc_from_dense;
 use crate::error::{ensure_finite, HdmpcError, Result};
-use crate::linalg::{ensure_shape, ensure_square};
+use crate::linalg::{ensure_shape, ensure_square, ensure_symmetric_pd, ensure_symmetric_psd};
 use clarabel::algebra::CscMatrix;
 use nalgebra::{DMatrix, DVector};
 use std::ops::Range;
@@ -53,6 +53,10 @@ pub struct MpcSpec {
     pub soft_quadratic: f64,
 }
 
+/// Set-up builds dense blocks of (N·(n_x + n_u))² entries: beyond this horizon memory, not the
+/// controller, would be the limit.
+pub const MAX_HORIZON: usize = 1000;
+
 fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
     if v.len() == n {
         Ok(())
@@ -65,9 +69,11 @@ fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
     }
 }
 
-fn ensure_bounds(lo_arg: &'static str, lo: &DVector<f64>, hi: &DVector<f64>) -> Result<()> {
-    if lo.iter().chain(hi.iter()).any(|v| v.is_nan()) {
-        return Err(HdmpcError::NonFinite { arg: lo_arg });
+fn ensure_bounds(names: [&'static str; 2], lo: &DVector<f64>, hi: &DVector<f64>) -> Result<()> {
+    for (arg, v) in names.into_iter().zip([lo, hi]) {
+        if v.iter().any(|x| x.is_nan()) {
+            return Err(HdmpcError::NonFinite { arg });
+        }
     }
     if lo
         .iter()
@@ -75,8 +81,11 @@ fn ensure_bounds(lo_arg: &'static str, lo: &DVector<f64>, hi: &DVector<f64>) -> 
         .any(|(l, h)| l > h || *l == f64::INFINITY || *h == f64::NEG_INFINITY)
     {
         return Err(HdmpcError::invalid(
-            lo_arg,
-            "lower bounds ≤ upper bounds, neither +inf below nor -inf above",
+            names[0],
+            format!(
+                "lower bounds ≤ {} with neither +inf below nor -inf above",
+                names[1]
+            ),
         ));
     }
     Ok(())
@@ -107,23 +116,21 @@ impl MpcSpec {
         ] {
             ensure_finite(name, m.iter())?;
         }
-        if self.horizon == 0 {
-            return Err(HdmpcError::invalid("horizon", "an integer ≥ 1"));
+        if !(1..=MAX_HORIZON).contains(&self.horizon) {
+            return Err(HdmpcError::invalid(
+                "horizon",
+                format!("an integer in 1..={MAX_HORIZON}"),
+            ));
         }
         ensure_len("x_min", &self.x_min, nx)?;
         ensure_len("x_max", &self.x_max, nx)?;
         ensure_len("u_min", &self.u_min, nu)?;
         ensure_len("u_max", &self.u_max, nu)?;
-        ensure_bounds("x_min", &self.x_min, &self.x_max)?;
-        ensure_bounds("u_min", &self.u_min, &self.u_max)?;
-        ensure_psd("q", &self.q)?;
-        ensure_psd("p", &self.p)?;
-        if (&self.r + self.r.transpose()).cholesky().is_none() {
-            return Err(HdmpcError::invalid(
-                "r",
-                "a symmetric positive definite matrix",
-            ));
-        }
+        ensure_bounds(["x_min", "x_max"], &self.x_min, &self.x_max)?;
+        ensure_bounds(["u_min", "u_max"], &self.u_min, &self.u_max)?;
+        ensure_symmetric_psd("q", &self.q)?;
+        ensure_symmetric_psd("p", &self.p)?;
+        ensure_symmetric_pd("r", &self.r)?;
         if !(self.soft_linear.is_finite() && self.soft_linear > 0.0) {
             return Err(HdmpcError::invalid("soft_penalty", "a finite penalty > 0"));
         }
@@ -140,21 +147,10 @@ impl MpcSpec {
             }
             ensure_shape("tracking.weight", &t.weight, t.h.nrows(), t.h.nrows())?;
             ensure_finite("tracking.h", t.h.iter())?;
-            ensure_psd("tracking.weight", &t.weight)?;
+            ensure_symmetric_psd("tracking.weight", &t.weight)?;
         }
         Ok(())
     }
-}
-
-fn ensure_psd(arg: &'static str, m: &DMatrix<f64>) -> Result<()> {
-    let scale = m.amax().max(1.0);
-    if (m - m.transpose()).amax() > 1e-9 * scale {
-        return Err(HdmpcError::invalid(arg, "a symmetric matrix"));
-    }
-    if m.nrows() > 0 && m.clone().symmetric_eigenvalues().min() < -1e-10 * scale {
-        return Err(HdmpcError::invalid(arg, "a positive semidefinite matrix"));
-    }
-    Ok(())
 }
 
 /// Where each parameter block sits in the packed parameter vector p.
@@ -289,6 +285,8 @@ pub struct ParametricQp {
     pub e: CscMatrix<f64>,
     pub n_eq: usize,
     pub n_ineq: usize,
+    /// u_0..u_{N−1} all equal to the input nearest 0 inside the bounds: the plan of last resort.
+    pub hold_inputs: Vec<f64>,
     /// Predicted states x_1..x_N = S_z z + S_p p.
     pub state_z: CscMatrix<f64>,
     pub state_p: CscMatrix<f64>,
@@ -299,6 +297,8 @@ struct Rows {
     z: DMatrix<f64>,
     p: DMatrix<f64>,
     rhs: DVector<f64>,
+    /// Rows in use; the matrices hold spare zero rows so that growing row by row stays linear.
+    len: usize,
 }
 
 impl Rows {
@@ -307,18 +307,31 @@ impl Rows {
             z: DMatrix::zeros(0, nz),
             p: DMatrix::zeros(0, np),
             rhs: DVector::zeros(0),
+            len: 0,
         }
     }
 
     /// Appends `count` zero rows and returns their first index.
     fn grow(&mut self, count: usize) -> usize {
-        let at = self.z.nrows();
-        let (nz, np) = (self.z.ncols(), self.p.ncols());
-        self.z = std::mem::replace(&mut self.z, DMatrix::zeros(0, 0)).resize(at + count, nz, 0.0);
-        self.p = std::mem::replace(&mut self.p, DMatrix::zeros(0, 0)).resize(at + count, np, 0.0);
-        self.rhs =
-            std::mem::replace(&mut self.rhs, DVector::zeros(0)).resize_vertically(at + count, 0.0);
+        let at = self.len;
+        self.len += count;
+        if self.len > self.z.nrows() {
+            self.reserve(self.len.max(2 * self.z.nrows()));
+        }
         at
+    }
+
+    fn reserve(&mut self, rows: usize) {
+        let (nz, np) = (self.z.ncols(), self.p.ncols());
+        self.z = std::mem::replace(&mut self.z, DMatrix::zeros(0, 0)).resize(rows, nz, 0.0);
+        self.p = std::mem::replace(&mut self.p, DMatrix::zeros(0, 0)).resize(rows, np, 0.0);
+        self.rhs = std::mem::replace(&mut self.rhs, DVector::zeros(0)).resize_vertically(rows, 0.0);
+    }
+
+    /// Drops the spare rows.
+    fn finish(mut self) -> Self {
+        self.reserve(self.len);
+        self
     }
 }
 
@@ -531,14 +544,14 @@ impl Stacked {
         Self {
             vars,
             params,
-            residual,
+            residual: residual.finish(),
             weight: block_diag(&weights),
             lin_z,
             lin_p,
             slack_quadratic: spec.soft_quadratic,
-            dynamics,
-            equality,
-            inequality,
+            dynamics: dynamics.finish(),
+            equality: equality.finish(),
+            inequality: inequality.finish(),
         }
     }
 
@@ -586,6 +599,7 @@ impl Stacked {
             p: &rows.p + &rows.z * &tp,
             z: &rows.z * &t,
             rhs: rows.rhs,
+            len: rows.len,
         };
         let negate_p = |rows: Rows| Rows { p: -rows.p, ..rows };
         // Constraint rows read A z ≤ rhs + E p: moving A T_p p to the right flips its sign.
@@ -667,6 +681,9 @@ impl Stacked {
             e: csc_from_dense(&e, false),
             n_eq: eq_rows,
             n_ineq,
+            hold_inputs: (0..spec.horizon * spec.nu())
+                .map(|i| 0.0f64.clamp(spec.u_min[i % spec.nu()], spec.u_max[i % spec.nu()]))
+                .collect(),
             state_z: csc_from_dense(&state_z, false),
             state_p: csc_from_dense(&state_p, false),
         }

@@ -120,7 +120,7 @@ impl QpStatus {
 pub struct MpcSolution {
     pub status: QpStatus,
     pub iterations: u32,
-    /// Wall time inside Clarabel's `solve`, s.
+    /// Wall time inside the solver (Clarabel's update and solve, or the active-set solve), s.
     pub solve_time_s: f64,
     /// The MPC cost of the returned plan, including terms that do not depend on it.
     pub objective: f64,
@@ -131,6 +131,18 @@ pub struct MpcSolution {
     pub u_s: Vec<f64>,
     /// Largest state-bound violation the plan accepts (0 when the state bounds hold).
     pub slack: f64,
+    /// The solve gave no usable plan: `inputs`/`states` are the previous plan shifted by one
+    /// sample (last input repeated), or the input closest to 0 within its bounds at the start.
+    pub fallback: bool,
+}
+
+/// A plan whose slack exceeds this (in the state's units) counts as a soft-constraint event.
+pub const SOFT_VIOLATION_TOL: f64 = 1e-6;
+
+impl MpcSolution {
+    pub fn violates_soft_bounds(&self) -> bool {
+        !self.fallback && self.slack > SOFT_VIOLATION_TOL
+    }
 }
 
 struct DenseEngine {
@@ -260,6 +272,8 @@ pub struct QpSolver {
     p: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
+    /// Inputs and states of the last usable plan, for the fallback.
+    last: Option<(Vec<f64>, Vec<f64>)>,
 }
 
 impl QpSolver {
@@ -271,7 +285,13 @@ impl QpSolver {
             b: qp.b0.clone(),
             qp,
             engine,
+            last: None,
         })
+    }
+
+    /// Forget the previous plan (the next fallback starts from the hold input).
+    pub fn reset(&mut self) {
+        self.last = None;
     }
 
     pub fn qp(&self) -> &ParametricQp {
@@ -308,7 +328,7 @@ impl QpSolver {
         let mut states = vec![0.0; qp.state_z.m];
         csc_matvec_add(&qp.state_z, z, &mut states);
         csc_matvec_add(&qp.state_p, &self.p, &mut states);
-        Ok(MpcSolution {
+        let mut solution = MpcSolution {
             status: sol.status,
             iterations: sol.iterations,
             solve_time_s,
@@ -318,6 +338,33 @@ impl QpSolver {
             x_s: z[qp.vars.xs.clone()].to_vec(),
             u_s: z[qp.vars.us.clone()].to_vec(),
             slack: qp.vars.slack.map_or(0.0, |s| z[s].max(0.0)),
-        })
+            fallback: false,
+        };
+        if sol.status.is_usable() {
+            self.last = Some((solution.inputs.clone(), solution.states.clone()));
+        } else {
+            self.fall_back(&mut solution);
+        }
+        Ok(solution)
     }
+
+    fn fall_back(&self, solution: &mut MpcSolution) {
+        let (nu, nx) = (self.qp.nu, self.qp.nx);
+        let (inputs, states) = match &self.last {
+            Some((u, x)) => (shift(u, nu), shift(x, nx)),
+            None => (self.qp.hold_inputs.clone(), vec![0.0; self.qp.horizon * nx]),
+        };
+        solution.inputs = inputs;
+        solution.states = states;
+        solution.objective = f64::INFINITY;
+        solution.slack = 0.0;
+        solution.fallback = true;
+    }
+}
+
+/// The trajectory one sample later: drop the first block, repeat the last one.
+fn shift(values: &[f64], block: usize) -> Vec<f64> {
+    let mut out = values[block..].to_vec();
+    out.extend_from_slice(&values[values.len() - block..]);
+    out
 }

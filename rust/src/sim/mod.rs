@@ -55,7 +55,7 @@ mod tests {
     use nalgebra::{DMatrix, DVector};
 
     fn regulator(form: Form) -> OffsetFreeRegulator {
-        let plant = FourTank::new(FourTankParams::default(), 5).unwrap();
+        let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
         let h0 = [0.65, 0.66, 0.65, 0.66];
         let (a, b) = plant.linearize(&h0).unwrap();
         let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2))
@@ -97,7 +97,7 @@ mod tests {
 
     #[test]
     fn regulator_removes_the_offset_of_the_nonlinear_plant() {
-        let plant = FourTank::new(FourTankParams::default(), 5).unwrap();
+        let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
         let mut reg = regulator(Form::Sparse);
         let setpoints = vec![[0.5, 0.75]; 800];
         let log =
@@ -113,7 +113,7 @@ mod tests {
 
     #[test]
     fn sparse_and_condensed_regulators_give_the_same_closed_loop() {
-        let plant = FourTank::new(FourTankParams::default(), 5).unwrap();
+        let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
         let setpoints = vec![[0.3, 0.3]; 120];
         let h0 = [0.65, 0.66, 0.65, 0.66];
         let a =
