@@ -53,6 +53,15 @@ def test_experiment_refuses_a_window_outside_the_run():
         FourTankExperiment(schedule=((100.0, 0.5, 0.5),))
 
 
+@pytest.mark.parametrize("name", CENTRALIZED)
+def test_offset_free_with_the_model_linearised_at_the_equilibrium(name):
+    run = run_controller(name, FourTankExperiment(linearize_at="equilibrium"))
+    for end in (5995, 8995, 11995):
+        k = int(np.flatnonzero(run.t == end)[0])
+        np.testing.assert_allclose(run.h[k, :2], run.s[k], atol=2e-3)
+    assert run.report.fallbacks == 0
+
+
 def test_regulation_beats_decentralized(runs):
     assert runs["centralized-regulation"].J < runs["decentralized"].J
 

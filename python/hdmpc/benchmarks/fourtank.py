@@ -54,8 +54,13 @@ class FourTankExperiment:
     initial_levels_m: Optional[tuple[float, float, float, float]] = None
     """Default: the operating point h⁰ of the plant parameters."""
     settle_band_fraction: float = 0.05
+    linearize_at: str = "h0"
+    """Controllers' linear model: at the printed operating point h⁰ ("h0") or at the exact
+    equilibrium of q⁰ ("equilibrium"); see `FourTank.linear_model`."""
 
     def __post_init__(self) -> None:
+        if self.linearize_at not in ("h0", "equilibrium"):
+            raise ValueError(f"linearize_at: expected 'h0' or 'equilibrium', got {self.linearize_at!r}")
         positive_float("ts_s", self.ts_s)
         positive_int("n_samples", self.n_samples)
         if not 0 < self.settle_band_fraction < 1:
@@ -83,13 +88,15 @@ class FourTankExperiment:
         return levels[np.searchsorted(starts, t, side="right") - 1]
 
 
-def fourtank_design(params: FourTankParams, ts_s: float) -> PlantDesign:
-    """Linear model at h⁰ (ZOH, all levels measured), limits, tracked h1, h2, two-agent partition."""
+def fourtank_design(params: FourTankParams, ts_s: float, linearize_at: str = "h0") -> PlantDesign:
+    """Linear model (ZOH, all levels measured) at h⁰ or at the equilibrium of q⁰, limits,
+    tracked h1, h2, two-agent partition."""
     plant = FourTank(params)
-    model = plant.linear_model(ts_s)
+    h_lin = np.array(params.h0_m) if linearize_at == "h0" else plant.equilibrium(params.q0_m3h)
+    model = plant.linear_model(ts_s, h_lin)
     return PlantDesign(
         model=model,
-        x_op=np.array(params.h0_m),
+        x_op=h_lin,
         u_op=np.array(params.q0_m3h),
         x_min=np.array(params.h_min_m),
         x_max=np.array(params.h_max_m),
@@ -183,7 +190,7 @@ def run_controller(
     if name not in CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     plant = FourTank(params)
-    design = fourtank_design(params, experiment.ts_s)
+    design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
     controller: Controller = CONTROLLERS[name](design, tuning)
     t = experiment.times()
     s = experiment.setpoints()

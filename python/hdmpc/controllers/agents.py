@@ -27,9 +27,16 @@ class _EstimatingAgent:
         self.plan: Plan | None = None
         self._y_op = design.y_op
         self._r_op = design.tracked @ design.x_op
+        self._c_pinv = np.linalg.pinv(design.model.c)
+        self._started = False
 
     def estimate(self, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return self.estimator.correct(y - self._y_op)
+        """(x̂, d̂) from the measurement; the first sample starts the filter at x̂ = C⁺ (y − y_op)."""
+        y_dev = y - self._y_op
+        if not self._started:
+            self.estimator.reset(self._c_pinv @ y_dev)
+            self._started = True
+        return self.estimator.correct(y_dev)
 
     def apply(self, plan: Plan) -> FloatArray:
         """Keeps the plan, tells the estimator the input, returns the absolute input."""
@@ -40,7 +47,9 @@ class _EstimatingAgent:
 
     def reset(self) -> None:
         self.estimator.reset(np.zeros(self.design.model.nx))
+        self.problem.reset()
         self.plan = None
+        self._started = False
 
 
 class TrackingAgent(_EstimatingAgent):

@@ -1,6 +1,7 @@
 //! Offset-free MPC for regulation (Maeder & Morari, CDC 2007), one sample per `step`:
 //!
-//! 1. (x̂, d̂) ← steady-state Kalman filter on the disturbance-augmented model
+//! 1. (x̂, d̂) ← steady-state Kalman filter on the disturbance-augmented model (started at
+//!    x̂ = C⁺ (y − y_op), d̂ = 0 on the first sample)
 //! 2. (x_s, u_s) ← [I − A, −B; H, 0]⁺ [d̂; s − H x_op]   (pseudo-inverse computed once)
 //! 3. plan ← MPC QP with x0 = x̂, references (x_s, u_s), affine term c = d̂
 //! 4. apply u_0 (the QP layer substitutes the shifted previous plan if the solve failed);
@@ -47,6 +48,9 @@ pub struct OffsetFreeRegulator {
     target_map: DMatrix<f64>,
     bounds: [DVector<f64>; 4],
     kalman: SteadyStateKalman,
+    /// C⁺: the first sample starts the filter at the state that explains the first measurement.
+    c_pinv: DMatrix<f64>,
+    started: bool,
     solver: QpSolver,
     params: MpcParams,
     pub stats: SolveStats,
@@ -97,6 +101,8 @@ impl OffsetFreeRegulator {
             target_map,
             bounds,
             kalman,
+            c_pinv: pseudo_inverse(&design.c)?,
+            started: false,
             solver: QpSolver::new(qp, &design.options)?,
             params: MpcParams::default(),
             stats: SolveStats::default(),
@@ -119,6 +125,7 @@ impl OffsetFreeRegulator {
     pub fn reset(&mut self) -> Result<()> {
         self.solver.reset();
         self.stats = SolveStats::default();
+        self.started = false;
         self.kalman.reset(&vec![0.0; self.kalman.n_states()])
     }
 
@@ -141,6 +148,13 @@ impl OffsetFreeRegulator {
             ));
         }
         let y_dev: Vec<f64> = y.iter().zip(self.y_op.iter()).map(|(a, b)| a - b).collect();
+        if !self.started {
+            let mut prior = vec![0.0; self.kalman.n_states()];
+            let x0 = &self.c_pinv * DVector::from_column_slice(&y_dev);
+            prior[..nx].copy_from_slice(x0.as_slice());
+            self.kalman.reset(&prior)?;
+            self.started = true;
+        }
         let estimate = self.kalman.correct(&y_dev)?.to_vec();
         let (x_hat, d_hat) = estimate.split_at(nx);
         let mut rhs = DVector::zeros(self.target_map.ncols());
