@@ -1,48 +1,13 @@
-//! Criterion benchmarks of the per-sample kernels: plant step, QP update + solve (both forms),
-//! and the one-off stacking of the condensed and sparse QPs. Results: benches/README.md.
+//! Criterion benchmarks of the per-sample kernels: plant step, QP update + solve (both forms,
+//! both solvers), the one-off stacking of the condensed and sparse QPs, and a whole 2400-sample
+//! closed loop of the regulation MPC. Results: benches/README.md.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use hdmpc::control::{OffsetFreeRegulator, RegulatorDesign};
-use hdmpc::linalg::dare;
-use hdmpc::model::LinearModel;
 use hdmpc::plant::{FourTank, FourTankParams};
-use hdmpc::qp::{
-    Backend, Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal,
-};
+use hdmpc::qp::{Backend, Form, MpcParams, ParametricQp, QpSolver, SolverOptions};
+use hdmpc::sim::benchmark::{fourtank_regulation_spec, fourtank_regulator, H0_M};
 use hdmpc::sim::simulate_fourtank;
-use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
-
-fn fourtank_spec(horizon: usize) -> MpcSpec {
-    let params = FourTankParams::default();
-    let plant = FourTank::new(params.clone(), 1.0).unwrap();
-    let h0 = [0.65, 0.66, 0.65, 0.66];
-    let (a, b) = plant.linearize(&h0).unwrap();
-    let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2))
-        .unwrap()
-        .discretize_zoh(5.0)
-        .unwrap();
-    let q = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 0.0, 0.0]));
-    let r = DMatrix::identity(2, 2) * 0.01;
-    let p = dare(&m.a, &m.b, &q, &r).unwrap();
-    let dev = |v: [f64; 4]| DVector::from_iterator(4, (0..4).map(|i| v[i] - h0[i]));
-    MpcSpec {
-        a: m.a,
-        b: m.b,
-        q,
-        r,
-        p,
-        horizon,
-        x_min: dev(params.h_min_m),
-        x_max: dev(params.h_max_m),
-        u_min: DVector::from_vec(vec![-1.63, -2.0]),
-        u_max: DVector::from_vec(vec![3.26 - 1.63, 2.0]),
-        terminal: Terminal::Free,
-        tracking: None,
-        soft_linear: 1e4,
-        soft_quadratic: 1e2,
-    }
-}
 
 /// Deterministic states spread over the admissible box, some with active constraints.
 fn states(count: usize) -> Vec<Vec<f64>> {
@@ -64,13 +29,7 @@ fn states(count: usize) -> Vec<Vec<f64>> {
 fn plant_step(c: &mut Criterion) {
     let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
     c.bench_function("plant_step_5s", |bench| {
-        bench.iter(|| {
-            plant.step(
-                black_box(&[0.65, 0.66, 0.65, 0.66]),
-                black_box(&[1.63, 2.0]),
-                5.0,
-            )
-        })
+        bench.iter(|| plant.step(black_box(&H0_M), black_box(&[1.63, 2.0]), 5.0))
     });
 }
 
@@ -106,7 +65,8 @@ fn qp_solve(c: &mut Criterion) {
     ];
     for horizon in [5, 10, 25] {
         for (form, backend, iterative_refinement, id) in variants {
-            let qp = ParametricQp::build(&fourtank_spec(horizon), form).unwrap();
+            let qp =
+                ParametricQp::build(&fourtank_regulation_spec(horizon).unwrap(), form).unwrap();
             let options = SolverOptions {
                 backend,
                 iterative_refinement,
@@ -132,7 +92,7 @@ fn qp_solve(c: &mut Criterion) {
 fn qp_build(c: &mut Criterion) {
     let mut group = c.benchmark_group("qp_build");
     for horizon in [5, 25] {
-        let spec = fourtank_spec(horizon);
+        let spec = fourtank_regulation_spec(horizon).unwrap();
         for (form, label) in [(Form::Sparse, "sparse"), (Form::Condensed, "condensed")] {
             group.bench_with_input(BenchmarkId::new(label, horizon), &horizon, |bench, _| {
                 bench.iter(|| ParametricQp::build(black_box(&spec), form).unwrap())
@@ -155,32 +115,16 @@ fn closed_loop(c: &mut Criterion) {
     ] {
         group.bench_function(id, |bench| {
             bench.iter(|| {
-                let mut reg = regulator(form, backend);
-                simulate_fourtank(&plant, &mut reg, &schedule, [0.65, 0.66, 0.65, 0.66], 5.0)
-                    .unwrap()
+                let options = SolverOptions {
+                    backend,
+                    ..Default::default()
+                };
+                let mut reg = fourtank_regulator(5, form, options).unwrap();
+                simulate_fourtank(&plant, &mut reg, &schedule, H0_M, 5.0).unwrap()
             })
         });
     }
     group.finish();
-}
-
-fn regulator(form: Form, backend: Backend) -> OffsetFreeRegulator {
-    let spec = fourtank_spec(5);
-    let x_op = DVector::from_vec(vec![0.65, 0.66, 0.65, 0.66]);
-    OffsetFreeRegulator::new(RegulatorDesign {
-        spec,
-        c: DMatrix::identity(4, 4),
-        tracked: DMatrix::identity(2, 4),
-        x_op,
-        u_op: DVector::from_vec(vec![1.63, 2.0]),
-        noise: [1e-8, 1e-6, 1e-6],
-        form,
-        options: SolverOptions {
-            backend,
-            ..Default::default()
-        },
-    })
-    .unwrap()
 }
 
 criterion_group! {

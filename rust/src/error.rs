@@ -60,6 +60,18 @@ impl std::error::Error for HdmpcError {}
 
 pub type Result<T> = std::result::Result<T, HdmpcError>;
 
+/// Checks a vector argument's length and finiteness; the name goes into the error.
+pub fn ensure_vector(arg: &'static str, values: &[f64], len: usize) -> Result<()> {
+    if values.len() != len {
+        return Err(HdmpcError::dimension(
+            arg,
+            format!("({len},)"),
+            format!("({},)", values.len()),
+        ));
+    }
+    ensure_finite(arg, values.iter())
+}
+
 /// Checks that every entry is finite; the name goes into the error.
 pub fn ensure_finite<'a>(
     arg: &'static str,

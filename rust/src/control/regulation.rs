@@ -7,7 +7,7 @@
 //! 4. apply u_0 (the QP layer substitutes the shifted previous plan if the solve failed);
 //!    tell the filter u_0
 
-use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::estimate::SteadyStateKalman;
 use crate::linalg::ensure_shape;
 use crate::model::{pseudo_inverse, target_matrix};
@@ -72,16 +72,8 @@ impl OffsetFreeRegulator {
         ensure_finite("tracked", design.tracked.iter())?;
         ensure_shape("c", &design.c, design.c.nrows(), nx)?;
         ensure_finite("c", design.c.iter())?;
-        for (arg, v, n) in [("x_op", &design.x_op, nx), ("u_op", &design.u_op, nu)] {
-            if v.len() != n {
-                return Err(HdmpcError::dimension(
-                    arg,
-                    format!("({n},)"),
-                    format!("({},)", v.len()),
-                ));
-            }
-            ensure_finite(arg, v.iter())?;
-        }
+        ensure_vector("x_op", design.x_op.as_slice(), nx)?;
+        ensure_vector("u_op", design.u_op.as_slice(), nu)?;
         let kalman =
             SteadyStateKalman::offset_free(&spec.a, &spec.b, &design.c, design.noise, true)?;
         let target_map = pseudo_inverse(&target_matrix(&spec.a, &spec.b, &design.tracked)?)?;
@@ -132,21 +124,8 @@ impl OffsetFreeRegulator {
     /// One sample: absolute measurement y and set-points → absolute input.
     pub fn step(&mut self, y: &[f64], setpoint: &[f64]) -> Result<Vec<f64>> {
         let (nx, nu) = (self.a.nrows(), self.b.ncols());
-        if setpoint.len() != self.r_op.len() {
-            return Err(HdmpcError::dimension(
-                "setpoint",
-                format!("({},)", self.r_op.len()),
-                format!("({},)", setpoint.len()),
-            ));
-        }
-        ensure_finite("setpoint", setpoint.iter())?;
-        if y.len() != self.y_op.len() {
-            return Err(HdmpcError::dimension(
-                "y",
-                format!("({},)", self.y_op.len()),
-                format!("({},)", y.len()),
-            ));
-        }
+        ensure_vector("setpoint", setpoint, self.r_op.len())?;
+        ensure_vector("y", y, self.y_op.len())?;
         let y_dev: Vec<f64> = y.iter().zip(self.y_op.iter()).map(|(a, b)| a - b).collect();
         if !self.started {
             let mut prior = vec![0.0; self.kalman.n_states()];

@@ -1,7 +1,7 @@
 //! Steady-state Kalman filter (predictor–corrector form), the estimator of the offset-free
 //! controllers once their model is augmented with disturbance states.
 
-use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::linalg::{dare, ensure_shape, ensure_square};
 use nalgebra::{DMatrix, DVector};
 
@@ -110,14 +110,7 @@ impl SteadyStateKalman {
     }
 
     pub fn reset(&mut self, prior: &[f64]) -> Result<()> {
-        if prior.len() != self.prior.len() {
-            return Err(HdmpcError::dimension(
-                "x0",
-                format!("({},)", self.prior.len()),
-                format!("({},)", prior.len()),
-            ));
-        }
-        ensure_finite("x0", prior.iter())?;
+        ensure_vector("x0", prior, self.prior.len())?;
         self.prior.copy_from_slice(prior);
         self.posterior.copy_from(&self.prior);
         Ok(())
@@ -125,14 +118,7 @@ impl SteadyStateKalman {
 
     /// Measurement update with y; returns x̂(k|k).
     pub fn correct(&mut self, y: &[f64]) -> Result<&[f64]> {
-        if y.len() != self.c.nrows() {
-            return Err(HdmpcError::dimension(
-                "y",
-                format!("({},)", self.c.nrows()),
-                format!("({},)", y.len()),
-            ));
-        }
-        ensure_finite("y", y.iter())?;
+        ensure_vector("y", y, self.c.nrows())?;
         let innovation = DVector::from_column_slice(y) - &self.c * &self.prior;
         self.posterior = &self.prior + &self.gain * innovation;
         Ok(self.posterior.as_slice())
@@ -140,14 +126,7 @@ impl SteadyStateKalman {
 
     /// Time update with the applied input: x̂(k+1|k) = A x̂(k|k) + B u.
     pub fn predict(&mut self, u: &[f64]) -> Result<()> {
-        if u.len() != self.b.ncols() {
-            return Err(HdmpcError::dimension(
-                "u",
-                format!("({},)", self.b.ncols()),
-                format!("({},)", u.len()),
-            ));
-        }
-        ensure_finite("u", u.iter())?;
+        ensure_vector("u", u, self.b.ncols())?;
         self.prior = &self.a * &self.posterior + &self.b * DVector::from_column_slice(u);
         Ok(())
     }

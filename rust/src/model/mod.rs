@@ -1,6 +1,6 @@
 //! Linear time-invariant models: zero-order-hold discretisation and steady-state targets.
 
-use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::linalg::{ensure_shape, ensure_square, expm};
 use nalgebra::{DMatrix, DVector};
 
@@ -99,16 +99,8 @@ pub fn steady_state_target(
 ) -> Result<(DVector<f64>, DVector<f64>, f64)> {
     let m = target_matrix(a, b, h)?;
     let (nx, nu, nr) = (a.nrows(), b.ncols(), h.nrows());
-    for (arg, v, n) in [("c", c, nx), ("r", r, nr)] {
-        if v.len() != n {
-            return Err(HdmpcError::dimension(
-                arg,
-                format!("({n},)"),
-                format!("({},)", v.len()),
-            ));
-        }
-        ensure_finite(arg, v.iter())?;
-    }
+    ensure_vector("c", c.as_slice(), nx)?;
+    ensure_vector("r", r.as_slice(), nr)?;
     let mut rhs = DVector::zeros(nx + nr);
     rhs.rows_mut(0, nx).copy_from(c);
     rhs.rows_mut(nx, nr).copy_from(r);

@@ -1,5 +1,7 @@
 //! Closed loops run entirely in Rust: plant ↔ estimator ↔ controller, logging each sample.
 
+pub mod benchmark;
+
 use crate::control::OffsetFreeRegulator;
 use crate::error::{HdmpcError, Result};
 use crate::plant::FourTank;
@@ -46,53 +48,13 @@ pub fn simulate_fourtank(
 
 #[cfg(test)]
 mod tests {
+    use super::benchmark::{fourtank_regulator, H0_M};
     use super::*;
-    use crate::control::RegulatorDesign;
-    use crate::linalg::dare;
-    use crate::model::LinearModel;
     use crate::plant::FourTankParams;
-    use crate::qp::{Form, MpcSpec, SolverOptions, Terminal};
-    use nalgebra::{DMatrix, DVector};
+    use crate::qp::{Form, SolverOptions};
 
     fn regulator(form: Form) -> OffsetFreeRegulator {
-        let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
-        let h0 = [0.65, 0.66, 0.65, 0.66];
-        let (a, b) = plant.linearize(&h0).unwrap();
-        let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2))
-            .unwrap()
-            .discretize_zoh(5.0)
-            .unwrap();
-        let q = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 0.0, 0.0]));
-        let r = DMatrix::identity(2, 2) * 0.01;
-        let p = dare(&m.a, &m.b, &q, &r).unwrap();
-        let x_op = DVector::from_row_slice(&h0);
-        let spec = MpcSpec {
-            a: m.a,
-            b: m.b,
-            q,
-            r,
-            p,
-            horizon: 5,
-            x_min: DVector::from_element(4, 0.2) - &x_op,
-            x_max: DVector::from_vec(vec![1.36, 1.36, 1.3, 1.3]) - &x_op,
-            u_min: DVector::from_vec(vec![-1.63, -2.0]),
-            u_max: DVector::from_vec(vec![3.26 - 1.63, 2.0]),
-            terminal: Terminal::Free,
-            tracking: None,
-            soft_linear: 1e4,
-            soft_quadratic: 1e2,
-        };
-        OffsetFreeRegulator::new(RegulatorDesign {
-            spec,
-            c: DMatrix::identity(4, 4),
-            tracked: DMatrix::identity(2, 4),
-            x_op,
-            u_op: DVector::from_vec(vec![1.63, 2.0]),
-            noise: [1e-8, 1e-6, 1e-6],
-            form,
-            options: SolverOptions::default(),
-        })
-        .unwrap()
+        fourtank_regulator(5, form, SolverOptions::default()).unwrap()
     }
 
     #[test]
@@ -100,8 +62,7 @@ mod tests {
         let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
         let mut reg = regulator(Form::Sparse);
         let setpoints = vec![[0.5, 0.75]; 800];
-        let log =
-            simulate_fourtank(&plant, &mut reg, &setpoints, [0.65, 0.66, 0.65, 0.66], 5.0).unwrap();
+        let log = simulate_fourtank(&plant, &mut reg, &setpoints, H0_M, 5.0).unwrap();
         let last = log.h.last().unwrap();
         assert!(
             (last[0] - 0.5).abs() < 1e-4 && (last[1] - 0.75).abs() < 1e-4,
@@ -115,11 +76,16 @@ mod tests {
     fn sparse_and_condensed_regulators_give_the_same_closed_loop() {
         let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
         let setpoints = vec![[0.3, 0.3]; 120];
-        let h0 = [0.65, 0.66, 0.65, 0.66];
         let a =
-            simulate_fourtank(&plant, &mut regulator(Form::Sparse), &setpoints, h0, 5.0).unwrap();
-        let b = simulate_fourtank(&plant, &mut regulator(Form::Condensed), &setpoints, h0, 5.0)
-            .unwrap();
+            simulate_fourtank(&plant, &mut regulator(Form::Sparse), &setpoints, H0_M, 5.0).unwrap();
+        let b = simulate_fourtank(
+            &plant,
+            &mut regulator(Form::Condensed),
+            &setpoints,
+            H0_M,
+            5.0,
+        )
+        .unwrap();
         let worst =
             a.q.iter()
                 .zip(&b.q)
