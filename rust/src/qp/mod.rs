@@ -17,6 +17,14 @@ pub use problem::{Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal,
 pub use solver::{Backend, MpcSolution, QpSolver, QpStatus, SolverOptions};
 
 #[cfg(test)]
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::{DMatrix, DVector};
@@ -62,18 +70,8 @@ mod tests {
             let b = solve(&s, Form::Condensed, &params(x0));
             assert_eq!(a.status, QpStatus::Solved);
             assert_eq!(b.status, QpStatus::Solved);
-            let du = a
-                .inputs
-                .iter()
-                .zip(&b.inputs)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0.0, f64::max);
-            let dx = a
-                .states
-                .iter()
-                .zip(&b.states)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0.0, f64::max);
+            let du = max_abs_diff(&a.inputs, &b.inputs);
+            let dx = max_abs_diff(&a.states, &b.states);
             assert!(du < 1e-5 && dx < 1e-5, "du {du} dx {dx}");
             assert!((a.objective - b.objective).abs() < 1e-6 * a.objective.abs().max(1.0));
         }
@@ -215,12 +213,7 @@ mod backend_tests {
             // With the slack active the penalty dominates the cost and Clarabel pins the inputs
             // only to its relative gap; the exact active-set plan is compared where it is not.
             if a.slack < 1e-7 {
-                let du = a
-                    .inputs
-                    .iter()
-                    .zip(&b.inputs)
-                    .map(|(x, y)| (x - y).abs())
-                    .fold(0.0, f64::max);
+                let du = max_abs_diff(&a.inputs, &b.inputs);
                 assert!(du < 1e-5, "du {du}");
             }
         }
