@@ -6,6 +6,7 @@ the communication columns of the benchmark table, measured rather than declared.
 
 from __future__ import annotations
 
+import threading
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ class Channel:
 
     Call `end_sample()` once per sample; `mean_floats_per_agent()` and
     `mean_transmissions_per_agent()` average over the samples closed so far and over agents.
+    Safe to use from several threads (agents running concurrently).
     """
 
     def __init__(self, agents: Sequence[str]) -> None:
@@ -44,6 +46,7 @@ class Channel:
         self._samples = 0
         self._total_floats = 0
         self._total_messages = 0
+        self._lock = threading.Lock()
 
     def send(self, sender: str, receiver: str, topic: str, payload: object) -> None:
         for role, name in (("sender", sender), ("receiver", receiver)):
@@ -52,18 +55,24 @@ class Channel:
         if sender == receiver:
             raise ValueError(f"receiver: an agent does not message itself ({sender!r})")
         msg = Message(sender, receiver, topic, np.array(payload, dtype=np.float64, ndmin=1))
-        self._inbox[receiver].append(msg)
-        self._floats[sender] += msg.floats
-        self._messages[sender] += 1
+        with self._lock:
+            self._inbox[receiver].append(msg)
+            self._floats[sender] += msg.floats
+            self._messages[sender] += 1
 
     def receive(self, receiver: str, topic: str) -> list[Message]:
         """Takes the receiver's messages on `topic` out of its mailbox, oldest first."""
-        box = self._inbox[receiver]
-        taken = [m for m in box if m.topic == topic]
-        self._inbox[receiver] = [m for m in box if m.topic != topic]
+        with self._lock:
+            box = self._inbox[receiver]
+            taken = [m for m in box if m.topic == topic]
+            self._inbox[receiver] = [m for m in box if m.topic != topic]
         return taken
 
     def end_sample(self) -> None:
+        with self._lock:
+            self._close_sample()
+
+    def _close_sample(self) -> None:
         self._samples += 1
         self._total_floats += sum(self._floats.values())
         self._total_messages += sum(self._messages.values())

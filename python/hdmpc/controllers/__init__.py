@@ -5,10 +5,11 @@ from __future__ import annotations
 from .base import Controller, ControllerReport, MpcTuning, PlantDesign
 from .centralized_regulation import CentralizedRegulation
 from .centralized_tracking import CentralizedTracking
+from .cooperative_game import CooperativeGame
 from .decentralized import Decentralized
 
 CONTROLLERS: dict[str, type[Controller]] = {
-    c.name: c for c in (CentralizedTracking, CentralizedRegulation, Decentralized)
+    c.name: c for c in (CentralizedTracking, CentralizedRegulation, Decentralized, CooperativeGame)
 }
 """Controller classes by CLI name, in the order of Table 2.2."""
 
@@ -16,6 +17,7 @@ __all__ = [
     "CONTROLLERS",
     "CentralizedRegulation",
     "CentralizedTracking",
+    "CooperativeGame",
     "Controller",
     "ControllerReport",
     "Decentralized",

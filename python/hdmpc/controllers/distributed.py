@@ -1,0 +1,152 @@
+"""What the distributed four-tank schemes share: an agent's local view of an input-coupled plant.
+
+Agent i sees x_i⁺ = A_ii x_i + B_ii u_i + B_ij u_j + d_i (the four-tank partition couples the
+agents through the pumps only). Each agent holds its local model, its own constraints and those
+of its neighbour's input, a local offset-free estimator (fed with its own input and the
+neighbour's applied input, which the schemes exchange), and the plant's steady-state map for the
+set-point targets (the spec's Table 2.1 lists "local model (full model)" for the game schemes).
+Everything else an agent learns about its neighbour comes through the channel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import FloatArray
+from ..comm import Channel
+from ..estimators import OffsetFreeEstimator
+from ..models import LinearModel, steady_state_target
+from .base import MpcTuning, PlantDesign
+
+
+def input_coupled_pair(design: PlantDesign, scheme: str) -> tuple[str, str]:
+    """The two agent names, after checking that the partition couples them through inputs only."""
+    part = design.partition
+    if part is None or len(part.subsystems) != 2:
+        raise ValueError(f"design.partition: {scheme} expects a partition into two agents")
+    first, second = (s.name for s in part.subsystems)
+    if np.abs(part.a_block(first, second)).max() > 0 or np.abs(part.a_block(second, first)).max() > 0:
+        raise ValueError(f"design.partition: {scheme} expects agents coupled through their inputs only")
+    return first, second
+
+
+@dataclass(frozen=True)
+class LocalView:
+    """Agent `name`'s model, indices into the global vectors, and its neighbour's input limits."""
+
+    name: str
+    neighbour: str
+    local: PlantDesign
+    b_neighbour: FloatArray
+    states: list[int]
+    inputs: list[int]
+    neighbour_inputs: list[int]
+    neighbour_states: list[int]
+    outputs: list[int]
+    setpoints: list[int]
+    neighbour_u_bounds: tuple[FloatArray, FloatArray]
+
+    @classmethod
+    def of(cls, design: PlantDesign, name: str, neighbour: str) -> LocalView:
+        part = design.partition
+        assert part is not None
+        me, other = part.subsystem(name), part.subsystem(neighbour)
+        nb_in = list(other.inputs)
+        return cls(
+            name=name,
+            neighbour=neighbour,
+            local=design.local(name),
+            b_neighbour=part.b_block(name, neighbour),
+            states=list(me.states),
+            inputs=list(me.inputs),
+            neighbour_inputs=nb_in,
+            neighbour_states=list(other.states),
+            outputs=list(me.outputs),
+            setpoints=design.tracked_rows(name),
+            neighbour_u_bounds=(design.u_min[nb_in] - design.u_op[nb_in], design.u_max[nb_in] - design.u_op[nb_in]),
+        )
+
+
+class LocalCost:
+    """J_i(U_i, U_j) = Σ_{k<N} ‖x_k − x_s‖²_Q + ‖u_k − u_s‖²_R + ‖x_N − x_s‖²_P along the local
+    prediction x_{k+1} = A x_k + B u_k + B_ij v_k + d, with the prediction matrices built once."""
+
+    def __init__(self, view: LocalView, tuning: MpcTuning) -> None:
+        m = view.local.model
+        self.q, self.r = tuning.weights(view.local)
+        self.p = tuning.terminal_weight(view.local)
+        n, nx = tuning.horizon, m.nx
+        powers = [np.linalg.matrix_power(m.a, k) for k in range(n + 1)]
+        self.phi = np.vstack(powers[1:])
+        self.g_own = self._toeplitz(powers, m.b, n)
+        self.g_nb = self._toeplitz(powers, view.b_neighbour, n)
+        self.g_d = self._toeplitz(powers, np.eye(nx), n) @ np.tile(np.eye(nx), (n, 1))
+        self.horizon, self.nx = n, nx
+
+    @staticmethod
+    def _toeplitz(powers: list[FloatArray], b: FloatArray, n: int) -> FloatArray:
+        nx, nu = b.shape
+        g = np.zeros((n * nx, n * nu))
+        for k in range(n):
+            for j in range(k + 1):
+                g[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = powers[k - j] @ b
+        return g
+
+    def value(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray,
+              x_s: FloatArray, u_s: FloatArray) -> float:
+        x = self.phi @ x0 + self.g_own @ u_own.ravel() + self.g_nb @ u_nb.ravel() + self.g_d @ d
+        dx = np.vstack([x0, x.reshape(self.horizon, self.nx)]) - x_s
+        du = u_own - u_s
+        stage = np.einsum("ki,ij,kj->", dx[:-1], self.q, dx[:-1]) + np.einsum("ki,ij,kj->", du, self.r, du)
+        return float(stage + dx[-1] @ self.p @ dx[-1])
+
+
+class DistributedAgent:
+    """Estimator, targets and channel access shared by the agents of the distributed schemes."""
+
+    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel) -> None:
+        self.view = view
+        self.channel = channel
+        self.tuning = tuning
+        m = view.local.model
+        both_inputs = LinearModel(m.a, np.hstack([m.b, view.b_neighbour]), m.c, m.ts_s)
+        self.estimator = OffsetFreeEstimator(both_inputs, tuning.state_noise, tuning.disturbance_noise,
+                                             tuning.measurement_noise)
+        self._global = design
+        self._y_op = view.local.y_op
+        self._c_pinv = np.linalg.pinv(m.c)
+        self._started = False
+        self.cost = LocalCost(view, tuning)
+
+    def estimate(self, y_local: FloatArray) -> tuple[FloatArray, FloatArray]:
+        y_dev = y_local - self._y_op
+        if not self._started:
+            self.estimator.reset(self._c_pinv @ y_dev)
+            self._started = True
+        return self.estimator.correct(y_dev)
+
+    def share_disturbance(self, d_hat: FloatArray) -> None:
+        self.channel.send(self.view.name, self.view.neighbour, "disturbance", d_hat)
+
+    def targets(self, d_own: FloatArray, setpoint: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(x_s,i, u_s,i) and the neighbour's u_s,j from the plant's steady-state map, with the
+        disturbance estimates of both agents (the neighbour's arrives on the channel)."""
+        (msg,) = self.channel.receive(self.view.name, "disturbance")
+        g = self._global
+        d = np.zeros(g.model.nx)
+        d[self.view.states] = d_own
+        d[self.view.neighbour_states] = msg.payload
+        r = setpoint - g.tracked @ g.x_op
+        x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, r, c=d)
+        return x_s[self.view.states], u_s
+
+    def applied(self, u_own: FloatArray, u_nb: FloatArray) -> FloatArray:
+        """Tells the estimator both applied inputs; returns the own absolute input."""
+        self.estimator.predict(np.concatenate([u_own, u_nb]))
+        return self.view.local.u_op + u_own
+
+    def reset(self) -> None:
+        self.estimator.reset(np.zeros(self.view.local.model.nx))
+        self._started = False
