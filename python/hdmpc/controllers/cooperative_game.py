@@ -75,11 +75,15 @@ class GameAgent(DistributedAgent):
             self.chosen = (np.tile(self.u_s, (n, 1)), np.tile(self.u_s_nb, (n, 1)))
         self.shifted = tuple(shift(p) for p in self.chosen)
         c_own = (self.shifted[1] @ v.b_neighbour.T) + self.d_hat
-        self.selfish = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c_own.ravel()).inputs
+        self.selfish = self.own_qp.solve(
+            self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c_own.ravel()
+        ).inputs
         proposal = [self.selfish]
         if self.wish_qp is not None:
             c_wish = (self.selfish @ v.local.model.b.T) + self.d_hat
-            self.wished = self.wish_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s_nb, c=c_wish.ravel()).inputs
+            self.wished = self.wish_qp.solve(
+                self.x_hat, x_ref=self.x_s, u_ref=self.u_s_nb, c=c_wish.ravel()
+            ).inputs
             proposal.append(self.wished)
         self.channel.send(v.name, v.neighbour, "proposal", np.concatenate([p.ravel() for p in proposal]))
 

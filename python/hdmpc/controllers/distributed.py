@@ -65,7 +65,9 @@ class LocalView:
             neighbour_states=list(other.states),
             outputs=list(me.outputs),
             setpoints=design.tracked_rows(name),
-            neighbour_u_bounds=(design.u_min[nb_in] - design.u_op[nb_in], design.u_max[nb_in] - design.u_op[nb_in]),
+            neighbour_u_bounds=(
+                design.u_min[nb_in] - design.u_op[nb_in], design.u_max[nb_in] - design.u_op[nb_in]
+            ),
         )
 
 
