@@ -90,7 +90,8 @@ class GameAgent(DistributedAgent):
     def evaluate(self) -> None:
         n = self.tuning.horizon
         received = self.channel.receive(self.view.name, "proposal")[0].payload
-        nb_selfish, *wished_for_me = np.split(received, len(received) // (n * len(self.view.neighbour_inputs)))
+        plans = len(received) // (n * len(self.view.neighbour_inputs))
+        nb_selfish, *wished_for_me = np.split(received, plans)
         own = [self.shifted[0], self.selfish]
         other = [self.shifted[1], nb_selfish.reshape(n, -1)]
         if self.wish_qp is not None:
