@@ -75,3 +75,72 @@ def test_cooperative_game_agents_in_threads_give_the_same_inputs():
 def test_cooperative_game_refuses_an_unknown_option_set():
     with pytest.raises(ValueError, match="option_set"):
         _game(option_set="4x4")
+
+
+def _sum_of_local_costs_problem(ctrl, design, horizon):
+    from hdmpc import MpcProblem
+
+    nx, nu = design.model.nx, design.model.nu
+    q, p, r = np.zeros((nx, nx)), np.zeros((nx, nx)), np.zeros((nu, nu))
+    x0, d, x_s = np.zeros(nx), np.zeros(nx), np.zeros(nx)
+    u_s = np.zeros(nu)
+    for a in ctrl.agents:
+        idx, inp = a.view.states, a.view.inputs
+        q[np.ix_(idx, idx)], p[np.ix_(idx, idx)] = a.cost.q, a.cost.p
+        r[np.ix_(inp, inp)] = a.cost.r
+        x0[idx], d[idx], x_s[idx], u_s[inp] = a.x_hat, a.d_hat, a.x_s, a.u_s
+    (x_lo, x_hi), u_b = design.deviation_bounds()
+    prob = MpcProblem(design.model, horizon, q, r, (x_lo, x_hi), u_b, p=p, form="condensed",
+                      solver="active-set")
+    return prob.solve(x0, x_ref=x_s, u_ref=u_s, c=d)
+
+
+@pytest.mark.parametrize("h", [(0.65, 0.66, 0.65, 0.66), (0.40, 0.90, 0.30, 1.20)])
+def test_sd_dmpc_iterations_converge_to_the_centralized_optimum(h):
+    from hdmpc.controllers import SensitivityDrivenDmpcKf
+
+    design = fourtank_design(FourTank().params, EXP.ts_s)
+    gaps = []
+    for iterations in (1, 5, 25, 400):
+        ctrl = SensitivityDrivenDmpcKf(design, MpcTuning(), max_iterations=iterations, tolerance=1e-12)
+        ctrl.step(np.array(h), np.array([0.5, 0.75]))
+        reference = _sum_of_local_costs_problem(ctrl, design, MpcTuning().horizon)
+        plans = np.zeros_like(reference.inputs)
+        for a in ctrl.agents:
+            plans[:, a.view.inputs] = a.plan
+        gaps.append(float(np.abs(plans - reference.inputs).max()))
+    assert gaps[-1] < 1e-6, gaps
+    assert gaps[0] > gaps[1] > gaps[2] > gaps[3], gaps
+
+
+def test_sd_dmpc_communication_matches_its_message_pattern():
+    from hdmpc.controllers import SensitivityDrivenDmpc
+
+    design = fourtank_design(FourTank().params, EXP.ts_s)
+    n = 5
+    ctrl = SensitivityDrivenDmpc(design, MpcTuning(horizon=n), max_iterations=8)
+    _run(ctrl)
+    p = np.array(ctrl.iterations)
+    assert (p >= 1).all() and (p <= 8).all()
+    report = ctrl.report()
+    # per agent per sample: d̂ (2) + start plan (N), then per iteration a sensitivity (N) and
+    # the new plan with its step size (N + 1)
+    assert report.floats == pytest.approx(np.mean(2 + n + p * (2 * n + 1)))
+    assert report.transmissions == pytest.approx(np.mean(2 + 2 * p))
+    assert report.qps_per_step == pytest.approx(np.mean(2 * p))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"max_iterations": 0}, "max_iterations"),
+        ({"damping": 1.5}, "damping"),
+        ({"tolerance": -1.0}, "tolerance"),
+    ],
+)
+def test_sd_dmpc_refuses_bad_configuration(kwargs, match):
+    from hdmpc.controllers import SensitivityDrivenDmpc
+
+    design = fourtank_design(FourTank().params, EXP.ts_s)
+    with pytest.raises(ValueError, match=match):
+        SensitivityDrivenDmpc(design, MpcTuning(), **kwargs)

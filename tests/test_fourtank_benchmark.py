@@ -124,6 +124,7 @@ def test_cli_draws_figures(tmp_path):
         (["--controllers", "nope"], "centralized-regulation"),
         (["--horizon", "0"], "integer ≥ 1"),
         (["--horizon", "x"], "integer ≥ 1"),
+        (["--max-iterations", "0"], "integer ≥ 1"),
         (["--out", "/proc/forbidden/dir"], "writable folder"),
     ],
 )

@@ -1,6 +1,7 @@
 """The `hdmpc` command line.
 
-    hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--no-plots]
+    hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--max-iterations K]
+                   [--no-plots]
 
 Bad arguments print one line naming what is allowed and exit with status 2.
 """
@@ -15,10 +16,11 @@ import tempfile
 from collections.abc import Sequence
 from typing import NoReturn, Optional
 
-from .controllers import CONTROLLERS, MpcTuning
+from .controllers import CONTROLLERS
 
 EXIT_USAGE = 2
 MAX_HORIZON = 1000
+MAX_ITERATIONS = 100_000
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,7 +41,10 @@ def _parser() -> argparse.ArgumentParser:
     ft.add_argument("--controllers", default=",".join(CONTROLLERS),
                     help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: all)")
     ft.add_argument("--out", default="hdmpc-out", help="folder for results.json, CSV and PNG files")
-    ft.add_argument("--horizon", default="5", help="prediction horizon N in samples (default 5)")
+    ft.add_argument("--horizon", default=None,
+                    help="prediction horizon N in samples (default: each controller's, as in Table 2.2)")
+    ft.add_argument("--max-iterations", default=None,
+                    help="iteration limit of the iterative distributed schemes (default: theirs)")
     ft.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     return p
 
@@ -53,13 +58,15 @@ def _controllers(arg: str) -> list[str]:
     return names
 
 
-def _horizon(arg: str) -> int:
+def _count(flag: str, arg: Optional[str], maximum: int) -> Optional[int]:
+    if arg is None:
+        return None
     try:
         n = int(arg)
     except ValueError:
-        _usage_error(f"--horizon: expected an integer ≥ 1, got {arg!r}")
-    if not 1 <= n <= MAX_HORIZON:
-        _usage_error(f"--horizon: expected an integer ≥ 1 and ≤ {MAX_HORIZON}, got {n}")
+        _usage_error(f"{flag}: expected an integer ≥ 1, got {arg!r}")
+    if not 1 <= n <= maximum:
+        _usage_error(f"{flag}: expected an integer ≥ 1 and ≤ {maximum}, got {n}")
     return n
 
 
@@ -83,10 +90,12 @@ def fourtank(args: argparse.Namespace) -> int:
     from .benchmarks.fourtank import run_benchmark
 
     names = _controllers(args.controllers)
-    horizon = _horizon(args.horizon)
+    horizon = _count("--horizon", args.horizon, MAX_HORIZON)
+    iterations = _count("--max-iterations", args.max_iterations, MAX_ITERATIONS)
     out = _writable_folder(args.out)
-    print(f"hdmpc fourtank: {len(names)} controller(s), N = {horizon}, results in {out}", file=sys.stderr)
-    result = run_benchmark(names, tuning=MpcTuning(horizon=horizon), progress=_progress)
+    n_text = "each controller's N" if horizon is None else f"N = {horizon}"
+    print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
+    result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations)
     with open(os.path.join(out, "results.json"), "w") as fh:
         json.dump(result.to_json_dict(), fh, indent=2)
     for name, run in result.runs.items():

@@ -181,17 +181,21 @@ def run_controller(
     params: Optional[FourTankParams] = None,
     tuning: Optional[MpcTuning] = None,
     progress: Optional[Progress] = None,
+    max_iterations: Optional[int] = None,
 ) -> RunResult:
     """Runs one controller on the nonlinear plant through the whole schedule (defaults: the
-    benchmark's experiment, plant and tuning)."""
-    experiment = experiment or FourTankExperiment()
-    params = params or FourTankParams()
-    tuning = tuning or MpcTuning()
+    benchmark's experiment, plant and tuning; without a tuning, N is the controller's
+    `default_horizon`). `max_iterations` applies to the iterative schemes only."""
     if name not in CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+    cls = CONTROLLERS[name]
+    experiment = experiment or FourTankExperiment()
+    params = params or FourTankParams()
+    tuning = tuning or MpcTuning(horizon=cls.default_horizon)
     plant = FourTank(params)
     design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
-    controller: Controller = CONTROLLERS[name](design, tuning)
+    options = {"max_iterations": max_iterations} if cls.iterative and max_iterations else {}
+    controller: Controller = cls(design, tuning, **options)
     t = experiment.times()
     s = experiment.setpoints()
     steady = {tuple(sp): plant.steady_state(*sp)[1] for sp in np.unique(s, axis=0)}
@@ -270,10 +274,18 @@ def run_benchmark(
     names: Sequence[str],
     experiment: Optional[FourTankExperiment] = None,
     params: Optional[FourTankParams] = None,
-    tuning: Optional[MpcTuning] = None,
+    horizon: Optional[int] = None,
     progress: Optional[Progress] = None,
+    max_iterations: Optional[int] = None,
 ) -> BenchmarkResult:
+    """Runs `names` in turn; `horizon` overrides every controller's default N."""
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
-    runs = {n: run_controller(n, experiment, params, tuning, progress) for n in names}
+    runs = {
+        n: run_controller(
+            n, experiment, params,
+            MpcTuning(horizon=horizon or CONTROLLERS[n].default_horizon), progress, max_iterations,
+        )
+        for n in names
+    }
     return BenchmarkResult(runs, experiment, params)

@@ -7,9 +7,18 @@ from .centralized_regulation import CentralizedRegulation
 from .centralized_tracking import CentralizedTracking
 from .cooperative_game import CooperativeGame
 from .decentralized import Decentralized
+from .sd_dmpc import SensitivityDrivenDmpc, SensitivityDrivenDmpcKf
 
 CONTROLLERS: dict[str, type[Controller]] = {
-    c.name: c for c in (CentralizedTracking, CentralizedRegulation, Decentralized, CooperativeGame)
+    c.name: c
+    for c in (
+        CentralizedTracking,
+        CentralizedRegulation,
+        Decentralized,
+        CooperativeGame,
+        SensitivityDrivenDmpc,
+        SensitivityDrivenDmpcKf,
+    )
 }
 """Controller classes by CLI name, in the order of Table 2.2."""
 
@@ -23,4 +32,6 @@ __all__ = [
     "Decentralized",
     "MpcTuning",
     "PlantDesign",
+    "SensitivityDrivenDmpc",
+    "SensitivityDrivenDmpcKf",
 ]

@@ -177,6 +177,10 @@ class Controller(ABC):
     """Base of the benchmark controllers; subclasses implement `step` like their paper's box."""
 
     name: ClassVar[str]
+    default_horizon: ClassVar[int] = 5
+    """N used when the caller does not set one (spec Table 2.2's column N)."""
+    iterative: ClassVar[bool] = False
+    """Whether the constructor takes `max_iterations` (the iterative distributed schemes)."""
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, agents: Sequence[str]) -> None:
         self.design = design

@@ -96,9 +96,19 @@ class LocalCost:
                 g[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = powers[k - j] @ b
         return g
 
+    def _states(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray) -> FloatArray:
+        return self.phi @ x0 + self.g_own @ u_own.ravel() + self.g_nb @ u_nb.ravel() + self.g_d @ d
+
+    def gradient_wrt_neighbour(self, x0: FloatArray, d: FloatArray, u_own: FloatArray,
+                               u_nb: FloatArray, x_s: FloatArray) -> FloatArray:
+        """∂J_i/∂U_j (N·n_uj,): how the neighbour's inputs move this agent's cost."""
+        dx = (self._states(x0, d, u_own, u_nb) - np.tile(x_s, self.horizon)).reshape(self.horizon, self.nx)
+        weighted = np.vstack([dx[:-1] @ self.q, dx[-1:] @ self.p]).ravel()
+        return 2.0 * self.g_nb.T @ weighted
+
     def value(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray,
               x_s: FloatArray, u_s: FloatArray) -> float:
-        x = self.phi @ x0 + self.g_own @ u_own.ravel() + self.g_nb @ u_nb.ravel() + self.g_d @ d
+        x = self._states(x0, d, u_own, u_nb)
         dx = np.vstack([x0, x.reshape(self.horizon, self.nx)]) - x_s
         du = u_own - u_s
         stage = np.einsum("ki,ij,kj->", dx[:-1], self.q, dx[:-1]) + np.einsum("ki,ij,kj->", du, self.r, du)
@@ -108,14 +118,15 @@ class LocalCost:
 class DistributedAgent:
     """Estimator, targets and channel access shared by the agents of the distributed schemes."""
 
-    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel) -> None:
+    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
+                 offset_free: bool = True) -> None:
         self.view = view
         self.channel = channel
         self.tuning = tuning
         m = view.local.model
         both_inputs = LinearModel(m.a, np.hstack([m.b, view.b_neighbour]), m.c, m.ts_s)
         self.estimator = OffsetFreeEstimator(both_inputs, tuning.state_noise, tuning.disturbance_noise,
-                                             tuning.measurement_noise)
+                                             tuning.measurement_noise, disturbance=offset_free)
         self._global = design
         self._y_op = view.local.y_op
         self._c_pinv = np.linalg.pinv(m.c)

@@ -1,0 +1,147 @@
+"""Sensitivity-driven DMPC (Scheu & Marquardt, J. Process Control 21, 2011; rows 5–6 of Table 2.2).
+
+Per sample, each agent i (neighbour j):
+
+1. x̂_i ← local estimator (`sd-dmpc-kf`: Kalman filter with a disturbance model, d̂_i sent to j;
+   `sd-dmpc`: the same filter without disturbance states, d̂ = 0); targets from the plant's
+   steady-state map
+2. U_i^0 ← the shifted previous plan; send it
+3. iterate p = 0, 1, …:
+   a. s_{i→j} = ∂J_i/∂U_j at (U_i^p, U_j^p); send it
+   b. U_i^new = argmin_{U_i} J_i(U_i, U_j^p) + s_{j→i}ᵀ U_i   s.t. own constraints (QP)
+   c. U_i^{p+1} = (1 − ω) U_i^p + ω U_i^new; send U_i^{p+1} and ‖U_i^{p+1} − U_i^p‖∞
+   d. stop when both steps are below `tolerance` or after `max_iterations`
+4. apply u_i(0)
+
+A fixed point satisfies the first-order conditions of min J_1 + J_2 under both agents'
+constraints, which is why the scheme reaches the centralized optimum of the same cost. The
+damping ω (default 0.5) and the shifted start are choices of ours; the paper's are not public.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .._validate import FloatArray, positive_float, positive_int
+from ..comm import Channel
+from ..mpc import MpcProblem
+from .base import Controller, MpcTuning, PlantDesign
+from .cooperative_game import shift
+from .distributed import DistributedAgent, LocalView, input_coupled_pair
+
+
+class SensitivityAgent(DistributedAgent):
+    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
+                 offset_free: bool) -> None:
+        super().__init__(design, view, tuning, channel, offset_free)
+        self.own_qp = tuning.problem(view.local, p=self.cost.p)
+        self.plan: FloatArray | None = None
+        self.nb_plan: FloatArray | None = None
+
+    def measure(self, y_local: FloatArray, setpoint: FloatArray) -> None:
+        self.x_hat, self.d_hat = self.estimate(y_local)
+        self.share_disturbance(self.d_hat)
+
+    def start(self, setpoint: FloatArray) -> None:
+        v = self.view
+        self.x_s, u_s = self.targets(self.d_hat, setpoint)
+        self.u_s = u_s[v.inputs]
+        n = self.tuning.horizon
+        self.plan = np.tile(self.u_s, (n, 1)) if self.plan is None else shift(self.plan)
+        self.channel.send(v.name, v.neighbour, "plan", self.plan)
+
+    def receive_plan(self) -> float:
+        """Takes the neighbour's newest plan (and its step, if it sent one)."""
+        (msg,) = self.channel.receive(self.view.name, "plan")
+        n = self.tuning.horizon
+        payload = msg.payload
+        step = float(payload[-1]) if payload.size > n * len(self.view.neighbour_inputs) else np.inf
+        self.nb_plan = payload[: n * len(self.view.neighbour_inputs)].reshape(n, -1)
+        return step
+
+    def send_sensitivity(self) -> None:
+        s = self.cost.gradient_wrt_neighbour(self.x_hat, self.d_hat, self.plan, self.nb_plan, self.x_s)
+        self.channel.send(self.view.name, self.view.neighbour, "sensitivity", s)
+
+    def improve(self, damping: float) -> float:
+        """One sensitivity-augmented local QP; returns the own step size (∞-norm)."""
+        v = self.view
+        (msg,) = self.channel.receive(v.name, "sensitivity")
+        c = self.nb_plan @ v.b_neighbour.T + self.d_hat
+        new = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel(),
+                                u_lin=msg.payload).inputs
+        updated = (1.0 - damping) * self.plan + damping * new
+        step = float(np.abs(updated - self.plan).max())
+        self.plan = updated
+        self.channel.send(v.name, v.neighbour, "plan", np.append(updated.ravel(), step))
+        return step
+
+    def apply(self) -> FloatArray:
+        assert self.plan is not None and self.nb_plan is not None
+        return self.applied(self.plan[0], self.nb_plan[0])
+
+
+class SensitivityDrivenDmpc(Controller):
+    name = "sd-dmpc"
+    default_horizon = 100
+    iterative = True
+    offset_free = False
+
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
+                 tolerance: float = 1e-6, damping: float = 0.5) -> None:
+        names = input_coupled_pair(design, self.name)
+        super().__init__(design, tuning, agents=names)
+        self.max_iterations = positive_int("max_iterations", max_iterations)
+        self.tolerance = positive_float("tolerance", tolerance)
+        self.damping = positive_float("damping", damping)
+        if self.damping > 1:
+            raise ValueError(f"damping: expected a value in (0, 1], got {damping}")
+        self.agents = [
+            SensitivityAgent(design, LocalView.of(design, a, b), tuning, self.channel, self.offset_free)
+            for a, b in (names, names[::-1])
+        ]
+        self.iterations: list[int] = []
+
+    def problems(self) -> Sequence[MpcProblem]:
+        return [a.own_qp for a in self.agents]
+
+    def reset(self) -> None:
+        for a in self.agents:
+            a.reset()
+            a.plan = None
+            a.own_qp.reset()
+        self.iterations = []
+
+    def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
+        for a in self.agents:
+            a.measure(y[a.view.outputs], setpoint)
+        for a in self.agents:
+            a.start(setpoint)
+        for a in self.agents:
+            a.receive_plan()
+        p = 0
+        while p < self.max_iterations:
+            for a in self.agents:
+                a.send_sensitivity()
+            own_steps = [a.improve(self.damping) for a in self.agents]
+            nb_steps = [a.receive_plan() for a in self.agents]
+            p += 1
+            if max(own_steps + nb_steps) < self.tolerance:
+                break
+        self.iterations.append(p)
+        u = np.empty(self.design.model.nu)
+        for a in self.agents:
+            u[a.view.inputs] = a.apply()
+        return u
+
+    def events(self) -> dict[str, int]:
+        return {"iterations_total": int(sum(self.iterations))}
+
+
+class SensitivityDrivenDmpcKf(SensitivityDrivenDmpc):
+    """`sd-dmpc` with the disturbance-augmented Kalman filter (offset-free)."""
+
+    name = "sd-dmpc-kf"
+    offset_free = True
