@@ -77,40 +77,68 @@ def test_cooperative_game_refuses_an_unknown_option_set():
         _game(option_set="4x4")
 
 
-def _sum_of_local_costs_problem(ctrl, design, horizon):
+def _centralized_problem(ctrl, design, horizon):
+    """The centralized regulation QP (its weights and terminal weight) at the agents' own
+    estimates and targets: the optimum the iterative schemes must reach."""
     from hdmpc import MpcProblem
 
+    tuning = MpcTuning(horizon=horizon)
+    q, r = tuning.weights(design)
     nx, nu = design.model.nx, design.model.nu
-    q, p, r = np.zeros((nx, nx)), np.zeros((nx, nx)), np.zeros((nu, nu))
-    x0, d, x_s = np.zeros(nx), np.zeros(nx), np.zeros(nx)
-    u_s = np.zeros(nu)
+    x0, d, x_s, u_s = np.zeros(nx), np.zeros(nx), np.zeros(nx), np.zeros(nu)
     for a in ctrl.agents:
         idx, inp = a.view.states, a.view.inputs
-        q[np.ix_(idx, idx)], p[np.ix_(idx, idx)] = a.cost.q, a.cost.p
-        r[np.ix_(inp, inp)] = a.cost.r
+        np.testing.assert_array_equal(a.cost.q, q[np.ix_(idx, idx)])  # same weights
         x0[idx], d[idx], x_s[idx], u_s[inp] = a.x_hat, a.d_hat, a.x_s, a.u_s
     (x_lo, x_hi), u_b = design.deviation_bounds()
-    prob = MpcProblem(design.model, horizon, q, r, (x_lo, x_hi), u_b, p=p, form="condensed",
-                      solver="active-set")
+    prob = MpcProblem(design.model, horizon, q, r, (x_lo, x_hi), u_b, p=tuning.terminal_weight(design),
+                      form="condensed", solver="active-set")
     return prob.solve(x0, x_ref=x_s, u_ref=u_s, c=d)
 
 
+@pytest.mark.parametrize("scheme", ["sd-dmpc-kf", "serial"])
 @pytest.mark.parametrize("h", [(0.65, 0.66, 0.65, 0.66), (0.40, 0.90, 0.30, 1.20)])
-def test_sd_dmpc_iterations_converge_to_the_centralized_optimum(h):
-    from hdmpc.controllers import SensitivityDrivenDmpcKf
+def test_iterative_schemes_converge_to_the_centralized_optimum(scheme, h):
+    """The per-sample gap to the centralized regulation plan shrinks with the iterations."""
+    from hdmpc.controllers import CONTROLLERS
 
     design = fourtank_design(FourTank().params, EXP.ts_s)
     gaps = []
     for iterations in (1, 5, 25, 400):
-        ctrl = SensitivityDrivenDmpcKf(design, MpcTuning(), max_iterations=iterations, tolerance=1e-12)
+        ctrl = CONTROLLERS[scheme](design, MpcTuning(), max_iterations=iterations, tolerance=1e-12)
         ctrl.step(np.array(h), np.array([0.5, 0.75]))
-        reference = _sum_of_local_costs_problem(ctrl, design, MpcTuning().horizon)
+        reference = _centralized_problem(ctrl, design, MpcTuning().horizon)
         plans = np.zeros_like(reference.inputs)
         for a in ctrl.agents:
             plans[:, a.view.inputs] = a.plan
         gaps.append(float(np.abs(plans - reference.inputs).max()))
     assert gaps[-1] < 1e-6, gaps
     assert gaps[0] > gaps[1] > gaps[2] > gaps[3], gaps
+
+
+@pytest.mark.parametrize("scheme", ["sd-dmpc-kf", "serial"])
+def test_iterative_schemes_reach_the_centralized_index_in_closed_loop(scheme):
+    """The issue's acceptance run: N = 5, 200 iterations, J within 1 % of centralized-regulation."""
+    from hdmpc.benchmarks.fourtank import run_benchmark
+
+    result = run_benchmark(["centralized-regulation", scheme], horizon=5, max_iterations=200)
+    j_central, j_scheme = (result.runs[n].J for n in ("centralized-regulation", scheme))
+    assert abs(j_scheme - j_central) <= 0.01 * j_central
+
+
+def test_serial_communication_matches_its_message_pattern():
+    from hdmpc.controllers import SerialDmpc
+
+    design = fourtank_design(FourTank().params, EXP.ts_s)
+    n = 5
+    ctrl = SerialDmpc(design, MpcTuning(horizon=n), max_iterations=6)
+    _run(ctrl)
+    s = np.array(ctrl.iterations)
+    report = ctrl.report()
+    # per agent per sample: d̂ (2), then per outer iteration one iterate (U_i, v_i, dx_iN): 2N + 2
+    assert report.floats == pytest.approx(np.mean(2 + s * (2 * n + 2)))
+    assert report.transmissions == pytest.approx(np.mean(1 + s))
+    assert report.qps_per_step == pytest.approx(np.mean(2 * s))
 
 
 def test_sd_dmpc_communication_matches_its_message_pattern():
@@ -123,9 +151,9 @@ def test_sd_dmpc_communication_matches_its_message_pattern():
     p = np.array(ctrl.iterations)
     assert (p >= 1).all() and (p <= 8).all()
     report = ctrl.report()
-    # per agent per sample: d̂ (2) + start plan (N), then per iteration a sensitivity (N) and
-    # the new plan with its step size (N + 1)
-    assert report.floats == pytest.approx(np.mean(2 + n + p * (2 * n + 1)))
+    # per agent per sample: d̂ (2) + start plan and terminal deviation (N + 2), then per
+    # iteration a sensitivity (N) and the new plan, terminal deviation and step (N + 3)
+    assert report.floats == pytest.approx(np.mean(2 + n + 2 + p * (2 * n + 3)))
     assert report.transmissions == pytest.approx(np.mean(2 + 2 * p))
     assert report.qps_per_step == pytest.approx(np.mean(2 * p))
 

@@ -8,6 +8,7 @@ from .centralized_tracking import CentralizedTracking
 from .cooperative_game import CooperativeGame
 from .decentralized import Decentralized
 from .sd_dmpc import SensitivityDrivenDmpc, SensitivityDrivenDmpcKf
+from .serial import SerialDmpc
 
 CONTROLLERS: dict[str, type[Controller]] = {
     c.name: c
@@ -18,6 +19,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
         CooperativeGame,
         SensitivityDrivenDmpc,
         SensitivityDrivenDmpcKf,
+        SerialDmpc,
     )
 }
 """Controller classes by CLI name, in the order of Table 2.2."""
@@ -34,4 +36,5 @@ __all__ = [
     "PlantDesign",
     "SensitivityDrivenDmpc",
     "SensitivityDrivenDmpcKf",
+    "SerialDmpc",
 ]

@@ -100,6 +100,8 @@ class MpcTuning:
     Clarabel elsewhere (measured per problem, benches/README.md)."""
     iterative_refinement: bool = True
     """Clarabel's KKT refinement (off: ~40 % faster Clarabel solves here)."""
+    terminal: str = "global-lqr"
+    """Terminal weight P: "global-lqr" or "local-lqr" (see `terminal_weight`)."""
     soft_penalty: float = 1e4
     """Linear (exact) penalty on the state-bound slack, per m."""
     state_noise: float = 1e-8
@@ -110,6 +112,8 @@ class MpcTuning:
     """Estimator: measurement noise variance, m²."""
 
     def __post_init__(self) -> None:
+        if self.terminal not in ("local-lqr", "global-lqr"):
+            raise ValueError(f"terminal: expected 'local-lqr' or 'global-lqr', got {self.terminal!r}")
         positive_int("horizon", self.horizon)
         positive_float("r_scale", self.r_scale)
         positive_float("offset_weight", self.offset_weight)
@@ -120,12 +124,25 @@ class MpcTuning:
         return q, self.r_scale * np.eye(nu)
 
     def terminal_weight(self, design: PlantDesign) -> FloatArray:
-        """P: the unconstrained LQR cost-to-go of (A, B, Q, R)."""
+        """P. "global-lqr" (default, or without a partition): the LQR cost-to-go of the whole
+        (A, B, Q, R); the iterative distributed schemes split it exactly (`LocalCost`).
+        "local-lqr": block-diagonal, each agent's own LQR cost-to-go of (A_ii, B_ii, Q_ii, R_ii):
+        what agents without any exchange would use (measured: J 34.4 instead of 20.4 for the
+        centralized regulation MPC, N = 5)."""
         q, r = self.weights(design)
-        return dare(design.model.a, design.model.b, q, r)
+        part = design.partition
+        if self.terminal == "global-lqr" or part is None:
+            return dare(design.model.a, design.model.b, q, r)
+        p = np.zeros_like(q)
+        for sub in part.subsystems:
+            xs, us = list(sub.states), list(sub.inputs)
+            local = part.local_model(sub.name)
+            p[np.ix_(xs, xs)] = dare(local.a, local.b, q[np.ix_(xs, xs)], r[np.ix_(us, us)])
+        return p
 
     def problem(self, design: PlantDesign, **kwargs: object) -> MpcProblem:
         q, r = self.weights(design)
+        kwargs.setdefault("p", self.terminal_weight(design))
         x_bounds, u_bounds = design.deviation_bounds()
         return MpcProblem(
             design.model, self.horizon, q, r, x_bounds, u_bounds,

@@ -73,12 +73,22 @@ class LocalView:
 
 class LocalCost:
     """J_i(U_i, U_j) = Σ_{k<N} ‖x_k − x_s‖²_Q + ‖u_k − u_s‖²_R + ‖x_N − x_s‖²_P along the local
-    prediction x_{k+1} = A x_k + B u_k + B_ij v_k + d, with the prediction matrices built once."""
+    prediction x_{k+1} = A x_k + B u_k + B_ij v_k + d, with the prediction matrices built once.
 
-    def __init__(self, view: LocalView, tuning: MpcTuning) -> None:
+    With `global_p` (the centralized terminal weight), P = P_ii and the agent also owns its half
+    of the cross term, 2 (x_iN − x_s,i)ᵀ P_ij (x_jN − x_s,j), with x_jN the neighbour's
+    prediction: the agents' costs then add up to exactly the centralized MPC cost. Without it, P
+    is the agent's own LQR cost-to-go and there is no cross term."""
+
+    def __init__(self, view: LocalView, tuning: MpcTuning, global_p: FloatArray | None = None) -> None:
         m = view.local.model
         self.q, self.r = tuning.weights(view.local)
-        self.p = tuning.terminal_weight(view.local)
+        if global_p is None:
+            self.p = tuning.terminal_weight(view.local)
+            self.p_cross = np.zeros((m.nx, len(view.neighbour_states)))
+        else:
+            self.p = global_p[np.ix_(view.states, view.states)]
+            self.p_cross = global_p[np.ix_(view.states, view.neighbour_states)]
         n, nx = tuning.horizon, m.nx
         powers = [np.linalg.matrix_power(m.a, k) for k in range(n + 1)]
         self.phi = np.vstack(powers[1:])
@@ -99,12 +109,25 @@ class LocalCost:
     def _states(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray) -> FloatArray:
         return self.phi @ x0 + self.g_own @ u_own.ravel() + self.g_nb @ u_nb.ravel() + self.g_d @ d
 
+    def terminal_state(
+        self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray
+    ) -> FloatArray:
+        return self._states(x0, d, u_own, u_nb)[-self.nx:]
+
     def gradient_wrt_neighbour(self, x0: FloatArray, d: FloatArray, u_own: FloatArray,
-                               u_nb: FloatArray, x_s: FloatArray) -> FloatArray:
-        """∂J_i/∂U_j (N·n_uj,): how the neighbour's inputs move this agent's cost."""
+                               u_nb: FloatArray, x_s: FloatArray, dx_nb_end: FloatArray) -> FloatArray:
+        """∂J_i/∂U_j (N·n_uj,) through this agent's states, with the neighbour's terminal
+        deviation dx_nb_end held: how the neighbour's inputs move this agent's cost."""
         dx = (self._states(x0, d, u_own, u_nb) - np.tile(x_s, self.horizon)).reshape(self.horizon, self.nx)
-        weighted = np.vstack([dx[:-1] @ self.q, dx[-1:] @ self.p]).ravel()
+        end = dx[-1] @ self.p + self.p_cross @ dx_nb_end
+        weighted = np.vstack([dx[:-1] @ self.q, end[None, :]]).ravel()
         return 2.0 * self.g_nb.T @ weighted
+
+    def cross_gradient(self, dx_nb_end: FloatArray, through: str) -> FloatArray:
+        """∂/∂U of the cross term 2 dx_iNᵀ P_ij dx_jN with dx_jN held, for U the agent's own
+        inputs (`through="own"`) or its copy of the neighbour's (`"neighbour"`), (N·n_u,)."""
+        g = self.g_own if through == "own" else self.g_nb
+        return 2.0 * g[-self.nx:].T @ (self.p_cross @ dx_nb_end)
 
     def value(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray,
               x_s: FloatArray, u_s: FloatArray) -> float:
@@ -119,7 +142,9 @@ class DistributedAgent:
     """Estimator, targets and channel access shared by the agents of the distributed schemes."""
 
     def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
-                 offset_free: bool = True) -> None:
+                 offset_free: bool = True, coupled_terminal: bool = False) -> None:
+        """`coupled_terminal`: use the centralized terminal weight's blocks and cross term (the
+        iterative schemes, which can then reach the centralized optimum)."""
         self.view = view
         self.channel = channel
         self.tuning = tuning
@@ -131,7 +156,7 @@ class DistributedAgent:
         self._y_op = view.local.y_op
         self._c_pinv = np.linalg.pinv(m.c)
         self._started = False
-        self.cost = LocalCost(view, tuning)
+        self.cost = LocalCost(view, tuning, tuning.terminal_weight(design) if coupled_terminal else None)
 
     def estimate(self, y_local: FloatArray) -> tuple[FloatArray, FloatArray]:
         y_dev = y_local - self._y_op

@@ -5,17 +5,20 @@ Per sample, each agent i (neighbour j):
 1. x̂_i ← local estimator (`sd-dmpc-kf`: Kalman filter with a disturbance model, d̂_i sent to j;
    `sd-dmpc`: the same filter without disturbance states, d̂ = 0); targets from the plant's
    steady-state map
-2. U_i^0 ← the shifted previous plan; send it
+2. U_i^0 ← the shifted previous plan; send it with its predicted terminal deviation dx_iN
 3. iterate p = 0, 1, …:
-   a. s_{i→j} = ∂J_i/∂U_j at (U_i^p, U_j^p); send it
-   b. U_i^new = argmin_{U_i} J_i(U_i, U_j^p) + s_{j→i}ᵀ U_i   s.t. own constraints (QP)
-   c. U_i^{p+1} = (1 − ω) U_i^p + ω U_i^new; send U_i^{p+1} and ‖U_i^{p+1} − U_i^p‖∞
+   a. s_{i→j} = ∂J_i/∂U_j at (U_i^p, U_j^p), dx_jN held; send it
+   b. U_i^new = argmin_{U_i} J_i(U_i, U_j^p) + (s_{j→i} + ∂_{U_i}[2 dx_iNᵀ P_ij dx_jN])ᵀ U_i
+      s.t. own constraints (QP)
+   c. U_i^{p+1} = (1 − ω) U_i^p + ω U_i^new; send U_i^{p+1}, dx_iN and ‖U_i^{p+1} − U_i^p‖∞
    d. stop when both steps are below `tolerance` or after `max_iterations`
 4. apply u_i(0)
 
-A fixed point satisfies the first-order conditions of min J_1 + J_2 under both agents'
-constraints, which is why the scheme reaches the centralized optimum of the same cost. The
-damping ω (default 0.5) and the shifted start are choices of ours; the paper's are not public.
+J_i is agent i's share of the centralized cost: its stage costs, the P_ii block of the
+centralized terminal weight and its half of the cross term (`LocalCost`). A fixed point
+satisfies the first-order conditions of the centralized MPC under both agents' constraints,
+which is why the scheme reaches the centralized regulation optimum. The damping ω (default 0.5)
+and the shifted start are choices of ours; the paper's are not public.
 """
 
 from __future__ import annotations
@@ -35,34 +38,46 @@ from .distributed import DistributedAgent, LocalView, input_coupled_pair
 class SensitivityAgent(DistributedAgent):
     def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
                  offset_free: bool) -> None:
-        super().__init__(design, view, tuning, channel, offset_free)
+        super().__init__(design, view, tuning, channel, offset_free, coupled_terminal=True)
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
         self.plan: FloatArray | None = None
         self.nb_plan: FloatArray | None = None
 
-    def measure(self, y_local: FloatArray, setpoint: FloatArray) -> None:
+    def measure(self, y_local: FloatArray) -> None:
         self.x_hat, self.d_hat = self.estimate(y_local)
         self.share_disturbance(self.d_hat)
 
     def start(self, setpoint: FloatArray) -> None:
         v = self.view
         self.x_s, u_s = self.targets(self.d_hat, setpoint)
-        self.u_s = u_s[v.inputs]
+        self.u_s, self.u_s_nb = u_s[v.inputs], u_s[v.neighbour_inputs]
         n = self.tuning.horizon
         self.plan = np.tile(self.u_s, (n, 1)) if self.plan is None else shift(self.plan)
-        self.channel.send(v.name, v.neighbour, "plan", self.plan)
+        self.nb_plan = np.tile(self.u_s_nb, (n, 1)) if self.nb_plan is None else shift(self.nb_plan)
+        self._send_plan(step=None)
+
+    def _send_plan(self, step: float | None) -> None:
+        """The plan, the terminal deviation it predicts (with the neighbour's latest plan) and,
+        inside the iteration, the step just taken."""
+        end = self.cost.terminal_state(self.x_hat, self.d_hat, self.plan, self.nb_plan) - self.x_s
+        tail = [] if step is None else [step]
+        self.channel.send(self.view.name, self.view.neighbour, "plan",
+                          np.concatenate([self.plan.ravel(), end, tail]))
 
     def receive_plan(self) -> float:
-        """Takes the neighbour's newest plan (and its step, if it sent one)."""
+        """Takes the neighbour's newest plan and terminal deviation; returns its step (∞ at the
+        start of a sample)."""
         (msg,) = self.channel.receive(self.view.name, "plan")
-        n = self.tuning.horizon
+        n, k = self.tuning.horizon, len(self.view.neighbour_inputs)
+        nx_nb = len(self.view.neighbour_states)
         payload = msg.payload
-        step = float(payload[-1]) if payload.size > n * len(self.view.neighbour_inputs) else np.inf
-        self.nb_plan = payload[: n * len(self.view.neighbour_inputs)].reshape(n, -1)
-        return step
+        self.nb_plan = payload[: n * k].reshape(n, k)
+        self.nb_end = payload[n * k : n * k + nx_nb]
+        return float(payload[-1]) if payload.size > n * k + nx_nb else np.inf
 
     def send_sensitivity(self) -> None:
-        s = self.cost.gradient_wrt_neighbour(self.x_hat, self.d_hat, self.plan, self.nb_plan, self.x_s)
+        s = self.cost.gradient_wrt_neighbour(self.x_hat, self.d_hat, self.plan, self.nb_plan, self.x_s,
+                                             self.nb_end)
         self.channel.send(self.view.name, self.view.neighbour, "sensitivity", s)
 
     def improve(self, damping: float) -> float:
@@ -70,12 +85,12 @@ class SensitivityAgent(DistributedAgent):
         v = self.view
         (msg,) = self.channel.receive(v.name, "sensitivity")
         c = self.nb_plan @ v.b_neighbour.T + self.d_hat
-        new = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel(),
-                                u_lin=msg.payload).inputs
+        u_lin = msg.payload + self.cost.cross_gradient(self.nb_end, through="own")
+        new = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel(), u_lin=u_lin).inputs
         updated = (1.0 - damping) * self.plan + damping * new
         step = float(np.abs(updated - self.plan).max())
         self.plan = updated
-        self.channel.send(v.name, v.neighbour, "plan", np.append(updated.ravel(), step))
+        self._send_plan(step)
         return step
 
     def apply(self) -> FloatArray:
@@ -110,13 +125,13 @@ class SensitivityDrivenDmpc(Controller):
     def reset(self) -> None:
         for a in self.agents:
             a.reset()
-            a.plan = None
+            a.plan = a.nb_plan = None
             a.own_qp.reset()
         self.iterations = []
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         for a in self.agents:
-            a.measure(y[a.view.outputs], setpoint)
+            a.measure(y[a.view.outputs])
         for a in self.agents:
             a.start(setpoint)
         for a in self.agents:
