@@ -62,6 +62,18 @@ def test_offset_free_with_the_model_linearised_at_the_equilibrium(name):
     assert run.report.fallbacks == 0
 
 
+def test_benchmark_setpoints_are_admissible_and_the_region_is_bounded():
+    from hdmpc.benchmarks.fourtank import admissible_setpoints
+
+    params = FourTankParams()
+    for _, s1, s2 in FourTankExperiment().schedule:
+        assert admissible_setpoints(params, np.array([s1]), np.array([s2]))[0, 0]
+    grid = np.linspace(0.2, 1.36, 30)
+    ok = admissible_setpoints(params, grid, grid)
+    assert 0 < ok.mean() < 1
+    assert not admissible_setpoints(params, np.array([0.9]), np.array([0.2]))[0, 0]  # qa < 0
+
+
 def test_regulation_beats_decentralized(runs):
     assert runs["centralized-regulation"].J < runs["decentralized"].J
 
@@ -114,7 +126,7 @@ def test_cli_writes_the_csv_and_json_contract(tmp_path):
 def test_cli_draws_figures(tmp_path):
     proc = _cli("fourtank", "--controllers", "decentralized", "--out", str(tmp_path), "--horizon", "3")
     assert proc.returncode == 0, proc.stderr
-    for fig in ("setpoints.png", "levels.png", "inputs.png", "upper_tanks.png"):
+    for fig in ("setpoints.png", "levels.png", "inputs.png", "upper_tanks.png", "setpoint_region.png"):
         assert (tmp_path / fig).stat().st_size > 10_000
 
 

@@ -101,9 +101,10 @@ def fourtank(args: argparse.Namespace) -> int:
     for name, run in result.runs.items():
         run.write_csv(os.path.join(out, f"{name}.csv"))
     if not args.no_plots:
-        from .plots import plot_runs, plot_setpoints
+        from .plots import plot_runs, plot_setpoint_region, plot_setpoints
 
         plot_setpoints(result.experiment, os.path.join(out, "setpoints.png"))
+        plot_setpoint_region(result.params, result.experiment, os.path.join(out, "setpoint_region.png"))
         plot_runs(result.runs, result.params, out)
     print(result.table())
     return 0

@@ -3,7 +3,8 @@
 - setpoints.png: the set-point schedule (spec Figure 2.1);
 - levels.png: h1, h2 of every controller with the set-points;
 - upper_tanks.png: h3, h4 with their limits (the (0.50, 0.75) phase runs close to h4max);
-- inputs.png: qa, qb with the pump limits.
+- inputs.png: qa, qb with the pump limits;
+- setpoint_region.png: the admissible set-points with the benchmark's marked (spec Figure 2.2).
 """
 
 from __future__ import annotations
@@ -12,11 +13,12 @@ import os
 from collections.abc import Mapping
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from .benchmarks.fourtank import FourTankExperiment, RunResult
+from .benchmarks.fourtank import FourTankExperiment, RunResult, admissible_setpoints
 from .plants import FourTankParams
 
 
@@ -36,6 +38,23 @@ def plot_setpoints(experiment: FourTankExperiment, path: str) -> str:
     ax.axvspan(*experiment.index_window_s, color="0.93", zorder=0, label="J window")
     ax.set(xlabel="time [s]", ylabel="set-point [m]", title="Set-point signals (spec Figure 2.1)")
     ax.legend(loc="upper left")
+    return _save(fig, path)
+
+
+def plot_setpoint_region(params: FourTankParams, experiment: FourTankExperiment, path: str,
+                         points: int = 150) -> str:
+    """Set-points (s1, s2) whose nonlinear steady state respects every level and flow limit."""
+    s1 = np.linspace(params.h_min_m[0], params.h_max_m[0], points)
+    s2 = np.linspace(params.h_min_m[1], params.h_max_m[1], points)
+    ok = admissible_setpoints(params, s1, s2)
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    ax.contourf(s1, s2, ok.astype(float), levels=[0.5, 1.5], colors=["#9ecae1"])
+    ax.contour(s1, s2, ok.astype(float), levels=[0.5], colors="k", linewidths=0.8)
+    for k, (_, a, b) in enumerate(experiment.schedule):
+        ax.plot(a, b, "o", color="C3")
+        ax.annotate(f" {k + 1}", (a, b))
+    ax.set(xlabel="s1 = h1 set-point [m]", ylabel="s2 = h2 set-point [m]",
+           title="Admissible set-points (spec Figure 2.2)")
     return _save(fig, path)
 
 

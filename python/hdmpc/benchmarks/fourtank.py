@@ -88,6 +88,26 @@ class FourTankExperiment:
         return levels[np.searchsorted(starts, t, side="right") - 1]
 
 
+def admissible_setpoints(
+    params: FourTankParams, s1_m: FloatArray, s2_m: FloatArray
+) -> FloatArray:
+    """Boolean grid (len(s2_m), len(s1_m)): whether the set-point (s1, s2) has a steady state of
+    the nonlinear plant with every level and flow inside its limits (spec Figure 2.2)."""
+    plant = FourTank(params)
+    h_lo, h_hi = plant.state_bounds()
+    q_lo, q_hi = plant.input_bounds()
+    ok = np.zeros((len(s2_m), len(s1_m)), dtype=bool)
+    for i, s2 in enumerate(s2_m):
+        for j, s1 in enumerate(s1_m):
+            try:
+                h, q = plant.steady_state(float(s1), float(s2))
+            except ValueError:
+                continue
+            inside = (h >= h_lo).all() and (h <= h_hi).all() and (q >= q_lo).all() and (q <= q_hi).all()
+            ok[i, j] = bool(inside)
+    return ok
+
+
 def fourtank_design(params: FourTankParams, ts_s: float, linearize_at: str = "h0") -> PlantDesign:
     """Linear model (ZOH, all levels measured) at h⁰ or at the equilibrium of q⁰, limits,
     tracked h1, h2, two-agent partition."""
