@@ -81,9 +81,13 @@ def _writable_folder(path: str) -> str:
 
 
 def _progress(name: str, done: int, total: int) -> None:
-    end = "\n" if done == total else "\r"
-    if sys.stderr.isatty() or done == total:
-        print(f"  {name:<24} {100 * done // total:3d} %", end=end, file=sys.stderr, flush=True)
+    """Progress on stderr: rewritten in place on a terminal, a line per quarter otherwise."""
+    percent = 100 * done // total
+    if sys.stderr.isatty():
+        end = "\n" if done == total else "\r"
+        print(f"  {name:<24} {percent:3d} %", end=end, file=sys.stderr, flush=True)
+    elif percent % 25 == 0:
+        print(f"  {name:<24} {percent:3d} %", file=sys.stderr, flush=True)
 
 
 def fourtank(args: argparse.Namespace) -> int:
