@@ -62,14 +62,9 @@ class GameAgent(DistributedAgent):
     def problems(self) -> list[MpcProblem]:
         return [self.own_qp] + ([self.wish_qp] if self.wish_qp is not None else [])
 
-    def measure(self, y_local: FloatArray) -> None:
-        self.x_hat, self.d_hat = self.estimate(y_local)
-        self.share_disturbance(self.d_hat)
-
     def propose(self, setpoint: FloatArray) -> None:
         v = self.view
-        self.x_s, u_s = self.targets(self.d_hat, setpoint)
-        self.u_s, self.u_s_nb = u_s[v.inputs], u_s[v.neighbour_inputs]
+        self.set_targets(setpoint)
         n = self.tuning.horizon
         if self.chosen is None:
             self.chosen = (np.tile(self.u_s, (n, 1)), np.tile(self.u_s_nb, (n, 1)))

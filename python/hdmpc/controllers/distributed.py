@@ -165,8 +165,15 @@ class DistributedAgent:
             self._started = True
         return self.estimator.correct(y_dev)
 
-    def share_disturbance(self, d_hat: FloatArray) -> None:
-        self.channel.send(self.view.name, self.view.neighbour, "disturbance", d_hat)
+    def measure(self, y_local: FloatArray) -> None:
+        """x̂_i, d̂_i from the local measurement; d̂_i goes to the neighbour."""
+        self.x_hat, self.d_hat = self.estimate(y_local)
+        self.channel.send(self.view.name, self.view.neighbour, "disturbance", self.d_hat)
+
+    def set_targets(self, setpoint: FloatArray) -> None:
+        """x_s,i, u_s,i and the neighbour's u_s,j for this sample."""
+        self.x_s, u_s = self.targets(self.d_hat, setpoint)
+        self.u_s, self.u_s_nb = u_s[self.view.inputs], u_s[self.view.neighbour_inputs]
 
     def targets(self, d_own: FloatArray, setpoint: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(x_s,i, u_s,i) and the neighbour's u_s,j from the plant's steady-state map, with the

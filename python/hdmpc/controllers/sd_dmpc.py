@@ -43,14 +43,8 @@ class SensitivityAgent(DistributedAgent):
         self.plan: FloatArray | None = None
         self.nb_plan: FloatArray | None = None
 
-    def measure(self, y_local: FloatArray) -> None:
-        self.x_hat, self.d_hat = self.estimate(y_local)
-        self.share_disturbance(self.d_hat)
-
     def start(self, setpoint: FloatArray) -> None:
-        v = self.view
-        self.x_s, u_s = self.targets(self.d_hat, setpoint)
-        self.u_s, self.u_s_nb = u_s[v.inputs], u_s[v.neighbour_inputs]
+        self.set_targets(setpoint)
         n = self.tuning.horizon
         self.plan = np.tile(self.u_s, (n, 1)) if self.plan is None else shift(self.plan)
         self.nb_plan = np.tile(self.u_s_nb, (n, 1)) if self.nb_plan is None else shift(self.nb_plan)

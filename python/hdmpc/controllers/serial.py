@@ -67,20 +67,14 @@ class SerialAgent(DistributedAgent):
         self.nb_copy: FloatArray | None = None
         self.nb_multiplier: FloatArray | None = None
 
-    def measure(self, y_local: FloatArray) -> None:
-        self.x_hat, self.d_hat = self.estimate(y_local)
-        self.share_disturbance(self.d_hat)
-
     def start(self, setpoint: FloatArray) -> None:
-        v = self.view
-        self.x_s, u_s = self.targets(self.d_hat, setpoint)
-        self.u_s, u_s_nb = u_s[v.inputs], u_s[v.neighbour_inputs]
+        self.set_targets(setpoint)
         n = self.tuning.horizon
         if self.plan is None:
             self.plan, self.nb_copy = np.tile(self.u_s, (n, 1)), np.tile(self.u_s, (n, 1))
-            self.nb_plan, self.copy = np.tile(u_s_nb, (n, 1)), np.tile(u_s_nb, (n, 1))
+            self.nb_plan, self.copy = np.tile(self.u_s_nb, (n, 1)), np.tile(self.u_s_nb, (n, 1))
             self.multiplier, self.nb_multiplier = np.zeros((n, self.nv)), np.zeros((n, self.nu))
-            self.nb_end = np.zeros(len(v.neighbour_states))
+            self.nb_end = np.zeros(len(self.view.neighbour_states))
         else:
             self.plan, self.copy = shift(self.plan), shift(self.copy)
             self.nb_plan, self.nb_copy = shift(self.nb_plan), shift(self.nb_copy)
