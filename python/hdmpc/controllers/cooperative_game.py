@@ -20,7 +20,7 @@ first option in the order (shifted, selfish, wished). `option_set="2x2"` drops t
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -29,8 +29,8 @@ from .._validate import FloatArray
 from ..comm import Channel
 from ..models import LinearModel
 from ..mpc import MpcProblem
-from .base import Controller, MpcTuning, PlantDesign
-from .distributed import DistributedAgent, LocalView, input_coupled_pair
+from .base import MpcTuning, PlantDesign
+from .distributed import DistributedAgent, DistributedController, LocalView
 
 OPTION_SETS = ("3x3", "2x2")
 
@@ -61,6 +61,10 @@ class GameAgent(DistributedAgent):
 
     def problems(self) -> list[MpcProblem]:
         return [self.own_qp] + ([self.wish_qp] if self.wish_qp is not None else [])
+
+    def reset(self) -> None:
+        super().reset()
+        self.chosen = None
 
     def propose(self, setpoint: FloatArray) -> None:
         v = self.view
@@ -116,7 +120,7 @@ class GameAgent(DistributedAgent):
         return self.applied(self.chosen[0][0], self.chosen[1][0])
 
 
-class CooperativeGame(Controller):
+class CooperativeGame(DistributedController):
     name = "cooperative-game"
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, option_set: str = "3x3",
@@ -125,23 +129,11 @@ class CooperativeGame(Controller):
         still share nothing but the channel); the inputs are the same as in-process."""
         if option_set not in OPTION_SETS:
             raise ValueError(f"option_set: expected one of {', '.join(OPTION_SETS)}, got {option_set!r}")
-        names = input_coupled_pair(design, self.name)
-        super().__init__(design, tuning, agents=names)
-        self.agents = [
-            GameAgent(design, LocalView.of(design, a, b), tuning, self.channel, wish=option_set == "3x3")
-            for a, b in (names, names[::-1])
-        ]
+        super().__init__(design, tuning)
+        self.agents = [GameAgent(design, v, tuning, self.channel, wish=option_set == "3x3")
+                       for v in self.views(design)]
         self._pool = ThreadPoolExecutor(max_workers=len(self.agents)) if threads else None
 
-    def problems(self) -> Sequence[MpcProblem]:
-        return [p for a in self.agents for p in a.problems()]
-
-    def reset(self) -> None:
-        for a in self.agents:
-            a.reset()
-            a.chosen = None
-            for p in a.problems():
-                p.reset()
 
     def _phase(self, work: Callable[[int, GameAgent], object]) -> list[object]:
         """Runs one communication round: every agent's part, then a barrier."""
@@ -154,8 +146,4 @@ class CooperativeGame(Controller):
         self._phase(lambda _, a: a.measure(y[a.view.outputs]))
         self._phase(lambda _, a: a.propose(setpoint))
         self._phase(lambda _, a: a.evaluate())
-        inputs = self._phase(lambda rank, a: a.decide(first=rank == 0))
-        u = np.empty(self.design.model.nu)
-        for a, u_i in zip(self.agents, inputs):
-            u[a.view.inputs] = u_i
-        return u
+        return self.assemble(self._phase(lambda rank, a: a.decide(first=rank == 0)))

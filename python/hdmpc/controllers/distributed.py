@@ -10,15 +10,17 @@ Everything else an agent learns about its neighbour comes through the channel.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import FloatArray
+from .._validate import FloatArray, positive_float, positive_int
 from ..comm import Channel
 from ..estimators import OffsetFreeEstimator
 from ..models import LinearModel, steady_state_target
-from .base import MpcTuning, PlantDesign
+from ..mpc import MpcProblem
+from .base import Controller, MpcTuning, PlantDesign
 
 
 def input_coupled_pair(design: PlantDesign, scheme: str) -> tuple[str, str]:
@@ -192,6 +194,52 @@ class DistributedAgent:
         self.estimator.predict(np.concatenate([u_own, u_nb]))
         return self.view.local.u_op + u_own
 
+    def problems(self) -> list[MpcProblem]:
+        """The agent's QPs; every scheme's agent lists its own."""
+        raise NotImplementedError
+
     def reset(self) -> None:
+        """Forget estimates and plans (the schemes keep theirs in `plan` and `nb_plan`)."""
         self.estimator.reset(np.zeros(self.view.local.model.nx))
         self._started = False
+        self.plan: FloatArray | None = None
+        self.nb_plan: FloatArray | None = None
+        for p in self.problems():
+            p.reset()
+
+
+class DistributedController(Controller):
+    """Two agents over an input-coupled partition; iterative schemes count their iterations."""
+
+    agents: list[DistributedAgent]
+
+    def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
+        self.names = input_coupled_pair(design, self.name)
+        super().__init__(design, tuning, agents=self.names)
+        self.iterations: list[int] = []
+
+    def views(self, design: PlantDesign) -> list[LocalView]:
+        first, second = self.names
+        return [LocalView.of(design, first, second), LocalView.of(design, second, first)]
+
+    @staticmethod
+    def iteration_limits(max_iterations: int, tolerance: float) -> tuple[int, float]:
+        return positive_int("max_iterations", max_iterations), positive_float("tolerance", tolerance)
+
+    def problems(self) -> Sequence[MpcProblem]:
+        return [p for a in self.agents for p in a.problems()]
+
+    def reset(self) -> None:
+        for a in self.agents:
+            a.reset()
+        self.iterations = []
+
+    def assemble(self, inputs: Sequence[FloatArray]) -> FloatArray:
+        """The plant input from each agent's own (absolute) input."""
+        u = np.empty(self.design.model.nu)
+        for a, u_i in zip(self.agents, inputs):
+            u[a.view.inputs] = u_i
+        return u
+
+    def events(self) -> dict[str, int]:
+        return {"iterations_total": int(sum(self.iterations))} if self.iterative else {}

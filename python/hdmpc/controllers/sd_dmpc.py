@@ -23,16 +23,14 @@ and the shifted start are choices of ours; the paper's are not public.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
-from .._validate import FloatArray, positive_float, positive_int
+from .._validate import FloatArray, positive_float
 from ..comm import Channel
 from ..mpc import MpcProblem
-from .base import Controller, MpcTuning, PlantDesign
+from .base import MpcTuning, PlantDesign
 from .cooperative_game import shift
-from .distributed import DistributedAgent, LocalView, input_coupled_pair
+from .distributed import DistributedAgent, DistributedController, LocalView
 
 
 class SensitivityAgent(DistributedAgent):
@@ -42,6 +40,9 @@ class SensitivityAgent(DistributedAgent):
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
         self.plan: FloatArray | None = None
         self.nb_plan: FloatArray | None = None
+
+    def problems(self) -> list[MpcProblem]:
+        return [self.own_qp]
 
     def start(self, setpoint: FloatArray) -> None:
         self.set_targets(setpoint)
@@ -92,7 +93,7 @@ class SensitivityAgent(DistributedAgent):
         return self.applied(self.plan[0], self.nb_plan[0])
 
 
-class SensitivityDrivenDmpc(Controller):
+class SensitivityDrivenDmpc(DistributedController):
     name = "sd-dmpc"
     default_horizon = 100
     iterative = True
@@ -100,28 +101,13 @@ class SensitivityDrivenDmpc(Controller):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
                  tolerance: float = 1e-6, damping: float = 0.5) -> None:
-        names = input_coupled_pair(design, self.name)
-        super().__init__(design, tuning, agents=names)
-        self.max_iterations = positive_int("max_iterations", max_iterations)
-        self.tolerance = positive_float("tolerance", tolerance)
+        super().__init__(design, tuning)
+        self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.damping = positive_float("damping", damping)
         if self.damping > 1:
             raise ValueError(f"damping: expected a value in (0, 1], got {damping}")
-        self.agents = [
-            SensitivityAgent(design, LocalView.of(design, a, b), tuning, self.channel, self.offset_free)
-            for a, b in (names, names[::-1])
-        ]
-        self.iterations: list[int] = []
-
-    def problems(self) -> Sequence[MpcProblem]:
-        return [a.own_qp for a in self.agents]
-
-    def reset(self) -> None:
-        for a in self.agents:
-            a.reset()
-            a.plan = a.nb_plan = None
-            a.own_qp.reset()
-        self.iterations = []
+        self.agents = [SensitivityAgent(design, v, tuning, self.channel, self.offset_free)
+                       for v in self.views(design)]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         for a in self.agents:
@@ -140,13 +126,7 @@ class SensitivityDrivenDmpc(Controller):
             if max(own_steps + nb_steps) < self.tolerance:
                 break
         self.iterations.append(p)
-        u = np.empty(self.design.model.nu)
-        for a in self.agents:
-            u[a.view.inputs] = a.apply()
-        return u
-
-    def events(self) -> dict[str, int]:
-        return {"iterations_total": int(sum(self.iterations))}
+        return self.assemble([a.apply() for a in self.agents])
 
 
 class SensitivityDrivenDmpcKf(SensitivityDrivenDmpc):

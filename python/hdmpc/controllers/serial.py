@@ -27,17 +27,15 @@ and the shifted warm start are our choices; the paper's are not public.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
-from .._validate import FloatArray, positive_float, positive_int
+from .._validate import FloatArray, positive_float
 from ..comm import Channel
 from ..models import LinearModel
 from ..mpc import MpcProblem
-from .base import Controller, MpcTuning, PlantDesign
+from .base import MpcTuning, PlantDesign
 from .cooperative_game import shift
-from .distributed import DistributedAgent, LocalView, input_coupled_pair
+from .distributed import DistributedAgent, DistributedController, LocalView
 
 
 class SerialAgent(DistributedAgent):
@@ -61,11 +59,14 @@ class SerialAgent(DistributedAgent):
         self.penalty = penalty
         self.nu, self.nv = nu, nv
         self.plan: FloatArray | None = None
+        self.nb_plan: FloatArray | None = None
         self.copy: FloatArray | None = None
         self.multiplier: FloatArray | None = None
-        self.nb_plan: FloatArray | None = None
         self.nb_copy: FloatArray | None = None
         self.nb_multiplier: FloatArray | None = None
+
+    def problems(self) -> list[MpcProblem]:
+        return [self.qp]
 
     def start(self, setpoint: FloatArray) -> None:
         self.set_targets(setpoint)
@@ -112,32 +113,16 @@ class SerialAgent(DistributedAgent):
         return self.applied(self.plan[0], self.nb_plan[0])
 
 
-class SerialDmpc(Controller):
+class SerialDmpc(DistributedController):
     name = "serial"
     iterative = True
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.01) -> None:
-        names = input_coupled_pair(design, self.name)
-        super().__init__(design, tuning, agents=names)
-        self.max_iterations = positive_int("max_iterations", max_iterations)
-        self.tolerance = positive_float("tolerance", tolerance)
+        super().__init__(design, tuning)
+        self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         penalty = positive_float("penalty", penalty)
-        self.agents = [
-            SerialAgent(design, LocalView.of(design, a, b), tuning, self.channel, penalty)
-            for a, b in (names, names[::-1])
-        ]
-        self.iterations: list[int] = []
-
-    def problems(self) -> Sequence[MpcProblem]:
-        return [a.qp for a in self.agents]
-
-    def reset(self) -> None:
-        for a in self.agents:
-            a.reset()
-            a.plan = None
-            a.qp.reset()
-        self.iterations = []
+        self.agents = [SerialAgent(design, v, tuning, self.channel, penalty) for v in self.views(design)]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         first, second = self.agents
@@ -155,10 +140,4 @@ class SerialDmpc(Controller):
             if max(a.update_multipliers() for a in self.agents) < self.tolerance:
                 break
         self.iterations.append(s)
-        u = np.empty(self.design.model.nu)
-        for a in self.agents:
-            u[a.view.inputs] = a.apply()
-        return u
-
-    def events(self) -> dict[str, int]:
-        return {"iterations_total": int(sum(self.iterations))}
+        return self.assemble([a.apply() for a in self.agents])
