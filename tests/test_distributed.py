@@ -172,3 +172,64 @@ def test_sd_dmpc_refuses_bad_configuration(kwargs, match):
     design = fourtank_design(FourTank().params, EXP.ts_s)
     with pytest.raises(ValueError, match=match):
         SensitivityDrivenDmpc(design, MpcTuning(), **kwargs)
+
+
+def _bargaining_records():
+    from hdmpc.controllers import BargainingGame
+
+    records = []
+
+    def record(_, ctrl):
+        lead, other = ctrl.agents
+        records.append((lead.last, other.last, lead.bargaining))
+
+    ctrl = BargainingGame(fourtank_design(FourTank().params, EXP.ts_s), MpcTuning())
+    _run(ctrl, record)
+    return ctrl, records
+
+
+def test_bargaining_agents_agree_and_cooperate_only_when_both_gain():
+    ctrl, records = _bargaining_records()
+    cooperated = 0
+    for (u, _, d, costs, _), (u_other, *_), _ in records:
+        if u is None:
+            assert u_other is None
+            continue
+        np.testing.assert_array_equal(u, u_other)  # both agents solved the same problem alike
+        if all(j < dk for j, dk in zip(costs, d)):
+            cooperated += 1
+            assert all(j <= dk for j, dk in zip(costs, d))
+    assert cooperated == ctrl.agents[0].cooperated > len(records) // 2
+
+
+def test_bargaining_solution_satisfies_the_kkt_conditions_of_the_log_sum_problem():
+    _, records = _bargaining_records()
+    checked = 0
+    for (u, models, d, costs, status), _, nbs in records:
+        if u is None or status != "solved":
+            continue
+        lo, hi = -nbs.b[nbs.n : 2 * nbs.n], nbs.b[: nbs.n]  # the box rows: U ≤ hi, −U ≤ −lo
+        terms = [(2 * h @ u + g) / (dk - jk) for (h, g, _), dk, jk in zip(models, d, costs)]
+        grad = sum(terms)  # ∇ of −Σ log(d_k − J_k)
+        scale = max(np.abs(t).max() for t in terms)
+        # Clarabel meets its 1e-8 gap on the conic form; mapped back through 1/(d_k − J_k) that
+        # leaves stationarity residuals up to ~3e-4 of the largest term (measured): 1e-3 bounds it.
+        tol = 1e-3 * scale
+        inside = (u > lo + 1e-6) & (u < hi - 1e-6)
+        assert np.abs(grad[inside]).max(initial=0.0) <= tol
+        assert (grad[u >= hi - 1e-6] <= tol).all()  # pushing up is blocked by the upper bound
+        assert (grad[u <= lo + 1e-6] >= -tol).all()
+        checked += 1
+    assert checked > len(records) // 4
+
+
+def test_bargaining_communication_matches_its_message_pattern():
+    ctrl, records = _bargaining_records()
+    n = MpcTuning().horizon
+    size = 2 * n
+    report = ctrl.report()
+    # per agent per sample: d̂ (2) + best reply (N) + cost gradient (2N) + constant (1); the
+    # Hessian's upper triangle once, on the first sample
+    expected = 2 + n + size + 1 + size * (size + 1) / 2 / len(records)
+    assert report.floats == pytest.approx(expected)
+    assert report.transmissions == 2

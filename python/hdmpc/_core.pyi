@@ -9,6 +9,7 @@ _F = NDArray[np.float64]
 
 __version__: str
 __all__ = [
+    "ConicProgram",
     "FourTank",
     "KalmanFilter",
     "MpcQp",
@@ -175,6 +176,22 @@ class OffsetFreeRegulator:
     def n_constraints(self) -> int: ...
     @property
     def solver(self) -> str: ...
+
+@final
+class ConicProgram:
+    def __new__(
+        cls,
+        p: _F,
+        q: _F,
+        a: _F,
+        b: _F,
+        cones: list[tuple[str, int]],
+        structure: Optional[_F] = None,
+        max_iter: int = 100,
+        tolerance: float = 1e-8,
+    ) -> ConicProgram: ...
+    def update(self, q: Optional[_F] = None, a: Optional[_F] = None, b: Optional[_F] = None) -> None: ...
+    def solve(self) -> tuple[_F, _F, str, int, float]: ...
 
 def simulate_fourtank_regulator(
     plant: FourTank, controller: OffsetFreeRegulator, setpoints: _F, h0: _F, ts: float

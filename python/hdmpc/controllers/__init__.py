@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .bargaining import BargainingGame
 from .base import Controller, ControllerReport, MpcTuning, PlantDesign
 from .centralized_regulation import CentralizedRegulation
 from .centralized_tracking import CentralizedTracking
@@ -19,6 +20,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
         CooperativeGame,
         SensitivityDrivenDmpc,
         SensitivityDrivenDmpcKf,
+        BargainingGame,
         SerialDmpc,
     )
 }
@@ -26,6 +28,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
 
 __all__ = [
     "CONTROLLERS",
+    "BargainingGame",
     "CentralizedRegulation",
     "CentralizedTracking",
     "Controller",

@@ -131,6 +131,26 @@ class LocalCost:
         g = self.g_own if through == "own" else self.g_nb
         return 2.0 * g[-self.nx:].T @ (self.p_cross @ dx_nb_end)
 
+    def quadratic_form(self, x0: FloatArray, d: FloatArray, x_s: FloatArray, u_s: FloatArray
+                       ) -> tuple[FloatArray, FloatArray, float]:
+        """(H, g, c) with J_i = UᵀHU + gᵀU + c for U = (U_i, U_j) flattened, own block first."""
+        m = np.hstack([self.g_own, self.g_nb])
+        n_own = self.g_own.shape[1]
+        w = np.kron(np.eye(self.horizon), self.q)
+        w[-self.nx:, -self.nx:] = self.p
+        e0 = self.phi @ x0 + self.g_d @ d - np.tile(x_s, self.horizon)
+        r_bar = np.kron(np.eye(self.horizon), self.r)
+        u_bar = np.tile(u_s, self.horizon)
+        h = m.T @ w @ m
+        h[:n_own, :n_own] += r_bar
+        # Exactly symmetric, from the upper triangle: the triangle is what neighbours receive.
+        h = np.triu(h) + np.triu(h, 1).T
+        g = 2.0 * m.T @ w @ e0
+        g[:n_own] -= 2.0 * r_bar @ u_bar
+        dx0 = x0 - x_s
+        c = float(e0 @ w @ e0 + u_bar @ r_bar @ u_bar + dx0 @ self.q @ dx0)
+        return h, g, c
+
     def value(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray,
               x_s: FloatArray, u_s: FloatArray) -> float:
         x = self._states(x0, d, u_own, u_nb)

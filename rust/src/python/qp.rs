@@ -1,6 +1,6 @@
-use super::convert::{matrix, py_rows, py_vector, vec_of, vector, IntoPyResult, Mat, Vec1};
+use super::convert::{matrix, py_rows, py_vector, values, vec_of, vector, IntoPyResult, Mat, Vec1};
 use crate::error::HdmpcError;
-use crate::qp::Backend;
+use crate::qp::{Backend, Cone, ConicProgram as CoreConic};
 use crate::qp::{
     Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, ParametricQp, QpSolver, SolverOptions,
     Terminal, TrackingSpec,
@@ -276,5 +276,93 @@ impl MpcSolution {
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<MpcQp>()?;
-    m.add_class::<MpcSolution>()
+    m.add_class::<MpcSolution>()?;
+    m.add_class::<ConicProgram>()
+}
+
+fn parse_cones(cones: Vec<(String, usize)>) -> PyResult<Vec<Cone>> {
+    cones
+        .into_iter()
+        .map(|(kind, n)| match kind.as_str() {
+            "zero" => Ok(Cone::Zero(n)),
+            "nonneg" => Ok(Cone::Nonnegative(n)),
+            "soc" => Ok(Cone::SecondOrder(n)),
+            "exp" => Ok(Cone::Exponential(n)),
+            _ => Err(super::convert::to_py_err(HdmpcError::invalid(
+                "cones",
+                format!("kinds 'zero', 'nonneg', 'soc' or 'exp', got '{kind}'"),
+            ))),
+        })
+        .collect()
+}
+
+/// min ½xᵀPx + qᵀx s.t. A x + s = b, s ∈ K (K: blocks of ("zero"|"nonneg", rows), ("soc",
+/// dimension), ("exp", count)); built once, updated in place. `structure` marks where A may be
+/// non-zero (default: A's own non-zeros).
+#[pyclass(module = "hdmpc._core")]
+pub struct ConicProgram {
+    inner: CoreConic,
+}
+
+#[pymethods]
+impl ConicProgram {
+    #[new]
+    #[pyo3(signature = (p, q, a, b, cones, structure=None, max_iter=100, tolerance=1e-8))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        p: PyReadonlyArray2<'_, f64>,
+        q: PyReadonlyArray1<'_, f64>,
+        a: PyReadonlyArray2<'_, f64>,
+        b: PyReadonlyArray1<'_, f64>,
+        cones: Vec<(String, usize)>,
+        structure: Option<PyReadonlyArray2<'_, f64>>,
+        max_iter: u32,
+        tolerance: f64,
+    ) -> PyResult<Self> {
+        let a = matrix(&a);
+        let structure = structure.map_or_else(|| a.clone(), |s| matrix(&s));
+        let options = SolverOptions {
+            max_iter,
+            tolerance,
+            ..Default::default()
+        };
+        let inner = CoreConic::new(
+            &matrix(&p),
+            &values(&q),
+            &a,
+            &structure,
+            &values(&b),
+            &parse_cones(cones)?,
+            &options,
+        )
+        .py()?;
+        Ok(Self { inner })
+    }
+
+    /// New q, A (inside the structure) or b for the next solve.
+    #[pyo3(signature = (q=None, a=None, b=None))]
+    fn update(
+        &mut self,
+        q: Option<PyReadonlyArray1<'_, f64>>,
+        a: Option<PyReadonlyArray2<'_, f64>>,
+        b: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<()> {
+        let (q, b) = (q.map(|v| values(&v)), b.map(|v| values(&v)));
+        let a = a.map(|m| matrix(&m));
+        self.inner
+            .update(q.as_deref(), a.as_ref(), b.as_deref())
+            .py()
+    }
+
+    /// Returns (x, z, status, iterations, solve_time_s); z holds one dual per row of A.
+    fn solve<'py>(&mut self, py: Python<'py>) -> (Vec1<'py>, Vec1<'py>, &'static str, u32, f64) {
+        let sol = self.inner.solve();
+        (
+            py_vector(py, &sol.x),
+            py_vector(py, &sol.z),
+            sol.status.as_str(),
+            sol.iterations,
+            sol.solve_time_s,
+        )
+    }
 }

@@ -8,10 +8,12 @@
 //! `update_q`/`update_b` run.
 
 pub mod active_set;
+mod conic;
 mod csc;
 mod problem;
 mod solver;
 
+pub use conic::{Cone, ConicProgram, ConicSolution};
 pub use csc::{csc_from_dense, csc_matvec_add, csc_to_dense};
 pub use problem::{Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TrackingSpec};
 pub use solver::{Backend, MpcSolution, QpSolver, QpStatus, SolverOptions};

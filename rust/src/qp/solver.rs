@@ -52,7 +52,7 @@ impl Default for SolverOptions {
 }
 
 impl SolverOptions {
-    fn settings(&self) -> Result<DefaultSettings<f64>> {
+    pub(crate) fn settings(&self) -> Result<DefaultSettings<f64>> {
         if self.max_iter == 0 {
             return Err(HdmpcError::invalid("max_iter", "at least 1 iteration"));
         }
@@ -86,7 +86,7 @@ pub enum QpStatus {
 }
 
 impl QpStatus {
-    fn from_clarabel(s: SolverStatus) -> Self {
+    pub(crate) fn from_clarabel(s: SolverStatus) -> Self {
         match s {
             SolverStatus::Solved => Self::Solved,
             SolverStatus::AlmostSolved => Self::AlmostSolved,

@@ -1,0 +1,239 @@
+//! A general conic program over Clarabel — zero, non-negative, second-order and exponential
+//! cones — built once and updated in place: min ½xᵀPx + qᵀx s.t. A x + s = b, s ∈ K.
+//! The bargaining DMPC solves its Nash bargaining problem (a sum of logarithms) with it.
+
+use super::csc::csc_from_dense;
+use super::solver::{QpStatus, SolverOptions};
+use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
+use crate::linalg::{ensure_shape, ensure_symmetric_psd};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSolver, ExponentialConeT, IPSolver, NonnegativeConeT, SecondOrderConeT, SupportedConeT,
+    ZeroConeT,
+};
+use nalgebra::DMatrix;
+use std::time::Instant;
+
+/// One block of rows of the cone K, in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Cone {
+    Zero(usize),
+    Nonnegative(usize),
+    /// One second-order cone of this dimension: s_0 ≥ ‖s_1..‖.
+    SecondOrder(usize),
+    /// This many exponential cones (3 rows each): y e^{x/y} ≤ z.
+    Exponential(usize),
+}
+
+impl Cone {
+    fn rows(self) -> usize {
+        match self {
+            Self::Zero(n) | Self::Nonnegative(n) | Self::SecondOrder(n) => n,
+            Self::Exponential(n) => 3 * n,
+        }
+    }
+
+    fn push_clarabel(self, out: &mut Vec<SupportedConeT<f64>>) {
+        match self {
+            Self::Zero(n) => out.push(ZeroConeT(n)),
+            Self::Nonnegative(n) => out.push(NonnegativeConeT(n)),
+            Self::SecondOrder(n) => out.push(SecondOrderConeT(n)),
+            Self::Exponential(n) => out.extend((0..n).map(|_| ExponentialConeT())),
+        }
+    }
+}
+
+/// Primal x, dual z (one entry per row of A), and how the solve went.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConicSolution {
+    pub x: Vec<f64>,
+    pub z: Vec<f64>,
+    pub status: QpStatus,
+    pub iterations: u32,
+    pub solve_time_s: f64,
+}
+
+pub struct ConicProgram {
+    solver: Box<DefaultSolver<f64>>,
+    pattern: CscMatrix<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+}
+
+impl ConicProgram {
+    /// `structure` marks (non-zero entries) where A may ever be non-zero; A's later values must
+    /// stay inside it, so that Clarabel keeps its factorisation pattern.
+    pub fn new(
+        p: &DMatrix<f64>,
+        q: &[f64],
+        a: &DMatrix<f64>,
+        structure: &DMatrix<f64>,
+        b: &[f64],
+        cones: &[Cone],
+        options: &SolverOptions,
+    ) -> Result<Self> {
+        let (m, n) = a.shape();
+        ensure_symmetric_psd("p", p)?;
+        ensure_shape("p", p, n, n)?;
+        ensure_shape("structure", structure, m, n)?;
+        ensure_vector("q", q, n)?;
+        ensure_vector("b", b, m)?;
+        ensure_finite("a", a.iter())?;
+        if cones.iter().map(|c| c.rows()).sum::<usize>() != m {
+            return Err(HdmpcError::invalid(
+                "cones",
+                format!("cone dimensions adding up to the {m} rows of a"),
+            ));
+        }
+        if cones
+            .iter()
+            .any(|c| matches!(c, Cone::SecondOrder(d) if *d < 2))
+        {
+            return Err(HdmpcError::invalid(
+                "cones",
+                "second-order cones of dimension ≥ 2",
+            ));
+        }
+        let mut pattern =
+            csc_from_dense(&structure.map(|v| if v != 0.0 { 1.0 } else { 0.0 }), false);
+        pattern.nzval = values_in_pattern(&pattern, a)?;
+        let mut clarabel_cones = Vec::new();
+        for c in cones {
+            c.push_clarabel(&mut clarabel_cones);
+        }
+        let settings = options.settings()?;
+        let solver = DefaultSolver::new(
+            &csc_from_dense(p, true),
+            q,
+            &pattern,
+            b,
+            &clarabel_cones,
+            settings,
+        )
+        .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+        Ok(Self {
+            solver: Box::new(solver),
+            pattern,
+            q: q.to_vec(),
+            b: b.to_vec(),
+        })
+    }
+
+    /// New data for the next solve; `None` keeps the current one.
+    pub fn update(
+        &mut self,
+        q: Option<&[f64]>,
+        a: Option<&DMatrix<f64>>,
+        b: Option<&[f64]>,
+    ) -> Result<()> {
+        let upd = |e: clarabel::solver::DataUpdateError| HdmpcError::Solver(e.to_string());
+        if let Some(q) = q {
+            ensure_vector("q", q, self.q.len())?;
+            self.q.copy_from_slice(q);
+            self.solver.update_q(&self.q).map_err(upd)?;
+        }
+        if let Some(a) = a {
+            ensure_shape("a", a, self.pattern.m, self.pattern.n)?;
+            ensure_finite("a", a.iter())?;
+            let values = values_in_pattern(&self.pattern, a)?;
+            self.solver.update_A(&values).map_err(upd)?;
+        }
+        if let Some(b) = b {
+            ensure_vector("b", b, self.b.len())?;
+            self.b.copy_from_slice(b);
+            self.solver.update_b(&self.b).map_err(upd)?;
+        }
+        Ok(())
+    }
+
+    pub fn solve(&mut self) -> ConicSolution {
+        let start = Instant::now();
+        self.solver.solve();
+        let solve_time_s = start.elapsed().as_secs_f64();
+        let sol = &self.solver.solution;
+        ConicSolution {
+            x: sol.x.clone(),
+            z: sol.z.clone(),
+            status: QpStatus::from_clarabel(sol.status),
+            iterations: sol.iterations,
+            solve_time_s,
+        }
+    }
+}
+
+/// A's entries in the pattern's order; an entry outside the pattern is an error.
+fn values_in_pattern(pattern: &CscMatrix<f64>, a: &DMatrix<f64>) -> Result<Vec<f64>> {
+    let values: Vec<f64> = (0..pattern.n)
+        .flat_map(|j| {
+            (pattern.colptr[j]..pattern.colptr[j + 1]).map(move |k| (pattern.rowval[k], j))
+        })
+        .map(|(i, j)| a[(i, j)])
+        .collect();
+    let nonzero = |v: &&f64| **v != 0.0;
+    if a.iter().filter(nonzero).count() != values.iter().filter(nonzero).count() {
+        return Err(HdmpcError::invalid(
+            "a",
+            "non-zero entries only where `structure` is non-zero",
+        ));
+    }
+    Ok(values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// max log(s) s.t. s ≤ 2 − x², i.e. max log(2 − x²): x = 0, s = 2, t = log 2.
+    #[test]
+    fn solves_a_log_of_a_concave_quadratic() {
+        // z = (x, t, s); minimise −t.
+        let p = DMatrix::zeros(3, 3);
+        let q = [0.0, -1.0, 0.0];
+        // SOC: (r + 1, 2x, r − 1) with r = 2 − s; exp: (t, 1, s).
+        let a = DMatrix::from_row_slice(
+            6,
+            3,
+            &[
+                0.0, 0.0, 1.0, //
+                -2.0, 0.0, 0.0, //
+                0.0, 0.0, 1.0, //
+                0.0, -1.0, 0.0, //
+                0.0, 0.0, 0.0, //
+                0.0, 0.0, -1.0,
+            ],
+        );
+        let b = [3.0, 0.0, 1.0, 0.0, 1.0, 0.0];
+        let cones = [Cone::SecondOrder(3), Cone::Exponential(1)];
+        let mut prog =
+            ConicProgram::new(&p, &q, &a, &a, &b, &cones, &SolverOptions::default()).unwrap();
+        let sol = prog.solve();
+        assert_eq!(sol.status, QpStatus::Solved);
+        assert!(
+            sol.x[0].abs() < 1e-6 && (sol.x[1] - 2f64.ln()).abs() < 1e-6,
+            "{:?}",
+            sol.x
+        );
+        // Shift the quadratic's peak to 3: max log(3 − x²) → t = log 3.
+        let b3 = [4.0, 0.0, 2.0, 0.0, 1.0, 0.0];
+        prog.update(None, None, Some(&b3)).unwrap();
+        let sol = prog.solve();
+        assert!((sol.x[1] - 3f64.ln()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn refuses_values_outside_the_structure() {
+        let a = DMatrix::from_row_slice(1, 1, &[1.0]);
+        let err = ConicProgram::new(
+            &DMatrix::identity(1, 1),
+            &[0.0],
+            &a,
+            &DMatrix::zeros(1, 1),
+            &[1.0],
+            &[Cone::Nonnegative(1)],
+            &SolverOptions::default(),
+        )
+        .err()
+        .unwrap();
+        assert!(err.to_string().starts_with('a'), "{err}");
+    }
+}
