@@ -233,3 +233,14 @@ def test_bargaining_communication_matches_its_message_pattern():
     expected = 2 + n + size + 1 + size * (size + 1) / 2 / len(records)
     assert report.floats == pytest.approx(expected)
     assert report.transmissions == 2
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"), [({"penalty": 0.0}, "penalty"), ({"max_iterations": 0}, "max_iterations")]
+)
+def test_serial_refuses_bad_configuration(kwargs, match):
+    from hdmpc.controllers import SerialDmpc
+
+    design = fourtank_design(FourTank().params, EXP.ts_s)
+    with pytest.raises(ValueError, match=match):
+        SerialDmpc(design, MpcTuning(), **kwargs)
