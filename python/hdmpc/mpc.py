@@ -72,7 +72,7 @@ class MpcProblem:
 
     `solver`: "clarabel" (interior point, any problem), "active-set" (dense Goldfarb–Idnani, needs
     a positive definite Hessian: use with `form="condensed"`), or "auto" (active-set when it
-    applies and the QP has ≤ 150 variables, else Clarabel). `solver_name` tells what is used.
+    applies and the QP has ≤ 60 variables, else Clarabel). `solver_name` tells what is used.
     """
 
     def __init__(

@@ -81,6 +81,10 @@ class PlantDesign:
         return [i for i in range(self.tracked.shape[0]) if not np.delete(self.tracked[i], xs).any()]
 
 
+ACTIVE_SET_MAX_VARIABLES = 60
+"""Largest condensed QP given to the dense active-set solver (the Rust core's crossover)."""
+
+
 @dataclass(frozen=True)
 class MpcTuning:
     """Weights and solver choices. Defaults mirror the benchmark index J (notes: controllers.md):
@@ -94,10 +98,12 @@ class MpcTuning:
     offset_weight: float = 100.0
     """Tracking MPC: T = offset_weight · H P Hᵀ on ‖H x_s − y_t‖² (Limon et al. 2008 take
     T = 100 P; P is the LQR cost-to-go)."""
-    form: Form = "condensed"
+    form: str = "auto"
+    """"auto": condensed while the inputs over the horizon number ≤ 60 (the dense active-set
+    solver's range), sparse beyond (Clarabel's banded KKT); or "condensed" / "sparse"."""
     solver: SolverKind = "auto"
-    """"auto": the dense active-set solver where the condensed Hessian is positive definite,
-    Clarabel elsewhere (measured per problem, benches/README.md)."""
+    """"auto": the dense active-set solver where the condensed Hessian is positive definite and
+    small, Clarabel elsewhere (measured per problem, benches/README.md)."""
     iterative_refinement: bool = True
     """Clarabel's KKT refinement (off: ~40 % faster Clarabel solves here)."""
     terminal: str = "global-lqr"
@@ -112,6 +118,8 @@ class MpcTuning:
     """Estimator: measurement noise variance, m²."""
 
     def __post_init__(self) -> None:
+        if self.form not in ("auto", "condensed", "sparse"):
+            raise ValueError(f"form: expected 'auto', 'condensed' or 'sparse', got {self.form!r}")
         if self.terminal not in ("local-lqr", "global-lqr"):
             raise ValueError(f"terminal: expected 'local-lqr' or 'global-lqr', got {self.terminal!r}")
         positive_int("horizon", self.horizon)
@@ -122,6 +130,12 @@ class MpcTuning:
         nx, nu = design.model.nx, design.model.nu
         q = design.tracked.T @ design.tracked if self.q is None else as_matrix("q", self.q, nx, nx)
         return q, self.r_scale * np.eye(nu)
+
+    def form_for(self, n_inputs: int) -> Form:
+        """The QP form for a problem with `n_inputs` inputs per step (resolves "auto")."""
+        if self.form != "auto":
+            return self.form  # type: ignore[return-value]
+        return "condensed" if self.horizon * n_inputs <= ACTIVE_SET_MAX_VARIABLES else "sparse"
 
     def terminal_weight(self, design: PlantDesign) -> FloatArray:
         """P. "global-lqr" (default, or without a partition): the LQR cost-to-go of the whole
@@ -146,7 +160,7 @@ class MpcTuning:
         x_bounds, u_bounds = design.deviation_bounds()
         return MpcProblem(
             design.model, self.horizon, q, r, x_bounds, u_bounds,
-            form=self.form, soft_penalty=self.soft_penalty,
+            form=self.form_for(design.model.nu), soft_penalty=self.soft_penalty,
             iterative_refinement=self.iterative_refinement, solver=self.solver,
             **kwargs,  # type: ignore[arg-type]
         )

@@ -53,8 +53,9 @@ class GameAgent(DistributedAgent):
             r_nb = tuning.r_scale * np.eye(len(view.neighbour_inputs))
             self.wish_qp = MpcProblem(
                 LinearModel(m.a, view.b_neighbour, m.c, m.ts_s), tuning.horizon, q, r_nb,
-                (x_lo, x_hi), view.neighbour_u_bounds, p=self.cost.p, form=tuning.form,
-                solver=tuning.solver, soft_penalty=tuning.soft_penalty,
+                (x_lo, x_hi), view.neighbour_u_bounds, p=self.cost.p,
+                form=tuning.form_for(len(view.neighbour_inputs)), solver=tuning.solver,
+                soft_penalty=tuning.soft_penalty,
             )
         self.chosen: tuple[FloatArray, FloatArray] | None = None
         self.last_table: FloatArray | None = None

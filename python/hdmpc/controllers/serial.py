@@ -54,7 +54,7 @@ class SerialAgent(DistributedAgent):
         self.qp = MpcProblem(
             LinearModel(m.a, np.hstack([m.b, view.b_neighbour]), m.c, m.ts_s), tuning.horizon, q, r,
             (x_lo, x_hi), (np.concatenate([u_lo, v_lo]), np.concatenate([u_hi, v_hi])), p=self.cost.p,
-            form=tuning.form, solver=tuning.solver, soft_penalty=tuning.soft_penalty,
+            form=tuning.form_for(nu + nv), solver=tuning.solver, soft_penalty=tuning.soft_penalty,
         )
         self.penalty = penalty
         self.nu, self.nv = nu, nv

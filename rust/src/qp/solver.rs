@@ -19,12 +19,14 @@ pub enum Backend {
     /// The dense Goldfarb–Idnani dual active-set method of `active_set`: needs a positive
     /// definite Hessian, fastest on the small condensed QPs of MPC.
     ActiveSet,
-    /// The active-set method when the Hessian allows it and the problem is small (≤ 150
+    /// The active-set method when the Hessian allows it and the problem is small (≤ 60
     /// variables), Clarabel otherwise.
     Auto,
 }
 
-const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 150;
+/// Measured crossover (benches/README.md): at 51 variables the active-set solve is 20× faster
+/// than Clarabel's sparse form, at 101 variables with ~600 rows it is 2.6× slower.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 60;
 
 /// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
 #[derive(Clone, Debug, PartialEq)]
