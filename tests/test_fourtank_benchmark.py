@@ -126,7 +126,9 @@ def test_cli_writes_the_csv_and_json_contract(tmp_path):
 def test_cli_draws_figures(tmp_path):
     proc = _cli("fourtank", "--controllers", "decentralized", "--out", str(tmp_path), "--horizon", "3")
     assert proc.returncode == 0, proc.stderr
-    for fig in ("setpoints.png", "levels.png", "inputs.png", "upper_tanks.png", "setpoint_region.png"):
+    figures = ("setpoints.png", "levels.png", "inputs.png", "upper_tanks.png", "setpoint_region.png",
+               "decentralized_response.png")
+    for fig in figures:
         assert (tmp_path / fig).stat().st_size > 10_000
 
 

@@ -4,7 +4,8 @@
 - levels.png: h1, h2 of every controller with the set-points;
 - upper_tanks.png: h3, h4 with their limits (the (0.50, 0.75) phase runs close to h4max);
 - inputs.png: qa, qb with the pump limits;
-- setpoint_region.png: the admissible set-points with the benchmark's marked (spec Figure 2.2).
+- setpoint_region.png: the admissible set-points with the benchmark's marked (spec Figure 2.2);
+- NAME_response.png: one controller's four levels and two flows with their limits.
 """
 
 from __future__ import annotations
@@ -78,10 +79,35 @@ def _overlay(
     return _save(fig, path)
 
 
+def plot_response(run: RunResult, params: FourTankParams, path: str) -> str:
+    """One controller: h1, h2 with set-points, h3, h4 and both flows, limits dashed."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    panels = [
+        (axes[0], run.h[:, :2], ["h1", "h2"], "lower tanks [m]", params.h_min_m[0], params.h_max_m[0]),
+        (axes[1], run.h[:, 2:], ["h3", "h4"], "upper tanks [m]", params.h_min_m[2], params.h_max_m[2]),
+        (axes[2], run.q, ["qa", "qb"], "flows [m³/h]", 0.0, max(params.q_max_m3h)),
+    ]
+    for ax, data, labels, ylabel, lo, hi in panels:
+        for col, label in enumerate(labels):
+            ax.plot(run.t, data[:, col], label=label, linewidth=1.1)
+        for v in (lo, hi):
+            ax.axhline(v, color="r", linewidth=0.7, linestyle="--")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=8, loc="upper left")
+    for col in range(2):
+        axes[0].step(run.t, run.s[:, col], where="post", color="k", linestyle=":", linewidth=0.9)
+    axes[0].set_title(f"{run.name}: J = {run.J:.2f}, t_s = {run.t_s:.0f} s (simulation)")
+    axes[-1].set_xlabel("time [s]")
+    return _save(fig, path)
+
+
 def plot_runs(runs: Mapping[str, RunResult], params: FourTankParams, out_dir: str) -> list[str]:
-    """Level, lower-tank and input figures for all runs; returns the paths written."""
+    """Per-controller responses and the overlaid level and flow figures; returns the paths."""
     h_lo, h_hi, q_lo, q_hi = params.h_min_m, params.h_max_m, params.q_min_m3h, params.q_max_m3h
+    responses = [plot_response(run, params, os.path.join(out_dir, f"{name}_response.png"))
+                 for name, run in runs.items()]
     return [
+        *responses,
         _overlay(runs, [("h", "h1 [m]", 0), ("h", "h2 [m]", 1)], "Controlled levels",
                  os.path.join(out_dir, "levels.png"), [(h_lo[0], h_hi[0]), (h_lo[1], h_hi[1])],
                  setpoints=True),
