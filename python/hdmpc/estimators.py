@@ -30,7 +30,13 @@ class KalmanFilter:
         return self._core.gain
 
     def reset(self, x0: object) -> None:
+        """Sets the prior estimate x̂(0|−1)."""
         self._core.reset(as_vector("x0", x0, self.nx))
+
+    def restart(self) -> None:
+        """Forgets the estimate; the next measurement y starts the filter at x̂ = C⁺ y (also
+        the state of a new filter)."""
+        self._core.restart()
 
     def correct(self, y: object) -> FloatArray:
         return self._core.correct(np.asarray(y, dtype=np.float64))
@@ -70,10 +76,15 @@ class OffsetFreeEstimator:
         self.nx = model.nx
         self.nd = self._filter.n_states - model.nx
         self._zero_d = np.zeros(self.nx)
-        self.reset(np.zeros(self.nx))
 
     def reset(self, x0: object) -> None:
+        """Sets the prior state estimate x0 (disturbance 0)."""
         self._filter.reset(np.concatenate([as_vector("x0", x0, self.nx), np.zeros(self.nd)]))
+
+    def restart(self) -> None:
+        """Forgets the estimate; the next measurement starts the filter at x̂ = C⁺ y, d̂ = 0
+        (also the state of a new estimator)."""
+        self._filter.restart()
 
     def correct(self, y: object) -> tuple[FloatArray, FloatArray]:
         """Measurement update: returns (x̂, d̂); d̂ is zeros without a disturbance model."""

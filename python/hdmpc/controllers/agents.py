@@ -6,8 +6,6 @@ is several, each over its own subsystem.
 
 from __future__ import annotations
 
-import numpy as np
-
 from .._validate import FloatArray
 from ..estimators import OffsetFreeEstimator
 from ..mpc import MpcProblem, Plan, TerminalKind
@@ -27,16 +25,10 @@ class _EstimatingAgent:
         self.plan: Plan | None = None
         self._y_op = design.y_op
         self._r_op = design.tracked @ design.x_op
-        self._c_pinv = np.linalg.pinv(design.model.c)
-        self._started = False
 
     def estimate(self, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(x̂, d̂) from the measurement; the first sample starts the filter at x̂ = C⁺ (y − y_op)."""
-        y_dev = y - self._y_op
-        if not self._started:
-            self.estimator.reset(self._c_pinv @ y_dev)
-            self._started = True
-        return self.estimator.correct(y_dev)
+        """(x̂, d̂) from the measurement (the first one starts the filter)."""
+        return self.estimator.correct(y - self._y_op)
 
     def apply(self, plan: Plan) -> FloatArray:
         """Keeps the plan, tells the estimator the input, returns the absolute input."""
@@ -46,10 +38,9 @@ class _EstimatingAgent:
         return self.design.u_op + u
 
     def reset(self) -> None:
-        self.estimator.reset(np.zeros(self.design.model.nx))
+        self.estimator.restart()
         self.problem.reset()
         self.plan = None
-        self._started = False
 
 
 class TrackingAgent(_EstimatingAgent):

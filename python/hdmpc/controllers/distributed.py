@@ -176,16 +176,12 @@ class DistributedAgent:
                                              tuning.measurement_noise, disturbance=offset_free)
         self._global = design
         self._y_op = view.local.y_op
-        self._c_pinv = np.linalg.pinv(m.c)
-        self._started = False
         self.cost = LocalCost(view, tuning, tuning.terminal_weight(design) if coupled_terminal else None)
+        self.plan: FloatArray | None = None
+        self.nb_plan: FloatArray | None = None
 
     def estimate(self, y_local: FloatArray) -> tuple[FloatArray, FloatArray]:
-        y_dev = y_local - self._y_op
-        if not self._started:
-            self.estimator.reset(self._c_pinv @ y_dev)
-            self._started = True
-        return self.estimator.correct(y_dev)
+        return self.estimator.correct(y_local - self._y_op)
 
     def measure(self, y_local: FloatArray) -> None:
         """x̂_i, d̂_i from the local measurement; d̂_i goes to the neighbour."""
@@ -220,10 +216,9 @@ class DistributedAgent:
 
     def reset(self) -> None:
         """Forget estimates and plans (the schemes keep theirs in `plan` and `nb_plan`)."""
-        self.estimator.reset(np.zeros(self.view.local.model.nx))
-        self._started = False
-        self.plan: FloatArray | None = None
-        self.nb_plan: FloatArray | None = None
+        self.estimator.restart()
+        self.plan = None
+        self.nb_plan = None
         for p in self.problems():
             p.reset()
 

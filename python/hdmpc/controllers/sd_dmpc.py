@@ -38,8 +38,6 @@ class SensitivityAgent(DistributedAgent):
                  offset_free: bool) -> None:
         super().__init__(design, view, tuning, channel, offset_free, coupled_terminal=True)
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
-        self.plan: FloatArray | None = None
-        self.nb_plan: FloatArray | None = None
 
     def problems(self) -> list[MpcProblem]:
         return [self.own_qp]

@@ -58,8 +58,6 @@ class SerialAgent(DistributedAgent):
         )
         self.penalty = penalty
         self.nu, self.nv = nu, nv
-        self.plan: FloatArray | None = None
-        self.nb_plan: FloatArray | None = None
         self.copy: FloatArray | None = None
         self.multiplier: FloatArray | None = None
         self.nb_copy: FloatArray | None = None

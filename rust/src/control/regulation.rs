@@ -48,9 +48,6 @@ pub struct OffsetFreeRegulator {
     target_map: DMatrix<f64>,
     bounds: [DVector<f64>; 4],
     kalman: SteadyStateKalman,
-    /// C⁺: the first sample starts the filter at the state that explains the first measurement.
-    c_pinv: DMatrix<f64>,
-    started: bool,
     solver: QpSolver,
     params: MpcParams,
     pub stats: SolveStats,
@@ -93,8 +90,6 @@ impl OffsetFreeRegulator {
             target_map,
             bounds,
             kalman,
-            c_pinv: pseudo_inverse(&design.c)?,
-            started: false,
             solver: QpSolver::new(qp, &design.options)?,
             params: MpcParams::default(),
             stats: SolveStats::default(),
@@ -117,8 +112,8 @@ impl OffsetFreeRegulator {
     pub fn reset(&mut self) -> Result<()> {
         self.solver.reset();
         self.stats = SolveStats::default();
-        self.started = false;
-        self.kalman.reset(&vec![0.0; self.kalman.n_states()])
+        self.kalman.restart();
+        Ok(())
     }
 
     /// One sample: absolute measurement y and set-points → absolute input.
@@ -127,13 +122,6 @@ impl OffsetFreeRegulator {
         ensure_vector("setpoint", setpoint, self.r_op.len())?;
         ensure_vector("y", y, self.y_op.len())?;
         let y_dev: Vec<f64> = y.iter().zip(self.y_op.iter()).map(|(a, b)| a - b).collect();
-        if !self.started {
-            let mut prior = vec![0.0; self.kalman.n_states()];
-            let x0 = &self.c_pinv * DVector::from_column_slice(&y_dev);
-            prior[..nx].copy_from_slice(x0.as_slice());
-            self.kalman.reset(&prior)?;
-            self.started = true;
-        }
         let estimate = self.kalman.correct(&y_dev)?.to_vec();
         let (x_hat, d_hat) = estimate.split_at(nx);
         let mut rhs = DVector::zeros(self.target_map.ncols());

@@ -3,6 +3,7 @@
 
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::linalg::{dare, ensure_shape, ensure_square};
+use crate::model::pseudo_inverse;
 use nalgebra::{DMatrix, DVector};
 
 #[derive(Clone, Debug)]
@@ -14,6 +15,10 @@ pub struct SteadyStateKalman {
     gain: DMatrix<f64>,
     prior: DVector<f64>,
     posterior: DVector<f64>,
+    /// C⁺: until a prior is given, the first measurement starts the filter at the minimum-norm
+    /// state that explains it (disturbance states 0), instead of at an arbitrary zero.
+    c_pinv: DMatrix<f64>,
+    awaiting_first: bool,
 }
 
 impl SteadyStateKalman {
@@ -44,6 +49,8 @@ impl SteadyStateKalman {
         Ok(Self {
             prior: DVector::zeros(nx),
             posterior: DVector::zeros(nx),
+            c_pinv: pseudo_inverse(&c)?,
+            awaiting_first: true,
             a,
             b,
             c,
@@ -109,16 +116,27 @@ impl SteadyStateKalman {
         &self.gain
     }
 
+    /// Sets the prior estimate x̂(0|−1).
     pub fn reset(&mut self, prior: &[f64]) -> Result<()> {
         ensure_vector("x0", prior, self.prior.len())?;
         self.prior.copy_from_slice(prior);
         self.posterior.copy_from(&self.prior);
+        self.awaiting_first = false;
         Ok(())
+    }
+
+    /// Forgets the estimate: the next measurement starts the filter again.
+    pub fn restart(&mut self) {
+        self.awaiting_first = true;
     }
 
     /// Measurement update with y; returns x̂(k|k).
     pub fn correct(&mut self, y: &[f64]) -> Result<&[f64]> {
         ensure_vector("y", y, self.c.nrows())?;
+        if self.awaiting_first {
+            self.prior = &self.c_pinv * DVector::from_column_slice(y);
+            self.awaiting_first = false;
+        }
         let innovation = DVector::from_column_slice(y) - &self.c * &self.prior;
         self.posterior = &self.prior + &self.gain * innovation;
         Ok(self.posterior.as_slice())

@@ -60,6 +60,11 @@ impl KalmanFilter {
         py_matrix(py, self.inner.gain())
     }
 
+    /// Forgets the estimate: the next measurement starts the filter at x̂ = C⁺ y.
+    fn restart(&mut self) {
+        self.inner.restart();
+    }
+
     /// Sets the prior estimate x̂(0|−1).
     fn reset(&mut self, x0: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
         self.inner.reset(&values(&x0)).py()
