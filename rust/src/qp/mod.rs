@@ -31,7 +31,7 @@ mod tests {
     use super::*;
     use nalgebra::{DMatrix, DVector};
 
-    fn spec(horizon: usize) -> MpcSpec {
+    pub(super) fn spec(horizon: usize) -> MpcSpec {
         MpcSpec {
             a: DMatrix::from_row_slice(2, 2, &[0.95, 0.1, 0.0, 0.9]),
             b: DMatrix::from_row_slice(2, 1, &[0.0, 0.1]),
@@ -175,22 +175,9 @@ mod backend_tests {
 
     #[test]
     fn active_set_and_clarabel_agree_on_condensed_mpc() {
-        let spec = MpcSpec {
-            a: DMatrix::from_row_slice(2, 2, &[0.95, 0.1, 0.0, 0.9]),
-            b: DMatrix::from_row_slice(2, 1, &[0.0, 0.1]),
-            q: DMatrix::identity(2, 2),
-            r: DMatrix::from_element(1, 1, 0.1),
-            p: DMatrix::identity(2, 2) * 5.0,
-            horizon: 8,
-            x_min: DVector::from_vec(vec![-0.5, -1.0]),
-            x_max: DVector::from_vec(vec![0.5, 1.0]),
-            u_min: DVector::from_element(1, -1.0),
-            u_max: DVector::from_element(1, 1.0),
-            terminal: Terminal::Free,
-            tracking: None,
-            soft_linear: 1e4,
-            soft_quadratic: 1e2,
-        };
+        let mut spec = super::tests::spec(8);
+        spec.x_min[1] = -1.0;
+        spec.x_max[1] = 1.0;
         let solver = |backend| {
             let qp = ParametricQp::build(&spec, Form::Condensed).unwrap();
             QpSolver::new(
