@@ -98,6 +98,7 @@ class LocalCost:
         self.g_nb = self._toeplitz(powers, view.b_neighbour, n)
         self.g_d = self._toeplitz(powers, np.eye(nx), n) @ np.tile(np.eye(nx), (n, 1))
         self.horizon, self.nx = n, nx
+        self._build_quadratic_form()
 
     @staticmethod
     def _toeplitz(powers: list[FloatArray], b: FloatArray, n: int) -> FloatArray:
@@ -133,23 +134,28 @@ class LocalCost:
 
     def quadratic_form(self, x0: FloatArray, d: FloatArray, x_s: FloatArray, u_s: FloatArray
                        ) -> tuple[FloatArray, FloatArray, float]:
-        """(H, g, c) with J_i = UᵀHU + gᵀU + c for U = (U_i, U_j) flattened, own block first."""
+        """(H, g, c) with J_i = UᵀHU + gᵀU + c for U = (U_i, U_j) flattened, own block first.
+        H depends on the model and weights only and is built once."""
+        n_own = self.g_own.shape[1]
+        e0 = self.phi @ x0 + self.g_d @ d - np.tile(x_s, self.horizon)
+        u_bar = np.tile(u_s, self.horizon)
+        g = 2.0 * self._mt_w @ e0
+        g[:n_own] -= 2.0 * self._r_bar @ u_bar
+        dx0 = x0 - x_s
+        c = float(e0 @ self._w @ e0 + u_bar @ self._r_bar @ u_bar + dx0 @ self.q @ dx0)
+        return self._hessian, g, c
+
+    def _build_quadratic_form(self) -> None:
         m = np.hstack([self.g_own, self.g_nb])
         n_own = self.g_own.shape[1]
-        w = np.kron(np.eye(self.horizon), self.q)
-        w[-self.nx:, -self.nx:] = self.p
-        e0 = self.phi @ x0 + self.g_d @ d - np.tile(x_s, self.horizon)
-        r_bar = np.kron(np.eye(self.horizon), self.r)
-        u_bar = np.tile(u_s, self.horizon)
-        h = m.T @ w @ m
-        h[:n_own, :n_own] += r_bar
+        self._w = np.kron(np.eye(self.horizon), self.q)
+        self._w[-self.nx:, -self.nx:] = self.p
+        self._r_bar = np.kron(np.eye(self.horizon), self.r)
+        self._mt_w = m.T @ self._w
+        h = self._mt_w @ m
+        h[:n_own, :n_own] += self._r_bar
         # Exactly symmetric, from the upper triangle: the triangle is what neighbours receive.
-        h = np.triu(h) + np.triu(h, 1).T
-        g = 2.0 * m.T @ w @ e0
-        g[:n_own] -= 2.0 * r_bar @ u_bar
-        dx0 = x0 - x_s
-        c = float(e0 @ w @ e0 + u_bar @ r_bar @ u_bar + dx0 @ self.q @ dx0)
-        return h, g, c
+        self._hessian = np.triu(h) + np.triu(h, 1).T
 
     def value(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray,
               x_s: FloatArray, u_s: FloatArray) -> float:
