@@ -4,7 +4,7 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use hdmpc::plant::{FourTank, FourTankParams};
-use hdmpc::qp::{Backend, Form, MpcParams, ParametricQp, QpSolver, SolverOptions};
+use hdmpc::qp::{Backend, Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions};
 use hdmpc::sim::benchmark::{fourtank_regulation_spec, fourtank_regulator, H0_M};
 use hdmpc::sim::simulate_fourtank;
 use std::hint::black_box;
@@ -89,6 +89,83 @@ fn qp_solve(c: &mut Criterion) {
     group.finish();
 }
 
+/// One agent's share of the regulation problem, the shape of the sensitivity-driven agents' QPs:
+/// tanks 1 and 3 driven by pump a (the coupling enters their QPs as known affine terms).
+fn agent_spec(horizon: usize) -> MpcSpec {
+    let full = fourtank_regulation_spec(horizon).unwrap();
+    let pick =
+        |m: &nalgebra::DMatrix<f64>, cols: &[usize]| m.select_rows(&[0, 2]).select_columns(cols);
+    let pick_v = |v: &nalgebra::DVector<f64>, idx: &[usize]| v.select_rows(idx);
+    MpcSpec {
+        a: pick(&full.a, &[0, 2]),
+        b: pick(&full.b, &[0]),
+        q: pick(&full.q, &[0, 2]),
+        r: full.r.select_rows(&[0]).select_columns(&[0]),
+        p: pick(&full.p, &[0, 2]),
+        x_min: pick_v(&full.x_min, &[0, 2]),
+        x_max: pick_v(&full.x_max, &[0, 2]),
+        u_min: pick_v(&full.u_min, &[0]),
+        u_max: pick_v(&full.u_max, &[0]),
+        ..full
+    }
+}
+
+/// The horizon of the sensitivity-driven rows (N = 100): where the Riccati method is meant to win.
+fn qp_long_horizon(c: &mut Criterion) {
+    let mut group = c.benchmark_group("qp_update_solve_long");
+    let xs = states(64);
+    let variants = [
+        (Form::Sparse, Backend::Clarabel, "clarabel_sparse"),
+        (Form::Sparse, Backend::Riccati, "riccati_sparse"),
+        (Form::Condensed, Backend::ActiveSet, "active_set_condensed"),
+    ];
+    for horizon in [25, 100] {
+        for (form, backend, id) in variants {
+            let qp =
+                ParametricQp::build(&fourtank_regulation_spec(horizon).unwrap(), form).unwrap();
+            bench_solver(&mut group, id, horizon, qp, backend, &xs, 4);
+            let qp = ParametricQp::build(&agent_spec(horizon), form).unwrap();
+            bench_solver(
+                &mut group,
+                &format!("agent_{id}"),
+                horizon,
+                qp,
+                backend,
+                &xs,
+                2,
+            );
+        }
+    }
+    group.finish();
+}
+
+fn bench_solver(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    id: &str,
+    horizon: usize,
+    qp: ParametricQp,
+    backend: Backend,
+    xs: &[Vec<f64>],
+    nx: usize,
+) {
+    let options = SolverOptions {
+        backend,
+        ..Default::default()
+    };
+    let mut solver = QpSolver::new(qp, &options).unwrap();
+    let mut i = 0;
+    group.bench_with_input(BenchmarkId::new(id, horizon), &horizon, |bench, _| {
+        bench.iter(|| {
+            i = (i + 1) % xs.len();
+            let params = MpcParams {
+                x0: xs[i][..nx].to_vec(),
+                ..Default::default()
+            };
+            solver.solve(black_box(&params)).unwrap()
+        })
+    });
+}
+
 fn qp_build(c: &mut Criterion) {
     let mut group = c.benchmark_group("qp_build");
     for horizon in [5, 25] {
@@ -130,6 +207,6 @@ fn closed_loop(c: &mut Criterion) {
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(2));
-    targets = plant_step, qp_solve, qp_build, closed_loop
+    targets = plant_step, qp_solve, qp_long_horizon, qp_build, closed_loop
 }
 criterion_main!(benches);

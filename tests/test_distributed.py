@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hdmpc.benchmarks.fourtank import FourTankExperiment, fourtank_design
-from hdmpc.controllers import CooperativeGame, MpcTuning
+from hdmpc.controllers import CooperativeGame, MpcTuning, SensitivityDrivenDmpcKf
 from hdmpc.plants import FourTank
 
 EXP = FourTankExperiment(n_samples=300, index_window_s=(0.0, 1500.0))
@@ -69,6 +69,13 @@ def test_cooperative_game_communication_matches_its_message_pattern():
 def test_cooperative_game_agents_in_threads_give_the_same_inputs():
     sequential = _run(_game())
     threaded = _run(_game(threads=True))
+    np.testing.assert_array_equal(threaded, sequential)
+
+
+def test_sensitivity_driven_agents_in_threads_give_the_same_inputs():
+    design = fourtank_design(FourTank().params, EXP.ts_s)
+    sequential = _run(SensitivityDrivenDmpcKf(design, MpcTuning(horizon=8)))
+    threaded = _run(SensitivityDrivenDmpcKf(design, MpcTuning(horizon=8), threads=True))
     np.testing.assert_array_equal(threaded, sequential)
 
 

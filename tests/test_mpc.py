@@ -63,6 +63,38 @@ def test_active_set_finds_the_clarabel_optimum_or_better(case):
     assert (a.inputs <= ub[1] + 1e-9).all() and (a.inputs >= ub[0] - 1e-9).all()
 
 
+@given(stable_problems(), st.integers(1, 40))
+def test_riccati_finds_the_exact_active_set_optimum(case, extra_steps):
+    """The structured interior point (sparse form) against the exact dual active set on the
+    same QP, at horizons past the active set's own range as well."""
+    model, horizon, xb, ub, x0 = case
+    horizon += extra_steps
+    q, r = np.eye(model.nx), 0.1 * np.eye(model.nu)
+    ipm = MpcProblem(model, horizon, q, r, xb, ub, form="sparse", solver="riccati")
+    exact = MpcProblem(model, horizon, q, r, xb, ub, form="condensed", solver="active-set")
+    assert ipm.solver_name == "riccati"
+    a, b = ipm.solve(x0), exact.solve(x0)
+    assert a.status == b.status == "solved"
+    scale = max(1.0, abs(b.objective))
+    assert abs(a.objective - b.objective) <= 1e-7 * scale
+    assert (a.inputs <= ub[1] + 1e-7).all() and (a.inputs >= ub[0] - 1e-7).all()
+    if b.slack < 1e-7:
+        event("inputs compared")
+        np.testing.assert_allclose(a.inputs, b.inputs, atol=1e-5)
+
+
+def test_riccati_refuses_what_it_cannot_solve():
+    model = _double_integrator()
+    bounds = ([-1.0] * 2, [1.0] * 2), ([-1.0], [1.0])
+    with pytest.raises(ValueError, match="sparse MPC form"):
+        MpcProblem(model, 3, np.eye(2), np.eye(1), *bounds, form="condensed", solver="riccati")
+    with pytest.raises(ValueError, match="terminal equality"):
+        MpcProblem(model, 3, np.eye(2), np.eye(1), *bounds, form="sparse", solver="riccati",
+                   terminal="equality")
+    auto = MpcProblem(model, 70, np.eye(2), np.eye(1), *bounds, form="sparse", solver="auto")
+    assert auto.solver_name == "riccati"
+
+
 def test_auto_solver_falls_back_to_clarabel_for_a_singular_hessian():
     model = _double_integrator()
     bounds = ([-1.0] * 2, [1.0] * 2), ([-1.0], [1.0])

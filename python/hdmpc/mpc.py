@@ -1,4 +1,5 @@
-"""Linear MPC problems solved in the Rust core (Clarabel or the dense active-set solver), with
+"""Linear MPC problems solved in the Rust core (Clarabel, the dense active-set solver or the
+Riccati interior-point method), with
 per-problem accounting.
 
 An `MpcProblem` is built once (QP structure, factorisation pattern) and re-solved each sample
@@ -19,7 +20,7 @@ from ._validate import FloatArray, as_matrix, as_vector, positive_float, positiv
 from .models import LinearModel, dare
 
 Form = Literal["sparse", "condensed"]
-SolverKind = Literal["auto", "clarabel", "active-set"]
+SolverKind = Literal["auto", "clarabel", "active-set", "riccati"]
 TerminalKind = Literal["free", "equality"]
 
 
@@ -71,8 +72,10 @@ class MpcProblem:
     `p` defaults to the LQR Riccati solution, so the terminal cost is the unconstrained cost-to-go.
 
     `solver`: "clarabel" (interior point, any problem), "active-set" (dense Goldfarb–Idnani, needs
-    a positive definite Hessian: use with `form="condensed"`), or "auto" (active-set when it
-    applies and the QP has ≤ 60 variables, else Clarabel). `solver_name` tells what is used.
+    a positive definite Hessian: use with `form="condensed"`), "riccati" (structured interior
+    point whose cost grows linearly with N: `form="sparse"`, no tracking, no terminal equality),
+    or "auto" (active-set when it applies and the QP has ≤ 60 variables, else Riccati where it
+    applies, else Clarabel). `solver_name` tells what is used.
     """
 
     def __init__(

@@ -100,10 +100,12 @@ class MpcTuning:
     T = 100 P; P is the LQR cost-to-go)."""
     form: str = "auto"
     """"auto": condensed while the inputs over the horizon number ≤ 60 (the dense active-set
-    solver's range), sparse beyond (Clarabel's banded KKT); or "condensed" / "sparse"."""
+    solver's range), sparse beyond (the Riccati method's and Clarabel's banded KKT); or
+    "condensed" / "sparse"."""
     solver: SolverKind = "auto"
     """"auto": the dense active-set solver where the condensed Hessian is positive definite and
-    small, Clarabel elsewhere (measured per problem, benches/README.md)."""
+    small, the Riccati interior-point method on long sparse regulation QPs, Clarabel elsewhere
+    (measured per problem, benches/README.md)."""
     iterative_refinement: bool = True
     """Clarabel's KKT refinement (off: ~40 % faster Clarabel solves here)."""
     terminal: str = "global-lqr"

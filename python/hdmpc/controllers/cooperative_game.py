@@ -20,8 +20,6 @@ first option in the order (shifted, selfish, wished). `option_set="2x2"` drops t
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -126,25 +124,15 @@ class CooperativeGame(DistributedController):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, option_set: str = "3x3",
                  threads: bool = False) -> None:
-        """`threads=True` runs each agent's part of every phase in its own thread (the agents
-        still share nothing but the channel); the inputs are the same as in-process."""
+        """`threads=True`: see `DistributedController`; the inputs are the same as in-process."""
         if option_set not in OPTION_SETS:
             raise ValueError(f"option_set: expected one of {', '.join(OPTION_SETS)}, got {option_set!r}")
-        super().__init__(design, tuning)
+        super().__init__(design, tuning, threads)
         self.agents = [GameAgent(design, v, tuning, self.channel, wish=option_set == "3x3")
                        for v in self.views(design)]
-        self._pool = ThreadPoolExecutor(max_workers=len(self.agents)) if threads else None
-
-
-    def _phase(self, work: Callable[[int, GameAgent], object]) -> list[object]:
-        """Runs one communication round: every agent's part, then a barrier."""
-        if self._pool is None:
-            return [work(rank, a) for rank, a in enumerate(self.agents)]
-        futures = [self._pool.submit(work, rank, a) for rank, a in enumerate(self.agents)]
-        return [f.result() for f in futures]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        self._phase(lambda _, a: a.measure(y[a.view.outputs]))
-        self._phase(lambda _, a: a.propose(setpoint))
-        self._phase(lambda _, a: a.evaluate())
-        return self.assemble(self._phase(lambda rank, a: a.decide(first=rank == 0)))
+        self.phase(lambda _, a: a.measure(y[a.view.outputs]))
+        self.phase(lambda _, a: a.propose(setpoint))
+        self.phase(lambda _, a: a.evaluate())
+        return self.assemble(self.phase(lambda rank, a: a.decide(first=rank == 0)))

@@ -10,8 +10,10 @@ Everything else an agent learns about its neighbour comes through the channel.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -21,6 +23,8 @@ from ..estimators import OffsetFreeEstimator
 from ..models import LinearModel, steady_state_target
 from ..mpc import MpcProblem
 from .base import Controller, MpcTuning, PlantDesign
+
+T = TypeVar("T")
 
 
 def input_coupled_pair(design: PlantDesign, scheme: str) -> tuple[str, str]:
@@ -230,14 +234,26 @@ class DistributedAgent:
 
 
 class DistributedController(Controller):
-    """Two agents over an input-coupled partition; iterative schemes count their iterations."""
+    """Two agents over an input-coupled partition; iterative schemes count their iterations.
+
+    `threads=True` runs each agent's part of a phase in its own thread (the agents still share
+    nothing but the channel; the QP solves run without the GIL, so they overlap)."""
 
     agents: list[DistributedAgent]
 
-    def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False) -> None:
         self.names = input_coupled_pair(design, self.name)
         super().__init__(design, tuning, agents=self.names)
         self.iterations: list[int] = []
+        self._pool = ThreadPoolExecutor(max_workers=1) if threads else None
+
+    def phase(self, work: Callable[[int, Any], T]) -> list[T]:
+        """One communication round: every agent's part (the first in the calling thread, the
+        other in the pool when threaded), then a barrier."""
+        if self._pool is None:
+            return [work(rank, a) for rank, a in enumerate(self.agents)]
+        other = self._pool.submit(work, 1, self.agents[1])
+        return [work(0, self.agents[0]), other.result()]
 
     def views(self, design: PlantDesign) -> list[LocalView]:
         first, second = self.names

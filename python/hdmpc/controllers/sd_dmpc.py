@@ -98,8 +98,9 @@ class SensitivityDrivenDmpc(DistributedController):
     offset_free = False
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
-                 tolerance: float = 1e-6, damping: float = 0.5) -> None:
-        super().__init__(design, tuning)
+                 tolerance: float = 1e-6, damping: float = 0.5, threads: bool = False) -> None:
+        """`threads=True` solves the two agents' QPs of every iteration in parallel threads."""
+        super().__init__(design, tuning, threads)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.damping = positive_float("damping", damping)
         if self.damping > 1:
@@ -118,7 +119,7 @@ class SensitivityDrivenDmpc(DistributedController):
         while p < self.max_iterations:
             for a in self.agents:
                 a.send_sensitivity()
-            own_steps = [a.improve(self.damping) for a in self.agents]
+            own_steps = self.phase(lambda _, a: a.improve(self.damping))
             nb_steps = [a.receive_plan() for a in self.agents]
             p += 1
             if max(own_steps + nb_steps) < self.tolerance:

@@ -23,10 +23,11 @@ pub fn parse_backend(solver: &str) -> PyResult<Backend> {
     match solver {
         "clarabel" => Ok(Backend::Clarabel),
         "active-set" => Ok(Backend::ActiveSet),
+        "riccati" => Ok(Backend::Riccati),
         "auto" => Ok(Backend::Auto),
         _ => Err(super::convert::to_py_err(HdmpcError::invalid(
             "solver",
-            format!("'auto', 'clarabel' or 'active-set', got '{solver}'"),
+            format!("'auto', 'clarabel', 'active-set' or 'riccati', got '{solver}'"),
         ))),
     }
 }
@@ -134,6 +135,7 @@ impl MpcQp {
     #[allow(clippy::too_many_arguments)]
     fn solve(
         &mut self,
+        py: Python<'_>,
         x0: PyReadonlyArray1<'_, f64>,
         x_ref: Option<PyReadonlyArray1<'_, f64>>,
         u_ref: Option<PyReadonlyArray1<'_, f64>>,
@@ -151,7 +153,10 @@ impl MpcQp {
             y_target: vec_of(&y_target),
             c_ss: vec_of(&c_ss),
         };
-        let inner = self.solver.solve(&params).py()?;
+        // Without the GIL while solving: agents of a distributed scheme may solve in parallel
+        // threads (the data are copied out of the arrays above).
+        let solver = &mut self.solver;
+        let inner = py.detach(|| solver.solve(&params)).py()?;
         let qp = self.solver.qp();
         Ok(MpcSolution {
             inner,
@@ -180,7 +185,7 @@ impl MpcQp {
         self.solver.qp().horizon
     }
 
-    /// The algorithm in use: "clarabel" or "active-set" (what "auto" chose).
+    /// The algorithm in use: "clarabel", "active-set" or "riccati" (what "auto" chose).
     #[getter]
     fn solver(&self) -> &'static str {
         self.solver.backend_name()

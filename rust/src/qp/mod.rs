@@ -11,6 +11,7 @@ pub mod active_set;
 mod conic;
 mod csc;
 mod problem;
+pub mod riccati;
 mod solver;
 
 pub use conic::{Cone, ConicProgram, ConicSolution};

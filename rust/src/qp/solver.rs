@@ -3,6 +3,7 @@
 use super::active_set::ActiveSetQp;
 use super::csc::{csc_matvec_add, csc_to_dense};
 use super::problem::{MpcParams, ParametricQp};
+use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
@@ -19,8 +20,12 @@ pub enum Backend {
     /// The dense Goldfarb–Idnani dual active-set method of `active_set`: needs a positive
     /// definite Hessian, fastest on the small condensed QPs of MPC.
     ActiveSet,
+    /// The structured interior-point method of `riccati`: sparse form only (no terminal
+    /// equality, no tracking); its cost grows linearly with the horizon.
+    Riccati,
     /// The active-set method when the Hessian allows it and the problem is small (≤ 60
-    /// variables), Clarabel otherwise.
+    /// variables); beyond that the Riccati method where the problem has its structure, Clarabel
+    /// otherwise.
     Auto,
 }
 
@@ -155,6 +160,7 @@ struct DenseEngine {
 enum Engine {
     Clarabel(Box<DefaultSolver<f64>>),
     ActiveSet(Box<DenseEngine>),
+    Riccati(Box<RiccatiIpm>),
 }
 
 /// The raw outcome of one engine solve, before it is mapped back to MPC quantities.
@@ -167,30 +173,25 @@ struct EngineResult {
 
 impl Engine {
     fn new(qp: &ParametricQp, options: &SolverOptions) -> Result<Self> {
-        match options.backend {
-            Backend::Auto if qp.n_variables() > AUTO_ACTIVE_SET_MAX_VARIABLES => Self::new(
+        let with = |backend: Backend| {
+            Self::new(
                 qp,
                 &SolverOptions {
-                    backend: Backend::Clarabel,
-                    ..options.clone()
-                },
-            ),
-            Backend::Auto => Self::new(
-                qp,
-                &SolverOptions {
-                    backend: Backend::ActiveSet,
+                    backend,
                     ..options.clone()
                 },
             )
-            .or_else(|_| {
-                Self::new(
-                    qp,
-                    &SolverOptions {
-                        backend: Backend::Clarabel,
-                        ..options.clone()
-                    },
-                )
-            }),
+        };
+        match options.backend {
+            Backend::Auto if qp.n_variables() > AUTO_ACTIVE_SET_MAX_VARIABLES => {
+                with(Backend::Riccati).or_else(|_| with(Backend::Clarabel))
+            }
+            Backend::Auto => with(Backend::ActiveSet).or_else(|_| with(Backend::Clarabel)),
+            Backend::Riccati => {
+                options.settings()?;
+                let ipm = RiccatiIpm::new(qp, options.max_iter, options.tolerance)?;
+                Ok(Self::Riccati(Box::new(ipm)))
+            }
             Backend::Clarabel => {
                 let cones: [SupportedConeT<f64>; 2] =
                     [ZeroConeT(qp.n_eq), NonnegativeConeT(qp.n_ineq)];
@@ -244,6 +245,19 @@ impl Engine {
                     status: QpStatus::from_clarabel(sol.status),
                     iterations: sol.iterations,
                     objective: sol.obj_val,
+                })
+            }
+            Self::Riccati(ipm) => {
+                let sol = ipm.solve(q, b);
+                Ok(EngineResult {
+                    z: sol.z,
+                    status: if sol.converged {
+                        QpStatus::Solved
+                    } else {
+                        QpStatus::MaxIterations
+                    },
+                    iterations: sol.iterations,
+                    objective: sol.objective,
                 })
             }
             Self::ActiveSet(dense) => {
@@ -305,6 +319,7 @@ impl QpSolver {
         match self.engine {
             Engine::Clarabel(_) => "clarabel",
             Engine::ActiveSet(_) => "active-set",
+            Engine::Riccati(_) => "riccati",
         }
     }
 
