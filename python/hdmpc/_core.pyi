@@ -132,6 +132,7 @@ class MpcQp:
         equilibrate: bool = True,
         iterative_refinement: bool = True,
         solver: str = "clarabel",
+        control_horizon: Optional[int] = None,
     ) -> MpcQp: ...
     def solve(
         self,

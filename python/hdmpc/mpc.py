@@ -70,6 +70,8 @@ class MpcProblem:
 
     Units are those of the model (the four-tank: m and m³/h in deviation from the operating point).
     `p` defaults to the LQR Riccati solution, so the terminal cost is the unconstrained cost-to-go.
+    `control_horizon` N_c < N frees only u_0..u_{N_c−1} and holds u_k = u_{N_c−1} for k ≥ N_c
+    (move blocking); plans and `u_lin` keep all N steps.
 
     `solver`: "clarabel" (interior point, any problem), "active-set" (dense Goldfarb–Idnani, needs
     a positive definite Hessian: use with `form="condensed"`), "riccati" (structured interior
@@ -96,6 +98,7 @@ class MpcProblem:
         tolerance: float = 1e-8,
         iterative_refinement: bool = True,
         solver: SolverKind = "clarabel",
+        control_horizon: Optional[int] = None,
     ) -> None:
         nx, nu = model.nx, model.nu
         q_ = as_matrix("q", q, nx, nx)
@@ -112,6 +115,8 @@ class MpcProblem:
             tracking_w = as_matrix("tracking[1]", tracking[1], nt, nt)
         self.model = model
         self.horizon = positive_int("horizon", horizon, maximum=1000)
+        self.control_horizon = (self.horizon if control_horizon is None else
+                                positive_int("control_horizon", control_horizon, maximum=self.horizon))
         self._qp = _core.MpcQp(
             model.a,
             model.b,
@@ -133,6 +138,7 @@ class MpcProblem:
             tolerance=positive_float("tolerance", tolerance),
             iterative_refinement=bool(iterative_refinement),
             solver=solver,
+            control_horizon=self.control_horizon,
         )
         self.counters = SolveCounters()
 
@@ -156,6 +162,21 @@ class MpcProblem:
     def core(self) -> _core.MpcQp:
         """The Rust QP object (to build composite Rust controllers from this problem)."""
         return self._qp
+
+    def moves(self, plan: FloatArray) -> FloatArray:
+        """The free moves u_0..u_{N_c−1} of an (N, n_u) plan: what a blocked plan carries."""
+        return plan[: self.control_horizon]
+
+    def expand(self, moves: FloatArray) -> FloatArray:
+        """The (N, n_u) plan of (N_c, n_u) free moves (the last one held)."""
+        tail = np.repeat(moves[-1:], self.horizon - self.control_horizon, axis=0)
+        return np.concatenate([moves, tail])
+
+    def lift_gradient(self, moves_gradient: FloatArray) -> FloatArray:
+        """An (N, n_u) `u_lin` whose cost on the free moves is `moves_gradient` (N_c, n_u)."""
+        out = np.zeros((self.horizon, *moves_gradient.shape[1:]))
+        out[: self.control_horizon] = moves_gradient
+        return out
 
     def reset(self) -> None:
         """Forget the previous plan (used by the fallback)."""

@@ -211,7 +211,7 @@ def run_controller(
     cls = CONTROLLERS[name]
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
-    tuning = tuning or MpcTuning(horizon=cls.default_horizon)
+    tuning = tuning or cls.default_tuning()
     plant = FourTank(params)
     design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
     options = {"max_iterations": max_iterations} if cls.iterative and max_iterations else {}
@@ -304,7 +304,7 @@ def run_benchmark(
     runs = {
         n: run_controller(
             n, experiment, params,
-            MpcTuning(horizon=horizon or CONTROLLERS[n].default_horizon), progress, max_iterations,
+            CONTROLLERS[n].default_tuning(horizon), progress, max_iterations,
         )
         for n in names
     }

@@ -91,6 +91,8 @@ class MpcTuning:
     Q = Hᵀ H on the tracked outputs, R = 0.01 I; the paper's own tuning is not public."""
 
     horizon: int = 5
+    control_horizon: Optional[int] = None
+    """Free input moves N_c ≤ N (u_k = u_{N_c−1} for k ≥ N_c); None: N (no blocking)."""
     q: Optional[FloatArray] = None
     """State weight (n_x × n_x); default Hᵀ H."""
     r_scale: float = 0.01
@@ -137,7 +139,8 @@ class MpcTuning:
         """The QP form for a problem with `n_inputs` inputs per step (resolves "auto")."""
         if self.form != "auto":
             return self.form  # type: ignore[return-value]
-        return "condensed" if self.horizon * n_inputs <= ACTIVE_SET_MAX_VARIABLES else "sparse"
+        moves = self.control_horizon or self.horizon
+        return "condensed" if moves * n_inputs <= ACTIVE_SET_MAX_VARIABLES else "sparse"
 
     def terminal_weight(self, design: PlantDesign) -> FloatArray:
         """P. "global-lqr" (default, or without a partition): the LQR cost-to-go of the whole
@@ -164,6 +167,7 @@ class MpcTuning:
             design.model, self.horizon, q, r, x_bounds, u_bounds,
             form=self.form_for(design.model.nu), soft_penalty=self.soft_penalty,
             iterative_refinement=self.iterative_refinement, solver=self.solver,
+            control_horizon=self.control_horizon,
             **kwargs,  # type: ignore[arg-type]
         )
 
@@ -212,8 +216,18 @@ class Controller(ABC):
     name: ClassVar[str]
     default_horizon: ClassVar[int] = 5
     """N used when the caller does not set one (spec Table 2.2's column N)."""
+    default_control_horizon: ClassVar[Optional[int]] = None
+    """Free input moves N_c when the caller does not set them (None: all N)."""
     iterative: ClassVar[bool] = False
     """Whether the constructor takes `max_iterations` (the iterative distributed schemes)."""
+
+    @classmethod
+    def default_tuning(cls, horizon: Optional[int] = None) -> MpcTuning:
+        """The benchmark tuning at N = `horizon` (default: the controller's), with the
+        controller's control horizon capped at N."""
+        n = horizon or cls.default_horizon
+        nc = cls.default_control_horizon
+        return MpcTuning(horizon=n, control_horizon=None if nc is None else min(nc, n))
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, agents: Sequence[str]) -> None:
         self.design = design

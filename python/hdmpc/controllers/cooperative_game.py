@@ -121,6 +121,7 @@ class GameAgent(DistributedAgent):
 
 class CooperativeGame(DistributedController):
     name = "cooperative-game"
+    blocks_moves = True
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, option_set: str = "3x3",
                  threads: bool = False) -> None:

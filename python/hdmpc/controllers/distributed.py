@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -102,7 +102,18 @@ class LocalCost:
         self.g_nb = self._toeplitz(powers, view.b_neighbour, n)
         self.g_d = self._toeplitz(powers, np.eye(nx), n) @ np.tile(np.eye(nx), (n, 1))
         self.horizon, self.nx = n, nx
+        # The same maps on the free moves: with a control horizon the prediction costs
+        # O(N·N_c), not O(N²), and gradients come out per free move.
+        self.moves = tuning.control_horizon or n
+        self.g_own_moves = self.g_own @ self._blocking(m.nu)
+        self.g_nb_moves = self.g_nb @ self._blocking(view.b_neighbour.shape[1])
         self._build_quadratic_form()
+
+    def _blocking(self, nu: int) -> FloatArray:
+        """T with U = T·(free moves): the last move repeats over the held stages."""
+        t = np.zeros((self.horizon, self.moves))
+        t[np.arange(self.horizon), np.minimum(np.arange(self.horizon), self.moves - 1)] = 1.0
+        return np.kron(t, np.eye(nu))
 
     @staticmethod
     def _toeplitz(powers: list[FloatArray], b: FloatArray, n: int) -> FloatArray:
@@ -114,7 +125,10 @@ class LocalCost:
         return g
 
     def _states(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray) -> FloatArray:
-        return self.phi @ x0 + self.g_own @ u_own.ravel() + self.g_nb @ u_nb.ravel() + self.g_d @ d
+        """Predicted x_1..x_N for (N, n_u) plans whose moves are held after the control horizon."""
+        k = self.moves
+        return (self.phi @ x0 + self.g_own_moves @ u_own[:k].ravel() + self.g_nb_moves @ u_nb[:k].ravel()
+                + self.g_d @ d)
 
     def terminal_state(
         self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray
@@ -123,23 +137,24 @@ class LocalCost:
 
     def gradient_wrt_neighbour(self, x0: FloatArray, d: FloatArray, u_own: FloatArray,
                                u_nb: FloatArray, x_s: FloatArray, dx_nb_end: FloatArray) -> FloatArray:
-        """∂J_i/∂U_j (N·n_uj,) through this agent's states, with the neighbour's terminal
-        deviation dx_nb_end held: how the neighbour's inputs move this agent's cost."""
+        """∂J_i/∂(U_j's free moves) (N_c·n_uj,) through this agent's states, with the neighbour's
+        terminal deviation dx_nb_end held: how the neighbour's inputs move this agent's cost."""
         dx = (self._states(x0, d, u_own, u_nb) - np.tile(x_s, self.horizon)).reshape(self.horizon, self.nx)
         end = dx[-1] @ self.p + self.p_cross @ dx_nb_end
         weighted = np.vstack([dx[:-1] @ self.q, end[None, :]]).ravel()
-        return 2.0 * self.g_nb.T @ weighted
+        return 2.0 * self.g_nb_moves.T @ weighted
 
     def cross_gradient(self, dx_nb_end: FloatArray, through: str) -> FloatArray:
-        """∂/∂U of the cross term 2 dx_iNᵀ P_ij dx_jN with dx_jN held, for U the agent's own
-        inputs (`through="own"`) or its copy of the neighbour's (`"neighbour"`), (N·n_u,)."""
-        g = self.g_own if through == "own" else self.g_nb
+        """∂/∂(free moves) of the cross term 2 dx_iNᵀ P_ij dx_jN with dx_jN held, for the
+        agent's own inputs (`through="own"`) or its copy of the neighbour's (`"neighbour"`),
+        (N_c·n_u,)."""
+        g = self.g_own_moves if through == "own" else self.g_nb_moves
         return 2.0 * g[-self.nx:].T @ (self.p_cross @ dx_nb_end)
 
     def quadratic_form(self, x0: FloatArray, d: FloatArray, x_s: FloatArray, u_s: FloatArray
                        ) -> tuple[FloatArray, FloatArray, float]:
-        """(H, g, c) with J_i = UᵀHU + gᵀU + c for U = (U_i, U_j) flattened, own block first.
-        H depends on the model and weights only and is built once."""
+        """(H, g, c) with J_i = UᵀHU + gᵀU + c for U = (U_i, U_j) flattened, own block first,
+        all N moves free. H depends on the model and weights only and is built once."""
         n_own = self.g_own.shape[1]
         e0 = self.phi @ x0 + self.g_d @ d - np.tile(x_s, self.horizon)
         u_bar = np.tile(u_s, self.horizon)
@@ -240,8 +255,13 @@ class DistributedController(Controller):
     nothing but the channel; the QP solves run without the GIL, so they overlap)."""
 
     agents: list[DistributedAgent]
+    blocks_moves: ClassVar[bool] = False
+    """Whether the scheme accepts a control horizon shorter than N."""
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False) -> None:
+        if not self.blocks_moves and tuning.control_horizon not in (None, tuning.horizon):
+            raise ValueError(f"control_horizon: {self.name} needs all N moves free "
+                             f"(None or {tuning.horizon}), got {tuning.control_horizon}")
         self.names = input_coupled_pair(design, self.name)
         super().__init__(design, tuning, agents=self.names)
         self.iterations: list[int] = []

@@ -19,6 +19,12 @@ centralized terminal weight and its half of the cross term (`LocalCost`). A fixe
 satisfies the first-order conditions of the centralized MPC under both agents' constraints,
 which is why the scheme reaches the centralized regulation optimum. The damping ω (default 0.5)
 and the shifted start are choices of ours; the paper's are not public.
+
+Control horizon: U_i holds N_c = 3 free moves over the N = 100 steps (u_k = u_{N_c−1} for
+k ≥ N_c) by default, and plans and sensitivities travel as N_c values per input. The spec is
+silent on it; the choice is inferred from Table 2.2, which lists 33 floats in 10 transmissions
+per agent per sample at N = 100: full 100-step plans would take ≥ 100 floats in each message.
+`MpcTuning(control_horizon=...)` sets it (None: all N moves free).
 """
 
 from __future__ import annotations
@@ -50,25 +56,26 @@ class SensitivityAgent(DistributedAgent):
         self._send_plan(step=None)
 
     def _send_plan(self, step: float | None) -> None:
-        """The plan, the terminal deviation it predicts (with the neighbour's latest plan) and,
-        inside the iteration, the step just taken."""
+        """The plan's free moves, the terminal deviation it predicts (with the neighbour's latest
+        plan) and, inside the iteration, the step just taken."""
         end = self.cost.terminal_state(self.x_hat, self.d_hat, self.plan, self.nb_plan) - self.x_s
         tail = [] if step is None else [step]
-        self.channel.send(self.view.name, self.view.neighbour, "plan",
-                          np.concatenate([self.plan.ravel(), end, tail]))
+        moves = self.own_qp.moves(self.plan).ravel()
+        self.channel.send(self.view.name, self.view.neighbour, "plan", np.concatenate([moves, end, tail]))
 
     def receive_plan(self) -> float:
         """Takes the neighbour's newest plan and terminal deviation; returns its step (∞ at the
         start of a sample)."""
         (msg,) = self.channel.receive(self.view.name, "plan")
-        n, k = self.tuning.horizon, len(self.view.neighbour_inputs)
+        n_moves = self.own_qp.control_horizon * len(self.view.neighbour_inputs)
         nx_nb = len(self.view.neighbour_states)
         payload = msg.payload
-        self.nb_plan = payload[: n * k].reshape(n, k)
-        self.nb_end = payload[n * k : n * k + nx_nb]
-        return float(payload[-1]) if payload.size > n * k + nx_nb else np.inf
+        self.nb_plan = self.own_qp.expand(payload[:n_moves].reshape(self.own_qp.control_horizon, -1))
+        self.nb_end = payload[n_moves : n_moves + nx_nb]
+        return float(payload[-1]) if payload.size > n_moves + nx_nb else np.inf
 
     def send_sensitivity(self) -> None:
+        """∂J_i/∂(the neighbour's free moves)."""
         s = self.cost.gradient_wrt_neighbour(self.x_hat, self.d_hat, self.plan, self.nb_plan, self.x_s,
                                              self.nb_end)
         self.channel.send(self.view.name, self.view.neighbour, "sensitivity", s)
@@ -78,7 +85,8 @@ class SensitivityAgent(DistributedAgent):
         v = self.view
         (msg,) = self.channel.receive(v.name, "sensitivity")
         c = self.nb_plan @ v.b_neighbour.T + self.d_hat
-        u_lin = msg.payload + self.cost.cross_gradient(self.nb_end, through="own")
+        moves_gradient = msg.payload + self.cost.cross_gradient(self.nb_end, through="own")
+        u_lin = self.own_qp.lift_gradient(moves_gradient.reshape(self.own_qp.control_horizon, -1)).ravel()
         new = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel(), u_lin=u_lin).inputs
         updated = (1.0 - damping) * self.plan + damping * new
         step = float(np.abs(updated - self.plan).max())
@@ -93,7 +101,9 @@ class SensitivityAgent(DistributedAgent):
 
 class SensitivityDrivenDmpc(DistributedController):
     name = "sd-dmpc"
+    blocks_moves = True
     default_horizon = 100
+    default_control_horizon = 3
     iterative = True
     offset_free = False
 

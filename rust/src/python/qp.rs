@@ -56,7 +56,7 @@ pub struct MpcQp {
 #[pymethods]
 impl MpcQp {
     #[new]
-    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel"))]
+    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel", control_horizon=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         a: PyReadonlyArray2<'_, f64>,
@@ -80,10 +80,17 @@ impl MpcQp {
         equilibrate: bool,
         iterative_refinement: bool,
         solver: &str,
+        control_horizon: Option<i64>,
     ) -> PyResult<Self> {
         let horizon = usize::try_from(horizon).map_err(|_| {
             super::convert::to_py_err(HdmpcError::invalid("horizon", "an integer ≥ 1"))
         })?;
+        let control_horizon = match control_horizon {
+            None => horizon,
+            Some(nc) => usize::try_from(nc).map_err(|_| {
+                super::convert::to_py_err(HdmpcError::invalid("control_horizon", "an integer ≥ 1"))
+            })?,
+        };
         let tracking = match (tracking_h, tracking_weight) {
             (Some(h), Some(w)) => Some(TrackingSpec {
                 h: matrix(&h),
@@ -104,6 +111,7 @@ impl MpcQp {
             r: matrix(&r),
             p: matrix(&p),
             horizon,
+            control_horizon,
             x_min: vector(&x_min),
             x_max: vector(&x_max),
             u_min: vector(&u_min),

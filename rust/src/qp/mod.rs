@@ -40,6 +40,7 @@ mod tests {
             r: DMatrix::from_element(1, 1, 0.1),
             p: DMatrix::identity(2, 2) * 5.0,
             horizon,
+            control_horizon: horizon,
             x_min: DVector::from_vec(vec![-0.5, f64::NEG_INFINITY]),
             x_max: DVector::from_vec(vec![0.5, f64::INFINITY]),
             u_min: DVector::from_element(1, -1.0),
@@ -148,6 +149,77 @@ mod tests {
         }
     }
 
+    /// The cost of holding one input for the whole horizon, by simulation (no state bounds).
+    fn held_input_cost(s: &MpcSpec, x0: [f64; 2], u: f64, u_lin: f64) -> f64 {
+        let mut x = DVector::from_vec(x0.to_vec());
+        let mut cost = x.norm_squared();
+        for k in 0..s.horizon {
+            cost += 0.1 * u * u + u_lin * u;
+            x = &s.a * &x + &s.b * u + DVector::from_vec(vec![0.01, 0.0]);
+            cost += if k + 1 == s.horizon { 5.0 } else { 1.0 } * x.norm_squared();
+        }
+        cost
+    }
+
+    #[test]
+    fn one_free_move_is_the_best_held_input() {
+        let mut s = spec(12);
+        s.control_horizon = 1;
+        s.x_min = DVector::from_element(2, f64::NEG_INFINITY);
+        s.x_max = DVector::from_element(2, f64::INFINITY);
+        for (x0, u_lin) in [([0.3, 0.2], 0.0), ([-0.4, 1.0], 0.05), ([2.0, 0.0], 0.0)] {
+            let p = MpcParams {
+                u_lin: vec![u_lin; 12],
+                ..params(x0)
+            };
+            for form in [Form::Sparse, Form::Condensed] {
+                let sol = solve(&s, form, &p);
+                assert!(sol.inputs.iter().all(|u| (u - sol.inputs[0]).abs() < 1e-12));
+                // A golden-section search on the held input, clamped to its bounds.
+                let (mut lo, mut hi) = (-1.0f64, 1.0f64);
+                let g = 0.5 * (5f64.sqrt() - 1.0);
+                for _ in 0..80 {
+                    let (a, b) = (hi - g * (hi - lo), lo + g * (hi - lo));
+                    if held_input_cost(&s, x0, a, u_lin) < held_input_cost(&s, x0, b, u_lin) {
+                        hi = b;
+                    } else {
+                        lo = a;
+                    }
+                }
+                let best = 0.5 * (lo + hi);
+                assert!(
+                    (sol.inputs[0] - best).abs() < 1e-6,
+                    "{} vs {best}",
+                    sol.inputs[0]
+                );
+                let cost = held_input_cost(&s, x0, sol.inputs[0], u_lin);
+                assert!((sol.objective - cost).abs() < 1e-7 * cost.max(1.0));
+            }
+        }
+    }
+
+    #[test]
+    fn blocked_moves_agree_across_forms_and_repeat_the_last_move() {
+        let mut s = spec(15);
+        s.control_horizon = 4;
+        for x0 in [[0.3, 0.2], [0.45, -1.0], [-0.2, 2.0]] {
+            let a = solve(&s, Form::Sparse, &params(x0));
+            let b = solve(&s, Form::Condensed, &params(x0));
+            assert!(a.status.is_usable() && b.status.is_usable());
+            assert!((a.objective - b.objective).abs() < 1e-6 * a.objective.abs().max(1.0));
+            assert_eq!(a.inputs.len(), 15);
+            assert!(b.inputs[3..].iter().all(|u| *u == b.inputs[3]));
+            let full = solve(&spec(15), Form::Condensed, &params(x0));
+            assert!(
+                full.objective <= b.objective + 1e-9,
+                "blocking can only cost"
+            );
+        }
+        s.control_horizon = 16;
+        let err = ParametricQp::build(&s, Form::Sparse).unwrap_err();
+        assert!(err.to_string().starts_with("control_horizon"), "{err}");
+    }
+
     #[test]
     fn bad_params_are_reported_by_name() {
         let qp = ParametricQp::build(&spec(3), Form::Sparse).unwrap();
@@ -219,6 +291,7 @@ mod backend_tests {
             r: DMatrix::identity(1, 1),
             p: DMatrix::zeros(1, 1),
             horizon: 3,
+            control_horizon: 3,
             x_min: DVector::from_element(1, f64::NEG_INFINITY),
             x_max: DVector::from_element(1, f64::INFINITY),
             u_min: DVector::from_element(1, -1.0),

@@ -35,6 +35,7 @@ pub struct TrackingSpec {
 /// Linear MPC with model x⁺ = A x + B u + c_k, cost
 /// Σ_{k<N} ‖x_k − x_ref‖²_Q + ‖u_k − u_ref‖²_R + ‖x_N − x_ref‖²_P + u_linᵀU + ρ ε + ρ₂ ε²,
 /// hard input bounds and state bounds softened by one slack ε ≥ 0 (an exact ℓ∞ penalty).
+/// With a control horizon N_c < N only u_0..u_{N_c−1} are free and u_k = u_{N_c−1} for k ≥ N_c.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MpcSpec {
     pub a: DMatrix<f64>,
@@ -43,6 +44,8 @@ pub struct MpcSpec {
     pub r: DMatrix<f64>,
     pub p: DMatrix<f64>,
     pub horizon: usize,
+    /// Free input moves N_c, 1 ≤ N_c ≤ N (N: no blocking).
+    pub control_horizon: usize,
     pub x_min: DVector<f64>,
     pub x_max: DVector<f64>,
     pub u_min: DVector<f64>,
@@ -122,6 +125,12 @@ impl MpcSpec {
                 format!("an integer in 1..={MAX_HORIZON}"),
             ));
         }
+        if !(1..=self.horizon).contains(&self.control_horizon) {
+            return Err(HdmpcError::invalid(
+                "control_horizon",
+                format!("an integer in 1..={} (the horizon)", self.horizon),
+            ));
+        }
         ensure_len("x_min", &self.x_min, nx)?;
         ensure_len("x_max", &self.x_max, nx)?;
         ensure_len("u_min", &self.u_min, nu)?;
@@ -166,6 +175,11 @@ pub struct ParamLayout {
     pub y_target: Range<usize>,
     /// Affine term of the steady-state equation (tracking only).
     pub c_ss: Range<usize>,
+    /// Condensed form only: the free response x_1..x_N of (x0, c) with u = 0, filled in by
+    /// `ParametricQp::fill_free_response` before each solve. Parametrising by it keeps F and E
+    /// sparse: substituting the free response in terms of (x0, c) would make them dense,
+    /// O(N²) per sample.
+    pub free_response: Range<usize>,
     pub len: usize,
 }
 
@@ -192,6 +206,7 @@ impl ParamLayout {
             u_lin,
             y_target,
             c_ss,
+            free_response: at..at,
             len: at,
         }
     }
@@ -275,6 +290,9 @@ pub struct ParametricQp {
     pub nx: usize,
     pub nu: usize,
     pub horizon: usize,
+    pub control_horizon: usize,
+    /// The model's A, for the free response of the condensed form.
+    pub a_model: DMatrix<f64>,
     pub hessian_upper: CscMatrix<f64>,
     pub q0: Vec<f64>,
     pub f: CscMatrix<f64>,
@@ -375,7 +393,8 @@ impl Stacked {
             .iter()
             .chain(spec.x_max.iter())
             .any(|v| v.is_finite());
-        let u = 0..n * nu;
+        let nc = spec.control_horizon;
+        let u = 0..nc * nu;
         let x = u.end..u.end + n * nx;
         let xs = x.end..x.end + if tracking { nx } else { 0 };
         let us = xs.end..xs.end + if tracking { nu } else { 0 };
@@ -393,7 +412,8 @@ impl Stacked {
         let np = params.len;
         let id_x = DMatrix::<f64>::identity(nx, nx);
         let id_u = DMatrix::<f64>::identity(nu, nu);
-        let ucol = |k: usize| vars.u.start + k * nu;
+        // Blocked stages reuse the last free move.
+        let ucol = |k: usize| vars.u.start + k.min(nc - 1) * nu;
         // x_k for k ≥ 1 is a variable; x_0 is the parameter.
         let xcol = |k: usize| vars.x.start + (k - 1) * nx;
 
@@ -441,12 +461,14 @@ impl Stacked {
 
         let mut lin_z = DVector::zeros(nz);
         let mut lin_p = DMatrix::zeros(nz, np);
-        set_block(
-            &mut lin_p,
-            vars.u.start,
-            params.u_lin.start,
-            &DMatrix::identity(n * nu, n * nu),
-        );
+        for k in 0..n {
+            set_block(
+                &mut lin_p,
+                ucol(k),
+                params.u_lin.start + k * nu,
+                &DMatrix::identity(nu, nu),
+            );
+        }
         if let Some(s) = slack {
             lin_z[s] = spec.soft_linear;
         }
@@ -494,7 +516,7 @@ impl Stacked {
                 }
             }
         };
-        for k in 0..n {
+        for k in 0..nc {
             for i in 0..nu {
                 bound(
                     &mut inequality,
@@ -555,13 +577,17 @@ impl Stacked {
         }
     }
 
-    /// Substitutes z = T w + T_p p, where w drops the predicted states (they follow from the
-    /// dynamics rows, which disappear). Returns the new problem and the state map rows.
+    /// Substitutes z = T w + T_s s, where w drops the predicted states (they follow from the
+    /// dynamics rows, which disappear) and s is the free response, a new parameter block.
+    /// Returns the new problem and the state map rows.
     fn condense(self, spec: &MpcSpec) -> (Self, DMatrix<f64>, DMatrix<f64>) {
         let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
         let old = &self.vars;
         let nw = old.len - old.x.len();
-        let np = self.params.len;
+        let mut params = self.params.clone();
+        params.free_response = params.len..params.len + n * nx;
+        params.len = params.free_response.end;
+        let np = params.len;
         let shift = |col: usize| {
             if col >= old.x.end {
                 col - old.x.len()
@@ -574,27 +600,31 @@ impl Stacked {
         for col in (0..old.len).filter(|c| !old.x.contains(c)) {
             t[(col, shift(col))] = 1.0;
         }
-        // x_k = A x_{k−1} + B u_{k−1} + c_{k−1}, starting from x_0 = p[x0].
-        let mut prev_w = DMatrix::zeros(nx, nw);
-        let mut prev_p = DMatrix::zeros(nx, np);
         set_block(
-            &mut prev_p,
-            0,
-            self.params.x0.start,
-            &DMatrix::identity(nx, nx),
+            &mut tp,
+            old.x.start,
+            params.free_response.start,
+            &DMatrix::identity(n * nx, n * nx),
         );
+        // x_k = s_k + Σ_{j<k} A^{k−1−j} B u_j: the input part by recursion.
+        let mut prev_w = DMatrix::zeros(nx, nw);
         for k in 0..n {
             let mut next_w = &spec.a * &prev_w;
-            let mut u_block = next_w.view_mut((0, old.u.start + k * nu), (nx, nu));
+            let free_move = old.u.start + k.min(spec.control_horizon - 1) * nu;
+            let mut u_block = next_w.view_mut((0, free_move), (nx, nu));
             u_block += &spec.b;
-            let mut next_p = &spec.a * &prev_p;
-            let mut c_block = next_p.view_mut((0, self.params.c.start + k * nx), (nx, nx));
-            c_block += DMatrix::<f64>::identity(nx, nx);
             set_block(&mut t, old.x.start + k * nx, 0, &next_w);
-            set_block(&mut tp, old.x.start + k * nx, 0, &next_p);
             prev_w = next_w;
-            prev_p = next_p;
         }
+        let widen = |rows: Rows| Rows {
+            p: rows.p.resize_horizontally(np, 0.0),
+            ..rows
+        };
+        let (residual, equality, inequality) = (
+            widen(self.residual),
+            widen(self.equality),
+            widen(self.inequality),
+        );
         let substitute = |rows: Rows| Rows {
             p: &rows.p + &rows.z * &tp,
             z: &rows.z * &t,
@@ -602,7 +632,7 @@ impl Stacked {
             len: rows.len,
         };
         let negate_p = |rows: Rows| Rows { p: -rows.p, ..rows };
-        // Constraint rows read A z ≤ rhs + E p: moving A T_p p to the right flips its sign.
+        // Constraint rows read A z ≤ rhs + E p: moving A T_s s to the right flips its sign.
         let substitute_constraint = |rows: Rows| negate_p(substitute(negate_p(rows)));
         let state_w = t.rows(old.x.start, old.x.len()).into_owned();
         let state_p = tp.rows(old.x.start, old.x.len()).into_owned();
@@ -616,15 +646,15 @@ impl Stacked {
         };
         let condensed = Self {
             vars,
-            params: self.params,
-            residual: substitute(self.residual),
+            params,
+            residual: substitute(residual),
             weight: self.weight,
             lin_z: t.transpose() * &self.lin_z,
-            lin_p: t.transpose() * &self.lin_p,
+            lin_p: t.transpose() * self.lin_p.resize_horizontally(np, 0.0),
             slack_quadratic: self.slack_quadratic,
             dynamics: Rows::new(nw, np),
-            equality: substitute_constraint(self.equality),
-            inequality: substitute_constraint(self.inequality),
+            equality: substitute_constraint(equality),
+            inequality: substitute_constraint(inequality),
         };
         (condensed, state_w, state_p)
     }
@@ -672,6 +702,8 @@ impl Stacked {
             nx: spec.nx(),
             nu: spec.nu(),
             horizon: spec.horizon,
+            control_horizon: spec.control_horizon,
+            a_model: spec.a.clone(),
             hessian_upper: csc_from_dense(&hessian, true),
             q0: self.lin_z.iter().copied().collect(),
             f: csc_from_dense(&f, false),
@@ -716,6 +748,37 @@ impl ParametricQp {
     /// Number of decision variables.
     pub fn n_variables(&self) -> usize {
         self.vars.len
+    }
+
+    /// Writes the free response s_k = A s_{k−1} + c_{k−1}, s_0 = x0, into its block of the packed
+    /// parameters `p` (condensed form; nothing to do for the sparse one).
+    pub fn fill_free_response(&self, p: &mut [f64]) {
+        let (nx, layout) = (self.nx, &self.params);
+        if layout.free_response.is_empty() {
+            return;
+        }
+        let mut x = p[layout.x0.clone()].to_vec();
+        let mut next = vec![0.0; nx];
+        for k in 0..self.horizon {
+            for (i, v) in next.iter_mut().enumerate() {
+                *v = p[layout.c.start + k * nx + i]
+                    + (0..nx).map(|j| self.a_model[(i, j)] * x[j]).sum::<f64>();
+            }
+            let at = layout.free_response.start + k * nx;
+            p[at..at + nx].copy_from_slice(&next);
+            std::mem::swap(&mut x, &mut next);
+        }
+    }
+
+    /// u_0..u_{N−1} (N·n_u) from the free moves of `z` (blocked stages repeat the last one).
+    pub fn expand_inputs(&self, z: &[f64]) -> Vec<f64> {
+        let moves = &z[self.vars.u.clone()];
+        (0..self.horizon)
+            .flat_map(|k| {
+                let at = k.min(self.control_horizon - 1) * self.nu;
+                moves[at..at + self.nu].iter().copied()
+            })
+            .collect()
     }
 
     /// Number of constraint rows (equalities and inequalities).

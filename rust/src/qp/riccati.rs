@@ -235,6 +235,9 @@ impl RiccatiIpm {
         if !qp.vars.xs.is_empty() || qp.n_eq != n * nx {
             return Err(not_structured("tracking or a terminal equality"));
         }
+        if qp.control_horizon != n {
+            return Err(not_structured("a control horizon shorter than the horizon"));
+        }
         let dims = Dims {
             n,
             nx,
@@ -1078,6 +1081,7 @@ mod tests {
             r: DMatrix::identity(nu, nu) * 0.05,
             p: DMatrix::identity(nx, nx) * 3.0,
             horizon,
+            control_horizon: horizon,
             x_min: DVector::from_fn(nx, |i, _| if i == 0 { -0.6 } else { f64::NEG_INFINITY }),
             x_max: DVector::from_fn(nx, |i, _| if i + 1 == nx { 0.5 } else { f64::INFINITY }),
             u_min: DVector::from_element(nu, -0.4),

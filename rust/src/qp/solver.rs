@@ -326,6 +326,7 @@ impl QpSolver {
     /// Solves for the given parameters; only q and b change.
     pub fn solve(&mut self, params: &MpcParams) -> Result<MpcSolution> {
         params.pack_into(&self.qp.params, &mut self.p)?;
+        self.qp.fill_free_response(&mut self.p);
         self.solve_packed()
     }
 
@@ -350,7 +351,7 @@ impl QpSolver {
             iterations: sol.iterations,
             solve_time_s,
             objective: sol.objective + constant,
-            inputs: z[qp.vars.u.clone()].to_vec(),
+            inputs: qp.expand_inputs(z),
             states,
             x_s: z[qp.vars.xs.clone()].to_vec(),
             u_s: z[qp.vars.us.clone()].to_vec(),

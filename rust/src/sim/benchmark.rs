@@ -34,6 +34,7 @@ pub fn fourtank_regulation_spec(horizon: usize) -> Result<MpcSpec> {
         r,
         p,
         horizon,
+        control_horizon: horizon,
         x_min: dev(&params.h_min_m, &H0_M),
         x_max: dev(&params.h_max_m, &H0_M),
         u_min: dev(&params.q_min_m3h, &Q0_M3H),
