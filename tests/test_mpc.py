@@ -83,6 +83,20 @@ def test_riccati_finds_the_exact_active_set_optimum(case, extra_steps):
         np.testing.assert_allclose(a.inputs, b.inputs, atol=1e-5)
 
 
+def test_plan_prices_the_states_on_their_bounds():
+    """A reference above the upper bound: the plan rides the bound, whose multipliers come out
+    positive on the states that touch it and zero elsewhere (complementarity)."""
+    model = _double_integrator()
+    prob = MpcProblem(model, 20, np.eye(2), np.eye(1), ([-5.0, -1.0], [0.5, 1.0]), ([-1.0], [1.0]),
+                      form="condensed", solver="active-set")
+    plan = prob.solve([0.0, 0.0], x_ref=[1.0, 0.0])
+    assert plan.state_multipliers.shape == (20, 2) and plan.slack < 1e-9
+    on_bound = np.isclose(plan.states[:, 0], 0.5, atol=1e-9)
+    assert on_bound.any()
+    assert (plan.state_multipliers[on_bound, 0] >= 0).all() and plan.state_multipliers[on_bound, 0].max() > 0
+    assert np.all(plan.state_multipliers[~on_bound, 0] == 0)
+
+
 def test_riccati_refuses_what_it_cannot_solve():
     model = _double_integrator()
     bounds = ([-1.0] * 2, [1.0] * 2), ([-1.0], [1.0])

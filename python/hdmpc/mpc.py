@@ -50,6 +50,8 @@ class Plan:
     u_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     fallback: bool = False
     """The solver gave no usable plan (`status` says why); this is the previous plan shifted."""
+    state_multipliers: FloatArray = field(default_factory=lambda: np.zeros(0))
+    """(N, nx): ∂(optimal cost)/∂x_k through the active state bounds (Σ sign·λ of their rows)."""
 
 
 def _vec(name: str, value: Optional[object]) -> Optional[FloatArray]:
@@ -209,4 +211,4 @@ class MpcProblem:
         n.fallbacks += sol.fallback
         n.soft_violations += sol.soft_violation
         return Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s,
-                    sol.fallback)
+                    sol.fallback, sol.state_multipliers)

@@ -25,6 +25,13 @@ k ≥ N_c) by default, and plans and sensitivities travel as N_c values per inpu
 silent on it; the choice is inferred from Table 2.2, which lists 33 floats in 10 transmissions
 per agent per sample at N = 100: full 100-step plans would take ≥ 100 floats in each message.
 `MpcTuning(control_horizon=...)` sets it (None: all N moves free).
+
+Coupled constraints: the only ones are the soft level bounds, which the neighbour's pump moves.
+Adding their first-order price (the neighbour's bound multipliers from `Plan.state_multipliers`
+times ∂x_j/∂U_i) to s_{j→i} was measured worse: J 149 / 166 (sd-dmpc / -kf, 10 iterations)
+against 65 / 63 without, and 81 / 72 with the price taken only from slack-free plans. The
+multipliers of a softened bound are penalty-sized (1e4 per m), which a first-order scheme
+overshoots; they are left out.
 """
 
 from __future__ import annotations

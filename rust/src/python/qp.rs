@@ -270,6 +270,12 @@ impl MpcSolution {
         py_rows(py, &self.inner.states, self.nx)
     }
 
+    /// ∂(optimal cost)/∂x_k through the active state bounds, (N, nx).
+    #[getter]
+    fn state_multipliers<'py>(&self, py: Python<'py>) -> PyResult<Mat<'py>> {
+        py_rows(py, &self.inner.state_multipliers, self.nx)
+    }
+
     /// u_0, the input to apply now.
     #[getter]
     fn first_input<'py>(&self, py: Python<'py>) -> Vec1<'py> {

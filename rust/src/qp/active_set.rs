@@ -71,6 +71,8 @@ pub struct ActiveSetSolution {
     pub infeasible: bool,
     /// Indices into the rows of A_in active at the solution, ascending.
     pub active: Vec<usize>,
+    /// Multiplier of every row of A_in (0 where inactive): Hx + g + A_eqᵀν + A_inᵀλ = 0.
+    pub multipliers: Vec<f64>,
 }
 
 enum Outcome {
@@ -213,12 +215,19 @@ impl ActiveSetQp {
             .map(|&i| i - self.m_eq)
             .collect();
         active.sort_unstable();
+        let mut multipliers = vec![0.0; self.m_in];
+        for (&row, &u) in self.active.iter().zip(&self.u) {
+            if row >= self.m_eq {
+                multipliers[row - self.m_eq] = u;
+            }
+        }
         Ok(ActiveSetSolution {
             x: self.x.clone(),
             iterations,
             converged,
             infeasible,
             active,
+            multipliers,
         })
     }
 
@@ -524,6 +533,7 @@ mod tests {
                 let k = i - qp.m_eq;
                 assert!(u >= -1e-10, "negative multiplier {u} on row {k}");
                 assert!((u * r_in[k]).abs() <= 1e-8, "complementarity on row {k}");
+                assert_eq!(sol.multipliers[k], u, "reported multiplier of row {k}");
                 grad += pb.a_in.row(k).transpose() * u;
             }
         }

@@ -282,6 +282,53 @@ mod backend_tests {
     }
 
     #[test]
+    fn engines_agree_on_the_state_bound_multipliers() {
+        // A reference above the upper bound: the plan rides the bound, which prices the state.
+        let mut spec = super::tests::spec(30);
+        spec.x_max[0] = 0.3;
+        let solve = |form, backend| {
+            let qp = ParametricQp::build(&spec, form).unwrap();
+            let options = SolverOptions {
+                backend,
+                ..Default::default()
+            };
+            let mut s = QpSolver::new(qp, &options).unwrap();
+            s.solve(&MpcParams {
+                x0: vec![0.28, 0.22],
+                // The steady state of x1 = 0.45, above its bound.
+                x_ref: vec![0.45, 0.225],
+                ..Default::default()
+            })
+            .unwrap()
+        };
+        let exact = solve(Form::Condensed, Backend::ActiveSet);
+        assert!(exact.slack < 1e-9, "slack {}", exact.slack);
+        let riding = exact
+            .state_multipliers
+            .iter()
+            .filter(|m| **m > 1e-6)
+            .count();
+        assert!(riding >= 5, "{riding} states priced by the bound");
+        for (form, backend) in [
+            (Form::Sparse, Backend::Riccati),
+            (Form::Sparse, Backend::Clarabel),
+        ] {
+            let other = solve(form, backend);
+            // Interior-point duals are less accurate than their primal: measured 8.6e-4 (Riccati)
+            // and 8.6e-5 (Clarabel) at 1e-8 tolerances, on rows barely active near the end.
+            let gap = max_abs_diff(&exact.state_multipliers, &other.state_multipliers);
+            let largest = exact
+                .state_multipliers
+                .iter()
+                .fold(0.0f64, |a, m| a.max(m.abs()));
+            assert!(
+                gap < 5e-4 * largest,
+                "{backend:?}: multipliers differ by {gap}"
+            );
+        }
+    }
+
+    #[test]
     fn active_set_refuses_a_singular_hessian_with_a_clear_error() {
         let mut spec = MpcSpec {
             a: DMatrix::from_row_slice(1, 1, &[0.9]),

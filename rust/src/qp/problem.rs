@@ -308,6 +308,8 @@ pub struct ParametricQp {
     /// Predicted states x_1..x_N = S_z z + S_p p.
     pub state_z: CscMatrix<f64>,
     pub state_p: CscMatrix<f64>,
+    /// The state-bound rows among the inequalities (their multipliers price the states).
+    pub state_rows: Vec<StateRow>,
 }
 
 /// Rows of the stacked problem in the sparse variable space, each an affine map of (z, p).
@@ -381,6 +383,17 @@ struct Stacked {
     dynamics: Rows,
     equality: Rows,
     inequality: Rows,
+    state_rows: Vec<StateRow>,
+}
+
+/// An inequality row bounding one predicted state: sign · x ≤ limit + ε.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateRow {
+    /// Index among the inequality rows.
+    pub row: usize,
+    /// Index into x_1..x_N flattened (N·n_x).
+    pub state: usize,
+    pub sign: f64,
 }
 
 impl Stacked {
@@ -504,7 +517,9 @@ impl Stacked {
         }
 
         let mut inequality = Rows::new(nz, np);
+        // Returns the (row, sign) of each bound row it adds.
         let bound = |rows: &mut Rows, col: usize, lo: f64, hi: f64, slack: Option<usize>| {
+            let mut added = Vec::new();
             for (sign, limit) in [(1.0, hi), (-1.0, -lo)] {
                 if limit.is_finite() {
                     let r = rows.grow(1);
@@ -513,8 +528,10 @@ impl Stacked {
                         rows.z[(r, s)] = -1.0;
                     }
                     rows.rhs[r] = limit;
+                    added.push((r, sign));
                 }
             }
+            added
         };
         for k in 0..nc {
             for i in 0..nu {
@@ -527,15 +544,21 @@ impl Stacked {
                 );
             }
         }
+        let mut state_rows = Vec::new();
         for k in 1..=n {
             for i in 0..nx {
-                bound(
+                let added = bound(
                     &mut inequality,
                     xcol(k) + i,
                     spec.x_min[i],
                     spec.x_max[i],
                     slack,
                 );
+                state_rows.extend(added.into_iter().map(|(r, sign)| StateRow {
+                    row: r,
+                    state: (k - 1) * nx + i,
+                    sign,
+                }));
             }
         }
         if tracking {
@@ -574,6 +597,7 @@ impl Stacked {
             dynamics: dynamics.finish(),
             equality: equality.finish(),
             inequality: inequality.finish(),
+            state_rows,
         }
     }
 
@@ -655,6 +679,7 @@ impl Stacked {
             dynamics: Rows::new(nw, np),
             equality: substitute_constraint(equality),
             inequality: substitute_constraint(inequality),
+            state_rows: self.state_rows,
         };
         (condensed, state_w, state_p)
     }
@@ -718,6 +743,7 @@ impl Stacked {
                 .collect(),
             state_z: csc_from_dense(&state_z, false),
             state_p: csc_from_dense(&state_p, false),
+            state_rows: self.state_rows,
         }
     }
 }
@@ -768,6 +794,15 @@ impl ParametricQp {
             p[at..at + nx].copy_from_slice(&next);
             std::mem::swap(&mut x, &mut next);
         }
+    }
+
+    /// Σ sign·λ per predicted state from the multipliers of the inequality rows.
+    pub fn state_multipliers(&self, duals: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.horizon * self.nx];
+        for r in &self.state_rows {
+            out[r.state] += r.sign * duals[r.row];
+        }
+        out
     }
 
     /// u_0..u_{N−1} (N·n_u) from the free moves of `z` (blocked stages repeat the last one).

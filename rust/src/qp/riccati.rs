@@ -30,6 +30,8 @@ const NO_VAR: usize = usize::MAX;
 #[derive(Clone, Debug, PartialEq)]
 pub struct RiccatiSolution {
     pub z: Vec<f64>,
+    /// Multiplier of every inequality row.
+    pub multipliers: Vec<f64>,
     pub iterations: u32,
     pub converged: bool,
     pub objective: f64,
@@ -280,12 +282,28 @@ impl RiccatiIpm {
         let d = self.dims;
         let (b_dyn, h) = b.split_at(d.n * d.nx);
         if self.try_unconstrained(q, b_dyn, h) {
+            // Only ε ≥ 0 binds: its multiplier is ε's cost; every other row is slack.
+            let it = &mut self.it;
+            for (r, lambda) in it.lambda.iter_mut().enumerate() {
+                let only_slack = self.rows.var[r] == NO_VAR && self.rows.slack_coef[r] < 0.0;
+                *lambda = match self.dims.slack {
+                    Some(e) if only_slack => q[e] / -self.rows.slack_coef[r],
+                    _ => 0.0,
+                };
+            }
             return self.finish(q, 0, true);
         }
         self.start(b_dyn, h, (1.0 + max_abs(q)).sqrt());
         let m = h.len().max(1) as f64;
-        let (q_scale, b_scale, h_scale) =
-            (1.0 + max_abs(q), 1.0 + max_abs(b_dyn), 1.0 + max_abs(h));
+        // ε's cost is the soft-constraint penalty, orders above the rest of q: its residual is
+        // judged on its own scale, so that it does not loosen the test on the plan.
+        let q_eps = d.slack.map_or(0.0, |e| q[e].abs());
+        let q_plan = q
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| Some(*j) != d.slack)
+            .fold(0.0f64, |a, (_, v)| a.max(v.abs()));
+        let (b_scale, h_scale) = (1.0 + max_abs(b_dyn), 1.0 + max_abs(h));
         for iteration in 0..self.max_iter {
             let (gap, r_p_max, border_curvature) = self.linearise(q, h);
             with_stage_dims!(
@@ -299,7 +317,10 @@ impl RiccatiIpm {
                 && with_stage_dims!(
                     d,
                     dual_residual(&d, &self.stages, &self.it.grad, &mut self.scratch)
-                ) <= self.tolerance * q_scale
+                ) <= self.tolerance * (1.0 + q_plan)
+                && d.slack.map_or(true, |e| {
+                    self.it.grad[e].abs() <= self.tolerance * (1.0 + q_eps)
+                })
             {
                 return self.finish(q, iteration, true);
             }
@@ -349,6 +370,7 @@ impl RiccatiIpm {
         RiccatiSolution {
             objective: objective_from(&it.z, &it.hz, q),
             z: it.z.clone(),
+            multipliers: it.lambda.clone(),
             iterations,
             converged,
         }
@@ -710,8 +732,8 @@ fn objective_from(z: &[f64], hz: &[f64], q: &[f64]) -> f64 {
         .sum()
 }
 
-/// ∞-norm of the Lagrangian gradient after the best equality multipliers: the costates ν_k
-/// follow backwards from the state blocks, which they make exactly zero.
+/// ∞-norm of the Lagrangian gradient on the inputs after the best equality multipliers: the
+/// costates ν_k follow backwards from the state blocks, which they make exactly zero.
 fn dual_residual<S: StageDims>(
     sd: S,
     d: &Dims,
@@ -727,7 +749,7 @@ fn dual_residual<S: StageDims>(
     {
         *v = -g;
     }
-    let mut worst = d.slack.map_or(0.0, |e| grad[e].abs());
+    let mut worst = 0.0f64;
     for k in (0..n).rev() {
         let residual = &mut sc.g_u[..nu];
         residual.copy_from_slice(&grad[k * nu..(k + 1) * nu]);

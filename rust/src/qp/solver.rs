@@ -138,6 +138,9 @@ pub struct MpcSolution {
     pub u_s: Vec<f64>,
     /// Largest state-bound violation the plan accepts (0 when the state bounds hold).
     pub slack: f64,
+    /// ∂(optimal cost)/∂x_k through the state bounds: Σ sign·λ over the bound rows of each
+    /// predicted state, x_1..x_N flattened (N·n_x); 0 where no bound is active.
+    pub state_multipliers: Vec<f64>,
     /// The solve gave no usable plan: `inputs`/`states` are the previous plan shifted by one
     /// sample (last input repeated), or the input closest to 0 within its bounds at the start.
     pub fallback: bool,
@@ -166,6 +169,8 @@ enum Engine {
 /// The raw outcome of one engine solve, before it is mapped back to MPC quantities.
 struct EngineResult {
     z: Vec<f64>,
+    /// Multiplier of every inequality row (λ ≥ 0 for A z ≤ b).
+    duals: Vec<f64>,
     status: QpStatus,
     iterations: u32,
     objective: f64,
@@ -242,6 +247,7 @@ impl Engine {
                 let sol = &solver.solution;
                 Ok(EngineResult {
                     z: sol.x.clone(),
+                    duals: sol.z[n_eq..].to_vec(),
                     status: QpStatus::from_clarabel(sol.status),
                     iterations: sol.iterations,
                     objective: sol.obj_val,
@@ -251,6 +257,7 @@ impl Engine {
                 let sol = ipm.solve(q, b);
                 Ok(EngineResult {
                     z: sol.z,
+                    duals: sol.multipliers,
                     status: if sol.converged {
                         QpStatus::Solved
                     } else {
@@ -273,6 +280,7 @@ impl Engine {
                 };
                 Ok(EngineResult {
                     z: sol.x,
+                    duals: sol.multipliers,
                     status,
                     iterations: sol.iterations,
                     objective,
@@ -356,6 +364,7 @@ impl QpSolver {
             x_s: z[qp.vars.xs.clone()].to_vec(),
             u_s: z[qp.vars.us.clone()].to_vec(),
             slack: qp.vars.slack.map_or(0.0, |s| z[s].max(0.0)),
+            state_multipliers: qp.state_multipliers(&sol.duals),
             fallback: false,
         };
         if sol.status.is_usable() {
@@ -376,6 +385,7 @@ impl QpSolver {
         solution.states = states;
         solution.objective = f64::INFINITY;
         solution.slack = 0.0;
+        solution.state_multipliers.iter_mut().for_each(|v| *v = 0.0);
         solution.fallback = true;
     }
 }
