@@ -111,3 +111,77 @@ FOURTANK_AGENTS = (
 def fourtank_partition(model: LinearModel) -> PartitionedModel:
     """The two-agent partition of the benchmark; the states are decoupled, the inputs are not."""
     return PartitionedModel(model, FOURTANK_AGENTS)
+
+
+@dataclass(frozen=True)
+class TrucksParams:
+    """The four trucks of spec section 3.5 (Figure 3.1). Positions in m from each truck's
+    equilibrium, velocities in m/s, time in s; u is the engine command (force 100·u N)."""
+
+    masses_kg: tuple[float, float, float, float] = (3.0, 2.0, 3.0, 6.0)
+    force_per_input_n: float = 100.0
+    """Engine force per unit of command, N (spec: force 100 u)."""
+    links: tuple[tuple[int, int, float, float], ...] = ((0, 1, 0.5, 0.2), (2, 3, 1.0, 0.3))
+    """(truck i, truck j, spring k_ij in N/m, damper h_ij in N·s/m): k12 = 0.5, h12 = 0.2,
+    k34 = 1, h34 = 0.3 (spec section 3.5). Trucks 2 and 3 are not linked."""
+    u_max: tuple[float, float, float, float] = (0.5, 0.5, 0.5, 1.0)
+    """|u_i| ≤ u_max_i (spec section 3.5)."""
+    ts_s: float = 0.1
+    """Sampling interval τ, s (spec section 3.5)."""
+
+
+TRUCK_NAMES = ("truck1", "truck2", "truck3", "truck4")
+
+
+@dataclass
+class Trucks:
+    """Four spring-damper-coupled trucks, m_i v̇_i = 100 u_i − Σ_j [k_ij (p_i − p_j) + h_ij (v_i − v_j)],
+    simulated exactly for inputs held over each sample (ZOH of the continuous model at
+    `params.ts_s`). State (p1, v1, ..., p4, v4), outputs the positions p_i (spec: y_i = x_i,1)."""
+
+    params: TrucksParams = field(default_factory=TrucksParams)
+
+    def __post_init__(self) -> None:
+        self._discrete = self.continuous_model().discretize(self.params.ts_s)
+
+    def continuous_model(self) -> LinearModel:
+        """ẋ = A x + B u, y = C x; the interconnection enters A only."""
+        p = self.params
+        m = np.array(p.masses_kg, dtype=float)
+        if (m <= 0).any():
+            raise ValueError(f"masses_kg: expected masses > 0 kg, got {p.masses_kg}")
+        a, b = np.zeros((8, 8)), np.zeros((8, 4))
+        for i in range(4):
+            a[2 * i, 2 * i + 1] = 1.0
+            b[2 * i + 1, i] = p.force_per_input_n / m[i]
+        for i, j, k_n_m, h_ns_m in p.links:
+            for me, other in ((i, j), (j, i)):
+                row = 2 * me + 1
+                a[row, [2 * me, 2 * other]] += np.array([-k_n_m, k_n_m]) / m[me]
+                a[row, [2 * me + 1, 2 * other + 1]] += np.array([-h_ns_m, h_ns_m]) / m[me]
+        return LinearModel(a, b, np.kron(np.eye(4), [[1.0, 0.0]]))
+
+    @property
+    def model(self) -> LinearModel:
+        """The ZOH model at `params.ts_s`. Its B is not block diagonal: within a sample one
+        truck's engine moves its linked neighbour a little (|B_ij| ≤ 0.018 for the default
+        parameters); `controllers.dpc` treats that as a bounded disturbance."""
+        return self._discrete
+
+    def partition(self) -> PartitionedModel:
+        """One subsystem per truck: its (p_i, v_i), its u_i, and its measured position."""
+        subs = tuple(
+            Subsystem(name, states=(2 * i, 2 * i + 1), inputs=(i,), outputs=(i,))
+            for i, name in enumerate(TRUCK_NAMES)
+        )
+        return PartitionedModel(self._discrete, subs)
+
+    def step(self, x: object, u: object) -> FloatArray:
+        """State one sample later, with u held and clamped to |u_i| ≤ u_max_i."""
+        lim = np.array(self.params.u_max)
+        u_ = np.clip(as_vector("u", u, 4), -lim, lim)
+        return self._discrete.a @ as_vector("x", x, 8) + self._discrete.b @ u_
+
+    def measure(self, x: object) -> FloatArray:
+        """Positions p1..p4, m."""
+        return self._discrete.c @ as_vector("x", x, 8)
