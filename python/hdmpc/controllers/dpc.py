@@ -1,0 +1,878 @@
+"""Output-feedback distributed predictive control (DPC) of a partitioned LTI system, spec chapter 3.
+
+Off-line, `DpcDesign.build` computes every gain, weight and set of the chapter; on-line,
+`DpcController` runs one `DpcAgent` per subsystem. Agents share nothing but the messages of the
+algorithm, which cross a counting `Channel`.
+
+The algorithm, for every subsystem i at every sample t (spec section 3.3):
+
+    given the estimate x̄_t^[i] and the reference pieces x̃_[t:t+N−1]^[j], j ∈ N_i ∪ {i}:
+    1. solve the i-DPC problem (3.10)–(3.15) for x̂_{t/t} and û_[t:t+N−1]/t;
+    2. apply u_t^[i] = û_{t/t} + K_i (x̄_t − x̂_{t/t})                         (3.16);
+    3. append x̃_{t+N}^[i] = x̂_{t+N/t} to the own reference                    (3.17);
+    4. send x̃_{t+N}^[i] and x̄_t^[i] to every subsystem that has i as a neighbour;
+    5. with y_t^[i] and the neighbours' x̄_t^[j], update the observer              (3.3).
+
+At t = 0 every subsystem also sends its initial reference x̃_[0:N−1]^[i] to the same receivers.
+Step 4 sends the estimate as well as the reference piece because the observer (3.3) uses the
+neighbours' estimates x̄_t^[j].
+
+Sign conventions are the spec's: A_ii + B_i K_i and A + L C are Schur, and the observer (3.3)
+corrects with −L_i (y − C_i x̄).
+
+Design choices. The chapter leaves these to its reference [5]; they follow the route of
+shared/notes/sets-and-dpc.md §6.3–6.4, and each is a field of `DpcTuning` or an argument of
+`DpcDesign.build`:
+
+- K_i, L_i: pole placement on (A_ii, B_i) and (A_iiᵀ, C_iᵀ) at `controller_poles` and
+  `observer_poles` (spec section 3.5: 0.5 and 0.6), or gains passed in (`gains`).
+- Σ_i = s_i S_i (Assumption 1). S_i is the λ-contractive set of A_ii + L_i C_i inside the user's
+  bound `sigma_bounds[i]` (the maximal positively invariant set of (A_ii + L_i C_i)/λ, λ =
+  `contraction`). s ∈ (0, 1]^M maximises Σ s_i in one LP that makes Π Σ_i invariant for the
+  coupled error σ⁺ = (A + L C) σ (notes §6.4).
+- 𝓔_i = μ_i 𝓔_i⁰ for the user's shapes `deviation_shapes` (Assumption 4). μ ∈ (0, 1]^M maximises
+  Σ μ_i in the LP of notes §6.3 step 4: along every facet of 𝓔_i⁰ the support of the minimal RPI
+  set of (3.7), summed to `support_terms` powers, is at most θ μ_i d_l (θ = `theta`), and K_i Z_i
+  (Z_i ⊕ Σ_i) takes at most `tube_share` of U_i (of X_i).
+- W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i as written below (3.4); Z_i the ε-outer approximation
+  (ε = `mrpi_eps`) of the minimal RPI set of (3.7).
+- E_i = 𝓔_i ⊖ Z_i, the largest E_i with E_i ⊕ Z_i ⊆ 𝓔_i; it must contain the origin in its
+  interior.
+- X̂_i = X_i ⊖ (Z_i ⊕ Σ_i) and Û_i = U_i ⊖ K_i Z_i, the tightenings below (3.12).
+- X̂_i^F = f_i T_i (Assumption 3 (iii)–(iv)). T_i is the λ-contractive set of A_ii + B_i K_i inside
+  X̂_i ∩ {x : K_i x ∈ Û_i}, and f ∈ (0, 1]^M comes from the LP that makes Π X̂_i^F invariant for
+  x̂⁺ = (A + B K) x̂.
+- l_i = ‖x̂‖²_{Q_i} + ‖û‖²_{R_i} and V_i^F = ‖x̂‖²_{P_i} (3.15). P_i = γ P_i⁰, where P_i⁰ solves
+  the local Lyapunov equation F_iiᵀ P F_ii − P = −(Q_i + K_iᵀ R_i K_i), and γ is the least scale
+  for which (3.18) holds for the coupled F = A + B K with κ = `kappa`.
+- Initial reference: the caller's, or by default x̃_k = (A + B K)^k x̄_0 (notes §6.5).
+- Not supported: the regional (coupled) state constraints (3.13), i.e. n_c = 0.
+- Input coupling. The chapter assumes B = diag(B_i) (section 3.2), but a ZOH of coupled
+  continuous dynamics (the trucks) is not exactly block diagonal. A partition with B_ij ≠ 0 is
+  accepted: the observer (3.3) does not model those terms, so they enter only the estimation
+  error, σ⁺ = (A + L C) σ + B_off u with u ∈ U, and Σ is made robustly invariant for that
+  bounded term (U must then be bounded). With B block diagonal this is Assumption 1 as written.
+
+An infeasible i-DPC problem never stops the loop. The agent applies the shifted previous plan
+(the candidate of the feasibility proof, section 3.6.2), or the auxiliary law scaled into U_i
+when it has no plan, and counts the event.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .. import _core
+from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from ..comm import Channel
+from ..models import PartitionedModel
+from ..mpc import SolveCounters
+from ..sets import Polytope, max_positively_invariant, mrpi_outer
+from .base import ControllerReport
+
+MIN_SCALING = 1e-6
+"""Lower bound of the LP scalings: keeps every designed set a neighbourhood of the origin."""
+SUPPORT_TAIL = 1e-12
+"""The minimal-RPI support sums of the 𝓔 LP stop at the first power F^k with entries below this."""
+INTERIOR_MARGIN = 1e-9
+"""A set holds the origin in its interior when every facet offset exceeds this."""
+
+
+def place_poles(a: object, b: object, poles: Sequence[complex]) -> FloatArray:
+    """Gain G (1 × n) with eig(A − B G) = `poles`, for a single-input pair (Ackermann's formula).
+
+    Ackermann is exact for the low orders of one subsystem (2 states per truck, spec section
+    3.5). It degrades as the controllability matrix grows ill-conditioned, so larger or
+    multi-input subsystems pass their own gains to `DpcDesign.build`.
+    """
+    a_ = as_matrix("a", a)
+    n = a_.shape[0]
+    if a_.shape != (n, n):
+        raise ValueError(f"a: expected a square matrix, got shape {a_.shape}")
+    b_ = as_matrix("b", b, rows=n)
+    if b_.shape[1] != 1:
+        raise ValueError(f"b: pole placement needs a single input column, got shape {b_.shape}")
+    p = np.asarray(poles, dtype=complex).ravel()
+    if p.shape != (n,):
+        raise ValueError(f"poles: expected {n} poles, got {p.size}")
+    coeff = np.poly(p)
+    if np.abs(coeff.imag).max() > 1e-9 * max(1.0, np.abs(coeff).max()):
+        raise ValueError(f"poles: complex poles must come in conjugate pairs, got {list(p)}")
+    ctrb = np.hstack([np.linalg.matrix_power(a_, k) @ b_ for k in range(n)])
+    if np.linalg.matrix_rank(ctrb) < n:
+        raise ValueError("(a, b): not controllable, the poles cannot be placed")
+    phi = sum(c * np.linalg.matrix_power(a_, n - k) for k, c in enumerate(coeff.real))
+    last = np.zeros(n)
+    last[-1] = 1.0
+    return (np.linalg.solve(ctrb.T, last) @ phi).reshape(1, n)
+
+
+def _spectral_radius(m: FloatArray) -> float:
+    return float(_core.spectral_radius(np.ascontiguousarray(m))) if m.size else 0.0
+
+
+def _require_schur(what: str, m: FloatArray) -> None:
+    rho = _spectral_radius(m)
+    if rho >= 1.0:
+        raise ValueError(f"{what}: expected a Schur matrix, spectral radius {rho:.6g} ≥ 1")
+
+
+def _scaled(p: Polytope, s: float) -> Polytope:
+    """s·P for s > 0: the H-representation {x : A x ≤ s b}."""
+    return Polytope(p.A, s * p.b)
+
+
+def _max_scalings(rows: FloatArray, rhs: FloatArray, what: str) -> FloatArray:
+    """argmax Σ s_i subject to rows · s ≤ rhs and MIN_SCALING ≤ s_i ≤ 1: one Clarabel LP."""
+    m = rows.shape[1]
+    a = np.vstack([rows, np.eye(m), -np.eye(m)])
+    b = np.concatenate([rhs, np.ones(m), np.full(m, -MIN_SCALING)])
+    lp = _core.ConicProgram(np.zeros((m, m)), -np.ones(m), a, b, [("nonneg", len(b))])
+    s, _, status, _, _ = lp.solve()
+    if status != "solved" or (rows @ s - rhs).max() > 1e-9 * max(1.0, np.abs(rhs).max()):
+        raise ValueError(f"{what}: the set-scaling LP has no solution with all scalings in "
+                         f"[{MIN_SCALING:g}, 1] (solver status {status!r})")
+    return np.clip(s, MIN_SCALING, 1.0)
+
+
+def _invariant_product_scalings(
+    blocks: list[list[FloatArray]], shapes: Sequence[Polytope], offsets: Sequence[FloatArray], what: str
+) -> FloatArray:
+    """Largest s ∈ (0, 1]^M with Π s_i S_i invariant for x⁺ = F x + d, d_i in a set with support
+    `offsets[i]` along the facets of S_i: Σ_j s_j h_{S_j}(F_ijᵀ c_l) + h_{D_i}(c_l) ≤ s_i d_l for
+    every facet c_lᵀ x ≤ d_l of every S_i (notes §6.4); the condition is exact for products."""
+    m = len(shapes)
+    rows, rhs = [], []
+    for i, shape in enumerate(shapes):
+        row = np.zeros((len(shape.b), m))
+        for j, other in enumerate(shapes):
+            if np.any(blocks[i][j]):
+                row[:, j] = other.support(shape.A @ blocks[i][j])
+        row[:, i] -= shape.b
+        rows.append(row)
+        rhs.append(-offsets[i])
+    return _max_scalings(np.vstack(rows), np.concatenate(rhs), what)
+
+
+def _with_diagonal(base: FloatArray, partition: PartitionedModel, blocks: Sequence[FloatArray]) -> FloatArray:
+    """`base` with its subsystem diagonal blocks replaced by `blocks` (partition order)."""
+    out = base.copy()
+    for sub, blk in zip(partition.subsystems, blocks):
+        out[np.ix_(sub.states, sub.states)] = blk
+    return out
+
+
+def _lyapunov(f: FloatArray, q: FloatArray) -> FloatArray:
+    """P with Fᵀ P F − P = −Q (F Schur), through the Kronecker form: subsystems are small."""
+    n = f.shape[0]
+    vec = np.linalg.solve(np.eye(n * n) - np.kron(f.T, f.T), q.reshape(-1))
+    p = vec.reshape(n, n)
+    return 0.5 * (p + p.T)
+
+
+@dataclass(frozen=True)
+class DpcTuning:
+    """The free parameters of the design, each defaulting to the spec where it gives one."""
+
+    horizon: int = 30
+    """N, samples (spec section 3.5)."""
+    controller_poles: tuple[complex, ...] = (0.5, 0.6)
+    """Poles of A_ii + B_i K_i (spec section 3.5)."""
+    observer_poles: tuple[complex, ...] = (0.5, 0.6)
+    """Poles of A_ii + L_i C_i (spec section 3.5)."""
+    state_weight: float = 1.0
+    """Q_i = state_weight · I in l_i (3.15); the spec's weights are not given."""
+    input_weight: float = 1.0
+    """R_i = input_weight · I in l_i (3.15); R_i ≻ 0 meets the rank condition below (3.15)."""
+    kappa: float = 0.1
+    """κ of (3.18)."""
+    theta: float = 0.5
+    """𝓔-scaling LP: the truncated minimal RPI set of (3.7) must fit in θ 𝓔_i, so E_i ⊇ (1 − θ)
+    𝓔_i up to the outer approximation's ε (notes §6.3)."""
+    contraction: float = 0.9
+    """λ of the local shapes of Σ_i and X̂_i^F (λ-contractive sets); must exceed the local
+    spectral radii."""
+    tube_share: float = 0.5
+    """Largest fraction of U_i (X_i) the tube K_i Z_i (Z_i ⊕ Σ_i) may take in the 𝓔 LP."""
+    mrpi_eps: float = 1e-3
+    """ε of the outer approximation of the minimal RPI sets Z_i (RKKM05)."""
+    support_terms: int = 200
+    """At most this many powers F_ii^k in the minimal-RPI support sums of the 𝓔 LP; the sum
+    stops earlier once F_ii^k is negligible (the computed Z_i is checked exactly afterwards)."""
+
+    def __post_init__(self) -> None:
+        positive_int("horizon", self.horizon)
+        positive_int("support_terms", self.support_terms)
+        for name in ("state_weight", "input_weight", "kappa", "mrpi_eps"):
+            positive_float(name, getattr(self, name))
+        for name in ("theta", "contraction", "tube_share"):
+            v = positive_float(name, getattr(self, name))
+            if v >= 1.0:
+                raise ValueError(f"{name}: expected a value in (0, 1), got {v}")
+        for name in ("controller_poles", "observer_poles"):
+            poles = np.asarray(getattr(self, name), dtype=complex)
+            if poles.ndim != 1 or not poles.size or (np.abs(poles) >= 1).any():
+                raise ValueError(f"{name}: expected poles inside the unit circle, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class LocalDesign:
+    """What subsystem i's agent knows: its own model and sets, and the couplings A_ij of its
+    dynamic neighbours j ∈ N_i (through which it reads their transmitted references)."""
+
+    name: str
+    a: FloatArray
+    """A_ii."""
+    b: FloatArray
+    """B_i (B_ii)."""
+    c: FloatArray
+    """C_i."""
+    couplings: Mapping[str, FloatArray]
+    """A_ij for j ∈ N_i."""
+    receivers: tuple[str, ...]
+    """The subsystems that have i as a neighbour: they receive i's reference and estimate."""
+    k_aux: FloatArray
+    l_obs: FloatArray
+    q: FloatArray
+    r: FloatArray
+    p: FloatArray
+    sigma: Polytope
+    """Σ_i: bound on the estimation error x − x̄ (Assumption 1)."""
+    deviation: Polytope
+    """𝓔_i: bound on x̄ − x̃ (section 3.3)."""
+    z: Polytope
+    """Z_i: RPI set of (3.7), bound on x̄ − x̂ (3.8)."""
+    e: Polytope
+    """E_i = 𝓔_i ⊖ Z_i: bound on x̂ − x̃ (3.9)."""
+    x_hat: Optional[Polytope]
+    """X̂_i (3.11); None if the states are unconstrained."""
+    u_hat: Optional[Polytope]
+    """Û_i (3.12); None if the inputs are unconstrained."""
+    u_set: Optional[Polytope]
+    """U_i, for the last-resort input of an agent without a plan."""
+    terminal: Polytope
+    """X̂_i^F (3.14)."""
+
+    @property
+    def nx(self) -> int:
+        return int(self.a.shape[0])
+
+    @property
+    def nu(self) -> int:
+        return int(self.b.shape[1])
+
+
+@dataclass(frozen=True)
+class DpcDesign:
+    """The off-line part of DPC: gains, weights and sets of every subsystem (see the module
+    docstring for each choice), with the LP scalings found on the way."""
+
+    partition: PartitionedModel
+    tuning: DpcTuning
+    locals: tuple[LocalDesign, ...]
+    sigma_scalings: FloatArray
+    """s: Σ_i = s_i S_i."""
+    deviation_scalings: FloatArray
+    """μ: 𝓔_i = μ_i 𝓔_i⁰."""
+    terminal_scalings: FloatArray
+    """f: X̂_i^F = f_i T_i."""
+    terminal_gamma: float
+    """γ: P_i = γ P_i⁰ meets (3.18)."""
+    observer_disturbance: tuple[FloatArray, ...] = field(default=())
+    """B_off blocks per subsystem (rows of i, all inputs) left out of the observer (3.3)."""
+
+    @classmethod
+    def build(
+        cls,
+        partition: PartitionedModel,
+        input_sets: Sequence[Optional[Polytope]],
+        sigma_bounds: Sequence[Polytope],
+        deviation_shapes: Sequence[Polytope],
+        state_sets: Optional[Sequence[Optional[Polytope]]] = None,
+        tuning: Optional[DpcTuning] = None,
+        gains: Optional[Sequence[tuple[object, object]]] = None,
+    ) -> DpcDesign:
+        """Designs DPC for `partition` (a discrete model, one entry per subsystem in every
+        sequence, in the partition's order). Raises ValueError naming the assumption or the set
+        that cannot be met.
+
+        input_sets: U_i (None: unconstrained). sigma_bounds: the region each Σ_i must fit in.
+        deviation_shapes: 𝓔_i⁰, the largest 𝓔_i allowed. state_sets: X_i (None: unconstrained).
+        gains: (K_i, L_i) per subsystem instead of pole placement.
+        """
+        return _Builder(partition, input_sets, sigma_bounds, deviation_shapes, state_sets,
+                        tuning or DpcTuning(), gains).build()
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(loc.name for loc in self.locals)
+
+    def collective(self, which: str) -> FloatArray:
+        """A + B K ("controller") or A + L C ("observer") of the model with B's diagonal blocks."""
+        if which not in ("controller", "observer"):
+            raise ValueError(f"which: expected 'controller' or 'observer', got {which!r}")
+        diag = [loc.a + (loc.b @ loc.k_aux if which == "controller" else loc.l_obs @ loc.c)
+                for loc in self.locals]
+        return _with_diagonal(self.partition.model.a, self.partition, diag)
+
+    def auxiliary_reference(self, xbar0: object) -> FloatArray:
+        """x̃_k = (A + B K)^k x̄_0, k = 0..N−1 (N × n): a default initial reference (notes §6.5)."""
+        x = as_vector("xbar0", xbar0, self.partition.model.nx)
+        f = self.collective("controller")
+        out = np.empty((self.tuning.horizon, x.size))
+        for k in range(self.tuning.horizon):
+            out[k] = x
+            x = f @ x
+        return out
+
+
+class _Builder:
+    """The design steps in order; each method is one step of notes §6.3–6.4."""
+
+    def __init__(self, partition: PartitionedModel, input_sets: Sequence[Optional[Polytope]],
+                 sigma_bounds: Sequence[Polytope], deviation_shapes: Sequence[Polytope],
+                 state_sets: Optional[Sequence[Optional[Polytope]]], tuning: DpcTuning,
+                 gains: Optional[Sequence[tuple[object, object]]]) -> None:
+        if not isinstance(partition, PartitionedModel):
+            raise TypeError(f"partition: expected a PartitionedModel, got {type(partition).__name__}")
+        if partition.model.ts_s == 0.0:
+            raise ValueError("partition: expected a discrete model (ts_s > 0), got a continuous one")
+        if not isinstance(tuning, DpcTuning):
+            raise TypeError(f"tuning: expected a DpcTuning, got {type(tuning).__name__}")
+        self.part, self.tuning = partition, tuning
+        self.subs = partition.subsystems
+        self.m = len(self.subs)
+        self.u_sets = self._per_subsystem("input_sets", input_sets, "inputs", optional=True)
+        self.x_sets = self._per_subsystem(
+            "state_sets", state_sets if state_sets is not None else [None] * self.m, "states", optional=True)
+        self.sigma_bounds = self._per_subsystem("sigma_bounds", sigma_bounds, "states")
+        self.shapes = self._per_subsystem("deviation_shapes", deviation_shapes, "states")
+        self._check_structure()
+        self.k, self.l = self._gains(gains)
+        a, lam = partition.model.a, tuning.contraction
+        self.f_ctrl = [self.blk(a, i, i) + self.b[i] @ self.k[i] for i in range(self.m)]
+        self.f_obs = [self.blk(a, i, i) + self.l[i] @ self.c[i] for i in range(self.m)]
+        for i, name in enumerate(self.names):
+            _require_schur(f"Assumption 2: A_ii + B_i K_i of {name}", self.f_ctrl[i])
+            for what, f in (("A_ii + B_i K_i", self.f_ctrl[i]), ("A_ii + L_i C_i", self.f_obs[i])):
+                if _spectral_radius(f) >= lam:
+                    raise ValueError(f"contraction: λ = {lam} must exceed the spectral radius "
+                                     f"{_spectral_radius(f):.4g} of {what} of {name}")
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.subs]
+
+    def blk(self, m: FloatArray, i: int, j: int) -> FloatArray:
+        return m[np.ix_(self.subs[i].states, self.subs[j].states)]
+
+    def _per_subsystem(self, arg: str, sets: Sequence[Optional[Polytope]], kind: str,
+                       optional: bool = False) -> list[Optional[Polytope]]:
+        if isinstance(sets, Polytope) or not isinstance(sets, Sequence) or len(sets) != self.m:
+            raise TypeError(f"{arg}: expected a sequence of {self.m} Polytopes (one per subsystem)")
+        for sub, s in zip(self.subs, sets):
+            if s is None and optional:
+                continue
+            if not isinstance(s, Polytope):
+                raise TypeError(f"{arg}: expected Polytope entries, got {type(s).__name__} for {sub.name}")
+            if s.dim != len(getattr(sub, kind)):
+                raise ValueError(f"{arg}: the set of {sub.name} has dimension {s.dim}, "
+                                 f"expected {len(getattr(sub, kind))} ({kind})")
+            if s.is_empty() or (s.b <= INTERIOR_MARGIN).any():
+                raise ValueError(f"{arg}: the set of {sub.name} must hold the origin in its interior")
+        return list(sets)
+
+    def _check_structure(self) -> None:
+        """Section 3.2: C block diagonal; B's off-diagonal blocks go to the observer error."""
+        part, model = self.part, self.part.model
+        self.b = [part.b_block(i, i) for i in range(self.m)]
+        for sub in self.subs:
+            others = np.delete(model.c[list(sub.outputs)], list(sub.states), axis=1)
+            if not sub.outputs or np.any(others):
+                raise ValueError(f"partition: the outputs of {sub.name} must depend on its own states "
+                                 "only (C block diagonal, spec section 3.2)")
+        self.c = [part.c_block(i) for i in range(self.m)]
+        self.b_off = []
+        for sub in self.subs:
+            off = model.b[list(sub.states)].copy()
+            off[:, list(sub.inputs)] = 0.0
+            for j, other in enumerate(self.subs):
+                if np.any(off[:, list(other.inputs)]) and self.u_sets[j] is None:
+                    raise ValueError(f"input_sets: {other.name}'s input enters {sub.name} (B_ij ≠ 0), "
+                                     "so its input set must be bounded")
+            self.b_off.append(off)
+
+    def _gains(self, gains: Optional[Sequence[tuple[object, object]]]) -> tuple[list, list]:
+        t = self.tuning
+        if gains is not None:
+            if not isinstance(gains, Sequence) or len(gains) != self.m:
+                raise TypeError(f"gains: expected {self.m} pairs (K_i, L_i)")
+            pairs = list(zip(gains, self.subs))
+            k = [as_matrix("gains (K_i)", g[0], len(s.inputs), len(s.states)) for g, s in pairs]
+            l_ = [as_matrix("gains (L_i)", g[1], len(s.states), len(s.outputs)) for g, s in pairs]
+            return k, l_
+        k, l_ = [], []
+        for i in range(self.m):
+            a_ii = self.blk(self.part.model.a, i, i)
+            k.append(-place_poles(a_ii, self.b[i], t.controller_poles))
+            l_.append(-place_poles(a_ii.T, self.c[i].T, t.observer_poles).T)
+        return k, l_
+
+    def _blocks(self, diagonal: list[FloatArray]) -> list[list[FloatArray]]:
+        a = self.part.model.a
+        return [[diagonal[i] if i == j else self.blk(a, i, j) for j in range(self.m)] for i in range(self.m)]
+
+    def build(self) -> DpcDesign:
+        t = self.tuning
+        _require_schur("Assumption 1: A + L C", self._collective(self.f_obs))
+        _require_schur("Assumption 3 (i): A + B K", self._collective(self.f_ctrl))
+        sigma, s = self._sigma_sets()
+        deviation, mu = self._deviation_sets(sigma)
+        z = [self._z_set(i, sigma, deviation) for i in range(self.m)]
+        e = [self._e_set(i, deviation[i], z[i]) for i in range(self.m)]
+        u_hat = [self._tightened_input(i, z[i]) for i in range(self.m)]
+        x_hat = [self._tightened_state(i, z[i], sigma[i]) for i in range(self.m)]
+        terminal, f = self._terminal_sets(x_hat, u_hat)
+        p, gamma = self._terminal_weights()
+        locals_ = tuple(
+            LocalDesign(
+                name=self.names[i], a=self.blk(self.part.model.a, i, i), b=self.b[i], c=self.c[i],
+                couplings={self.names[j]: self.blk(self.part.model.a, i, j) for j in self._in_neighbours(i)},
+                receivers=tuple(self.names[j] for j in range(self.m) if i in self._in_neighbours(j)),
+                k_aux=self.k[i], l_obs=self.l[i],
+                q=t.state_weight * np.eye(len(self.subs[i].states)),
+                r=t.input_weight * np.eye(len(self.subs[i].inputs)), p=p[i],
+                sigma=sigma[i], deviation=deviation[i], z=z[i], e=e[i], x_hat=x_hat[i], u_hat=u_hat[i],
+                u_set=self.u_sets[i], terminal=terminal[i],
+            )
+            for i in range(self.m)
+        )
+        return DpcDesign(self.part, t, locals_, s, mu, f, gamma, tuple(self.b_off))
+
+    def _collective(self, diagonal: list[FloatArray]) -> FloatArray:
+        return _with_diagonal(self.part.model.a, self.part, diagonal)
+
+    def _in_neighbours(self, i: int) -> list[int]:
+        """N_i: the j whose state enters i's dynamics (A_ij ≠ 0, section 3.2)."""
+        tol = self.part.coupling_tol
+        a = self.part.model.a
+        return [j for j in range(self.m) if j != i and (np.abs(self.blk(a, i, j)) > tol).any()]
+
+    def _coupling_offsets(self, shapes: Sequence[Polytope]) -> list[FloatArray]:
+        """h_{D_i}(c_l) with D_i = ⊕_j B_ij U_j, along the facets of each shape."""
+        out = []
+        for i, shape in enumerate(shapes):
+            h = np.zeros(len(shape.b))
+            for j, sub in enumerate(self.subs):
+                b_ij = self.b_off[i][:, list(sub.inputs)]
+                if np.any(b_ij):
+                    h += self.u_sets[j].support(shape.A @ b_ij)  # type: ignore[union-attr]
+            out.append(h)
+        return out
+
+    def _contractive_shape(self, f: FloatArray, bound: Polytope) -> Polytope:
+        """The λ-contractive set of f inside `bound`: the maximal positively invariant set of f/λ."""
+        return max_positively_invariant(f / self.tuning.contraction, bound).remove_redundancy()
+
+    def _sigma_sets(self) -> tuple[list[Polytope], FloatArray]:
+        shapes = [self._contractive_shape(self.f_obs[i], self.sigma_bounds[i]) for i in range(self.m)]
+        s = _invariant_product_scalings(self._blocks(self.f_obs), shapes, self._coupling_offsets(shapes),
+                                        "Assumption 1: Σ_i jointly invariant for A + L C")
+        return [_scaled(shape, si) for shape, si in zip(shapes, s)], s
+
+    def _tube_support(self, i: int, dirs: FloatArray, sigma: list[Polytope]) -> tuple[FloatArray, FloatArray]:
+        """h_{Z∞,i}(d) ≈ Σ_k h_{W_i}((F_ii^k)ᵀ d) for each row d of `dirs`, split as g · μ + β:
+        g_j = Σ_k h_{𝓔_j⁰}((F_ii^k A_ij)ᵀ d) and β = Σ_k h_{Σ_i}(−(F_ii^k L_i C_i)ᵀ d)."""
+        f = self.f_ctrl[i]
+        powers = [np.eye(f.shape[0])]
+        while len(powers) < self.tuning.support_terms and np.abs(powers[-1]).max() > SUPPORT_TAIL:
+            powers.append(f @ powers[-1])
+        n_terms = len(powers)
+        stacked = np.vstack([dirs @ pk for pk in powers])  # rows dᵀ F^k
+
+        def summed(m: Polytope, mat: FloatArray) -> FloatArray:
+            return m.support(stacked @ mat).reshape(n_terms, len(dirs)).sum(axis=0)
+
+        g = np.zeros((len(dirs), self.m))
+        for j in self._in_neighbours(i):
+            g[:, j] = summed(self.shapes[j], self.blk(self.part.model.a, i, j))  # type: ignore[arg-type]
+        return g, summed(sigma[i], -self.l[i] @ self.c[i])
+
+    def _deviation_sets(self, sigma: list[Polytope]) -> tuple[list[Polytope], FloatArray]:
+        theta, share = self.tuning.theta, self.tuning.tube_share
+        rows, rhs = [], []
+        for i in range(self.m):
+            shape = self.shapes[i]
+            g, beta = self._tube_support(i, shape.A, sigma)  # type: ignore[union-attr]
+            g[:, i] -= theta * shape.b  # type: ignore[union-attr]
+            rows.append(g)
+            rhs.append(-beta)
+            if self.u_sets[i] is not None:
+                u = self.u_sets[i]
+                g, beta = self._tube_support(i, u.A @ self.k[i], sigma)  # type: ignore[union-attr]
+                rows.append(g)
+                rhs.append(share * u.b - beta)  # type: ignore[union-attr]
+            if self.x_sets[i] is not None:
+                x = self.x_sets[i]
+                g, beta = self._tube_support(i, x.A, sigma)  # type: ignore[union-attr]
+                rows.append(g)
+                rhs.append(share * x.b - beta - sigma[i].support(x.A))  # type: ignore[union-attr]
+        mu = _max_scalings(np.vstack(rows), np.concatenate(rhs),
+                           "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i")
+        return [_scaled(shape, mi) for shape, mi in zip(self.shapes, mu)], mu  # type: ignore[arg-type]
+
+    def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
+        """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i."""
+        w = sigma[i].linear_map(-self.l[i] @ self.c[i])
+        for j in self._in_neighbours(i):
+            w = w.minkowski_sum(deviation[j].linear_map(self.blk(self.part.model.a, i, j)))
+        return mrpi_outer(self.f_ctrl[i], w, self.tuning.mrpi_eps).set.remove_redundancy()
+
+    def _e_set(self, i: int, deviation: Polytope, z: Polytope) -> Polytope:
+        e = deviation.pontryagin_difference(z).remove_redundancy()
+        if e.is_empty() or (e.b <= INTERIOR_MARGIN).any():
+            raise ValueError(f"Assumption 4: E_{self.names[i]} = 𝓔_i ⊖ Z_i has no interior around the "
+                             "origin (Z_i does not fit in 𝓔_i with room)")
+        return e
+
+    def _tightened_input(self, i: int, z: Polytope) -> Optional[Polytope]:
+        u = self.u_sets[i]
+        if u is None:
+            return None
+        u_hat = u.pontryagin_difference(z.linear_map(self.k[i])).remove_redundancy()
+        if u_hat.is_empty() or (u_hat.b <= INTERIOR_MARGIN).any():
+            raise ValueError(f"input_sets: Û of {self.names[i]} = U_i ⊖ K_i Z_i has no interior "
+                             "around the origin")
+        return u_hat
+
+    def _tightened_state(self, i: int, z: Polytope, sigma: Polytope) -> Optional[Polytope]:
+        x = self.x_sets[i]
+        if x is None:
+            return None
+        x_hat = x.pontryagin_difference(z.minkowski_sum(sigma)).remove_redundancy()
+        if x_hat.is_empty() or (x_hat.b <= INTERIOR_MARGIN).any():
+            raise ValueError(f"state_sets: X̂ of {self.names[i]} = X_i ⊖ (Z_i ⊕ Σ_i) has no interior "
+                             "around the origin")
+        return x_hat
+
+    def _terminal_sets(self, x_hat: list[Optional[Polytope]], u_hat: list[Optional[Polytope]]
+                       ) -> tuple[list[Polytope], FloatArray]:
+        shapes = []
+        for i in range(self.m):
+            admissible = [s for s in (x_hat[i], u_hat[i].preimage(self.k[i]) if u_hat[i] else None) if s]
+            if not admissible:
+                raise ValueError(f"input_sets: {self.names[i]} has neither state nor input constraints, "
+                                 "so no bounded terminal set can be designed")
+            bound = admissible[0] if len(admissible) == 1 else admissible[0].intersect(admissible[1])
+            shapes.append(self._contractive_shape(self.f_ctrl[i], bound))
+        zero = [np.zeros(len(s.b)) for s in shapes]
+        f = _invariant_product_scalings(self._blocks(self.f_ctrl), shapes, zero,
+                                        "Assumption 3 (iii): X̂^F invariant for A + B K")
+        return [_scaled(shape, fi) for shape, fi in zip(shapes, f)], f
+
+    def _terminal_weights(self) -> tuple[list[FloatArray], float]:
+        """P_i = γ P_i⁰ with γ the least scale meeting (3.18) for the coupled F = A + B K."""
+        t = self.tuning
+        q_l = [t.state_weight * np.eye(f.shape[0]) + t.input_weight * k.T @ k
+               for f, k in zip(self.f_ctrl, self.k)]
+        p0 = [_lyapunov(f, q) for f, q in zip(self.f_ctrl, q_l)]
+        f = self._collective(self.f_ctrl)
+        zero = np.zeros_like(f)
+        p0_all, ql_all = _with_diagonal(zero, self.part, p0), _with_diagonal(zero, self.part, q_l)
+        decrease = p0_all - f.T @ p0_all @ f
+        decrease = 0.5 * (decrease + decrease.T)
+        try:
+            chol = np.linalg.cholesky(decrease)
+        except np.linalg.LinAlgError:
+            raise ValueError("Assumption 3 (v): the block-diagonal Lyapunov weight of the local "
+                             "A_ii + B_i K_i does not decrease along the coupled A + B K") from None
+        inv = np.linalg.inv(chol)
+        gamma = (1.0 + t.kappa) * float(np.linalg.eigvalsh(inv @ ql_all @ inv.T).max())
+        return [gamma * p for p in p0], gamma
+
+
+class _Qp:
+    """The i-DPC problem (3.10)–(3.15) as one Clarabel program built once, whose right-hand side
+    is updated every sample. Variables (x̂_t..x̂_{t+N}, û_t..û_{t+N−1}); rows: nominal model (3.5)
+    with the neighbours' references as known input, x̄_t − x̂_t ∈ Z_i (3.8), x̂_k − x̃_k ∈ E_i (3.9),
+    x̂_k ∈ X̂_i (3.11), û_k ∈ Û_i (3.12), x̂_{t+N} ∈ X̂_i^F (3.14)."""
+
+    def __init__(self, loc: LocalDesign, horizon: int) -> None:
+        n, m, N = loc.nx, loc.nu, horizon
+        self.n, self.m, self.N = n, m, N
+        nz = (N + 1) * n + N * m
+        weights = [loc.q] * N + [loc.p] + [loc.r] * N
+        hess = np.zeros((nz, nz))
+        pos = 0
+        for w in weights:
+            hess[pos:pos + len(w), pos:pos + len(w)] = 2.0 * w
+            pos += len(w)
+        dyn = np.zeros((N * n, nz))
+        for k in range(N):
+            r = slice(k * n, (k + 1) * n)
+            dyn[r, self.x(k + 1)] = np.eye(n)
+            dyn[r, self.x(k)] = -loc.a
+            dyn[r, self.u(k)] = -loc.b
+        self.z_rows = self._rows(-loc.z.A, loc.z.b, [0], self.x)
+        self.e_rows = self._rows(loc.e.A, loc.e.b, list(range(N)), self.x)
+        blocks = [self.z_rows, self.e_rows]
+        if loc.x_hat is not None:
+            blocks.append(self._rows(loc.x_hat.A, loc.x_hat.b, list(range(N)), self.x))
+        if loc.u_hat is not None:
+            blocks.append(self._rows(loc.u_hat.A, loc.u_hat.b, list(range(N)), self.u))
+        blocks.append(self._rows(loc.terminal.A, loc.terminal.b, [N], self.x))
+        self.a = np.vstack([dyn] + [blk[0] for blk in blocks])
+        self.b = np.concatenate([np.zeros(N * n)] + [blk[1] for blk in blocks])
+        self.n_dyn, self.n_z = N * n, len(loc.z.b)
+        cones = [("zero", self.n_dyn), ("nonneg", len(self.b) - self.n_dyn)]
+        self.program = _core.ConicProgram(hess, np.zeros(nz), self.a, self.b, cones)
+        self.loc = loc
+        self.counters = SolveCounters()
+        self.n_variables, self.n_constraints = nz, len(self.b)
+        self.solver_name = "clarabel"
+
+    def x(self, k: int) -> slice:
+        return slice(k * self.n, (k + 1) * self.n)
+
+    def u(self, k: int) -> slice:
+        start = (self.N + 1) * self.n + k * self.m
+        return slice(start, start + self.m)
+
+    def _rows(self, h: FloatArray, g: FloatArray, steps: Sequence[int], var: Callable[[int], slice]
+              ) -> tuple[FloatArray, FloatArray]:
+        nz = (self.N + 1) * self.n + self.N * self.m
+        rows, rhs = [], []
+        for k in steps:
+            block = np.zeros((len(g), nz))
+            block[:, var(k)] = h
+            rows.append(block)
+            rhs.append(g)
+        return np.vstack(rows), np.concatenate(rhs)
+
+    def solve(self, xbar: FloatArray, own_ref: FloatArray, coupling: FloatArray
+              ) -> Optional[tuple[FloatArray, FloatArray]]:
+        """(x̂_[t:t+N], û_[t:t+N−1]) or None if the problem is infeasible or unsolved.
+        own_ref: x̃_[t:t+N−1] (N × n); coupling: Σ_j A_ij x̃_k^[j] (N × n)."""
+        loc, n, N = self.loc, self.n, self.N
+        b = self.b.copy()
+        b[: self.n_dyn] = coupling.ravel()
+        z0 = self.n_dyn
+        b[z0:z0 + self.n_z] = loc.z.b - loc.z.A @ xbar
+        e0, ne = z0 + self.n_z, len(loc.e.b)
+        b[e0:e0 + N * ne] = (loc.e.b + own_ref @ loc.e.A.T).ravel()
+        self.program.update(b=b)
+        sol, _, status, iterations, seconds = self.program.solve()
+        c = self.counters
+        c.solves += 1
+        c.iterations += iterations
+        c.solver_time_s += seconds
+        if status not in ("solved", "almost_solved"):
+            c.fallbacks += 1
+            return None
+        return sol[: (N + 1) * n].reshape(N + 1, n), sol[(N + 1) * n:].reshape(N, self.m)
+
+
+class DpcAgent:
+    """Subsystem i's controller: its observer, its reference and its neighbours' references (the
+    pieces received), its i-DPC problem, and its last plan."""
+
+    def __init__(self, loc: LocalDesign, horizon: int, channel: Channel) -> None:
+        self.loc, self.N, self.channel = loc, horizon, channel
+        self.qp = _Qp(loc, horizon)
+        self.events = {"infeasible": 0, "shifted_plan": 0, "auxiliary_law": 0}
+        self.xbar = np.zeros(loc.nx)
+        self.reference: deque[FloatArray] = deque()
+        self.neighbour_refs: dict[str, deque[FloatArray]] = {}
+        self.plan: Optional[tuple[FloatArray, FloatArray]] = None
+        self.u = np.zeros(loc.nu)
+
+    @property
+    def name(self) -> str:
+        return self.loc.name
+
+    def start(self, xbar0: FloatArray, reference: FloatArray) -> None:
+        """x̄_0 and x̃_[0:N−1]; the reference goes to the receivers (its first transmission)."""
+        self.xbar = xbar0.copy()
+        self.reference = deque(reference)
+        self.plan = None
+        for other in self.loc.receivers:
+            self.channel.send(self.name, other, "initial-reference", reference)
+
+    def receive_initial_references(self) -> None:
+        msgs = {m.sender: m for m in self.channel.receive(self.name, "initial-reference")}
+        self.neighbour_refs = {
+            j: deque(msgs[j].payload.reshape(self.N, -1)) for j in self.loc.couplings
+        }
+
+    def _coupling(self) -> FloatArray:
+        """Σ_j A_ij x̃_k^[j], k = t..t+N−1: the known input of the nominal model (3.5)."""
+        out = np.zeros((self.N, self.loc.nx))
+        for j, a_ij in self.loc.couplings.items():
+            out += np.array(self.neighbour_refs[j]) @ a_ij.T
+        return out
+
+    def plan_and_send(self) -> FloatArray:
+        """Steps 1–4 of the algorithm box; returns u_t^[i]."""
+        loc = self.loc
+        coupling = self._coupling()
+        plan = self.qp.solve(self.xbar, np.array(self.reference), coupling)
+        solved = plan is not None
+        if plan is None:
+            self.events["infeasible"] += 1
+            plan = self._fallback_plan(coupling)
+        self.plan = plan
+        x_hat, u_hat = plan
+        self.u = u_hat[0] + loc.k_aux @ (self.xbar - x_hat[0])  # (3.16)
+        if not solved:
+            self.u = self._scaled_into_u(self.u)  # a plan not re-optimised may leave U_i
+        new_ref = x_hat[self.N]  # (3.17)
+        self.reference.append(new_ref)
+        for other in loc.receivers:
+            self.channel.send(self.name, other, "reference", new_ref)
+            self.channel.send(self.name, other, "estimate", self.xbar)
+        return self.u
+
+    def _fallback_plan(self, coupling: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The shifted previous plan with û_{t+N−1} = K x̂_{t+N−1} appended (section 3.6.2), or,
+        without a plan, the auxiliary law from x̂ = x̄ (û = K x̄, applied scaled into U_i)."""
+        loc = self.loc
+        if self.plan is not None:
+            self.events["shifted_plan"] += 1
+            x_prev, u_prev = self.plan
+            x_last = x_prev[-1]
+            u_last = loc.k_aux @ x_last
+            x_next = loc.a @ x_last + loc.b @ u_last + coupling[-1]
+            return np.vstack([x_prev[1:], x_next]), np.vstack([u_prev[1:], u_last])
+        self.events["auxiliary_law"] += 1
+        x, xs, us = self.xbar.copy(), [], []
+        for k in range(self.N):
+            xs.append(x)
+            us.append(loc.k_aux @ x)
+            x = loc.a @ x + loc.b @ us[-1] + coupling[k]
+        return np.vstack([*xs, x]), np.vstack(us)
+
+    def _scaled_into_u(self, u: FloatArray) -> FloatArray:
+        """The largest α u, α ∈ [0, 1], inside U_i (which holds the origin): last resort only."""
+        s = self.loc.u_set
+        if s is None:
+            return u
+        ratios = s.A @ u
+        pos = ratios > 0
+        return u * min(1.0, float((s.b[pos] / ratios[pos]).min())) if pos.any() else u
+
+    def update(self, y: FloatArray) -> None:
+        """Step 5: receive the neighbours' pieces, shift the references, observer (3.3)."""
+        loc = self.loc
+        refs = {m.sender: m.payload for m in self.channel.receive(self.name, "reference")}
+        estimates = {m.sender: m.payload for m in self.channel.receive(self.name, "estimate")}
+        x_next = loc.a @ self.xbar + loc.b @ self.u - loc.l_obs @ (y - loc.c @ self.xbar)
+        for j, a_ij in loc.couplings.items():
+            x_next += a_ij @ estimates[j]
+            self.neighbour_refs[j].popleft()
+            self.neighbour_refs[j].append(refs[j])
+        self.reference.popleft()
+        self.xbar = x_next
+
+
+@dataclass
+class DpcSnapshot:
+    """Collective vectors of one sample, in the model's state and input order."""
+
+    xbar: FloatArray
+    """x̄_t, the observers' estimates."""
+    x_hat: FloatArray
+    """x̂_{t/t}."""
+    u_hat: FloatArray
+    """û_{t/t}."""
+    x_ref: FloatArray
+    """x̃_t."""
+    u: FloatArray
+    """u_t (3.16)."""
+
+
+class DpcController:
+    """The on-line DPC loop over all subsystems of a `DpcDesign`."""
+
+    name = "dpc"
+
+    def __init__(self, design: DpcDesign) -> None:
+        if not isinstance(design, DpcDesign):
+            raise TypeError(f"design: expected a DpcDesign, got {type(design).__name__}")
+        self.design = design
+        self.channel = Channel(design.names)
+        self.agents = [DpcAgent(loc, design.tuning.horizon, self.channel) for loc in design.locals]
+        self.samples = 0
+        self._started = False
+        self.last: Optional[DpcSnapshot] = None
+        """The sample last stepped."""
+
+    def start(self, xbar0: object, reference: Optional[object] = None) -> None:
+        """Observer initial state x̄_0 (n,) and the initial reference x̃_[0:N−1] (N × n; default
+        `DpcDesign.auxiliary_reference`). The references' transmission counts in sample 0."""
+        n, N = self.design.partition.model.nx, self.design.tuning.horizon
+        x0 = as_vector("xbar0", xbar0, n)
+        ref = self.design.auxiliary_reference(x0) if reference is None else \
+            as_matrix("reference", reference, N, n)
+        for agent, sub in zip(self.agents, self.design.partition.subsystems):
+            agent.start(x0[list(sub.states)], ref[:, list(sub.states)])
+        for agent in self.agents:
+            agent.receive_initial_references()
+        self._started = True
+
+    def step(self, y: object) -> FloatArray:
+        """One sample: every agent plans and sends, then every agent receives and updates its
+        observer with its own measurement y_t^[i]. Returns u_t (m,)."""
+        if not self._started:
+            raise ValueError("start: call start(xbar0, reference) before the first step")
+        model = self.design.partition.model
+        y_ = as_vector("y", y, model.ny)
+        u = np.zeros(model.nu)
+        for agent, sub in zip(self.agents, self.design.partition.subsystems):
+            u[list(sub.inputs)] = agent.plan_and_send()
+        self.last = self._snapshot()
+        for agent, sub in zip(self.agents, self.design.partition.subsystems):
+            agent.update(y_[list(sub.outputs)])
+        self.channel.end_sample()
+        self.samples += 1
+        return u
+
+    def _snapshot(self) -> DpcSnapshot:
+        """x̄_t, x̂_{t/t}, û_{t/t}, x̃_t and u_t, between planning and the observer update."""
+        model = self.design.partition.model
+        out = {k: np.zeros(model.nx) for k in ("xbar", "x_hat", "x_ref")}
+        u_hat, u = np.zeros(model.nu), np.zeros(model.nu)
+        for agent, sub in zip(self.agents, self.design.partition.subsystems):
+            xs, us = list(sub.states), list(sub.inputs)
+            out["xbar"][xs] = agent.xbar
+            assert agent.plan is not None  # set by plan_and_send
+            out["x_hat"][xs] = agent.plan[0][0]
+            u_hat[us] = agent.plan[1][0]
+            out["x_ref"][xs] = agent.reference[0]
+            u[us] = agent.u
+        return DpcSnapshot(out["xbar"], out["x_hat"], u_hat, out["x_ref"], u)
+
+    def events(self) -> dict[str, int]:
+        return {k: sum(a.events[k] for a in self.agents) for k in self.agents[0].events}
+
+    def report(self) -> ControllerReport:
+        qps = [a.qp for a in self.agents]
+        solves = sum(q.counters.solves for q in qps)
+        return ControllerReport(
+            samples=self.samples,
+            qps_per_step=solves / max(1, self.samples),
+            qp_variables=max(q.n_variables for q in qps),
+            qp_constraints=max(q.n_constraints for q in qps),
+            solver_time_s=sum(q.counters.solver_time_s for q in qps),
+            solver_iterations_per_qp=sum(q.counters.iterations for q in qps) / max(1, solves),
+            fallbacks=sum(q.counters.fallbacks for q in qps),
+            soft_violations=0,
+            floats=self.channel.mean_floats_per_agent(),
+            transmissions=self.channel.mean_transmissions_per_agent(),
+            solvers=["clarabel"],
+            events=self.events(),
+        )
