@@ -2,7 +2,9 @@
 
     hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--max-iterations K]
                    [--no-plots]
+    hdmpc trucks [--out DIR] [--no-plots]
 
+`hdmpc trucks` exits with status 1 when a check of the run fails (spec section 3.5).
 Bad arguments print one line naming what is allowed and exit with status 2.
 """
 
@@ -46,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
     ft.add_argument("--max-iterations", default=None,
                     help="iteration limit of the iterative distributed schemes (default: theirs)")
     ft.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
+    tr.add_argument("--out", default="hdmpc-trucks", help="folder for results.json, trucks.csv and PNG files")
+    tr.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     return p
 
 
@@ -114,10 +119,29 @@ def fourtank(args: argparse.Namespace) -> int:
     return 0
 
 
+def trucks(args: argparse.Namespace) -> int:
+    from .benchmarks.trucks import run_trucks
+
+    out = _writable_folder(args.out)
+    print(f"hdmpc trucks: results in {out}", file=sys.stderr)
+    result = run_trucks()
+    with open(os.path.join(out, "results.json"), "w") as fh:
+        json.dump(result.to_json_dict(), fh, indent=2)
+    result.write_csv(os.path.join(out, "trucks.csv"))
+    if not args.no_plots:
+        from .plots import plot_trucks
+
+        plot_trucks(result, out)
+    print(result.summary_text())
+    return 0 if result.checks.passed else 1
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "fourtank":
         return fourtank(args)
+    if args.command == "trucks":
+        return trucks(args)
     return EXIT_USAGE
 
 

@@ -6,6 +6,9 @@
 - inputs.png: qa, qb with the pump limits;
 - setpoint_region.png: the admissible set-points with the benchmark's marked (spec Figure 2.2);
 - NAME_response.png: one controller's four levels and two flows with their limits.
+
+Four-truck DPC (spec chapter 3): sigma_sets.png (Figure 3.2), tube_sets.png (Figure 3.3),
+truck_inputs.png (Figure 3.4), truck_states.png (Figure 3.5).
 """
 
 from __future__ import annotations
@@ -20,7 +23,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from .benchmarks.fourtank import FourTankExperiment, RunResult, admissible_setpoints
+from .benchmarks.trucks import TrucksResult
+from .controllers.dpc import DpcDesign
 from .plants import FourTankParams
+from .sets import Polytope
 
 
 def _save(fig: plt.Figure, path: str) -> str:
@@ -115,4 +121,82 @@ def plot_runs(runs: Mapping[str, RunResult], params: FourTankParams, out_dir: st
                  os.path.join(out_dir, "upper_tanks.png"), [(h_lo[2], h_hi[2]), (h_lo[3], h_hi[3])]),
         _overlay(runs, [("q", "qa [m³/h]", 0), ("q", "qb [m³/h]", 1)], "Pump flows (limits dashed)",
                  os.path.join(out_dir, "inputs.png"), [(q_lo[0], q_hi[0]), (q_lo[1], q_hi[1])]),
+    ]
+
+
+def _polygon(ax: plt.Axes, poly: Polytope, **style: object) -> None:
+    """A 2-D polytope drawn from its vertices, ordered by angle about their mean."""
+    v = np.asarray(poly.vertices())
+    mid = v.mean(axis=0)
+    v = v[np.argsort(np.arctan2(v[:, 1] - mid[1], v[:, 0] - mid[0]))]
+    ax.fill(v[:, 0], v[:, 1], **style)  # type: ignore[arg-type]
+
+
+def _per_truck_sets(design: DpcDesign, layers: list[tuple[str, str, str]], title: str, path: str) -> str:
+    fig, axes = plt.subplots(1, len(design.locals), figsize=(3.4 * len(design.locals), 3.4))
+    for ax, loc in zip(np.atleast_1d(axes), design.locals):
+        for attr, label, color in layers:
+            _polygon(ax, getattr(loc, attr), facecolor=color, edgecolor="k", linewidth=0.7, alpha=0.6,
+                     label=label)
+        ax.set(title=loc.name, xlabel="position [m]", ylabel="velocity [m/s]")
+    np.atleast_1d(axes)[0].legend(fontsize=8, loc="upper left")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_sigma_sets(design: DpcDesign, path: str) -> str:
+    """Σ_i, the bounds of the estimation errors (spec Figure 3.2)."""
+    return _per_truck_sets(design, [("sigma", "Σ_i", "#9ecae1")], "Sets Σ_i (spec Figure 3.2)", path)
+
+
+def plot_tube_sets(design: DpcDesign, path: str) -> str:
+    """𝓔_i ⊇ E_i ⊕ Z_i, with Z_i and E_i drawn inside (spec Figure 3.3)."""
+    layers = [("deviation", "𝓔_i", "#deebf7"), ("e", "E_i", "#9ecae1"), ("z", "Z_i", "#fc9272")]
+    return _per_truck_sets(design, layers, "Sets 𝓔_i, E_i, Z_i (spec Figure 3.3)", path)
+
+
+def plot_truck_inputs(result: TrucksResult, path: str) -> str:
+    """Left u_i with |u_i| ≤ u_max_i, right û_i with the tightened Û_i, dotted (spec Figure 3.4)."""
+    fig, axes = plt.subplots(4, 2, figsize=(10, 8), sharex=True)
+    for i, loc in enumerate(result.design.locals):
+        u_max = result.params.u_max[i]
+        axes[i, 0].plot(result.t, result.u[:, i], linewidth=1.1)
+        for v in (-u_max, u_max):
+            axes[i, 0].axhline(v, color="r", linestyle=":", linewidth=0.9)
+        axes[i, 1].plot(result.t, result.u_hat[:, i], linewidth=1.1)
+        if loc.u_hat is not None:
+            for d in (-1.0, 1.0):
+                axes[i, 1].axhline(d * float(loc.u_hat.support(np.array([d]))), color="r", linestyle=":",
+                                   linewidth=0.9)
+        axes[i, 0].set_ylabel(f"u{i + 1}")
+        axes[i, 1].set_ylabel(f"û{i + 1}")
+    axes[0, 0].set_title("applied u_t (limits dotted)")
+    axes[0, 1].set_title("nominal û_t/t (Û_i dotted)")
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle("Input trajectories (spec Figure 3.4)")
+    return _save(fig, path)
+
+
+def plot_truck_states(result: TrucksResult, path: str) -> str:
+    """Positions p_i (solid), first entries of x̃_t (dotted) and of x̂_t/t (dashed) (spec Figure 3.5)."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(result.t, result.x[:, 2 * i], label="p (true)", linewidth=1.2)
+        ax.plot(result.t, result.x_ref[:, 2 * i], ":", color="k", label="x̃ (reference)")
+        ax.plot(result.t, result.x_hat[:, 2 * i], "--", color="C3", label="x̂ (nominal)", linewidth=0.9)
+        ax.set_ylabel(f"p{i + 1} [m]")
+    axes[0].legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("Controlled positions with DPC (spec Figure 3.5)")
+    return _save(fig, path)
+
+
+def plot_trucks(result: TrucksResult, out_dir: str) -> list[str]:
+    """Figures 3.2–3.5 of the four-truck run; returns the paths."""
+    return [
+        plot_sigma_sets(result.design, os.path.join(out_dir, "sigma_sets.png")),
+        plot_tube_sets(result.design, os.path.join(out_dir, "tube_sets.png")),
+        plot_truck_inputs(result, os.path.join(out_dir, "truck_inputs.png")),
+        plot_truck_states(result, os.path.join(out_dir, "truck_states.png")),
     ]
