@@ -8,6 +8,7 @@ pub mod linalg;
 pub mod model;
 pub mod plant;
 pub mod qp;
+pub mod sets;
 pub mod sim;
 
 #[cfg(feature = "python")]

@@ -1,0 +1,163 @@
+//! Vertex enumeration of a bounded, full-dimensional H-polytope by the double description
+//! method (Motzkin et al.; Fukuda & Prodon 1996): start from a box that strictly encloses the
+//! polytope, cut by one inequality at a time, and create a vertex on every edge that crosses
+//! the cut. Edges are found by the combinatorial adjacency test on incidence sets, which keeps
+//! degenerate vertices (more than n active rows) correct without any perturbation.
+
+use nalgebra::{DMatrix, DVector};
+
+/// Incidence set as a bit set over the rows (the polytope's rows, then 2n box facets).
+#[derive(Clone, Debug)]
+struct Bits(Vec<u64>);
+
+impl Bits {
+    fn new(len: usize) -> Self {
+        Self(vec![0; len.div_ceil(64)])
+    }
+
+    fn set(&mut self, i: usize) {
+        self.0[i / 64] |= 1 << (i % 64);
+    }
+
+    fn and(&self, other: &Self) -> Self {
+        Self(self.0.iter().zip(&other.0).map(|(a, b)| a & b).collect())
+    }
+
+    fn count(&self) -> usize {
+        self.0.iter().map(|w| w.count_ones() as usize).sum()
+    }
+
+    fn is_subset_of(&self, other: &Self) -> bool {
+        self.0.iter().zip(&other.0).all(|(a, b)| a & !b == 0)
+    }
+}
+
+struct Vertex {
+    x: DVector<f64>,
+    incident: Bits,
+}
+
+/// Vertices of {x : A x ≤ b} ∩ [lo, hi] where the box must strictly contain the polytope (its
+/// facets then never appear in the result) and the polytope must be full-dimensional. A point
+/// within `tol` of a hyperplane (rows of unit norm) counts as lying on it.
+pub fn vertices_in_box(
+    a: &DMatrix<f64>,
+    b: &[f64],
+    lo: &[f64],
+    hi: &[f64],
+    tol: f64,
+) -> Vec<DVector<f64>> {
+    let (m, n) = a.shape();
+    let bits = m + 2 * n;
+    let mut verts: Vec<Vertex> = (0..1usize << n)
+        .map(|mask| {
+            let mut incident = Bits::new(bits);
+            let x = DVector::from_fn(n, |j, _| {
+                let upper = (mask >> j) & 1;
+                incident.set(m + 2 * j + upper);
+                if upper == 1 {
+                    hi[j]
+                } else {
+                    lo[j]
+                }
+            });
+            Vertex { x, incident }
+        })
+        .collect();
+    for k in 0..m {
+        let row = a.row(k).transpose();
+        let slack: Vec<f64> = verts.iter().map(|v| b[k] - row.dot(&v.x)).collect();
+        if slack.iter().all(|s| *s >= -tol) {
+            mark_on_hyperplane(&mut verts, &slack, k, tol);
+            continue;
+        }
+        let mut created = Vec::new();
+        for (i, u) in verts.iter().enumerate().filter(|(i, _)| slack[*i] > tol) {
+            for (j, w) in verts.iter().enumerate().filter(|(j, _)| slack[*j] < -tol) {
+                let common = u.incident.and(&w.incident);
+                if !adjacent(&verts, i, j, &common, n) {
+                    continue;
+                }
+                let t = slack[i] / (slack[i] - slack[j]);
+                let mut incident = common;
+                incident.set(k);
+                created.push(Vertex {
+                    x: &u.x + (&w.x - &u.x) * t,
+                    incident,
+                });
+            }
+        }
+        mark_on_hyperplane(&mut verts, &slack, k, tol);
+        let mut kept: Vec<Vertex> = verts
+            .into_iter()
+            .zip(&slack)
+            .filter(|(_, s)| **s >= -tol)
+            .map(|(v, _)| v)
+            .collect();
+        kept.extend(created);
+        verts = kept;
+    }
+    verts.into_iter().map(|v| v.x).collect()
+}
+
+fn mark_on_hyperplane(verts: &mut [Vertex], slack: &[f64], k: usize, tol: f64) {
+    for (v, s) in verts.iter_mut().zip(slack) {
+        if s.abs() <= tol {
+            v.incident.set(k);
+        }
+    }
+}
+
+/// Two vertices span an edge iff they share at least n − 1 active rows and no third vertex is
+/// active on all of those.
+fn adjacent(verts: &[Vertex], i: usize, j: usize, common: &Bits, n: usize) -> bool {
+    common.count() + 1 >= n
+        && !verts
+            .iter()
+            .enumerate()
+            .any(|(l, v)| l != i && l != j && common.is_subset_of(&v.incident))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sorted(mut v: Vec<DVector<f64>>) -> Vec<Vec<f64>> {
+        let mut out: Vec<Vec<f64>> = v.drain(..).map(|x| x.iter().copied().collect()).collect();
+        out.sort_by(|p, q| p.partial_cmp(q).unwrap());
+        out
+    }
+
+    #[test]
+    fn triangle_inside_a_box() {
+        // x ≥ 0, y ≥ 0, x + y ≤ 1.
+        let s = 0.5f64.sqrt();
+        let a = DMatrix::from_row_slice(3, 2, &[-1.0, 0.0, 0.0, -1.0, s, s]);
+        let v = vertices_in_box(&a, &[0.0, 0.0, s], &[-1.0, -1.0], &[2.0, 2.0], 1e-9);
+        let v = sorted(v);
+        assert_eq!(v.len(), 3, "{v:?}");
+        let expect = [[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]];
+        for (p, q) in v.iter().zip(expect) {
+            assert!((p[0] - q[0]).abs() < 1e-12 && (p[1] - q[1]).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn degenerate_apex_of_a_pyramid_is_one_vertex() {
+        // Square pyramid: base z ≥ 0 on [−1,1]², apex (0,0,1) with four facets through it.
+        let mut rows = vec![[0.0, 0.0, -1.0]];
+        for (x, y) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            let norm: f64 = (x * x + y * y + 1.0f64).sqrt();
+            rows.push([x / norm, y / norm, 1.0 / norm]);
+        }
+        let a = DMatrix::from_fn(5, 3, |i, j| rows[i][j]);
+        let b: Vec<f64> = (0..5)
+            .map(|i| if i == 0 { 0.0 } else { 1.0 / 2f64.sqrt() })
+            .collect();
+        let v = vertices_in_box(&a, &b, &[-2.0; 3], &[2.0; 3], 1e-9);
+        assert_eq!(v.len(), 5, "{v:?}");
+        assert!(v
+            .iter()
+            .any(|p| (p - DVector::from_vec(vec![0.0, 0.0, 1.0])).norm() < 1e-12));
+    }
+}
