@@ -64,9 +64,9 @@ pub fn vertices_in_box(
             Vertex { x, incident }
         })
         .collect();
-    for k in 0..m {
+    for (k, bk) in b.iter().enumerate() {
         let row = a.row(k).transpose();
-        let slack: Vec<f64> = verts.iter().map(|v| b[k] - row.dot(&v.x)).collect();
+        let slack: Vec<f64> = verts.iter().map(|v| bk - row.dot(&v.x)).collect();
         if slack.iter().all(|s| *s >= -tol) {
             mark_on_hyperplane(&mut verts, &slack, k, tol);
             continue;

@@ -8,3 +8,11 @@ pub mod lp;
 mod polytope;
 
 pub use polytope::Polytope;
+mod zonotope;
+
+pub use zonotope::Zonotope;
+mod invariant;
+
+pub use invariant::{
+    max_control_invariant, max_positively_invariant, mrpi_outer, Invariant, Mrpi, SetRef,
+};

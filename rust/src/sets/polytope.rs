@@ -107,7 +107,8 @@ impl Polytope {
         Ok(Self::normalized(&a, &b))
     }
 
-    fn normalized(a: &DMatrix<f64>, b: &DVector<f64>) -> Self {
+    /// Like `new` without validation, for rows computed from already valid data.
+    pub(crate) fn normalized(a: &DMatrix<f64>, b: &DVector<f64>) -> Self {
         let n = a.ncols();
         let scale = (0..a.nrows()).map(|i| a.row(i).norm()).fold(1.0, f64::max);
         let mut rows = Vec::new();
@@ -559,7 +560,7 @@ fn dedup(points: Vec<DVector<f64>>, tol: f64) -> Vec<DVector<f64>> {
 
 /// Convex hull in ℝⁿ: facets from the vertices of the polar set about the centroid, within
 /// the points' affine hull; that hull's equations become pairs of opposite rows.
-fn hull(points: &[DVector<f64>], n: usize, tol: f64) -> Result<Polytope> {
+pub(crate) fn hull(points: &[DVector<f64>], n: usize, tol: f64) -> Result<Polytope> {
     if points.is_empty() {
         return Ok(Polytope::empty(n));
     }
