@@ -6,6 +6,7 @@ mod estimate;
 mod linalg;
 mod plant;
 mod qp;
+mod sets;
 
 use pyo3::prelude::*;
 
@@ -16,6 +17,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     qp::register(m)?;
     estimate::register(m)?;
     control::register(m)?;
+    sets::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

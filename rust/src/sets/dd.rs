@@ -19,6 +19,10 @@ impl Bits {
         self.0[i / 64] |= 1 << (i % 64);
     }
 
+    fn contains(&self, i: usize) -> bool {
+        self.0[i / 64] & (1 << (i % 64)) != 0
+    }
+
     fn and(&self, other: &Self) -> Self {
         Self(self.0.iter().zip(&other.0).map(|(a, b)| a & b).collect())
     }
@@ -97,7 +101,23 @@ pub fn vertices_in_box(
         kept.extend(created);
         verts = kept;
     }
-    verts.into_iter().map(|v| v.x).collect()
+    verts.into_iter().map(|v| polish(a, b, v)).collect()
+}
+
+/// Re-solves a vertex from its active rows: interpolation along successive edges compounds
+/// rounding errors, the least-squares solution of A_I x = b_I does not.
+fn polish(a: &DMatrix<f64>, b: &[f64], v: Vertex) -> DVector<f64> {
+    let (m, n) = a.shape();
+    let active: Vec<usize> = (0..m).filter(|&i| v.incident.contains(i)).collect();
+    if active.len() < n {
+        return v.x;
+    }
+    let rows = DMatrix::from_fn(active.len(), n, |i, j| a[(active[i], j)]);
+    let rhs = DVector::from_iterator(active.len(), active.iter().map(|&i| b[i]));
+    match rows.svd(true, true).solve(&rhs, 1e-12) {
+        Ok(x) if (&x - &v.x).amax() <= 1e-6 * (1.0 + v.x.amax()) => x,
+        _ => v.x,
+    }
 }
 
 fn mark_on_hyperplane(verts: &mut [Vertex], slack: &[f64], k: usize, tol: f64) {

@@ -68,7 +68,7 @@ pub fn mrpi_outer(
     max_s: usize,
     tol: f64,
 ) -> Result<Mrpi> {
-    let n = check_dynamics(a, w.dim(), "w")?;
+    let n = check_dynamics(a, w.dim(), "W")?;
     if !(eps.is_finite() && eps > 0.0) {
         return Err(HdmpcError::invalid("eps", "a finite ε > 0"));
     }
@@ -76,7 +76,7 @@ pub fn mrpi_outer(
     let rho = spectral_radius(a)?;
     if rho >= 1.0 {
         return Err(HdmpcError::invalid(
-            "a",
+            "A",
             format!("a Schur matrix (spectral radius < 1), got spectral radius {rho:.6}"),
         ));
     }
@@ -163,8 +163,8 @@ fn finish_mrpi(
 }
 
 fn check_dynamics(a: &DMatrix<f64>, dim: usize, set_arg: &'static str) -> Result<usize> {
-    ensure_square("a", a)?;
-    ensure_finite("a", a.iter())?;
+    ensure_square("A", a)?;
+    ensure_finite("A", a.iter())?;
     if dim != a.nrows() {
         return Err(HdmpcError::dimension(
             set_arg,
@@ -176,7 +176,7 @@ fn check_dynamics(a: &DMatrix<f64>, dim: usize, set_arg: &'static str) -> Result
 }
 
 fn ensure_origin_interior(w: &Polytope, tol: f64) -> Result<()> {
-    let fail = || HdmpcError::invalid("w", "a bounded set with the origin in its interior");
+    let fail = || HdmpcError::invalid("W", "a bounded set with the origin in its interior");
     if w.is_empty(tol)? || !w.is_bounded(tol)? || w.b().iter().any(|g| *g <= tol) {
         return Err(fail());
     }
@@ -206,9 +206,9 @@ pub fn max_positively_invariant(
     max_iterations: usize,
     tol: f64,
 ) -> Result<Invariant> {
-    let n = check_dynamics(a, x.dim(), "x")?;
+    let n = check_dynamics(a, x.dim(), "X")?;
     if let Some(w) = w {
-        check_dynamics(a, w.dim(), "w")?;
+        check_dynamics(a, w.dim(), "W")?;
     }
     ensure_tol(tol)?;
     let x = x.remove_redundancy(tol)?;
@@ -267,12 +267,12 @@ pub fn max_control_invariant(
     max_iterations: usize,
     tol: f64,
 ) -> Result<Invariant> {
-    let n = check_dynamics(a, x.dim(), "x")?;
+    let n = check_dynamics(a, x.dim(), "X")?;
     let m = u.dim();
-    ensure_shape("b", b, n, m)?;
-    ensure_finite("b", b.iter())?;
+    ensure_shape("B", b, n, m)?;
+    ensure_finite("B", b.iter())?;
     ensure_tol(tol)?;
-    for (arg, set) in [("x", x), ("u", u)] {
+    for (arg, set) in [("X", x), ("U", u)] {
         if set.is_empty(tol)? || !set.is_bounded(tol)? {
             return Err(HdmpcError::invalid(arg, "a bounded non-empty polytope"));
         }
@@ -355,10 +355,10 @@ mod tests {
         let (a, w) = rkkm05();
         let err =
             mrpi_outer(&(a.clone() * 10.0), SetRef::Polytope(&w), 1e-3, 100, TOL).unwrap_err();
-        assert!(err.to_string().starts_with("a:"), "{err}");
+        assert!(err.to_string().starts_with("A:"), "{err}");
         let off = Polytope::from_box(&[0.0, -1.0], &[1.0, 1.0]).unwrap();
         let err = mrpi_outer(&a, SetRef::Polytope(&off), 1e-3, 100, TOL).unwrap_err();
-        assert!(err.to_string().starts_with("w:"), "{err}");
+        assert!(err.to_string().starts_with("W:"), "{err}");
     }
 
     #[test]

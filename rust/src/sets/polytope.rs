@@ -37,19 +37,19 @@ impl Chart {
         &self.origin + &self.basis * z
     }
 
-    fn vertices(&self, tol: f64) -> Result<Vec<DVector<f64>>> {
+    fn vertices(&self, arg: &'static str, tol: f64) -> Result<Vec<DVector<f64>>> {
         let r = self.basis.ncols();
         if r == 0 {
             return Ok(vec![self.origin.clone()]);
         }
-        let (lo, hi) = enclosing_box(&self.a, &self.b)?.ok_or_else(unbounded)?;
+        let (lo, hi) = enclosing_box(&self.a, &self.b)?.ok_or_else(|| unbounded(arg))?;
         let z = vertices_in_box(&self.a, &self.b, &lo, &hi, tol);
         Ok(z.iter().map(|z| self.lift(z)).collect())
     }
 }
 
-fn unbounded() -> HdmpcError {
-    HdmpcError::invalid("polytope", "a bounded polytope for this operation")
+fn unbounded(arg: &'static str) -> HdmpcError {
+    HdmpcError::invalid(arg, "a bounded polytope for this operation")
 }
 
 fn dimension_mismatch(arg: &'static str, want: usize, got: usize) -> HdmpcError {
@@ -225,7 +225,7 @@ impl Polytope {
 
     /// Whether Q ⊆ P within tol: h_Q(a_i) ≤ b_i + tol for every row of P. ∅ is in every set.
     pub fn contains_set(&self, q: &Polytope, tol: f64) -> Result<bool> {
-        self.same_dim("q", q)?;
+        self.same_dim("Q", q)?;
         ensure_tol(tol)?;
         if q.is_empty(tol)? {
             return Ok(true);
@@ -276,12 +276,12 @@ impl Polytope {
     /// The largest Euclidean ball inside P: (centre, radius); radius 0 for a flat set.
     pub fn chebyshev_ball(&self, tol: f64) -> Result<(Vec<f64>, f64)> {
         if self.is_empty(tol)? {
-            return Err(HdmpcError::invalid("polytope", "a non-empty polytope"));
+            return Err(HdmpcError::invalid("self", "a non-empty polytope"));
         }
         match self.depth(false)? {
             Lp::Optimal { x, value, .. } => Ok((x[..self.dim()].to_vec(), value.max(0.0))),
             _ => Err(HdmpcError::invalid(
-                "polytope",
+                "self",
                 "a polytope with a finite Chebyshev radius (this one contains balls of any size)",
             )),
         }
@@ -290,7 +290,7 @@ impl Polytope {
     /// The tightest box [lb, ub] around P; ±∞ where P is unbounded.
     pub fn bounding_box(&self, tol: f64) -> Result<(Vec<f64>, Vec<f64>)> {
         if self.is_empty(tol)? {
-            return Err(HdmpcError::invalid("polytope", "a non-empty polytope"));
+            return Err(HdmpcError::invalid("self", "a non-empty polytope"));
         }
         let n = self.dim();
         let mut lb = vec![0.0; n];
@@ -373,12 +373,17 @@ impl Polytope {
         Some(Self::normalized(&rows, &rhs))
     }
 
-    /// The vertices (rows of the result), for bounded sets of any dimension; none if empty.
+    /// The vertices, for bounded sets of any dimension; none if empty.
     pub fn vertices(&self, tol: f64) -> Result<Vec<DVector<f64>>> {
+        self.vertices_named("self", tol)
+    }
+
+    /// `vertices` with `arg` naming this set in the error for an unbounded one.
+    fn vertices_named(&self, arg: &'static str, tol: f64) -> Result<Vec<DVector<f64>>> {
         ensure_tol(tol)?;
         match self.chart(tol)? {
             None => Ok(Vec::new()),
-            Some(chart) => Ok(dedup(chart.vertices(tol)?, tol)),
+            Some(chart) => Ok(dedup(chart.vertices(arg, tol)?, tol)),
         }
     }
 
@@ -391,10 +396,10 @@ impl Polytope {
                 if self.is_bounded(tol)? {
                     Ok(0.0)
                 } else {
-                    Err(unbounded())
+                    Err(unbounded("self"))
                 }
             }
-            Some(chart) => volume_of_points(&dedup(chart.vertices(tol)?, tol), tol),
+            Some(chart) => volume_of_points(&dedup(chart.vertices("self", tol)?, tol), tol),
         }
     }
 
@@ -403,12 +408,12 @@ impl Polytope {
     pub fn linear_map(&self, m: &DMatrix<f64>, tol: f64) -> Result<Self> {
         if m.ncols() != self.dim() || m.nrows() == 0 {
             return Err(HdmpcError::dimension(
-                "m",
+                "M",
                 format!("(k, {}) with k ≥ 1", self.dim()),
                 format!("({}, {})", m.nrows(), m.ncols()),
             ));
         }
-        ensure_finite("m", m.iter())?;
+        ensure_finite("M", m.iter())?;
         ensure_tol(tol)?;
         if self.is_empty(tol)? {
             return Ok(Self::empty(m.nrows()));
@@ -429,17 +434,17 @@ impl Polytope {
     pub fn preimage(&self, m: &DMatrix<f64>) -> Result<Self> {
         if m.nrows() != self.dim() || m.ncols() == 0 {
             return Err(HdmpcError::dimension(
-                "m",
+                "M",
                 format!("({}, k) with k ≥ 1", self.dim()),
                 format!("({}, {})", m.nrows(), m.ncols()),
             ));
         }
-        ensure_finite("m", m.iter())?;
+        ensure_finite("M", m.iter())?;
         Ok(Self::normalized(&(&self.a * m), &self.b))
     }
 
     pub fn intersect(&self, q: &Polytope) -> Result<Self> {
-        self.same_dim("q", q)?;
+        self.same_dim("Q", q)?;
         let mut a = DMatrix::zeros(self.a.nrows() + q.a.nrows(), self.dim());
         a.rows_mut(0, self.a.nrows()).copy_from(&self.a);
         a.rows_mut(self.a.nrows(), q.a.nrows()).copy_from(&q.a);
@@ -449,9 +454,9 @@ impl Polytope {
 
     /// P ⊕ Q as the hull of the pairwise vertex sums (bounded sets); ∅ ⊕ Q = ∅.
     pub fn minkowski_sum(&self, q: &Polytope, tol: f64) -> Result<Self> {
-        self.same_dim("q", q)?;
+        self.same_dim("Q", q)?;
         ensure_tol(tol)?;
-        let (vp, vq) = (self.vertices(tol)?, q.vertices(tol)?);
+        let (vp, vq) = (self.vertices(tol)?, q.vertices_named("Q", tol)?);
         let sums: Vec<DVector<f64>> = vp
             .iter()
             .flat_map(|p| vq.iter().map(move |v| p + v))
@@ -462,7 +467,7 @@ impl Polytope {
     /// P ⊖ Q = {x : x + Q ⊆ P} = {A x ≤ b − h_Q(a_i)}. Conventions: P ⊖ P = {0} for bounded
     /// P; P ⊖ ∅ = P (not the vacuous ℝⁿ); ∅ if Q is unbounded along a row of P.
     pub fn pontryagin_difference(&self, q: &Polytope, tol: f64) -> Result<Self> {
-        self.same_dim("q", q)?;
+        self.same_dim("Q", q)?;
         ensure_tol(tol)?;
         if q.is_empty(tol)? {
             return Ok(self.clone());
@@ -559,7 +564,9 @@ fn dedup(points: Vec<DVector<f64>>, tol: f64) -> Vec<DVector<f64>> {
 }
 
 /// Convex hull in ℝⁿ: facets from the vertices of the polar set about the centroid, within
-/// the points' affine hull; that hull's equations become pairs of opposite rows.
+/// the points' affine hull; that hull's equations become pairs of opposite rows. Every input
+/// point satisfies every row; near-degenerate points (within tol of a facet) may move the facet
+/// outwards by up to tol.
 pub(crate) fn hull(points: &[DVector<f64>], n: usize, tol: f64) -> Result<Polytope> {
     if points.is_empty() {
         return Ok(Polytope::empty(n));
@@ -580,7 +587,13 @@ pub(crate) fn hull(points: &[DVector<f64>], n: usize, tol: f64) -> Result<Polyto
         let z = range.transpose() * &spread;
         for y in polar_vertices(&z, tol)? {
             let normal = &range * y;
-            rhs.push(1.0 + normal.dot(&centroid));
+            // The offset from the points themselves, not from 1 + normalᵀc: a point within tol
+            // of a facet then still satisfies it, so the H-rep never cuts off an input point.
+            let offset = points
+                .iter()
+                .map(|p| normal.dot(p))
+                .fold(f64::NEG_INFINITY, f64::max);
+            rhs.push(offset);
             rows.push(normal);
         }
     }

@@ -60,7 +60,7 @@ impl Zonotope {
     pub fn minkowski_sum(&self, z: &Zonotope) -> Result<Self> {
         if z.dim() != self.dim() {
             return Err(HdmpcError::dimension(
-                "z",
+                "Z",
                 format!("a set in dimension {}", self.dim()),
                 format!("dimension {}", z.dim()),
             ));
@@ -80,12 +80,12 @@ impl Zonotope {
     pub fn linear_map(&self, m: &DMatrix<f64>) -> Result<Self> {
         if m.ncols() != self.dim() || m.nrows() == 0 {
             return Err(HdmpcError::dimension(
-                "m",
+                "M",
                 format!("(k, {}) with k ≥ 1", self.dim()),
                 format!("({}, {})", m.nrows(), m.ncols()),
             ));
         }
-        ensure_finite("m", m.iter())?;
+        ensure_finite("M", m.iter())?;
         Ok(Self {
             center: m * &self.center,
             generators: m * &self.generators,
