@@ -15,11 +15,12 @@ from hdmpc.benchmarks.trucks import TrucksExperiment, run_trucks, trucks_design
 from hdmpc.controllers.dpc import DpcController, DpcDesign, DpcTuning, place_poles
 from hdmpc.models import LinearModel, PartitionedModel, Subsystem
 from hdmpc.plants import Trucks, TrucksParams
-from hdmpc.sets import Polytope
+from hdmpc.sets import DEFAULT_TOL, Polytope
 
-TOL = 1e-9
-"""Support-function inequalities hold to rounding (the LPs behind them solve to 1e-8 relative
-of values of order 1, so 1e-9 absolute is not a loosened bound for exact identities)."""
+TOL = DEFAULT_TOL
+"""The set toolbox builds hulls and removes redundancy to DEFAULT_TOL (1e-7, a distance: its
+rows have unit norm), so the inclusions below hold to that and no better (measured: the RPI
+inequalities of the trucks' Z_i hold to 1.1e-8)."""
 
 
 # ---------------------------------------------------------------- pole placement
@@ -242,7 +243,7 @@ def test_neighbours_hold_exactly_the_references_sent(design):
 
 
 def _three_masses(ts_s=0.1):
-    """Three unit masses in a chain (springs 1–2 and 2–3, 0.4 N/m), force u_i N, positions
+    """Three 1 kg masses in a chain (springs 1–2 and 2–3, 0.4 N/m), force u_i N, positions
     measured; forward-Euler model, so B is exactly block diagonal (the chapter's case)."""
     k = 0.4
     a_c = np.zeros((6, 6))
@@ -259,36 +260,44 @@ def _three_masses(ts_s=0.1):
     return PartitionedModel(model, subs)
 
 
+MASSES_TUNING = DpcTuning(horizon=10, controller_poles=(0.6, 0.7), observer_poles=(0.5, 0.6),
+                          contraction=0.8)
+
+
+def _masses_sets():
+    box = Polytope.from_box
+    return dict(
+        input_sets=[box([-2.0], [2.0])] * 3,
+        sigma_bounds=[box([-0.01, -0.05], [0.01, 0.05])] * 3,
+        deviation_shapes=[box([-0.5, -1.0], [0.5, 1.0])] * 3,
+        state_sets=[box([-3.0, -3.0], [3.0, 3.0])] * 3,
+    )
+
+
 @pytest.fixture(scope="module")
 def masses():
     part = _three_masses()
-    box = Polytope.from_box
-    design = DpcDesign.build(
-        part,
-        input_sets=[box([-2.0], [2.0])] * 3,
-        sigma_bounds=[box([-0.02, -0.02], [0.02, 0.02])] * 3,
-        deviation_shapes=[box([-0.5, -1.0], [0.5, 1.0])] * 3,
-        state_sets=[box([-3.0, -3.0], [3.0, 3.0])] * 3,
-        tuning=DpcTuning(horizon=10, controller_poles=(0.7, 0.8), observer_poles=(0.4, 0.5)),
-    )
-    return part, design
+    return part, DpcDesign.build(part, **_masses_sets(), tuning=MASSES_TUNING)
 
 
 def test_second_system_sets(masses):
     _, design = masses
     assert all(loc.x_hat is not None for loc in design.locals)
+    # the middle mass's tube takes more of its neighbours' room: their 𝓔 scaling is active
+    assert design.deviation_scalings[1] == pytest.approx(1.0)
+    assert design.deviation_scalings[0] < 0.9 and design.deviation_scalings[2] < 0.9
     _check_sets(design)
 
 
 def test_second_system_closed_loop(masses):
     part, design = masses
-    xbar0 = np.array([1.0, 0.0, -0.5, 0.0, 0.8, 0.0])
+    xbar0 = np.array([0.4, 0.0, -0.2, 0.0, 0.3, 0.0])
     rng = np.random.default_rng(3)
     x = xbar0 + np.concatenate([rng.dirichlet(np.ones(len(v))) @ v
                                 for v in (loc.sigma.vertices() for loc in design.locals)])
     ctrl = DpcController(design)
     ctrl.start(xbar0)
-    samples = 200
+    samples, peak = 200, 0.0
     for _ in range(samples):
         u = ctrl.step(part.model.c @ x)
         snap = ctrl.last
@@ -298,7 +307,9 @@ def test_second_system_closed_loop(masses):
             assert loc.z.contains(snap.xbar[xs] - snap.x_hat[xs])
             assert (np.abs(x[xs]) <= 3.0).all()
         assert (np.abs(u) <= 2.0 + 1e-9).all()
+        peak = max(peak, np.abs(u).max())
         x = part.model.a @ x + part.model.b @ u
+    assert peak > 1.8  # the input limit is nearly reached
     assert np.linalg.norm(x) < 1e-3 * np.linalg.norm(xbar0)
     assert ctrl.report().events["infeasible"] == 0
     # the middle mass has two receivers, the ends one each
@@ -311,7 +322,7 @@ def test_second_system_closed_loop(masses):
 def test_infeasible_start_falls_back_and_counts(masses):
     part, design = masses
     ctrl = DpcController(design)
-    xbar0 = np.array([1.0, 0.0, -0.5, 0.0, 0.8, 0.0])
+    xbar0 = np.array([1.0, 0.0, -1.0, 0.0, 0.8, 0.0])
     ctrl.start(xbar0, np.zeros((design.tuning.horizon, 6)))  # x̄_0 − x̃_0 far outside 𝓔_i
     x = xbar0.copy()
     for _ in range(5):
@@ -331,15 +342,13 @@ def _box(n, r):
 
 
 def _build(**overrides):
-    args = dict(
-        partition=_three_masses(),
-        input_sets=[_box(1, 2.0)] * 3,
-        sigma_bounds=[_box(2, 0.02)] * 3,
-        deviation_shapes=[_box(2, 0.5)] * 3,
-        tuning=DpcTuning(horizon=5, controller_poles=(0.7, 0.8), observer_poles=(0.4, 0.5)),
-    )
+    args = dict(partition=_three_masses(), **_masses_sets(), tuning=MASSES_TUNING)
     args.update(overrides)
     return DpcDesign.build(**args)
+
+
+def test_build_helper_is_feasible():
+    assert len(_build().locals) == 3  # so each failure below is the override's
 
 
 @pytest.mark.parametrize(
@@ -353,6 +362,9 @@ def _build(**overrides):
         ({"input_sets": [_box(1, 1e-3)] * 3}, ValueError, "set-scaling LP"),
         ({"gains": [(np.array([[0.5, 0.0]]), np.array([[-0.5], [-0.5]]))] * 3}, ValueError, "Assumption 2"),
         ({"tuning": DpcTuning(horizon=5, controller_poles=(0.7, 0.95))}, ValueError, "contraction"),
+        ({"tuning": DpcTuning(horizon=5, controller_poles=(0.5, 0.6), contraction=0.9)}, ValueError,
+         "Assumption 3 \\(v\\)"),
+        ({"sigma_bounds": [_box(2, 0.2)] * 3}, ValueError, "Assumption 4"),
     ],
 )
 def test_design_rejects_bad_input_naming_it(overrides, error, match):

@@ -8,7 +8,7 @@ position references exponential from the initial conditions with decay rate 0.96
 Chosen here (the spec does not give them): the velocity references are the derivative of the
 continuous exponential through the position references, ṽ_k = p̃_k ln(0.96) / Ts; σ_0 is a
 random convex combination of the vertices of Σ_i (seeded); Σ_i must fit in the box ±0.05 m,
-±0.1 m/s; 𝓔_i is a scaling of the box ±1 m, ±3 m/s; Q_i = I, R_i = 1 (`DpcTuning`); 300
+±0.3 m/s; 𝓔_i is a scaling of the box ±1 m, ±3 m/s; Q_i = I, R_i = 1 (`DpcTuning`); 300
 samples (30 s).
 """
 
@@ -39,7 +39,7 @@ class TrucksExperiment:
     """Observer initial state of every truck (m, m/s), spec section 3.5."""
     reference_decay: float = 0.96
     """Per-sample decay of the initial position references (spec section 3.5)."""
-    sigma_box: tuple[float, float] = (0.05, 0.1)
+    sigma_box: tuple[float, float] = (0.05, 0.3)
     """Half-widths (m, m/s) of the box each Σ_i must fit in."""
     deviation_box: tuple[float, float] = (1.0, 3.0)
     """Half-widths (m, m/s) of the box 𝓔_i⁰, the largest 𝓔_i allowed."""

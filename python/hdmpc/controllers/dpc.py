@@ -122,11 +122,6 @@ def _require_schur(what: str, m: FloatArray) -> None:
         raise ValueError(f"{what}: expected a Schur matrix, spectral radius {rho:.6g} ≥ 1")
 
 
-def _scaled(p: Polytope, s: float) -> Polytope:
-    """s·P for s > 0: the H-representation {x : A x ≤ s b}."""
-    return Polytope(p.A, s * p.b)
-
-
 def _max_scalings(rows: FloatArray, rhs: FloatArray, what: str) -> FloatArray:
     """argmax Σ s_i subject to rows · s ≤ rhs and MIN_SCALING ≤ s_i ≤ 1: one Clarabel LP."""
     m = rows.shape[1]
@@ -157,6 +152,22 @@ def _invariant_product_scalings(
         rows.append(row)
         rhs.append(-offsets[i])
     return _max_scalings(np.vstack(rows), np.concatenate(rhs), what)
+
+
+def _sum_of_images(terms: Sequence[tuple[FloatArray, Polytope]]) -> Polytope:
+    """⊕_k M_k P_k, as the hull of all sums of one mapped vertex per term.
+
+    TEMPORARY workaround for hdmpc.sets at 112827c: the vertices of a flat image such as
+    (−L_i C_i) Σ_i (a rank-1 map, a segment) can come back as a single point when its paired
+    facet offsets are ±1e-18, so `linear_map(...).minkowski_sum(...)` silently dropped that
+    term of W_i. Replace by those two calls once `Polytope.vertices` handles it.
+    """
+    n = terms[0][0].shape[0]
+    points = np.zeros((1, n))
+    for m, p in terms:
+        mapped = p.vertices() @ m.T
+        points = (points[:, None, :] + mapped[None, :, :]).reshape(-1, n)
+    return Polytope.from_vertices(points)
 
 
 def _with_diagonal(base: FloatArray, partition: PartitionedModel, blocks: Sequence[FloatArray]) -> FloatArray:
@@ -477,13 +488,13 @@ class _Builder:
 
     def _contractive_shape(self, f: FloatArray, bound: Polytope) -> Polytope:
         """The λ-contractive set of f inside `bound`: the maximal positively invariant set of f/λ."""
-        return max_positively_invariant(f / self.tuning.contraction, bound).remove_redundancy()
+        return max_positively_invariant(f / self.tuning.contraction, bound).set.remove_redundancy()
 
     def _sigma_sets(self) -> tuple[list[Polytope], FloatArray]:
         shapes = [self._contractive_shape(self.f_obs[i], self.sigma_bounds[i]) for i in range(self.m)]
         s = _invariant_product_scalings(self._blocks(self.f_obs), shapes, self._coupling_offsets(shapes),
                                         "Assumption 1: Σ_i jointly invariant for A + L C")
-        return [_scaled(shape, si) for shape, si in zip(shapes, s)], s
+        return [shape.scale(si) for shape, si in zip(shapes, s)], s
 
     def _tube_support(self, i: int, dirs: FloatArray, sigma: list[Polytope]) -> tuple[FloatArray, FloatArray]:
         """h_{Z∞,i}(d) ≈ Σ_k h_{W_i}((F_ii^k)ᵀ d) for each row d of `dirs`, split as g · μ + β:
@@ -524,13 +535,13 @@ class _Builder:
                 rhs.append(share * x.b - beta - sigma[i].support(x.A))  # type: ignore[union-attr]
         mu = _max_scalings(np.vstack(rows), np.concatenate(rhs),
                            "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i")
-        return [_scaled(shape, mi) for shape, mi in zip(self.shapes, mu)], mu  # type: ignore[arg-type]
+        return [shape.scale(mi) for shape, mi in zip(self.shapes, mu)], mu  # type: ignore[arg-type]
 
     def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
         """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i."""
-        w = sigma[i].linear_map(-self.l[i] @ self.c[i])
-        for j in self._in_neighbours(i):
-            w = w.minkowski_sum(deviation[j].linear_map(self.blk(self.part.model.a, i, j)))
+        terms = [(-self.l[i] @ self.c[i], sigma[i])]
+        terms += [(self.blk(self.part.model.a, i, j), deviation[j]) for j in self._in_neighbours(i)]
+        w = _sum_of_images(terms)
         return mrpi_outer(self.f_ctrl[i], w, self.tuning.mrpi_eps).set.remove_redundancy()
 
     def _e_set(self, i: int, deviation: Polytope, z: Polytope) -> Polytope:
@@ -573,7 +584,7 @@ class _Builder:
         zero = [np.zeros(len(s.b)) for s in shapes]
         f = _invariant_product_scalings(self._blocks(self.f_ctrl), shapes, zero,
                                         "Assumption 3 (iii): X̂^F invariant for A + B K")
-        return [_scaled(shape, fi) for shape, fi in zip(shapes, f)], f
+        return [shape.scale(fi) for shape, fi in zip(shapes, f)], f
 
     def _terminal_weights(self) -> tuple[list[FloatArray], float]:
         """P_i = γ P_i⁰ with γ the least scale meeting (3.18) for the coupled F = A + B K."""
