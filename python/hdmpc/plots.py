@@ -146,13 +146,14 @@ def _per_truck_sets(design: DpcDesign, layers: list[tuple[str, str, str]], title
 
 def plot_sigma_sets(design: DpcDesign, path: str) -> str:
     """Σ_i, the bounds of the estimation errors (spec Figure 3.2)."""
-    return _per_truck_sets(design, [("sigma", "Σ_i", "#9ecae1")], "Sets Σ_i (spec Figure 3.2)", path)
+    return _per_truck_sets(design, [("sigma", r"$\Sigma_i$", "#9ecae1")], "Sets Σ_i (spec Figure 3.2)", path)
 
 
 def plot_tube_sets(design: DpcDesign, path: str) -> str:
     """𝓔_i ⊇ E_i ⊕ Z_i, with Z_i and E_i drawn inside (spec Figure 3.3)."""
-    layers = [("deviation", "𝓔_i", "#deebf7"), ("e", "E_i", "#9ecae1"), ("z", "Z_i", "#fc9272")]
-    return _per_truck_sets(design, layers, "Sets 𝓔_i, E_i, Z_i (spec Figure 3.3)", path)
+    layers = [("deviation", r"$\mathcal{E}_i$", "#deebf7"), ("e", "$E_i$", "#9ecae1"),
+              ("z", "$Z_i$", "#fc9272")]
+    return _per_truck_sets(design, layers, r"Sets $\mathcal{E}_i$, $E_i$, $Z_i$ (spec Figure 3.3)", path)
 
 
 def plot_truck_inputs(result: TrucksResult, path: str) -> str:

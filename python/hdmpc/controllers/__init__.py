@@ -8,6 +8,7 @@ from .centralized_regulation import CentralizedRegulation
 from .centralized_tracking import CentralizedTracking
 from .cooperative_game import CooperativeGame
 from .decentralized import Decentralized
+from .dpc import DpcController, DpcDesign, DpcTuning
 from .sd_dmpc import SensitivityDrivenDmpc, SensitivityDrivenDmpcKf
 from .serial import SerialDmpc
 
@@ -24,7 +25,8 @@ CONTROLLERS: dict[str, type[Controller]] = {
         SerialDmpc,
     )
 }
-"""Controller classes by CLI name, in the order of Table 2.2."""
+"""Controller classes by CLI name, in the order of Table 2.2. DPC (chapter 3, `hdmpc trucks`) is
+not among them: it is designed from sets and an output-feedback partition, not a `PlantDesign`."""
 
 __all__ = [
     "CONTROLLERS",
@@ -35,6 +37,9 @@ __all__ = [
     "ControllerReport",
     "CooperativeGame",
     "Decentralized",
+    "DpcController",
+    "DpcDesign",
+    "DpcTuning",
     "MpcTuning",
     "PlantDesign",
     "SensitivityDrivenDmpc",
