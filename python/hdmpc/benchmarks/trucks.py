@@ -278,7 +278,7 @@ def run_trucks(
         x = plant.step(x, u)
     wall = time.perf_counter() - start
     return TrucksResult(
-        t=np.arange(n) * params.ts_s, x=logs["x"], u=logs_u["u"], xbar=logs["xbar"],
+        t=np.arange(n, dtype=np.float64) * params.ts_s, x=logs["x"], u=logs_u["u"], xbar=logs["xbar"],
         x_hat=logs["x_hat"], u_hat=logs_u["u_hat"], x_ref=logs["x_ref"], x_final=x, design=design,
         params=params, experiment=experiment, report=controller.report(), wall_s=wall,
     )

@@ -147,7 +147,7 @@ def _invariant_product_scalings(
         row = np.zeros((len(shape.b), m))
         for j, other in enumerate(shapes):
             if np.any(blocks[i][j]):
-                row[:, j] = other.support(shape.A @ blocks[i][j])
+                row[:, j] = np.asarray(other.support(shape.A @ blocks[i][j]))
         row[:, i] -= shape.b
         rows.append(row)
         rhs.append(-offsets[i])
@@ -361,8 +361,8 @@ class _Builder:
         self.u_sets = self._per_subsystem("input_sets", input_sets, "inputs", optional=True)
         self.x_sets = self._per_subsystem(
             "state_sets", state_sets if state_sets is not None else [None] * self.m, "states", optional=True)
-        self.sigma_bounds = self._per_subsystem("sigma_bounds", sigma_bounds, "states")
-        self.shapes = self._per_subsystem("deviation_shapes", deviation_shapes, "states")
+        self.sigma_bounds = self._required("sigma_bounds", sigma_bounds)
+        self.shapes = self._required("deviation_shapes", deviation_shapes)
         self._check_structure()
         self.k, self.l = self._gains(gains)
         a, lam = partition.model.a, tuning.contraction
@@ -397,6 +397,11 @@ class _Builder:
             if s.is_empty() or (s.b <= INTERIOR_MARGIN).any():
                 raise ValueError(f"{arg}: the set of {sub.name} must hold the origin in its interior")
         return list(sets)
+
+    def _required(self, arg: str, sets: Sequence[Polytope]) -> list[Polytope]:
+        """A state-space set for every subsystem (None not allowed)."""
+        checked = self._per_subsystem(arg, sets, "states")
+        return [s for s in checked if s is not None]
 
     def _check_structure(self) -> None:
         """Section 3.2: C block diagonal; B's off-diagonal blocks go to the observer error."""
@@ -482,7 +487,9 @@ class _Builder:
             for j, sub in enumerate(self.subs):
                 b_ij = self.b_off[i][:, list(sub.inputs)]
                 if np.any(b_ij):
-                    h += self.u_sets[j].support(shape.A @ b_ij)  # type: ignore[union-attr]
+                    u_j = self.u_sets[j]
+                    assert u_j is not None  # checked in _check_structure
+                    h += np.asarray(u_j.support(shape.A @ b_ij))
             out.append(h)
         return out
 
@@ -507,11 +514,11 @@ class _Builder:
         stacked = np.vstack([dirs @ pk for pk in powers])  # rows dᵀ F^k
 
         def summed(m: Polytope, mat: FloatArray) -> FloatArray:
-            return m.support(stacked @ mat).reshape(n_terms, len(dirs)).sum(axis=0)
+            return np.asarray(m.support(stacked @ mat)).reshape(n_terms, len(dirs)).sum(axis=0)
 
         g = np.zeros((len(dirs), self.m))
         for j in self._in_neighbours(i):
-            g[:, j] = summed(self.shapes[j], self.blk(self.part.model.a, i, j))  # type: ignore[arg-type]
+            g[:, j] = summed(self.shapes[j], self.blk(self.part.model.a, i, j))
         return g, summed(sigma[i], -self.l[i] @ self.c[i])
 
     def _deviation_sets(self, sigma: list[Polytope]) -> tuple[list[Polytope], FloatArray]:
@@ -519,23 +526,23 @@ class _Builder:
         rows, rhs = [], []
         for i in range(self.m):
             shape = self.shapes[i]
-            g, beta = self._tube_support(i, shape.A, sigma)  # type: ignore[union-attr]
-            g[:, i] -= theta * shape.b  # type: ignore[union-attr]
+            g, beta = self._tube_support(i, shape.A, sigma)
+            g[:, i] -= theta * shape.b
             rows.append(g)
             rhs.append(-beta)
-            if self.u_sets[i] is not None:
-                u = self.u_sets[i]
-                g, beta = self._tube_support(i, u.A @ self.k[i], sigma)  # type: ignore[union-attr]
+            u = self.u_sets[i]
+            if u is not None:
+                g, beta = self._tube_support(i, u.A @ self.k[i], sigma)
                 rows.append(g)
-                rhs.append(share * u.b - beta)  # type: ignore[union-attr]
-            if self.x_sets[i] is not None:
-                x = self.x_sets[i]
-                g, beta = self._tube_support(i, x.A, sigma)  # type: ignore[union-attr]
+                rhs.append(share * u.b - beta)
+            x = self.x_sets[i]
+            if x is not None:
+                g, beta = self._tube_support(i, x.A, sigma)
                 rows.append(g)
-                rhs.append(share * x.b - beta - sigma[i].support(x.A))  # type: ignore[union-attr]
+                rhs.append(share * x.b - beta - np.asarray(sigma[i].support(x.A)))
         mu = _max_scalings(np.vstack(rows), np.concatenate(rhs),
                            "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i")
-        return [shape.scale(mi) for shape, mi in zip(self.shapes, mu)], mu  # type: ignore[arg-type]
+        return [shape.scale(mi) for shape, mi in zip(self.shapes, mu)], mu
 
     def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
         """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i."""
@@ -575,7 +582,9 @@ class _Builder:
                        ) -> tuple[list[Polytope], FloatArray]:
         shapes = []
         for i in range(self.m):
-            admissible = [s for s in (x_hat[i], u_hat[i].preimage(self.k[i]) if u_hat[i] else None) if s]
+            u_hat_i = u_hat[i]
+            by_input = None if u_hat_i is None else u_hat_i.preimage(self.k[i])  # {x : K_i x ∈ Û_i}
+            admissible = [s for s in (x_hat[i], by_input) if s is not None]
             if not admissible:
                 raise ValueError(f"input_sets: {self.names[i]} has neither state nor input constraints, "
                                  "so no bounded terminal set can be designed")
