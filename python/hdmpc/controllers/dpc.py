@@ -62,7 +62,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -294,8 +294,6 @@ class DpcDesign:
     """f: X̂_i^F = f_i T_i."""
     terminal_gamma: float
     """γ: P_i = γ P_i⁰ meets (3.18)."""
-    observer_disturbance: tuple[FloatArray, ...] = field(default=())
-    """B_off blocks per subsystem (rows of i, all inputs) left out of the observer (3.3)."""
 
     @classmethod
     def build(
@@ -468,7 +466,7 @@ class _Builder:
             )
             for i in range(self.m)
         )
-        return DpcDesign(self.part, t, locals_, s, mu, f, gamma, tuple(self.b_off))
+        return DpcDesign(self.part, t, locals_, s, mu, f, gamma)
 
     def _collective(self, diagonal: list[FloatArray]) -> FloatArray:
         return _with_diagonal(self.part.model.a, self.part, diagonal)
@@ -817,8 +815,6 @@ class DpcSnapshot:
 
 class DpcController:
     """The on-line DPC loop over all subsystems of a `DpcDesign`."""
-
-    name = "dpc"
 
     def __init__(self, design: DpcDesign) -> None:
         if not isinstance(design, DpcDesign):
