@@ -450,3 +450,15 @@ def test_cli_trucks_bad_arguments_exit_2_with_one_line(args, allowed):
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert allowed in proc.stderr
+
+
+def test_cli_trucks_exit_1_when_a_check_fails(tmp_path, monkeypatch, capsys):
+    """20 samples (2 s) cannot bring 5 m to 1e-3: the convergence check fails, visibly."""
+    import hdmpc.benchmarks.trucks as trucks
+    from hdmpc.cli import main
+
+    short = TrucksExperiment(n_samples=20)
+    monkeypatch.setattr(trucks, "run_trucks", lambda: run_trucks(short))
+    assert main(["trucks", "--out", str(tmp_path), "--no-plots"]) == 1
+    assert "NOT converged" in capsys.readouterr().out
+    assert json.loads((tmp_path / "results.json").read_text())["checks"]["passed"] is False
