@@ -636,19 +636,19 @@ class _Qp:
             dyn[r, self.x(k + 1)] = np.eye(n)
             dyn[r, self.x(k)] = -loc.a
             dyn[r, self.u(k)] = -loc.b
-        self.z_rows = self._rows(-loc.z.A, loc.z.b, [0], self.x)
-        self.e_rows = self._rows(loc.e.A, loc.e.b, list(range(N)), self.x)
-        blocks = [self.z_rows, self.e_rows]
+        # the order matters: solve() rewrites the Z and E right-hand sides by position
+        blocks = [self._rows(-loc.z.A, loc.z.b, [0], self.x),
+                  self._rows(loc.e.A, loc.e.b, list(range(N)), self.x)]
         if loc.x_hat is not None:
             blocks.append(self._rows(loc.x_hat.A, loc.x_hat.b, list(range(N)), self.x))
         if loc.u_hat is not None:
             blocks.append(self._rows(loc.u_hat.A, loc.u_hat.b, list(range(N)), self.u))
         blocks.append(self._rows(loc.terminal.A, loc.terminal.b, [N], self.x))
-        self.a = np.vstack([dyn] + [blk[0] for blk in blocks])
+        a = np.vstack([dyn] + [blk[0] for blk in blocks])
         self.b = np.concatenate([np.zeros(N * n)] + [blk[1] for blk in blocks])
         self.n_dyn, self.n_z = N * n, len(loc.z.b)
         cones = [("zero", self.n_dyn), ("nonneg", len(self.b) - self.n_dyn)]
-        self.program = _core.ConicProgram(hess, np.zeros(nz), self.a, self.b, cones)
+        self.program = _core.ConicProgram(hess, np.zeros(nz), a, self.b, cones)
         self.loc = loc
         self.counters = SolveCounters()
         self.n_variables, self.n_constraints = nz, len(self.b)
