@@ -3,6 +3,8 @@
 
 use nalgebra::DMatrix;
 
+const EIGEN_NOISE: f64 = 1e-13;
+
 /// Splits ℝⁿ into the range of the columns of `m` (singular values above `tol`) and its
 /// orthogonal complement, both as orthonormal columns.
 pub fn range_and_complement(m: &DMatrix<f64>, tol: f64) -> (DMatrix<f64>, DMatrix<f64>) {
@@ -10,10 +12,12 @@ pub fn range_and_complement(m: &DMatrix<f64>, tol: f64) -> (DMatrix<f64>, DMatri
     // Eigenvalues of M Mᵀ are the squared singular values; its eigenvectors span all of ℝⁿ,
     // which the thin SVD would not give for the complement.
     let eig = (m * m.transpose()).symmetric_eigen();
+    // Exact zeros come out of the eigensolver as ~1e-16·λ_max, which tol² may not cover.
+    let cut = (tol * tol).max(EIGEN_NOISE * eig.eigenvalues.amax());
     let (mut range, mut complement) = (Vec::new(), Vec::new());
     for i in 0..n {
         let col = eig.eigenvectors.column(i).into_owned();
-        if eig.eigenvalues[i] > tol * tol {
+        if eig.eigenvalues[i] > cut {
             range.push(col);
         } else {
             complement.push(col);

@@ -6,6 +6,12 @@
 
 use nalgebra::{DMatrix, DVector};
 
+/// Relative slack below which a vertex is classified as on a hyperplane. The combinatorial
+/// adjacency test needs incidence sets that are consistent with each other; a coarser
+/// (geometric) tolerance merges distinct near-degenerate vertices and then loses edges, which
+/// was seen to cut whole regions off Minkowski sums of clustered points in 3-D.
+const DEGENERACY: f64 = 1e-9;
+
 /// Incidence set as a bit set over the rows (the polytope's rows, then 2n box facets).
 #[derive(Clone, Debug)]
 struct Bits(Vec<u64>);
@@ -43,7 +49,8 @@ struct Vertex {
 
 /// Vertices of {x : A x ≤ b} ∩ [lo, hi] where the box must strictly contain the polytope (its
 /// facets then never appear in the result) and the polytope must be full-dimensional. A point
-/// within `tol` of a hyperplane (rows of unit norm) counts as lying on it.
+/// within `tol` (at most 1e-9 of the box size) of a hyperplane (rows of unit norm) counts as
+/// lying on it.
 pub fn vertices_in_box(
     a: &DMatrix<f64>,
     b: &[f64],
@@ -52,6 +59,8 @@ pub fn vertices_in_box(
     tol: f64,
 ) -> Vec<DVector<f64>> {
     let (m, n) = a.shape();
+    let size = lo.iter().chain(hi).fold(1.0f64, |s, v| s.max(v.abs()));
+    let tol = tol.min(DEGENERACY * size);
     let bits = m + 2 * n;
     let mut verts: Vec<Vertex> = (0..1usize << n)
         .map(|mask| {

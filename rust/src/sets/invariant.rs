@@ -2,7 +2,7 @@
 //! minimal RPI set, the (robust) maximal positively invariant set of Gilbert & Tan (1991), and
 //! the maximal control invariant set by the pre-set iteration X_{k+1} = Pre(X_k) ∩ X_k.
 
-use super::polytope::{ensure_tol, hull, Polytope};
+use super::polytope::{ensure_tol, extreme_points, hull, Polytope};
 use super::zonotope::Zonotope;
 use crate::error::{ensure_finite, HdmpcError, Result};
 use crate::linalg::{ensure_shape, ensure_square, spectral_radius};
@@ -148,7 +148,7 @@ fn finish_mrpi(
                     .flat_map(|p| image.iter().map(move |v| p + v))
                     .collect();
                 // Only the extreme points of each partial sum feed the next one.
-                points = hull(&sums, n, tol)?.vertices(tol)?;
+                points = extreme_points(&sums, n, tol)?;
             }
             (hull(&points, n, tol)?.scale(scale)?, None)
         }

@@ -337,9 +337,15 @@ impl Polytope {
                     a: reduced.a,
                 }));
             }
-            let eq: Vec<usize> = (0..reduced.a.nrows())
-                .filter(|&i| duals[i] > DUAL_SUPPORT)
-                .collect();
+            let mut eq = Vec::new();
+            for i in (0..reduced.a.nrows()).filter(|&i| duals[i] > DUAL_SUPPORT) {
+                // A dual can sit above the threshold on a degenerate optimum; an implicit
+                // equality is confirmed when min a_iᵀz over the set reaches b_i.
+                let row: Vec<f64> = reduced.a.row(i).iter().map(|v| -v).collect();
+                if reduced.b[i] + reduced.support(&row)? <= tol {
+                    eq.push(i);
+                }
+            }
             let e = select_rows(&reduced.a, &eq);
             let rhs = DVector::from_iterator(eq.len(), eq.iter().map(|&i| reduced.b[i]));
             let null = null_space(&e, 1e-9);
@@ -599,6 +605,24 @@ pub(crate) fn hull(points: &[DVector<f64>], n: usize, tol: f64) -> Result<Polyto
     }
     let a = DMatrix::from_rows(&rows.iter().map(|r| r.transpose()).collect::<Vec<_>>());
     Ok(Polytope::normalized(&a, &DVector::from_vec(rhs)))
+}
+
+/// The points that are vertices of their hull: those whose active facets (within tol) have
+/// normals spanning ℝⁿ. Cheaper and LP-free compared with enumerating the hull's vertices.
+pub(crate) fn extreme_points(
+    points: &[DVector<f64>],
+    n: usize,
+    tol: f64,
+) -> Result<Vec<DVector<f64>>> {
+    let h = hull(points, n, tol)?;
+    let extreme = points.iter().filter(|p| {
+        let active: Vec<usize> = (0..h.a.nrows())
+            .filter(|&i| h.b[i] - h.a.row(i).transpose().dot(p) <= tol)
+            .collect();
+        let normals = select_rows(&h.a, &active);
+        range_and_complement(&normals.transpose(), 1e-9).0.ncols() == n
+    });
+    Ok(dedup(extreme.cloned().collect(), tol))
 }
 
 /// Vertices of {y : z_iᵀ y ≤ 1} for points z_i (columns) whose hull has 0 in its interior: each
