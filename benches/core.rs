@@ -72,18 +72,7 @@ fn qp_solve(c: &mut Criterion) {
                 iterative_refinement,
                 ..Default::default()
             };
-            let mut solver = QpSolver::new(qp, &options).unwrap();
-            let mut i = 0;
-            group.bench_with_input(BenchmarkId::new(id, horizon), &horizon, |bench, _| {
-                bench.iter(|| {
-                    i = (i + 1) % xs.len();
-                    let params = MpcParams {
-                        x0: xs[i].clone(),
-                        ..Default::default()
-                    };
-                    solver.solve(black_box(&params)).unwrap()
-                })
-            });
+            bench_solver(&mut group, id, horizon, qp, options, &xs, 4);
         }
     }
     group.finish();
@@ -121,19 +110,16 @@ fn qp_long_horizon(c: &mut Criterion) {
     ];
     for horizon in [25, 100] {
         for (form, backend, id) in variants {
+            let options = SolverOptions {
+                backend,
+                ..Default::default()
+            };
             let qp =
                 ParametricQp::build(&fourtank_regulation_spec(horizon).unwrap(), form).unwrap();
-            bench_solver(&mut group, id, horizon, qp, backend, &xs, 4);
+            bench_solver(&mut group, id, horizon, qp, options.clone(), &xs, 4);
             let qp = ParametricQp::build(&agent_spec(horizon), form).unwrap();
-            bench_solver(
-                &mut group,
-                &format!("agent_{id}"),
-                horizon,
-                qp,
-                backend,
-                &xs,
-                2,
-            );
+            let agent_id = format!("agent_{id}");
+            bench_solver(&mut group, &agent_id, horizon, qp, options, &xs, 2);
         }
     }
     group.finish();
@@ -144,14 +130,10 @@ fn bench_solver(
     id: &str,
     horizon: usize,
     qp: ParametricQp,
-    backend: Backend,
+    options: SolverOptions,
     xs: &[Vec<f64>],
     nx: usize,
 ) {
-    let options = SolverOptions {
-        backend,
-        ..Default::default()
-    };
     let mut solver = QpSolver::new(qp, &options).unwrap();
     let mut i = 0;
     group.bench_with_input(BenchmarkId::new(id, horizon), &horizon, |bench, _| {

@@ -210,6 +210,26 @@ class Accounted(Protocol):
     def solver_name(self) -> str: ...
 
 
+def account(problems: Sequence[Accounted], samples: int, channel: Channel,
+            events: dict[str, int]) -> ControllerReport:
+    """The computation (from the QPs' counters) and communication (from the channel) of a run."""
+    solves = sum(p.counters.solves for p in problems)
+    return ControllerReport(
+        samples=samples,
+        qps_per_step=solves / max(1, samples),
+        qp_variables=max(p.n_variables for p in problems),
+        qp_constraints=max(p.n_constraints for p in problems),
+        solver_time_s=sum(p.counters.solver_time_s for p in problems),
+        solver_iterations_per_qp=sum(p.counters.iterations for p in problems) / max(1, solves),
+        fallbacks=sum(p.counters.fallbacks for p in problems),
+        soft_violations=sum(p.counters.soft_violations for p in problems),
+        floats=channel.mean_floats_per_agent(),
+        transmissions=channel.mean_transmissions_per_agent(),
+        solvers=sorted({p.solver_name for p in problems}),
+        events=events,
+    )
+
+
 class Controller(ABC):
     """Base of the benchmark controllers; subclasses implement `step` like their paper's box."""
 
@@ -257,22 +277,7 @@ class Controller(ABC):
         return u
 
     def report(self) -> ControllerReport:
-        probs = self.problems()
-        solves = sum(p.counters.solves for p in probs)
-        return ControllerReport(
-            samples=self.samples,
-            qps_per_step=solves / max(1, self.samples),
-            qp_variables=max(p.n_variables for p in probs),
-            qp_constraints=max(p.n_constraints for p in probs),
-            solver_time_s=sum(p.counters.solver_time_s for p in probs),
-            solver_iterations_per_qp=sum(p.counters.iterations for p in probs) / max(1, solves),
-            fallbacks=sum(p.counters.fallbacks for p in probs),
-            soft_violations=sum(p.counters.soft_violations for p in probs),
-            floats=self.channel.mean_floats_per_agent(),
-            transmissions=self.channel.mean_transmissions_per_agent(),
-            solvers=sorted({p.solver_name for p in probs}),
-            events=self.events(),
-        )
+        return account(self.problems(), self.samples, self.channel, self.events())
 
     def events(self) -> dict[str, int]:
         """Counted events beyond fallbacks and soft-constraint use; none by default."""

@@ -73,7 +73,7 @@ from ..comm import Channel
 from ..models import PartitionedModel
 from ..mpc import SolveCounters
 from ..sets import Polytope, max_positively_invariant, mrpi_outer
-from .base import ControllerReport
+from .base import ControllerReport, account
 
 MIN_SCALING = 1e-6
 """Lower bound of the LP scalings: keeps every designed set a neighbourhood of the origin."""
@@ -876,19 +876,4 @@ class DpcController:
         return {k: sum(a.events[k] for a in self.agents) for k in self.agents[0].events}
 
     def report(self) -> ControllerReport:
-        qps = [a.qp for a in self.agents]
-        solves = sum(q.counters.solves for q in qps)
-        return ControllerReport(
-            samples=self.samples,
-            qps_per_step=solves / max(1, self.samples),
-            qp_variables=max(q.n_variables for q in qps),
-            qp_constraints=max(q.n_constraints for q in qps),
-            solver_time_s=sum(q.counters.solver_time_s for q in qps),
-            solver_iterations_per_qp=sum(q.counters.iterations for q in qps) / max(1, solves),
-            fallbacks=sum(q.counters.fallbacks for q in qps),
-            soft_violations=0,
-            floats=self.channel.mean_floats_per_agent(),
-            transmissions=self.channel.mean_transmissions_per_agent(),
-            solvers=["clarabel"],
-            events=self.events(),
-        )
+        return account([a.qp for a in self.agents], self.samples, self.channel, self.events())

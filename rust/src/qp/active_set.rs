@@ -457,15 +457,16 @@ fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use nalgebra::DVector;
 
-    /// Uniform in [−1, 1) from a 64-bit LCG (Knuth's MMIX constants).
-    struct Lcg(u64);
+    /// Uniform in [−1, 1) from a 64-bit LCG (Knuth's MMIX constants): the QP tests need
+    /// variety, not statistics.
+    pub(crate) struct Lcg(pub(crate) u64);
 
     impl Lcg {
-        fn next(&mut self) -> f64 {
+        pub(crate) fn next(&mut self) -> f64 {
             self.0 = self
                 .0
                 .wrapping_mul(6364136223846793005)
@@ -477,7 +478,7 @@ mod tests {
             DMatrix::from_fn(rows, cols, |_, _| self.next())
         }
 
-        fn vector(&mut self, len: usize) -> Vec<f64> {
+        pub(crate) fn vector(&mut self, len: usize) -> Vec<f64> {
             (0..len).map(|_| self.next()).collect()
         }
 

@@ -1075,21 +1075,10 @@ mod tests {
     };
     use nalgebra::{DMatrix, DVector};
 
-    /// A deterministic pseudo-random stream (the tests need variety, not statistics).
-    struct Lcg(u64);
+    use crate::qp::active_set::tests::Lcg;
 
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        }
-
-        fn vec(&mut self, n: usize, scale: f64) -> Vec<f64> {
-            (0..n).map(|_| scale * self.next()).collect()
-        }
+    fn scaled(rng: &mut Lcg, n: usize, scale: f64) -> Vec<f64> {
+        rng.vector(n).into_iter().map(|v| scale * v).collect()
     }
 
     fn random_spec(rng: &mut Lcg, nx: usize, nu: usize, horizon: usize) -> MpcSpec {
@@ -1137,11 +1126,11 @@ mod tests {
                 let p = MpcParams {
                     x0: {
                         let scale = if rng.next() > 0.0 { 1.5 } else { 0.05 };
-                        rng.vec(nx, scale)
+                        scaled(&mut rng, nx, scale)
                     },
-                    x_ref: rng.vec(nx, 0.2),
-                    c: rng.vec(horizon * nx, 0.05),
-                    u_lin: rng.vec(horizon * nu, 0.3),
+                    x_ref: scaled(&mut rng, nx, 0.2),
+                    c: scaled(&mut rng, horizon * nx, 0.05),
+                    u_lin: scaled(&mut rng, horizon * nu, 0.3),
                     ..Default::default()
                 };
                 let (a, b) = (ipm.solve(&p).unwrap(), exact.solve(&p).unwrap());
