@@ -47,8 +47,8 @@ def disturbance_systems(draw):
     n = draw(st.integers(2, 3))
     rng = _rng(draw(st.integers(0, 2**31 - 1)))
     a = _schur(rng, n, draw(st.floats(0.2, 0.7)))
-    # Polytope W only in 2-D: in 3-D the vertex route of mRPI hits a known vertex-enumeration
-    # failure (see test_known_failure_3d_polytope_mrpi); 3-D boxes go through the zonotope route.
+    # Polytope W only in 2-D (3-D polytope W is covered by test_3d_polytope_mrpi_with_many_nearly_
+    # parallel_facets; random ones are too slow here); 3-D boxes go through the zonotope route.
     if n == 3 or draw(st.booleans()):
         r = rng.uniform(0.1, 1.0, n)
         w = Zonotope(np.zeros(n), np.diag(r)) if n == 3 else Polytope.from_box(-r, r)
@@ -421,9 +421,9 @@ def test_bad_inputs_raise_errors_naming_the_argument():
         max_control_invariant(np.eye(2), np.ones((3, 1)), box, Polytope.from_box([-1], [1]))
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: DD vertex enumeration of a 3-D H-rep with many "
-                   "nearly parallel facets loses vertices (found by the mRPI property test)")
-def test_known_failure_3d_polytope_mrpi():
+def test_3d_polytope_mrpi_with_many_nearly_parallel_facets():
+    """Regression: DD vertex enumeration used to drop vertices of this 3-D H-rep (and facets of
+    the intermediate hulls), so the mRPI set was not RPI."""
     a = np.array([[0.10128057, 0.24079213, 0.0968414], [-0.38191709, 0.2653332, 0.13081927],
                   [-0.15736521, 0.17030864, 0.10684546]])
     pts = np.array([[-0.94488177, 0.50702622, 0.07628663], [-0.34053657, 0.57685741, -0.39361034],

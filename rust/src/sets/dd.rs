@@ -6,11 +6,15 @@
 
 use nalgebra::{DMatrix, DVector};
 
-/// Relative slack below which a vertex is classified as on a hyperplane. The combinatorial
-/// adjacency test needs incidence sets that are consistent with each other; a coarser
-/// (geometric) tolerance merges distinct near-degenerate vertices and then loses edges, which
-/// was seen to cut whole regions off Minkowski sums of clustered points in 3-D.
-const DEGENERACY: f64 = 1e-9;
+/// Relative slack below which a vertex is classified as on a hyperplane: round-off level only.
+/// The combinatorial adjacency test is exact only if the incidence sets are those of a real
+/// polytope. A wider band (1e-9 was used) declares vertices incident to hyperplanes that merely
+/// pass near them; with many nearly parallel rows (hulls of clustered points, Minkowski sums,
+/// flat sets whose paired rows have offsets ~1e-18) a third vertex then seems to contain the
+/// common rows of a true edge, the edge is rejected and its new vertex is never created:
+/// vertices (or polar vertices, i.e. hull facets) silently vanish. Near-degenerate vertices
+/// split into near-duplicates instead, which the callers merge within their `tol`.
+const DEGENERACY: f64 = 1e-12;
 
 /// Incidence set as a bit set over the rows (the polytope's rows, then 2n box facets).
 #[derive(Clone, Debug)]
