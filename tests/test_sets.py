@@ -432,3 +432,77 @@ def test_3d_polytope_mrpi_with_many_nearly_parallel_facets():
     z = mrpi_outer(a, Polytope.from_vertices(pts), 1e-2).set
     v = z.vertices()
     assert ((v @ a.T @ z.A.T).max(axis=0) + _support_points(pts, z.A) <= z.b + SLACK).all()
+
+
+# Bug-2 regressions: flat images whose paired rows have offsets ~±1e-18 (a rank-1 map of a polygon
+# through the origin) came out as a single vertex and were then lost in Minkowski sums.
+_SEG_A = np.array([[1, 0], [-1, 0], [0, 1], [0, -1],
+                   [-0.8903043038222094, 0.45536605779927336], [0.8903043038222094, -0.45536605779927336],
+                   [-0.9375762353432617, 0.3477798195979125], [0.9375762353432617, -0.3477798195979125]])
+_SEG_B = np.array([0.09999999999188522, 0.09999999999188522, 0.29999999997565563, 0.29999999997565563,
+                   0.1238698405277173, 0.1238698405277173, 0.10672926551921312, 0.10672926551921312])
+
+
+def test_rank_one_image_through_the_origin_is_a_segment_and_survives_a_sum():
+    p = Polytope(_SEG_A, _SEG_B)
+    m = np.array([[0.8917363007363021, 0.0], [1.9240857509186433, 0.0]])
+    # Independent reference: the images of P's vertices (x₁ ∈ [−0.1, 0.1] on P, from its box rows).
+    images = p.vertices() @ m.T
+    extent = np.abs(images).max(axis=0)
+    np.testing.assert_allclose(extent, [0.1 * m[0, 0], 0.1 * m[1, 0]], rtol=1e-6)
+    seg = p.linear_map(m)
+    v = seg.vertices()
+    assert len(v) == 2
+    np.testing.assert_allclose(np.sort(v, axis=0), [-extent, extent], atol=1e-7)
+    s = seg.minkowski_sum(Polytope.from_box([-1e-3, -1e-3], [1e-3, 1e-3]))
+    lb, ub = s.bounding_box()
+    np.testing.assert_allclose(ub, extent + 1e-3, atol=1e-7)
+    np.testing.assert_allclose(lb, -extent - 1e-3, atol=1e-7)
+
+
+def test_flat_polygon_in_three_dimensions_mapped_and_summed():
+    rng = _rng(7)
+    p = Polytope(_SEG_A, _SEG_B)
+    m = rng.normal(size=(3, 2))  # rank 2: P's image is a flat polygon in ℝ³ through the origin
+    images = p.vertices() @ m.T
+    flat = p.linear_map(m)
+    assert flat.volume() == 0.0
+    d = _directions(rng, 3, 40)
+    np.testing.assert_allclose(flat.support(d), _support_points(images, d), atol=SLACK)
+    np.testing.assert_allclose(_support_points(flat.vertices(), d), _support_points(images, d), atol=SLACK)
+    # Summed with another flat set (a segment along a fixed direction) and with a small cube.
+    seg_dir = np.array([0.3, -0.2, 0.5])
+    seg = Polytope(_SEG_A, _SEG_B).linear_map(np.outer(seg_dir, [1.0, 0.0]))
+    cube = Polytope.from_box(-1e-3 * np.ones(3), 1e-3 * np.ones(3))
+    total = flat.minkowski_sum(seg).minkowski_sum(cube)
+    expect = (_support_points(images, d) + 0.1 * np.abs(d @ seg_dir) + 1e-3 * np.abs(d).sum(axis=1))
+    np.testing.assert_allclose(total.support(d), expect, atol=SLACK)
+
+
+@st.composite
+def maps_of_polytopes(draw):
+    n = draw(st.integers(2, 3))
+    k = draw(st.integers(1, 3))
+    rank = draw(st.integers(0, min(n, k)))
+    rng = _rng(draw(st.integers(0, 2**31 - 1)))
+    pts = rng.normal(size=(draw(st.integers(n + 1, 8)), n))
+    m = rng.normal(size=(k, rank)) @ rng.normal(size=(rank, n)) if rank else np.zeros((k, n))
+    if draw(st.booleans()):
+        pts = pts - pts.mean(axis=0)  # images through the origin: paired offsets ~0
+    return pts, m, rng
+
+
+@given(maps_of_polytopes())
+def test_linear_map_support_equals_the_maximum_over_mapped_vertices(case):
+    pts, m, rng = case
+    p = Polytope.from_vertices(pts)
+    image = p.linear_map(m)
+    mapped = p.vertices() @ m.T
+    d = _directions(rng, m.shape[0])
+    np.testing.assert_allclose(image.support(d), _support_points(mapped, d), atol=SLACK)
+    np.testing.assert_allclose(_support_points(image.vertices(), d), _support_points(mapped, d), atol=SLACK)
+    # Minkowski sums with flat operands: the image, and the image plus a small box.
+    box = Polytope.from_box(-0.01 * np.ones(m.shape[0]), 0.01 * np.ones(m.shape[0]))
+    for q, h_q in [(image, _support_points(mapped, d)), (box, 0.01 * np.abs(d).sum(axis=1))]:
+        s = image.minkowski_sum(q)
+        np.testing.assert_allclose(s.support(d), _support_points(mapped, d) + h_q, atol=SLACK)
