@@ -154,22 +154,6 @@ def _invariant_product_scalings(
     return _max_scalings(np.vstack(rows), np.concatenate(rhs), what)
 
 
-def _sum_of_images(terms: Sequence[tuple[FloatArray, Polytope]]) -> Polytope:
-    """⊕_k M_k P_k, as the hull of all sums of one mapped vertex per term.
-
-    TEMPORARY workaround for hdmpc.sets at 112827c: the vertices of a flat image such as
-    (−L_i C_i) Σ_i (a rank-1 map, a segment) can come back as a single point when its paired
-    facet offsets are ±1e-18, so `linear_map(...).minkowski_sum(...)` silently dropped that
-    term of W_i. Replace by those two calls once `Polytope.vertices` handles it.
-    """
-    n = terms[0][0].shape[0]
-    points = np.zeros((1, n))
-    for m, p in terms:
-        mapped = p.vertices() @ m.T
-        points = (points[:, None, :] + mapped[None, :, :]).reshape(-1, n)
-    return Polytope.from_vertices(points)
-
-
 def _with_diagonal(base: FloatArray, partition: PartitionedModel, blocks: Sequence[FloatArray]) -> FloatArray:
     """`base` with its subsystem diagonal blocks replaced by `blocks` (partition order)."""
     out = base.copy()
@@ -544,9 +528,9 @@ class _Builder:
 
     def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
         """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i."""
-        terms = [(-self.l[i] @ self.c[i], sigma[i])]
-        terms += [(self.blk(self.part.model.a, i, j), deviation[j]) for j in self._in_neighbours(i)]
-        w = _sum_of_images(terms)
+        w = sigma[i].linear_map(-self.l[i] @ self.c[i])
+        for j in self._in_neighbours(i):
+            w = w.minkowski_sum(deviation[j].linear_map(self.blk(self.part.model.a, i, j)))
         return mrpi_outer(self.f_ctrl[i], w, self.tuning.mrpi_eps).set.remove_redundancy()
 
     def _e_set(self, i: int, deviation: Polytope, z: Polytope) -> Polytope:
