@@ -4,7 +4,7 @@ for boxes and zonotopes, simulated trajectories, the shoelace formula."""
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, event, given
 from hypothesis import strategies as st
 
 from hdmpc.sets import (
@@ -223,6 +223,35 @@ def test_double_integrator_control_invariant_set(x_lb, x_ub, u_max):
         if x.contains(out):
             lo, hi = _input_interval(c, a, b, out, -u_max, u_max)
             assert lo > hi - 1e-9, f"{out} outside C can still be kept in C"
+
+
+@given(st.integers(0, 2**31 - 1), st.floats(0.5, 1.3), st.floats(0.2, 1.0))
+def test_control_invariant_set_of_random_systems_is_invariant_and_admissible(seed, rho, u_max):
+    """Random 2-state, 1-input systems (stable or not), box X and U: C ⊆ X, and every vertex of
+    C has an admissible input that keeps it in C, to the hull's documented accuracy (facets may
+    move out by tol = 1e-7 per operation, and C is the result of many): the best admissible
+    input leaves A v + B u at most 1e-6 outside C."""
+    rng = _rng(seed)
+    a = _schur(rng, 2, rho)
+    b = rng.normal(size=(2, 1))
+    x = Polytope.from_box(-rng.uniform(0.5, 2.0, 2), rng.uniform(0.5, 2.0, 2))
+    u = Polytope.from_box([-u_max], [u_max])
+    try:
+        c = max_control_invariant(a, b, x, u, max_iterations=60).set
+    except ValueError as err:
+        assume("max_iterations" not in str(err))
+        raise
+    if c.is_empty():
+        event("empty C")
+        return
+    assert x.contains_set(c)
+    grid = np.linspace(-u_max, u_max, 2001)
+    for v in c.vertices():
+        lo, hi = _input_interval(c, a, b, v, -u_max, u_max)
+        candidates = np.concatenate([grid, np.clip([lo, hi, 0.5 * (lo + hi)], -u_max, u_max)])
+        successors = (a @ v)[None, :] + candidates[:, None] * b[:, 0][None, :]
+        excess = (successors @ c.A.T - c.b).max(axis=1).min()
+        assert excess <= 1e-6, f"vertex {v}: every admissible input leaves C by {excess}"
 
 
 @st.composite
