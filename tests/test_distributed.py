@@ -84,12 +84,12 @@ def test_cooperative_game_refuses_an_unknown_option_set():
         _game(option_set="4x4")
 
 
-def _centralized_problem(ctrl, design, horizon):
+def _centralized_problem(ctrl, design, horizon, control_horizon=None):
     """The centralized regulation QP (its weights and terminal weight) at the agents' own
     estimates and targets: the optimum the iterative schemes must reach."""
     from hdmpc import MpcProblem
 
-    tuning = MpcTuning(horizon=horizon)
+    tuning = MpcTuning(horizon=horizon, control_horizon=control_horizon)
     q, r = tuning.weights(design)
     nx, nu = design.model.nx, design.model.nu
     x0, d, x_s, u_s = np.zeros(nx), np.zeros(nx), np.zeros(nx), np.zeros(nu)
@@ -99,7 +99,7 @@ def _centralized_problem(ctrl, design, horizon):
         x0[idx], d[idx], x_s[idx], u_s[inp] = a.x_hat, a.d_hat, a.x_s, a.u_s
     (x_lo, x_hi), u_b = design.deviation_bounds()
     prob = MpcProblem(design.model, horizon, q, r, (x_lo, x_hi), u_b, p=tuning.terminal_weight(design),
-                      form="condensed", solver="active-set")
+                      form="condensed", solver="active-set", control_horizon=control_horizon)
     return prob.solve(x0, x_ref=x_s, u_ref=u_s, c=d)
 
 
@@ -121,6 +121,26 @@ def test_iterative_schemes_converge_to_the_centralized_optimum(scheme, h):
         gaps.append(float(np.abs(plans - reference.inputs).max()))
     assert gaps[-1] < 1e-6, gaps
     assert gaps[0] > gaps[1] > gaps[2] > gaps[3], gaps
+
+
+@pytest.mark.parametrize("h", [(0.65, 0.66, 0.65, 0.66), (0.40, 0.90, 0.30, 1.20)])
+def test_sd_dmpc_reaches_the_centralized_optimum_at_the_table_horizon(h):
+    """The same at Table 2.2's N = 100 with the default control horizon (N_c = 3) and damping:
+    the blocked centralized plan is reached (the damping 0.5 of the first build limit-cycled
+    here)."""
+    design = fourtank_design(FourTank().params, EXP.ts_s)
+    tuning = SensitivityDrivenDmpcKf.default_tuning()
+    gaps = []
+    for iterations in (1, 10, 300):
+        ctrl = SensitivityDrivenDmpcKf(design, tuning, max_iterations=iterations, tolerance=1e-12)
+        ctrl.step(np.array(h), np.array([0.5, 0.75]))
+        reference = _centralized_problem(ctrl, design, tuning.horizon, tuning.control_horizon)
+        plans = np.zeros_like(reference.inputs)
+        for a in ctrl.agents:
+            plans[:, a.view.inputs] = a.plan
+        gaps.append(float(np.abs(plans - reference.inputs).max()))
+    assert gaps[-1] < 1e-6, gaps
+    assert gaps[0] > gaps[1] > gaps[2], gaps
 
 
 @pytest.mark.parametrize("scheme", ["sd-dmpc-kf", "serial"])

@@ -17,8 +17,11 @@ Per sample, each agent i (neighbour j):
 J_i is agent i's share of the centralized cost: its stage costs, the P_ii block of the
 centralized terminal weight and its half of the cross term (`LocalCost`). A fixed point
 satisfies the first-order conditions of the centralized MPC under both agents' constraints,
-which is why the scheme reaches the centralized regulation optimum. The damping ω (default 0.5)
-and the shifted start are choices of ours; the paper's are not public.
+which is why the scheme reaches the centralized regulation optimum. The damping ω and the shifted
+start are choices of ours; the paper's are not public. ω = 0.25 (measured, N = 100, N_c = 3,
+10 iterations): J 20.72 against 20.68 for the centralized MPC with the same N and N_c; ω = 0.5
+limit-cycles there (J 63.1, and still 59.6 after 200 iterations), ω = 0.1 converges too slowly
+(21.01).
 
 Control horizon: U_i holds N_c = 3 free moves over the N = 100 steps (u_k = u_{N_c−1} for
 k ≥ N_c) by default, and plans and sensitivities travel as N_c values per input. The spec is
@@ -28,10 +31,11 @@ per agent per sample at N = 100: full 100-step plans would take ≥ 100 floats i
 
 Coupled constraints: the only ones are the soft level bounds, which the neighbour's pump moves.
 Adding their first-order price (the neighbour's bound multipliers from `Plan.state_multipliers`
-times ∂x_j/∂U_i) to s_{j→i} was measured worse: J 149 / 166 (sd-dmpc / -kf, 10 iterations)
-against 65 / 63 without, and 81 / 72 with the price taken only from slack-free plans. The
-multipliers of a softened bound are penalty-sized (1e4 per m), which a first-order scheme
-overshoots; they are left out.
+times ∂x_j/∂U_i) to s_{j→i} was measured worse, with ω = 0.5: J 149 / 166 (sd-dmpc / -kf,
+10 iterations) against 65 / 63 without, and 81 / 72 with the price taken only from slack-free
+plans. The multipliers of a softened bound are penalty-sized (1e4 per m), which a first-order
+scheme overshoots; they are left out (and ω = 0.25 reaches the centralized optimum without
+them, tested).
 """
 
 from __future__ import annotations
@@ -115,7 +119,7 @@ class SensitivityDrivenDmpc(DistributedController):
     offset_free = False
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
-                 tolerance: float = 1e-6, damping: float = 0.5, threads: bool = False) -> None:
+                 tolerance: float = 1e-6, damping: float = 0.25, threads: bool = False) -> None:
         """`threads=True` solves the two agents' QPs of every iteration in parallel threads."""
         super().__init__(design, tuning, threads)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
