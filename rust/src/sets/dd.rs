@@ -16,6 +16,50 @@ use nalgebra::{DMatrix, DVector};
 /// split into near-duplicates instead, which the callers merge within their `tol`.
 const DEGENERACY: f64 = 1e-12;
 
+/// Up to this many n-row subsets the vertices are found by trying every subset: order- and
+/// tolerance-robust, where the double description's incidence bookkeeping can drop vertices on
+/// many nearly parallel rows (found by the property tests in 3-D). About 30 ms at the limit
+/// for n = 3 (97 rows); beyond it the double description runs.
+const MAX_SUBSETS: usize = 150_000;
+
+/// C(m, n), saturating.
+fn subsets(m: usize, n: usize) -> usize {
+    if n > m {
+        return 0;
+    }
+    (0..n).fold(1usize, |c, i| c.saturating_mul(m - i) / (i + 1))
+}
+
+/// Every point where n linearly independent rows meet and no row is violated by more than tol;
+/// points within tol (max norm) of one already found are the same vertex.
+fn vertices_by_subsets(a: &DMatrix<f64>, b: &[f64], tol: f64) -> Vec<DVector<f64>> {
+    let (m, n) = a.shape();
+    let mut out: Vec<DVector<f64>> = Vec::new();
+    let mut pick: Vec<usize> = (0..n).collect();
+    loop {
+        let rows = DMatrix::from_fn(n, n, |i, j| a[(pick[i], j)]);
+        let rhs = DVector::from_iterator(n, pick.iter().map(|&i| b[i]));
+        // Rows have unit norm: a tiny smallest singular value means (nearly) dependent rows.
+        let svd = rows.svd(true, true);
+        if svd.singular_values.min() > 1e-10 {
+            if let Ok(x) = svd.solve(&rhs, 1e-12) {
+                let feasible = (0..m).all(|i| a.row(i).transpose().dot(&x) <= b[i] + tol);
+                if feasible && !out.iter().any(|v| (v - &x).amax() <= tol) {
+                    out.push(x);
+                }
+            }
+        }
+        // Next n-subset in lexicographic order.
+        let Some(i) = (0..n).rev().find(|&i| pick[i] < m - n + i) else {
+            return out;
+        };
+        pick[i] += 1;
+        for j in i + 1..n {
+            pick[j] = pick[j - 1] + 1;
+        }
+    }
+}
+
 /// Incidence set as a bit set over the rows (the polytope's rows, then 2n box facets).
 #[derive(Clone, Debug)]
 struct Bits(Vec<u64>);
@@ -56,6 +100,21 @@ struct Vertex {
 /// within `tol` (at most 1e-9 of the box size) of a hyperplane (rows of unit norm) counts as
 /// lying on it.
 pub fn vertices_in_box(
+    a: &DMatrix<f64>,
+    b: &[f64],
+    lo: &[f64],
+    hi: &[f64],
+    tol: f64,
+) -> Vec<DVector<f64>> {
+    let (m, n) = a.shape();
+    if subsets(m, n) <= MAX_SUBSETS {
+        vertices_by_subsets(a, b, tol)
+    } else {
+        double_description(a, b, lo, hi, tol)
+    }
+}
+
+fn double_description(
     a: &DMatrix<f64>,
     b: &[f64],
     lo: &[f64],
@@ -166,7 +225,7 @@ mod tests {
         // x ≥ 0, y ≥ 0, x + y ≤ 1.
         let s = 0.5f64.sqrt();
         let a = DMatrix::from_row_slice(3, 2, &[-1.0, 0.0, 0.0, -1.0, s, s]);
-        let v = vertices_in_box(&a, &[0.0, 0.0, s], &[-1.0, -1.0], &[2.0, 2.0], 1e-9);
+        let v = double_description(&a, &[0.0, 0.0, s], &[-1.0, -1.0], &[2.0, 2.0], 1e-9);
         let v = sorted(v);
         assert_eq!(v.len(), 3, "{v:?}");
         let expect = [[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]];
@@ -187,10 +246,39 @@ mod tests {
         let b: Vec<f64> = (0..5)
             .map(|i| if i == 0 { 0.0 } else { 1.0 / 2f64.sqrt() })
             .collect();
-        let v = vertices_in_box(&a, &b, &[-2.0; 3], &[2.0; 3], 1e-9);
-        assert_eq!(v.len(), 5, "{v:?}");
-        assert!(v
-            .iter()
-            .any(|p| (p - DVector::from_vec(vec![0.0, 0.0, 1.0])).norm() < 1e-12));
+        for v in [
+            double_description(&a, &b, &[-2.0; 3], &[2.0; 3], 1e-9),
+            vertices_by_subsets(&a, &b, 1e-9),
+        ] {
+            assert_eq!(v.len(), 5, "{v:?}");
+            assert!(v
+                .iter()
+                .any(|p| (p - DVector::from_vec(vec![0.0, 0.0, 1.0])).norm() < 1e-12));
+        }
+    }
+
+    #[test]
+    fn both_enumerations_agree_on_a_polytope_with_many_facets() {
+        // Tangent planes of the unit sphere at a spiral of points: 60 rows in 3-D.
+        let m = 60;
+        let rows: Vec<[f64; 3]> = (0..m)
+            .map(|k| {
+                let z = 1.0 - 2.0 * (k as f64 + 0.5) / m as f64;
+                let (r, phi) = ((1.0 - z * z).sqrt(), 2.399963 * k as f64);
+                [r * phi.cos(), r * phi.sin(), z]
+            })
+            .collect();
+        let a = DMatrix::from_fn(m, 3, |i, j| rows[i][j]);
+        let b = vec![1.0; m];
+        let dd = sorted(double_description(&a, &b, &[-5.0; 3], &[5.0; 3], 1e-9));
+        let brute = sorted(vertices_by_subsets(&a, &b, 1e-9));
+        assert!(dd.len() >= 2 * m - 4, "{} vertices", dd.len());
+        assert_eq!(dd.len(), brute.len());
+        for (p, q) in dd.iter().zip(&brute) {
+            assert!(
+                p.iter().zip(q).all(|(x, y)| (x - y).abs() < 1e-9),
+                "{p:?} vs {q:?}"
+            );
+        }
     }
 }

@@ -589,7 +589,26 @@ pub(crate) fn hull(points: &[DVector<f64>], n: usize, tol: f64) -> Result<Polyto
         rows.push(-u);
         rhs.push(-offset);
     }
-    if range.ncols() > 0 {
+    let chain = if n == 2 && range.ncols() == 2 {
+        // In the plane the hull's edges come exactly from the monotone chain: no enumeration
+        // (whose near-parallel facets are the fragile case), O(k log k) in the points. Fewer
+        // than three chain vertices (points collinear within tol) take the general route.
+        planar_hull(points, tol).filter(|c| c.len() >= 3)
+    } else {
+        None
+    };
+    if let Some(chain) = chain {
+        for (i, p) in chain.iter().enumerate() {
+            let q = &chain[(i + 1) % chain.len()];
+            let normal = DVector::from_vec(vec![q[1] - p[1], p[0] - q[0]]);
+            let offset = points
+                .iter()
+                .map(|x| normal.dot(x))
+                .fold(f64::NEG_INFINITY, f64::max);
+            rows.push(normal);
+            rhs.push(offset);
+        }
+    } else if range.ncols() > 0 {
         let z = range.transpose() * &spread;
         for y in polar_vertices(&z, tol)? {
             let normal = &range * y;
@@ -614,6 +633,11 @@ pub(crate) fn extreme_points(
     n: usize,
     tol: f64,
 ) -> Result<Vec<DVector<f64>>> {
+    if n == 2 && points.len() >= 3 {
+        if let Some(chain) = planar_hull(points, tol) {
+            return Ok(chain);
+        }
+    }
     let h = hull(points, n, tol)?;
     let extreme = points.iter().filter(|p| {
         let active: Vec<usize> = (0..h.a.nrows())
@@ -623,6 +647,44 @@ pub(crate) fn extreme_points(
         range_and_complement(&normals.transpose(), 1e-9).0.ncols() == n
     });
     Ok(dedup(extreme.cloned().collect(), tol))
+}
+
+/// The hull's vertices of points in the plane, counter-clockwise, by gift wrapping: each step
+/// takes the point with no other point to its right, so the result does not depend on any
+/// sort order (coordinates equal to round-off made a sorted monotone chain drop corners).
+/// Points within tol of the current edge's line count as on it, the farthest wins. `None` if
+/// the wrap does not close within one step per point (tolerance-inconsistent input).
+fn planar_hull(points: &[DVector<f64>], tol: f64) -> Option<Vec<DVector<f64>>> {
+    let lowest = (0..points.len()).min_by(|&i, &j| {
+        let (p, q) = (&points[i], &points[j]);
+        p[1].total_cmp(&q[1]).then(p[0].total_cmp(&q[0]))
+    })?;
+    let mut chain = vec![lowest];
+    let mut at = lowest;
+    for _ in 0..points.len() {
+        let mut next = if at == 0 { 1 } else { 0 };
+        for r in 0..points.len() {
+            if r == at {
+                continue;
+            }
+            let (pq, pr) = (&points[next] - &points[at], &points[r] - &points[at]);
+            let cross = pq[0] * pr[1] - pq[1] * pr[0];
+            let reach = pq.norm();
+            let on_line = reach <= tol || cross.abs() <= tol * reach;
+            if (!on_line && cross < 0.0) || (on_line && pr.norm_squared() > pq.norm_squared()) {
+                next = r;
+            }
+        }
+        if next == lowest {
+            return Some(dedup(
+                chain.iter().map(|&i| points[i].clone()).collect(),
+                tol,
+            ));
+        }
+        chain.push(next);
+        at = next;
+    }
+    None
 }
 
 /// Vertices of {y : z_iᵀ y ≤ 1} for points z_i (columns) whose hull has 0 in its interior: each
