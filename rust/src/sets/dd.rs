@@ -18,8 +18,9 @@ const DEGENERACY: f64 = 1e-12;
 
 /// Up to this many n-row subsets the vertices are found by trying every subset: order- and
 /// tolerance-robust, where the double description's incidence bookkeeping can drop vertices on
-/// many nearly parallel rows (found by the property tests in 3-D). About 30 ms at the limit
-/// for n = 3 (97 rows); beyond it the double description runs.
+/// many nearly parallel rows (found by the property tests in 3-D). About 0.2 µs a subset
+/// (measured: 6.7 ms for the 34 000 of a 60-row polar in 3-D), so ~30 ms at the limit; beyond
+/// it the double description runs.
 const MAX_SUBSETS: usize = 150_000;
 
 /// C(m, n), saturating.
@@ -39,10 +40,10 @@ fn vertices_by_subsets(a: &DMatrix<f64>, b: &[f64], tol: f64) -> Vec<DVector<f64
     loop {
         let rows = DMatrix::from_fn(n, n, |i, j| a[(pick[i], j)]);
         let rhs = DVector::from_iterator(n, pick.iter().map(|&i| b[i]));
-        // Rows have unit norm: a tiny smallest singular value means (nearly) dependent rows.
-        let svd = rows.svd(true, true);
-        if svd.singular_values.min() > 1e-10 {
-            if let Ok(x) = svd.solve(&rhs, 1e-12) {
+        // Rows have unit norm: |det| is the volume they span, tiny for (nearly) dependent rows.
+        let lu = rows.lu();
+        if lu.determinant().abs() > 1e-10 {
+            if let Some(x) = lu.solve(&rhs) {
                 let feasible = (0..m).all(|i| a.row(i).transpose().dot(&x) <= b[i] + tol);
                 if feasible && !out.iter().any(|v| (v - &x).amax() <= tol) {
                     out.push(x);
