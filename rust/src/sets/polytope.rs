@@ -412,14 +412,7 @@ impl Polytope {
     /// The image {M x : x ∈ P} for any M of shape (k, n). Invertible square maps act on the
     /// H-rep; others map the vertices (bounded P only).
     pub fn linear_map(&self, m: &DMatrix<f64>, tol: f64) -> Result<Self> {
-        if m.ncols() != self.dim() || m.nrows() == 0 {
-            return Err(HdmpcError::dimension(
-                "M",
-                format!("(k, {}) with k ≥ 1", self.dim()),
-                format!("({}, {})", m.nrows(), m.ncols()),
-            ));
-        }
-        ensure_finite("M", m.iter())?;
+        ensure_map(m, MapSide::From(self.dim()))?;
         ensure_tol(tol)?;
         if self.is_empty(tol)? {
             return Ok(Self::empty(m.nrows()));
@@ -438,14 +431,7 @@ impl Polytope {
 
     /// {x : M x ∈ P} for M of shape (n, k).
     pub fn preimage(&self, m: &DMatrix<f64>) -> Result<Self> {
-        if m.nrows() != self.dim() || m.ncols() == 0 {
-            return Err(HdmpcError::dimension(
-                "M",
-                format!("({}, k) with k ≥ 1", self.dim()),
-                format!("({}, {})", m.nrows(), m.ncols()),
-            ));
-        }
-        ensure_finite("M", m.iter())?;
+        ensure_map(m, MapSide::Into(self.dim()))?;
         Ok(Self::normalized(&(&self.a * m), &self.b))
     }
 
@@ -556,6 +542,36 @@ pub(crate) fn ensure_tol(tol: f64) -> Result<()> {
     } else {
         Err(HdmpcError::invalid("tol", "a finite tolerance > 0"))
     }
+}
+
+/// Which side of a linear map M a set of dimension n sits on.
+pub(crate) enum MapSide {
+    /// M maps the set: shape (k, n).
+    From(usize),
+    /// M maps into the set: shape (n, k).
+    Into(usize),
+}
+
+/// M finite and of a shape that fits the set, with k ≥ 1; the error names `M`.
+pub(crate) fn ensure_map(m: &DMatrix<f64>, side: MapSide) -> Result<()> {
+    let (fits, expected) = match side {
+        MapSide::From(n) => (
+            m.ncols() == n && m.nrows() > 0,
+            format!("(k, {n}) with k ≥ 1"),
+        ),
+        MapSide::Into(n) => (
+            m.nrows() == n && m.ncols() > 0,
+            format!("({n}, k) with k ≥ 1"),
+        ),
+    };
+    if !fits {
+        return Err(HdmpcError::dimension(
+            "M",
+            expected,
+            format!("({}, {})", m.nrows(), m.ncols()),
+        ));
+    }
+    ensure_finite("M", m.iter())
 }
 
 /// Points closer than tol (max norm) to an earlier point are dropped.

@@ -3,7 +3,7 @@
 //! r − 1 generators, where r is the dimension of the zonotope's affine hull.
 
 use super::affine::range_and_complement;
-use super::polytope::{ensure_tol, Polytope};
+use super::polytope::{ensure_map, ensure_tol, MapSide, Polytope};
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use nalgebra::{DMatrix, DVector};
 
@@ -78,14 +78,7 @@ impl Zonotope {
 
     /// {M x : x ∈ Z} for M of shape (k, n).
     pub fn linear_map(&self, m: &DMatrix<f64>) -> Result<Self> {
-        if m.ncols() != self.dim() || m.nrows() == 0 {
-            return Err(HdmpcError::dimension(
-                "M",
-                format!("(k, {}) with k ≥ 1", self.dim()),
-                format!("({}, {})", m.nrows(), m.ncols()),
-            ));
-        }
-        ensure_finite("M", m.iter())?;
+        ensure_map(m, MapSide::From(self.dim()))?;
         Ok(Self {
             center: m * &self.center,
             generators: m * &self.generators,
