@@ -267,6 +267,16 @@ class DistributedController(Controller):
         self.iterations: list[int] = []
         self._pool = ThreadPoolExecutor(max_workers=1) if threads else None
 
+    def close(self) -> None:
+        """Stops the worker thread of a threaded controller (a no-op otherwise)."""
+        pool = getattr(self, "_pool", None)  # absent if __init__ refused the configuration
+        if pool is not None:
+            pool.shutdown(wait=False)
+            self._pool = None
+
+    def __del__(self) -> None:
+        self.close()
+
     def phase(self, work: Callable[[int, Any], T]) -> list[T]:
         """One communication round: every agent's part (the first in the calling thread, the
         other in the pool when threaded), then a barrier."""

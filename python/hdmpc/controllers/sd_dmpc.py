@@ -18,10 +18,10 @@ J_i is agent i's share of the centralized cost: its stage costs, the P_ii block 
 centralized terminal weight and its half of the cross term (`LocalCost`). A fixed point
 satisfies the first-order conditions of the centralized MPC under both agents' constraints,
 which is why the scheme reaches the centralized regulation optimum. The damping ω and the shifted
-start are choices of ours; the paper's are not public. ω = 0.25 (measured, N = 100, N_c = 3,
-10 iterations): J 20.72 against 20.68 for the centralized MPC with the same N and N_c; ω = 0.5
-limit-cycles there (J 63.1, and still 59.6 after 200 iterations), ω = 0.1 converges too slowly
-(21.01).
+start are choices of ours; the paper's are not public. ω = 0.25, measured for `sd-dmpc-kf` at
+N = 100, N_c = 3: J 20.72 with 10 iterations and 20.682 with 200, the centralized MPC's 20.682
+with the same N and N_c; ω = 0.5 limit-cycles there (J 63.1, and still 59.6 after 200
+iterations), ω = 0.1 converges too slowly (21.01 with 10).
 
 Control horizon: U_i holds N_c = 3 free moves over the N = 100 steps (u_k = u_{N_c−1} for
 k ≥ N_c) by default, and plans and sensitivities travel as N_c values per input. The spec is

@@ -176,9 +176,10 @@ pub struct ParamLayout {
     /// Affine term of the steady-state equation (tracking only).
     pub c_ss: Range<usize>,
     /// Condensed form only: the free response x_1..x_N of (x0, c) with u = 0, filled in by
-    /// `ParametricQp::fill_free_response` before each solve. Parametrising by it keeps F and E
-    /// sparse: substituting the free response in terms of (x0, c) would make them dense,
-    /// O(N²) per sample.
+    /// `ParametricQp::fill_free_response` before each solve. Parametrising by it keeps E (the
+    /// state-bound rows) and the state map sparse, where substituting the free response in
+    /// terms of (x0, c) made them dense, O(N²) per sample; F's block on it stays dense
+    /// (N_c·n_u × N·n_x).
     pub free_response: Range<usize>,
     pub len: usize,
 }

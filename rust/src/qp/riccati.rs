@@ -282,14 +282,14 @@ impl RiccatiIpm {
         let d = self.dims;
         let (b_dyn, h) = b.split_at(d.n * d.nx);
         if self.try_unconstrained(q, b_dyn, h) {
-            // Only ε ≥ 0 binds: its multiplier is ε's cost; every other row is slack.
+            // Only ε ≥ 0 binds: its multiplier is ε's cost (on the first such row, should there
+            // be several); every other row is slack.
             let it = &mut self.it;
-            for (r, lambda) in it.lambda.iter_mut().enumerate() {
-                let only_slack = self.rows.var[r] == NO_VAR && self.rows.slack_coef[r] < 0.0;
-                *lambda = match self.dims.slack {
-                    Some(e) if only_slack => q[e] / -self.rows.slack_coef[r],
-                    _ => 0.0,
-                };
+            it.lambda.iter_mut().for_each(|l| *l = 0.0);
+            let eps_row =
+                (0..h.len()).find(|&r| self.rows.var[r] == NO_VAR && self.rows.slack_coef[r] < 0.0);
+            if let (Some(e), Some(r)) = (self.dims.slack, eps_row) {
+                it.lambda[r] = q[e] / -self.rows.slack_coef[r];
             }
             return self.finish(q, 0, true);
         }
@@ -304,7 +304,9 @@ impl RiccatiIpm {
             .filter(|(j, _)| Some(*j) != d.slack)
             .fold(0.0f64, |a, (_, v)| a.max(v.abs()));
         let (b_scale, h_scale) = (1.0 + max_abs(b_dyn), 1.0 + max_abs(h));
-        for iteration in 0..self.max_iter {
+        let mut iterations = self.max_iter;
+        // One pass more than steps: the iterate after the last step is tested too.
+        for iteration in 0..=self.max_iter {
             let (gap, r_p_max, border_curvature) = self.linearise(q, h);
             with_stage_dims!(
                 d,
@@ -323,6 +325,9 @@ impl RiccatiIpm {
                 })
             {
                 return self.finish(q, iteration, true);
+            }
+            if iteration == self.max_iter {
+                break;
             }
             self.factorize();
             let mu = gap / m;
@@ -351,13 +356,14 @@ impl RiccatiIpm {
             let alpha = (STEP_TO_BOUNDARY * self.direction(false, border_curvature)).min(1.0);
             let it = &mut self.it;
             if !alpha.is_finite() || it.dz.iter().any(|v| !v.is_finite()) {
+                iterations = iteration;
                 break;
             }
             axpy(alpha, &it.dz, &mut it.z);
             axpy(alpha, &it.d_lambda, &mut it.lambda);
             axpy(alpha, &it.d_s, &mut it.s);
         }
-        self.finish(q, self.max_iter, false)
+        self.finish(q, iterations, false)
     }
 
     fn finish(&mut self, q: &[f64], iterations: u32, converged: bool) -> RiccatiSolution {
@@ -394,7 +400,12 @@ impl RiccatiIpm {
         let rows = &self.rows;
         (0..h.len()).all(|r| {
             let v = rows.var[r];
-            v == NO_VAR || rows.coef[r] * it.z[v] <= h[r] + tol
+            let value = if v == NO_VAR {
+                0.0
+            } else {
+                rows.coef[r] * it.z[v]
+            };
+            value <= h[r] + tol
         })
     }
 

@@ -40,12 +40,17 @@ fn vertices_by_subsets(a: &DMatrix<f64>, b: &[f64], tol: f64) -> Vec<DVector<f64
     loop {
         let rows = DMatrix::from_fn(n, n, |i, j| a[(pick[i], j)]);
         let rhs = DVector::from_iterator(n, pick.iter().map(|&i| b[i]));
-        // Rows have unit norm: |det| is the volume they span, tiny for (nearly) dependent rows.
+        // Rows have unit norm: |det| is the volume they span. Only exactly (to round-off)
+        // dependent rows are skipped; nearly parallel rows still meet at a real vertex, and a
+        // far-off intersection is rejected by the feasibility test.
         let lu = rows.lu();
-        if lu.determinant().abs() > 1e-10 {
+        if lu.determinant().abs() > 1e-14 {
             if let Some(x) = lu.solve(&rhs) {
-                let feasible = (0..m).all(|i| a.row(i).transpose().dot(&x) <= b[i] + tol);
-                if feasible && !out.iter().any(|v| (v - &x).amax() <= tol) {
+                let feasible = x.iter().all(|v| v.is_finite())
+                    && (0..m).all(|i| a.row(i).transpose().dot(&x) <= b[i] + tol);
+                let known =
+                    |v: &DVector<f64>| v.iter().zip(x.iter()).all(|(p, q)| (p - q).abs() <= tol);
+                if feasible && !out.iter().any(known) {
                     out.push(x);
                 }
             }
@@ -108,6 +113,10 @@ pub fn vertices_in_box(
     tol: f64,
 ) -> Vec<DVector<f64>> {
     let (m, n) = a.shape();
+    if m < n {
+        // Fewer rows than dimensions: nothing bounded, so no vertex.
+        return Vec::new();
+    }
     if subsets(m, n) <= MAX_SUBSETS {
         vertices_by_subsets(a, b, tol)
     } else {

@@ -606,9 +606,9 @@ pub(crate) fn hull(points: &[DVector<f64>], n: usize, tol: f64) -> Result<Polyto
         rhs.push(-offset);
     }
     let chain = if n == 2 && range.ncols() == 2 {
-        // In the plane the hull's edges come exactly from the monotone chain: no enumeration
-        // (whose near-parallel facets are the fragile case), O(k log k) in the points. Fewer
-        // than three chain vertices (points collinear within tol) take the general route.
+        // In the plane the hull's edges come from gift wrapping: no enumeration (whose
+        // near-parallel facets are the fragile case), O(k·h) for k points and h vertices.
+        // Fewer than three vertices (points collinear within tol) take the general route.
         planar_hull(points, tol).filter(|c| c.len() >= 3)
     } else {
         None
@@ -675,23 +675,36 @@ fn planar_hull(points: &[DVector<f64>], tol: f64) -> Option<Vec<DVector<f64>>> {
         let (p, q) = (&points[i], &points[j]);
         p[1].total_cmp(&q[1]).then(p[0].total_cmp(&q[0]))
     })?;
+    let xy = |i: usize| (points[i][0], points[i][1]);
     let mut chain = vec![lowest];
     let mut at = lowest;
     for _ in 0..points.len() {
+        let (ax, ay) = xy(at);
         let mut next = if at == 0 { 1 } else { 0 };
         for r in 0..points.len() {
             if r == at {
                 continue;
             }
-            let (pq, pr) = (&points[next] - &points[at], &points[r] - &points[at]);
-            let cross = pq[0] * pr[1] - pq[1] * pr[0];
-            let reach = pq.norm();
+            let ((qx, qy), (rx, ry)) = (xy(next), xy(r));
+            let (pq, pr) = ((qx - ax, qy - ay), (rx - ax, ry - ay));
+            let cross = pq.0 * pr.1 - pq.1 * pr.0;
+            let reach = pq.0.hypot(pq.1);
+            let ahead = pq.0 * pr.0 + pq.1 * pr.1 > 0.0;
+            let farther = pr.0.hypot(pr.1) > reach;
+            // A point within tol of the edge's line replaces the candidate only if it lies
+            // beyond it on the same side of `at`: collinear points behind are not next.
             let on_line = reach <= tol || cross.abs() <= tol * reach;
-            if (!on_line && cross < 0.0) || (on_line && pr.norm_squared() > pq.norm_squared()) {
+            if (!on_line && cross < 0.0) || (on_line && farther && (ahead || reach <= tol)) {
                 next = r;
             }
         }
-        if next == lowest {
+        // Closed once back at the start, or at a point within tol of it.
+        let (nx, ny) = xy(next);
+        let (lx, ly) = xy(lowest);
+        if next == lowest
+            || ((nx - lx).abs() <= tol && (ny - ly).abs() <= tol)
+            || chain.contains(&next)
+        {
             return Some(dedup(
                 chain.iter().map(|&i| points[i].clone()).collect(),
                 tol,
