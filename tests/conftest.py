@@ -1,7 +1,21 @@
 import os
+import subprocess
+import sys
 
+import pytest
 from hypothesis import settings
 
 settings.register_profile("ci", max_examples=40, deadline=None)
 settings.register_profile("dev", max_examples=25, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+
+@pytest.fixture
+def run_cli():
+    """Runs `python -m hdmpc ARGS...` in a subprocess, as a user would."""
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "hdmpc", *args], capture_output=True, text=True,
+                              timeout=300)
+
+    return run

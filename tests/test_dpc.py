@@ -3,8 +3,6 @@ four-truck example and its command line."""
 
 import csv
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -415,13 +413,9 @@ def test_experiment_rejects_bad_values():
 # ---------------------------------------------------------------- command line
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "hdmpc", *args], capture_output=True, text=True, timeout=600)
-
-
-def test_cli_trucks_writes_the_contract(tmp_path):
+def test_cli_trucks_writes_the_contract(tmp_path, run_cli):
     out = tmp_path / "res"
-    proc = _cli("trucks", "--out", str(out))
+    proc = run_cli("trucks", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "converged" in proc.stdout
     with open(out / "trucks.csv") as fh:
@@ -438,18 +432,6 @@ def test_cli_trucks_writes_the_contract(tmp_path):
     assert checks["final_state_norm"] < 1e-3
     for fig in ("sigma_sets.png", "tube_sets.png", "truck_inputs.png", "truck_states.png"):
         assert (out / fig).stat().st_size > 10_000
-
-
-@pytest.mark.parametrize(
-    ("args", "allowed"),
-    [(["--bogus"], "unrecognized arguments"), (["--out", "/proc/forbidden/dir"], "writable folder")],
-)
-def test_cli_trucks_bad_arguments_exit_2_with_one_line(args, allowed):
-    proc = _cli("trucks", *args)
-    assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1
-    assert allowed in proc.stderr
 
 
 def test_cli_trucks_exit_1_when_a_check_fails(tmp_path, monkeypatch, capsys):

@@ -1,8 +1,6 @@
 """The four-tank experiment end to end: closed loop, indices, CSV/JSON contract, CLI errors."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -101,13 +99,9 @@ def test_computation_is_measured(runs):
     assert runs["centralized-regulation"].report.solver_time_s > 0
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "hdmpc", *args], capture_output=True, text=True, timeout=300)
-
-
-def test_cli_writes_the_csv_and_json_contract(tmp_path):
+def test_cli_writes_the_csv_and_json_contract(tmp_path, run_cli):
     out = tmp_path / "res"
-    proc = _cli("fourtank", "--controllers", "centralized-regulation", "--out", str(out), "--no-plots")
+    proc = run_cli("fourtank", "--controllers", "centralized-regulation", "--out", str(out), "--no-plots")
     assert proc.returncode == 0, proc.stderr
     assert "centralized-regulation" in proc.stdout
     doc = json.loads((out / "results.json").read_text())
@@ -123,8 +117,8 @@ def test_cli_writes_the_csv_and_json_contract(tmp_path):
     assert not list(out.glob("*.png"))
 
 
-def test_cli_draws_figures(tmp_path):
-    proc = _cli("fourtank", "--controllers", "decentralized", "--out", str(tmp_path), "--horizon", "3")
+def test_cli_draws_figures(tmp_path, run_cli):
+    proc = run_cli("fourtank", "--controllers", "decentralized", "--out", str(tmp_path), "--horizon", "3")
     assert proc.returncode == 0, proc.stderr
     figures = ("setpoints.png", "levels.png", "inputs.png", "upper_tanks.png", "setpoint_region.png",
                "decentralized_response.png")
@@ -135,15 +129,17 @@ def test_cli_draws_figures(tmp_path):
 @pytest.mark.parametrize(
     ("args", "allowed"),
     [
-        (["--controllers", "nope"], "centralized-regulation"),
-        (["--horizon", "0"], "integer ≥ 1"),
-        (["--horizon", "x"], "integer ≥ 1"),
-        (["--max-iterations", "0"], "integer ≥ 1"),
-        (["--out", "/proc/forbidden/dir"], "writable folder"),
+        (["fourtank", "--controllers", "nope"], "centralized-regulation"),
+        (["fourtank", "--horizon", "0"], "integer ≥ 1"),
+        (["fourtank", "--horizon", "x"], "integer ≥ 1"),
+        (["fourtank", "--max-iterations", "0"], "integer ≥ 1"),
+        (["fourtank", "--out", "/proc/forbidden/dir"], "writable folder"),
+        (["trucks", "--bogus"], "unrecognized arguments"),
+        (["trucks", "--out", "/proc/forbidden/dir"], "writable folder"),
     ],
 )
-def test_cli_bad_arguments_exit_2_with_one_line(args, allowed):
-    proc = _cli("fourtank", *args)
+def test_cli_bad_arguments_exit_2_with_one_line(args, allowed, run_cli):
+    proc = run_cli(*args)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
