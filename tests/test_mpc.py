@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
-from hypothesis import assume, event, given
+from hypothesis import assume, event, example, given
 from hypothesis import strategies as st
 
 from hdmpc import LinearModel, MpcProblem
+from hdmpc.models import dare
 
 
 @st.composite
@@ -25,29 +26,83 @@ def stable_problems(draw):
     return LinearModel(a, b, np.eye(nx), 1.0), horizon, (x_lo, x_hi), (u_lo, u_hi), x0
 
 
+
+def _case(a, b, horizon, x_bounds, u_bounds, x0):
+    """A case of `stable_problems` from literal values."""
+    a = np.array(a, dtype=float)
+
+    def pair(bounds):
+        return tuple(np.array(v, dtype=float) for v in bounds)
+
+    return (LinearModel(a, np.array(b, dtype=float), np.eye(len(a)), 1.0), horizon,
+            pair(x_bounds), pair(u_bounds), np.array(x0, dtype=float))
+
+
+# Drawn by CI: u_0's lower bound weakly active (multiplier 0); both interior points stopped
+# 1.9e-5 inside it before the Riccati method polished its active set.
+WEAKLY_ACTIVE = _case([[0.44209095, -0.30359774], [-0.04612454, -0.20407819]],
+                      [[0.31838043], [-1.08194403]], 1,
+                      ([-0.35578209, -1.96587381], [1.42539856, 1.07995714]),
+                      ([-0.16309716], [0.27739442]), [0.76625542, 0.42206075])
+# Drawn by a stress run: a row whose slack and multiplier both vanish; the Riccati method's
+# absolute dual test was never met and its step overflowed after 14 iterations.
+VANISHING_ROW = _case(
+    [[-0.8098972029702801, 0.8402378099869072, 0.4279641369917653, -0.18306506331080516],
+     [-0.1415538677365478, 0.8044975027888213, 0.12431784051189597, 0.02780653633905637],
+     [0.01571360161357112, 0.22876287003853124, -0.3952665676121335, -0.10651739879913104],
+     [0.16792659412698463, -0.28535470328782947, -0.4988266336899525, 0.22079122346561394]],
+    [[0.22521703378960148, 0.00320038137957656], [1.135769928221905, -1.1957214286056916],
+     [-0.4928669983132637, 0.2566858587001566], [0.6713398734508347, 0.45502881276863477]], 6,
+    ([-1.532663927752494, -0.7787977301864648, -1.579512793791794, -0.29933730602703845],
+     [0.9558801682242901, 0.2625958630073552, 1.8447559451962037, 0.7223561866309602]),
+    ([-0.8541271671159097, -0.6596392596193971], [0.2675541760343255, 0.8303666788113306]),
+    [-0.8489647323859857, -0.9291753854582735, 1.1044746884009045, 0.7477380256292692])
+# Drawn by CI: Clarabel's u_0 crossed its upper bound by 4.9e-9 in closed loop.
+CROSSED_BOUND = _case([[1.3551253, 2.44585417], [-0.26971195, -0.07171004]],
+                      [[0.79688469, 1.35073029], [-0.48003854, -0.28561892]], 1,
+                      ([-1.54001019, -1.62246707], [0.81260545, 1.8995927]),
+                      ([-0.2730707, -0.4917562], [0.51519138, 0.20231367]),
+                      [-1.04631452, -1.22128957])
+
+def _plan_cost(model, q, r, xb, x0, inputs, soft=(1e4, 1e2)):
+    """The documented MPC cost of `inputs` from x0, priced independently of any solver: states
+    by simulation, P the LQR cost-to-go (MpcProblem's default), ε the least slack that admits
+    the states. Every plan inside the input box costs at least the optimum."""
+    p = dare(model.a, model.b, q, r)
+    x, cost, eps = np.asarray(x0, float), 0.0, 0.0
+    for u in inputs:
+        cost += x @ q @ x + u @ r @ u
+        x = model.a @ x + model.b @ u
+        eps = max(eps, (x - xb[1]).max(), (xb[0] - x).max())
+    return cost + x @ p @ x + soft[0] * eps + soft[1] * eps**2
+
+
+def _in_box(inputs, box):
+    return (inputs >= box[0]).all() and (inputs <= box[1]).all()
+
+
 @given(stable_problems())
 def test_condensed_and_sparse_give_the_same_optimum(case):
-    """Same optimal cost always; same plan when no state bound has to be violated. With the
-    slack active the cost is dominated by the 1e4 penalty and the inputs are determined only to
-    the solver's relative gap, so there only the costs are compared."""
+    """Clarabel on both stackings: plans of the same cost, priced by simulation, and inside the
+    input box exactly. Plans are compared entry by entry in the Riccati test below, against an
+    exact solver: an interior point determines a plan only to √gap where a bound is weakly
+    active (1.9e-5 seen on a drawn problem)."""
     model, horizon, xb, ub, x0 = case
     q, r = np.eye(model.nx), 0.1 * np.eye(model.nu)
-    plans = []
-    for form in ("sparse", "condensed"):
-        prob = MpcProblem(model, horizon, q, r, xb, ub, form=form)
-        plans.append(prob.solve(x0))
-    sparse, condensed = plans
-    assume(sparse.status == condensed.status == "solved")
-    scale = max(1.0, abs(sparse.objective))
-    assert abs(sparse.objective - condensed.objective) <= 1e-6 * scale
-    if max(sparse.slack, condensed.slack) < 1e-7:
-        event("inputs compared")
-        np.testing.assert_allclose(sparse.inputs, condensed.inputs, atol=1e-5)
-    assert (sparse.inputs <= ub[1] + 1e-7).all() and (sparse.inputs >= ub[0] - 1e-7).all()
+    plans = [MpcProblem(model, horizon, q, r, xb, ub, form=form).solve(x0)
+             for form in ("sparse", "condensed")]
+    assume(all(plan.status == "solved" for plan in plans))
+    sparse, condensed = (_plan_cost(model, q, r, xb, x0, plan.inputs) for plan in plans)
+    assert abs(sparse - condensed) <= 1e-7 * max(1.0, condensed)  # measured ≤ 1.4e-8
+    assert all(_in_box(plan.inputs, ub) for plan in plans)
 
 
 @given(stable_problems())
 def test_active_set_finds_the_clarabel_optimum_or_better(case):
+    """The exact solver's plan costs no more than Clarabel's, both priced by simulation (the
+    solvers' own objectives cannot be compared so: Clarabel's point may cross a soft bound by
+    its 1e-8 feasibility tolerance, which the 1e4 penalty turns into 1e-5 of cost), and its
+    reported objective is that price."""
     model, horizon, xb, ub, x0 = case
     q, r = np.eye(model.nx), 0.1 * np.eye(model.nu)
     exact = MpcProblem(model, horizon, q, r, xb, ub, form="condensed", solver="active-set")
@@ -56,14 +111,17 @@ def test_active_set_finds_the_clarabel_optimum_or_better(case):
     a, b = exact.solve(x0), ipm.solve(x0)
     assume(b.status == "solved")
     assert a.status == "solved"
-    scale = max(1.0, abs(b.objective))
-    # Clarabel stops at a 1e-8 gap / feasibility tolerance, so it may sit that far below or above.
-    assert a.objective <= b.objective + 1e-8 * scale
+    cost_a = _plan_cost(model, q, r, xb, x0, a.inputs)
+    scale = max(1.0, cost_a)
+    assert abs(a.objective - cost_a) <= 1e-9 * scale  # measured ≤ 7.8e-13
+    assert cost_a <= _plan_cost(model, q, r, xb, x0, b.inputs) + 1e-10 * scale
     assert b.objective - a.objective <= 1e-6 * scale
-    assert (a.inputs <= ub[1] + 1e-9).all() and (a.inputs >= ub[0] - 1e-9).all()
+    assert _in_box(a.inputs, ub) and _in_box(b.inputs, ub)
 
 
 @given(stable_problems(), st.integers(1, 40))
+@example(WEAKLY_ACTIVE, 1)
+@example(VANISHING_ROW, 1)
 def test_riccati_finds_the_exact_active_set_optimum(case, extra_steps):
     """The structured interior point (sparse form) against the exact dual active set on the
     same QP, at horizons past the active set's own range as well."""
@@ -191,6 +249,7 @@ def test_bad_solve_arguments_are_refused_by_name():
 
 
 @given(stable_problems(), st.sampled_from(["clarabel", "active-set"]))
+@example(CROSSED_BOUND, "clarabel")
 def test_nominal_closed_loop_respects_the_constraints(case, solver):
     """On its own model the loop applies u_0 and lands on the predicted x_1: inputs stay in their
     box, and a level-type bound is exceeded by no more than the slack the plan declared."""
@@ -203,7 +262,7 @@ def test_nominal_closed_loop_respects_the_constraints(case, solver):
         plan = prob.solve(x, x_ref=x_ref)
         assert not plan.fallback
         u = plan.inputs[0]
-        assert (u >= u_lo - 1e-9).all() and (u <= u_hi + 1e-9).all()
+        assert _in_box(u, (u_lo, u_hi))
         x = model.a @ x + model.b @ u
         violation = max(0.0, (x - x_hi).max(), (x_lo - x).max())
         assert violation <= plan.slack + 1e-6

@@ -306,6 +306,9 @@ pub struct ParametricQp {
     pub n_ineq: usize,
     /// u_0..u_{N−1} all equal to the input nearest 0 inside the bounds: the plan of last resort.
     pub hold_inputs: Vec<f64>,
+    /// The input box (n_u each; ±∞ where unbounded).
+    pub u_min: Vec<f64>,
+    pub u_max: Vec<f64>,
     /// Predicted states x_1..x_N = S_z z + S_p p.
     pub state_z: CscMatrix<f64>,
     pub state_p: CscMatrix<f64>,
@@ -742,6 +745,8 @@ impl Stacked {
             hold_inputs: (0..spec.horizon * spec.nu())
                 .map(|i| 0.0f64.clamp(spec.u_min[i % spec.nu()], spec.u_max[i % spec.nu()]))
                 .collect(),
+            u_min: spec.u_min.iter().copied().collect(),
+            u_max: spec.u_max.iter().copied().collect(),
             state_z: csc_from_dense(&state_z, false),
             state_p: csc_from_dense(&state_p, false),
             state_rows: self.state_rows,
@@ -815,6 +820,17 @@ impl ParametricQp {
                 moves[at..at + self.nu].iter().copied()
             })
             .collect()
+    }
+
+    /// `expand_inputs` inside the input box: an interior-point plan may cross it by the solver's
+    /// feasibility tolerance (1e-8 relative, seen on drawn problems), and an actuator limit
+    /// admits no such excess. The states stay those of the solver's plan.
+    pub fn bounded_inputs(&self, z: &[f64]) -> Vec<f64> {
+        let mut inputs = self.expand_inputs(z);
+        for (i, u) in inputs.iter_mut().enumerate() {
+            *u = u.clamp(self.u_min[i % self.nu], self.u_max[i % self.nu]);
+        }
+        inputs
     }
 
     /// Number of constraint rows (equalities and inequalities).

@@ -25,6 +25,15 @@ use clarabel::algebra::CscMatrix;
 const STEP_TO_BOUNDARY: f64 = 0.99;
 /// `Rows::var` of a row on ε alone.
 const NO_VAR: usize = usize::MAX;
+/// Penalty weight of an active row in the polishing step, relative to the Hessian's largest
+/// entry. Each augmented-Lagrangian round shrinks the active rows' residual by about its
+/// inverse, but the residual's round-off floor grows with it and the multiplier update ρ·g
+/// multiplies that floor again: 1e6 left the multipliers noisy to 2e-3 on a drawn case, 1e3
+/// reaches a 1e-13 floor in 2–3 rounds (measured).
+const POLISH_PENALTY: f64 = 1e3;
+const POLISH_ROUNDS: u32 = 8;
+/// The polishing rounds stop once the active rows' residual is this fraction of the tolerance.
+const POLISH_RESIDUAL: f64 = 1e-4;
 
 /// Outcome of one solve.
 #[derive(Clone, Debug, PartialEq)]
@@ -34,6 +43,8 @@ pub struct RiccatiSolution {
     pub multipliers: Vec<f64>,
     pub iterations: u32,
     pub converged: bool,
+    /// Whether the iterate was replaced by the verified optimum of its active set.
+    pub polished: bool,
     pub objective: f64,
 }
 
@@ -291,7 +302,7 @@ impl RiccatiIpm {
             if let (Some(e), Some(r)) = (self.dims.slack, eps_row) {
                 it.lambda[r] = q[e] / -self.rows.slack_coef[r];
             }
-            return self.finish(q, 0, true);
+            return self.finish(q, 0, true, false);
         }
         self.start(b_dyn, h, (1.0 + max_abs(q)).sqrt());
         let m = h.len().max(1) as f64;
@@ -319,12 +330,13 @@ impl RiccatiIpm {
                 && with_stage_dims!(
                     d,
                     dual_residual(&d, &self.stages, &self.it.grad, &mut self.scratch)
-                ) <= self.tolerance * (1.0 + q_plan)
+                ) <= self.tolerance * (1.0 + q_plan.max(self.plan_gradient_scale(q)))
                 && d.slack.map_or(true, |e| {
                     self.it.grad[e].abs() <= self.tolerance * (1.0 + q_eps)
                 })
             {
-                return self.finish(q, iteration, true);
+                let polished = self.polish(q, b_dyn, h);
+                return self.finish(q, iteration, true, polished);
             }
             if iteration == self.max_iter {
                 break;
@@ -363,10 +375,18 @@ impl RiccatiIpm {
             axpy(alpha, &it.d_lambda, &mut it.lambda);
             axpy(alpha, &it.d_s, &mut it.s);
         }
-        self.finish(q, iterations, false)
+        // A KKT-verified polish is the optimum whether or not the barrier had converged.
+        let polished = self.polish(q, b_dyn, h);
+        self.finish(q, iterations, polished, polished)
     }
 
-    fn finish(&mut self, q: &[f64], iterations: u32, converged: bool) -> RiccatiSolution {
+    fn finish(
+        &mut self,
+        q: &[f64],
+        iterations: u32,
+        converged: bool,
+        polished: bool,
+    ) -> RiccatiSolution {
         let it = &mut self.it;
         it.hz.iter_mut().for_each(|v| *v = 0.0);
         with_stage_dims!(
@@ -379,7 +399,162 @@ impl RiccatiIpm {
             multipliers: it.lambda.clone(),
             iterations,
             converged,
+            polished,
         }
+    }
+
+    /// max(‖Hz‖∞, ‖Gᵀλ‖∞) over the plan, the scale of the dual residual's terms (as Clarabel's
+    /// relative test): its round-off grows with them as rows become active, and an absolute
+    /// 1e-8 was never met on a drawn problem whose residual then grew until the step overflowed.
+    fn plan_gradient_scale(&self, q: &[f64]) -> f64 {
+        let it = &self.it;
+        (0..self.dims.nz)
+            .filter(|j| Some(*j) != self.dims.slack)
+            .fold(0.0f64, |a, j| {
+                let constraint_force = it.grad[j] - it.hz[j] - q[j];
+                a.max(it.hz[j].abs()).max(constraint_force.abs())
+            })
+    }
+
+    /// Active-set polish, as OSQP's: an interior point stopped at gap `tolerance` leaves the plan
+    /// only √gap-accurate where a bound is weakly active (its multiplier near 0), 1.9e-5 on a
+    /// drawn 2-state problem. The rows whose multiplier exceeds their slack are taken as
+    /// equalities, and an augmented Lagrangian over the same bordered Riccati recursion finds
+    /// that equality-constrained optimum (each round one LQ solve; the penalty is the barrier's
+    /// σ on the active rows). It replaces the iterate only if it passes the KKT test (every row
+    /// satisfied, the active ones with equality, their multipliers non-negative; stationarity
+    /// holds by construction). Leaves `it.z`, `it.lambda` untouched when it fails.
+    fn polish(&mut self, q: &[f64], b_dyn: &[f64], h: &[f64]) -> bool {
+        let curvature = self.polish_curvature();
+        self.factorize();
+        let h_scale = 1.0 + max_abs(h);
+        let mut eps = 0.0;
+        for round in 0..POLISH_ROUNDS {
+            eps = self.polish_round(q, b_dyn, h, curvature, round == 0);
+            if self.update_polish_multipliers(h, eps) <= POLISH_RESIDUAL * self.tolerance * h_scale
+            {
+                break;
+            }
+        }
+        if !self.polish_is_optimal(h, eps) {
+            return false;
+        }
+        let it = &mut self.it;
+        it.z.copy_from_slice(&it.dz);
+        it.lambda.copy_from_slice(&it.d_lambda);
+        true
+    }
+
+    /// One augmented-Lagrangian minimisation: `it.dz` (and the returned ε) minimise the cost
+    /// plus Σ_active yᵣgᵣ + ½ρgᵣ² with y in `it.d_lambda`, gᵣ = aᵣz + δᵣε − hᵣ. The first round
+    /// also solves for ε's border response y₁, which later rounds reuse.
+    fn polish_round(
+        &mut self,
+        q: &[f64],
+        b_dyn: &[f64],
+        h: &[f64],
+        curvature: f64,
+        first: bool,
+    ) -> f64 {
+        let d = self.dims;
+        let (st, rows, it) = (&self.stages, &self.rows, &mut self.it);
+        let (fac, sc) = (&self.factor, &mut self.scratch);
+        it.g.copy_from_slice(q);
+        let mut g_eps = 0.0;
+        for (r, h_r) in h.iter().enumerate() {
+            if it.sigma[r] > 0.0 {
+                let w = it.d_lambda[r] - it.sigma[r] * h_r;
+                if rows.var[r] != NO_VAR {
+                    it.g[rows.var[r]] += rows.coef[r] * w;
+                }
+                g_eps += rows.slack_coef[r] * w;
+            }
+        }
+        if first && d.slack.is_some() {
+            let (f, e, y) = (
+                [&it.g[..], &it.border[..]],
+                [b_dyn, &it.zero_e[..]],
+                [&mut it.dz[..], &mut it.y1[..]],
+            );
+            with_stage_dims!(d, lq_solve(&d, st, fac, f, e, sc, y));
+            it.c_y1 = dot(&it.border, &it.y1);
+        } else {
+            let (f, e, y) = ([&it.g[..]], [b_dyn], [&mut it.dz[..]]);
+            with_stage_dims!(d, lq_solve(&d, st, fac, f, e, sc, y));
+        }
+        let Some(e) = d.slack else {
+            return 0.0;
+        };
+        let eps = -(it.g[e] + g_eps + dot(&it.border, &it.dz)) / (curvature + it.c_y1);
+        axpy(eps, &it.y1, &mut it.dz);
+        it.dz[e] = eps;
+        eps
+    }
+
+    /// y ← y + ρg on the active rows; returns their largest |g|.
+    fn update_polish_multipliers(&mut self, h: &[f64], eps: f64) -> f64 {
+        let (rows, it) = (&self.rows, &mut self.it);
+        let mut worst = 0.0f64;
+        for (r, h_r) in h.iter().enumerate() {
+            if it.sigma[r] > 0.0 {
+                let residual = row_value(rows, r, &it.dz, eps) - h_r;
+                it.d_lambda[r] += it.sigma[r] * residual;
+                worst = worst.max(residual.abs());
+            }
+        }
+        worst
+    }
+
+    /// KKT at the tolerance: stationarity holds by construction, so the rows must hold, the
+    /// active ones with equality (complementarity), with non-negative multipliers.
+    fn polish_is_optimal(&self, h: &[f64], eps: f64) -> bool {
+        let (rows, it) = (&self.rows, &self.it);
+        let tol = self.tolerance;
+        let (h_scale, y_scale) = (1.0 + max_abs(h), 1.0 + max_abs(&it.d_lambda));
+        h.iter().enumerate().all(|(r, h_r)| {
+            let residual = row_value(rows, r, &it.dz, eps) - h_r;
+            let excess = if it.sigma[r] > 0.0 {
+                residual.abs()
+            } else {
+                residual
+            };
+            excess <= tol * h_scale && it.d_lambda[r] >= -tol * y_scale
+        })
+    }
+
+    /// Marks the active rows (multiplier above slack) with the penalty σ = ρ and their starting
+    /// multipliers in `it.d_lambda`, the others with 0; fills the stage diagonals and the ε
+    /// border of Σ ρ gᵣgᵣᵀ, and returns ε's curvature.
+    fn polish_curvature(&mut self) -> f64 {
+        let st = &self.stages;
+        let h_max = st
+            .h_u
+            .iter()
+            .chain(&st.h_x)
+            .fold(st.h_slack.abs(), |a, v| a.max(v.abs()));
+        let rho = POLISH_PENALTY * (1.0 + h_max);
+        let (rows, it) = (&self.rows, &mut self.it);
+        it.diag.iter_mut().for_each(|v| *v = 0.0);
+        it.border.iter_mut().for_each(|v| *v = 0.0);
+        let mut curvature = st.h_slack;
+        for r in 0..it.lambda.len() {
+            let active = it.lambda[r] > it.s[r];
+            it.sigma[r] = if active { rho } else { 0.0 };
+            it.d_lambda[r] = if active { it.lambda[r] } else { 0.0 };
+            if !active {
+                continue;
+            }
+            let (j, a, delta) = (rows.var[r], rows.coef[r], rows.slack_coef[r]);
+            if j != NO_VAR {
+                it.diag[j] += a * a * rho;
+                it.border[j] += a * delta * rho;
+            }
+            curvature += delta * delta * rho;
+        }
+        if let Some(e) = self.dims.slack {
+            it.border[e] = 0.0;
+        }
+        curvature
     }
 
     /// The minimiser with every row ignored and ε = 0, left in `it.z` if it satisfies every row:
@@ -1177,6 +1352,45 @@ mod tests {
             (1..24).contains(&unconstrained),
             "{unconstrained} of 24 unconstrained"
         );
+    }
+
+    #[test]
+    fn polishes_a_weakly_active_bound_to_the_exact_plan() {
+        // An upper input bound 1e-6 below the unconstrained plan's largest input: active with a
+        // multiplier near 0, where an interior point alone stops far inside it (at the bound
+        // itself the unconstrained shortcut would answer).
+        let mut rng = Lcg(5);
+        let mut spec = random_spec(&mut rng, 3, 1, 12);
+        spec.x_min.fill(f64::NEG_INFINITY);
+        spec.x_max.fill(f64::INFINITY);
+        spec.u_min.fill(-10.0);
+        spec.u_max.fill(10.0);
+        let p = MpcParams {
+            x0: vec![1.2, -0.7, 0.4],
+            ..Default::default()
+        };
+        let free = solver(&spec, Form::Condensed, Backend::ActiveSet)
+            .solve(&p)
+            .unwrap();
+        spec.u_max
+            .fill(free.inputs.iter().fold(f64::NEG_INFINITY, |a, u| a.max(*u)) - 1e-6);
+        spec.u_min
+            .fill(free.inputs.iter().fold(f64::INFINITY, |a, u| a.min(*u)) - 1.0);
+        let exact = solver(&spec, Form::Condensed, Backend::ActiveSet)
+            .solve(&p)
+            .unwrap();
+        let qp = ParametricQp::build(&spec, Form::Sparse).unwrap();
+        let mut ipm = super::RiccatiIpm::new(&qp, 100, 1e-8).unwrap();
+        let mut packed = vec![0.0; qp.params.len];
+        p.pack_into(&qp.params, &mut packed).unwrap();
+        qp.fill_free_response(&mut packed);
+        let (mut q, mut b) = (qp.q0.clone(), qp.b0.clone());
+        super::super::csc::csc_matvec_add(&qp.f, &packed, &mut q);
+        super::super::csc::csc_matvec_add(&qp.e, &packed, &mut b);
+        let sol = ipm.solve(&q, &b);
+        assert!(sol.converged && sol.polished);
+        let du = super::super::max_abs_diff(&qp.expand_inputs(&sol.z), &exact.inputs);
+        assert!(du < 1e-9, "du {du}");
     }
 
     #[test]

@@ -359,7 +359,7 @@ impl QpSolver {
             iterations: sol.iterations,
             solve_time_s,
             objective: sol.objective + constant,
-            inputs: qp.expand_inputs(z),
+            inputs: qp.bounded_inputs(z),
             states,
             x_s: z[qp.vars.xs.clone()].to_vec(),
             u_s: z[qp.vars.us.clone()].to_vec(),
