@@ -15,7 +15,9 @@
 //! The single soft-constraint slack ε couples every stage; it is eliminated by a Schur complement
 //! (one extra LQ solve per iteration), so the recursion stays banded. Each pass over the rows
 //! does all the row-wise work of its phase at once: on MPC problems the rows outnumber the
-//! stage-wise arithmetic.
+//! stage-wise arithmetic. A converged (or stalled) iterate is then polished on its active set and
+//! replaced only by a KKT-certified optimum, so plans come out exact where a bound is weakly
+//! active, as the active-set method's do.
 
 use super::problem::ParametricQp;
 use crate::error::{HdmpcError, Result};
