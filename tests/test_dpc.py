@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from hdmpc.benchmarks.trucks import TrucksExperiment, run_trucks, trucks_design
@@ -29,14 +29,19 @@ inequalities of the trucks' Z_i hold to 1.1e-8)."""
     st.lists(st.floats(-2, 2), min_size=2, max_size=2),
     st.lists(st.floats(-0.9, 0.9), min_size=2, max_size=2),
 )
+@example([2.0, 0.125, 0.0, 2.0], [1.0, 0.25], [0.0, 0.0])
 def test_place_poles_puts_the_eigenvalues_where_asked(a, b, poles):
+    """The characteristic polynomial s² − tr(M) s + det(M) of M = A − BK is the one asked for.
+    Not the eigenvalues themselves: a repeated pole makes M defective, and eig then errs by
+    √(round-off) (1.9e-6 for the pinned double pole at 0, drawn by a seed sweep)."""
     a_, b_ = np.array(a).reshape(2, 2), np.array(b).reshape(2, 1)
     ctrb = np.hstack([b_, a_ @ b_])
     if abs(np.linalg.det(ctrb)) < 1e-3:
         return  # near-uncontrollable: ill-posed, rejected separately
-    g = place_poles(a_, b_, poles)
-    got = np.sort_complex(np.linalg.eigvals(a_ - b_ @ g))
-    np.testing.assert_allclose(got, np.sort_complex(np.array(poles, dtype=complex)), atol=1e-6)
+    m = a_ - b_ @ place_poles(a_, b_, poles)
+    rounding = 1e-12 * (1.0 + np.abs(m).max()) ** 2
+    np.testing.assert_allclose([np.trace(m), np.linalg.det(m)], [sum(poles), np.prod(poles)],
+                               rtol=0, atol=rounding)
 
 
 def test_place_poles_three_states_complex_pair():
