@@ -198,6 +198,33 @@ def _input_interval(c, a, b_mat, x, u_lo, u_hi):
     return lo, hi
 
 
+def test_mpi_iteration_on_a_sliver_of_an_unstable_mode_is_not_stopped_by_a_low_support():
+    """Regression for the LP polish (lp.rs): with ρ(A) = 1.19 the sets O_k are slivers along
+    the stable mode, cut by rows parallel to round-off. A polish to the least-squares point
+    between such rows (feasible, but not on them) gave supports 2e-5 too low, and the
+    iteration stopped at k = 57 at a set that A maps 1.6e-5 outside itself; O∞ here is a
+    segment that no 60 iterations determine."""
+    a = np.array([[0.0890473702156791, -0.2462234399437635],
+                  [-0.19455998047783335, -1.1499728162962335]])
+    x = Polytope.from_box([-1.400150788948481, -1.592840790217692], [0.7818516100499051, 0.5827199409996022])
+    with pytest.raises(ValueError, match="max_iterations"):
+        max_positively_invariant(a, x, max_iterations=60)
+
+
+def test_mpi_set_with_a_mode_on_the_unit_circle_is_invariant():
+    """Regression for the LP polish (lp.rs): eigenvalues −0.36 and −1 (as drawn, ρ = 1), so the
+    rows of O_k turn towards each other by a factor 0.36 a step. A polish to a neighbouring vertex
+    (tight and feasible rows whose span holds the direction, but one of them with a negative
+    dual) gave a support 1e-6 too low and an O that A maps 1e-6 outside itself."""
+    a = np.array([[-0.3800379744097512, 0.01897029640851767],
+                  [0.5660225894801296, -0.9826802032170733]])
+    x = Polytope.from_box([-1.261527291699045, -1.3974947258058434], [0.9502447639813937, 1.3206080657871646])
+    o = max_positively_invariant(a, x, max_iterations=60).set
+    assert x.contains_set(o)
+    v = o.vertices()
+    assert ((v @ a.T @ o.A.T).max(axis=0) <= o.b + SLACK).all()
+
+
 @pytest.mark.parametrize(
     "x_lb,x_ub,u_max",
     [((-5, -5), (5, 5), 1.0), ((-5, -5), (10, 1), 1.0), ((-5, -5), (5, 5), 0.5)],
@@ -535,3 +562,33 @@ def test_linear_map_support_equals_the_maximum_over_mapped_vertices(case):
     for q, h_q in [(image, _support_points(mapped, d)), (box, 0.01 * np.abs(d).sum(axis=1))]:
         s = image.minkowski_sum(q)
         np.testing.assert_allclose(s.support(d), _support_points(mapped, d) + h_q, atol=SLACK)
+
+
+# A thin image: σ_min(M) = 0.009 (first case) and 0.038 (second), so each tip is cut by nearly
+# parallel rows with LP duals ~10²; found by the CI's random draws (seeds 44 and 66).
+_NEEDLES = [
+    ([[0.61040077, 1.0954382, 0.18000626], [1.64637537, 0.23089509, 1.89132977],
+      [1.29988711, 1.64123363, 1.85563273], [-1.29969359, -1.73388948, 0.43583591],
+      [0.72448353, -0.120078, 0.22313077], [-1.29563041, -0.05344809, -0.36882145]],
+     [[-1.01584844, -1.05489146, 1.36466002], [2.01461979, 2.51828808, -0.5278007],
+      [1.31745167, 0.83532875, -4.82250459]]),
+    ([[-0.16536411, -1.13850076, -0.2754037], [0.61485186, 0.98168364, -0.71006727],
+      [0.9652576, -0.10607646, -0.00393346], [-0.96356108, -1.20649435, 1.53616432],
+      [0.13418174, -1.01569716, 1.05924789], [-1.85898741, 1.03693068, 0.28314983],
+      [-1.00164853, -0.43251559, 1.10603446]],
+     [[0.44832177, -0.11892653, 0.1033495], [2.92235182, -1.66907873, 3.38263188],
+      [-4.79438704, 2.2124993, -3.26804433]]),
+]
+
+
+@pytest.mark.parametrize("pts,m", _NEEDLES)
+def test_support_at_the_tip_of_a_thin_image_is_exact(pts, m):
+    """Regression: the image's H-rep was exact (its vertices are the mapped ones to 1e-12), but
+    the support LP's interior-point optimum, feasible only to ~1e-8, was off by Σ duals ×
+    infeasibility: 4.1e-6 and 3.2e-6 over these directions. Its optimum is now polished onto
+    the active rows, so round-off is left; 1e-9 keeps a wide margin over the 4e-13 measured."""
+    pts, m = np.array(pts), np.array(m)
+    p = Polytope.from_vertices(pts)
+    mapped = p.vertices() @ m.T
+    d = _directions(_rng(0), 3, 200)
+    np.testing.assert_allclose(p.linear_map(m).support(d), _support_points(mapped, d), atol=1e-9)

@@ -16,9 +16,11 @@ Conventions
 * Vertex enumeration, hulls, Minkowski sums, volume and non-invertible linear maps need a
   *bounded* set (ValueError otherwise). Enumeration is a double description method: fine in
   the low dimensions of control sets (≤ 4–5), exponential in general.
-* Tolerances: ``tol`` defaults to ``DEFAULT_TOL`` = 1e-7 everywhere (the LPs run at Clarabel's
-  1e-8); sets far from unit size may need another value. Iteration limits raise ValueError
-  naming ``max_iterations``.
+* Tolerances: ``tol`` defaults to ``DEFAULT_TOL`` = 1e-7 everywhere; sets far from unit size
+  may need another value. The LPs run at Clarabel's 1e-8, and an optimum is then moved onto its
+  active rows wherever the KKT conditions certify that point (nearly always), so a support
+  value is exact to round-off even at a sharp vertex, whose large duals would magnify the
+  1e-8. Iteration limits raise ValueError naming ``max_iterations``.
 * ``P == Q`` is ``P.equals(Q)`` (mutual containment within ``DEFAULT_TOL``, two LPs per row);
   polytopes are therefore not hashable.
 """
