@@ -207,7 +207,7 @@ def test_mpi_iteration_on_a_sliver_of_an_unstable_mode_is_not_stopped_by_a_low_s
     a = np.array([[0.0890473702156791, -0.2462234399437635],
                   [-0.19455998047783335, -1.1499728162962335]])
     x = Polytope.from_box([-1.400150788948481, -1.592840790217692], [0.7818516100499051, 0.5827199409996022])
-    with pytest.raises(ValueError, match="max_iterations"):
+    with pytest.raises(ValueError, match=r"max_iterations.*spectral radius is 1\.1875"):
         max_positively_invariant(a, x, max_iterations=60)
 
 

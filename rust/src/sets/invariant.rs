@@ -190,10 +190,10 @@ pub struct Invariant {
     pub iterations: usize,
 }
 
-fn not_determined(max_iterations: usize) -> HdmpcError {
+fn not_determined(max_iterations: usize, hint: &str) -> HdmpcError {
     HdmpcError::invalid(
         "max_iterations",
-        format!("a set finitely determined within {max_iterations} iterations (it was not)"),
+        format!("a set finitely determined within {max_iterations} iterations (it was not{hint})"),
     )
 }
 
@@ -248,7 +248,15 @@ pub fn max_positively_invariant(
             });
         }
     }
-    Err(not_determined(max_iterations))
+    // Gilbert & Tan's finite determination assumes A asymptotically stable: say when it is
+    // not, since more iterations may then never help.
+    let rho = spectral_radius(a)?;
+    let hint = if rho >= 1.0 {
+        format!("; A's spectral radius is {rho:.4} ≥ 1, so O∞ need not be finitely determined")
+    } else {
+        String::new()
+    };
+    Err(not_determined(max_iterations, &hint))
 }
 
 fn stack(rows: &[DVector<f64>], rhs: &[f64], n: usize) -> Result<Polytope> {
@@ -298,7 +306,7 @@ pub fn max_control_invariant(
         }
         c = next;
     }
-    Err(not_determined(max_iterations))
+    Err(not_determined(max_iterations, ""))
 }
 
 /// {(x, u) : C x ≤ d, C (A x + B u) ≤ d, U u ≤ e}.
