@@ -1,6 +1,6 @@
 //! The MPC problem description and its stacking into a parametric QP (sparse or condensed).
 
-use super::csc::csc_from_dense;
+use super::csc::{csc_from_dense, csc_matvec_add};
 use crate::error::{ensure_finite, HdmpcError, Result};
 use crate::linalg::{ensure_shape, ensure_square, ensure_symmetric_pd, ensure_symmetric_psd};
 use clarabel::algebra::CscMatrix;
@@ -304,8 +304,6 @@ pub struct ParametricQp {
     pub e: CscMatrix<f64>,
     pub n_eq: usize,
     pub n_ineq: usize,
-    /// u_0..u_{N−1} all equal to the input nearest 0 inside the bounds: the plan of last resort.
-    pub hold_inputs: Vec<f64>,
     /// The input box (n_u each; ±∞ where unbounded).
     pub u_min: Vec<f64>,
     pub u_max: Vec<f64>,
@@ -742,9 +740,6 @@ impl Stacked {
             e: csc_from_dense(&e, false),
             n_eq: eq_rows,
             n_ineq,
-            hold_inputs: (0..spec.horizon * spec.nu())
-                .map(|i| 0.0f64.clamp(spec.u_min[i % spec.nu()], spec.u_max[i % spec.nu()]))
-                .collect(),
             u_min: spec.u_min.iter().copied().collect(),
             u_max: spec.u_max.iter().copied().collect(),
             state_z: csc_from_dense(&state_z, false),
@@ -826,11 +821,27 @@ impl ParametricQp {
     /// feasibility tolerance (1e-8 relative, seen on drawn problems), and an actuator limit
     /// admits no such excess. The states stay those of the solver's plan.
     pub fn bounded_inputs(&self, z: &[f64]) -> Vec<f64> {
-        let mut inputs = self.expand_inputs(z);
+        self.clamped_to_box(self.expand_inputs(z))
+    }
+
+    /// u_0..u_{N−1} all equal to the input nearest 0 inside the bounds: the plan of last resort.
+    pub fn hold_inputs(&self) -> Vec<f64> {
+        self.clamped_to_box(vec![0.0; self.horizon * self.nu])
+    }
+
+    fn clamped_to_box(&self, mut inputs: Vec<f64>) -> Vec<f64> {
         for (i, u) in inputs.iter_mut().enumerate() {
             *u = u.clamp(self.u_min[i % self.nu], self.u_max[i % self.nu]);
         }
         inputs
+    }
+
+    /// The QP's gradient q and right-hand side b at the packed parameters `p`.
+    pub fn fill_data(&self, p: &[f64], q: &mut [f64], b: &mut [f64]) {
+        q.copy_from_slice(&self.q0);
+        csc_matvec_add(&self.f, p, q);
+        b.copy_from_slice(&self.b0);
+        csc_matvec_add(&self.e, p, b);
     }
 
     /// Number of constraint rows (equalities and inequalities).

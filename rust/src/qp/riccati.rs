@@ -196,6 +196,8 @@ pub struct RiccatiIpm {
     rows: Rows,
     max_iter: u32,
     tolerance: f64,
+    /// ρ of the polishing step: `POLISH_PENALTY` times (1 + the Hessian's largest entry).
+    polish_penalty: f64,
     /// The recursion without barrier terms: it gives the unconstrained optimum in one solve,
     /// which is the answer whenever it violates no row.
     unconstrained: Factor,
@@ -277,7 +279,13 @@ impl RiccatiIpm {
             dims,
             riccati_factor(&dims, &stages, &mut unconstrained, &mut scratch)
         );
+        let h_max = stages
+            .h_u
+            .iter()
+            .chain(&stages.h_x)
+            .fold(stages.h_slack.abs(), |a, v| a.max(v.abs()));
         Ok(Self {
+            polish_penalty: POLISH_PENALTY * (1.0 + h_max),
             it: Iterate::new(&dims, qp.n_ineq),
             factor: unconstrained.clone(),
             unconstrained,
@@ -528,13 +536,7 @@ impl RiccatiIpm {
     /// multipliers in `it.d_lambda`, the others with 0; fills the stage diagonals and the ε
     /// border of Σ ρ gᵣgᵣᵀ, and returns ε's curvature.
     fn polish_curvature(&mut self) -> f64 {
-        let st = &self.stages;
-        let h_max = st
-            .h_u
-            .iter()
-            .chain(&st.h_x)
-            .fold(st.h_slack.abs(), |a, v| a.max(v.abs()));
-        let rho = POLISH_PENALTY * (1.0 + h_max);
+        let (st, rho) = (&self.stages, self.polish_penalty);
         let (rows, it) = (&self.rows, &mut self.it);
         it.diag.iter_mut().for_each(|v| *v = 0.0);
         it.border.iter_mut().for_each(|v| *v = 0.0);
@@ -1386,9 +1388,8 @@ mod tests {
         let mut packed = vec![0.0; qp.params.len];
         p.pack_into(&qp.params, &mut packed).unwrap();
         qp.fill_free_response(&mut packed);
-        let (mut q, mut b) = (qp.q0.clone(), qp.b0.clone());
-        super::super::csc::csc_matvec_add(&qp.f, &packed, &mut q);
-        super::super::csc::csc_matvec_add(&qp.e, &packed, &mut b);
+        let (mut q, mut b) = (vec![0.0; qp.q0.len()], vec![0.0; qp.b0.len()]);
+        qp.fill_data(&packed, &mut q, &mut b);
         let sol = ipm.solve(&q, &b);
         assert!(sol.converged && sol.polished);
         let du = super::super::max_abs_diff(&qp.expand_inputs(&sol.z), &exact.inputs);

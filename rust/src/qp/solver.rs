@@ -340,10 +340,7 @@ impl QpSolver {
 
     fn solve_packed(&mut self) -> Result<MpcSolution> {
         let qp = &self.qp;
-        self.q.copy_from_slice(&qp.q0);
-        csc_matvec_add(&qp.f, &self.p, &mut self.q);
-        self.b.copy_from_slice(&qp.b0);
-        csc_matvec_add(&qp.e, &self.p, &mut self.b);
+        qp.fill_data(&self.p, &mut self.q, &mut self.b);
         let start = Instant::now();
         let sol = self.engine.solve(&self.q, &self.b, qp.n_eq)?;
         let solve_time_s = start.elapsed().as_secs_f64();
@@ -379,7 +376,7 @@ impl QpSolver {
         let (nu, nx) = (self.qp.nu, self.qp.nx);
         let (inputs, states) = match &self.last {
             Some((u, x)) => (shift(u, nu), shift(x, nx)),
-            None => (self.qp.hold_inputs.clone(), vec![0.0; self.qp.horizon * nx]),
+            None => (self.qp.hold_inputs(), vec![0.0; self.qp.horizon * nx]),
         };
         solution.inputs = inputs;
         solution.states = states;
