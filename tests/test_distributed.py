@@ -43,8 +43,8 @@ def test_cooperative_game_never_chooses_worse_than_the_shifted_plans(option_set)
         table = ctrl.agents[0].last_table
         np.testing.assert_array_equal(table, ctrl.agents[1].last_table)  # both decide alike
         assert table.min() <= table[0, 0]  # (shifted, shifted) is option (0, 0)
-        chosen = ctrl.agents[0].chosen
-        picked = [i for i, opt in enumerate(ctrl.agents[0].options[0]) if opt is chosen[0]]
+        lead = ctrl.agents[0]
+        picked = [i for i, opt in enumerate(lead.edge_options[0]) if opt is lead.plan]
         assert picked, "the applied plan is one of the options"
         checked.append(table.min())
 
@@ -178,10 +178,11 @@ def test_sd_dmpc_communication_matches_its_message_pattern():
     p = np.array(ctrl.iterations)
     assert (p >= 1).all() and (p <= 8).all()
     report = ctrl.report()
-    # per agent per sample: d̂ (2) + start plan and terminal deviation (N + 2), then per
-    # iteration a sensitivity (N) and the new plan, terminal deviation and step (N + 3)
-    assert report.floats == pytest.approx(np.mean(2 + n + 2 + p * (2 * n + 3)))
-    assert report.transmissions == pytest.approx(np.mean(2 + 2 * p))
+    # per agent per sample: start plan and terminal deviation (N + 2), then per iteration a
+    # sensitivity (N) and the new plan, terminal deviation and step (N + 3); no d̂ (sd-dmpc has no
+    # disturbance model, so it reports none)
+    assert report.floats == pytest.approx(np.mean(n + 2 + p * (2 * n + 3)))
+    assert report.transmissions == pytest.approx(np.mean(1 + 2 * p))
     assert report.qps_per_step == pytest.approx(np.mean(2 * p))
 
 

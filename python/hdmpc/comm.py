@@ -33,16 +33,22 @@ class Channel:
 
     Call `end_sample()` once per sample; `mean_floats_per_agent()` and
     `mean_transmissions_per_agent()` average over the samples closed so far and over agents.
+    `services` are participants that are not agents (the target layer above them): they send
+    and receive like agents, and what they send is counted apart (`service_floats`), so the
+    per-agent means stay what the agents themselves send.
     Safe to use from several threads (agents running concurrently).
     """
 
-    def __init__(self, agents: Sequence[str]) -> None:
-        if len(set(agents)) != len(agents):
-            raise ValueError(f"agents: expected distinct names, got {list(agents)}")
+    def __init__(self, agents: Sequence[str], services: Sequence[str] = ()) -> None:
+        names = [*agents, *services]
+        if len(set(names)) != len(names):
+            raise ValueError(f"agents: expected distinct names (services included), got {names}")
         self.agents = tuple(agents)
+        self.services = tuple(services)
         self._inbox: dict[str, list[Message]] = defaultdict(list)
-        self._floats = dict.fromkeys(self.agents, 0)
-        self._messages = dict.fromkeys(self.agents, 0)
+        self._floats = dict.fromkeys(names, 0)
+        self._messages = dict.fromkeys(names, 0)
+        self.service_floats = 0
         self._samples = 0
         self._total_floats = 0
         self._total_messages = 0
@@ -55,6 +61,8 @@ class Channel:
         if sender == receiver:
             raise ValueError(f"receiver: an agent does not message itself ({sender!r})")
         msg = Message(sender, receiver, topic, np.array(payload, dtype=np.float64, ndmin=1))
+        if not np.isfinite(msg.payload).all():
+            raise ValueError(f"payload: {sender!r} → {receiver!r} on {topic!r} holds NaN or inf")
         with self._lock:
             self._inbox[receiver].append(msg)
             self._floats[sender] += msg.floats
@@ -68,16 +76,21 @@ class Channel:
             self._inbox[receiver] = [m for m in box if m.topic != topic]
         return taken
 
+    def collect(self, receiver: str, topic: str) -> dict[str, FloatArray]:
+        """Takes the receiver's messages on `topic`, keyed by sender (a sender's newest wins)."""
+        return {m.sender: m.payload for m in self.receive(receiver, topic)}
+
     def end_sample(self) -> None:
         with self._lock:
             self._close_sample()
 
     def _close_sample(self) -> None:
         self._samples += 1
-        self._total_floats += sum(self._floats.values())
-        self._total_messages += sum(self._messages.values())
-        self._floats = dict.fromkeys(self.agents, 0)
-        self._messages = dict.fromkeys(self.agents, 0)
+        self._total_floats += sum(self._floats[a] for a in self.agents)
+        self._total_messages += sum(self._messages[a] for a in self.agents)
+        self.service_floats += sum(self._floats[s] for s in self.services)
+        self._floats = dict.fromkeys(self._floats, 0)
+        self._messages = dict.fromkeys(self._messages, 0)
         self._inbox.clear()
 
     @property

@@ -5,7 +5,9 @@ Matrices are numpy arrays; the numerics run in the Rust core.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Optional
 
 import numpy as np
@@ -107,6 +109,75 @@ class Subsystem:
 
 
 @dataclass(frozen=True)
+class Link:
+    """How agent `source` enters agent `target`'s dynamics: x_t⁺ = … + A_ts x_s + B_ts u_s."""
+
+    target: str
+    source: str
+    a: FloatArray
+    """A_ts (n_x,t × n_x,s); all zeros when only inputs couple."""
+    b: FloatArray
+    """B_ts (n_x,t × n_u,s); all zeros when only states couple."""
+    through_states: bool
+    through_inputs: bool
+
+
+class CouplingGraph:
+    """The agent graph of a partition: j is an in-neighbour of i when A_ij ≠ 0 or B_ij ≠ 0
+    (j's state or input enters i's dynamics), and i is then an out-neighbour of j.
+
+    Agents keep the partition's order everywhere (neighbour lists, colouring), so every scheme
+    visits them in the same order in every run."""
+
+    def __init__(self, partition: PartitionedModel) -> None:
+        self.agents = tuple(s.name for s in partition.subsystems)
+        tol = partition.coupling_tol
+        self.links: dict[tuple[str, str], Link] = {}
+        for target in self.agents:
+            for source in self.agents:
+                if source == target:
+                    continue
+                a, b = partition.a_block(target, source), partition.b_block(target, source)
+                by_x, by_u = bool((np.abs(a) > tol).any()), bool((np.abs(b) > tol).any())
+                if by_x or by_u:
+                    self.links[(target, source)] = Link(target, source, a, b, by_x, by_u)
+
+    def in_neighbours(self, agent: str) -> tuple[str, ...]:
+        """Agents whose state or input enters `agent`'s dynamics."""
+        return tuple(s for s in self.agents if (agent, s) in self.links)
+
+    def out_neighbours(self, agent: str) -> tuple[str, ...]:
+        """Agents whose dynamics `agent`'s state or input enters."""
+        return tuple(t for t in self.agents if (t, agent) in self.links)
+
+    def neighbours(self, agent: str) -> tuple[str, ...]:
+        """In- and out-neighbours, in the partition's order."""
+        return tuple(a for a in self.agents if (agent, a) in self.links or (a, agent) in self.links)
+
+    def link(self, target: str, source: str) -> Link:
+        return self.links[(target, source)]
+
+    @property
+    def state_coupled(self) -> bool:
+        """Whether any agent's state enters another agent's dynamics."""
+        return any(link.through_states for link in self.links.values())
+
+    def colouring(self, extra_edges: Sequence[tuple[str, str]] = ()) -> list[tuple[str, ...]]:
+        """Greedy colouring of the undirected graph (plus `extra_edges`), agents in the
+        partition's order, each taking the smallest colour none of its coloured neighbours has:
+        the agents of one colour are never adjacent, so they may solve in the same stage."""
+        adjacent = {a: set(self.neighbours(a)) for a in self.agents}
+        for a, b in extra_edges:
+            adjacent[a].add(b)
+            adjacent[b].add(a)
+        colour: dict[str, int] = {}
+        for a in self.agents:
+            taken = {colour[b] for b in adjacent[a] if b in colour}
+            colour[a] = min(c for c in range(len(self.agents)) if c not in taken)
+        return [tuple(a for a in self.agents if colour[a] == c) for c in range(max(colour.values()) + 1)]
+
+
+@dataclass(frozen=True)
 class PartitionedModel:
     """A discrete LTI model split into non-overlapping subsystems (spec chapter 3, eq. 3.2).
 
@@ -121,19 +192,40 @@ class PartitionedModel:
     def __post_init__(self) -> None:
         if not self.subsystems:
             raise ValueError("subsystems: expected at least one subsystem")
-        for kind, size in (("states", self.model.nx), ("inputs", self.model.nu)):
-            used = sorted(i for s in self.subsystems for i in getattr(s, kind))
-            if used != list(range(size)):
-                raise ValueError(
-                    f"subsystems: expected the {kind} 0..{size - 1} each in exactly one subsystem, "
-                    f"got {used}"
-                )
         names = [s.name for s in self.subsystems]
         if len(set(names)) != len(names):
             raise ValueError(f"subsystems: expected distinct names, got {names}")
+        for s in self.subsystems:
+            if not s.states:
+                raise ValueError(f"subsystems: agent {s.name!r} has no states")
+        for kind, size in (("states", self.model.nx), ("inputs", self.model.nu)):
+            self._check_cover(kind, size)
         bad = [s.name for s in self.subsystems if any(not 0 <= i < self.model.ny for i in s.outputs)]
         if bad:
             raise ValueError(f"subsystems: outputs of {bad} outside 0..{self.model.ny - 1}")
+
+    def _check_cover(self, kind: str, size: int) -> None:
+        """Each of the model's states (inputs) in exactly one agent; the error names the agents."""
+        owners: dict[int, list[str]] = {}
+        for s in self.subsystems:
+            for i in getattr(s, kind):
+                owners.setdefault(int(i), []).append(s.name)
+        outside = {i: o for i, o in owners.items() if not 0 <= i < size}
+        if outside:
+            i, o = next(iter(outside.items()))
+            raise ValueError(f"subsystems: agent {o[0]!r} lists {kind[:-1]} {i}, outside 0..{size - 1}")
+        shared = {i: o for i, o in owners.items() if len(o) > 1}
+        if shared:
+            i, o = next(iter(shared.items()))
+            raise ValueError(f"subsystems: {kind[:-1]} {i} is in agents {o} (expected exactly one)")
+        missing = [i for i in range(size) if i not in owners]
+        if missing:
+            raise ValueError(f"subsystems: {kind} {missing} are in no agent (expected each in exactly one)")
+
+    @cached_property
+    def graph(self) -> CouplingGraph:
+        """The agent graph (in- and out-neighbours by A_ij, B_ij ≠ 0, colouring)."""
+        return CouplingGraph(self)
 
     def subsystem(self, name_or_index: str | int) -> Subsystem:
         if isinstance(name_or_index, int):
@@ -158,17 +250,8 @@ class PartitionedModel:
         return self.model.c[np.ix_(s.outputs, s.states)]
 
     def neighbours(self, i: str | int) -> tuple[str, ...]:
-        """Subsystems whose state or input enters subsystem i's dynamics."""
-        me = self.subsystem(i)
-        coupled = []
-        for other in self.subsystems:
-            if other.name == me.name:
-                continue
-            a_ij = np.abs(self.a_block(me.name, other.name))
-            b_ij = np.abs(self.b_block(me.name, other.name))
-            if (a_ij > self.coupling_tol).any() or (b_ij > self.coupling_tol).any():
-                coupled.append(other.name)
-        return tuple(coupled)
+        """Subsystems whose state or input enters subsystem i's dynamics (its in-neighbours)."""
+        return self.graph.in_neighbours(self.subsystem(i).name)
 
     def local_model(self, i: str | int) -> LinearModel:
         """(A_ii, B_ii, C_i): the subsystem alone, couplings dropped."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .admm import Admm
 from .bargaining import BargainingGame
 from .base import Controller, ControllerReport, MpcTuning, PlantDesign
 from .centralized_regulation import CentralizedRegulation
@@ -23,6 +24,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
         SensitivityDrivenDmpcKf,
         BargainingGame,
         SerialDmpc,
+        Admm,
     )
 }
 """Controller classes by CLI name, in the order of Table 2.2. DPC (chapter 3, `hdmpc trucks`) is
@@ -30,6 +32,7 @@ not among them: it is designed from sets and an output-feedback partition, not a
 
 __all__ = [
     "CONTROLLERS",
+    "Admm",
     "BargainingGame",
     "CentralizedRegulation",
     "CentralizedTracking",

@@ -1,19 +1,30 @@
 """Feasible-cooperation DMPC based on a bargaining game (Valencia, Espinosa, De Schutter,
 Staňková, IFAC World Congress 2011; row 7 of Table 2.2).
 
-Per sample, each agent i (neighbour j):
+For M agents (M players) on any coupling graph. Per sample, each agent i:
 
-1. (x̂_i, d̂_i) ← local estimator; send d̂_i; targets from the plant's steady-state map
-2. U_i^d ← argmin_{U_i} J_i(U_i, U_j^s), the best reply to the neighbour's shifted plan (QP)
-3. send U_i^d and J_i as a quadratic form in (U_1, U_2): UᵀH_iU + g_iᵀU + c_i (H_i only on the
-   first sample: it depends on the model and weights alone)
-4. disagreement points d_k = J_k(U_1^d, U_2^d); both agents solve the same Nash bargaining problem
-       max_U Σ_k log(d_k − J_k(U))   s.t. both agents' input limits
-   exactly, as a conic program (Clarabel): max t_1 + t_2 with (t_k, 1, s_k) ∈ K_exp (t_k ≤ log s_k)
+1. (x̂_i, d̂_i) ← local estimator; d̂_i to the target layer; targets from it; where states couple
+   the agents, x̂_i and d̂_i go to every other agent too (each needs the whole initial state to
+   write its cost as a function of the joint plan)
+2. U_i^d ← argmin_{U_i} J_i(U_i, U_−i^s), the best reply to the others' shifted plans (QP)
+3. send every other agent U_i^d and J_i as a quadratic form in the joint plan U = (U_1..U_M):
+   UᵀH_iU + g_iᵀU + c_i (H_i only on the first sample: it depends on the model and weights alone)
+4. disagreement points d_k = J_k(U_1^d..U_M^d); every agent solves the same Nash bargaining
+   problem
+       max_U Σ_k log(d_k − J_k(U))   s.t. every agent's input limits
+   exactly, as a conic program (Clarabel): max Σ t_k with (t_k, 1, s_k) ∈ K_exp (t_k ≤ log s_k)
    and s_k ≤ d_k − J_k(U) written as the second-order cone ‖(2 L_k U, r_k − 1)‖ ≤ r_k + 1,
    r_k = d_k − c_k − g_kᵀU − s_k, H_k = L_kᵀL_k
 5. feasible cooperation: when the bargaining problem has a solution that leaves every agent
    strictly below its disagreement point, apply it; otherwise each agent applies U_i^d (counted)
+
+Size: with n = N Σ_i n_u,i joint inputs the program has n + 2M variables, 2n bound rows, M
+second-order cones of dimension n + 2 (each dense in U) and M exponential cones: its matrix grows
+as M·n, i.e. as M² for agents of a fixed size, and each of the M agents solves it, so a sample
+costs O(M³) or more; every agent also needs every other agent's cost (all-to-all messages, the
+"full model" of the spec's Table 2.1). J_i is written with the whole plant's prediction, so it
+is exact under state coupling too; the best reply of step 2 holds the others' states at what
+their shifted plans predict.
 
 The paper solves an NLP; the problem is convex (a sum of logarithms of concave functions), so
 the conic form finds its exact optimum. Choices of ours: the disagreement point (the pair of best
@@ -23,6 +34,8 @@ not public).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from .. import _core
@@ -30,8 +43,7 @@ from .._validate import FloatArray
 from ..comm import Channel
 from ..mpc import SolveCounters
 from .base import MpcTuning, PlantDesign
-from .cooperative_game import shift
-from .distributed import DistributedAgent, DistributedController, LocalView
+from .distributed import DistributedAgent, DistributedController, LocalView, Prediction
 
 
 class NashBargaining:
@@ -97,102 +109,209 @@ class NashBargaining:
 
 
 class BargainingAgent(DistributedAgent):
-    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel) -> None:
-        super().__init__(design, view, tuning, channel)
+    """A player: its local QP for the best reply, and its cost over the joint plan from the
+    whole plant's prediction (the rows of its own states)."""
+
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, design: PlantDesign,
+                 order: list[LocalView]) -> None:
+        super().__init__(view, tuning, channel)
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
+        self.order = order
+        phi, self.gamma, g_d = _joint_prediction(view, order, design, tuning.horizon)
+        # Only the states whose x_0 or d reach this agent's prediction (its own, without state
+        # coupling): the products then run over what matters, in the local order.
+        self._reach = np.flatnonzero(np.abs(phi).max(axis=0) + np.abs(g_d).max(axis=0))
+        self.phi, self.g_d = phi[:, self._reach], g_d[:, self._reach]
+        self.nx_all = design.model.nx
+        self.mine = slice(*self._block(view.name))
+        self.state_coupled = design.partition is not None and design.partition.graph.state_coupled
         self.bargaining: NashBargaining | None = None
-        self.chosen: tuple[FloatArray, FloatArray] | None = None
         self.cooperated = 0
         self.disagreed = 0
+        self._build_hessian()
+
+    def _block(self, name: str) -> tuple[int, int]:
+        at = 0
+        for v in self.order:
+            size = self.horizon * len(v.inputs)
+            if v.name == name:
+                return at, at + size
+            at += size
+        raise KeyError(name)
+
+    def _build_hessian(self) -> None:
+        """H_i of J_i = UᵀH_iU + g_iᵀU + c_i, built in the agent's own-inputs-first column order
+        (sums in a fixed order whatever the agent's place) and returned to the joint order."""
+        n, nx = self.horizon, len(self.view.states)
+        size = self.gamma.shape[1]
+        mine = np.arange(size)[self.mine]
+        own_first = np.r_[mine, np.delete(np.arange(size), mine)]
+        self._back = np.argsort(own_first)
+        self._w = np.kron(np.eye(n), self.cost.q)
+        self._w[-nx:, -nx:] = self.cost.p
+        self._r_bar = np.kron(np.eye(n), self.cost.r)
+        gamma = self.gamma[:, own_first]
+        self._mt_w = gamma.T @ self._w
+        h = self._mt_w @ gamma
+        h[: len(mine), : len(mine)] += self._r_bar
+        # Exactly symmetric, from the upper triangle.
+        h = np.triu(h) + np.triu(h, 1).T
+        self.hessian = h[np.ix_(self._back, self._back)]
 
     def problems(self) -> list:  # the QP and, once built, the conic program
         return [self.own_qp] + ([self.bargaining] if self.bargaining is not None else [])
 
-    def reset(self) -> None:
-        super().reset()
-        self.chosen = None
+    def share_state(self) -> None:
+        """Where states couple: x̂_i and d̂_i to every other agent (step 1)."""
+        if self.state_coupled:
+            for v in self.order:
+                if v.name != self.name:
+                    self.channel.send(self.name, v.name, "state", np.concatenate([self.x_hat, self.d_hat]))
 
-    def offer(self, setpoint: FloatArray) -> None:
-        v = self.view
-        self.set_targets(setpoint)
-        n = self.tuning.horizon
-        if self.chosen is None:
-            self.chosen = (np.tile(self.u_s, (n, 1)), np.tile(self.u_s_nb, (n, 1)))
-        nb_shifted = shift(self.chosen[1])
-        c = nb_shifted @ v.b_neighbour.T + self.d_hat
-        self.reply = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel()).inputs
-        self.model = self.cost.quadratic_form(self.x_hat, self.d_hat, self.x_s, self.u_s)
-        h, g, const = self.model
-        hessian = h[np.triu_indices(len(g))] if self.bargaining is None else np.zeros(0)
-        offer = np.concatenate([self.reply.ravel(), g, [const], hessian])
-        self.channel.send(v.name, v.neighbour, "offer", offer)
+    def offer(self) -> None:
+        """Steps 2–3: the best reply and the cost as a quadratic form in the joint plan."""
+        assert self.plan is not None
+        self.reply = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s,
+                                       c=self.coupling().ravel()).inputs
+        x0, d = self._whole_state()
+        e0 = self.phi @ x0[self._reach] + self.g_d @ d[self._reach] - np.tile(self.x_s, self.horizon)
+        u_bar = np.tile(self.u_s, self.horizon)
+        g = 2.0 * self._mt_w @ e0
+        g[: len(u_bar)] -= 2.0 * self._r_bar @ u_bar
+        g = g[self._back]
+        dx0 = self.x_hat - self.x_s
+        c = float(e0 @ self._w @ e0 + u_bar @ self._r_bar @ u_bar + dx0 @ self.cost.q @ dx0)
+        self.form = (g, c)
+        hessian = self.hessian[np.triu_indices(len(g))] if self.bargaining is None else np.zeros(0)
+        offer = np.concatenate([self.reply.ravel(), g, [c], hessian])
+        for v in self.order:
+            if v.name != self.name:
+                self.channel.send(self.name, v.name, "offer", offer)
 
-    def decide(self, first: bool) -> FloatArray:
-        """Bargain with the received offer; `first` says whose inputs come first in U."""
-        v, n = self.view, self.tuning.horizon
-        payload = self.channel.receive(v.name, "offer")[0].payload
-        k_nb, k_own = n * len(v.neighbour_inputs), n * len(v.inputs)
-        size = k_nb + k_own
-        nb_reply = payload[:k_nb].reshape(n, -1)
-        nb_g, nb_c = payload[k_nb : k_nb + size], float(payload[k_nb + size])
-        h, g, c = self.model
-        # Global order: agent 1's inputs, then agent 2's. Own models list own inputs first.
-        own_perm = np.arange(size) if first else np.r_[k_own:size, :k_own]
-        nb_perm = np.r_[k_nb:size, :k_nb] if first else np.arange(size)
-        models = [(h[np.ix_(own_perm, own_perm)], g[own_perm], c)]
+    def _whole_state(self) -> tuple[FloatArray, FloatArray]:
+        """The plant's x̂ and d̂ as far as this agent's cost needs them (its own, and everyone's
+        where states couple)."""
+        x0, d = np.zeros(self.nx_all), np.zeros(self.nx_all)
+        x0[self.view.states], d[self.view.states] = self.x_hat, self.d_hat
+        if self.state_coupled:
+            received = self.channel.collect(self.name, "state")
+            for v in self.order:
+                if v.name in received:
+                    k = len(v.states)
+                    x0[v.states], d[v.states] = received[v.name][:k], received[v.name][k:]
+        return x0, d
+
+    def decide(self) -> FloatArray:
+        """Steps 4–5, with every player's offer."""
+        n = self.horizon
+        offers = self.channel.collect(self.name, "offer")
+        size = len(self.form[0])
+        forms, replies = [], []
+        for v in self.order:
+            if v.name == self.name:
+                forms.append((self.hessian, *self.form))
+                replies.append(self.reply.ravel())
+                continue
+            payload, k = offers[v.name], n * len(v.inputs)
+            g, c = payload[k: k + size], float(payload[k + size])
+            if self.bargaining is None:
+                upper = np.zeros((size, size))
+                upper[np.triu_indices(size)] = payload[k + size + 1:]
+                self._hessians = getattr(self, "_hessians", {})
+                self._hessians[v.name] = upper + np.triu(upper, 1).T
+            forms.append((self._hessians[v.name], g, c))
+            replies.append(payload[:k])
         if self.bargaining is None:
-            upper = np.zeros((size, size))
-            upper[np.triu_indices(size)] = payload[k_nb + size + 1 :]
-            self.nb_hessian = upper + np.triu(upper, 1).T
-            bounds = self._global_bounds(first)
-            hessians = [models[0][0], self.nb_hessian[np.ix_(nb_perm, nb_perm)]]
-            ordered = hessians if first else hessians[::-1]
-            self.bargaining = NashBargaining(ordered, *bounds)
-        models.append((self.nb_hessian[np.ix_(nb_perm, nb_perm)], nb_g[nb_perm], nb_c))
-        if not first:
-            models.reverse()  # agent 1's cost first, in both agents
-        pair = np.concatenate([self.reply.ravel(), nb_reply.ravel()] if first
-                              else [nb_reply.ravel(), self.reply.ravel()])
-        disagreement = [float(pair @ hk @ pair + gk @ pair + ck) for hk, gk, ck in models]
-        u, status, _ = self.bargaining.solve([m[1] for m in models], [m[2] for m in models], disagreement)
-        costs = None if u is None else [float(u @ hk @ u + gk @ u + ck) for hk, gk, ck in models]
-        self.last = (u, models, disagreement, costs, status)
+            self.bargaining = NashBargaining([f[0] for f in forms], *self._joint_bounds())
+        joint = np.concatenate(replies)
+        disagreement = [float(joint @ h @ joint + g @ joint + c) for h, g, c in forms]
+        u, status, _ = self.bargaining.solve([f[1] for f in forms], [f[2] for f in forms], disagreement)
+        costs = None if u is None else [float(u @ h @ u + g @ u + c) for h, g, c in forms]
+        self.last = (u, forms, disagreement, costs, status)
         if costs is not None and all(jk < dk for jk, dk in zip(costs, disagreement)):
             self.cooperated += 1
-            split = k_own if first else k_nb  # length of agent 1's block
-            u1, u2 = u[:split], u[split:]
-            own, other = (u1, u2) if first else (u2, u1)
-            self.chosen = (own.reshape(n, -1), other.reshape(n, -1))
+            chosen = u
         else:
             self.disagreed += 1
-            self.chosen = (self.reply, nb_reply)
-        return self.applied(self.chosen[0][0], self.chosen[1][0])
+            chosen = joint
+        for v in self.order:
+            lo, hi = self._block(v.name)
+            plan = chosen[lo:hi].reshape(n, -1)
+            if v.name == self.name:
+                self.plan = plan
+            elif v.name in self.book and self.book[v.name].inputs is not None:
+                self.book[v.name].inputs = plan
+        assert self.plan is not None
+        return self.applied(self.plan[0])
 
-    def _global_bounds(self, first: bool) -> tuple[FloatArray, FloatArray]:
-        n = self.tuning.horizon
-        _, (u_lo, u_hi) = self.view.local.deviation_bounds()
-        nb_lo, nb_hi = self.view.neighbour_u_bounds
-        own = (np.tile(u_lo, n), np.tile(u_hi, n))
-        other = (np.tile(nb_lo, n), np.tile(nb_hi, n))
-        lo = np.concatenate([own[0], other[0]] if first else [other[0], own[0]])
-        hi = np.concatenate([own[1], other[1]] if first else [other[1], own[1]])
-        return lo, hi
+    def _joint_bounds(self) -> tuple[FloatArray, FloatArray]:
+        n = self.horizon
+        lo, hi = [], []
+        for v in self.order:
+            _, (u_lo, u_hi) = v.local.deviation_bounds()
+            lo.append(np.tile(u_lo, n))
+            hi.append(np.tile(u_hi, n))
+        return np.concatenate(lo), np.concatenate(hi)
+
+
+def _joint_prediction(view: LocalView, order: Sequence[LocalView], design: PlantDesign, n: int
+                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Agent `view`'s predicted states X_i (N·n_x,i) as Φ x_0 + Γ U + G d over the whole plant's
+    x_0 and constant d (global state order) and the joint plan U (agents' blocks in `order`).
+
+    Every agent's prediction is first written with its local model, the others' inputs entering
+    through B_kj (what input coupling gives exactly); where states couple, the stacked
+    predictions X = X⁰ + L S X (L: the local maps of the additive terms, S: the A_kj x_j terms)
+    are then solved for X."""
+    nx = design.model.nx
+    blocks, at = {}, 0
+    for v in order:
+        blocks[v.name] = slice(at, at + n * len(v.states))
+        at += n * len(v.states)
+    columns = {}
+    at = 0
+    for v in order:
+        columns[v.name] = slice(at, at + n * len(v.inputs))
+        at += n * len(v.inputs)
+    rows = blocks[order[-1].name].stop
+    phi, gamma, g_d = np.zeros((rows, nx)), np.zeros((rows, at)), np.zeros((rows, nx))
+    local_g, coupling = np.zeros((rows, rows)), np.zeros((rows, rows))
+    for v in order:
+        m, r = v.local.model, blocks[v.name]
+        own = Prediction(m.a, m.b, n, n)
+        phi[r][:, v.states] = own.phi
+        gamma[r, columns[v.name]] = own.gamma
+        local_g[r, r] = own.g
+        g_d[r][:, v.states] = own.g @ np.tile(np.eye(len(v.states)), (n, 1))  # a constant d_i
+        for j, link in v.in_links.items():
+            if link.through_inputs:
+                gamma[r, columns[j]] = Prediction(m.a, link.b, n, n).gamma
+            if link.through_states:
+                src, nxi, nxj = next(o for o in order if o.name == j), len(v.states), link.a.shape[1]
+                phi[r][:, src.states] += own.g[:, :nxi] @ link.a  # x_j,0 enters at step 0
+                for k in range(1, n):  # x_j,k (row k − 1 of X_j) enters at step k
+                    coupling[r.start + k * nxi: r.start + (k + 1) * nxi,
+                             blocks[j].start + (k - 1) * nxj: blocks[j].start + k * nxj] = link.a
+    if coupling.any():
+        closed = np.linalg.solve(np.eye(rows) - local_g @ coupling, np.hstack([phi, gamma, g_d]))
+        phi, gamma, g_d = closed[:, :nx], closed[:, nx: nx + at], closed[:, nx + at:]
+    mine = blocks[view.name]
+    return phi[mine], gamma[mine], g_d[mine]
 
 
 class BargainingGame(DistributedController):
     name = "bargaining-game"
 
-    def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
-        super().__init__(design, tuning)
-        self.agents = [BargainingAgent(design, v, tuning, self.channel) for v in self.views(design)]
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False) -> None:
+        super().__init__(design, tuning, threads)
+        self.agents = [BargainingAgent(v, tuning, self.channel, design, self.views) for v in self.views]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        for a in self.agents:
-            a.measure(y[a.view.outputs])
-        for a in self.agents:
-            a.offer(setpoint)
-        return self.assemble([a.decide(first=rank == 0) for rank, a in enumerate(self.agents)])
+        self.begin_sample(y, setpoint)
+        self.phase(lambda a: (setattr(a, "plan", a.own_start()), a.share_state()))
+        self.phase(lambda a: a.offer())
+        return self.assemble(self.phase(lambda a: a.decide()))
 
     def events(self) -> dict[str, int]:
-        lead = self.agents[0]
-        return {"cooperated": lead.cooperated, "disagreed": lead.disagreed}
+        return {"cooperated": sum(a.cooperated for a in self.agents) // len(self.agents),
+                "disagreed": sum(a.disagreed for a in self.agents) // len(self.agents)}

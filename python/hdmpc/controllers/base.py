@@ -249,10 +249,11 @@ class Controller(ABC):
         nc = cls.default_control_horizon
         return MpcTuning(horizon=n, control_horizon=None if nc is None else min(nc, n))
 
-    def __init__(self, design: PlantDesign, tuning: MpcTuning, agents: Sequence[str]) -> None:
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, agents: Sequence[str],
+                 services: Sequence[str] = ()) -> None:
         self.design = design
         self.tuning = tuning
-        self.channel = Channel(agents)
+        self.channel = Channel(agents, services)
         self.samples = 0
 
     @abstractmethod

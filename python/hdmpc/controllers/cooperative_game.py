@@ -1,20 +1,35 @@
 """DMPC based on a cooperative game (Maestre, Muñoz de la Peña, Camacho, Optimal Control
-Applications and Methods 32(2), 2011; row 4 of Table 2.2).
+Applications and Methods 32(2), 2011; row 4 of Table 2.2), for M agents: the two-agent game is
+played along every edge of the coupling graph, as the pairwise negotiations of Maestre, Muñoz de
+la Peña, Camacho & Alamo's agent-negotiation DMPC (J. Process Control 21(5), 2011).
 
-Per sample, each agent i (neighbour j):
+Per sample:
 
-1. (x̂_i, d̂_i) ← local estimator; send d̂_i; targets from the plant's steady-state map
-2. U_i^s ← the shifted plan of the last decision (last input repeated)
-3. U_i* ← argmin_{U_i} J_i(U_i, U_j^s)                       (own QP)
-4. U_j^w ← argmin_{U_j} J_i(U_i*, U_j) + ‖U_j − u_s,j‖²_{R_j}  (what i wishes j would do; "3x3")
-5. send U_i* and U_j^w in one message; options_i = {U_i^s, U_i*, U_i^w}
-6. evaluate J_i on every pair of options; send the table
-7. both pick the pair with the least J_1 + J_2 (identical tables, so the same pair); apply u_i(0)
+1. (x̂_i, d̂_i) ← local estimator; d̂_i to the target layer; targets from it
+2. every agent's current plan U_i^c ← its plan of the last decision, shifted (last input repeated)
+3. for each round of edges (edges whose affected agents are disjoint play at the same time;
+   the affected agents of edge (i, j) are i, j and the agents whose dynamics U_i or U_j enter),
+   the two agents of an edge (i, j) play the two-agent game with everyone else at U^c:
+   a. U_i* ← argmin_{U_i} J_i(U_i; peers at U^c)                        (own QP)
+      U_j^w ← argmin_{U_j} J_i(U_i*, U_j) + ‖U_j − u_s,j‖²_{R_j}        (i's wish for j; "3x3";
+      only where U_j enters i's dynamics)
+   b. send U_i* and U_j^w to the edge's other affected agents; options_i = {U_i^c, U_i*, U_i^w}
+   c. every affected agent evaluates its J_k on every pair of options and sends the table to i
+      and j
+   d. i and j pick the pair with the least summed cost (the same pair: identical tables; ties to
+      the first option in the order (current, selfish, wished)); U_i^c, U_j^c ← the pair, and
+      the index of the pair goes to the edge's other affected agents
+4. apply u_i(0) of U_i^c
 
-The shifted pair is always an option, so the chosen global cost never exceeds it. Choices where
-the paper is silent: the shifted plan repeats the last input (instead of a terminal controller),
-the wish adds the neighbour's own input cost (so that it is a well-posed QP), and ties go to the
-first option in the order (shifted, selfish, wished). `option_set="2x2"` drops the wish.
+The current pair is always an option, so every edge's choice lowers (or keeps) the summed cost of
+the agents it affects, and the others' costs do not change: the global cost of the chosen plans
+never exceeds that of the shifted plans. For two agents there is one edge and one round, the
+original game. J_i uses the agent's local LQR terminal weight (no cross terms), and peers' state
+trajectories, where states couple, are held at the last plan they sent (the options move inputs).
+Choices where the papers are silent: the shifted plan repeats the last input (instead of a
+terminal controller), the wish adds the neighbour's own input cost (so that it is a well-posed QP),
+the edge order (the partition's order of agents, greedily grouped into rounds). `option_set="2x2"`
+drops the wish.
 """
 
 from __future__ import annotations
@@ -28,95 +43,116 @@ from ..comm import Channel
 from ..models import LinearModel
 from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import DistributedAgent, DistributedController, LocalView
+from .distributed import DistributedAgent, DistributedController, LocalView, Prediction
 
 OPTION_SETS = ("3x3", "2x2")
 
 
-def shift(plan: FloatArray) -> FloatArray:
-    """The plan one sample later: drop u(0), repeat the last input."""
-    return np.vstack([plan[1:], plan[-1:]])
-
-
 class GameAgent(DistributedAgent):
-    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
-                 wish: bool) -> None:
-        super().__init__(design, view, tuning, channel)
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, wish: bool) -> None:
+        super().__init__(view, tuning, channel)
+        m = view.local.model
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
-        self.wish_qp = None
+        self.prediction = Prediction(m.a, m.b, tuning.horizon, tuning.horizon)
+        self.wish_qps: dict[str, MpcProblem] = {}
         if wish:
-            m = view.local.model
             (x_lo, x_hi), _ = view.local.deviation_bounds()
             q, _ = tuning.weights(view.local)
-            r_nb = tuning.r_scale * np.eye(len(view.neighbour_inputs))
-            self.wish_qp = MpcProblem(
-                LinearModel(m.a, view.b_neighbour, m.c, m.ts_s), tuning.horizon, q, r_nb,
-                (x_lo, x_hi), view.neighbour_u_bounds, p=self.cost.p,
-                form=tuning.form_for(len(view.neighbour_inputs)), solver=tuning.solver,
-                soft_penalty=tuning.soft_penalty,
-            )
-        self.chosen: tuple[FloatArray, FloatArray] | None = None
+            for j, link in view.in_links.items():
+                if link.through_inputs:
+                    peer = view.peers[j]
+                    self.wish_qps[j] = MpcProblem(
+                        LinearModel(m.a, link.b, m.c, m.ts_s), tuning.horizon, q,
+                        tuning.r_scale * np.eye(peer.nu), (x_lo, x_hi), peer.u_bounds, p=self.cost.p,
+                        form=tuning.form_for(peer.nu), solver=tuning.solver, soft_penalty=tuning.soft_penalty,
+                    )
         self.last_table: FloatArray | None = None
 
     def problems(self) -> list[MpcProblem]:
-        return [self.own_qp] + ([self.wish_qp] if self.wish_qp is not None else [])
+        return [self.own_qp, *self.wish_qps.values()]
 
-    def reset(self) -> None:
-        super().reset()
-        self.chosen = None
+    def start(self) -> None:
+        self.plan = self.own_start()
 
-    def propose(self, setpoint: FloatArray) -> None:
-        v = self.view
-        self.set_targets(setpoint)
-        n = self.tuning.horizon
-        if self.chosen is None:
-            self.chosen = (np.tile(self.u_s, (n, 1)), np.tile(self.u_s_nb, (n, 1)))
-        self.shifted = tuple(shift(p) for p in self.chosen)
-        c_own = (self.shifted[1] @ v.b_neighbour.T) + self.d_hat
-        self.selfish = self.own_qp.solve(
-            self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c_own.ravel()
-        ).inputs
+    def propose(self, partner: str, audience: list[str]) -> None:
+        """The selfish plan against the peers' current plans and the wish for the partner."""
+        self.selfish = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s,
+                                         c=self.coupling().ravel()).inputs
         proposal = [self.selfish]
-        if self.wish_qp is not None:
-            c_wish = (self.selfish @ v.local.model.b.T) + self.d_hat
-            self.wished = self.wish_qp.solve(
-                self.x_hat, x_ref=self.x_s, u_ref=self.u_s_nb, c=c_wish.ravel()
-            ).inputs
+        self.wished = None
+        if partner in self.wish_qps:
+            c = self.selfish @ self.view.local.model.b.T + self.coupling({partner: None})
+            self.wished = self.wish_qps[partner].solve(self.x_hat, x_ref=self.x_s,
+                                                      u_ref=self.peer_targets[partner][1], c=c.ravel()).inputs
             proposal.append(self.wished)
-        self.channel.send(v.name, v.neighbour, "proposal", np.concatenate([p.ravel() for p in proposal]))
+        payload = np.concatenate([p.ravel() for p in proposal])
+        for k in audience:
+            self.channel.send(self.name, k, "proposal", payload)
 
-    def evaluate(self) -> None:
-        n = self.tuning.horizon
-        received = self.channel.receive(self.view.name, "proposal")[0].payload
-        plans = len(received) // (n * len(self.view.neighbour_inputs))
-        nb_selfish, *wished_for_me = np.split(received, plans)
-        own = [self.shifted[0], self.selfish]
-        other = [self.shifted[1], nb_selfish.reshape(n, -1)]
-        if self.wish_qp is not None:
-            own.append(wished_for_me[0].reshape(n, -1))
-            other.append(self.wished)
-        self.options = (own, other)
-        table = np.array([
-            self.cost.value(self.x_hat, self.d_hat, u_i, u_j, self.x_s, self.u_s)
-            for u_i, u_j in itertools.product(own, other)
-        ])
-        self.own_table = table
-        self.channel.send(self.view.name, self.view.neighbour, "costs", table)
+    def options(self, first: str, second: str) -> tuple[list[FloatArray], list[FloatArray]]:
+        """Both players' options (current, selfish, wished) from the proposals received (and,
+        for a player, its own)."""
+        received = self.channel.collect(self.name, "proposal")
+        n = self.horizon
+        selfish: dict[str, FloatArray] = {}
+        wishes: dict[str, FloatArray] = {}  # the wish of the key's partner for the key
+        for player, partner in ((first, second), (second, first)):
+            if player == self.name:
+                selfish[player] = self.selfish
+                if self.wished is not None:
+                    wishes[partner] = self.wished
+                continue
+            payload = received[player]
+            width = self.view.peers[player].nu
+            selfish[player] = payload[: n * width].reshape(n, width)
+            if payload.size > n * width:
+                partner_nu = len(self.view.inputs) if partner == self.name else self.view.peers[partner].nu
+                wishes[partner] = payload[n * width:].reshape(n, partner_nu)
+        out = []
+        for player in (first, second):
+            current = self.plan if player == self.name else self.book[player].inputs
+            out.append([current, selfish[player]] + ([wishes[player]] if player in wishes else []))
+        return out[0], out[1]
 
-    def decide(self, first: bool) -> FloatArray:
-        """Both agents sum the same two tables; `first` says whether this agent's options index
-        the rows (agent 1) or the columns (agent 2), so both read the same pair."""
-        nb_table = self.channel.receive(self.view.name, "costs")[0].payload
-        own, other = self.options
-        k = len(own)
-        mine = self.own_table.reshape(k, k)
-        theirs = nb_table.reshape(k, k).T
-        total = mine + theirs
-        self.last_table = total if first else total.T
-        i, j = np.unravel_index(int(np.argmin(self.last_table)), self.last_table.shape)
-        pick_own, pick_other = (i, j) if first else (j, i)
-        self.chosen = (own[pick_own], other[pick_other])
-        return self.applied(self.chosen[0][0], self.chosen[1][0])
+    def evaluate(self, first: str, second: str, deciders: list[str]) -> None:
+        """This agent's cost on every pair of the players' options, sent to the players."""
+        self.edge_options = self.options(first, second)
+        table = []
+        for a, b in itertools.product(*self.edge_options):
+            pair = {first: a, second: b}
+            own = pair.get(self.name, self.plan)
+            others = {j: u for j, u in pair.items() if j != self.name}
+            states = self.prediction.states(self.x_hat, own, self.coupling(others))
+            table.append(self.cost.value(self.x_hat, states, own, self.x_s, self.u_s, {}))
+        self.own_table = np.array(table)
+        for k in deciders:
+            self.channel.send(self.name, k, "costs", self.own_table)
+
+    def decide(self, first: str, second: str, observers: list[str]) -> None:
+        """Sums the tables (all affected agents'), takes the least pair and tells the observers."""
+        total = self.own_table + sum(self.channel.collect(self.name, "costs").values())
+        shape = tuple(len(o) for o in self.edge_options)
+        self.last_table = total.reshape(shape)
+        index = int(np.argmin(total))
+        self._take(first, second, index)
+        for k in observers:
+            self.channel.send(self.name, k, "choice", np.array([float(index)]))
+
+    def observe(self, first: str, second: str) -> None:
+        index = int(next(iter(self.channel.collect(self.name, "choice").values()))[0])
+        self._take(first, second, index)
+
+    def _take(self, first: str, second: str, index: int) -> None:
+        i, j = np.unravel_index(index, tuple(len(o) for o in self.edge_options))
+        for player, options, pick in ((first, self.edge_options[0], i), (second, self.edge_options[1], j)):
+            if player == self.name:
+                self.plan = options[pick]
+            elif self.book[player].inputs is not None:
+                self.book[player].inputs = options[pick]
+
+    def apply(self) -> FloatArray:
+        assert self.plan is not None
+        return self.applied(self.plan[0])
 
 
 class CooperativeGame(DistributedController):
@@ -129,11 +165,47 @@ class CooperativeGame(DistributedController):
         if option_set not in OPTION_SETS:
             raise ValueError(f"option_set: expected one of {', '.join(OPTION_SETS)}, got {option_set!r}")
         super().__init__(design, tuning, threads)
-        self.agents = [GameAgent(design, v, tuning, self.channel, wish=option_set == "3x3")
-                       for v in self.views(design)]
+        self.agents = [GameAgent(v, tuning, self.channel, wish=option_set == "3x3") for v in self.views]
+        self.by_name = {a.name: a for a in self.agents}
+        self.rounds = self._edge_rounds()
+
+    def _affected(self, edge: tuple[str, str]) -> list[str]:
+        names = set(edge)
+        for player in edge:
+            names |= set(self.by_name[player].view.out_links)
+        return [a.name for a in self.agents if a.name in names]
+
+    def _edge_rounds(self) -> list[list[tuple[str, str]]]:
+        """The graph's edges, greedily grouped into rounds of edges with disjoint affected sets."""
+        order = [a.name for a in self.agents]
+        edges = [(a, b) for a in order for b in order
+                 if order.index(a) < order.index(b) and b in self.by_name[a].view.peers
+                 and (b in self.by_name[a].view.in_links or b in self.by_name[a].view.out_links)]
+        rounds: list[list[tuple[str, str]]] = []
+        used: list[set[str]] = []
+        for e in edges:
+            affected = set(self._affected(e))
+            for r, taken in zip(rounds, used):
+                if not affected & taken:
+                    r.append(e)
+                    taken |= affected
+                    break
+            else:
+                rounds.append([e])
+                used.append(affected)
+        return rounds
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        self.phase(lambda _, a: a.measure(y[a.view.outputs]))
-        self.phase(lambda _, a: a.propose(setpoint))
-        self.phase(lambda _, a: a.evaluate())
-        return self.assemble(self.phase(lambda rank, a: a.decide(first=rank == 0)))
+        self.begin_sample(y, setpoint)
+        self.phase(lambda a: a.start())
+        for edges in self.rounds:
+            plays = [(e, self._affected(e)) for e in edges]
+            self.phase(lambda job: job[0].propose(job[1], [k for k in job[2] if k != job[0].name]),
+                       [(self.by_name[p], e[1 - s], aff) for e, aff in plays for s, p in enumerate(e)])
+            self.phase(lambda job: job[0].evaluate(*job[1], [p for p in job[1] if p != job[0].name]),
+                       [(self.by_name[k], e) for e, aff in plays for k in aff])
+            self.phase(lambda job: job[0].decide(*job[1], [k for k in job[2] if k not in job[1]]),
+                       [(self.by_name[p], e, aff) for e, aff in plays for p in e])
+            self.phase(lambda job: job[0].observe(*job[1]),
+                       [(self.by_name[k], e) for e, aff in plays for k in aff if k not in e])
+        return self.assemble(self.phase(lambda a: a.apply()))

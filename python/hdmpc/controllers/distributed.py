@@ -1,274 +1,506 @@
-"""What the distributed four-tank schemes share: an agent's local view of an input-coupled plant.
+"""What every distributed scheme shares, for M agents on any coupling graph.
 
-Agent i sees x_i⁺ = A_ii x_i + B_ii u_i + B_ij u_j + d_i (the four-tank partition couples the
-agents through the pumps only). Each agent holds its local model, its own constraints and those
-of its neighbour's input, a local offset-free estimator (fed with its own input and the
-neighbour's applied input, which the schemes exchange), and the plant's steady-state map for the
-set-point targets (the spec's Table 2.1 lists "local model (full model)" for the game schemes).
-Everything else an agent learns about its neighbour comes through the channel.
+Agent i sees its part of the partitioned plant (spec eq. 3.2),
+
+    x_i⁺ = A_ii x_i + B_ii u_i + Σ_{j ∈ in(i)} (A_ij x_j + B_ij u_j) + d_i,
+
+with in(i) the agents whose state or input enters its dynamics (`models.CouplingGraph`). It holds
+its local model, its own constraints and its in-neighbours' input limits, a local offset-free
+estimator fed with its own applied input and what its in-neighbours applied and estimated, and its
+share of the centralized cost (`LocalCost`). Everything else it learns about other agents comes
+through the channel, from the agents it is coupled to: its in- and out-neighbours and the agents
+its terminal weight couples it to (`LocalView.peers`).
+
+Targets come from the layer above the agents (`TargetLayer`, the "hierarchical" of HD-MPC): the
+agents report their disturbance estimates, the layer solves the plant's steady-state target
+problem once per sample and sends each agent its own rows and its peers'. For two agents this
+is the computation each agent used to repeat with its neighbour's estimate, and the same floats
+per agent (d̂_i, sent once per sample).
+
+A plan message from agent j to agent i carries what i's problem uses of j: j's inputs when
+B_ij ≠ 0, j's states x_j,0..x_j,N−1 when A_ij ≠ 0 (x_j,0 is j's estimate), and j's predicted
+terminal deviation x_jN − x_s,j when i's terminal weight couples them; schemes append their own
+fields (a step, copies, residuals). `PlanCodec` is that layout, shared by sender and receiver.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import os
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-from typing import Any, ClassVar, TypeVar
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Optional, TypeVar
 
 import numpy as np
 
 from .._validate import FloatArray, positive_float, positive_int
 from ..comm import Channel
 from ..estimators import OffsetFreeEstimator
-from ..models import LinearModel, steady_state_target
+from ..models import LinearModel, Link, steady_state_target
 from ..mpc import MpcProblem
 from .base import Controller, MpcTuning, PlantDesign
 
 T = TypeVar("T")
 
+TARGET_LAYER = "targets"
+"""The channel name of the target layer."""
 
-def input_coupled_pair(design: PlantDesign, scheme: str) -> tuple[str, str]:
-    """The two agent names, after checking that the partition couples them through inputs only."""
-    part = design.partition
-    if part is None or len(part.subsystems) != 2:
-        raise ValueError(f"design.partition: {scheme} expects a partition into two agents")
-    first, second = (s.name for s in part.subsystems)
-    if np.abs(part.a_block(first, second)).max() > 0 or np.abs(part.a_block(second, first)).max() > 0:
-        raise ValueError(f"design.partition: {scheme} expects agents coupled through their inputs only")
-    return first, second
+
+def shift(plan: FloatArray) -> FloatArray:
+    """The plan one sample later: drop the first row, repeat the last."""
+    return np.vstack([plan[1:], plan[-1:]])
+
+
+def on_moves(per_step: FloatArray, moves: int) -> FloatArray:
+    """(N_c, w): a gradient on the N steps of a plan (N, w) seen from its N_c free moves (the
+    last free move is held over the remaining steps, so it collects their gradients)."""
+    if moves == len(per_step):
+        return per_step
+    return np.vstack([per_step[: moves - 1], per_step[moves - 1:].sum(axis=0, keepdims=True)])
+
+
+@dataclass(frozen=True)
+class Peer:
+    """What agent i knows of another agent j it is coupled to."""
+
+    name: str
+    states: list[int]
+    inputs: list[int]
+    into_me: Optional[Link]
+    """How j enters i's dynamics (None: it does not)."""
+    from_me: Optional[Link]
+    """How i enters j's dynamics (None: it does not)."""
+    terminal: Optional[FloatArray]
+    """P_ij, the terminal weight's block coupling i's and j's terminal states (None: zero)."""
+    u_bounds: tuple[FloatArray, FloatArray]
+    """j's input limits, in deviation from the operating point."""
+
+    @property
+    def nx(self) -> int:
+        return len(self.states)
+
+    @property
+    def nu(self) -> int:
+        return len(self.inputs)
 
 
 @dataclass(frozen=True)
 class LocalView:
-    """Agent `name`'s model, indices into the global vectors, and its neighbour's input limits."""
+    """Agent `name`'s model and indices, and what it knows of the agents it is coupled to."""
 
     name: str
-    neighbour: str
     local: PlantDesign
-    b_neighbour: FloatArray
     states: list[int]
     inputs: list[int]
-    neighbour_inputs: list[int]
-    neighbour_states: list[int]
     outputs: list[int]
-    setpoints: list[int]
-    neighbour_u_bounds: tuple[FloatArray, FloatArray]
+    peers: dict[str, Peer]
+    """Every agent coupled to this one through the dynamics (either way) or the terminal weight,
+    in the partition's order."""
 
-    @classmethod
-    def of(cls, design: PlantDesign, name: str, neighbour: str) -> LocalView:
-        part = design.partition
-        assert part is not None
-        me, other = part.subsystem(name), part.subsystem(neighbour)
-        nb_in = list(other.inputs)
-        return cls(
-            name=name,
-            neighbour=neighbour,
-            local=design.local(name),
-            b_neighbour=part.b_block(name, neighbour),
-            states=list(me.states),
-            inputs=list(me.inputs),
-            neighbour_inputs=nb_in,
-            neighbour_states=list(other.states),
-            outputs=list(me.outputs),
-            setpoints=design.tracked_rows(name),
-            neighbour_u_bounds=(
-                design.u_min[nb_in] - design.u_op[nb_in], design.u_max[nb_in] - design.u_op[nb_in]
-            ),
-        )
+    @property
+    def in_links(self) -> dict[str, Link]:
+        return {n: p.into_me for n, p in self.peers.items() if p.into_me is not None}
+
+    @property
+    def out_links(self) -> dict[str, Link]:
+        return {n: p.from_me for n, p in self.peers.items() if p.from_me is not None}
+
+    @property
+    def terminal(self) -> dict[str, FloatArray]:
+        return {n: p.terminal for n, p in self.peers.items() if p.terminal is not None}
+
+
+def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
+              terminal_weight: Optional[FloatArray] = None) -> list[LocalView]:
+    """Every agent's view of the design, after checking what the distributed schemes assume:
+    a partition into agents that each have states and inputs, tracked outputs inside one agent,
+    a state weight without blocks between agents. `terminal_weight` (the centralized P) adds
+    its off-diagonal blocks as couplings."""
+    part = design.partition
+    if part is None:
+        raise ValueError(f"design.partition: {scheme} needs a partition into agents")
+    for sub in part.subsystems:
+        if not sub.inputs:
+            raise ValueError(f"design.partition: agent {sub.name!r} has no inputs ({scheme} needs them)")
+    _check_tracked_rows(design)
+    q, _ = tuning.weights(design)
+    graph = part.graph
+    for a in graph.agents:
+        for b in graph.agents:
+            if a != b and np.abs(q[np.ix_(part.subsystem(a).states, part.subsystem(b).states)]).max() > 0:
+                raise ValueError(f"q: the state weight couples agents {a!r} and {b!r}; "
+                                 f"{scheme} needs a block-diagonal one (each agent owns its stage cost)")
+    views = []
+    for sub in part.subsystems:
+        peers = {}
+        for other in part.subsystems:
+            if other.name == sub.name:
+                continue
+            p_ij = None
+            if terminal_weight is not None:
+                block = terminal_weight[np.ix_(sub.states, other.states)]
+                p_ij = block if np.abs(block).max() > 0 else None
+            into, out = graph.links.get((sub.name, other.name)), graph.links.get((other.name, sub.name))
+            if into is None and out is None and p_ij is None:
+                continue
+            us = list(other.inputs)
+            peers[other.name] = Peer(other.name, list(other.states), us, into, out, p_ij,
+                                     (design.u_min[us] - design.u_op[us], design.u_max[us] - design.u_op[us]))
+        views.append(LocalView(sub.name, design.local(sub.name), list(sub.states), list(sub.inputs),
+                               list(sub.outputs), peers))
+    return views
+
+
+def _check_tracked_rows(design: PlantDesign) -> None:
+    part = design.partition
+    assert part is not None
+    for row, h in enumerate(design.tracked):
+        owners = [s.name for s in part.subsystems if np.abs(h[list(s.states)]).max() > 0]
+        if len(owners) > 1:
+            raise ValueError(f"tracked: output {row} spans agents {owners}; each tracked output must "
+                             f"belong to one agent")
+
+
+class Prediction:
+    """X = Φ x_0 + Γ U + G c for x_{k+1} = A x_k + B u_k + c_k, k < N: stacked X = (x_1..x_N),
+    U = (u_0..u_{N−1}), c = (c_0..c_{N−1}). With a control horizon N_c, `moves` maps the free
+    moves to U (the last one held). Dense and built once: the agents' models are small."""
+
+    def __init__(self, a: FloatArray, b: FloatArray, horizon: int, control_horizon: int) -> None:
+        nx, nu = b.shape
+        n = horizon
+        powers = [np.linalg.matrix_power(a, k) for k in range(n + 1)]
+        self.phi = np.vstack(powers[1:])
+        self.g = np.zeros((n * nx, n * nx))
+        self.gamma = np.zeros((n * nx, n * nu))
+        for k in range(n):
+            for j in range(k + 1):
+                self.g[k * nx:(k + 1) * nx, j * nx:(j + 1) * nx] = powers[k - j]
+                self.gamma[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = powers[k - j] @ b
+        blocking = np.zeros((n, control_horizon))
+        blocking[np.arange(n), np.minimum(np.arange(n), control_horizon - 1)] = 1.0
+        self.gamma_moves = self.gamma @ np.kron(blocking, np.eye(nu))
+        self.horizon, self.nx, self.nu, self.control_horizon = n, nx, nu, control_horizon
+
+    def states(self, x0: FloatArray, moves: FloatArray, c: FloatArray) -> FloatArray:
+        """(N, n_x) predicted x_1..x_N for (N_c, n_u) free moves and (N, n_x) additive terms."""
+        x = self.phi @ x0 + self.gamma_moves @ moves[: self.control_horizon].ravel() + self.g @ c.ravel()
+        return x.reshape(self.horizon, self.nx)
+
+    def through_c(self, state_gradient: FloatArray) -> FloatArray:
+        """(N, n_x): ∂/∂c_k of a cost with gradient `state_gradient` (N, n_x) on x_1..x_N."""
+        return (self.g.T @ state_gradient.ravel()).reshape(self.horizon, self.nx)
+
+    def through_moves(self, state_gradient: FloatArray) -> FloatArray:
+        """(N_c, n_u): the same gradient carried to the free moves."""
+        return (self.gamma_moves.T @ state_gradient.ravel()).reshape(self.control_horizon, self.nu)
 
 
 class LocalCost:
-    """J_i(U_i, U_j) = Σ_{k<N} ‖x_k − x_s‖²_Q + ‖u_k − u_s‖²_R + ‖x_N − x_s‖²_P along the local
-    prediction x_{k+1} = A x_k + B u_k + B_ij v_k + d, with the prediction matrices built once.
+    """Agent i's share of the centralized cost,
 
-    With `global_p` (the centralized terminal weight), P = P_ii and the agent also owns its half
-    of the cross term, 2 (x_iN − x_s,i)ᵀ P_ij (x_jN − x_s,j), with x_jN the neighbour's
-    prediction: the agents' costs then add up to exactly the centralized MPC cost. Without it, P
-    is the agent's own LQR cost-to-go and there is no cross term."""
+        J_i = Σ_{k<N} ‖x_ik − x_s,i‖²_{Q_ii} + ‖u_ik − u_s,i‖²_{R_ii} + ‖x_iN − x_s,i‖²_{P_ii}
+              + Σ_{j≠i} (x_iN − x_s,i)ᵀ P_ij (x_jN − x_s,j),
 
-    def __init__(self, view: LocalView, tuning: MpcTuning, global_p: FloatArray | None = None) -> None:
-        m = view.local.model
-        self.q, self.r = tuning.weights(view.local)
-        if global_p is None:
-            self.p = tuning.terminal_weight(view.local)
-            self.p_cross = np.zeros((m.nx, len(view.neighbour_states)))
-        else:
-            self.p = global_p[np.ix_(view.states, view.states)]
-            self.p_cross = global_p[np.ix_(view.states, view.neighbour_states)]
-        n, nx = tuning.horizon, m.nx
-        powers = [np.linalg.matrix_power(m.a, k) for k in range(n + 1)]
-        self.phi = np.vstack(powers[1:])
-        self.g_own = self._toeplitz(powers, m.b, n)
-        self.g_nb = self._toeplitz(powers, view.b_neighbour, n)
-        self.g_d = self._toeplitz(powers, np.eye(nx), n) @ np.tile(np.eye(nx), (n, 1))
-        self.horizon, self.nx = n, nx
-        # The same maps on the free moves: with a control horizon the prediction costs
-        # O(N·N_c), not O(N²), and gradients come out per free move.
-        self.moves = tuning.control_horizon or n
-        self.g_own_moves = self.g_own @ self._blocking(m.nu)
-        self.g_nb_moves = self.g_nb @ self._blocking(view.b_neighbour.shape[1])
-        self._build_quadratic_form()
+    so that Σ_i J_i is the centralized cost exactly (Q and R block-diagonal by agent, P the
+    centralized terminal weight, `terminal` its off-diagonal blocks). `state_gradient` is the
+    gradient of the centralized cost with respect to this agent's states, the others' held:
+    the cross terms enter it twice (once from each side's share)."""
 
-    def _blocking(self, nu: int) -> FloatArray:
-        """T with U = T·(free moves): the last move repeats over the held stages."""
-        t = np.zeros((self.horizon, self.moves))
-        t[np.arange(self.horizon), np.minimum(np.arange(self.horizon), self.moves - 1)] = 1.0
-        return np.kron(t, np.eye(nu))
+    def __init__(self, q: FloatArray, r: FloatArray, p: FloatArray, terminal: dict[str, FloatArray]) -> None:
+        self.q, self.r, self.p, self.terminal = q, r, p, terminal
 
-    @staticmethod
-    def _toeplitz(powers: list[FloatArray], b: FloatArray, n: int) -> FloatArray:
-        nx, nu = b.shape
-        g = np.zeros((n * nx, n * nu))
-        for k in range(n):
-            for j in range(k + 1):
-                g[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = powers[k - j] @ b
-        return g
+    def state_gradient(self, states: FloatArray, x_s: FloatArray, ends: dict[str, FloatArray]) -> FloatArray:
+        """(N, n_x) gradient on x_1..x_N; `ends` the peers' terminal deviations x_jN − x_s,j."""
+        dx = states - x_s
+        grad = 2.0 * dx @ self.q
+        end = dx[-1] @ self.p + sum((p_ij @ ends[j] for j, p_ij in self.terminal.items()), np.zeros(len(x_s)))
+        grad[-1] = 2.0 * end
+        return grad
 
-    def _states(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray) -> FloatArray:
-        """Predicted x_1..x_N for (N, n_u) plans whose moves are held after the control horizon."""
-        k = self.moves
-        return (self.phi @ x0 + self.g_own_moves @ u_own[:k].ravel() + self.g_nb_moves @ u_nb[:k].ravel()
-                + self.g_d @ d)
+    def cross_gradient(self, ends: dict[str, FloatArray]) -> FloatArray:
+        """(n_x,): ∂/∂x_iN of the terminal cross terms, both shares, the peers' ends held."""
+        out = np.zeros(self.p.shape[0])
+        for j, p_ij in self.terminal.items():
+            out += 2.0 * p_ij @ ends[j]
+        return out
 
-    def terminal_state(
-        self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray
-    ) -> FloatArray:
-        return self._states(x0, d, u_own, u_nb)[-self.nx:]
-
-    def gradient_wrt_neighbour(self, x0: FloatArray, d: FloatArray, u_own: FloatArray,
-                               u_nb: FloatArray, x_s: FloatArray, dx_nb_end: FloatArray) -> FloatArray:
-        """∂J_i/∂(U_j's free moves) (N_c·n_uj,) through this agent's states, with the neighbour's
-        terminal deviation dx_nb_end held: how the neighbour's inputs move this agent's cost."""
-        dx = (self._states(x0, d, u_own, u_nb) - np.tile(x_s, self.horizon)).reshape(self.horizon, self.nx)
-        end = dx[-1] @ self.p + self.p_cross @ dx_nb_end
-        weighted = np.vstack([dx[:-1] @ self.q, end[None, :]]).ravel()
-        return 2.0 * self.g_nb_moves.T @ weighted
-
-    def cross_gradient(self, dx_nb_end: FloatArray, through: str) -> FloatArray:
-        """∂/∂(free moves) of the cross term 2 dx_iNᵀ P_ij dx_jN with dx_jN held, for the
-        agent's own inputs (`through="own"`) or its copy of the neighbour's (`"neighbour"`),
-        (N_c·n_u,)."""
-        g = self.g_own_moves if through == "own" else self.g_nb_moves
-        return 2.0 * g[-self.nx:].T @ (self.p_cross @ dx_nb_end)
-
-    def quadratic_form(self, x0: FloatArray, d: FloatArray, x_s: FloatArray, u_s: FloatArray
-                       ) -> tuple[FloatArray, FloatArray, float]:
-        """(H, g, c) with J_i = UᵀHU + gᵀU + c for U = (U_i, U_j) flattened, own block first,
-        all N moves free. H depends on the model and weights only and is built once."""
-        n_own = self.g_own.shape[1]
-        e0 = self.phi @ x0 + self.g_d @ d - np.tile(x_s, self.horizon)
-        u_bar = np.tile(u_s, self.horizon)
-        g = 2.0 * self._mt_w @ e0
-        g[:n_own] -= 2.0 * self._r_bar @ u_bar
-        dx0 = x0 - x_s
-        c = float(e0 @ self._w @ e0 + u_bar @ self._r_bar @ u_bar + dx0 @ self.q @ dx0)
-        return self._hessian, g, c
-
-    def _build_quadratic_form(self) -> None:
-        m = np.hstack([self.g_own, self.g_nb])
-        n_own = self.g_own.shape[1]
-        self._w = np.kron(np.eye(self.horizon), self.q)
-        self._w[-self.nx:, -self.nx:] = self.p
-        self._r_bar = np.kron(np.eye(self.horizon), self.r)
-        self._mt_w = m.T @ self._w
-        h = self._mt_w @ m
-        h[:n_own, :n_own] += self._r_bar
-        # Exactly symmetric, from the upper triangle: the triangle is what neighbours receive.
-        self._hessian = np.triu(h) + np.triu(h, 1).T
-
-    def value(self, x0: FloatArray, d: FloatArray, u_own: FloatArray, u_nb: FloatArray,
-              x_s: FloatArray, u_s: FloatArray) -> float:
-        x = self._states(x0, d, u_own, u_nb)
-        dx = np.vstack([x0, x.reshape(self.horizon, self.nx)]) - x_s
-        du = u_own - u_s
+    def value(self, x0: FloatArray, states: FloatArray, inputs: FloatArray, x_s: FloatArray,
+              u_s: FloatArray, ends: dict[str, FloatArray]) -> float:
+        dx = np.vstack([x0, states]) - x_s
+        du = inputs - u_s
         stage = np.einsum("ki,ij,kj->", dx[:-1], self.q, dx[:-1]) + np.einsum("ki,ij,kj->", du, self.r, du)
-        return float(stage + dx[-1] @ self.p @ dx[-1])
+        cross = sum(float(dx[-1] @ p_ij @ ends[j]) for j, p_ij in self.terminal.items())
+        return float(stage + dx[-1] @ self.p @ dx[-1] + cross)
+
+
+@dataclass
+class PeerPlan:
+    """The last plan received from a peer (what this agent uses of it)."""
+
+    inputs: Optional[FloatArray] = None
+    """(N, n_u,j) j's inputs, when they enter this agent's dynamics."""
+    states: Optional[FloatArray] = None
+    """(N, n_x,j) x_j,0..x_j,N−1, when they enter this agent's dynamics."""
+    end: Optional[FloatArray] = None
+    """x_jN − x_s,j, when the terminal weight couples the two agents."""
+
+    def shifted(self) -> PeerPlan:
+        return PeerPlan(None if self.inputs is None else shift(self.inputs),
+                        None if self.states is None else shift(self.states), self.end)
+
+
+@dataclass(frozen=True)
+class PlanCodec:
+    """The layout of a plan message from `sender` to `receiver`: inputs (as `moves` rows),
+    states, terminal deviation, then `extra` scheme fields of the given lengths."""
+
+    input_width: int
+    state_width: int
+    end_width: int
+    moves: int
+    horizon: int
+    extra: tuple[int, ...] = ()
+
+    @classmethod
+    def between(cls, into_receiver: Optional[Link], sender_nx: int, sender_nu: int, coupled_ends: bool,
+                moves: int, horizon: int, extra: tuple[int, ...] = ()) -> PlanCodec:
+        uses_u = into_receiver is not None and into_receiver.through_inputs
+        uses_x = into_receiver is not None and into_receiver.through_states
+        return cls(sender_nu if uses_u else 0, sender_nx if uses_x else 0, sender_nx if coupled_ends else 0,
+                   moves, horizon, extra)
+
+    @property
+    def size(self) -> int:
+        """Floats in the message."""
+        return (self.moves * self.input_width + self.horizon * self.state_width + self.end_width
+                + sum(self.extra))
+
+    def pack(self, inputs: FloatArray, states: FloatArray, end: FloatArray,
+             extra: Sequence[FloatArray] = ()) -> FloatArray:
+        parts = []
+        if self.input_width:
+            parts.append(inputs[: self.moves].ravel())
+        if self.state_width:
+            parts.append(states.ravel())
+        if self.end_width:
+            parts.append(end)
+        parts.extend(np.ravel(e) for e in extra)
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def unpack(self, payload: FloatArray, expand: Callable[[FloatArray], FloatArray]
+               ) -> tuple[PeerPlan, list[FloatArray]]:
+        at = 0
+
+        def take(n: int) -> FloatArray:
+            nonlocal at
+            at += n
+            return payload[at - n: at]
+
+        plan = PeerPlan()
+        if self.input_width:
+            plan.inputs = expand(take(self.moves * self.input_width).reshape(self.moves, -1))
+        if self.state_width:
+            plan.states = take(self.horizon * self.state_width).reshape(self.horizon, -1)
+        if self.end_width:
+            plan.end = take(self.end_width).copy()
+        return plan, [take(n) for n in self.extra]
+
+
+class TargetLayer:
+    """The layer above the agents: steady-state targets (x_s, u_s) of the whole plant for the
+    set-points, from the disturbance estimates the agents report (the least-squares target of
+    `models.steady_state_target`). It sends each agent its own rows and its peers'; what it
+    sends is counted apart from the agents' messages (`Channel.service_floats`)."""
+
+    def __init__(self, design: PlantDesign, views: Sequence[LocalView], channel: Channel,
+                 reports_disturbance: bool) -> None:
+        self.design, self.views, self.channel = design, views, channel
+        self.reports_disturbance = reports_disturbance
+
+    def publish(self, setpoint: FloatArray) -> None:
+        g = self.design
+        d = np.zeros(g.model.nx)
+        if self.reports_disturbance:
+            received = self.channel.collect(TARGET_LAYER, "disturbance")
+            for v in self.views:
+                d[v.states] = received[v.name]
+        x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, setpoint - g.tracked @ g.x_op, c=d)
+        for v in self.views:
+            parts = [x_s[v.states], u_s[v.inputs]]
+            for p in v.peers.values():
+                parts += [x_s[p.states], u_s[p.inputs]]
+            self.channel.send(TARGET_LAYER, v.name, "targets", np.concatenate(parts))
 
 
 class DistributedAgent:
-    """Estimator, targets and channel access shared by the agents of the distributed schemes."""
+    """Estimator, targets, peers' plans and the channel, shared by every scheme's agents.
 
-    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
-                 offset_free: bool = True, coupled_terminal: bool = False) -> None:
-        """`coupled_terminal`: use the centralized terminal weight's blocks and cross term (the
-        iterative schemes, which can then reach the centralized optimum)."""
-        self.view = view
-        self.channel = channel
-        self.tuning = tuning
+    `terminal_weight`: the centralized P whose blocks the agent owns (the iterative schemes,
+    which can then reach the centralized optimum); None: the agent's own LQR cost-to-go of
+    (A_ii, B_ii) and no cross terms (the game schemes)."""
+
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, offset_free: bool = True,
+                 terminal_weight: Optional[FloatArray] = None) -> None:
+        self.view, self.channel, self.tuning = view, channel, tuning
+        self.name = view.name
         m = view.local.model
-        both_inputs = LinearModel(m.a, np.hstack([m.b, view.b_neighbour]), m.c, m.ts_s)
-        self.estimator = OffsetFreeEstimator(both_inputs, tuning.state_noise, tuning.disturbance_noise,
-                                             tuning.measurement_noise, disturbance=offset_free)
-        self._global = design
+        links = view.in_links
+        self._known_u = [j for j, link in links.items() if link.through_inputs]
+        self._known_x = [j for j, link in links.items() if link.through_states]
+        known = np.hstack([m.b] + [links[j].b for j in self._known_u] + [links[j].a for j in self._known_x])
+        self.estimator = OffsetFreeEstimator(LinearModel(m.a, known, m.c, m.ts_s), tuning.state_noise,
+                                             tuning.disturbance_noise, tuning.measurement_noise,
+                                             disturbance=offset_free)
+        self.offset_free = offset_free
+        q, r = tuning.weights(view.local)
+        if terminal_weight is None:
+            p = _local_terminal_weight(view, tuning)
+            self.cost = LocalCost(q, r, p, {})
+        else:
+            self.cost = LocalCost(q, r, terminal_weight[np.ix_(view.states, view.states)],
+                                  {j: p for j, p in view.terminal.items()})
+        self.horizon = tuning.horizon
         self._y_op = view.local.y_op
-        self.cost = LocalCost(view, tuning, tuning.terminal_weight(design) if coupled_terminal else None)
-        self.plan: FloatArray | None = None
-        self.nb_plan: FloatArray | None = None
+        self.plan: Optional[FloatArray] = None
+        self.book: dict[str, PeerPlan] = {}
 
-    def estimate(self, y_local: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return self.estimator.correct(y_local - self._y_op)
+    # -- one sample: estimate, report, targets ------------------------------------------------
 
     def measure(self, y_local: FloatArray) -> None:
-        """x̂_i, d̂_i from the local measurement; d̂_i goes to the neighbour."""
-        self.x_hat, self.d_hat = self.estimate(y_local)
-        self.channel.send(self.view.name, self.view.neighbour, "disturbance", self.d_hat)
+        """x̂_i, d̂_i from the local measurement; d̂_i goes to the target layer (if modelled)."""
+        self.x_hat, self.d_hat = self.estimator.correct(y_local - self._y_op)
+        if self.offset_free:
+            self.channel.send(self.name, TARGET_LAYER, "disturbance", self.d_hat)
 
-    def set_targets(self, setpoint: FloatArray) -> None:
-        """x_s,i, u_s,i and the neighbour's u_s,j for this sample."""
-        self.x_s, u_s = self.targets(self.d_hat, setpoint)
-        self.u_s, self.u_s_nb = u_s[self.view.inputs], u_s[self.view.neighbour_inputs]
+    def receive_targets(self) -> None:
+        """x_s, u_s of this agent and of its peers, from the target layer."""
+        payload = self.channel.collect(self.name, "targets")[TARGET_LAYER]
+        nx, nu = len(self.view.states), len(self.view.inputs)
+        self.x_s, self.u_s = payload[:nx], payload[nx: nx + nu]
+        at = nx + nu
+        self.peer_targets: dict[str, tuple[FloatArray, FloatArray]] = {}
+        for name, p in self.view.peers.items():
+            self.peer_targets[name] = (payload[at: at + p.nx], payload[at + p.nx: at + p.nx + p.nu])
+            at += p.nx + p.nu
 
-    def targets(self, d_own: FloatArray, setpoint: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(x_s,i, u_s,i) and the neighbour's u_s,j from the plant's steady-state map, with the
-        disturbance estimates of both agents (the neighbour's arrives on the channel)."""
-        (msg,) = self.channel.receive(self.view.name, "disturbance")
-        g = self._global
-        d = np.zeros(g.model.nx)
-        d[self.view.states] = d_own
-        d[self.view.neighbour_states] = msg.payload
-        r = setpoint - g.tracked @ g.x_op
-        x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, r, c=d)
-        return x_s[self.view.states], u_s
+    def start_book(self) -> None:
+        """Peers' plans for this sample: last sample's shifted, or their steady targets."""
+        n = self.horizon
+        for name, p in self.view.peers.items():
+            if name in self.book:
+                self.book[name] = self.book[name].shifted()
+                continue
+            x_s, u_s = self.peer_targets[name]
+            link = p.into_me
+            self.book[name] = PeerPlan(
+                np.tile(u_s, (n, 1)) if link is not None and link.through_inputs else None,
+                np.tile(x_s, (n, 1)) if link is not None and link.through_states else None,
+                np.zeros(p.nx) if p.terminal is not None else None,
+            )
 
-    def applied(self, u_own: FloatArray, u_nb: FloatArray) -> FloatArray:
-        """Tells the estimator both applied inputs; returns the own absolute input."""
-        self.estimator.predict(np.concatenate([u_own, u_nb]))
+    def own_start(self) -> FloatArray:
+        """This agent's plan for this sample: last sample's shifted, or its steady target."""
+        return np.tile(self.u_s, (self.horizon, 1)) if self.plan is None else shift(self.plan)
+
+    # -- coupling ------------------------------------------------------------------------------
+
+    def coupling(self, inputs: Optional[dict[str, Optional[FloatArray]]] = None) -> FloatArray:
+        """(N, n_x) c_k = Σ_j A_ij x_j,k + B_ij u_j,k + d̂_i from the peers' latest plans, or
+        with the peers' inputs in `inputs` instead (None: that peer's inputs left out)."""
+        c = np.tile(self.d_hat, (self.horizon, 1))
+        for j, link in self.view.in_links.items():
+            plan = self.book[j]
+            if link.through_inputs:
+                u = plan.inputs if inputs is None or j not in inputs else inputs[j]
+                if u is not None:
+                    c += u @ link.b.T
+            if link.through_states:
+                c += plan.states @ link.a.T
+        return c
+
+    def ends(self) -> dict[str, FloatArray]:
+        return {j: self.book[j].end for j in self.view.terminal}
+
+    def state_trajectory(self, states: FloatArray) -> FloatArray:
+        """(N, n_x) x_0..x_N−1: what peers whose dynamics this agent's state enters receive."""
+        return np.vstack([self.x_hat, states[:-1]])
+
+    def codec_to(self, receiver: str, moves: int, extra: tuple[int, ...] = ()) -> PlanCodec:
+        p = self.view.peers[receiver]
+        nx, nu = len(self.view.states), len(self.view.inputs)
+        return PlanCodec.between(p.from_me, nx, nu, p.terminal is not None, moves, self.horizon, extra)
+
+    def codec_from(self, sender: str, moves: int, extra: tuple[int, ...] = ()) -> PlanCodec:
+        p = self.view.peers[sender]
+        return PlanCodec.between(p.into_me, p.nx, p.nu, p.terminal is not None, moves, self.horizon, extra)
+
+    def audience(self) -> list[str]:
+        """Peers that use this agent's plan: its out-neighbours and terminal peers."""
+        return [n for n, p in self.view.peers.items() if p.from_me is not None or p.terminal is not None]
+
+    def sources(self) -> list[str]:
+        """Peers whose plans this agent uses: its in-neighbours and terminal peers."""
+        return [n for n, p in self.view.peers.items() if p.into_me is not None or p.terminal is not None]
+
+    # -- end of the sample ---------------------------------------------------------------------
+
+    def applied(self, u_own: FloatArray) -> FloatArray:
+        """Tells the estimator what was applied (own input, in-neighbours' inputs, their state
+        estimates); returns the own absolute input."""
+        known = [u_own] + [self.book[j].inputs[0] for j in self._known_u] + \
+                [self.book[j].states[0] for j in self._known_x]
+        self.estimator.predict(np.concatenate(known))
         return self.view.local.u_op + u_own
 
-    def problems(self) -> list[MpcProblem]:
-        """The agent's QPs; every scheme's agent lists its own."""
-        raise NotImplementedError
+    def problems(self) -> list[Any]:
+        """The agent's QPs (and conic programs); every scheme's agent lists its own."""
+        return []
 
     def reset(self) -> None:
-        """Forget estimates and plans (the schemes keep theirs in `plan` and `nb_plan`)."""
+        """Forget estimates and plans."""
         self.estimator.restart()
         self.plan = None
-        self.nb_plan = None
+        self.book = {}
         for p in self.problems():
             p.reset()
 
 
-class DistributedController(Controller):
-    """Two agents over an input-coupled partition; iterative schemes count their iterations.
+def _local_terminal_weight(view: LocalView, tuning: MpcTuning) -> FloatArray:
+    """The agent's own LQR cost-to-go of (A_ii, B_ii, Q_ii, R_ii)."""
+    try:
+        return tuning.terminal_weight(view.local)
+    except ValueError as exc:
+        raise ValueError(f"design.partition: agent {view.name!r}: its local pair (A_ii, B_ii) has no "
+                         f"LQR terminal weight ({exc})") from None
 
-    `threads=True` runs each agent's part of a phase in its own thread (the agents still share
-    nothing but the channel; the QP solves run without the GIL, so they overlap)."""
+
+class DistributedController(Controller):
+    """M agents over a partition; iterative schemes count their iterations.
+
+    `threads=True` runs the agents' parts of every phase in a thread pool (the agents still share
+    nothing but the channel; the QP solves release the GIL, so they overlap)."""
 
     agents: list[DistributedAgent]
     blocks_moves: ClassVar[bool] = False
     """Whether the scheme accepts a control horizon shorter than N."""
+    offset_free: ClassVar[bool] = True
 
-    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False) -> None:
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False,
+                 coupled_terminal: bool = False) -> None:
         if not self.blocks_moves and tuning.control_horizon not in (None, tuning.horizon):
             raise ValueError(f"control_horizon: {self.name} needs all N moves free "
                              f"(None or {tuning.horizon}), got {tuning.control_horizon}")
-        self.names = input_coupled_pair(design, self.name)
-        super().__init__(design, tuning, agents=self.names)
+        self.terminal_weight = tuning.terminal_weight(design) if coupled_terminal else None
+        self.views = decompose(design, tuning, self.name, self.terminal_weight)
+        super().__init__(design, tuning, agents=[v.name for v in self.views], services=(TARGET_LAYER,))
+        self.targets = TargetLayer(design, self.views, self.channel, self.offset_free)
         self.iterations: list[int] = []
-        self._pool = ThreadPoolExecutor(max_workers=1) if threads else None
+        self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), os.cpu_count() or 1)) if threads \
+            else None
 
     def close(self) -> None:
-        """Stops the worker thread of a threaded controller (a no-op otherwise)."""
+        """Stops the worker threads of a threaded controller (a no-op otherwise)."""
         pool = getattr(self, "_pool", None)  # absent if __init__ refused the configuration
         if pool is not None:
             pool.shutdown(wait=False)
@@ -277,23 +509,24 @@ class DistributedController(Controller):
     def __del__(self) -> None:
         self.close()
 
-    def phase(self, work: Callable[[int, Any], T]) -> list[T]:
-        """One communication round: every agent's part (the first in the calling thread, the
-        other in the pool when threaded), then a barrier."""
-        if self._pool is None:
-            return [work(rank, a) for rank, a in enumerate(self.agents)]
-        other = self._pool.submit(work, 1, self.agents[1])
-        return [work(0, self.agents[0]), other.result()]
+    def phase(self, work: Callable[[Any], T], agents: Optional[Iterable[DistributedAgent]] = None) -> list[T]:
+        """One communication round: every agent's part (in the pool when threaded), then a barrier."""
+        group = list(self.agents if agents is None else agents)
+        if self._pool is None or len(group) < 2:
+            return [work(a) for a in group]
+        return list(self._pool.map(work, group))
 
-    def views(self, design: PlantDesign) -> list[LocalView]:
-        first, second = self.names
-        return [LocalView.of(design, first, second), LocalView.of(design, second, first)]
+    def begin_sample(self, y: FloatArray, setpoint: FloatArray) -> None:
+        """Estimates, reports to the target layer, targets, and the peers' plans shifted."""
+        self.phase(lambda a: a.measure(y[a.view.outputs]))
+        self.targets.publish(setpoint)
+        self.phase(lambda a: (a.receive_targets(), a.start_book()))
 
     @staticmethod
     def iteration_limits(max_iterations: int, tolerance: float) -> tuple[int, float]:
         return positive_int("max_iterations", max_iterations), positive_float("tolerance", tolerance)
 
-    def problems(self) -> Sequence[MpcProblem]:
+    def problems(self) -> Sequence[Any]:
         return [p for a in self.agents for p in a.problems()]
 
     def reset(self) -> None:
@@ -310,3 +543,77 @@ class DistributedController(Controller):
 
     def events(self) -> dict[str, int]:
         return {"iterations_total": int(sum(self.iterations))} if self.iterative else {}
+
+
+@dataclass
+class CopyBlock:
+    """One block of an agent's local copy of an in-neighbour's coupling variables."""
+
+    owner: str
+    kind: str
+    """"inputs" (u_j,0..u_j,N−1) or "states" (x_j,0..x_j,N−1)."""
+    matrix: FloatArray
+    """B_ij or A_ij: how the block enters this agent's dynamics."""
+    lower: FloatArray
+    upper: FloatArray
+    columns: slice = field(default_factory=lambda: slice(0, 0))
+    """Its columns among the augmented QP's inputs."""
+
+
+class CopyingQp:
+    """The local QP of the schemes with interconnection copies (serial, ADMM): agent i decides
+    its inputs U_i and copies of the coupling variables of its in-neighbours (their inputs
+    where B_ij ≠ 0, their states where A_ij ≠ 0), as extra inputs of its model,
+
+        x_i⁺ = A_ii x_i + B_ii u_i + Σ_j (B_ij ũ_j + A_ij x̃_j) + d_i.
+
+    Quadratic penalties on the copies and on the own variables other agents copy (their weights
+    `copy_weight` and `own_input_weight` / `own_state_weight`, fixed by the scheme) are built into
+    the QP once; every linear term (multipliers, the values copied, the stage references, the
+    terminal cross terms) is passed per solve as a linear term on the inputs."""
+
+    def __init__(self, agent: DistributedAgent, copy_weight: float, own_input_weight: float,
+                 own_state_weight: float) -> None:
+        view, tuning = agent.view, agent.tuning
+        m = view.local.model
+        self.blocks: list[CopyBlock] = []
+        for j, link in view.in_links.items():
+            peer = view.peers[j]
+            if link.through_inputs:
+                self.blocks.append(CopyBlock(j, "inputs", link.b, *peer.u_bounds))
+            if link.through_states:
+                inf = np.full(peer.nx, np.inf)
+                self.blocks.append(CopyBlock(j, "states", link.a, -inf, inf))
+        nu = m.nu
+        at = nu
+        for b in self.blocks:
+            b.columns = slice(at, at + b.matrix.shape[1])
+            at += b.matrix.shape[1]
+        self.nu, self.width = nu, at
+        b_aug = np.hstack([m.b] + [b.matrix for b in self.blocks])
+        r = np.zeros((at, at))
+        r[:nu, :nu] = agent.cost.r + own_input_weight * np.eye(nu)
+        r[nu:, nu:] = copy_weight * np.eye(at - nu)
+        self.own_state_weight = own_state_weight
+        q = agent.cost.q + own_state_weight * np.eye(m.nx)
+        (x_lo, x_hi), (u_lo, u_hi) = view.local.deviation_bounds()
+        lower = np.concatenate([u_lo] + [b.lower for b in self.blocks])
+        upper = np.concatenate([u_hi] + [b.upper for b in self.blocks])
+        self.qp = MpcProblem(LinearModel(m.a, b_aug, m.c, m.ts_s), tuning.horizon, q, r, (x_lo, x_hi),
+                             (lower, upper), p=agent.cost.p, form=tuning.form_for(at), solver=tuning.solver,
+                             soft_penalty=tuning.soft_penalty)
+        self.prediction = Prediction(m.a, b_aug, tuning.horizon, tuning.horizon)
+
+    def solve(self, agent: DistributedAgent, lin_inputs: FloatArray, lin_states: FloatArray,
+              state_reference: FloatArray) -> tuple[FloatArray, dict[int, FloatArray], FloatArray]:
+        """Minimises the built-in quadratic terms plus `lin_inputs`ᵀ(U, copies) (N, width) and
+        `lin_states`ᵀX (N, n_x on x_1..x_N). `state_reference`: the x_ref the QP's state weight
+        is centred on (the built-in own-state penalty is cancelled there by the caller's
+        linear term). Returns (own plan (N, n_u), copies by block index, predicted x_1..x_N)."""
+        n = agent.horizon
+        u_lin = lin_inputs + self.prediction.through_moves(lin_states)
+        plan = self.qp.solve(agent.x_hat, x_ref=state_reference, c=np.tile(agent.d_hat, n),
+                             u_lin=u_lin.ravel()).inputs
+        copies = {k: plan[:, b.columns] for k, b in enumerate(self.blocks)}
+        states = self.prediction.states(agent.x_hat, plan, np.tile(agent.d_hat, (n, 1)))
+        return plan[:, : self.nu], copies, states

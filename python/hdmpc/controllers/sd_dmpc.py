@@ -1,44 +1,57 @@
-"""Sensitivity-driven DMPC (Scheu & Marquardt, J. Process Control 21, 2011; rows 5–6 of Table 2.2).
+"""Sensitivity-driven DMPC (Scheu & Marquardt, J. Process Control 21, 2011; rows 5–6 of Table 2.2),
+for M agents on any coupling graph.
 
-Per sample, each agent i (neighbour j):
+Per sample, each agent i:
 
-1. x̂_i ← local estimator (`sd-dmpc-kf`: Kalman filter with a disturbance model, d̂_i sent to j;
-   `sd-dmpc`: the same filter without disturbance states, d̂ = 0); targets from the plant's
-   steady-state map
-2. U_i^0 ← the shifted previous plan; send it with its predicted terminal deviation dx_iN
-3. iterate p = 0, 1, …:
-   a. s_{i→j} = ∂J_i/∂U_j at (U_i^p, U_j^p), dx_jN held; send it
-   b. U_i^new = argmin_{U_i} J_i(U_i, U_j^p) + (s_{j→i} + ∂_{U_i}[2 dx_iNᵀ P_ij dx_jN])ᵀ U_i
-      s.t. own constraints (QP)
-   c. U_i^{p+1} = (1 − ω) U_i^p + ω U_i^new; send U_i^{p+1}, dx_iN and ‖U_i^{p+1} − U_i^p‖∞
-   d. stop when both steps are below `tolerance` or after `max_iterations`
+1. x̂_i ← local estimator (`sd-dmpc-kf`: Kalman filter with a disturbance model, d̂_i reported to
+   the target layer; `sd-dmpc`: the same filter without disturbance states, nothing reported);
+   targets from the target layer
+2. U_i^0 ← the shifted previous plan; send it to the peers that use it (inputs to agents whose
+   dynamics they enter, states x_i,0..x_i,N−1 where A_ji ≠ 0, the terminal deviation x_iN − x_s,i
+   where P_ji ≠ 0)
+3. iterate p = 0, 1, … (Jacobi: every active agent at once):
+   a. λ_i = ∂/∂X_i of J_i + s_iᵀX_i (the centralized cost's gradient on i's states, with the
+      state part s_i of the sensitivities i received), carried back through i's dynamics to
+      every in-neighbour j: s_{i→j} = ∂(that)/∂(U_j's free moves, x_j,1..x_j,N−1); send it
+   b. U_i^new = argmin_{U_i} J_i(U_i; peers' plans) + (Σ_k s_{k→i} + ∂_{U_i}[cross terms])ᵀ U_i
+      s.t. own constraints (QP; the state parts of s_{k→i} reach U_i through i's prediction)
+   c. U_i^{p+1} = (1 − ω) U_i^p + ω U_i^new; send it (with its states and terminal deviation)
+      and its step ‖U_i^{p+1} − U_i^p‖∞
+   d. an agent stays active while its own step or a step it received is ≥ `tolerance`; an
+      agent that has stopped wakes when a received step is large again, and its peers use its
+      last plan and sensitivity meanwhile; the sample ends when no agent is active or after
+      `max_iterations` rounds
 4. apply u_i(0)
 
 J_i is agent i's share of the centralized cost: its stage costs, the P_ii block of the
-centralized terminal weight and its half of the cross term (`LocalCost`). A fixed point
-satisfies the first-order conditions of the centralized MPC under both agents' constraints,
-which is why the scheme reaches the centralized regulation optimum. The damping ω and the shifted
-start are choices of ours; the paper's are not public. ω = 0.25, measured for `sd-dmpc-kf` at
-N = 100, N_c = 3: J 20.72 with 10 iterations and 20.682 with 200, the centralized MPC's 20.682
-with the same N and N_c; ω = 0.5 limit-cycles there (J 63.1, and still 59.6 after 200
-iterations), ω = 0.1 converges too slowly (21.01 with 10).
+centralized terminal weight and its share of the cross terms (`LocalCost`). A fixed point
+satisfies the first-order conditions of the centralized MPC under all agents' constraints (the
+sensitivities are the adjoint of the coupled dynamics, passed one link per round), which is why
+the scheme reaches the centralized regulation optimum. With two agents the stopping rule is the
+old one (both steps below the tolerance), since each sees the other's step.
+
+The damping ω and the shifted start are choices of ours; the paper's are not public. ω = 0.25,
+measured for `sd-dmpc-kf` at N = 100, N_c = 3: J 20.72 with 10 iterations and 20.682 with 200,
+the centralized MPC's 20.682 with the same N and N_c; ω = 0.5 limit-cycles there (J 63.1, and
+still 59.6 after 200 iterations), ω = 0.1 converges too slowly (21.01 with 10).
 
 Control horizon: U_i holds N_c = 3 free moves over the N = 100 steps (u_k = u_{N_c−1} for
-k ≥ N_c) by default, and plans and sensitivities travel as N_c values per input. The spec is
+k ≥ N_c) by default, and plans and input sensitivities travel as N_c values per input. The spec is
 silent on it; the choice is inferred from Table 2.2, which lists 33 floats in 10 transmissions
 per agent per sample at N = 100: full 100-step plans would take ≥ 100 floats in each message.
 `MpcTuning(control_horizon=...)` sets it (None: all N moves free).
 
-Coupled constraints: the only ones are the soft level bounds, which the neighbour's pump moves.
-Adding their first-order price (the neighbour's bound multipliers from `Plan.state_multipliers`
-times ∂x_j/∂U_i) to s_{j→i} was measured worse, with ω = 0.5: J 149 / 166 (sd-dmpc / -kf,
-10 iterations) against 65 / 63 without, and 81 / 72 with the price taken only from slack-free
-plans. The multipliers of a softened bound are penalty-sized (1e4 per m), which a first-order
-scheme overshoots; they are left out (and ω = 0.25 reaches the centralized optimum without
-them, tested).
+Coupled constraints: the only ones are the soft state bounds, which the neighbours move. Adding
+their first-order price (the neighbour's bound multipliers from `Plan.state_multipliers`) to the
+sensitivities was measured worse on the four-tank with ω = 0.5: J 149 / 166 (sd-dmpc / -kf, 10
+iterations) against 65 / 63 without. The multipliers of a softened bound are penalty-sized (1e4
+per m), which a first-order scheme overshoots; they are left out, so where a state bound is
+active the fixed point is the centralized optimum only up to that price.
 """
 
 from __future__ import annotations
+
+from typing import Optional
 
 import numpy as np
 
@@ -46,68 +59,100 @@ from .._validate import FloatArray, positive_float
 from ..comm import Channel
 from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .cooperative_game import shift
-from .distributed import DistributedAgent, DistributedController, LocalView
+from .distributed import DistributedAgent, DistributedController, LocalView, Prediction, on_moves
 
 
 class SensitivityAgent(DistributedAgent):
-    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
-                 offset_free: bool) -> None:
-        super().__init__(design, view, tuning, channel, offset_free, coupled_terminal=True)
-        self.own_qp = tuning.problem(view.local, p=self.cost.p)
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, offset_free: bool,
+                 terminal_weight: Optional[FloatArray]) -> None:
+        super().__init__(view, tuning, channel, offset_free, terminal_weight)
+        self.qp = tuning.problem(view.local, p=self.cost.p)
+        self.moves = self.qp.control_horizon
+        m = view.local.model
+        self.prediction = Prediction(m.a, m.b, tuning.horizon, self.moves)
+        self.step = 0.0
 
     def problems(self) -> list[MpcProblem]:
-        return [self.own_qp]
+        return [self.qp]
 
-    def start(self, setpoint: FloatArray) -> None:
-        self.set_targets(setpoint)
-        n = self.tuning.horizon
-        self.plan = np.tile(self.u_s, (n, 1)) if self.plan is None else shift(self.plan)
-        self.nb_plan = np.tile(self.u_s_nb, (n, 1)) if self.nb_plan is None else shift(self.nb_plan)
+    def start(self) -> None:
+        self.plan = self.own_start()
+        self.sensitivities: dict[str, FloatArray] = {}
+        self.state_sensitivity = np.zeros((self.horizon, len(self.view.states)))
+        self._predict()
         self._send_plan(step=None)
 
-    def _send_plan(self, step: float | None) -> None:
-        """The plan's free moves, the terminal deviation it predicts (with the neighbour's latest
-        plan) and, inside the iteration, the step just taken."""
-        end = self.cost.terminal_state(self.x_hat, self.d_hat, self.plan, self.nb_plan) - self.x_s
-        tail = [] if step is None else [step]
-        moves = self.own_qp.moves(self.plan).ravel()
-        self.channel.send(self.view.name, self.view.neighbour, "plan", np.concatenate([moves, end, tail]))
+    def _predict(self) -> None:
+        assert self.plan is not None
+        self.states = self.prediction.states(self.x_hat, self.plan, self.coupling())
 
-    def receive_plan(self) -> float:
-        """Takes the neighbour's newest plan and terminal deviation; returns its step (∞ at the
-        start of a sample)."""
-        (msg,) = self.channel.receive(self.view.name, "plan")
-        n_moves = self.own_qp.control_horizon * len(self.view.neighbour_inputs)
-        nx_nb = len(self.view.neighbour_states)
-        payload = msg.payload
-        self.nb_plan = self.own_qp.expand(payload[:n_moves].reshape(self.own_qp.control_horizon, -1))
-        self.nb_end = payload[n_moves : n_moves + nx_nb]
-        return float(payload[-1]) if payload.size > n_moves + nx_nb else np.inf
+    def _send_plan(self, step: Optional[float]) -> None:
+        """The plan's free moves, states and terminal deviation, as each peer uses them, and,
+        inside the iteration, the step just taken."""
+        assert self.plan is not None
+        extra = () if step is None else (1,)
+        trajectory, end = self.state_trajectory(self.states), self.states[-1] - self.x_s
+        for j in self.audience():
+            codec = self.codec_to(j, self.moves, extra)
+            tail = () if step is None else [np.array([step])]
+            self.channel.send(self.name, j, "plan", codec.pack(self.plan, trajectory, end, tail))
 
-    def send_sensitivity(self) -> None:
-        """∂J_i/∂(the neighbour's free moves)."""
-        s = self.cost.gradient_wrt_neighbour(self.x_hat, self.d_hat, self.plan, self.nb_plan, self.x_s,
-                                             self.nb_end)
-        self.channel.send(self.view.name, self.view.neighbour, "sensitivity", s)
+    def receive_plans(self, with_step: bool) -> float:
+        """Takes the peers' newest plans; returns the largest step among them (0 if none)."""
+        largest = 0.0
+        extra = (1,) if with_step else ()
+        for j, payload in self.channel.collect(self.name, "plan").items():
+            plan, tail = self.codec_from(j, self.moves, extra).unpack(payload, self.qp.expand)
+            self.book[j] = plan
+            if tail:
+                largest = max(largest, float(tail[0][0]))
+        return largest
+
+    def send_sensitivities(self) -> None:
+        """∂(J_i + s_iᵀX_i)/∂(each in-neighbour's coupling variables), through i's dynamics, at
+        the peers' newest plans."""
+        self._predict()
+        gradient = self.cost.state_gradient(self.states, self.x_s, self.ends()) + self.state_sensitivity
+        by_c = self.prediction.through_c(gradient)
+        for j, link in self.view.in_links.items():
+            parts = []
+            if link.through_inputs:
+                parts.append(on_moves(by_c @ link.b, self.moves).ravel())
+            if link.through_states:
+                parts.append((by_c[1:] @ link.a).ravel())
+            self.channel.send(self.name, j, "sensitivity", np.concatenate(parts))
 
     def improve(self, damping: float) -> float:
         """One sensitivity-augmented local QP; returns the own step size (∞-norm)."""
-        v = self.view
-        (msg,) = self.channel.receive(v.name, "sensitivity")
-        c = self.nb_plan @ v.b_neighbour.T + self.d_hat
-        moves_gradient = msg.payload + self.cost.cross_gradient(self.nb_end, through="own")
-        u_lin = self.own_qp.lift_gradient(moves_gradient.reshape(self.own_qp.control_horizon, -1)).ravel()
-        new = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel(), u_lin=u_lin).inputs
+        assert self.plan is not None
+        self.sensitivities.update(self.channel.collect(self.name, "sensitivity"))
+        nu, nx = len(self.view.inputs), len(self.view.states)
+        on_inputs = np.zeros((self.moves, nu))
+        on_states = np.zeros((self.horizon, nx))
+        for k, payload in self.sensitivities.items():
+            link = self.view.out_links[k]
+            at = 0
+            if link.through_inputs:
+                at = self.moves * nu
+                on_inputs += payload[:at].reshape(self.moves, nu)
+            if link.through_states:
+                on_states[:-1] += payload[at:].reshape(self.horizon - 1, nx)
+        self.state_sensitivity = on_states
+        cross = on_states.copy()
+        cross[-1] += self.cost.cross_gradient(self.ends())
+        moves_gradient = on_inputs + self.prediction.through_moves(cross)
+        new = self.qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=self.coupling().ravel(),
+                            u_lin=self.qp.lift_gradient(moves_gradient).ravel()).inputs
         updated = (1.0 - damping) * self.plan + damping * new
-        step = float(np.abs(updated - self.plan).max())
+        self.step = float(np.abs(updated - self.plan).max())
         self.plan = updated
-        self._send_plan(step)
-        return step
+        self._predict()
+        self._send_plan(self.step)
+        return self.step
 
     def apply(self) -> FloatArray:
-        assert self.plan is not None and self.nb_plan is not None
-        return self.applied(self.plan[0], self.nb_plan[0])
+        assert self.plan is not None
+        return self.applied(self.plan[0])
 
 
 class SensitivityDrivenDmpc(DistributedController):
@@ -120,33 +165,31 @@ class SensitivityDrivenDmpc(DistributedController):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
                  tolerance: float = 1e-6, damping: float = 0.25, threads: bool = False) -> None:
-        """`threads=True` solves the two agents' QPs of every iteration in parallel threads."""
-        super().__init__(design, tuning, threads)
+        """`threads=True` solves the agents' QPs of every iteration in parallel threads."""
+        super().__init__(design, tuning, threads, coupled_terminal=True)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.damping = positive_float("damping", damping)
         if self.damping > 1:
             raise ValueError(f"damping: expected a value in (0, 1], got {damping}")
-        self.agents = [SensitivityAgent(design, v, tuning, self.channel, self.offset_free)
-                       for v in self.views(design)]
+        self.agents = [SensitivityAgent(v, tuning, self.channel, self.offset_free, self.terminal_weight)
+                       for v in self.views]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        for a in self.agents:
-            a.measure(y[a.view.outputs])
-        for a in self.agents:
-            a.start(setpoint)
-        for a in self.agents:
-            a.receive_plan()
+        self.begin_sample(y, setpoint)
+        self.phase(lambda a: a.start())
+        self.phase(lambda a: a.receive_plans(with_step=False))
+        active = list(self.agents)
         p = 0
-        while p < self.max_iterations:
-            for a in self.agents:
-                a.send_sensitivity()
-            own_steps = self.phase(lambda _, a: a.improve(self.damping))
-            nb_steps = [a.receive_plan() for a in self.agents]
+        while active and p < self.max_iterations:
+            self.phase(lambda a: a.send_sensitivities(), active)
+            self.phase(lambda a: a.improve(self.damping), active)
+            received = self.phase(lambda a: a.receive_plans(with_step=True))
+            moved = {id(a) for a in active}
+            active = [a for a, r in zip(self.agents, received)
+                      if max(r, a.step if id(a) in moved else 0.0) >= self.tolerance]
             p += 1
-            if max(own_steps + nb_steps) < self.tolerance:
-                break
         self.iterations.append(p)
-        return self.assemble([a.apply() for a in self.agents])
+        return self.assemble(self.phase(lambda a: a.apply()))
 
 
 class SensitivityDrivenDmpcKf(SensitivityDrivenDmpc):

@@ -1,114 +1,186 @@
 """Serial DMPC (Negenborn, De Schutter, Hellendoorn, Engineering Applications of Artificial
-Intelligence 21, 2008; row 8 of Table 2.2), adapted to the input-coupled four-tank.
+Intelligence 21, 2008; row 8 of Table 2.2), for M agents on any coupling graph.
 
-Agent i keeps a local copy v_i of the interconnection variable it depends on, its neighbour's
-input sequence (v_1 ≈ U_2: qb entering tank 3; v_2 ≈ U_1: qa entering tank 4). The consistency
-constraints v_1 = U_2, v_2 = U_1 are priced by an augmented Lagrangian with multipliers λ_i and
-penalty c. Per sample:
+Agent i keeps local copies ṽ_ij of the interconnection variables it depends on: the inputs of
+each in-neighbour j where B_ij ≠ 0 and its states x_j,0..x_j,N−1 where A_ij ≠ 0 (`CopyingQp`).
+The consistency constraints ṽ_ij = Z_j are priced by an augmented Lagrangian with multipliers
+λ_ij and penalty c. Per sample:
 
-1. (x̂_i, d̂_i) ← local estimator; send d̂_i; targets from the plant's steady-state map
-2. λ_i, and the neighbour's last (U_j, v_j), ← the previous sample's, shifted
-3. repeat over outer iterations s:
-   for agent 1, then agent 2 (serially; agent 2 sees agent 1's fresh iterate):
-      (U_i, v_i) ← argmin J_i(U_i, v_i) + λ_iᵀ v_i − λ_jᵀ U_i
-                         + c/2 ‖v_i − U_j‖² + c/2 ‖v_j − U_i‖²     s.t. own and v_i's limits
-      (J_i: the agent's share of the centralized cost, with the cross term of the terminal
-      weight at the neighbour's latest terminal deviation dx_jN)
-      send (U_i, v_i, dx_iN)
-   λ_i ← λ_i + c (v_i − U_j)   (each agent, locally, for its own constraint)
-   stop when both mismatches ‖v_i − U_j‖∞ < `tolerance` or after `max_iterations`
+1. (x̂_i, d̂_i) ← local estimator; d̂_i to the target layer; targets from it
+2. λ, the copies and the peers' last iterates ← the previous sample's, shifted
+3. repeat over outer iterations s, one Gauss–Seidel sweep each:
+   for each colour of the graph in turn (agents of one colour are not coupled, so they solve
+   at the same time, each with its peers' newest iterates):
+      (U_i, ṽ_i) ← argmin J_i(U_i, ṽ_i) + Σ_{j ∈ in(i)} [λ_ijᵀ ṽ_ij + c/2 ‖ṽ_ij − Z_j‖²]
+                                         + Σ_{k ∈ out(i)} [−λ_kiᵀ Z_i + c/2 ‖ṽ_ki − Z_i‖²]
+                   s.t. own limits and the copied inputs' limits
+      (J_i: the agent's share of the centralized cost, with the terminal cross terms at the
+      peers' latest terminal deviations); send (U_i, X_i, ṽ_i, x_iN − x_s,i) to its peers,
+      each what it uses
+   λ_ij ← λ_ij + c (ṽ_ij − Z_j), and each agent mirrors its out-neighbours' λ_ki from the
+   copies they sent (no message needed)
+   stop when every mismatch ‖ṽ_ij − Z_j‖∞ < `tolerance` (each agent's own test, taken at the
+   sweep's barrier) or after `max_iterations`
 4. apply u_i(0)
 
-At a fixed point v_i = U_j and the stationarity conditions of min J_1 + J_2 hold: the scheme
-reaches the centralized optimum of the summed local costs. Penalty c (default 0.01 per (m³/h)²,
-the fastest of 0.01, 0.05, 0.2, 1 in our convergence measurements)
-and the shifted warm start are our choices; the paper's are not public.
+Order: the greedy colouring of `CouplingGraph.colouring` over the dynamic and terminal couplings,
+agents in the partition's order; for the four-tank, agent 1 then agent 2. At a fixed point
+ṽ_ij = Z_j and the stationarity conditions of Σ_i J_i hold: the scheme reaches the centralized
+optimum. Penalty c (default 0.01 per (m³/h)², the fastest of 0.01, 0.05, 0.2, 1 in our
+convergence measurements on the four-tank) and the shifted warm start are our choices; the
+paper's are not public.
 """
 
 from __future__ import annotations
+
+from typing import Optional
 
 import numpy as np
 
 from .._validate import FloatArray, positive_float
 from ..comm import Channel
-from ..models import LinearModel
 from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .cooperative_game import shift
-from .distributed import DistributedAgent, DistributedController, LocalView
+from .distributed import CopyingQp, DistributedAgent, DistributedController, LocalView, shift
+
+
+class CopyExchange:
+    """The iterate messages of the copying schemes: to each peer, what it uses of this agent's
+    plan, this agent's copies of that peer's variables, and the terminal deviation."""
+
+    def __init__(self, agent: DistributedAgent, local: CopyingQp) -> None:
+        self.agent, self.local = agent, local
+        view = agent.view
+        # What each out-neighbour copies of this agent: the (kind, matrix) blocks of its copy.
+        self.copied_by = {k: [kind for kind, used in (("inputs", link.through_inputs),
+                                                      ("states", link.through_states)) if used]
+                          for k, link in view.out_links.items()}
+        self.own_input_copiers = sum("inputs" in kinds for kinds in self.copied_by.values())
+        self.own_state_copiers = sum("states" in kinds for kinds in self.copied_by.values())
+
+    def payload(self, receiver: str, plan: FloatArray, trajectory: FloatArray, end: FloatArray,
+                copies: dict[int, FloatArray]) -> FloatArray:
+        codec = self.agent.codec_to(receiver, self.agent.horizon)
+        mine = [copies[k] for k, b in enumerate(self.local.blocks) if b.owner == receiver]
+        return np.concatenate([codec.pack(plan, trajectory, end), *(c.ravel() for c in mine)])
+
+    def read(self, sender: str, payload: FloatArray) -> list[FloatArray]:
+        """Stores the sender's plan in the book; returns its copies of this agent's variables,
+        in the order of `copied_by[sender]`."""
+        a = self.agent
+        codec = a.codec_from(sender, a.horizon)
+        plan, _ = codec.unpack(payload[: codec.size], lambda moves: moves)
+        a.book[sender] = plan
+        rest = payload[codec.size:]
+        widths = {"inputs": len(a.view.inputs), "states": len(a.view.states)}
+        out, at = [], 0
+        for kind in self.copied_by.get(sender, []):
+            size = a.horizon * widths[kind]
+            out.append(rest[at: at + size].reshape(a.horizon, widths[kind]))
+            at += size
+        return out
 
 
 class SerialAgent(DistributedAgent):
-    def __init__(self, design: PlantDesign, view: LocalView, tuning: MpcTuning, channel: Channel,
-                 penalty: float) -> None:
-        super().__init__(design, view, tuning, channel, coupled_terminal=True)
-        m = view.local.model
-        nu, nv = m.nu, len(view.neighbour_inputs)
-        (x_lo, x_hi), (u_lo, u_hi) = view.local.deviation_bounds()
-        v_lo, v_hi = view.neighbour_u_bounds
-        r = np.zeros((nu + nv, nu + nv))
-        r[:nu, :nu] = self.cost.r + 0.5 * penalty * np.eye(nu)
-        r[nu:, nu:] = 0.5 * penalty * np.eye(nv)
-        q, _ = tuning.weights(view.local)
-        # Inputs of this QP are (u_i, v_i): the agent's pump and its copy of the neighbour's.
-        self.qp = MpcProblem(
-            LinearModel(m.a, np.hstack([m.b, view.b_neighbour]), m.c, m.ts_s), tuning.horizon, q, r,
-            (x_lo, x_hi), (np.concatenate([u_lo, v_lo]), np.concatenate([u_hi, v_hi])), p=self.cost.p,
-            form=tuning.form_for(nu + nv), solver=tuning.solver, soft_penalty=tuning.soft_penalty,
-        )
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
+                 terminal_weight: Optional[FloatArray]) -> None:
+        super().__init__(view, tuning, channel, terminal_weight=terminal_weight)
         self.penalty = penalty
-        self.nu, self.nv = nu, nv
-        self.copy: FloatArray | None = None
-        self.multiplier: FloatArray | None = None
-        self.nb_copy: FloatArray | None = None
-        self.nb_multiplier: FloatArray | None = None
+        kinds = [[k for k, used in (("inputs", link.through_inputs), ("states", link.through_states)) if used]
+                 for link in view.out_links.values()]
+        c = 0.5 * penalty
+        self.local = CopyingQp(self, copy_weight=c,
+                               own_input_weight=c * sum("inputs" in k for k in kinds),
+                               own_state_weight=c * sum("states" in k for k in kinds))
+        self.exchange = CopyExchange(self, self.local)
+        self.copies: dict[int, FloatArray] = {}
+        self.multipliers: dict[int, FloatArray] = {}
+        self.their_copies: dict[str, list[FloatArray]] = {}
+        self.their_multipliers: dict[str, list[FloatArray]] = {}
 
     def problems(self) -> list[MpcProblem]:
-        return [self.qp]
+        return [self.local.qp]
 
-    def start(self, setpoint: FloatArray) -> None:
-        self.set_targets(setpoint)
-        n = self.tuning.horizon
-        if self.plan is None:
-            self.plan, self.nb_copy = np.tile(self.u_s, (n, 1)), np.tile(self.u_s, (n, 1))
-            self.nb_plan, self.copy = np.tile(self.u_s_nb, (n, 1)), np.tile(self.u_s_nb, (n, 1))
-            self.multiplier, self.nb_multiplier = np.zeros((n, self.nv)), np.zeros((n, self.nu))
-            self.nb_end = np.zeros(len(self.view.neighbour_states))
+    def start(self) -> None:
+        n = self.horizon
+        first = self.plan is None
+        self.plan = self.own_start()
+        if first:
+            nx = len(self.view.states)
+            self.states = np.tile(self.x_s, (n, 1))
+            for k, b in enumerate(self.local.blocks):
+                self.copies[k] = self._value_of(b.owner, b.kind).copy()
+                self.multipliers[k] = np.zeros((n, b.matrix.shape[1]))
+            own = {"inputs": self.plan, "states": np.tile(self.x_s, (n, 1))}
+            for j, kinds in self.exchange.copied_by.items():
+                self.their_copies[j] = [own[kind].copy() for kind in kinds]
+                self.their_multipliers[j] = [np.zeros((n, len(self.view.inputs) if kind == "inputs" else nx))
+                                             for kind in kinds]
         else:
-            self.plan, self.copy = shift(self.plan), shift(self.copy)
-            self.nb_plan, self.nb_copy = shift(self.nb_plan), shift(self.nb_copy)
-            self.multiplier, self.nb_multiplier = shift(self.multiplier), shift(self.nb_multiplier)
+            self.states = shift(self.states)
+            self.copies = {k: shift(v) for k, v in self.copies.items()}
+            self.multipliers = {k: shift(v) for k, v in self.multipliers.items()}
+            self.their_copies = {j: [shift(v) for v in vs] for j, vs in self.their_copies.items()}
+            self.their_multipliers = {j: [shift(v) for v in vs] for j, vs in self.their_multipliers.items()}
+
+    def _value_of(self, owner: str, kind: str) -> FloatArray:
+        """The owner's latest inputs or states x_0..x_N−1, as this agent last heard them."""
+        plan = self.book[owner]
+        value = plan.inputs if kind == "inputs" else plan.states
+        assert value is not None
+        return value
+
+    def _own_value(self, kind: str) -> FloatArray:
+        assert self.plan is not None
+        return self.plan if kind == "inputs" else self.state_trajectory(self.states)
 
     def solve(self) -> None:
-        """The augmented-Lagrangian QP over (U_i, v_i), then sends them to the neighbour."""
-        c, n = self.penalty, self.tuning.horizon
-        cross_u = self.cost.cross_gradient(self.nb_end, through="own").reshape(n, self.nu)
-        cross_v = self.cost.cross_gradient(self.nb_end, through="neighbour").reshape(n, self.nv)
-        lin_u = -2.0 * (self.u_s @ self.cost.r) - c * self.nb_copy - self.nb_multiplier + cross_u
-        lin_v = -c * self.nb_plan + self.multiplier + cross_v
-        plan = self.qp.solve(self.x_hat, x_ref=self.x_s, c=np.tile(self.d_hat, n),
-                             u_lin=np.hstack([lin_u, lin_v]).ravel()).inputs
-        self.plan, self.copy = plan[:, : self.nu], plan[:, self.nu :]
-        end = self.cost.terminal_state(self.x_hat, self.d_hat, self.plan, self.copy) - self.x_s
-        self.channel.send(self.view.name, self.view.neighbour, "iterate", np.concatenate([plan.ravel(), end]))
+        """The augmented-Lagrangian QP over (U_i, ṽ_i), then sends the iterate to the peers."""
+        c, n = self.penalty, self.horizon
+        nu, nx = len(self.view.inputs), len(self.view.states)
+        lin = np.zeros((n, self.local.width))
+        lin[:, :nu] = -2.0 * (self.u_s @ self.cost.r)
+        lin_x = np.zeros((n, nx))
+        for j, kinds in self.exchange.copied_by.items():
+            for kind, copy, mult in zip(kinds, self.their_copies[j], self.their_multipliers[j]):
+                if kind == "inputs":
+                    lin[:, :nu] += -c * copy - mult
+                else:  # on x_1..x_N−1; the own-state penalty built into Q is centred on x_s
+                    lin_x[:-1] += -c * copy[1:] - mult[1:] + c * self.x_s
+        for k, b in enumerate(self.local.blocks):
+            lin[:, b.columns] = -c * self._value_of(b.owner, b.kind) + self.multipliers[k]
+        lin_x[-1] += self.cost.cross_gradient(self.ends())
+        self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x, self.x_s)
+        trajectory, end = self.state_trajectory(self.states), self.states[-1] - self.x_s
+        for j in self.view.peers:
+            payload = self.exchange.payload(j, self.plan, trajectory, end, self.copies)
+            if payload.size:
+                self.channel.send(self.name, j, "iterate", payload)
 
     def receive(self) -> None:
-        (msg,) = self.channel.receive(self.view.name, "iterate")
-        n, width = self.tuning.horizon, self.nu + self.nv
-        both = msg.payload[: n * width].reshape(n, width)
-        self.nb_plan, self.nb_copy = both[:, : self.nv], both[:, self.nv :]
-        self.nb_end = msg.payload[n * width :]
+        for j, payload in self.channel.collect(self.name, "iterate").items():
+            copies = self.exchange.read(j, payload)
+            if j in self.exchange.copied_by:
+                self.their_copies[j] = copies
 
     def update_multipliers(self) -> float:
-        """λ_i += c (v_i − U_j) and the mirror update of the neighbour's λ_j (both agents hold
-        the same iterates, so no message is needed); returns this agent's mismatch."""
-        mismatch = self.copy - self.nb_plan
-        self.multiplier = self.multiplier + self.penalty * mismatch
-        self.nb_multiplier = self.nb_multiplier + self.penalty * (self.nb_copy - self.plan)
-        return float(np.abs(mismatch).max())
+        """λ_ij += c (ṽ_ij − Z_j) and the mirror update of the out-neighbours' λ_ki (they sent
+        their copies, so no message is needed); returns this agent's largest mismatch."""
+        mismatch = 0.0
+        for k, b in enumerate(self.local.blocks):
+            gap = self.copies[k] - self._value_of(b.owner, b.kind)
+            self.multipliers[k] = self.multipliers[k] + self.penalty * gap
+            mismatch = max(mismatch, float(np.abs(gap).max()))
+        for j, kinds in self.exchange.copied_by.items():
+            self.their_multipliers[j] = [
+                mult + self.penalty * (copy - self._own_value(kind))
+                for kind, copy, mult in zip(kinds, self.their_copies[j], self.their_multipliers[j])
+            ]
+        return mismatch
 
     def apply(self) -> FloatArray:
-        return self.applied(self.plan[0], self.nb_plan[0])
+        assert self.plan is not None
+        return self.applied(self.plan[0])
 
 
 class SerialDmpc(DistributedController):
@@ -116,26 +188,29 @@ class SerialDmpc(DistributedController):
     iterative = True
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
-                 tolerance: float = 1e-4, penalty: float = 0.01) -> None:
-        super().__init__(design, tuning)
+                 tolerance: float = 1e-4, penalty: float = 0.01, threads: bool = False) -> None:
+        super().__init__(design, tuning, threads, coupled_terminal=True)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         penalty = positive_float("penalty", penalty)
-        self.agents = [SerialAgent(design, v, tuning, self.channel, penalty) for v in self.views(design)]
+        self.agents = [SerialAgent(v, tuning, self.channel, penalty, self.terminal_weight)
+                       for v in self.views]
+        part = design.partition
+        assert part is not None
+        terminal_edges = [(v.name, j) for v in self.views for j in v.terminal]
+        by_name = {a.name: a for a in self.agents}
+        self.stages = [[by_name[n] for n in colour] for colour in part.graph.colouring(terminal_edges)]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        first, second = self.agents
-        for a in self.agents:
-            a.measure(y[a.view.outputs])
-        for a in self.agents:
-            a.start(setpoint)
+        self.begin_sample(y, setpoint)
+        self.phase(lambda a: a.start())
         s = 0
         while s < self.max_iterations:
-            first.solve()
-            second.receive()
-            second.solve()
-            first.receive()
+            for stage in self.stages:
+                self.phase(lambda a: (a.receive(), a.solve()), stage)
+            self.phase(lambda a: a.receive())
+            mismatches = self.phase(lambda a: a.update_multipliers())
             s += 1
-            if max(a.update_multipliers() for a in self.agents) < self.tolerance:
+            if max(mismatches) < self.tolerance:
                 break
         self.iterations.append(s)
-        return self.assemble([a.apply() for a in self.agents])
+        return self.assemble(self.phase(lambda a: a.apply()))
