@@ -272,3 +272,13 @@ def test_serial_refuses_bad_configuration(kwargs, match):
     design = fourtank_design(FourTank().params, EXP.ts_s)
     with pytest.raises(ValueError, match=match):
         SerialDmpc(design, MpcTuning(), **kwargs)
+
+
+@pytest.mark.parametrize(("name", "printed"),
+                         [("serial", 20.45), ("cooperative-game", 69.29), ("admm", 20.45)])
+def test_four_tank_rows_keep_their_index_on_the_m_agent_path(name, printed):
+    """The four-tank is the M = 2 case of the general schemes: the two-agent code's J (serial,
+    cooperative game; measured before the generalisation) to the printed digits, and ADMM's."""
+    from hdmpc.benchmarks.fourtank import run_controller
+
+    assert round(run_controller(name).J, 2) == printed

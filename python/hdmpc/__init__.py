@@ -22,6 +22,7 @@ from .models import (
 )
 from .mpc import MpcProblem, Plan
 from .plants import FourTank, FourTankParams, fourtank_partition
+from .simulate import SimulationResult, compare, format_table, simulate
 
 __all__ = [
     "CONTROLLERS",
@@ -39,12 +40,16 @@ __all__ = [
     "PartitionedModel",
     "Plan",
     "PlantDesign",
+    "SimulationResult",
     "Subsystem",
     "__version__",
+    "compare",
     "dare",
     "discretize_zoh",
     "dlqr",
     "expm",
+    "format_table",
     "fourtank_partition",
+    "simulate",
     "steady_state_target",
 ]

@@ -49,8 +49,12 @@ OPTION_SETS = ("3x3", "2x2")
 
 
 class GameAgent(DistributedAgent):
-    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, wish: bool) -> None:
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, wish: bool,
+                 input_sizes: dict[str, int]) -> None:
+        """`input_sizes`: every agent's number of inputs (to read the proposals of players this
+        agent is not coupled to, whose options then do not move its cost)."""
         super().__init__(view, tuning, channel)
+        self.input_sizes = input_sizes
         m = view.local.model
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
         self.prediction = Prediction(m.a, m.b, tuning.horizon, tuning.horizon)
@@ -103,16 +107,23 @@ class GameAgent(DistributedAgent):
                     wishes[partner] = self.wished
                 continue
             payload = received[player]
-            width = self.view.peers[player].nu
+            width = self.input_sizes[player]
             selfish[player] = payload[: n * width].reshape(n, width)
             if payload.size > n * width:
-                partner_nu = len(self.view.inputs) if partner == self.name else self.view.peers[partner].nu
-                wishes[partner] = payload[n * width:].reshape(n, partner_nu)
+                wishes[partner] = payload[n * width:].reshape(n, self.input_sizes[partner])
         out = []
         for player in (first, second):
-            current = self.plan if player == self.name else self.book[player].inputs
+            current = self.plan if player == self.name else self._current(player)
             out.append([current, selfish[player]] + ([wishes[player]] if player in wishes else []))
         return out[0], out[1]
+
+    def _current(self, player: str) -> FloatArray:
+        """A player's current plan as this agent knows it (its inputs, where they enter this
+        agent's dynamics; otherwise its selfish plan stands in: it does not move this cost)."""
+        plan = self.book.get(player)
+        if plan is not None and plan.inputs is not None:
+            return plan.inputs
+        return np.zeros((self.horizon, self.input_sizes[player]))
 
     def evaluate(self, first: str, second: str, deciders: list[str]) -> None:
         """This agent's cost on every pair of the players' options, sent to the players."""
@@ -147,7 +158,7 @@ class GameAgent(DistributedAgent):
         for player, options, pick in ((first, self.edge_options[0], i), (second, self.edge_options[1], j)):
             if player == self.name:
                 self.plan = options[pick]
-            elif self.book[player].inputs is not None:
+            elif player in self.book and self.book[player].inputs is not None:
                 self.book[player].inputs = options[pick]
 
     def apply(self) -> FloatArray:
@@ -165,7 +176,8 @@ class CooperativeGame(DistributedController):
         if option_set not in OPTION_SETS:
             raise ValueError(f"option_set: expected one of {', '.join(OPTION_SETS)}, got {option_set!r}")
         super().__init__(design, tuning, threads)
-        self.agents = [GameAgent(v, tuning, self.channel, wish=option_set == "3x3") for v in self.views]
+        sizes = {v.name: len(v.inputs) for v in self.views}
+        self.agents = [GameAgent(v, tuning, self.channel, option_set == "3x3", sizes) for v in self.views]
         self.by_name = {a.name: a for a in self.agents}
         self.rounds = self._edge_rounds()
 

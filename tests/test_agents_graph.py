@@ -1,0 +1,197 @@
+"""The distributed schemes on any partitioned plant: M agents, any coupling graph."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from partitioned_plants import random_design
+
+from hdmpc import LinearModel, MpcProblem, PartitionedModel, Subsystem, simulate
+from hdmpc.controllers import CONTROLLERS, MpcTuning, PlantDesign
+
+ITERATIVE = {
+    "sd-dmpc-kf": {"max_iterations": 800, "tolerance": 1e-12, "damping": 0.2},
+    "serial": {"max_iterations": 400, "tolerance": 1e-12},
+    "admm": {"max_iterations": 800, "tolerance": 1e-11},
+}
+
+
+def _draw(seed: int, agents: int):
+    """A plant of the generator (B entries in [−1, 1], couplings ≤ 0.05), a measurement and
+    set-points from the same seed."""
+    design = random_design(seed, agents, strength=0.05)
+    rng = np.random.default_rng(seed)
+    return design, rng.uniform(-1, 1, design.model.ny), rng.uniform(-0.5, 0.5, agents)
+
+
+def _centralized_plan(design, tuning, ctrl):
+    """The centralized regulation plan (same weights, same terminal weight) at the agents' own
+    estimates and targets, by the exact active-set solver."""
+    q, r = tuning.weights(design)
+    nx, nu = design.model.nx, design.model.nu
+    x0, d, x_s, u_s = np.zeros(nx), np.zeros(nx), np.zeros(nx), np.zeros(nu)
+    for a in ctrl.agents:
+        x0[a.view.states], d[a.view.states] = a.x_hat, a.d_hat
+        x_s[a.view.states], u_s[a.view.inputs] = a.x_s, a.u_s
+    (x_lo, x_hi), u_b = design.deviation_bounds()
+    prob = MpcProblem(design.model, tuning.horizon, q, r, (x_lo, x_hi), u_b, p=tuning.terminal_weight(design),
+                      form="condensed", solver="active-set")
+    return prob.solve(x0, x_ref=x_s, u_ref=u_s, c=d).inputs
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), agents=st.integers(2, 6))
+@pytest.mark.parametrize("scheme", list(ITERATIVE))
+def test_iterative_schemes_reach_the_centralized_plan_on_random_graphs(scheme, seed, agents):
+    design, y, s = _draw(seed, agents)
+    tuning = MpcTuning(horizon=6)
+    ctrl = CONTROLLERS[scheme](design, tuning, **ITERATIVE[scheme])
+    ctrl.step(y, s)
+    plans = np.zeros((tuning.horizon, design.model.nu))
+    for a in ctrl.agents:
+        plans[:, a.view.inputs] = a.plan
+    assert np.abs(plans - _centralized_plan(design, tuning, ctrl)).max() < 1e-6
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), agents=st.integers(2, 5))
+def test_closed_loop_costs_are_within_a_tenth_of_a_percent_of_the_centralized(seed, agents):
+    design, _, s = _draw(seed, agents)
+    tuning = MpcTuning(horizon=6)
+    x0 = np.random.default_rng(seed + 1).uniform(-1, 1, design.model.nx)
+    central = simulate(CONTROLLERS["centralized-regulation"](design, tuning), design.model, x0, s, 12).cost
+    for scheme, options in ITERATIVE.items():
+        cost = simulate(CONTROLLERS[scheme](design, tuning, **options), design.model, x0, s, 12).cost
+        assert abs(cost - central) <= 1e-3 * central, scheme
+
+
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 10_000), agents=st.integers(2, 6))
+def test_the_channel_counts_follow_the_admm_message_formula(seed, agents):
+    """Per iteration agent i sends each in-neighbour its copy (N per copied input or state) and
+    each agent using its plan the consensus value (N per input or state used, n_x,i for a
+    terminal cross term); once per sample d̂_i (n_x,i) to the target layer."""
+    design, y, s = _draw(seed, agents)
+    n = 6
+    ctrl = CONTROLLERS["admm"](design, MpcTuning(horizon=n), max_iterations=5)
+    for _ in range(3):
+        ctrl.step(y, s)
+    floats = messages = 0.0
+    for v in ctrl.views:
+        nx_i, nu_i = len(v.states), len(v.inputs)
+        per_iteration_f = per_iteration_m = 0
+        for j, link in v.in_links.items():
+            per_iteration_f += n * (v.peers[j].nu * link.through_inputs + v.peers[j].nx * link.through_states)
+            per_iteration_m += 1
+        for p in v.peers.values():
+            out = p.from_me
+            if out is None and p.terminal is None:
+                continue
+            per_iteration_f += (n * (nu_i * out.through_inputs + nx_i * out.through_states) if out else 0) \
+                + (nx_i if p.terminal is not None else 0)
+            per_iteration_m += 1
+        floats += nx_i + np.mean(ctrl.iterations) * per_iteration_f
+        messages += 1 + np.mean(ctrl.iterations) * per_iteration_m
+    report = ctrl.report()
+    assert report.floats == pytest.approx(floats / agents)
+    assert report.transmissions == pytest.approx(messages / agents)
+
+
+@pytest.mark.parametrize("scheme", ["cooperative-game", "bargaining-game", "sd-dmpc", "decentralized"])
+def test_every_scheme_runs_on_an_unequal_state_coupled_chain(scheme):
+    design, y, s = _draw(7, 4)
+    ctrl = CONTROLLERS[scheme](design, MpcTuning(horizon=5))
+    for _ in range(3):
+        u = ctrl.step(y, s)
+        assert np.all(u >= design.u_min - 1e-9) and np.all(u <= design.u_max + 1e-9)
+    assert ctrl.report().samples == 3
+
+
+def test_cooperative_game_never_raises_the_cost_of_the_shifted_plans_on_a_graph():
+    design, y, s = _draw(11, 5)
+    ctrl = CONTROLLERS["cooperative-game"](design, MpcTuning(horizon=5))
+    ctrl.step(y, s)
+    assert len(ctrl.rounds) >= 1
+    for a in ctrl.agents:
+        if a.last_table is not None:
+            assert a.last_table.min() <= a.last_table[0, 0]
+
+
+def _chain_model():
+    a = np.array([[0.9, 0.1, 0.0], [0.0, 0.8, 0.1], [0.0, 0.0, 0.7]])
+    return LinearModel(a, np.eye(3), np.eye(3), 1.0)
+
+
+@pytest.mark.parametrize(
+    ("subsystems", "match"),
+    [
+        ((Subsystem("a", (0, 1), (0,)), Subsystem("b", (1, 2), (1, 2))),
+         r"state 1 is in agents \['a', 'b'\]"),
+        ((Subsystem("a", (0,), (0,)), Subsystem("b", (2,), (1, 2))), r"states \[1\] are in no agent"),
+        ((Subsystem("a", (0, 1, 2), (0, 1, 2)), Subsystem("b", (), ())), "agent 'b' has no states"),
+        ((Subsystem("a", (0, 1), (0, 1, 2)), Subsystem("b", (2, 5), ())), "agent 'b' lists state 5"),
+    ],
+)
+def test_bad_partitions_name_the_agent(subsystems, match):
+    with pytest.raises(ValueError, match=match):
+        PartitionedModel(_chain_model(), subsystems)
+
+
+def _chain_design(tracked, inputs_b=((0,), (1, 2))):
+    model = _chain_model()
+    part = PartitionedModel(model, (Subsystem("a", (0,), inputs_b[0], (0,)),
+                                    Subsystem("b", (1, 2), inputs_b[1], (1, 2))))
+    return PlantDesign(model=model, x_op=np.zeros(3), u_op=np.zeros(3), x_min=np.full(3, -1.0),
+                       x_max=np.full(3, 1.0), u_min=np.full(3, -1.0), u_max=np.full(3, 1.0),
+                       tracked=tracked, partition=part)
+
+
+@pytest.mark.parametrize("scheme", ["sd-dmpc-kf", "serial", "admm", "cooperative-game", "bargaining-game"])
+def test_a_tracked_output_spanning_two_agents_is_refused(scheme):
+    design = _chain_design(np.array([[1.0, 1.0, 0.0]]))
+    with pytest.raises(ValueError, match=r"tracked: output 0 spans agents \['a', 'b'\]"):
+        CONTROLLERS[scheme](design, MpcTuning())
+
+
+def test_an_agent_without_inputs_is_refused():
+    design = _chain_design(np.eye(1, 3), inputs_b=((), (0, 1, 2)))
+    with pytest.raises(ValueError, match="agent 'a' has no inputs"):
+        CONTROLLERS["admm"](design, MpcTuning())
+
+
+def test_a_local_pair_without_an_lqr_weight_is_refused_by_the_game_schemes():
+    a = np.array([[1.2, 0.0], [0.1, 0.5]])  # agent "a" unstable and without an input of its own
+    model = LinearModel(a, np.array([[0.0, 0.0], [0.0, 1.0]]), np.eye(2), 1.0)
+    part = PartitionedModel(model, (Subsystem("a", (0,), (0,), (0,)), Subsystem("b", (1,), (1,), (1,))))
+    design = PlantDesign(model=model, x_op=np.zeros(2), u_op=np.zeros(2), x_min=np.full(2, -1.0),
+                         x_max=np.full(2, 1.0), u_min=np.full(2, -1.0), u_max=np.full(2, 1.0),
+                         tracked=np.eye(2), partition=part)
+    with pytest.raises(ValueError, match="agent 'a'"):
+        CONTROLLERS["cooperative-game"](design, MpcTuning())
+
+
+def test_simulate_runs_a_linear_model_and_a_callable_alike():
+    design, _, s = _draw(3, 3)
+    tuning = MpcTuning(horizon=5)
+    x0 = np.full(design.model.nx, 0.3)
+    model = design.model
+    by_model = simulate(CONTROLLERS["serial"](design, tuning), model, x0, s, 8)
+    by_call = simulate(CONTROLLERS["serial"](design, tuning), lambda x, u: model.a @ x + model.b @ u,
+                       x0, s, 8)
+    np.testing.assert_array_equal(by_model.u, by_call.u)
+    assert by_model.x.shape == (9, model.nx) and by_model.cost == by_call.cost > 0
+    with pytest.raises(ValueError, match="setpoints"):
+        simulate(CONTROLLERS["serial"](design, tuning), model, x0, np.zeros((3, 2)), 8)
+    with pytest.raises(TypeError, match="plant"):
+        simulate(CONTROLLERS["serial"](design, tuning), "plant", x0, s, 8)
+
+
+def test_the_coupling_graph_and_its_colouring():
+    design, *_ = _draw(5, 6)
+    graph = design.partition.graph
+    for colour in graph.colouring():
+        for a in colour:
+            assert not set(graph.neighbours(a)) & set(colour)
+    for (target, source), link in graph.links.items():
+        assert source in graph.in_neighbours(target) and target in graph.out_neighbours(source)
+        assert link.through_states or link.through_inputs
