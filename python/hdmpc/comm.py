@@ -6,10 +6,12 @@ the communication columns of the benchmark table, measured rather than declared.
 
 from __future__ import annotations
 
+import random
 import threading
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -28,6 +30,56 @@ class Message:
         return int(self.payload.size)
 
 
+@dataclass(frozen=True)
+class Outage:
+    """Agent `agent` is down during [start_s, end_s) (s since the controller's first sample): it
+    neither computes nor sends, and its actuators hold their last applied value."""
+
+    agent: str
+    start_s: float
+    end_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> Outage:
+        """From "NAME:T0:T1" (s), the command line's form."""
+        parts = text.rsplit(":", 2)
+        try:
+            if len(parts) != 3:
+                raise ValueError
+            outage = cls(parts[0], float(parts[1]), float(parts[2]))
+        except ValueError:
+            raise ValueError(f"agent_outage: expected NAME:T0:T1 with times in s, got {text!r}") from None
+        if not outage.agent or not 0 <= outage.start_s < outage.end_s:
+            raise ValueError(f"agent_outage: expected a name and 0 ≤ T0 < T1 (s), got {text!r}")
+        return outage
+
+
+@dataclass(frozen=True)
+class Faults:
+    """The channel's fault model, the same for every scheme: each message is lost independently
+    with probability `message_loss`, and agents are down during their `outages`. Seeded: a
+    message's fate is a function of (seed, sample, sender, receiver, topic, its number on that
+    link in the sample), so it does not depend on the order in which threads send. Without loss
+    no random number is drawn: the run is the fault-free one bit for bit."""
+
+    message_loss: float = 0.0
+    outages: tuple[Outage, ...] = field(default_factory=tuple)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.message_loss <= 1.0:
+            raise ValueError(f"message_loss: expected a probability in [0, 1], got {self.message_loss}")
+
+    def lost(self, sample: int, sender: str, receiver: str, topic: str, number: int) -> bool:
+        if self.message_loss == 0.0:
+            return False
+        return random.Random(f"{self.seed}/{sample}/{sender}/{receiver}/{topic}/{number}").random() \
+            < self.message_loss
+
+    def down(self, agent: str, t_s: float) -> bool:
+        return any(o.agent == agent and o.start_s <= t_s < o.end_s for o in self.outages)
+
+
 class Channel:
     """Point-to-point mailboxes between named agents, with counters.
 
@@ -36,10 +88,13 @@ class Channel:
     `services` are participants that are not agents (the target layer above them): they send
     and receive like agents, and what they send is counted apart (`service_floats`), so the
     per-agent means stay what the agents themselves send.
+    `faults` (with the sampling time `ts_s`, s) drops messages and silences agents
+    (`Faults`); `messages_sent`, `messages_lost` and `outage_samples` count what happened.
     Safe to use from several threads (agents running concurrently).
     """
 
-    def __init__(self, agents: Sequence[str], services: Sequence[str] = ()) -> None:
+    def __init__(self, agents: Sequence[str], services: Sequence[str] = (),
+                 faults: Optional[Faults] = None, ts_s: float = 1.0) -> None:
         names = [*agents, *services]
         if len(set(names)) != len(names):
             raise ValueError(f"agents: expected distinct names (services included), got {names}")
@@ -49,6 +104,14 @@ class Channel:
         self._floats = dict.fromkeys(names, 0)
         self._messages = dict.fromkeys(names, 0)
         self.service_floats = 0
+        self.faults = Faults()
+        self.set_faults(faults or Faults())
+        self.ts_s = ts_s
+        self.messages_sent = 0
+        self.messages_lost = 0
+        self.outage_samples = 0
+        self._lost_in_sample = 0
+        self._link_counts: dict[tuple[str, str, str], int] = defaultdict(int)
         self._samples = 0
         self._total_floats = 0
         self._total_messages = 0
@@ -64,9 +127,16 @@ class Channel:
         if not np.isfinite(msg.payload).all():
             raise ValueError(f"payload: {sender!r} → {receiver!r} on {topic!r} holds NaN or inf")
         with self._lock:
-            self._inbox[receiver].append(msg)
             self._floats[sender] += msg.floats
             self._messages[sender] += 1
+            self.messages_sent += 1
+            number = self._link_counts[(sender, receiver, topic)]
+            self._link_counts[(sender, receiver, topic)] = number + 1
+            if self.down(receiver) or self.faults.lost(self._samples, sender, receiver, topic, number):
+                self.messages_lost += 1
+                self._lost_in_sample += 1
+                return
+            self._inbox[receiver].append(msg)
 
     def receive(self, receiver: str, topic: str) -> list[Message]:
         """Takes the receiver's messages on `topic` out of its mailbox, oldest first."""
@@ -80,12 +150,31 @@ class Channel:
         """Takes the receiver's messages on `topic`, keyed by sender (a sender's newest wins)."""
         return {m.sender: m.payload for m in self.receive(receiver, topic)}
 
+    def set_faults(self, faults: Faults) -> None:
+        """Replaces the fault model (before a run, or between runs)."""
+        unknown = [o.agent for o in faults.outages if o.agent not in self.agents]
+        if unknown:
+            raise ValueError(f"agent_outage: expected agents from {list(self.agents)}, got {unknown}")
+        self.faults = faults
+
+    def down(self, agent: str) -> bool:
+        """Whether `agent` is in an outage at the current sample."""
+        return self.faults.down(agent, self._samples * self.ts_s)
+
+    @property
+    def lost_in_sample(self) -> int:
+        """Messages lost so far in the current sample (what a waiting agent notices)."""
+        return self._lost_in_sample
+
     def end_sample(self) -> None:
         with self._lock:
             self._close_sample()
 
     def _close_sample(self) -> None:
+        self.outage_samples += sum(self.down(a) for a in self.agents)
         self._samples += 1
+        self._lost_in_sample = 0
+        self._link_counts.clear()
         self._total_floats += sum(self._floats[a] for a in self.agents)
         self._total_messages += sum(self._messages[a] for a in self.agents)
         self.service_floats += sum(self._floats[s] for s in self.services)

@@ -172,12 +172,13 @@ class Admm(DistributedController):
         self.phase(lambda a: a.start())
         p = 0
         while p < self.max_iterations:
+            lost = self.channel.lost_in_sample
             self.phase(lambda a: a.solve())
             residuals = self.phase(lambda a: a.average())
             self.phase(lambda a: a.update_duals())
             p += 1
-            eps = self.tolerance
-            if all(r <= e * eps * eps and s <= e * eps * eps for r, s, e in residuals):
+            eps2 = self.tolerance ** 2
+            if self.lost_since(lost) or all(r <= e * eps2 and s <= e * eps2 for r, s, e in residuals):
                 break
         self.iterations.append(p)
-        return self.assemble(self.phase(lambda a: a.apply()))
+        return self.apply()

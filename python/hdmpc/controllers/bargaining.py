@@ -128,6 +128,10 @@ class BargainingAgent(DistributedAgent):
         self.bargaining: NashBargaining | None = None
         self.cooperated = 0
         self.disagreed = 0
+        self.offers_missing = 0
+        self._hessians: dict[str, FloatArray] = {}
+        self._asked = False
+        self._samples = 0
         self._build_hessian()
 
     def _block(self, name: str) -> tuple[int, int]:
@@ -182,7 +186,10 @@ class BargainingAgent(DistributedAgent):
         dx0 = self.x_hat - self.x_s
         c = float(e0 @ self._w @ e0 + u_bar @ self._r_bar @ u_bar + dx0 @ self.cost.q @ dx0)
         self.form = (g, c)
-        hessian = self.hessian[np.triu_indices(len(g))] if self.bargaining is None else np.zeros(0)
+        # The triangle travels on the first sample; after it, only while this agent lacks one
+        # (lost) or answers an agent that still lacks one (its triangle came again last sample).
+        resend = self.bargaining is None or self._asked
+        hessian = self.hessian[np.triu_indices(len(g))] if resend else np.zeros(0)
         offer = np.concatenate([self.reply.ravel(), g, [c], hessian])
         for v in self.order:
             if v.name != self.name:
@@ -206,6 +213,22 @@ class BargainingAgent(DistributedAgent):
         n = self.horizon
         offers = self.channel.collect(self.name, "offer")
         size = len(self.form[0])
+        self._asked = False
+        for v in self.order:
+            if v.name in offers and offers[v.name].size > n * len(v.inputs) + size + 1:
+                upper = np.zeros((size, size))
+                upper[np.triu_indices(size)] = offers[v.name][n * len(v.inputs) + size + 1:]
+                self._asked |= self._samples > 0  # after the first sample: it still lacks one
+                self._hessians[v.name] = upper + np.triu(upper, 1).T
+        self._samples += 1
+        others = [v.name for v in self.order if v.name != self.name]
+        if any(j not in offers or j not in self._hessians for j in others):
+            # An offer (or a triangle) is lost: no common program to solve; the disagreement
+            # point, this agent's best reply, needs no agreement.
+            self.disagreed += 1
+            self.offers_missing += 1
+            self.plan = self.reply
+            return self.applied(self.plan[0])
         forms, replies = [], []
         for v in self.order:
             if v.name == self.name:
@@ -214,11 +237,6 @@ class BargainingAgent(DistributedAgent):
                 continue
             payload, k = offers[v.name], n * len(v.inputs)
             g, c = payload[k: k + size], float(payload[k + size])
-            if self.bargaining is None:
-                upper = np.zeros((size, size))
-                upper[np.triu_indices(size)] = payload[k + size + 1:]
-                self._hessians = getattr(self, "_hessians", {})
-                self._hessians[v.name] = upper + np.triu(upper, 1).T
             forms.append((self._hessians[v.name], g, c))
             replies.append(payload[:k])
         if self.bargaining is None:
@@ -310,8 +328,16 @@ class BargainingGame(DistributedController):
         self.begin_sample(y, setpoint)
         self.phase(lambda a: (setattr(a, "plan", a.own_start()), a.share_state()))
         self.phase(lambda a: a.offer())
-        return self.assemble(self.phase(lambda a: a.decide()))
+        self.phase(lambda a: a.decide())
+        return self.held_inputs()
 
     def events(self) -> dict[str, int]:
-        return {"cooperated": sum(a.cooperated for a in self.agents) // len(self.agents),
-                "disagreed": sum(a.disagreed for a in self.agents) // len(self.agents)}
+        """Samples of cooperation and of disagreement, as agent-samples over the agents (each
+        decides for itself; without faults they decide alike), and lost offers."""
+        m = len(self.agents)
+        out = {"cooperated": sum(a.cooperated for a in self.agents) // m,
+               "disagreed": sum(a.disagreed for a in self.agents) // m}
+        missing = sum(a.offers_missing for a in self.agents)
+        if missing:
+            out["fallbacks_without_agreement"] = missing
+        return out

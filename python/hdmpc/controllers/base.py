@@ -14,7 +14,7 @@ from typing import ClassVar, Optional, Protocol
 import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
-from ..comm import Channel
+from ..comm import Channel, Faults
 from ..models import LinearModel, PartitionedModel, dare
 from ..mpc import Form, MpcProblem, SolveCounters, SolverKind
 
@@ -191,6 +191,11 @@ class ControllerReport:
     """Messages sent per agent per sample, mean over the run."""
     solvers: list[str] = field(default_factory=list)
     events: dict[str, int] = field(default_factory=dict)
+    messages_sent: int = 0
+    """Messages agents and the target layer sent over the run (lost ones included)."""
+    messages_lost: int = 0
+    outage_samples: int = 0
+    """Agent-samples spent in an outage."""
     """Controller-specific counted events (e.g. targets outside the constraints)."""
 
 
@@ -227,6 +232,9 @@ def account(problems: Sequence[Accounted], samples: int, channel: Channel,
         transmissions=channel.mean_transmissions_per_agent(),
         solvers=sorted({p.solver_name for p in problems}),
         events=events,
+        messages_sent=channel.messages_sent,
+        messages_lost=channel.messages_lost,
+        outage_samples=channel.outage_samples,
     )
 
 
@@ -253,7 +261,7 @@ class Controller(ABC):
                  services: Sequence[str] = ()) -> None:
         self.design = design
         self.tuning = tuning
-        self.channel = Channel(agents, services)
+        self.channel = Channel(agents, services, ts_s=design.model.ts_s or 1.0)
         self.samples = 0
 
     @abstractmethod
@@ -276,6 +284,11 @@ class Controller(ABC):
         self.channel.end_sample()
         self.samples += 1
         return u
+
+    def set_faults(self, faults: Faults) -> None:
+        """Message loss and agent outages on this controller's channel (`comm.Faults`); a
+        controller without a channel between agents has nothing to lose."""
+        self.channel.set_faults(faults)
 
     def report(self) -> ControllerReport:
         return account(self.problems(), self.samples, self.channel, self.events())

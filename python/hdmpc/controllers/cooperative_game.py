@@ -71,6 +71,8 @@ class GameAgent(DistributedAgent):
                         form=tuning.form_for(peer.nu), solver=tuning.solver, soft_penalty=tuning.soft_penalty,
                     )
         self.last_table: FloatArray | None = None
+        self.fallbacks = 0
+        self.affected_count = 0
 
     def problems(self) -> list[MpcProblem]:
         return [self.own_qp, *self.wish_qps.values()]
@@ -106,7 +108,9 @@ class GameAgent(DistributedAgent):
                 if self.wished is not None:
                     wishes[partner] = self.wished
                 continue
-            payload = received[player]
+            payload = received.get(player)
+            if payload is None:  # lost: this player offers its current plan only
+                continue
             width = self.input_sizes[player]
             selfish[player] = payload[: n * width].reshape(n, width)
             if payload.size > n * width:
@@ -114,7 +118,8 @@ class GameAgent(DistributedAgent):
         out = []
         for player in (first, second):
             current = self.plan if player == self.name else self._current(player)
-            out.append([current, selfish[player]] + ([wishes[player]] if player in wishes else []))
+            out.append([current] + ([selfish[player]] if player in selfish else [])
+                       + ([wishes[player]] if player in wishes else []))
         return out[0], out[1]
 
     def _current(self, player: str) -> FloatArray:
@@ -136,22 +141,34 @@ class GameAgent(DistributedAgent):
             states = self.prediction.states(self.x_hat, own, self.coupling(others))
             table.append(self.cost.value(self.x_hat, states, own, self.x_s, self.u_s, {}))
         self.own_table = np.array(table)
+        self.expected_tables = self.affected_count - 1
         for k in deciders:
             self.channel.send(self.name, k, "costs", self.own_table)
 
     def decide(self, first: str, second: str, observers: list[str]) -> None:
         """Sums the tables (all affected agents'), takes the least pair and tells the observers."""
-        total = self.own_table + sum(self.channel.collect(self.name, "costs").values())
+        tables = self.channel.collect(self.name, "costs")
         shape = tuple(len(o) for o in self.edge_options)
-        self.last_table = total.reshape(shape)
-        index = int(np.argmin(total))
+        complete = len(tables) >= self.expected_tables
+        if not complete or any(t.shape != self.own_table.shape for t in tables.values()):
+            # A table is lost: no agreement on a pair; keep the pair that needs none, the
+            # current plans. (Measured at 20 % loss: each agent's best reply instead was worse,
+            # h4 up to 1.78 m against 1.61 m.)
+            self.fallbacks += 1
+            index = 0
+        else:
+            total = self.own_table + sum(tables.values())
+            self.last_table = total.reshape(shape)
+            index = int(np.argmin(total))
         self._take(first, second, index)
         for k in observers:
             self.channel.send(self.name, k, "choice", np.array([float(index)]))
 
     def observe(self, first: str, second: str) -> None:
-        index = int(next(iter(self.channel.collect(self.name, "choice").values()))[0])
-        self._take(first, second, index)
+        """The players' choice (lost: the current plans stay, as they would for a player)."""
+        choices = list(self.channel.collect(self.name, "choice").values())
+        if choices:
+            self._take(first, second, int(choices[0][0]))
 
     def _take(self, first: str, second: str, index: int) -> None:
         i, j = np.unravel_index(index, tuple(len(o) for o in self.edge_options))
@@ -212,6 +229,9 @@ class CooperativeGame(DistributedController):
         self.phase(lambda a: a.start())
         for edges in self.rounds:
             plays = [(e, self._affected(e)) for e in edges]
+            for _, aff in plays:
+                for k in aff:
+                    self.by_name[k].affected_count = len(aff)
             self.phase(lambda job: job[0].propose(job[1], [k for k in job[2] if k != job[0].name]),
                        [(self.by_name[p], e[1 - s], aff) for e, aff in plays for s, p in enumerate(e)])
             self.phase(lambda job: job[0].evaluate(*job[1], [p for p in job[1] if p != job[0].name]),
@@ -220,4 +240,11 @@ class CooperativeGame(DistributedController):
                        [(self.by_name[p], e, aff) for e, aff in plays for p in e])
             self.phase(lambda job: job[0].observe(*job[1]),
                        [(self.by_name[k], e) for e, aff in plays for k in aff if k not in e])
-        return self.assemble(self.phase(lambda a: a.apply()))
+        return self.apply()
+
+    def events(self) -> dict[str, int]:
+        out = super().events()
+        fallbacks = sum(a.fallbacks for a in self.agents)
+        if fallbacks:
+            out["fallbacks_without_agreement"] = fallbacks
+        return out

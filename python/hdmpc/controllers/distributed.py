@@ -317,14 +317,17 @@ class TargetLayer:
                  reports_disturbance: bool) -> None:
         self.design, self.views, self.channel = design, views, channel
         self.reports_disturbance = reports_disturbance
+        self.disturbance = np.zeros(design.model.nx)
+        """The last d̂ each agent reported (a lost report leaves its last one)."""
 
     def publish(self, setpoint: FloatArray) -> None:
         g = self.design
-        d = np.zeros(g.model.nx)
+        d = self.disturbance
         if self.reports_disturbance:
             received = self.channel.collect(TARGET_LAYER, "disturbance")
             for v in self.views:
-                d[v.states] = received[v.name]
+                if v.name in received:
+                    d[v.states] = received[v.name]
         x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, setpoint - g.tracked @ g.x_op, c=d)
         for v in self.views:
             parts = [x_s[v.states], u_s[v.inputs]]
@@ -362,6 +365,9 @@ class DistributedAgent:
                                   {j: p for j, p in view.terminal.items()})
         self.horizon = tuning.horizon
         self._y_op = view.local.y_op
+        self.last_input = view.local.u_op.copy()
+        self.was_down = False
+        """The absolute input applied last (held by the actuators while the agent is down)."""
         self.plan: Optional[FloatArray] = None
         self.book: dict[str, PeerPlan] = {}
 
@@ -374,9 +380,15 @@ class DistributedAgent:
             self.channel.send(self.name, TARGET_LAYER, "disturbance", self.d_hat)
 
     def receive_targets(self) -> None:
-        """x_s, u_s of this agent and of its peers, from the target layer."""
-        payload = self.channel.collect(self.name, "targets")[TARGET_LAYER]
+        """x_s, u_s of this agent and of its peers, from the target layer (if the message is
+        lost: the last ones received, or the operating point before any)."""
         nx, nu = len(self.view.states), len(self.view.inputs)
+        payload = self.channel.collect(self.name, "targets").get(TARGET_LAYER)
+        if payload is None:
+            payload = getattr(self, "_targets", None)
+            if payload is None:
+                payload = np.zeros(nx + nu + sum(p.nx + p.nu for p in self.view.peers.values()))
+        self._targets = payload
         self.x_s, self.u_s = payload[:nx], payload[nx: nx + nu]
         at = nx + nu
         self.peer_targets: dict[str, tuple[FloatArray, FloatArray]] = {}
@@ -394,14 +406,19 @@ class DistributedAgent:
             x_s, u_s = self.peer_targets[name]
             link = p.into_me
             self.book[name] = PeerPlan(
-                np.tile(u_s, (n, 1)) if link is not None and link.through_inputs else None,
+                np.tile(np.clip(u_s, *p.u_bounds), (n, 1)) if link is not None and link.through_inputs
+                else None,
                 np.tile(x_s, (n, 1)) if link is not None and link.through_states else None,
                 np.zeros(p.nx) if p.terminal is not None else None,
             )
 
     def own_start(self) -> FloatArray:
-        """This agent's plan for this sample: last sample's shifted, or its steady target."""
-        return np.tile(self.u_s, (self.horizon, 1)) if self.plan is None else shift(self.plan)
+        """This agent's plan for this sample: last sample's shifted, or its steady target held
+        (inside the input limits: a target may lie outside them)."""
+        if self.plan is not None:
+            return shift(self.plan)
+        _, bounds = self.view.local.deviation_bounds()
+        return np.tile(np.clip(self.u_s, *bounds), (self.horizon, 1))
 
     # -- coupling ------------------------------------------------------------------------------
 
@@ -451,7 +468,8 @@ class DistributedAgent:
         known = [u_own] + [self.book[j].inputs[0] for j in self._known_u] + \
                 [self.book[j].states[0] for j in self._known_x]
         self.estimator.predict(np.concatenate(known))
-        return self.view.local.u_op + u_own
+        self.last_input = self.view.local.u_op + u_own
+        return self.last_input
 
     def problems(self) -> list[Any]:
         """The agent's QPs (and conic programs); every scheme's agent lists its own."""
@@ -496,6 +514,9 @@ class DistributedController(Controller):
         super().__init__(design, tuning, agents=[v.name for v in self.views], services=(TARGET_LAYER,))
         self.targets = TargetLayer(design, self.views, self.channel, self.offset_free)
         self.iterations: list[int] = []
+        self.early_stops = 0
+        self.fallbacks_by_scheme = 0
+        """Samples an agent fell back to the plan that needs no agreement (game schemes)."""
         self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), os.cpu_count() or 1)) if threads \
             else None
 
@@ -509,15 +530,24 @@ class DistributedController(Controller):
     def __del__(self) -> None:
         self.close()
 
-    def phase(self, work: Callable[[Any], T], agents: Optional[Iterable[DistributedAgent]] = None) -> list[T]:
-        """One communication round: every agent's part (in the pool when threaded), then a barrier."""
-        group = list(self.agents if agents is None else agents)
+    def phase(self, work: Callable[[Any], T], agents: Optional[Iterable[Any]] = None) -> list[T]:
+        """One communication round: every agent's part (in the pool when threaded), then a
+        barrier. Agents in an outage take no part (an item may be an agent or a tuple whose
+        first element is the agent)."""
+        group = [item for item in (self.agents if agents is None else agents)
+                 if not self.channel.down((item[0] if isinstance(item, tuple) else item).name)]
         if self._pool is None or len(group) < 2:
             return [work(a) for a in group]
         return list(self._pool.map(work, group))
 
     def begin_sample(self, y: FloatArray, setpoint: FloatArray) -> None:
-        """Estimates, reports to the target layer, targets, and the peers' plans shifted."""
+        """Estimates, reports to the target layer, targets, and the peers' plans shifted. An
+        agent back from an outage starts afresh (estimator restarted, plans from the targets)."""
+        for a in self.agents:
+            down = self.channel.down(a.name)
+            if a.was_down and not down:
+                a.reset()
+            a.was_down = down
         self.phase(lambda a: a.measure(y[a.view.outputs]))
         self.targets.publish(setpoint)
         self.phase(lambda a: (a.receive_targets(), a.start_book()))
@@ -533,16 +563,37 @@ class DistributedController(Controller):
         for a in self.agents:
             a.reset()
         self.iterations = []
+        self.early_stops = 0
+        self.fallbacks_by_scheme = 0
 
-    def assemble(self, inputs: Sequence[FloatArray]) -> FloatArray:
-        """The plant input from each agent's own (absolute) input."""
+    def apply(self) -> FloatArray:
+        """Every working agent applies its u_i(0); returns the plant input (`held_inputs`)."""
+        self.phase(lambda a: a.apply())
+        return self.held_inputs()
+
+    def held_inputs(self) -> FloatArray:
+        """The plant input: each agent's last applied input (an agent in an outage holds its
+        actuators there)."""
         u = np.empty(self.design.model.nu)
-        for a, u_i in zip(self.agents, inputs):
-            u[a.view.inputs] = u_i
+        for a in self.agents:
+            u[a.view.inputs] = a.last_input
         return u
 
+    def lost_since(self, count: int) -> bool:
+        """Whether a message was lost since the channel's `lost_in_sample` was `count`: an agent
+        waited in vain, and ends the sample's iterations at the round's barrier (counted)."""
+        if self.channel.lost_in_sample > count:
+            self.early_stops += 1
+            return True
+        return False
+
     def events(self) -> dict[str, int]:
-        return {"iterations_total": int(sum(self.iterations))} if self.iterative else {}
+        out = {"iterations_total": int(sum(self.iterations))} if self.iterative else {}
+        if self.early_stops:
+            out["iterations_ended_by_loss"] = self.early_stops
+        if self.fallbacks_by_scheme:
+            out["fallbacks_without_agreement"] = self.fallbacks_by_scheme
+        return out
 
 
 @dataclass

@@ -181,15 +181,19 @@ class SensitivityDrivenDmpc(DistributedController):
         active = list(self.agents)
         p = 0
         while active and p < self.max_iterations:
+            lost = self.channel.lost_in_sample
             self.phase(lambda a: a.send_sensitivities(), active)
             self.phase(lambda a: a.improve(self.damping), active)
-            received = self.phase(lambda a: a.receive_plans(with_step=True))
+            working = [a for a in self.agents if not self.channel.down(a.name)]
+            received = self.phase(lambda a: a.receive_plans(with_step=True), working)
             moved = {id(a) for a in active}
-            active = [a for a, r in zip(self.agents, received)
+            active = [a for a, r in zip(working, received)
                       if max(r, a.step if id(a) in moved else 0.0) >= self.tolerance]
             p += 1
+            if self.lost_since(lost):
+                break
         self.iterations.append(p)
-        return self.assemble(self.phase(lambda a: a.apply()))
+        return self.apply()
 
 
 class SensitivityDrivenDmpcKf(SensitivityDrivenDmpc):

@@ -205,12 +205,13 @@ class SerialDmpc(DistributedController):
         self.phase(lambda a: a.start())
         s = 0
         while s < self.max_iterations:
+            lost = self.channel.lost_in_sample
             for stage in self.stages:
                 self.phase(lambda a: (a.receive(), a.solve()), stage)
             self.phase(lambda a: a.receive())
             mismatches = self.phase(lambda a: a.update_multipliers())
             s += 1
-            if max(mismatches) < self.tolerance:
+            if self.lost_since(lost) or max(mismatches, default=0.0) < self.tolerance:
                 break
         self.iterations.append(s)
-        return self.assemble(self.phase(lambda a: a.apply()))
+        return self.apply()

@@ -1,0 +1,105 @@
+"""Message loss and agent outages in the channel: every distributed scheme survives them."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hdmpc.benchmarks.fourtank import FourTankExperiment, fourtank_design
+from hdmpc.comm import Channel, Faults, Outage
+from hdmpc.controllers import CONTROLLERS
+from hdmpc.plants import FourTank
+
+DISTRIBUTED = ["cooperative-game", "sd-dmpc", "sd-dmpc-kf", "bargaining-game", "serial", "admm"]
+EXP = FourTankExperiment()
+
+
+def _run(name, faults, samples, start=0, horizon=None):
+    """`samples` samples of the benchmark schedule from sample `start`, from h⁰; returns the
+    applied inputs, levels and the controller."""
+    plant = FourTank()
+    design = fourtank_design(plant.params, EXP.ts_s)
+    cls = CONTROLLERS[name]
+    ctrl = cls(design, cls.default_tuning(horizon))
+    ctrl.set_faults(faults)
+    h = np.array(plant.params.h0_m)
+    lo, hi = plant.input_bounds()
+    inputs, levels = [], []
+    for s in EXP.setpoints()[start: start + samples]:
+        u = ctrl.step(h, s)
+        assert np.all(u >= lo - 1e-9) and np.all(u <= hi + 1e-9), (name, u)
+        inputs.append(u)
+        h = plant.step(h, u, EXP.ts_s)
+        levels.append(h)
+    return np.array(inputs), np.array(levels), ctrl
+
+
+@pytest.mark.parametrize("name", DISTRIBUTED)
+def test_without_loss_the_run_is_the_fault_free_one_bit_for_bit(name):
+    clean, *_ = _run(name, Faults(), 30, horizon=5)
+    seeded, *_ = _run(name, Faults(message_loss=0.0, seed=99), 30, horizon=5)
+    np.testing.assert_array_equal(clean, seeded)
+
+
+@pytest.mark.parametrize("name", ["serial", "admm", "bargaining-game"])
+def test_the_same_seed_gives_the_same_faulty_run(name):
+    a, *_ = _run(name, Faults(message_loss=0.3, seed=5), 30, horizon=5)
+    b, *_ = _run(name, Faults(message_loss=0.3, seed=5), 30, horizon=5)
+    c, *_ = _run(name, Faults(message_loss=0.3, seed=6), 30, horizon=5)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(name=st.sampled_from(DISTRIBUTED), loss=st.floats(0.0, 0.6), seed=st.integers(0, 1000),
+       window=st.tuples(st.integers(0, 30), st.integers(1, 30)), agent=st.sampled_from(["agent1", "agent2"]))
+def test_any_loss_pattern_and_outage_leaves_inputs_in_range(name, loss, seed, window, agent):
+    start = window[0] * EXP.ts_s
+    outage = Outage(agent, start, start + window[1] * EXP.ts_s)
+    faults = Faults(message_loss=loss, outages=(outage,), seed=seed)
+    _, levels, ctrl = _run(name, faults, 40, horizon=5)
+    report = ctrl.report()
+    assert np.isfinite(levels).all()
+    assert report.outage_samples == min(window[1], max(0, 40 - window[0]))
+    assert report.messages_lost <= report.messages_sent
+
+
+@pytest.mark.parametrize("name", ["sd-dmpc-kf", "serial", "admm", "bargaining-game"])
+def test_at_twenty_percent_loss_levels_stay_within_five_cm_of_their_limits(name):
+    plant = FourTank()
+    _, levels, ctrl = _run(name, Faults(message_loss=0.2, seed=1), 800, start=1400)
+    lo, hi = plant.state_bounds()
+    assert levels.min(axis=0).min() >= lo.min() - 0.05
+    assert (levels.max(axis=0) <= hi + 0.05).all(), levels.max(axis=0)
+    r = ctrl.report()
+    p, n = 0.2, r.messages_sent
+    assert abs(r.messages_lost / n - p) <= 3 * np.sqrt(p * (1 - p) / n)
+    if ctrl.iterative:
+        assert ctrl.events()["iterations_ended_by_loss"] > 0
+
+
+@pytest.mark.parametrize("name", DISTRIBUTED)
+def test_an_agent_down_for_600_s_in_the_last_phase_is_survived(name):
+    """Agent 2 is down during [9500, 10100) s of the schedule (samples 1900..2019): its pump
+    holds its last flow, agent 1 carries on with its last plans, and agent 2 restarts afresh
+    after it. The run starts at sample 1850, and the channel's clock at the run's start."""
+    start = 1850
+    faults = Faults(outages=(Outage("agent2", (1900 - start) * EXP.ts_s, (2020 - start) * EXP.ts_s),))
+    inputs, levels, ctrl = _run(name, faults, 300, start=start, horizon=5)
+    down = slice(1900 - start, 2020 - start)
+    assert np.all(inputs[down, 1] == inputs[down.start - 1, 1])  # qb held
+    assert not np.all(inputs[down.stop:, 1] == inputs[down.start - 1, 1])  # and moving again
+    assert ctrl.report().outage_samples == 120
+    assert np.isfinite(levels).all()
+
+
+def test_bad_fault_settings_are_refused():
+    with pytest.raises(ValueError, match="message_loss"):
+        Faults(message_loss=1.5)
+    with pytest.raises(ValueError, match="agent_outage"):
+        Outage.parse("agent1:10")
+    with pytest.raises(ValueError, match="agent_outage"):
+        Outage.parse("agent1:20:10")
+    with pytest.raises(ValueError, match="agent_outage"):
+        Channel(["a", "b"], faults=Faults(outages=(Outage("c", 0.0, 1.0),)))
+    assert Outage.parse("agent1:9500:10100") == Outage("agent1", 9500.0, 10100.0)
