@@ -335,8 +335,9 @@ class BargainingGame(DistributedController):
         """Samples of cooperation and of disagreement, as agent-samples over the agents (each
         decides for itself; without faults they decide alike), and lost offers."""
         m = len(self.agents)
-        out = {"cooperated": sum(a.cooperated for a in self.agents) // m,
-               "disagreed": sum(a.disagreed for a in self.agents) // m}
+        out = super().events()
+        out.update(cooperated=sum(a.cooperated for a in self.agents) // m,
+                   disagreed=sum(a.disagreed for a in self.agents) // m)
         missing = sum(a.offers_missing for a in self.agents)
         if missing:
             out["fallbacks_without_agreement"] = missing

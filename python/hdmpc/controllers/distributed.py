@@ -36,7 +36,7 @@ import numpy as np
 from .._validate import FloatArray, positive_float, positive_int
 from ..comm import Channel
 from ..estimators import OffsetFreeEstimator
-from ..models import LinearModel, Link, steady_state_target
+from ..models import AdmissibleTarget, LinearModel, Link, steady_state_target
 from ..mpc import MpcProblem
 from .base import Controller, MpcTuning, PlantDesign
 
@@ -319,6 +319,10 @@ class TargetLayer:
         self.reports_disturbance = reports_disturbance
         self.disturbance = np.zeros(design.model.nx)
         """The last d̂ each agent reported (a lost report leaves its last one)."""
+        self.limited = AdmissibleTarget(design.model.a, design.model.b, design.tracked,
+                                        *design.deviation_bounds())
+        self.unreachable = 0
+        """Samples whose set-point had no admissible steady state (the closest one was used)."""
 
     def publish(self, setpoint: FloatArray) -> None:
         g = self.design
@@ -328,7 +332,13 @@ class TargetLayer:
             for v in self.views:
                 if v.name in received:
                     d[v.states] = received[v.name]
-        x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, setpoint - g.tracked @ g.x_op, c=d)
+        r = setpoint - g.tracked @ g.x_op
+        x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, r, c=d)
+        if not self.limited.admissible(x_s, u_s):
+            self.unreachable += 1
+            x_lim, u_lim, status = self.limited.solve(r, d)
+            if status in ("solved", "almost_solved"):
+                x_s, u_s = x_lim, u_lim
         for v in self.views:
             parts = [x_s[v.states], u_s[v.inputs]]
             for p in v.peers.values():
@@ -589,6 +599,8 @@ class DistributedController(Controller):
 
     def events(self) -> dict[str, int]:
         out = {"iterations_total": int(sum(self.iterations))} if self.iterative else {}
+        if self.targets.unreachable:
+            out["unreachable_setpoints"] = self.targets.unreachable
         if self.early_stops:
             out["iterations_ended_by_loss"] = self.early_stops
         if self.fallbacks_by_scheme:
