@@ -54,16 +54,20 @@ class PlantDesign:
         x = (self.x_min - self.x_op, self.x_max - self.x_op)
         return x, (self.u_min - self.u_op, self.u_max - self.u_op)
 
-    def local(self, agent: str) -> PlantDesign:
-        """The design an agent of the partition sees: its own states, inputs, outputs and the
-        tracked outputs that are its own states; the couplings are dropped."""
+    def local(self, agent: str, inputs: Optional[Sequence[int]] = None) -> PlantDesign:
+        """The design an agent of the partition sees: its own states, outputs and the tracked
+        outputs that are its own states, and the inputs `inputs` (default: the partition's for
+        that agent, e.g. a different pairing); the couplings are dropped."""
         if self.partition is None:
             raise ValueError("partition: this design has no partition into agents")
         sub = self.partition.subsystem(agent)
-        xs, us = list(sub.states), list(sub.inputs)
+        xs = list(sub.states)
+        us = list(sub.inputs if inputs is None else inputs)
+        own = self.partition.local_model(agent)
+        model = own if inputs is None else LinearModel(own.a, self.model.b[np.ix_(xs, us)], own.c, own.ts_s)
         rows = self.tracked_rows(agent)
         return PlantDesign(
-            model=self.partition.local_model(agent),
+            model=model,
             x_op=self.x_op[xs],
             u_op=self.u_op[us],
             x_min=self.x_min[xs],
