@@ -131,6 +131,8 @@ class MpcQp:
         terminal: str = "free",
         tracking_h: Optional[_F] = None,
         tracking_weight: Optional[_F] = None,
+        terminal_set_a: Optional[_F] = None,
+        terminal_set_b: Optional[_F] = None,
         soft_penalty: float = 1e4,
         soft_quadratic: float = 1e2,
         form: str = "sparse",

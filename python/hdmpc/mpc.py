@@ -68,7 +68,10 @@ class MpcProblem:
 
     With `tracking=(H, T)` the reference becomes the artificial steady state (x_s, u_s) of
     Limon et al. (Automatica 44(9), 2008), with (I − A) x_s − B u_s = c_ss and the offset cost
-    ‖H x_s − y_target‖²_T. `terminal="equality"` adds x_N = x_ref (or x_s).
+    ‖H x_s − y_target‖²_T. `terminal="equality"` adds x_N = x_ref (or x_s). With tracking,
+    `terminal_set=(G, g)` adds the hard rows G (x_N, x_s, u_s) ≤ g (G has 2 n_x + n_u columns):
+    the invariant set for tracking of Limon et al.
+    (`controllers.centralized_tracking.tracking_invariant_set`); it needs `terminal="free"`.
 
     Units are those of the model (the four-tank: m and m³/h in deviation from the operating point).
     `p` defaults to the LQR Riccati solution, so the terminal cost is the unconstrained cost-to-go.
@@ -93,6 +96,7 @@ class MpcProblem:
         p: Optional[object] = None,
         terminal: TerminalKind = "free",
         tracking: Optional[tuple[object, object]] = None,
+        terminal_set: Optional[tuple[object, object]] = None,
         form: Form = "sparse",
         soft_penalty: float = 1e4,
         soft_quadratic: float = 1e2,
@@ -115,6 +119,14 @@ class MpcProblem:
             tracking_h = as_matrix("tracking[0]", tracking[0], cols=nx)
             nt = tracking_h.shape[0]
             tracking_w = as_matrix("tracking[1]", tracking[1], nt, nt)
+        set_a = set_b = None
+        if terminal_set is not None:
+            if tracking is None:
+                raise ValueError("terminal_set: a set on (x_N, x_s, u_s) needs tracking=(H, T)")
+            set_a = as_matrix("terminal_set[0]", terminal_set[0], cols=2 * nx + nu)
+            set_b = as_vector("terminal_set[1]", terminal_set[1], set_a.shape[0])
+            if terminal != "free":
+                raise ValueError(f"terminal: expected 'free' with a terminal_set, got {terminal!r}")
         self.model = model
         self.horizon = positive_int("horizon", horizon, maximum=1000)
         self.control_horizon = (self.horizon if control_horizon is None else
@@ -133,6 +145,8 @@ class MpcProblem:
             terminal=terminal,
             tracking_h=tracking_h,
             tracking_weight=tracking_w,
+            terminal_set_a=set_a,
+            terminal_set_b=set_b,
             soft_penalty=positive_float("soft_penalty", soft_penalty),
             soft_quadratic=positive_float("soft_quadratic", soft_quadratic, allow_zero=True),
             form=form,

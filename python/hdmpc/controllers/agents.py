@@ -6,6 +6,8 @@ is several, each over its own subsystem.
 
 from __future__ import annotations
 
+from typing import Optional
+
 from .._validate import FloatArray
 from ..estimators import OffsetFreeEstimator
 from ..mpc import MpcProblem, Plan, TerminalKind
@@ -48,19 +50,23 @@ class TrackingAgent(_EstimatingAgent):
 
     1. x̂ (and d̂ when offset-free) ← estimator(y)
     2. plan, (x_s, u_s) ← argmin MPC with the artificial steady state (x_s, u_s) as decision
-       variables, x_N = x_s (terminal equality) and offset cost ‖H x_s − s‖²_T with
-       T = offset_weight · H P Hᵀ (the paper's T = 100 P, seen from the tracked outputs)
+       variables, the terminal ingredient `terminal` (x_N = x_s by default, or only the cost)
+       and, if given, `terminal_set` (rows on (x_N, x_s, u_s), the paper's invariant set for
+       tracking), and offset cost ‖H x_s − s‖²_T with T = offset_weight · H P Hᵀ (the paper's
+       T = 100 P, seen from the tracked outputs)
     3. apply u_0
     """
 
     def __init__(
-        self, design: PlantDesign, tuning: MpcTuning, offset_free: bool, terminal: TerminalKind = "equality"
+        self, design: PlantDesign, tuning: MpcTuning, offset_free: bool, terminal: TerminalKind = "equality",
+        terminal_set: Optional[tuple[FloatArray, FloatArray]] = None,
     ) -> None:
         super().__init__(design, tuning, offset_free)
         p = tuning.terminal_weight(design)
         h = design.tracked
         self.problem: MpcProblem = tuning.problem(
-            design, p=p, terminal=terminal, tracking=(h, tuning.offset_weight * (h @ p @ h.T))
+            design, p=p, terminal=terminal, tracking=(h, tuning.offset_weight * (h @ p @ h.T)),
+            terminal_set=terminal_set,
         )
 
     def step(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:

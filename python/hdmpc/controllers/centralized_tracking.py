@@ -1,29 +1,116 @@
 """Centralized MPC for tracking (Limon et al., Automatica 44(9), 2008; row 1 of Table 2.2).
 
-Terminal ingredient: the terminal *equality* x_N = x_s on the artificial steady state, instead of
-the invariant set for tracking of the paper. For a fixed model this keeps the problem feasible
-under any set-point change (the set-point enters the cost only); here the disturbance estimate
-d̂ moves the model and the steady-state equation every sample, so that guarantee no longer holds
-and a failed solve is caught by the counted fallback. Offset removal: the same disturbance
-estimator as the regulation MPC.
+Terminal ingredient: the paper's invariant set for tracking Ω_t^λ, a polytope on (x_N, θ) with
+θ = u_s, used as hard rows of the QP. It is the maximal positively invariant set (Gilbert & Tan
+1991, `hdmpc.sets.max_positively_invariant`) of the extended system
+
+    e⁺ = (A − B K) e,  θ⁺ = θ,       e = x − x_s,  x_s = M_x θ,  M_x = (I − A)⁻¹ B,
+
+under the terminal law u = −K e + u_s (K the LQR gain of (A, B, Q, R), P its cost-to-go), with
+the constraints e + M_x θ ∈ X, −K e + θ ∈ U and the steady-state set contracted by λ:
+(M_x θ, θ) ∈ λ (X × U) (deviation coordinates, so about the operating point). The contraction
+makes the set finitely determined (the θ part of the dynamics is the identity). In the QP the
+rows read G_e (x_N − x_s) + G_θ u_s ≤ g, so they hold for any steady state (x_s, u_s) of the
+QP's steady-state equation: e⁺ = (A − B K) e holds whatever d̂ the equation carries.
+
+Offset removal: the same disturbance estimator as the regulation MPC. d̂ moves the model and the
+steady state every sample, so recursive feasibility is not guaranteed as in the paper; a failed
+solve is caught by the counted fallback.
+
+The set is computed once per (design, tuning, λ) and kept for the process (it takes seconds:
+the slowest closed-loop mode, 0.97 per sample, needs ~110 Gilbert–Tan steps to come within the
+1 % margin λ = 0.99 leaves).
 """
 
 from __future__ import annotations
 
+import hashlib
+import time
 from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
 
 from .._validate import FloatArray
+from ..models import dlqr
 from ..mpc import MpcProblem
+from ..sets import Polytope, max_positively_invariant
 from .agents import TrackingAgent
 from .base import Controller, MpcTuning, PlantDesign
+
+DEFAULT_LAMBDA = 0.99
+"""λ of the contracted steady-state set (Limon et al. 2008 use 0.99 in their example)."""
+
+
+@dataclass(frozen=True)
+class TrackingSet:
+    """Ω_t^λ as rows `a` (x_N, x_s, u_s) ≤ `b` (deviation units: m and m³/h), with how it was
+    computed: λ, Gilbert–Tan iterations, off-line time in s."""
+
+    a: FloatArray
+    b: FloatArray
+    lam: float
+    iterations: int
+    seconds: float
+
+    @property
+    def rows(self) -> int:
+        return int(self.a.shape[0])
+
+
+_CACHE: dict[str, TrackingSet] = {}
+
+
+def tracking_invariant_set(
+    design: PlantDesign, tuning: MpcTuning, lam: float = DEFAULT_LAMBDA
+) -> TrackingSet:
+    """Ω_t^λ of the module doc for the design's model, bounds and the tuning's weights; λ ∈ (0, 1).
+    Cached per process on the data it depends on."""
+    if not 0.0 < lam < 1.0:
+        raise ValueError(f"lam: expected a contraction factor in (0, 1), got {lam}")
+    a, b = design.model.a, design.model.b
+    q, r = tuning.weights(design)
+    (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
+    key = hashlib.sha256(b"".join(np.ascontiguousarray(m, dtype=float).tobytes()
+                                  for m in (a, b, q, r, x_lo, x_hi, u_lo, u_hi, [lam]))).hexdigest()
+    if key in _CACHE:
+        return _CACHE[key]
+    start = time.perf_counter()
+    nx, nu = design.model.nx, design.model.nu
+    k, _ = dlqr(a, b, q, r)
+    m_x = np.linalg.solve(np.eye(nx) - a, b)
+    a_ext = np.block([[a - b @ k, np.zeros((nx, nu))], [np.zeros((nu, nx)), np.eye(nu)]])
+    state = np.hstack([np.eye(nx), m_x])
+    inputs = np.hstack([-k, np.eye(nu)])
+    steady = np.vstack([np.hstack([np.zeros((nx, nx)), m_x]), np.hstack([np.zeros((nu, nx)), np.eye(nu)])])
+    rows, rhs = [], []
+    for g, lo, hi in ((state, x_lo, x_hi), (inputs, u_lo, u_hi),
+                      (steady, lam * np.concatenate([x_lo, u_lo]), lam * np.concatenate([x_hi, u_hi]))):
+        for sign, bound in ((1.0, hi), (-1.0, -lo)):
+            finite = np.isfinite(bound)
+            rows.append(sign * g[finite])
+            rhs.append(bound[finite])
+    constraints = Polytope(np.vstack(rows), np.concatenate(rhs))
+    # The result comes without redundant rows (the Rust routine prunes it once at the end).
+    result = max_positively_invariant(a_ext, constraints, max_iterations=1000)
+    omega = result.set
+    g_e, g_theta = omega.A[:, :nx], omega.A[:, nx:]
+    out = TrackingSet(np.hstack([g_e, -g_e, g_theta]), omega.b, lam, result.iterations,
+                      time.perf_counter() - start)
+    _CACHE[key] = out
+    return out
 
 
 class CentralizedTracking(Controller):
     name = "centralized-tracking"
 
-    def __init__(self, design: PlantDesign, tuning: MpcTuning, offset_free: bool = True) -> None:
+    def __init__(
+        self, design: PlantDesign, tuning: MpcTuning, offset_free: bool = True, lam: float = DEFAULT_LAMBDA
+    ) -> None:
         super().__init__(design, tuning, agents=("central",))
-        self.agent = TrackingAgent(design, tuning, offset_free)
+        self.terminal_set = tracking_invariant_set(design, tuning, lam)
+        self.agent = TrackingAgent(design, tuning, offset_free, terminal="free",
+                                   terminal_set=(self.terminal_set.a, self.terminal_set.b))
 
     def problems(self) -> Sequence[MpcProblem]:
         return (self.agent.problem,)

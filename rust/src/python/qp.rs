@@ -3,7 +3,7 @@ use crate::error::HdmpcError;
 use crate::qp::{Backend, Cone, ConicProgram as CoreConic};
 use crate::qp::{
     Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, ParametricQp, QpSolver, SolverOptions,
-    Terminal, TrackingSpec,
+    Terminal, TerminalSet, TrackingSpec,
 };
 use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
@@ -56,7 +56,7 @@ pub struct MpcQp {
 #[pymethods]
 impl MpcQp {
     #[new]
-    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel", control_horizon=None))]
+    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, terminal_set_a=None, terminal_set_b=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel", control_horizon=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         a: PyReadonlyArray2<'_, f64>,
@@ -72,6 +72,8 @@ impl MpcQp {
         terminal: &str,
         tracking_h: Option<PyReadonlyArray2<'_, f64>>,
         tracking_weight: Option<PyReadonlyArray2<'_, f64>>,
+        terminal_set_a: Option<PyReadonlyArray2<'_, f64>>,
+        terminal_set_b: Option<PyReadonlyArray1<'_, f64>>,
         soft_penalty: f64,
         soft_quadratic: f64,
         form: &str,
@@ -91,19 +93,38 @@ impl MpcQp {
                 super::convert::to_py_err(HdmpcError::invalid("control_horizon", "an integer ≥ 1"))
             })?,
         };
-        let tracking = match (tracking_h, tracking_weight) {
-            (Some(h), Some(w)) => Some(TrackingSpec {
-                h: matrix(&h),
-                weight: matrix(&w),
+        let terminal_set = match (terminal_set_a, terminal_set_b) {
+            (Some(a), Some(b)) => Some(TerminalSet {
+                a: matrix(&a),
+                b: vector(&b),
             }),
             (None, None) => None,
             _ => {
                 return Err(super::convert::to_py_err(HdmpcError::invalid(
-                    "tracking_weight",
-                    "tracking_h and tracking_weight given together or not at all",
+                    "terminal_set_b",
+                    "terminal_set_a and terminal_set_b given together or not at all",
                 )))
             }
         };
+        let tracking =
+            match (tracking_h, tracking_weight) {
+                (Some(h), Some(w)) => Some(TrackingSpec {
+                    h: matrix(&h),
+                    weight: matrix(&w),
+                    terminal_set,
+                }),
+                (None, None) if terminal_set.is_none() => None,
+                (None, None) => return Err(super::convert::to_py_err(HdmpcError::invalid(
+                    "terminal_set_a",
+                    "a terminal set on (x_N, x_s, u_s) only with tracking_h and tracking_weight",
+                ))),
+                _ => {
+                    return Err(super::convert::to_py_err(HdmpcError::invalid(
+                        "tracking_weight",
+                        "tracking_h and tracking_weight given together or not at all",
+                    )))
+                }
+            };
         let spec = MpcSpec {
             a: matrix(&a),
             b: matrix(&b),

@@ -16,7 +16,9 @@ mod solver;
 
 pub use conic::{Cone, ConicProgram, ConicSolution};
 pub use csc::{csc_from_dense, csc_matvec_add, csc_to_dense};
-pub use problem::{Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TrackingSpec};
+pub use problem::{
+    Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TerminalSet, TrackingSpec,
+};
 pub use solver::{Backend, MpcSolution, QpSolver, QpStatus, SolverOptions};
 
 #[cfg(test)]
@@ -131,6 +133,7 @@ mod tests {
         s.tracking = Some(TrackingSpec {
             h: DMatrix::from_row_slice(1, 2, &[1.0, 0.0]),
             weight: DMatrix::from_element(1, 1, 100.0),
+            terminal_set: None,
         });
         for form in [Form::Sparse, Form::Condensed] {
             let p = MpcParams {
@@ -147,6 +150,69 @@ mod tests {
             let xn = &sol.states[18..20];
             assert!((xn[0] - xs[0]).abs() < 1e-7 && (xn[1] - xs[1]).abs() < 1e-7);
         }
+    }
+
+    /// |x_N − x_s|∞ ≤ 0.01 and u_s ≤ 0.02 as a terminal set on (x_N, x_s, u_s).
+    fn boxed_tracking() -> MpcSpec {
+        let mut s = spec(10);
+        let mut a = DMatrix::zeros(5, 5);
+        for i in 0..2 {
+            a[(2 * i, i)] = 1.0;
+            a[(2 * i, 2 + i)] = -1.0;
+            a[(2 * i + 1, i)] = -1.0;
+            a[(2 * i + 1, 2 + i)] = 1.0;
+        }
+        a[(4, 4)] = 1.0;
+        s.tracking = Some(TrackingSpec {
+            h: DMatrix::from_row_slice(1, 2, &[1.0, 0.0]),
+            weight: DMatrix::from_element(1, 1, 100.0),
+            terminal_set: Some(TerminalSet {
+                a,
+                b: DVector::from_vec(vec![0.01, 0.01, 0.01, 0.01, 0.02]),
+            }),
+        });
+        s
+    }
+
+    #[test]
+    fn tracking_keeps_the_terminal_set() {
+        let s = boxed_tracking();
+        let mut objectives = Vec::new();
+        for form in [Form::Sparse, Form::Condensed] {
+            let p = MpcParams {
+                x0: vec![0.5, -0.2],
+                y_target: vec![0.3],
+                c_ss: vec![0.0, 0.0],
+                ..Default::default()
+            };
+            let sol = solve(&s, form, &p);
+            assert!(sol.status.is_usable());
+            let xn = &sol.states[18..20];
+            for i in 0..2 {
+                assert!(
+                    (xn[i] - sol.x_s[i]).abs() <= 0.01 + 1e-7,
+                    "{xn:?} {:?}",
+                    sol.x_s
+                );
+            }
+            // Unconstrained, u_s would reach the target's 0.3 / gain; the set caps it at 0.02.
+            assert!((sol.u_s[0] - 0.02).abs() < 1e-6, "{:?}", sol.u_s);
+            objectives.push(sol.objective);
+        }
+        assert!((objectives[0] - objectives[1]).abs() < 1e-6 * objectives[0].abs().max(1.0));
+    }
+
+    #[test]
+    fn terminal_set_is_checked() {
+        let mut s = boxed_tracking();
+        let set = s.tracking.as_mut().unwrap().terminal_set.as_mut().unwrap();
+        set.a = DMatrix::zeros(5, 4);
+        let err = ParametricQp::build(&s, Form::Sparse).err().unwrap();
+        assert!(err.to_string().contains("terminal_set.a"), "{err}");
+        let mut s = boxed_tracking();
+        s.terminal = Terminal::Equality;
+        let err = ParametricQp::build(&s, Form::Sparse).err().unwrap();
+        assert!(err.to_string().contains("terminal"), "{err}");
     }
 
     /// The cost of holding one input for the whole horizon, by simulation (no state bounds).
@@ -351,6 +417,7 @@ mod backend_tests {
         spec.tracking = Some(TrackingSpec {
             h: DMatrix::zeros(1, 1),
             weight: DMatrix::identity(1, 1),
+            terminal_set: None,
         });
         let qp = ParametricQp::build(&spec, Form::Condensed).unwrap();
         let err = QpSolver::new(

@@ -30,6 +30,15 @@ pub enum Terminal {
 pub struct TrackingSpec {
     pub h: DMatrix<f64>,
     pub weight: DMatrix<f64>,
+    /// The paper's terminal ingredient: (x_N, x_s, u_s) in an invariant set for tracking.
+    pub terminal_set: Option<TerminalSet>,
+}
+
+/// A polytope a · (x_N, x_s, u_s) ≤ b, hard rows of the QP (n_x + n_x + n_u columns).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TerminalSet {
+    pub a: DMatrix<f64>,
+    pub b: DVector<f64>,
 }
 
 /// Linear MPC with model x⁺ = A x + B u + c_k, cost
@@ -157,6 +166,19 @@ impl MpcSpec {
             ensure_shape("tracking.weight", &t.weight, t.h.nrows(), t.h.nrows())?;
             ensure_finite("tracking.h", t.h.iter())?;
             ensure_symmetric_psd("tracking.weight", &t.weight)?;
+            if let Some(set) = &t.terminal_set {
+                let m = set.a.nrows();
+                ensure_shape("terminal_set.a", &set.a, m, 2 * nx + nu)?;
+                ensure_len("terminal_set.b", &set.b, m)?;
+                ensure_finite("terminal_set.a", set.a.iter())?;
+                ensure_finite("terminal_set.b", set.b.iter())?;
+                if self.terminal == Terminal::Equality {
+                    return Err(HdmpcError::invalid(
+                        "terminal",
+                        "'free' with a terminal set (the set replaces the equality)",
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -582,6 +604,24 @@ impl Stacked {
                     None,
                 );
             }
+        }
+        if let Some(set) = spec.tracking.as_ref().and_then(|t| t.terminal_set.as_ref()) {
+            let m = set.a.nrows();
+            let r = inequality.grow(m);
+            set_block(
+                &mut inequality.z,
+                r,
+                xcol(n),
+                &set.a.columns(0, nx).into_owned(),
+            );
+            // x_s and u_s are adjacent variables, in the set's column order.
+            set_block(
+                &mut inequality.z,
+                r,
+                vars.xs.start,
+                &set.a.columns(nx, nx + nu).into_owned(),
+            );
+            inequality.rhs.rows_mut(r, m).copy_from(&set.b);
         }
         if let Some(s) = slack {
             let r = inequality.grow(1);
