@@ -179,7 +179,7 @@ fn closed_loop(c: &mut Criterion) {
                     ..Default::default()
                 };
                 let mut reg = fourtank_regulator(5, form, options).unwrap();
-                simulate_fourtank(&plant, &mut reg, &schedule, H0_M, 5.0).unwrap()
+                simulate_fourtank(&plant, &mut reg, &schedule, H0_M, 5.0, &[]).unwrap()
             })
         });
     }

@@ -74,7 +74,8 @@ def test_rga_paired_loop_settles_first_within_the_limits():
 
 
 def test_diagonal_pairing_overfills_tank_3():
-    """The wrong-way pairing the RGA avoids: agent 1 cannot see h3 rise (issue 10: 2.64 m)."""
+    """The wrong-way pairing the RGA avoids: agent 1 cannot see h3 rise (issue 10: 2.64 m in a
+    tank without a rim); h3 reaches the rim and spills."""
     from hdmpc.benchmarks.fourtank import FourTankExperiment
     from hdmpc.plants import FourTank
 
@@ -83,8 +84,9 @@ def test_diagonal_pairing_overfills_tank_3():
     d = fourtank_design(plant.params, exp.ts_s)
     ctrl = Decentralized(d, MpcTuning(), pairing="partition")
     h = np.array(plant.params.h0_m)
-    top = h[2]
+    top, lost = h[2], np.zeros(4)
     for s in exp.setpoints():
-        h = plant.step(h, ctrl.step(h, s), exp.ts_s)
-        top = max(top, h[2])
-    assert top > plant.params.h_max_m[2] + 0.5
+        h, spilled = plant.step_spilling(h, ctrl.step(h, s), exp.ts_s)
+        top, lost = max(top, h[2]), lost + spilled
+    assert top == plant.params.height_m[2] > plant.params.h_max_m[2]
+    assert lost[2] > 0.01  # m³, i.e. more than 17 cm of the tank's 0.06 m² cross-section

@@ -110,6 +110,8 @@ def test_cli_writes_the_csv_and_json_contract(tmp_path, run_cli):
                 "wall_s", "solver_s"):
         assert key in row
     assert row["N"] == 5
+    assert row["spilled_m3"] == [0.0] * 4 and row["events"]["spills"] == 0
+    assert doc["plant"]["height_m"] == [1.4] * 4
     lines = (out / "centralized-regulation.csv").read_text().splitlines()
     assert lines[0] == "t,h1,h2,h3,h4,qa,qb,s1,s2"
     assert len(lines) == 2401
@@ -157,7 +159,7 @@ def test_regulator_step_by_step_matches_the_rust_loop():
     s = exp.setpoints()
     s[150:] = (0.3, 0.3)
     h0 = np.array(plant.params.h0_m)
-    fast_h, fast_q = CentralizedRegulation(design, MpcTuning()).simulate(plant, s, h0, exp.ts_s)
+    fast_h, fast_q, _ = CentralizedRegulation(design, MpcTuning()).simulate(plant, s, h0, exp.ts_s)
     ctrl = CentralizedRegulation(design, MpcTuning())
     h = h0.copy()
     for k in range(len(s)):

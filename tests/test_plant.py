@@ -78,3 +78,29 @@ def test_equilibrium_inverts_the_steady_state_map():
     h_eq = PLANT.equilibrium(PLANT.params.q0_m3h)
     # notes §3: the printed h⁰ is close to, not at, the equilibrium of q⁰
     assert 1e-3 < np.abs(h_eq - np.array(PLANT.params.h0_m)).max() < 2e-2
+
+
+def test_a_level_never_passes_the_rim_and_the_excess_is_counted():
+    from hdmpc.plants import FourTank, FourTankParams
+
+    plant = FourTank(FourTankParams(height_m=(1.40, 1.40, 1.40, 1.0)))
+    h, lost = np.array([0.65, 0.66, 0.65, 0.95]), np.zeros(4)
+    for _ in range(100):  # pump a at its limit fills tank 4 (70 % of 3.26 m³/h) past its rim
+        h, spilled = plant.step_spilling(h, [3.26, 0.0], 5.0)
+        assert (h >= 0).all() and (h <= plant.params.height_m).all()
+        lost += spilled
+    assert h[3] == 1.0 and lost[3] > 0 and (lost[:3] == 0).all()
+    # Volume balance of tank 4 at its rim: in = out + spilled.
+    p = plant.params
+    out = p.outlet_m2[3] * np.sqrt(2 * p.gravity_m_s2 * 1.0) * 5.0
+    _, spilled = plant.step_spilling(h, [3.26, 0.0], 5.0)
+    assert spilled[3] == pytest.approx(0.7 * 3.26 / 3600 * 5.0 - out, rel=1e-9)
+
+
+def test_tank_heights_are_checked():
+    from hdmpc.plants import FourTank, FourTankParams
+
+    with pytest.raises(ValueError, match="height_m"):
+        FourTank(FourTankParams(height_m=(1.4, 1.4, 0.0, 1.4)))
+    with pytest.raises(ValueError, match="tank heights"):
+        FourTank().step([0.5, 0.5, 0.5, 1.5], [1.0, 1.0], 5.0)

@@ -36,6 +36,11 @@ class FourTankParams:
     """Operating point h⁰ of the benchmark (notes §2): the linearisation point."""
     q0_m3h: tuple[float, float] = (1.63, 2.00)
     """Operating flows q⁰ (notes §2)."""
+    height_m: tuple[float, float, float, float] = (1.40, 1.40, 1.40, 1.40)
+    """Physical height of each tank, m: a level that would rise above it spills over the rim (the
+    water is lost, the level stays at the height). Our choice: neither the spec nor the notes
+    give the rig's tank height, only the operating limits h_max_m (1.36 / 1.30 m), so 1.40 m puts
+    the rim 4 cm above the highest limit."""
 
 
 @dataclass
@@ -57,6 +62,7 @@ class FourTank:
             as_vector("h_max_m", p.h_max_m, 4),
             as_vector("q_min_m3h", p.q_min_m3h, 2),
             as_vector("q_max_m3h", p.q_max_m3h, 2),
+            as_vector("height_m", p.height_m, 4),
             positive_float("max_substep_s", self.max_substep_s),
         )
 
@@ -65,8 +71,15 @@ class FourTank:
         return self._core
 
     def step(self, h_m: object, q_m3h: object, dt_s: float) -> FloatArray:
-        """Levels (m) after dt_s seconds with flows q_m3h held (clamped to the pump limits)."""
+        """Levels (m) after dt_s seconds with flows q_m3h held (clamped to the pump limits); each
+        level stays within [0, height_m]."""
         return self._core.step(as_vector("h_m", h_m, 4), as_vector("q_m3h", q_m3h, 2), float(dt_s))
+
+    def step_spilling(self, h_m: object, q_m3h: object, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """`step`, and the volume (m³) each tank spilled over its rim meanwhile."""
+        return self._core.step_spilling(
+            as_vector("h_m", h_m, 4), as_vector("q_m3h", q_m3h, 2), float(dt_s)
+        )
 
     def steady_state(self, h1s_m: float, h2s_m: float) -> tuple[FloatArray, FloatArray]:
         """Steady levels (m) and flows (m³/h) of the nonlinear model for set-points h1s, h2s."""

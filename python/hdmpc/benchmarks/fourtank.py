@@ -129,7 +129,8 @@ def fourtank_design(params: FourTankParams, ts_s: float, linearize_at: str = "h0
 
 @dataclass
 class RunResult:
-    """One controller's closed-loop run: logs (t s, h m, q m³/h, s m, q^s m³/h) and indices."""
+    """One controller's closed-loop run: logs (t s, h m, q m³/h, s m, q^s m³/h, volume spilled
+    over each tank's rim per sample m³) and indices. `params` is the simulated plant's."""
 
     name: str
     t: FloatArray
@@ -143,6 +144,7 @@ class RunResult:
     window_s: tuple[float, float]
     settle_band_fraction: float
     params: FourTankParams
+    spilled_m3: FloatArray
     J: float = field(init=False)
     J_t: float = field(init=False)
     t_s: float = field(init=False)
@@ -176,9 +178,14 @@ class RunResult:
             "fallbacks": r.fallbacks,
             "soft_violations": r.soft_violations,
             "max_level_violation_m": self.max_level_violation_m(),
+            "spilled_m3": self.spilled_m3.sum(axis=0).tolist(),
             "qp_solvers": r.solvers,
-            "events": r.events,
+            "events": {**r.events, "spills": self.spills()},
         }
+
+    def spills(self) -> int:
+        """Samples during which some tank spilled over its rim (plants.FourTankParams.height_m)."""
+        return int((self.spilled_m3 > 0).any(axis=1).sum())
 
     def max_level_violation_m(self) -> float:
         """Largest excursion of any level outside its limits over the run, m."""
@@ -202,17 +209,28 @@ def run_controller(
     tuning: Optional[MpcTuning] = None,
     progress: Optional[Progress] = None,
     max_iterations: Optional[int] = None,
+    plant_params: Optional[FourTankParams] = None,
+    noise_m: Optional[FloatArray] = None,
 ) -> RunResult:
     """Runs one controller on the nonlinear plant through the whole schedule (defaults: the
     benchmark's experiment, plant and tuning; without a tuning, N is the controller's
-    `default_horizon`). `max_iterations` applies to the iterative schemes only."""
+    `default_horizon`). `max_iterations` applies to the iterative schemes only.
+
+    The controller is designed from `params`; the simulated plant is `plant_params` (default:
+    the same, a nominal run). `noise_m` (n_samples, 4), in m, is added to the levels the
+    controller measures; the logs keep the true levels."""
     if name not in CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     cls = CONTROLLERS[name]
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
+    plant_params = plant_params or params
     tuning = tuning or cls.default_tuning()
-    plant = FourTank(params)
+    if noise_m is not None:
+        noise_m = np.asarray(noise_m, dtype=float)
+        if noise_m.shape != (experiment.n_samples, 4) or not np.isfinite(noise_m).all():
+            raise ValueError(f"noise_m: expected finite values of shape ({experiment.n_samples}, 4)")
+    plant = FourTank(plant_params)
     design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
     options = {"max_iterations": max_iterations} if cls.iterative and max_iterations else {}
     controller: Controller = cls(design, tuning, **options)
@@ -224,33 +242,36 @@ def run_controller(
     start = time.perf_counter()
     simulate = getattr(controller, "simulate", None)
     if simulate is not None:
-        log_h, log_q = simulate(plant, s, h, experiment.ts_s)
+        log_h, log_q, spilled = simulate(plant, s, h, experiment.ts_s, noise_m)
         if progress is not None:
             progress(name, experiment.n_samples, experiment.n_samples)
     else:
-        log_h, log_q = _python_loop(name, controller, plant, s, h, experiment.ts_s, progress)
+        log_h, log_q, spilled = _python_loop(
+            name, controller, plant, s, h, experiment.ts_s, progress, noise_m
+        )
     wall = time.perf_counter() - start
     return RunResult(
         name, t, log_h, log_q, s, q_steady, controller.report(), wall, tuning.horizon,
-        experiment.index_window_s, experiment.settle_band_fraction, params,
+        experiment.index_window_s, experiment.settle_band_fraction, plant_params, spilled,
     )
 
 
 def _python_loop(
     name: str, controller: Controller, plant: FourTank, s: FloatArray, h: FloatArray, ts_s: float,
-    progress: Optional[Progress],
-) -> tuple[FloatArray, FloatArray]:
+    progress: Optional[Progress], noise_m: Optional[FloatArray],
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     n = len(s)
-    log_h, log_q = np.empty((n, 4)), np.empty((n, 2))
+    log_h, log_q, spilled = np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 4))
     u_lo, u_hi = plant.input_bounds()
     every = max(1, n // 20)
     for k in range(n):
-        q = np.clip(controller.step(h, s[k]), u_lo, u_hi)
+        y = h if noise_m is None else h + noise_m[k]
+        q = np.clip(controller.step(y, s[k]), u_lo, u_hi)
         log_h[k], log_q[k] = h, q
-        h = plant.step(h, q, ts_s)
+        h, spilled[k] = plant.step_spilling(h, q, ts_s)
         if progress is not None and (k + 1) % every == 0:
             progress(name, k + 1, n)
-    return log_h, log_q
+    return log_h, log_q, spilled
 
 
 @dataclass

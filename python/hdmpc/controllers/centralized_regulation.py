@@ -16,6 +16,7 @@ loop is kept free of Python overhead. The QP is the one `MpcTuning.problem` desc
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Optional
 
 import numpy as np
 
@@ -74,14 +75,17 @@ class CentralizedRegulation(Controller):
         return self.core.step(y, setpoint)
 
     def simulate(
-        self, plant: FourTank, setpoints: FloatArray, h0_m: FloatArray, ts_s: float
-    ) -> tuple[FloatArray, FloatArray]:
-        """A whole closed-loop run in Rust: (levels m, applied flows m³/h) per sample."""
-        h, q = _core.simulate_fourtank_regulator(
+        self, plant: FourTank, setpoints: FloatArray, h0_m: FloatArray, ts_s: float,
+        noise_m: Optional[FloatArray] = None,
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """A whole closed-loop run in Rust: (levels m, applied flows m³/h, volume spilled per
+        tank m³) per sample; the controller measures levels + `noise_m` (n, 4) when given."""
+        h, q, spilled = _core.simulate_fourtank_regulator(
             plant.core, self.core, np.ascontiguousarray(setpoints, dtype=float),
             np.asarray(h0_m, dtype=float), float(ts_s),
+            None if noise_m is None else np.ascontiguousarray(noise_m, dtype=float),
         )
         self.samples += len(setpoints)
         for _ in range(len(setpoints)):
             self.channel.end_sample()
-        return h, q
+        return h, q, spilled

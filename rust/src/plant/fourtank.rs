@@ -4,6 +4,7 @@
 use super::integrate::{dopri45, rk4};
 use crate::error::{ensure_finite, HdmpcError, Result};
 use nalgebra::DMatrix;
+use std::cell::Cell;
 
 const SECONDS_PER_HOUR: f64 = 3600.0;
 /// Longest single call of `step`: one day, far beyond any sampling time.
@@ -26,6 +27,9 @@ pub struct FourTankParams {
     /// Pump limits qa, qb, m³/h.
     pub q_min_m3h: [f64; 2],
     pub q_max_m3h: [f64; 2],
+    /// Physical height of each tank, m: water that would rise above it spills over the rim and
+    /// is lost (the level stays at the height).
+    pub height_m: [f64; 4],
 }
 
 impl Default for FourTankParams {
@@ -39,6 +43,7 @@ impl Default for FourTankParams {
             h_max_m: [1.36, 1.36, 1.30, 1.30],
             q_min_m3h: [0.0, 0.0],
             q_max_m3h: [3.26, 4.0],
+            height_m: [1.40; 4],
         }
     }
 }
@@ -54,6 +59,7 @@ impl FourTankParams {
             .chain(self.h_max_m)
             .chain(self.q_min_m3h)
             .chain(self.q_max_m3h)
+            .chain(self.height_m)
             .collect::<Vec<_>>();
         ensure_finite("params", all.iter())?;
         if self.area_m2 <= 0.0
@@ -64,6 +70,9 @@ impl FourTankParams {
                 "params",
                 "positive area_m2, outlet_m2 and gravity_m_s2",
             ));
+        }
+        if self.height_m.iter().any(|&h| h <= 0.0) {
+            return Err(HdmpcError::invalid("params.height_m", "tank heights > 0 m"));
         }
         if self.gamma.iter().any(|&g| !(0.0..=1.0).contains(&g)) {
             return Err(HdmpcError::invalid(
@@ -111,12 +120,14 @@ impl FourTank {
         (dt / self.max_substep_s).ceil().max(1.0) as usize
     }
 
-    /// dh/dt in m/s for levels h (m) and flows q (m³/h). A level below 0 m (only reachable inside an
-    /// integrator stage) is treated as empty, so the square root never sees a negative number.
+    /// dh/dt in m/s for levels h (m) and flows q (m³/h). A level outside [0, height] (only
+    /// reachable inside an integrator stage) drains as at the nearer end: the square root never
+    /// sees a negative number, and a tank at its rim drains at the rim's head.
     pub fn derivative(&self, h: &[f64; 4], q: &[f64; 2]) -> [f64; 4] {
         let p = &self.params;
-        let out: [f64; 4] =
-            std::array::from_fn(|i| p.outlet_m2[i] * (2.0 * p.gravity_m_s2 * h[i].max(0.0)).sqrt());
+        let out: [f64; 4] = std::array::from_fn(|i| {
+            p.outlet_m2[i] * (2.0 * p.gravity_m_s2 * h[i].clamp(0.0, p.height_m[i])).sqrt()
+        });
         let (qa, qb) = (q[0] / SECONDS_PER_HOUR, q[1] / SECONDS_PER_HOUR);
         let [ga, gb] = p.gamma;
         [
@@ -132,7 +143,7 @@ impl FourTank {
         std::array::from_fn(|i| q[i].clamp(self.params.q_min_m3h[i], self.params.q_max_m3h[i]))
     }
 
-    fn check_step_args(h: &[f64; 4], q: &[f64; 2], dt: f64) -> Result<()> {
+    fn check_step_args(&self, h: &[f64; 4], q: &[f64; 2], dt: f64) -> Result<()> {
         ensure_finite("h", h.iter())?;
         ensure_finite("q", q.iter())?;
         if !(dt.is_finite() && dt > 0.0 && dt <= MAX_STEP_S) {
@@ -144,20 +155,55 @@ impl FourTank {
         if h.iter().any(|&v| v < 0.0) {
             return Err(HdmpcError::invalid("h", "levels ≥ 0 m"));
         }
+        if h.iter().zip(&self.params.height_m).any(|(v, top)| v > top) {
+            return Err(HdmpcError::invalid(
+                "h",
+                "levels ≤ the tank heights (params.height_m)",
+            ));
+        }
         Ok(())
     }
 
     /// Levels after `dt` seconds with the (saturated) flows q held constant.
     pub fn step(&self, h: &[f64; 4], q: &[f64; 2], dt: f64) -> Result<[f64; 4]> {
-        Self::check_step_args(h, q, dt)?;
+        self.step_spilling(h, q, dt).map(|(h, _)| h)
+    }
+
+    /// `step`, and the volume (m³) each tank spilled over its rim during it. Levels are kept in
+    /// [0, height] after every RK4 substep; what rose above the rim is the spilled volume.
+    pub fn step_spilling(
+        &self,
+        h: &[f64; 4],
+        q: &[f64; 2],
+        dt: f64,
+    ) -> Result<([f64; 4], [f64; 4])> {
+        self.check_step_args(h, q, dt)?;
         let q = self.saturate(q);
-        Ok(rk4(
+        let spilled = Cell::new([0.0; 4]);
+        let next = rk4(
             |x| self.derivative(x, &q),
             *h,
             dt,
             self.substeps(dt),
-            clamp_empty,
-        ))
+            |x| {
+                let mut total = spilled.get();
+                for (v, over) in self.keep_in_tanks(x).iter().zip(total.iter_mut()) {
+                    *over += v;
+                }
+                spilled.set(total);
+            },
+        );
+        Ok((next, spilled.get()))
+    }
+
+    /// Clamps levels to [0, height]; returns the volume (m³) above each rim.
+    fn keep_in_tanks(&self, h: &mut [f64; 4]) -> [f64; 4] {
+        let p = &self.params;
+        std::array::from_fn(|i| {
+            let excess = (h[i] - p.height_m[i]).max(0.0);
+            h[i] = h[i].clamp(0.0, p.height_m[i]);
+            excess * p.area_m2
+        })
     }
 
     /// The same step by adaptive Dormand–Prince with tolerance `tol`: the accuracy reference.
@@ -168,14 +214,22 @@ impl FourTank {
         dt: f64,
         tol: f64,
     ) -> Result<[f64; 4]> {
-        Self::check_step_args(h, q, dt)?;
+        self.check_step_args(h, q, dt)?;
         if !(tol.is_finite() && tol > 0.0) {
             return Err(HdmpcError::invalid("tol", "a tolerance > 0"));
         }
         let q = self.saturate(q);
-        dopri45(|x| self.derivative(x, &q), *h, dt, tol, clamp_empty)
-            .map(|(x, _)| x)
-            .ok_or_else(|| HdmpcError::Solver("reference integrator step size collapsed".into()))
+        dopri45(
+            |x| self.derivative(x, &q),
+            *h,
+            dt,
+            tol,
+            |x| {
+                self.keep_in_tanks(x);
+            },
+        )
+        .map(|(x, _)| x)
+        .ok_or_else(|| HdmpcError::Solver("reference integrator step size collapsed".into()))
     }
 
     /// Steady levels (m) and flows (m³/h) for set-points (h1s, h2s) in m: the flows solve the 2×2
@@ -256,12 +310,6 @@ impl FourTank {
     }
 }
 
-fn clamp_empty(h: &mut [f64; 4]) {
-    for v in h.iter_mut() {
-        *v = v.max(0.0);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -330,6 +378,31 @@ mod tests {
         }
         let refilled = p.step(&[0.0; 4], &[1.0, 1.0], 5.0).unwrap();
         assert!(refilled.iter().all(|v| v.is_finite() && *v >= 0.0));
+    }
+
+    #[test]
+    fn a_full_tank_spills_its_excess_and_keeps_its_level_at_the_rim() {
+        let p = plant();
+        let top = p.params.height_m[3];
+        // Pump a at 3.26 m³/h sends 70 % to tank 4, far above its outflow at the rim.
+        let (h, spilled) = p
+            .step_spilling(&[0.65, 0.66, 0.65, top], &[3.26, 0.0], 5.0)
+            .unwrap();
+        assert_eq!(h[3], top);
+        let outflow = p.params.outlet_m2[3] * (2.0 * p.params.gravity_m_s2 * top).sqrt();
+        let net_m3 = 5.0 * (0.7 * 3.26 / SECONDS_PER_HOUR - outflow);
+        assert!(
+            (spilled[3] - net_m3).abs() < 1e-9,
+            "{} vs {net_m3}",
+            spilled[3]
+        );
+        assert_eq!(&spilled[..3], &[0.0; 3]);
+        // Below the rim nothing is lost.
+        let (_, none) = p.step_spilling(&[0.65; 4], &[1.63, 2.0], 5.0).unwrap();
+        assert_eq!(none, [0.0; 4]);
+        assert!(p
+            .step(&[0.65, 0.65, 0.65, top + 0.01], &[0.0, 0.0], 5.0)
+            .is_err());
     }
 
     #[test]

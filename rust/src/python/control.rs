@@ -91,6 +91,7 @@ impl OffsetFreeRegulator {
 /// Runs the regulator on the four-tank plant, one sample per row of `setpoints` (m), from
 /// levels `h0` (m): returns (h, q), the measured levels and the applied flows (m³/h).
 #[pyfunction]
+#[pyo3(signature = (plant, controller, setpoints, h0, ts, noise=None))]
 fn simulate_fourtank_regulator<'py>(
     py: Python<'py>,
     plant: PyRef<'py, FourTank>,
@@ -98,19 +99,13 @@ fn simulate_fourtank_regulator<'py>(
     setpoints: PyReadonlyArray2<'py, f64>,
     h0: PyReadonlyArray1<'py, f64>,
     ts: f64,
-) -> PyResult<(Mat<'py>, Mat<'py>)> {
-    if setpoints.shape()[1] != 2 {
-        return Err(super::convert::to_py_err(crate::HdmpcError::dimension(
-            "setpoints",
-            "(n, 2)",
-            format!("{:?}", setpoints.shape()),
-        )));
-    }
-    let s = setpoints.as_array();
-    let rows: Vec<[f64; 2]> = (0..setpoints.shape()[0])
-        .map(|i| [s[[i, 0]], s[[i, 1]]])
-        .collect();
-    crate::error::ensure_finite("setpoints", rows.iter().flatten()).py()?;
+    noise: Option<PyReadonlyArray2<'py, f64>>,
+) -> PyResult<(Mat<'py>, Mat<'py>, Mat<'py>)> {
+    let rows = fixed_rows::<2>("setpoints", &setpoints)?;
+    let noise = match &noise {
+        Some(n) => fixed_rows::<4>("noise", n)?,
+        None => Vec::new(),
+    };
     let mut controller = controller;
     let log = simulate_fourtank(
         plant.core(),
@@ -118,11 +113,37 @@ fn simulate_fourtank_regulator<'py>(
         &rows,
         fixed("h0", &h0)?,
         ts,
+        &noise,
     )
     .py()?;
     let h: Vec<f64> = log.h.iter().flatten().copied().collect();
     let q: Vec<f64> = log.q.iter().flatten().copied().collect();
-    Ok((py_rows(py, &h, 4)?, py_rows(py, &q, 2)?))
+    let spilled: Vec<f64> = log.spilled.iter().flatten().copied().collect();
+    Ok((
+        py_rows(py, &h, 4)?,
+        py_rows(py, &q, 2)?,
+        py_rows(py, &spilled, 4)?,
+    ))
+}
+
+/// The rows of an (n, N) array, finite.
+fn fixed_rows<const N: usize>(
+    arg: &'static str,
+    a: &PyReadonlyArray2<'_, f64>,
+) -> PyResult<Vec<[f64; N]>> {
+    if a.shape()[1] != N {
+        return Err(super::convert::to_py_err(crate::HdmpcError::dimension(
+            arg,
+            format!("(n, {N})"),
+            format!("{:?}", a.shape()),
+        )));
+    }
+    let v = a.as_array();
+    let rows: Vec<[f64; N]> = (0..a.shape()[0])
+        .map(|i| std::array::from_fn(|j| v[[i, j]]))
+        .collect();
+    crate::error::ensure_finite(arg, rows.iter().flatten()).py()?;
+    Ok(rows)
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {

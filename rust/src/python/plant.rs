@@ -12,7 +12,7 @@ pub struct FourTank {
 #[pymethods]
 impl FourTank {
     #[new]
-    #[pyo3(signature = (area_m2, outlet_m2, gamma, gravity_m_s2, h_min_m, h_max_m, q_min_m3h, q_max_m3h, max_substep_s))]
+    #[pyo3(signature = (area_m2, outlet_m2, gamma, gravity_m_s2, h_min_m, h_max_m, q_min_m3h, q_max_m3h, height_m, max_substep_s))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         area_m2: f64,
@@ -23,6 +23,7 @@ impl FourTank {
         h_max_m: PyReadonlyArray1<'_, f64>,
         q_min_m3h: PyReadonlyArray1<'_, f64>,
         q_max_m3h: PyReadonlyArray1<'_, f64>,
+        height_m: PyReadonlyArray1<'_, f64>,
         max_substep_s: f64,
     ) -> PyResult<Self> {
         let params = FourTankParams {
@@ -34,6 +35,7 @@ impl FourTank {
             h_max_m: fixed("h_max_m", &h_max_m)?,
             q_min_m3h: fixed("q_min_m3h", &q_min_m3h)?,
             q_max_m3h: fixed("q_max_m3h", &q_max_m3h)?,
+            height_m: fixed("height_m", &height_m)?,
         };
         Ok(Self {
             inner: CoreFourTank::new(params, max_substep_s).py()?,
@@ -53,6 +55,21 @@ impl FourTank {
             .step(&fixed("h", &h)?, &fixed("q", &q)?, dt)
             .py()?;
         Ok(py_vector(py, &next))
+    }
+
+    /// `step` and the volume (m³) each tank spilled over its rim meanwhile.
+    fn step_spilling<'py>(
+        &self,
+        py: Python<'py>,
+        h: PyReadonlyArray1<'py, f64>,
+        q: PyReadonlyArray1<'py, f64>,
+        dt: f64,
+    ) -> PyResult<(Vec1<'py>, Vec1<'py>)> {
+        let (next, spilled) = self
+            .inner
+            .step_spilling(&fixed("h", &h)?, &fixed("q", &q)?, dt)
+            .py()?;
+        Ok((py_vector(py, &next), py_vector(py, &spilled)))
     }
 
     /// The same step by adaptive Dormand–Prince with tolerance `tol` (accuracy reference).
