@@ -1,9 +1,11 @@
 """The `hdmpc` command line.
 
     hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--max-iterations K]
-                   [--no-plots]
+                   [--no-plots] [--noise SIGMA] [--mismatch F] [--seed S | --seeds K] [--jobs J]
     hdmpc trucks [--out DIR] [--no-plots]
 
+Any of --noise, --mismatch, --seed, --seeds makes `hdmpc fourtank` a Monte-Carlo run (one run per
+controller and seed; --jobs processes, default the number of cores).
 `hdmpc trucks` exits with status 1 when a check of the run fails (spec section 3.5).
 Bad arguments print one line naming what is allowed and exit with status 2.
 """
@@ -12,17 +14,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
-from collections.abc import Sequence
-from typing import NoReturn, Optional
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, NoReturn, Optional
 
 from .controllers import CONTROLLERS
+
+if TYPE_CHECKING:
+    from .benchmarks.fourtank import MonteCarlo, RunIndices
 
 EXIT_USAGE = 2
 MAX_HORIZON = 1000
 MAX_ITERATIONS = 100_000
+MAX_SEEDS = 100_000
+MAX_JOBS = 1024
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,6 +56,14 @@ def _parser() -> argparse.ArgumentParser:
     ft.add_argument("--max-iterations", default=None,
                     help="iteration limit of the iterative distributed schemes (default: theirs)")
     ft.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    mc = ft.add_argument_group("Monte-Carlo runs (any of these switches the mode on)")
+    mc.add_argument("--noise", default=None, help="σ of white Gaussian noise on the measured levels, m")
+    mc.add_argument("--mismatch", default=None,
+                    help="each a_i and γ of the simulated plant scaled by U[1 − F, 1 + F], 0 ≤ F < 1")
+    seeds = mc.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", default=None, help="one run per controller with seed S ≥ 0")
+    seeds.add_argument("--seeds", default=None, help="K runs per controller, seeds 0..K−1")
+    mc.add_argument("--jobs", default=None, help="parallel processes (default: the number of cores)")
     tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
     tr.add_argument("--out", default="hdmpc-trucks", help="folder for results.json, trucks.csv and PNG files")
     tr.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -73,6 +89,38 @@ def _count(flag: str, arg: Optional[str], maximum: int) -> Optional[int]:
     if not 1 <= n <= maximum:
         _usage_error(f"{flag}: expected an integer ≥ 1 and ≤ {maximum}, got {n}")
     return n
+
+
+def _number(flag: str, arg: Optional[str], allowed: str, ok: Callable[[float], bool]) -> float:
+    try:
+        v = float(arg) if arg is not None else 0.0
+    except ValueError:
+        _usage_error(f"{flag}: expected {allowed}, got {arg!r}")
+    if not (math.isfinite(v) and ok(v)):
+        _usage_error(f"{flag}: expected {allowed}, got {arg}")
+    return v
+
+
+def _montecarlo(args: argparse.Namespace) -> Optional[MonteCarlo]:
+    """The Monte-Carlo set-up the arguments ask for, or None for the nominal run."""
+    from .benchmarks.fourtank import MonteCarlo
+
+    if all(getattr(args, k) is None for k in ("noise", "mismatch", "seed", "seeds")):
+        return None
+    noise = _number("--noise", args.noise, "a standard deviation ≥ 0 m", lambda v: v >= 0)
+    mismatch = _number("--mismatch", args.mismatch, "a fraction F with 0 ≤ F < 1", lambda v: 0 <= v < 1)
+    if args.seed is not None:
+        try:
+            seed = int(args.seed)
+        except ValueError:
+            _usage_error(f"--seed: expected an integer ≥ 0, got {args.seed!r}")
+        if seed < 0:
+            _usage_error(f"--seed: expected an integer ≥ 0, got {seed}")
+        seeds: tuple[int, ...] = (seed,)
+    else:
+        k = _count("--seeds", args.seeds, MAX_SEEDS) or 1
+        seeds = tuple(range(k))
+    return MonteCarlo(noise, mismatch, seeds)
 
 
 def _writable_folder(path: str) -> str:
@@ -101,7 +149,11 @@ def fourtank(args: argparse.Namespace) -> int:
     names = _controllers(args.controllers)
     horizon = _count("--horizon", args.horizon, MAX_HORIZON)
     iterations = _count("--max-iterations", args.max_iterations, MAX_ITERATIONS)
+    montecarlo = _montecarlo(args)
+    jobs = _count("--jobs", args.jobs, MAX_JOBS) or os.cpu_count() or 1
     out = _writable_folder(args.out)
+    if montecarlo is not None:
+        return _fourtank_montecarlo(names, montecarlo, horizon, iterations, jobs, out, args.no_plots)
     n_text = "each controller's N" if horizon is None else f"N = {horizon}"
     print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
     result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations)
@@ -115,6 +167,34 @@ def fourtank(args: argparse.Namespace) -> int:
         plot_setpoints(result.experiment, os.path.join(out, "setpoints.png"))
         plot_setpoint_region(result.params, result.experiment, os.path.join(out, "setpoint_region.png"))
         plot_runs(result.runs, result.params, out)
+    print(result.table())
+    return 0
+
+
+def _fourtank_montecarlo(
+    names: list[str], montecarlo: MonteCarlo, horizon: Optional[int], iterations: Optional[int],
+    jobs: int, out: str, no_plots: bool,
+) -> int:
+    from tqdm import tqdm
+
+    from .benchmarks.fourtank import run_montecarlo
+
+    total = len(names) * len(montecarlo.seeds)
+    print(f"hdmpc fourtank: Monte-Carlo, {len(names)} controller(s) × {len(montecarlo.seeds)} seed(s) "
+          f"in {jobs} process(es), results in {out}", file=sys.stderr)
+    with tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
+        def done(run: RunIndices) -> None:
+            bar.set_postfix_str(f"{run.name} seed {run.seed}")
+            bar.update(1)
+
+        result = run_montecarlo(names, montecarlo, horizon=horizon, max_iterations=iterations,
+                                jobs=jobs, on_done=done)
+    with open(os.path.join(out, "results.json"), "w") as fh:
+        json.dump(result.to_json_dict(), fh, indent=2)
+    if not no_plots:
+        from .plots import plot_montecarlo
+
+        plot_montecarlo(result, os.path.join(out, "montecarlo.png"))
     print(result.table())
     return 0
 

@@ -77,3 +77,11 @@ def transient_index(
     for start, ts in zip(changes, settling):
         mask |= (t >= start) & (t < start + ts)
     return float(cost[mask].sum())
+
+
+def mean_std(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof = 1; 0 for a single value) of run indices."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        raise ValueError("values: expected at least one run")
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0

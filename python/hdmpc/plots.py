@@ -5,7 +5,8 @@
 - upper_tanks.png: h3, h4 with their limits (the (0.50, 0.75) phase runs close to h4max);
 - inputs.png: qa, qb with the pump limits;
 - setpoint_region.png: the admissible set-points with the benchmark's marked (spec Figure 2.2);
-- NAME_response.png: one controller's four levels and two flows with their limits.
+- NAME_response.png: one controller's four levels and two flows with their limits;
+- montecarlo.png: box plot of J per controller over noisy, mismatched runs.
 
 Four-truck DPC (spec chapter 3): sigma_sets.png (Figure 3.2), tube_sets.png (Figure 3.3),
 truck_inputs.png (Figure 3.4), truck_states.png (Figure 3.5).
@@ -22,7 +23,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from .benchmarks.fourtank import FourTankExperiment, RunResult, admissible_setpoints
+from .benchmarks.fourtank import FourTankExperiment, MonteCarloResult, RunResult, admissible_setpoints
 from .benchmarks.trucks import TrucksResult
 from .controllers.dpc import DpcDesign
 from .plants import FourTankParams
@@ -122,6 +123,25 @@ def plot_runs(runs: Mapping[str, RunResult], params: FourTankParams, out_dir: st
         _overlay(runs, [("q", "qa [m³/h]", 0), ("q", "qb [m³/h]", 1)], "Pump flows (limits dashed)",
                  os.path.join(out_dir, "inputs.png"), [(q_lo[0], q_hi[0]), (q_lo[1], q_hi[1])]),
     ]
+
+
+def plot_montecarlo(result: MonteCarloResult, path: str) -> str:
+    """J of every run, one box per controller, with the published J marked."""
+    from .benchmarks.fourtank import PUBLISHED_TABLE_2_2
+
+    names = list(result.runs)
+    values = [[r.J for r in result.runs[n]] for n in names]
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    ax.boxplot(values, showmeans=True)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=20, ha="right")
+    published = [(i + 1, PUBLISHED_TABLE_2_2[n][0]) for i, n in enumerate(names) if n in PUBLISHED_TABLE_2_2]
+    if published:
+        ax.plot(*zip(*published), "k*", label="published J (real plant)")
+        ax.legend(loc="best")
+    mc = result.montecarlo
+    ax.set(ylabel="J", title=f"J over {len(mc.seeds)} run(s): noise σ = {mc.noise_m} m, "
+                             f"mismatch ±{100 * mc.mismatch:g} % (simulation)")
+    return _save(fig, path)
 
 
 def _polygon(ax: plt.Axes, poly: Polytope, **style: object) -> None:

@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
 import numpy as np
 
 from .._validate import FloatArray, as_vector, positive_float, positive_int
 from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
-from ..metrics import change_times, performance_index, settling_times, transient_index
+from ..metrics import change_times, mean_std, performance_index, settling_times, transient_index
 from ..plants import FourTank, FourTankParams, fourtank_partition
 
 PUBLISHED_TABLE_2_2 = {
@@ -35,6 +36,18 @@ PUBLISHED_TABLE_2_2 = {
     "bargaining-game": (46.32, 39.52, 3715, 5, 6, 2),
     "serial": (44.59, 41.94, 3130, 5, 10, "[2,7]"),
 }
+
+PUBLISHED_JSON = {
+    "note": "spec Table 2.2: experiments on the real plant; ours are simulations",
+    "columns": ["J", "J_t", "t_s", "N", "floats", "transmissions"],
+    "rows": PUBLISHED_TABLE_2_2,
+}
+
+
+def published_text(name: str) -> str:
+    """The spec's J / J_t / t_s of a row, or "-" for a row the spec does not have."""
+    pub = PUBLISHED_TABLE_2_2.get(name)
+    return f"{pub[0]:.2f} / {pub[1]:.2f} / {pub[2]}" if pub else "-"
 
 
 @dataclass(frozen=True)
@@ -285,11 +298,7 @@ class BenchmarkResult:
             "controllers": {name: run.summary() for name, run in self.runs.items()},
             "experiment": asdict(self.experiment),
             "plant": asdict(self.params),
-            "published": {
-                "note": "spec Table 2.2: experiments on the real plant; ours are simulations",
-                "columns": ["J", "J_t", "t_s", "N", "floats", "transmissions"],
-                "rows": PUBLISHED_TABLE_2_2,
-            },
+            "published": PUBLISHED_JSON,
         }
 
     def table(self) -> str:
@@ -299,12 +308,10 @@ class BenchmarkResult:
         lines = [head, "-" * len(head)]
         for name, run in self.runs.items():
             r = run.report
-            pub = PUBLISHED_TABLE_2_2.get(name)
-            pub_txt = f"{pub[0]:.2f} / {pub[1]:.2f} / {pub[2]}" if pub else "-"
             lines.append(
                 f"{name:<24}{run.J:>8.2f}{run.J_t:>8.2f}{run.t_s:>9.0f}{run.horizon:>5}"
                 f"{r.floats:>8.1f}{r.transmissions:>7.1f}{r.qps_per_step:>9.2f}{r.qp_variables:>6}"
-                f"{run.wall_s:>10.3f}{r.solver_time_s:>11.3f}   {pub_txt}"
+                f"{run.wall_s:>10.3f}{r.solver_time_s:>11.3f}   {published_text(name)}"
             )
         lines.append("Ours: nominal simulation of eq. (2.1). "
                      "Published: real-plant experiments (spec Table 2.2).")
@@ -330,3 +337,157 @@ def run_benchmark(
         for n in names
     }
     return BenchmarkResult(runs, experiment, params)
+
+
+MISMATCH_FACTORS = 6
+"""Factors drawn per Monte-Carlo run: a1..a4, then γa, γb."""
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """Noisy, mismatched runs: white Gaussian noise of σ = `noise_m` (m) on the four measured
+    levels, and each a_i and γ of the simulated plant scaled by a factor drawn uniformly from
+    [1 − mismatch, 1 + mismatch]; the controllers keep the nominal model. Run `seeds[i]` draws
+    its factors, then its noise, from `numpy.random.default_rng(seed)`, so every controller
+    meets the same plant and noise for a seed and the same seeds give the same numbers."""
+
+    noise_m: float = 0.0
+    mismatch: float = 0.0
+    seeds: tuple[int, ...] = (0,)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.noise_m) and self.noise_m >= 0):
+            raise ValueError(f"noise_m: expected a standard deviation ≥ 0 m, got {self.noise_m}")
+        if not (np.isfinite(self.mismatch) and 0 <= self.mismatch < 1):
+            raise ValueError(f"mismatch: expected a fraction in [0, 1), got {self.mismatch}")
+        if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
+            raise ValueError(f"seeds: expected one or more integers ≥ 0, got {self.seeds}")
+
+    def draw(
+        self, seed: int, params: FourTankParams, n_samples: int
+    ) -> tuple[FourTankParams, Optional[FloatArray]]:
+        """(simulated plant parameters, measurement noise (n_samples, 4) m or None) of a run.
+        A scaled γ is capped at 1 (a valve cannot send more than the whole flow)."""
+        rng = np.random.default_rng(seed)
+        f = rng.uniform(1.0 - self.mismatch, 1.0 + self.mismatch, MISMATCH_FACTORS)
+        plant = replace(
+            params,
+            outlet_m2=tuple(float(a) for a in np.array(params.outlet_m2) * f[:4]),
+            gamma=tuple(float(g) for g in np.minimum(np.array(params.gamma) * f[4:], 1.0)),
+        )
+        noise = rng.normal(0.0, self.noise_m, (n_samples, 4)) if self.noise_m > 0 else None
+        return plant, noise  # type: ignore[return-value]
+
+
+RUN_INDICES = {"J": 2, "J_t": 2, "t_s": 0}
+"""The indices a Monte-Carlo row summarises, with the decimals the table prints."""
+
+
+@dataclass(frozen=True)
+class RunIndices:
+    """What a Monte-Carlo run keeps of a `RunResult` (the logs stay in the worker)."""
+
+    name: str
+    seed: int
+    J: float
+    J_t: float
+    t_s: float
+    max_level_violation_m: float
+    spills: int
+    fallbacks: int
+
+
+def run_once(
+    name: str, seed: int, mc: MonteCarlo, experiment: FourTankExperiment, params: FourTankParams,
+    horizon: Optional[int], max_iterations: Optional[int],
+) -> RunIndices:
+    """One controller on the plant and noise of `seed` (a process-pool task)."""
+    plant_params, noise = mc.draw(seed, params, experiment.n_samples)
+    run = run_controller(name, experiment, params, CONTROLLERS[name].default_tuning(horizon),
+                         None, max_iterations, plant_params, noise)
+    return RunIndices(name, seed, run.J, run.J_t, run.t_s, run.max_level_violation_m(), run.spills(),
+                      run.report.fallbacks)
+
+
+@dataclass
+class MonteCarloResult:
+    runs: dict[str, list[RunIndices]]
+    """Per controller, its runs in seed order."""
+    montecarlo: MonteCarlo
+    experiment: FourTankExperiment
+    params: FourTankParams
+
+    def row(self, name: str) -> dict[str, object]:
+        runs = self.runs[name]
+        out: dict[str, object] = {"seeds": [r.seed for r in runs]}
+        for index in RUN_INDICES:
+            values = [float(getattr(r, index)) for r in runs]
+            mean, std = mean_std(values)
+            out.update({f"{index}_runs": values, f"{index}_mean": mean, f"{index}_std": std})
+        out["max_level_violation_m"] = max(r.max_level_violation_m for r in runs)
+        out["spills"] = sum(r.spills for r in runs)
+        out["fallbacks"] = sum(r.fallbacks for r in runs)
+        return out
+
+    def to_json_dict(self) -> dict[str, object]:
+        return {
+            "controllers": {name: self.row(name) for name in self.runs},
+            "montecarlo": asdict(self.montecarlo),
+            "experiment": asdict(self.experiment),
+            "plant": asdict(self.params),
+            "published": PUBLISHED_JSON,
+        }
+
+    def table(self) -> str:
+        """Mean ± standard deviation over the runs, beside the published (real-plant) figures."""
+        mc = self.montecarlo
+        head = (f"{'controller':<24}{'J':>16}{'J_t':>16}{'t_s [s]':>16}{'max viol. [m]':>15}{'spills':>8}"
+                f"   published J / J_t / t_s")
+        lines = [head, "-" * len(head)]
+        for name in self.runs:
+            row = self.row(name)
+            cells = "".join(f"{row[f'{i}_mean']:>9.{d}f} ± {row[f'{i}_std']:<4.{d}f}"
+                            for i, d in RUN_INDICES.items())
+            lines.append(f"{name:<24}{cells}{row['max_level_violation_m']:>15.3f}{row['spills']:>8}   "
+                         f"{published_text(name)}")
+        lines.append(f"Mean ± std over {len(mc.seeds)} run(s): noise σ = {mc.noise_m} m on the measured "
+                     f"levels, a_i and γ scaled by U[1 − {mc.mismatch}, 1 + {mc.mismatch}]. "
+                     "Published: real-plant experiments (spec Table 2.2).")
+        return "\n".join(lines)
+
+
+RunDone = Callable[[RunIndices], None]
+
+
+def run_montecarlo(
+    names: Sequence[str],
+    montecarlo: MonteCarlo,
+    experiment: Optional[FourTankExperiment] = None,
+    params: Optional[FourTankParams] = None,
+    horizon: Optional[int] = None,
+    max_iterations: Optional[int] = None,
+    jobs: int = 1,
+    on_done: Optional[RunDone] = None,
+) -> MonteCarloResult:
+    """Every controller on every seed's plant and noise; `jobs` > 1 runs them in that many
+    processes. The result does not depend on `jobs` or on the order the runs finish in."""
+    experiment = experiment or FourTankExperiment()
+    params = params or FourTankParams()
+    jobs = positive_int("jobs", jobs)
+    tasks = [(n, s, montecarlo, experiment, params, horizon, max_iterations)
+             for n in names for s in montecarlo.seeds]
+    done: list[RunIndices] = []
+    if jobs == 1:
+        for task in tasks:
+            done.append(run_once(*task))
+            if on_done is not None:
+                on_done(done[-1])
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for future in as_completed([pool.submit(run_once, *task) for task in tasks]):
+                done.append(future.result())
+                if on_done is not None:
+                    on_done(done[-1])
+    runs = {n: sorted((r for r in done if r.name == n), key=lambda r: montecarlo.seeds.index(r.seed))
+            for n in names}
+    return MonteCarloResult(runs, montecarlo, experiment, params)
