@@ -144,7 +144,8 @@ def _progress(name: str, done: int, total: int) -> None:
 
 
 def fourtank(args: argparse.Namespace) -> int:
-    from .benchmarks.fourtank import run_benchmark
+    from .benchmarks.fourtank import fourtank_design, run_benchmark
+    from .benchmarks.properties import measure_properties, properties_markdown, properties_table
 
     names = _controllers(args.controllers)
     horizon = _count("--horizon", args.horizon, MAX_HORIZON)
@@ -157,8 +158,14 @@ def fourtank(args: argparse.Namespace) -> int:
     n_text = "each controller's N" if horizon is None else f"N = {horizon}"
     print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
     result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations)
+    design = fourtank_design(result.params, result.experiment.ts_s, result.experiment.linearize_at)
+    properties = [measure_properties(run, design) for run in result.runs.values()]
     with open(os.path.join(out, "results.json"), "w") as fh:
-        json.dump(result.to_json_dict(), fh, indent=2)
+        doc = result.to_json_dict()
+        doc["table_2_1"] = {p.name: p.to_json_dict() for p in properties}
+        json.dump(doc, fh, indent=2)
+    with open(os.path.join(out, "properties.md"), "w") as fh:
+        fh.write(properties_markdown(properties))
     for name, run in result.runs.items():
         run.write_csv(os.path.join(out, f"{name}.csv"))
     if not args.no_plots:
@@ -168,6 +175,8 @@ def fourtank(args: argparse.Namespace) -> int:
         plot_setpoint_region(result.params, result.experiment, os.path.join(out, "setpoint_region.png"))
         plot_runs(result.runs, result.params, out)
     print(result.table())
+    print()
+    print(properties_table(properties))
     return 0
 
 

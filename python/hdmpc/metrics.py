@@ -85,3 +85,16 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
     if v.size == 0:
         raise ValueError("values: expected at least one run")
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+
+
+def input_activity(t: FloatArray, q: FloatArray, s: FloatArray, last_s: float = 1000.0) -> float:
+    """Largest, over the set-point phases, mean |Δq| per sample (m³/h) over a phase's last
+    `last_s` seconds: ~0 for a loop that has come to rest, large for one that chatters."""
+    starts = [float(t[0]), *change_times(t, s)]
+    ends = [*starts[1:], float(t[-1]) + (t[1] - t[0])]
+    worst = 0.0
+    for start, end in zip(starts, ends):
+        idx = np.flatnonzero((t >= max(start, end - last_s)) & (t < end))
+        if idx.size > 1:
+            worst = max(worst, float(np.abs(np.diff(q[idx], axis=0)).mean(axis=0).max()))
+    return worst

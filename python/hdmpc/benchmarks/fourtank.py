@@ -158,6 +158,9 @@ class RunResult:
     settle_band_fraction: float
     params: FourTankParams
     spilled_m3: FloatArray
+    commands_outside_limits: Optional[int] = None
+    """Samples whose command left the pump range before the saturation; None where the loop
+    runs in Rust (the regulator, whose plans are clamped to the box there)."""
     J: float = field(init=False)
     J_t: float = field(init=False)
     t_s: float = field(init=False)
@@ -259,32 +262,38 @@ def run_controller(
         if progress is not None:
             progress(name, experiment.n_samples, experiment.n_samples)
     else:
-        log_h, log_q, spilled = _python_loop(
+        log_h, log_q, spilled, outside = _python_loop(
             name, controller, plant, s, h, experiment.ts_s, progress, noise_m
         )
     wall = time.perf_counter() - start
     return RunResult(
         name, t, log_h, log_q, s, q_steady, controller.report(), wall, tuning.horizon,
         experiment.index_window_s, experiment.settle_band_fraction, plant_params, spilled,
+        None if simulate is not None else outside,
     )
 
 
 def _python_loop(
     name: str, controller: Controller, plant: FourTank, s: FloatArray, h: FloatArray, ts_s: float,
     progress: Optional[Progress], noise_m: Optional[FloatArray],
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray, int]:
+    """(levels, applied flows, spilled volumes, commands outside the pump range) per sample."""
     n = len(s)
     log_h, log_q, spilled = np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 4))
     u_lo, u_hi = plant.input_bounds()
     every = max(1, n // 20)
+    outside = 0
     for k in range(n):
         y = h if noise_m is None else h + noise_m[k]
-        q = np.clip(controller.step(y, s[k]), u_lo, u_hi)
+        u = controller.step(y, s[k])
+        q = np.clip(u, u_lo, u_hi)
+        # 1e-9 m³/h: below it an excess is the solvers' rounding, not a command.
+        outside += bool(np.abs(u - q).max() > 1e-9)
         log_h[k], log_q[k] = h, q
         h, spilled[k] = plant.step_spilling(h, q, ts_s)
         if progress is not None and (k + 1) % every == 0:
             progress(name, k + 1, n)
-    return log_h, log_q, spilled
+    return log_h, log_q, spilled, outside
 
 
 @dataclass
