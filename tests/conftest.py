@@ -10,6 +10,18 @@ settings.register_profile("dev", max_examples=25, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def private_cache(tmp_path_factory):
+    """The tests' on-disk cache (tracking sets) is their own, shared with the CLI subprocesses."""
+    old = os.environ.get("HDMPC_CACHE_DIR")
+    os.environ["HDMPC_CACHE_DIR"] = str(tmp_path_factory.mktemp("hdmpc-cache"))
+    yield
+    if old is None:
+        del os.environ["HDMPC_CACHE_DIR"]
+    else:
+        os.environ["HDMPC_CACHE_DIR"] = old
+
+
 @pytest.fixture
 def run_cli():
     """Runs `python -m hdmpc ARGS...` in a subprocess, as a user would."""

@@ -70,6 +70,27 @@ def test_set_size_and_lambda_are_recorded(omega, design):
     assert tracking_invariant_set(design, MpcTuning()) is omega  # kept for the process
 
 
+def test_set_is_kept_on_disk_and_a_broken_file_is_recomputed(design, tmp_path, monkeypatch):
+    from hdmpc.controllers import centralized_tracking as ct
+
+    monkeypatch.setenv("HDMPC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(ct, "_CACHE", {})
+    first = tracking_invariant_set(design, MpcTuning(), 0.9)
+    (path,) = tmp_path.glob("tracking-set-*.npz")
+    monkeypatch.setattr(ct, "_CACHE", {})
+    monkeypatch.setattr(ct, "_compute", None)  # a recomputation would fail
+    again = tracking_invariant_set(design, MpcTuning(), 0.9)
+    np.testing.assert_array_equal(again.a, first.a)
+    np.testing.assert_array_equal(again.b, first.b)
+    assert (again.iterations, again.seconds) == (first.iterations, first.seconds)
+    path.write_bytes(b"not an npz file")
+    monkeypatch.undo()
+    monkeypatch.setenv("HDMPC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(ct, "_CACHE", {})
+    fresh = tracking_invariant_set(design, MpcTuning(), 0.9)
+    np.testing.assert_array_equal(fresh.b, first.b)
+
+
 def test_tracking_mpc_is_within_30_percent_of_the_regulation_mpc():
     """Issue 10's target at the table's N = 5 (the terminal equality gave 1.83×)."""
     track, reg = run_controller("centralized-tracking"), run_controller("centralized-regulation")

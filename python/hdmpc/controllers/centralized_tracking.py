@@ -17,20 +17,23 @@ Offset removal: the same disturbance estimator as the regulation MPC. d̂ moves 
 steady state every sample, so recursive feasibility is not guaranteed as in the paper; a failed
 solve is caught by the counted fallback.
 
-The set is computed once per (design, tuning, λ) and kept for the process (it takes seconds:
-the slowest closed-loop mode, 0.97 per sample, needs ~110 Gilbert–Tan steps to come within the
-1 % margin λ = 0.99 leaves).
+The set is computed once per (design, tuning, λ) and kept for the process and on disk
+(`cache_dir`): it takes seconds, since the slowest closed-loop mode, 0.97 per sample, needs ~110
+Gilbert–Tan steps to come within the 1 % margin λ = 0.99 leaves.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from .. import __version__
 from .._validate import FloatArray
 from ..models import dlqr
 from ..mpc import MpcProblem
@@ -60,22 +63,64 @@ class TrackingSet:
 
 _CACHE: dict[str, TrackingSet] = {}
 
+CACHE_DIR_ENV = "HDMPC_CACHE_DIR"
+"""Folder of the on-disk cache of tracking sets (default: $XDG_CACHE_HOME/hdmpc or
+~/.cache/hdmpc). Files are named by a SHA-256 of everything the set depends on."""
+
+
+def cache_dir() -> str:
+    """The on-disk cache folder (see `CACHE_DIR_ENV`)."""
+    if os.environ.get(CACHE_DIR_ENV):
+        return os.environ[CACHE_DIR_ENV]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "hdmpc")
+
 
 def tracking_invariant_set(
     design: PlantDesign, tuning: MpcTuning, lam: float = DEFAULT_LAMBDA
 ) -> TrackingSet:
     """Ω_t^λ of the module doc for the design's model, bounds and the tuning's weights; λ ∈ (0, 1).
-    Cached per process on the data it depends on."""
+    Kept for the process and on disk (`cache_dir`), keyed on the data it depends on and the
+    package version; an unreadable cache file is recomputed, an unwritable folder skipped."""
     if not 0.0 < lam < 1.0:
         raise ValueError(f"lam: expected a contraction factor in (0, 1), got {lam}")
     a, b = design.model.a, design.model.b
     q, r = tuning.weights(design)
     (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
-    key = hashlib.sha256(b"".join(np.ascontiguousarray(m, dtype=float).tobytes()
-                                  for m in (a, b, q, r, x_lo, x_hi, u_lo, u_hi, [lam]))).hexdigest()
+    data = (a, b, q, r, x_lo, x_hi, u_lo, u_hi, [lam])
+    digest = hashlib.sha256(__version__.encode())
+    for m in data:
+        digest.update(np.ascontiguousarray(m, dtype=float).tobytes())
+    key = digest.hexdigest()
     if key in _CACHE:
         return _CACHE[key]
+    path = os.path.join(cache_dir(), f"tracking-set-{key[:32]}.npz")
+    try:
+        with np.load(path) as f:
+            out = TrackingSet(f["a"], f["b"], lam, int(f["iterations"]), float(f["seconds"]))
+    except (OSError, KeyError, ValueError):
+        out = _compute(design, tuning, lam)
+        _store(path, out)
+    _CACHE[key] = out
+    return out
+
+
+def _store(path: str, omega: TrackingSet) -> None:
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        # Written aside and renamed, so that a parallel run never reads half a file.
+        with tempfile.NamedTemporaryFile(dir=os.path.dirname(path), suffix=".npz", delete=False) as fh:
+            np.savez(fh, a=omega.a, b=omega.b, iterations=omega.iterations, seconds=omega.seconds)
+        os.replace(fh.name, path)
+    except OSError:
+        pass
+
+
+def _compute(design: PlantDesign, tuning: MpcTuning, lam: float) -> TrackingSet:
     start = time.perf_counter()
+    a, b = design.model.a, design.model.b
+    q, r = tuning.weights(design)
+    (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
     nx, nu = design.model.nx, design.model.nu
     k, _ = dlqr(a, b, q, r)
     m_x = np.linalg.solve(np.eye(nx) - a, b)
@@ -95,10 +140,8 @@ def tracking_invariant_set(
     result = max_positively_invariant(a_ext, constraints, max_iterations=1000)
     omega = result.set
     g_e, g_theta = omega.A[:, :nx], omega.A[:, nx:]
-    out = TrackingSet(np.hstack([g_e, -g_e, g_theta]), omega.b, lam, result.iterations,
-                      time.perf_counter() - start)
-    _CACHE[key] = out
-    return out
+    return TrackingSet(np.hstack([g_e, -g_e, g_theta]), omega.b, lam, result.iterations,
+                       time.perf_counter() - start)
 
 
 class CentralizedTracking(Controller):
