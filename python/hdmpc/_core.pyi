@@ -51,9 +51,11 @@ class FourTank:
         h_max_m: _F,
         q_min_m3h: _F,
         q_max_m3h: _F,
+        height_m: _F,
         max_substep_s: float,
     ) -> FourTank: ...
     def step(self, h: _F, q: _F, dt: float) -> _F: ...
+    def step_spilling(self, h: _F, q: _F, dt: float) -> tuple[_F, _F]: ...
     def step_reference(self, h: _F, q: _F, dt: float, tol: float) -> _F: ...
     def derivative(self, h: _F, q: _F) -> _F: ...
     def steady_state(self, h1s: float, h2s: float) -> tuple[_F, _F]: ...
@@ -131,6 +133,8 @@ class MpcQp:
         terminal: str = "free",
         tracking_h: Optional[_F] = None,
         tracking_weight: Optional[_F] = None,
+        terminal_set_a: Optional[_F] = None,
+        terminal_set_b: Optional[_F] = None,
         soft_penalty: float = 1e4,
         soft_quadratic: float = 1e2,
         form: str = "sparse",
@@ -203,8 +207,13 @@ class ConicProgram:
     def solve(self) -> tuple[_F, _F, str, int, float]: ...
 
 def simulate_fourtank_regulator(
-    plant: FourTank, controller: OffsetFreeRegulator, setpoints: _F, h0: _F, ts: float
-) -> tuple[_F, _F]: ...
+    plant: FourTank,
+    controller: OffsetFreeRegulator,
+    setpoints: _F,
+    h0: _F,
+    ts: float,
+    noise: Optional[_F] = None,
+) -> tuple[_F, _F, _F]: ...
 
 @final
 class Polytope:

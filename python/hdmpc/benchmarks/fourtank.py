@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
 import numpy as np
 
 from .._validate import FloatArray, as_vector, positive_float, positive_int
 from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
-from ..metrics import change_times, performance_index, settling_times, transient_index
+from ..metrics import change_times, mean_std, performance_index, settling_times, transient_index
 from ..plants import FourTank, FourTankParams, fourtank_partition
 
 PUBLISHED_TABLE_2_2 = {
@@ -35,6 +36,18 @@ PUBLISHED_TABLE_2_2 = {
     "bargaining-game": (46.32, 39.52, 3715, 5, 6, 2),
     "serial": (44.59, 41.94, 3130, 5, 10, "[2,7]"),
 }
+
+PUBLISHED_JSON = {
+    "note": "spec Table 2.2: experiments on the real plant; ours are simulations",
+    "columns": ["J", "J_t", "t_s", "N", "floats", "transmissions"],
+    "rows": PUBLISHED_TABLE_2_2,
+}
+
+
+def published_text(name: str) -> str:
+    """The spec's J / J_t / t_s of a row, or "-" for a row the spec does not have."""
+    pub = PUBLISHED_TABLE_2_2.get(name)
+    return f"{pub[0]:.2f} / {pub[1]:.2f} / {pub[2]}" if pub else "-"
 
 
 @dataclass(frozen=True)
@@ -129,7 +142,8 @@ def fourtank_design(params: FourTankParams, ts_s: float, linearize_at: str = "h0
 
 @dataclass
 class RunResult:
-    """One controller's closed-loop run: logs (t s, h m, q m³/h, s m, q^s m³/h) and indices."""
+    """One controller's closed-loop run: logs (t s, h m, q m³/h, s m, q^s m³/h, volume spilled
+    over each tank's rim per sample m³) and indices. `params` is the simulated plant's."""
 
     name: str
     t: FloatArray
@@ -143,6 +157,10 @@ class RunResult:
     window_s: tuple[float, float]
     settle_band_fraction: float
     params: FourTankParams
+    spilled_m3: FloatArray
+    commands_outside_limits: Optional[int] = None
+    """Samples whose command left the pump range before the saturation; None where the loop
+    runs in Rust (the regulator, whose plans are clamped to the box there)."""
     J: float = field(init=False)
     J_t: float = field(init=False)
     t_s: float = field(init=False)
@@ -176,9 +194,14 @@ class RunResult:
             "fallbacks": r.fallbacks,
             "soft_violations": r.soft_violations,
             "max_level_violation_m": self.max_level_violation_m(),
+            "spilled_m3": self.spilled_m3.sum(axis=0).tolist(),
             "qp_solvers": r.solvers,
-            "events": r.events,
+            "events": {**r.events, "spills": self.spills()},
         }
+
+    def spills(self) -> int:
+        """Samples during which some tank spilled over its rim (plants.FourTankParams.height_m)."""
+        return int((self.spilled_m3 > 0).any(axis=1).sum())
 
     def max_level_violation_m(self) -> float:
         """Largest excursion of any level outside its limits over the run, m."""
@@ -202,17 +225,28 @@ def run_controller(
     tuning: Optional[MpcTuning] = None,
     progress: Optional[Progress] = None,
     max_iterations: Optional[int] = None,
+    plant_params: Optional[FourTankParams] = None,
+    noise_m: Optional[FloatArray] = None,
 ) -> RunResult:
     """Runs one controller on the nonlinear plant through the whole schedule (defaults: the
     benchmark's experiment, plant and tuning; without a tuning, N is the controller's
-    `default_horizon`). `max_iterations` applies to the iterative schemes only."""
+    `default_horizon`). `max_iterations` applies to the iterative schemes only.
+
+    The controller is designed from `params`; the simulated plant is `plant_params` (default:
+    the same, a nominal run). `noise_m` (n_samples, 4), in m, is added to the levels the
+    controller measures; the logs keep the true levels."""
     if name not in CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     cls = CONTROLLERS[name]
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
+    plant_params = plant_params or params
     tuning = tuning or cls.default_tuning()
-    plant = FourTank(params)
+    if noise_m is not None:
+        noise_m = np.asarray(noise_m, dtype=float)
+        if noise_m.shape != (experiment.n_samples, 4) or not np.isfinite(noise_m).all():
+            raise ValueError(f"noise_m: expected finite values of shape ({experiment.n_samples}, 4)")
+    plant = FourTank(plant_params)
     design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
     options = {"max_iterations": max_iterations} if cls.iterative and max_iterations else {}
     controller: Controller = cls(design, tuning, **options)
@@ -224,33 +258,42 @@ def run_controller(
     start = time.perf_counter()
     simulate = getattr(controller, "simulate", None)
     if simulate is not None:
-        log_h, log_q = simulate(plant, s, h, experiment.ts_s)
+        log_h, log_q, spilled = simulate(plant, s, h, experiment.ts_s, noise_m)
         if progress is not None:
             progress(name, experiment.n_samples, experiment.n_samples)
     else:
-        log_h, log_q = _python_loop(name, controller, plant, s, h, experiment.ts_s, progress)
+        log_h, log_q, spilled, outside = _python_loop(
+            name, controller, plant, s, h, experiment.ts_s, progress, noise_m
+        )
     wall = time.perf_counter() - start
     return RunResult(
         name, t, log_h, log_q, s, q_steady, controller.report(), wall, tuning.horizon,
-        experiment.index_window_s, experiment.settle_band_fraction, params,
+        experiment.index_window_s, experiment.settle_band_fraction, plant_params, spilled,
+        None if simulate is not None else outside,
     )
 
 
 def _python_loop(
     name: str, controller: Controller, plant: FourTank, s: FloatArray, h: FloatArray, ts_s: float,
-    progress: Optional[Progress],
-) -> tuple[FloatArray, FloatArray]:
+    progress: Optional[Progress], noise_m: Optional[FloatArray],
+) -> tuple[FloatArray, FloatArray, FloatArray, int]:
+    """(levels, applied flows, spilled volumes, commands outside the pump range) per sample."""
     n = len(s)
-    log_h, log_q = np.empty((n, 4)), np.empty((n, 2))
+    log_h, log_q, spilled = np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 4))
     u_lo, u_hi = plant.input_bounds()
     every = max(1, n // 20)
+    outside = 0
     for k in range(n):
-        q = np.clip(controller.step(h, s[k]), u_lo, u_hi)
+        y = h if noise_m is None else h + noise_m[k]
+        u = controller.step(y, s[k])
+        q = np.clip(u, u_lo, u_hi)
+        # 1e-9 m³/h: below it an excess is the solvers' rounding, not a command.
+        outside += bool(np.abs(u - q).max() > 1e-9)
         log_h[k], log_q[k] = h, q
-        h = plant.step(h, q, ts_s)
+        h, spilled[k] = plant.step_spilling(h, q, ts_s)
         if progress is not None and (k + 1) % every == 0:
             progress(name, k + 1, n)
-    return log_h, log_q
+    return log_h, log_q, spilled, outside
 
 
 @dataclass
@@ -264,11 +307,7 @@ class BenchmarkResult:
             "controllers": {name: run.summary() for name, run in self.runs.items()},
             "experiment": asdict(self.experiment),
             "plant": asdict(self.params),
-            "published": {
-                "note": "spec Table 2.2: experiments on the real plant; ours are simulations",
-                "columns": ["J", "J_t", "t_s", "N", "floats", "transmissions"],
-                "rows": PUBLISHED_TABLE_2_2,
-            },
+            "published": PUBLISHED_JSON,
         }
 
     def table(self) -> str:
@@ -278,12 +317,10 @@ class BenchmarkResult:
         lines = [head, "-" * len(head)]
         for name, run in self.runs.items():
             r = run.report
-            pub = PUBLISHED_TABLE_2_2.get(name)
-            pub_txt = f"{pub[0]:.2f} / {pub[1]:.2f} / {pub[2]}" if pub else "-"
             lines.append(
                 f"{name:<24}{run.J:>8.2f}{run.J_t:>8.2f}{run.t_s:>9.0f}{run.horizon:>5}"
                 f"{r.floats:>8.1f}{r.transmissions:>7.1f}{r.qps_per_step:>9.2f}{r.qp_variables:>6}"
-                f"{run.wall_s:>10.3f}{r.solver_time_s:>11.3f}   {pub_txt}"
+                f"{run.wall_s:>10.3f}{r.solver_time_s:>11.3f}   {published_text(name)}"
             )
         lines.append("Ours: nominal simulation of eq. (2.1). "
                      "Published: real-plant experiments (spec Table 2.2).")
@@ -309,3 +346,157 @@ def run_benchmark(
         for n in names
     }
     return BenchmarkResult(runs, experiment, params)
+
+
+MISMATCH_FACTORS = 6
+"""Factors drawn per Monte-Carlo run: a1..a4, then γa, γb."""
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """Noisy, mismatched runs: white Gaussian noise of σ = `noise_m` (m) on the four measured
+    levels, and each a_i and γ of the simulated plant scaled by a factor drawn uniformly from
+    [1 − mismatch, 1 + mismatch]; the controllers keep the nominal model. Run `seeds[i]` draws
+    its factors, then its noise, from `numpy.random.default_rng(seed)`, so every controller
+    meets the same plant and noise for a seed and the same seeds give the same numbers."""
+
+    noise_m: float = 0.0
+    mismatch: float = 0.0
+    seeds: tuple[int, ...] = (0,)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.noise_m) and self.noise_m >= 0):
+            raise ValueError(f"noise_m: expected a standard deviation ≥ 0 m, got {self.noise_m}")
+        if not (np.isfinite(self.mismatch) and 0 <= self.mismatch < 1):
+            raise ValueError(f"mismatch: expected a fraction in [0, 1), got {self.mismatch}")
+        if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
+            raise ValueError(f"seeds: expected one or more integers ≥ 0, got {self.seeds}")
+
+    def draw(
+        self, seed: int, params: FourTankParams, n_samples: int
+    ) -> tuple[FourTankParams, Optional[FloatArray]]:
+        """(simulated plant parameters, measurement noise (n_samples, 4) m or None) of a run.
+        A scaled γ is capped at 1 (a valve cannot send more than the whole flow)."""
+        rng = np.random.default_rng(seed)
+        f = rng.uniform(1.0 - self.mismatch, 1.0 + self.mismatch, MISMATCH_FACTORS)
+        plant = replace(
+            params,
+            outlet_m2=tuple(float(a) for a in np.array(params.outlet_m2) * f[:4]),
+            gamma=tuple(float(g) for g in np.minimum(np.array(params.gamma) * f[4:], 1.0)),
+        )
+        noise = rng.normal(0.0, self.noise_m, (n_samples, 4)) if self.noise_m > 0 else None
+        return plant, noise  # type: ignore[return-value]
+
+
+RUN_INDICES = {"J": 2, "J_t": 2, "t_s": 0}
+"""The indices a Monte-Carlo row summarises, with the decimals the table prints."""
+
+
+@dataclass(frozen=True)
+class RunIndices:
+    """What a Monte-Carlo run keeps of a `RunResult` (the logs stay in the worker)."""
+
+    name: str
+    seed: int
+    J: float
+    J_t: float
+    t_s: float
+    max_level_violation_m: float
+    spills: int
+    fallbacks: int
+
+
+def run_once(
+    name: str, seed: int, mc: MonteCarlo, experiment: FourTankExperiment, params: FourTankParams,
+    horizon: Optional[int], max_iterations: Optional[int],
+) -> RunIndices:
+    """One controller on the plant and noise of `seed` (a process-pool task)."""
+    plant_params, noise = mc.draw(seed, params, experiment.n_samples)
+    run = run_controller(name, experiment, params, CONTROLLERS[name].default_tuning(horizon),
+                         None, max_iterations, plant_params, noise)
+    return RunIndices(name, seed, run.J, run.J_t, run.t_s, run.max_level_violation_m(), run.spills(),
+                      run.report.fallbacks)
+
+
+@dataclass
+class MonteCarloResult:
+    runs: dict[str, list[RunIndices]]
+    """Per controller, its runs in seed order."""
+    montecarlo: MonteCarlo
+    experiment: FourTankExperiment
+    params: FourTankParams
+
+    def row(self, name: str) -> dict[str, object]:
+        runs = self.runs[name]
+        out: dict[str, object] = {"seeds": [r.seed for r in runs]}
+        for index in RUN_INDICES:
+            values = [float(getattr(r, index)) for r in runs]
+            mean, std = mean_std(values)
+            out.update({f"{index}_runs": values, f"{index}_mean": mean, f"{index}_std": std})
+        out["max_level_violation_m"] = max(r.max_level_violation_m for r in runs)
+        out["spills"] = sum(r.spills for r in runs)
+        out["fallbacks"] = sum(r.fallbacks for r in runs)
+        return out
+
+    def to_json_dict(self) -> dict[str, object]:
+        return {
+            "controllers": {name: self.row(name) for name in self.runs},
+            "montecarlo": asdict(self.montecarlo),
+            "experiment": asdict(self.experiment),
+            "plant": asdict(self.params),
+            "published": PUBLISHED_JSON,
+        }
+
+    def table(self) -> str:
+        """Mean ± standard deviation over the runs, beside the published (real-plant) figures."""
+        mc = self.montecarlo
+        head = (f"{'controller':<24}{'J':>16}{'J_t':>16}{'t_s [s]':>16}{'max viol. [m]':>15}{'spills':>8}"
+                f"   published J / J_t / t_s")
+        lines = [head, "-" * len(head)]
+        for name in self.runs:
+            row = self.row(name)
+            cells = "".join(f"{row[f'{i}_mean']:>9.{d}f} ± {row[f'{i}_std']:<4.{d}f}"
+                            for i, d in RUN_INDICES.items())
+            lines.append(f"{name:<24}{cells}{row['max_level_violation_m']:>15.3f}{row['spills']:>8}   "
+                         f"{published_text(name)}")
+        lines.append(f"Mean ± std over {len(mc.seeds)} run(s): noise σ = {mc.noise_m} m on the measured "
+                     f"levels, a_i and γ scaled by U[1 − {mc.mismatch}, 1 + {mc.mismatch}]. "
+                     "Published: real-plant experiments (spec Table 2.2).")
+        return "\n".join(lines)
+
+
+RunDone = Callable[[RunIndices], None]
+
+
+def run_montecarlo(
+    names: Sequence[str],
+    montecarlo: MonteCarlo,
+    experiment: Optional[FourTankExperiment] = None,
+    params: Optional[FourTankParams] = None,
+    horizon: Optional[int] = None,
+    max_iterations: Optional[int] = None,
+    jobs: int = 1,
+    on_done: Optional[RunDone] = None,
+) -> MonteCarloResult:
+    """Every controller on every seed's plant and noise; `jobs` > 1 runs them in that many
+    processes. The result does not depend on `jobs` or on the order the runs finish in."""
+    experiment = experiment or FourTankExperiment()
+    params = params or FourTankParams()
+    jobs = positive_int("jobs", jobs)
+    tasks = [(n, s, montecarlo, experiment, params, horizon, max_iterations)
+             for n in names for s in montecarlo.seeds]
+    done: list[RunIndices] = []
+    if jobs == 1:
+        for task in tasks:
+            done.append(run_once(*task))
+            if on_done is not None:
+                on_done(done[-1])
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for future in as_completed([pool.submit(run_once, *task) for task in tasks]):
+                done.append(future.result())
+                if on_done is not None:
+                    on_done(done[-1])
+    runs = {n: sorted((r for r in done if r.name == n), key=lambda r: montecarlo.seeds.index(r.seed))
+            for n in names}
+    return MonteCarloResult(runs, montecarlo, experiment, params)
