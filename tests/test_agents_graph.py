@@ -9,11 +9,15 @@ from partitioned_plants import random_design
 from hdmpc import LinearModel, MpcProblem, PartitionedModel, Subsystem, simulate
 from hdmpc.controllers import CONTROLLERS, MpcTuning, PlantDesign
 
+# Jacobi with a fixed damping has no convergence guarantee: ω = 0.2 reached the optimum on 28 of
+# 28 draws with admissible targets, but limit-cycled (gap 0.39) on one with an unreachable
+# set-point (input bounds active at the optimum), where ω = 0.1 reaches it in 2779 rounds.
 ITERATIVE = {
-    "sd-dmpc-kf": {"max_iterations": 800, "tolerance": 1e-12, "damping": 0.2},
-    "serial": {"max_iterations": 400, "tolerance": 1e-12},
+    "sd-dmpc-kf": {"max_iterations": 4000, "tolerance": 1e-12, "damping": 0.1},
+    "serial": {"max_iterations": 2000, "tolerance": 1e-12},  # c = 0.01: 1475 rounds on one draw
     "admm": {"max_iterations": 800, "tolerance": 1e-11},
 }
+CLOSED_LOOP = {**ITERATIVE, "sd-dmpc-kf": {"max_iterations": 800, "tolerance": 1e-10, "damping": 0.2}}
 
 
 def _draw(seed: int, agents: int):
@@ -56,12 +60,21 @@ def test_iterative_schemes_reach_the_centralized_plan_on_random_graphs(scheme, s
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), agents=st.integers(2, 5))
 def test_closed_loop_costs_are_within_a_tenth_of_a_percent_of_the_centralized(seed, agents):
-    design, _, s = _draw(seed, agents)
+    """Set-points reachable by construction (the outputs of a steady state with inputs well
+    inside their limits): the centralized and the distributed controllers then solve the same
+    problem (for unreachable ones the target layer takes the closest admissible steady state,
+    the centralized regulator its least-squares one)."""
+    design, _, _ = _draw(seed, agents)
+    m = design.model
+    u_s = np.random.default_rng(seed + 2).uniform(-0.3, 0.3, m.nu)
+    s = design.tracked @ np.linalg.solve(np.eye(m.nx) - m.a, m.b @ u_s)
     tuning = MpcTuning(horizon=6)
     x0 = np.random.default_rng(seed + 1).uniform(-1, 1, design.model.nx)
     central = simulate(CONTROLLERS["centralized-regulation"](design, tuning), design.model, x0, s, 12).cost
-    for scheme, options in ITERATIVE.items():
-        cost = simulate(CONTROLLERS[scheme](design, tuning, **options), design.model, x0, s, 12).cost
+    for scheme, options in CLOSED_LOOP.items():
+        ctrl = CONTROLLERS[scheme](design, tuning, **options)
+        cost = simulate(ctrl, design.model, x0, s, 12).cost
+        assert "unreachable_setpoints" not in ctrl.events()
         assert abs(cost - central) <= 1e-3 * central, scheme
 
 

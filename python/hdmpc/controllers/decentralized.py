@@ -121,24 +121,35 @@ def check_pairing(design: PlantDesign, pairing: object) -> dict[str, tuple[int, 
 
 
 class Decentralized(Controller):
-    """`pairing`: "rga" (default, `rga_pairing`), "partition" (each agent drives the inputs of its
-    subsystem in the partition) or an explicit mapping agent → input indices."""
+    """`pairing`: "auto" (default: the RGA's where it applies, i.e. a square gain of at most
+    `MAX_RGA_SIZE` inputs with a pairing of positive relative gains and every agent tracking an
+    output; the partition's otherwise, e.g. for agents with more inputs than tracked outputs),
+    "rga" (`rga_pairing`, an error where it does not apply), "partition" (each agent drives the
+    inputs of its subsystem in the partition) or an explicit mapping agent → input indices.
+    `pairing_used` says which was taken."""
 
     name = "decentralized"
 
     def __init__(
         self, design: PlantDesign, tuning: MpcTuning, offset_free: bool = False,
-        pairing: Union[str, Pairing] = "rga",
+        pairing: Union[str, Pairing] = "auto",
     ) -> None:
         part = design.partition
         if part is None:
             raise ValueError("design.partition: the decentralized controller needs a partition into agents")
         names = tuple(s.name for s in part.subsystems)
         super().__init__(design, tuning, agents=names)
-        if pairing == "rga":
+        own = {s.name: tuple(s.inputs) for s in part.subsystems}
+        self.pairing_used = pairing if isinstance(pairing, str) else "explicit"
+        if pairing == "auto":
+            try:
+                self.pairing, self.pairing_used = rga_pairing(design), "rga"
+            except ValueError:
+                self.pairing, self.pairing_used = own, "partition"
+        elif pairing == "rga":
             self.pairing = rga_pairing(design)
         elif pairing == "partition":
-            self.pairing = {s.name: tuple(s.inputs) for s in part.subsystems}
+            self.pairing = own
         else:
             self.pairing = check_pairing(design, pairing)
         self.agents = {
