@@ -82,3 +82,13 @@ def test_cli_montecarlo_writes_stats_and_the_box_plot(tmp_path, run_cli):
     assert docs[0]["controllers"] == docs[1]["controllers"]
     assert docs[0]["montecarlo"] == {"noise_m": 0.005, "mismatch": 0.05, "seeds": [0, 1]}
     assert not (tmp_path / "b" / "montecarlo.png").exists()
+
+
+def test_cli_one_seed(tmp_path, run_cli):
+    proc = run_cli("fourtank", "--controllers", "decentralized", "--seed", "3", "--jobs", "1",
+                   "--out", str(tmp_path), "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    row = json.loads((tmp_path / "results.json").read_text())["controllers"]["decentralized"]
+    assert row["seeds"] == [3] and row["J_std"] == 0.0
+    # No noise and no mismatch: the nominal run.
+    assert row["J_runs"] == [run_controller("decentralized").J]
