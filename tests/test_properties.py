@@ -5,7 +5,7 @@ import json
 import pytest
 
 from hdmpc import FourTankParams
-from hdmpc.benchmarks.fourtank import fourtank_design, run_controller
+from hdmpc.benchmarks.fourtank import fourtank_design
 from hdmpc.benchmarks.properties import (
     OPTIMAL_GAP_M3H,
     PUBLISHED_TABLE_2_1,
@@ -17,8 +17,16 @@ DESIGN = fourtank_design(FourTankParams(), 5.0)
 
 
 @pytest.fixture(scope="module")
-def rows():
-    return {n: measure_properties(run_controller(n), DESIGN)
+def default_run():
+    from hdmpc.benchmarks.fourtank import run_benchmark
+    from hdmpc.controllers import CONTROLLERS
+
+    return run_benchmark(list(CONTROLLERS)).runs
+
+
+@pytest.fixture(scope="module")
+def rows(default_run):
+    return {n: measure_properties(default_run[n], DESIGN)
             for n in ("centralized-regulation", "decentralized", "serial", "bargaining-game")}
 
 
@@ -62,14 +70,6 @@ def test_cli_prints_and_writes_table_2_1(tmp_path, run_cli):
     doc = json.loads((tmp_path / "results.json").read_text())
     assert set(doc["table_2_1"]) == {"centralized-regulation", "decentralized"}
     assert (tmp_path / "properties.md").read_text().startswith("# Table 2.1")
-
-
-@pytest.fixture(scope="module")
-def default_run():
-    from hdmpc.benchmarks.fourtank import run_benchmark
-    from hdmpc.controllers import CONTROLLERS
-
-    return run_benchmark(list(CONTROLLERS)).runs
 
 
 CHATTERS = pytest.mark.xfail(strict=True, reason="issue 10: the cooperative game's chattering is open")
