@@ -379,13 +379,11 @@ class MonteCarlo:
         A scaled γ is capped at 1 (a valve cannot send more than the whole flow)."""
         rng = np.random.default_rng(seed)
         f = rng.uniform(1.0 - self.mismatch, 1.0 + self.mismatch, MISMATCH_FACTORS)
-        plant = replace(
-            params,
-            outlet_m2=tuple(float(a) for a in np.array(params.outlet_m2) * f[:4]),
-            gamma=tuple(float(g) for g in np.minimum(np.array(params.gamma) * f[4:], 1.0)),
-        )
+        a1, a2, a3, a4 = (np.array(params.outlet_m2) * f[:4]).tolist()
+        ga, gb = np.minimum(np.array(params.gamma) * f[4:], 1.0).tolist()
+        plant = replace(params, outlet_m2=(a1, a2, a3, a4), gamma=(ga, gb))
         noise = rng.normal(0.0, self.noise_m, (n_samples, 4)) if self.noise_m > 0 else None
-        return plant, noise  # type: ignore[return-value]
+        return plant, noise
 
 
 RUN_INDICES = {"J": 2, "J_t": 2, "t_s": 0}
