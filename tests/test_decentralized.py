@@ -71,6 +71,7 @@ def test_rga_paired_loop_settles_first_within_the_limits():
     assert dec.t_s <= reg.t_s
     assert dec.J > reg.J
     assert dec.report.fallbacks == 0
+    assert dec.summary()["design"] == {"pairing": {"agent1": [1], "agent2": [0]}, "pairing_rule": "rga"}
 
 
 def test_diagonal_pairing_overfills_tank_3():

@@ -97,6 +97,8 @@ def test_tracking_mpc_is_within_30_percent_of_the_regulation_mpc():
     assert track.J <= 1.3 * reg.J
     assert track.report.fallbacks == 0
     assert track.max_level_violation_m() == 0.0
+    omega = track.summary()["design"]["terminal_set"]
+    assert omega["lambda"] == 0.99 and omega["rows"] > 100 and omega["offline_s"] > 0
 
 
 @pytest.mark.parametrize("lam", [0.0, 1.0, -0.5, 1.5])

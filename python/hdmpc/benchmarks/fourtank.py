@@ -161,6 +161,8 @@ class RunResult:
     commands_outside_limits: Optional[int] = None
     """Samples whose command left the pump range before the saturation; None where the loop
     runs in Rust (the regulator, whose plans are clamped to the box there)."""
+    design: dict[str, object] = field(default_factory=dict)
+    """The controller's `design_summary` (terminal set size, pairing, ...)."""
     J: float = field(init=False)
     J_t: float = field(init=False)
     t_s: float = field(init=False)
@@ -197,6 +199,7 @@ class RunResult:
             "spilled_m3": self.spilled_m3.sum(axis=0).tolist(),
             "qp_solvers": r.solvers,
             "events": {**r.events, "spills": self.spills()},
+            "design": self.design,
         }
 
     def spills(self) -> int:
@@ -269,7 +272,7 @@ def run_controller(
     return RunResult(
         name, t, log_h, log_q, s, q_steady, controller.report(), wall, tuning.horizon,
         experiment.index_window_s, experiment.settle_band_fraction, plant_params, spilled,
-        None if simulate is not None else outside,
+        None if simulate is not None else outside, controller.design_summary(),
     )
 
 

@@ -286,3 +286,8 @@ class Controller(ABC):
     def events(self) -> dict[str, int]:
         """Counted events beyond fallbacks and soft-constraint use; none by default."""
         return {}
+
+    def design_summary(self) -> dict[str, object]:
+        """What the controller chose off-line that a reader of the results should see (e.g. a
+        terminal set's size, a pairing); JSON-serialisable, empty by default."""
+        return {}

@@ -163,3 +163,8 @@ class CentralizedTracking(Controller):
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         return self.agent.step(y, setpoint)
+
+    def design_summary(self) -> dict[str, object]:
+        t = self.terminal_set
+        return {"terminal_set": {"rows": t.rows, "lambda": t.lam, "iterations": t.iterations,
+                                 "offline_s": t.seconds}}
