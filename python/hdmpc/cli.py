@@ -63,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     seeds = mc.add_mutually_exclusive_group()
     seeds.add_argument("--seed", default=None, help="one run per controller with seed S ≥ 0")
     seeds.add_argument("--seeds", default=None, help="K runs per controller, seeds 0..K−1")
-    mc.add_argument("--jobs", default=None, help="parallel processes (default: the number of cores)")
+    mc.add_argument("--jobs", default=None,
+                    help="processes for the Monte-Carlo runs (default: the number of cores)")
     tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
     tr.add_argument("--out", default="hdmpc-trucks", help="folder for results.json, trucks.csv and PNG files")
     tr.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
