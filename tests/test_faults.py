@@ -103,3 +103,45 @@ def test_bad_fault_settings_are_refused():
     with pytest.raises(ValueError, match="agent_outage"):
         Channel(["a", "b"], faults=Faults(outages=(Outage("c", 0.0, 1.0),)))
     assert Outage.parse("agent1:9500:10100") == Outage("agent1", 9500.0, 10100.0)
+
+
+def test_cli_fault_options_reach_results_json(tmp_path, run_cli):
+    import json
+
+    done = run_cli("fourtank", "--controllers", "admm", "--message-loss", "0.1", "--agent-outage",
+                   "agent2:9500:10100", "--no-plots", "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    row = json.loads((tmp_path / "results.json").read_text())["controllers"]["admm"]
+    assert row["outage_samples"] == 120
+    assert 0 < row["messages_lost"] < row["messages_sent"]
+    assert row["events"]["iterations_ended_by_loss"] > 0
+
+
+def test_cli_fault_sweep_prints_and_draws(tmp_path, run_cli):
+    import json
+
+    done = run_cli("faults", "--loss", "0,0.3", "--controllers", "serial", "--seeds", "1", "--jobs", "1",
+                   "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    assert "P = 0.3" in done.stdout and "serial" in done.stdout
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert doc["loss_rates"] == [0.0, 0.3]
+    rows = doc["controllers"]["serial"]
+    assert rows[0]["messages_lost"] == 0 < rows[1]["messages_lost"]
+    assert (tmp_path / "faults.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["fourtank", "--message-loss", "1.5"], "--message-loss"),
+        (["fourtank", "--agent-outage", "agent9:0:10"], "--agent-outage"),
+        (["fourtank", "--agent-outage", "agent1:10:5"], "--agent-outage"),
+        (["faults", "--loss", "0,x"], "--loss"),
+        (["faults", "--seeds", "0"], "--seeds"),
+    ],
+)
+def test_cli_bad_fault_arguments_exit_2_with_one_line(args, match, run_cli):
+    done = run_cli(*args)
+    assert done.returncode == 2
+    assert match in done.stderr and len(done.stderr.strip().splitlines()) == 1

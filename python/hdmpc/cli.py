@@ -2,6 +2,9 @@
 
     hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--max-iterations K]
                    [--no-plots] [--noise SIGMA] [--mismatch F] [--seed S | --seeds K] [--jobs J]
+    hdmpc fourtank ... [--message-loss P] [--agent-outage NAME:T0:T1]...
+    hdmpc faults [--loss P[,P...]] [--controllers ...] [--seeds K] [--agent-outage NAME:T0:T1]...
+                 [--jobs J] [--out DIR] [--no-plots]
     hdmpc trucks [--out DIR] [--no-plots]
 
 Any of --noise, --mismatch, --seed, --seeds makes `hdmpc fourtank` a Monte-Carlo run (one run per
@@ -21,6 +24,7 @@ import tempfile
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, NoReturn, Optional
 
+from .comm import Faults, Outage
 from .controllers import CONTROLLERS
 
 if TYPE_CHECKING:
@@ -65,10 +69,51 @@ def _parser() -> argparse.ArgumentParser:
     seeds.add_argument("--seeds", default=None, help="K runs per controller, seeds 0..K−1")
     mc.add_argument("--jobs", default=None,
                     help="processes for the Monte-Carlo runs (default: the number of cores)")
+    faults = ft.add_argument_group("faults in the agents' channel")
+    _fault_options(faults)
+    fs = sub.add_parser("faults", help="the four-tank benchmark at several message-loss rates")
+    fs.add_argument("--loss", default="0,0.05,0.1,0.2,0.4", help="comma-separated loss rates in [0, 1]")
+    fs.add_argument("--controllers", default=",".join(DISTRIBUTED),
+                    help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: the distributed ones)")
+    fs.add_argument("--seeds", default="3", help="runs per controller and rate, seeds 0..K−1 (default 3)")
+    fs.add_argument("--agent-outage", action="append", default=[], metavar="NAME:T0:T1",
+                    help="agent NAME down during [T0, T1) s in every run (repeatable)")
+    fs.add_argument("--jobs", default=None, help="processes (default: the number of cores)")
+    fs.add_argument("--out", default="hdmpc-faults", help="folder for results.json and faults.png")
+    fs.add_argument("--no-plots", action="store_true", help="skip faults.png")
     tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
     tr.add_argument("--out", default="hdmpc-trucks", help="folder for results.json, trucks.csv and PNG files")
     tr.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     return p
+
+
+DISTRIBUTED = ("cooperative-game", "sd-dmpc", "sd-dmpc-kf", "bargaining-game", "serial", "admm")
+
+
+def _fault_options(group: argparse._ArgumentGroup) -> None:
+    group.add_argument("--message-loss", default=None,
+                       help="each message between agents lost with probability P (seeded by --seed)")
+    group.add_argument("--agent-outage", action="append", default=[], metavar="NAME:T0:T1",
+                       help="agent NAME neither computes nor sends during [T0, T1) s (repeatable)")
+
+
+def _outages(texts: Sequence[str]) -> tuple[Outage, ...]:
+    """The four-tank's outages (its agents: agent1, agent2)."""
+    from .plants import FOURTANK_AGENTS
+
+    try:
+        outages = tuple(Outage.parse(t) for t in texts)
+    except ValueError as exc:
+        _usage_error(f"--{exc}".replace("agent_outage:", "agent-outage:", 1))
+    names = [a.name for a in FOURTANK_AGENTS]
+    for o in outages:
+        if o.agent not in names:
+            _usage_error(f"--agent-outage: expected an agent from {', '.join(names)}, got {o.agent!r}")
+    return outages
+
+
+def _loss(flag: str, text: str) -> float:
+    return _number(flag, text, "a probability in [0, 1]", lambda p: 0.0 <= p <= 1.0)
 
 
 def _controllers(arg: str) -> list[str]:
@@ -121,7 +166,8 @@ def _montecarlo(args: argparse.Namespace) -> Optional[MonteCarlo]:
     else:
         k = _count("--seeds", args.seeds, MAX_SEEDS) or 1
         seeds = tuple(range(k))
-    return MonteCarlo(noise, mismatch, seeds)
+    loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
+    return MonteCarlo(noise, mismatch, seeds, loss, _outages(args.agent_outage))
 
 
 def _writable_folder(path: str) -> str:
@@ -152,13 +198,16 @@ def fourtank(args: argparse.Namespace) -> int:
     horizon = _count("--horizon", args.horizon, MAX_HORIZON)
     iterations = _count("--max-iterations", args.max_iterations, MAX_ITERATIONS)
     montecarlo = _montecarlo(args)
+    loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
+    faults = Faults(loss, _outages(args.agent_outage))
     jobs = _count("--jobs", args.jobs, MAX_JOBS) or os.cpu_count() or 1
     out = _writable_folder(args.out)
     if montecarlo is not None:
         return _fourtank_montecarlo(names, montecarlo, horizon, iterations, jobs, out, args.no_plots)
     n_text = "each controller's N" if horizon is None else f"N = {horizon}"
     print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
-    result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations)
+    result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
+                           faults=faults)
     design = fourtank_design(result.params, result.experiment.ts_s, result.experiment.linearize_at)
     properties = [measure_properties(run, design) for run in result.runs.values()]
     with open(os.path.join(out, "results.json"), "w") as fh:
@@ -209,6 +258,34 @@ def _fourtank_montecarlo(
     return 0
 
 
+def faults_sweep(args: argparse.Namespace) -> int:
+    """`hdmpc faults`: the benchmark at each loss rate, J mean ± std per scheme and rate."""
+    from tqdm import tqdm
+
+    from .benchmarks.faults import run_fault_sweep
+
+    names = _controllers(args.controllers)
+    rates = [_loss("--loss", t.strip()) for t in args.loss.split(",") if t.strip()]
+    if not rates:
+        _usage_error("--loss: expected one or more probabilities in [0, 1]")
+    seeds = _count("--seeds", args.seeds, MAX_SEEDS) or 3
+    jobs = _count("--jobs", args.jobs, MAX_JOBS) or os.cpu_count() or 1
+    outages = _outages(args.agent_outage)
+    out = _writable_folder(args.out)
+    print(f"hdmpc faults: {len(names)} controller(s) × {len(rates)} loss rate(s) × {seeds} seed(s) in "
+          f"{jobs} process(es), results in {out}", file=sys.stderr)
+    with tqdm(total=len(names) * len(rates) * seeds, desc="runs", unit="run", file=sys.stderr) as bar:
+        sweep = run_fault_sweep(names, rates, seeds, outages, jobs=jobs, on_done=lambda _: bar.update(1))
+    with open(os.path.join(out, "results.json"), "w") as fh:
+        json.dump(sweep.to_json_dict(), fh, indent=2)
+    if not args.no_plots:
+        from .plots import plot_faults
+
+        plot_faults(sweep, os.path.join(out, "faults.png"))
+    print(sweep.table())
+    return 0
+
+
 def trucks(args: argparse.Namespace) -> int:
     from .benchmarks.trucks import run_trucks
 
@@ -232,6 +309,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return fourtank(args)
     if args.command == "trucks":
         return trucks(args)
+    if args.command == "faults":
+        return faults_sweep(args)
     return EXIT_USAGE
 
 

@@ -6,7 +6,8 @@
 - inputs.png: qa, qb with the pump limits;
 - setpoint_region.png: the admissible set-points with the benchmark's marked (spec Figure 2.2);
 - NAME_response.png: one controller's four levels and two flows with their limits;
-- montecarlo.png: box plot of J per controller over noisy, mismatched runs.
+- montecarlo.png: box plot of J per controller over noisy, mismatched runs;
+- faults.png: J against the message-loss rate, one line per scheme (`hdmpc faults`).
 
 Four-truck DPC (spec chapter 3): sigma_sets.png (Figure 3.2), tube_sets.png (Figure 3.3),
 truck_inputs.png (Figure 3.4), truck_states.png (Figure 3.5).
@@ -23,6 +24,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from .benchmarks.faults import FaultSweep
 from .benchmarks.fourtank import FourTankExperiment, MonteCarloResult, RunResult, admissible_setpoints
 from .benchmarks.trucks import TrucksResult
 from .controllers.dpc import DpcDesign
@@ -141,6 +143,21 @@ def plot_montecarlo(result: MonteCarloResult, path: str) -> str:
     mc = result.montecarlo
     ax.set(ylabel="J", title=f"J over {len(mc.seeds)} run(s): noise σ = {mc.noise_m} m, "
                              f"mismatch ±{100 * mc.mismatch:g} % (simulation)")
+    return _save(fig, path)
+
+
+def plot_faults(sweep: FaultSweep, path: str) -> str:
+    """J (mean, with ±1 std bars over the seeds) against the message-loss rate, one line per
+    scheme."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name in sweep.names:
+        mean, std = zip(*sweep.j(name))
+        ax.errorbar(sweep.rates, mean, yerr=std, marker="o", capsize=3, label=name)
+    ax.set(xlabel="message loss rate P", ylabel="J", yscale="log",
+           title=f"Four-tank benchmark under message loss ({len(sweep.results[0].montecarlo.seeds)} "
+                 f"seed(s) per point)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
     return _save(fig, path)
 
 

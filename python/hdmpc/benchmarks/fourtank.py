@@ -21,6 +21,7 @@ from typing import Optional
 import numpy as np
 
 from .._validate import FloatArray, as_vector, positive_float, positive_int
+from ..comm import Faults, Outage
 from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
 from ..metrics import change_times, mean_std, performance_index, settling_times, transient_index
 from ..plants import FourTank, FourTankParams, fourtank_partition
@@ -196,6 +197,9 @@ class RunResult:
             "fallbacks": r.fallbacks,
             "soft_violations": r.soft_violations,
             "max_level_violation_m": self.max_level_violation_m(),
+            "messages_sent": r.messages_sent,
+            "messages_lost": r.messages_lost,
+            "outage_samples": r.outage_samples,
             "spilled_m3": self.spilled_m3.sum(axis=0).tolist(),
             "qp_solvers": r.solvers,
             "events": {**r.events, "spills": self.spills()},
@@ -230,6 +234,7 @@ def run_controller(
     max_iterations: Optional[int] = None,
     plant_params: Optional[FourTankParams] = None,
     noise_m: Optional[FloatArray] = None,
+    faults: Optional[Faults] = None,
 ) -> RunResult:
     """Runs one controller on the nonlinear plant through the whole schedule (defaults: the
     benchmark's experiment, plant and tuning; without a tuning, N is the controller's
@@ -237,7 +242,8 @@ def run_controller(
 
     The controller is designed from `params`; the simulated plant is `plant_params` (default:
     the same, a nominal run). `noise_m` (n_samples, 4), in m, is added to the levels the
-    controller measures; the logs keep the true levels."""
+    controller measures; the logs keep the true levels. `faults`: message loss and agent
+    outages on the controller's channel (`comm.Faults`)."""
     if name not in CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     cls = CONTROLLERS[name]
@@ -253,6 +259,8 @@ def run_controller(
     design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
     options = {"max_iterations": max_iterations} if cls.iterative and max_iterations else {}
     controller: Controller = cls(design, tuning, **options)
+    if faults is not None:
+        controller.set_faults(faults)
     t = experiment.times()
     s = experiment.setpoints()
     steady = {tuple(sp): plant.steady_state(*sp)[1] for sp in np.unique(s, axis=0)}
@@ -337,6 +345,7 @@ def run_benchmark(
     horizon: Optional[int] = None,
     progress: Optional[Progress] = None,
     max_iterations: Optional[int] = None,
+    faults: Optional[Faults] = None,
 ) -> BenchmarkResult:
     """Runs `names` in turn; `horizon` overrides every controller's default N."""
     experiment = experiment or FourTankExperiment()
@@ -344,7 +353,7 @@ def run_benchmark(
     runs = {
         n: run_controller(
             n, experiment, params,
-            CONTROLLERS[n].default_tuning(horizon), progress, max_iterations,
+            CONTROLLERS[n].default_tuning(horizon), progress, max_iterations, faults=faults,
         )
         for n in names
     }
@@ -366,6 +375,12 @@ class MonteCarlo:
     noise_m: float = 0.0
     mismatch: float = 0.0
     seeds: tuple[int, ...] = (0,)
+    message_loss: float = 0.0
+    """Each message lost with this probability (`comm.Faults`; the run's seed seeds it)."""
+    outages: tuple[Outage, ...] = ()
+
+    def faults(self, seed: int) -> Faults:
+        return Faults(self.message_loss, self.outages, seed)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.noise_m) and self.noise_m >= 0):
@@ -405,6 +420,9 @@ class RunIndices:
     max_level_violation_m: float
     spills: int
     fallbacks: int
+    messages_sent: int = 0
+    messages_lost: int = 0
+    outage_samples: int = 0
 
 
 def run_once(
@@ -414,9 +432,10 @@ def run_once(
     """One controller on the plant and noise of `seed` (a process-pool task)."""
     plant_params, noise = mc.draw(seed, params, experiment.n_samples)
     run = run_controller(name, experiment, params, CONTROLLERS[name].default_tuning(horizon),
-                         None, max_iterations, plant_params, noise)
+                         None, max_iterations, plant_params, noise, mc.faults(seed))
+    r = run.report
     return RunIndices(name, seed, run.J, run.J_t, run.t_s, run.max_level_violation_m(), run.spills(),
-                      run.report.fallbacks)
+                      r.fallbacks, r.messages_sent, r.messages_lost, r.outage_samples)
 
 
 @dataclass
@@ -437,6 +456,8 @@ class MonteCarloResult:
         out["max_level_violation_m"] = max(r.max_level_violation_m for r in runs)
         out["spills"] = sum(r.spills for r in runs)
         out["fallbacks"] = sum(r.fallbacks for r in runs)
+        for key in ("messages_sent", "messages_lost", "outage_samples"):
+            out[key] = sum(getattr(r, key) for r in runs)
         return out
 
     def to_json_dict(self) -> dict[str, object]:
