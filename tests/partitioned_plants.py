@@ -9,12 +9,12 @@ from hdmpc.controllers import PlantDesign
 
 
 def random_design(seed: int, agents: int, state_coupling: bool = True, input_coupling: bool = True,
-                  bounded_states: bool = False, strength: float = 0.15) -> PlantDesign:
-    """A plant of `agents` agents with 1–3 states and 1–2 inputs each, every agent coupled to
+                  bounded_states: bool = False, strength: float = 0.15, max_inputs: int = 2) -> PlantDesign:
+    """A plant of `agents` agents with 1–3 states and 1–`max_inputs` inputs each, every agent coupled to
     the next (a chain) and, with probability 1/2, to another one; each agent tracks its first
     state. Local blocks are stable (spectral radius ≤ 0.95), couplings of size ≤ `strength`."""
     rng = np.random.default_rng(seed)
-    sizes = [(int(rng.integers(1, 4)), int(rng.integers(1, 3))) for _ in range(agents)]
+    sizes = [(int(rng.integers(1, 4)), int(rng.integers(1, max_inputs + 1))) for _ in range(agents)]
     nx, nu = sum(s[0] for s in sizes), sum(s[1] for s in sizes)
     a, b = np.zeros((nx, nx)), np.zeros((nx, nu))
     xs, us, x_at, u_at = [], [], 0, 0

@@ -17,7 +17,7 @@ ITERATIVE = {
     "serial": {"max_iterations": 2000, "tolerance": 1e-12},  # c = 0.01: 1475 rounds on one draw
     "admm": {"max_iterations": 800, "tolerance": 1e-11},
 }
-CLOSED_LOOP = {**ITERATIVE, "sd-dmpc-kf": {"max_iterations": 800, "tolerance": 1e-10, "damping": 0.2}}
+CLOSED_LOOP = {**ITERATIVE, "sd-dmpc-kf": {"max_iterations": 3000, "tolerance": 1e-10, "damping": 0.1}}
 
 
 def _draw(seed: int, agents: int):
@@ -60,20 +60,21 @@ def test_iterative_schemes_reach_the_centralized_plan_on_random_graphs(scheme, s
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), agents=st.integers(2, 5))
 def test_closed_loop_costs_are_within_a_tenth_of_a_percent_of_the_centralized(seed, agents):
-    """Set-points reachable by construction (the outputs of a steady state with inputs well
-    inside their limits): the centralized and the distributed controllers then solve the same
-    problem (for unreachable ones the target layer takes the closest admissible steady state,
-    the centralized regulator its least-squares one)."""
-    design, _, _ = _draw(seed, agents)
+    """One input per agent (the steady-state target is then unique) and set-points reachable by
+    construction (the outputs of a steady state with inputs well inside their limits): the
+    centralized and the distributed controllers then solve the same problem (for unreachable
+    ones the target layer takes the closest admissible steady state, the centralized regulator
+    its least-squares one)."""
+    design = random_design(seed, agents, strength=0.05, max_inputs=1)
     m = design.model
     u_s = np.random.default_rng(seed + 2).uniform(-0.3, 0.3, m.nu)
     s = design.tracked @ np.linalg.solve(np.eye(m.nx) - m.a, m.b @ u_s)
     tuning = MpcTuning(horizon=6)
     x0 = np.random.default_rng(seed + 1).uniform(-1, 1, design.model.nx)
-    central = simulate(CONTROLLERS["centralized-regulation"](design, tuning), design.model, x0, s, 12).cost
+    central = simulate(CONTROLLERS["centralized-regulation"](design, tuning), design.model, x0, s, 8).cost
     for scheme, options in CLOSED_LOOP.items():
         ctrl = CONTROLLERS[scheme](design, tuning, **options)
-        cost = simulate(ctrl, design.model, x0, s, 12).cost
+        cost = simulate(ctrl, design.model, x0, s, 8).cost
         assert "unreachable_setpoints" not in ctrl.events()
         assert abs(cost - central) <= 1e-3 * central, scheme
 

@@ -39,55 +39,32 @@ import numpy as np
 
 from .._validate import FloatArray, positive_float
 from ..comm import Channel
-from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import CopyingQp, DistributedAgent, DistributedController, LocalView, PeerPlan, shift
+from .distributed import CopyingAgent, DistributedController, LocalView, PeerPlan
 
 
-class AdmmAgent(DistributedAgent):
+class AdmmAgent(CopyingAgent):
+    carried = ("z", "y_own", "y_copy")
+
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
                  terminal_weight: Optional[FloatArray]) -> None:
-        super().__init__(view, tuning, channel, terminal_weight=terminal_weight)
-        self.rho = penalty
         links = view.out_links.values()
         self.owned = [k for k, used in (("inputs", any(lk.through_inputs for lk in links)),
                                         ("states", any(lk.through_states for lk in links))) if used]
         half = 0.5 * penalty
-        self.local = CopyingQp(self, copy_weight=half,
-                               own_input_weight=half if "inputs" in self.owned else 0.0,
-                               own_state_weight=half if "states" in self.owned else 0.0)
+        own_weights = tuple(half if kind in self.owned else 0.0 for kind in ("inputs", "states"))
+        super().__init__(view, tuning, channel, terminal_weight, (half, *own_weights))
+        self.rho = penalty
         self.z: dict[str, FloatArray] = {}
         self.y_own: dict[str, FloatArray] = {}
         self.y_copy: dict[int, FloatArray] = {}
         self.copies: dict[int, FloatArray] = {}
 
-    def problems(self) -> list[MpcProblem]:
-        return [self.local.qp]
-
-    def start(self) -> None:
-        n = self.horizon
-        first = self.plan is None
-        self.plan = self.own_start()
-        if first:
-            self.states = np.tile(self.x_s, (n, 1))
-            self.z = {k: self._own(k).copy() for k in self.owned}
-            self.y_own = {k: np.zeros_like(v) for k, v in self.z.items()}
-            self.y_copy = {k: np.zeros((n, b.matrix.shape[1])) for k, b in enumerate(self.local.blocks)}
-        else:
-            self.states = shift(self.states)
-            self.z = {k: shift(v) for k, v in self.z.items()}
-            self.y_own = {k: shift(v) for k, v in self.y_own.items()}
-            self.y_copy = {k: shift(v) for k, v in self.y_copy.items()}
-
-    def _own(self, kind: str) -> FloatArray:
-        assert self.plan is not None
-        return self.plan if kind == "inputs" else self.state_trajectory(self.states)
-
-    def _consensus_of(self, owner: str, kind: str) -> FloatArray:
-        plan = self.book[owner]
-        value = plan.inputs if kind == "inputs" else plan.states
-        assert value is not None
-        return value
+    def first_sample(self) -> None:
+        self.z = {k: self.own_value(k).copy() for k in self.owned}
+        self.y_own = {k: np.zeros_like(v) for k, v in self.z.items()}
+        self.y_copy = {k: np.zeros((self.horizon, b.matrix.shape[1]))
+                       for k, b in enumerate(self.local.blocks)}
 
     def solve(self) -> None:
         """Step a: the local QP, then each copy to its owner."""
@@ -101,7 +78,7 @@ class AdmmAgent(DistributedAgent):
         if "states" in self.owned:  # on x_1..x_N−1; the penalty built into Q is centred on x_s
             lin_x[:-1] += (self.y_own["states"] - rho * self.z["states"])[1:] + rho * self.x_s
         for k, b in enumerate(self.local.blocks):
-            lin[:, b.columns] = self.y_copy[k] - rho * self._consensus_of(b.owner, b.kind)
+            lin[:, b.columns] = self.y_copy[k] - rho * self.peer_value(b.owner, b.kind)
         lin_x[-1] += self.cost.cross_gradient(self.ends())
         self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x, self.x_s)
         for owner in dict.fromkeys(b.owner for b in self.local.blocks):
@@ -112,7 +89,7 @@ class AdmmAgent(DistributedAgent):
         """Step b: z ← mean of the own value and the copies; returns (r², s², entries summed)
         and sends z to the agents that use it."""
         received = self.channel.collect(self.name, "copies")
-        values: dict[str, list[FloatArray]] = {k: [self._own(k)] for k in self.owned}
+        values: dict[str, list[FloatArray]] = {k: [self.own_value(k)] for k in self.owned}
         for j, payload in received.items():
             link, at = self.view.out_links[j], 0
             for kind, used, width in (("inputs", link.through_inputs, len(self.view.inputs)),
@@ -143,14 +120,10 @@ class AdmmAgent(DistributedAgent):
             plan, _ = self.codec_from(j, self.horizon).unpack(payload, lambda moves: moves)
             self.book[j] = PeerPlan(plan.inputs, plan.states, plan.end)
         for kind in self.owned:
-            self.y_own[kind] = self.y_own[kind] + self.rho * (self._own(kind) - self.z[kind])
+            self.y_own[kind] = self.y_own[kind] + self.rho * (self.own_value(kind) - self.z[kind])
         for k, b in enumerate(self.local.blocks):
-            gap = self.copies[k] - self._consensus_of(b.owner, b.kind)
+            gap = self.copies[k] - self.peer_value(b.owner, b.kind)
             self.y_copy[k] = self.y_copy[k] + self.rho * gap
-
-    def apply(self) -> FloatArray:
-        assert self.plan is not None
-        return self.applied(self.plan[0])
 
 
 class Admm(DistributedController):

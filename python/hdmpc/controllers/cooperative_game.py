@@ -178,10 +178,6 @@ class GameAgent(DistributedAgent):
             elif player in self.book and self.book[player].inputs is not None:
                 self.book[player].inputs = options[pick]
 
-    def apply(self) -> FloatArray:
-        assert self.plan is not None
-        return self.applied(self.plan[0])
-
 
 class CooperativeGame(DistributedController):
     name = "cooperative-game"

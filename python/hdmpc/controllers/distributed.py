@@ -481,6 +481,23 @@ class DistributedAgent:
         self.last_input = self.view.local.u_op + u_own
         return self.last_input
 
+    def apply(self) -> FloatArray:
+        """Applies u_i(0) of the plan (`applied`)."""
+        assert self.plan is not None
+        return self.applied(self.plan[0])
+
+    def peer_value(self, owner: str, kind: str) -> FloatArray:
+        """A peer's latest inputs or states x_0..x_N−1 (`kind`), as this agent last heard them."""
+        plan = self.book[owner]
+        value = plan.inputs if kind == "inputs" else plan.states
+        assert value is not None
+        return value
+
+    def own_value(self, kind: str) -> FloatArray:
+        """This agent's inputs or states x_0..x_N−1, as its peers receive them."""
+        assert self.plan is not None
+        return self.plan if kind == "inputs" else self.state_trajectory(self.states)
+
     def problems(self) -> list[Any]:
         """The agent's QPs (and conic programs); every scheme's agent lists its own."""
         return []
@@ -680,3 +697,42 @@ class CopyingQp:
         copies = {k: plan[:, b.columns] for k, b in enumerate(self.blocks)}
         states = self.prediction.states(agent.x_hat, plan, np.tile(agent.d_hat, (n, 1)))
         return plan[:, : self.nu], copies, states
+
+
+def shift_all(value: Any) -> Any:
+    """`shift` applied to every array in nested dicts and lists (the copying schemes' state)."""
+    if isinstance(value, dict):
+        return {k: shift_all(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [shift_all(v) for v in value]
+    return shift(value)
+
+
+class CopyingAgent(DistributedAgent):
+    """An agent of a scheme with interconnection copies (serial, ADMM): its `CopyingQp`, and the
+    warm start of its iteration state (`carried`: the attributes shifted from sample to sample,
+    set up by `first_sample`)."""
+
+    carried: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel,
+                 terminal_weight: Optional[FloatArray], weights: tuple[float, float, float]) -> None:
+        super().__init__(view, tuning, channel, terminal_weight=terminal_weight)
+        self.local = CopyingQp(self, *weights)
+
+    def problems(self) -> list[MpcProblem]:
+        return [self.local.qp]
+
+    def start(self) -> None:
+        first = self.plan is None
+        self.plan = self.own_start()
+        if first:
+            self.states = np.tile(self.x_s, (self.horizon, 1))
+            self.first_sample()
+        else:
+            self.states = shift(self.states)
+            for name in self.carried:
+                setattr(self, name, shift_all(getattr(self, name)))
+
+    def first_sample(self) -> None:
+        """Sets up the `carried` state at the first sample (or after a reset)."""

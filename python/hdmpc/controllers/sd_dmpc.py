@@ -150,10 +150,6 @@ class SensitivityAgent(DistributedAgent):
         self._send_plan(self.step)
         return self.step
 
-    def apply(self) -> FloatArray:
-        assert self.plan is not None
-        return self.applied(self.plan[0])
-
 
 class SensitivityDrivenDmpc(DistributedController):
     name = "sd-dmpc"

@@ -39,9 +39,8 @@ import numpy as np
 
 from .._validate import FloatArray, positive_float
 from ..comm import Channel
-from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import CopyingQp, DistributedAgent, DistributedController, LocalView, shift
+from .distributed import CopyingAgent, CopyingQp, DistributedAgent, DistributedController, LocalView
 
 
 class CopyExchange:
@@ -81,58 +80,31 @@ class CopyExchange:
         return out
 
 
-class SerialAgent(DistributedAgent):
+class SerialAgent(CopyingAgent):
+    carried = ("copies", "multipliers", "their_copies", "their_multipliers")
+
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
                  terminal_weight: Optional[FloatArray]) -> None:
-        super().__init__(view, tuning, channel, terminal_weight=terminal_weight)
-        self.penalty = penalty
         kinds = [[k for k, used in (("inputs", link.through_inputs), ("states", link.through_states)) if used]
                  for link in view.out_links.values()]
         c = 0.5 * penalty
-        self.local = CopyingQp(self, copy_weight=c,
-                               own_input_weight=c * sum("inputs" in k for k in kinds),
-                               own_state_weight=c * sum("states" in k for k in kinds))
+        super().__init__(view, tuning, channel, terminal_weight,
+                         (c, c * sum("inputs" in k for k in kinds), c * sum("states" in k for k in kinds)))
+        self.penalty = penalty
         self.exchange = CopyExchange(self, self.local)
         self.copies: dict[int, FloatArray] = {}
         self.multipliers: dict[int, FloatArray] = {}
         self.their_copies: dict[str, list[FloatArray]] = {}
         self.their_multipliers: dict[str, list[FloatArray]] = {}
 
-    def problems(self) -> list[MpcProblem]:
-        return [self.local.qp]
-
-    def start(self) -> None:
+    def first_sample(self) -> None:
         n = self.horizon
-        first = self.plan is None
-        self.plan = self.own_start()
-        if first:
-            nx = len(self.view.states)
-            self.states = np.tile(self.x_s, (n, 1))
-            for k, b in enumerate(self.local.blocks):
-                self.copies[k] = self._value_of(b.owner, b.kind).copy()
-                self.multipliers[k] = np.zeros((n, b.matrix.shape[1]))
-            own = {"inputs": self.plan, "states": np.tile(self.x_s, (n, 1))}
-            for j, kinds in self.exchange.copied_by.items():
-                self.their_copies[j] = [own[kind].copy() for kind in kinds]
-                self.their_multipliers[j] = [np.zeros((n, len(self.view.inputs) if kind == "inputs" else nx))
-                                             for kind in kinds]
-        else:
-            self.states = shift(self.states)
-            self.copies = {k: shift(v) for k, v in self.copies.items()}
-            self.multipliers = {k: shift(v) for k, v in self.multipliers.items()}
-            self.their_copies = {j: [shift(v) for v in vs] for j, vs in self.their_copies.items()}
-            self.their_multipliers = {j: [shift(v) for v in vs] for j, vs in self.their_multipliers.items()}
-
-    def _value_of(self, owner: str, kind: str) -> FloatArray:
-        """The owner's latest inputs or states x_0..x_N−1, as this agent last heard them."""
-        plan = self.book[owner]
-        value = plan.inputs if kind == "inputs" else plan.states
-        assert value is not None
-        return value
-
-    def _own_value(self, kind: str) -> FloatArray:
-        assert self.plan is not None
-        return self.plan if kind == "inputs" else self.state_trajectory(self.states)
+        for k, b in enumerate(self.local.blocks):
+            self.copies[k] = self.peer_value(b.owner, b.kind).copy()
+            self.multipliers[k] = np.zeros((n, b.matrix.shape[1]))
+        for j, kinds in self.exchange.copied_by.items():
+            self.their_copies[j] = [self.own_value(kind).copy() for kind in kinds]
+            self.their_multipliers[j] = [np.zeros_like(c) for c in self.their_copies[j]]
 
     def solve(self) -> None:
         """The augmented-Lagrangian QP over (U_i, ṽ_i), then sends the iterate to the peers."""
@@ -148,7 +120,7 @@ class SerialAgent(DistributedAgent):
                 else:  # on x_1..x_N−1; the own-state penalty built into Q is centred on x_s
                     lin_x[:-1] += -c * copy[1:] - mult[1:] + c * self.x_s
         for k, b in enumerate(self.local.blocks):
-            lin[:, b.columns] = -c * self._value_of(b.owner, b.kind) + self.multipliers[k]
+            lin[:, b.columns] = -c * self.peer_value(b.owner, b.kind) + self.multipliers[k]
         lin_x[-1] += self.cost.cross_gradient(self.ends())
         self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x, self.x_s)
         trajectory, end = self.state_trajectory(self.states), self.states[-1] - self.x_s
@@ -168,19 +140,15 @@ class SerialAgent(DistributedAgent):
         their copies, so no message is needed); returns this agent's largest mismatch."""
         mismatch = 0.0
         for k, b in enumerate(self.local.blocks):
-            gap = self.copies[k] - self._value_of(b.owner, b.kind)
+            gap = self.copies[k] - self.peer_value(b.owner, b.kind)
             self.multipliers[k] = self.multipliers[k] + self.penalty * gap
             mismatch = max(mismatch, float(np.abs(gap).max()))
         for j, kinds in self.exchange.copied_by.items():
             self.their_multipliers[j] = [
-                mult + self.penalty * (copy - self._own_value(kind))
+                mult + self.penalty * (copy - self.own_value(kind))
                 for kind, copy, mult in zip(kinds, self.their_copies[j], self.their_multipliers[j])
             ]
         return mismatch
-
-    def apply(self) -> FloatArray:
-        assert self.plan is not None
-        return self.applied(self.plan[0])
 
 
 class SerialDmpc(DistributedController):
