@@ -1,22 +1,33 @@
-//! Dense dual active-set QP solver (Goldfarb & Idnani, Math. Programming 27, 1983) for the tiny,
+//! Dense dual active-set QP solver (Goldfarb & Idnani, "A numerically stable dual method for
+//! solving strictly convex quadratic programs", Math. Programming 27, 1983) for the small,
 //! strictly convex QPs of MPC:
 //!
 //! ```text
 //! minimise ½ xᵀHx + gᵀx   subject to   A_eq x = b_eq,   A_in x ≤ b_in
 //! ```
 //!
-//! The dual method starts from the unconstrained minimiser, which is dual feasible, and adds
-//! violated constraints one at a time while keeping the multipliers non-negative. So no phase-one
-//! problem is needed, infeasibility shows up as a dual step without bound, and H is factorised
-//! once for the life of the solver. The active set lives in J = L⁻ᵀQ and an upper-triangular R
-//! with JᵀN = [R; 0] (H = LLᵀ, N the active normals); Givens rotations update both on every add
-//! or drop, so an iteration costs O(n²) plus O(mn) for pricing the constraints.
+//! The dual method starts from a dual feasible point (the unconstrained minimiser, or the
+//! minimiser on a warm working set whose multipliers are non-negative) and adds violated
+//! constraints one at a time while keeping the multipliers non-negative. So no phase-one problem
+//! is needed, infeasibility shows up as a dual step without bound, and H is factorised once for
+//! the life of the solver. The active set lives in J = L⁻ᵀQ and an upper-triangular R with
+//! JᵀN = [R; 0] (H = LLᵀ, N the active normals); Givens rotations update both on every add or
+//! drop (no refactorisation), so an iteration costs O(n²) plus the pricing of the rows.
+//!
+//! Rows are stored by their envelope (first to last nonzero), after the variables are ordered
+//! by how many general rows touch them: the condensed MPC rows (stage k touches the slack and
+//! u_0..u_{k−1}) then become prefixes. A row with one nonzero is a simple bound (the input box,
+//! the slack's sign): pricing it costs O(1) and its direction Jᵀnₚ is one row of J, O(n), the
+//! economy DAQP (Arnström, Bemporad & Axehill, "A dual active-set solver for embedded quadratic
+//! programming using recursive LDLᵀ updates", IEEE TAC 67(8), 2022) draws from handling bounds
+//! apart from general rows.
 //!
 //! Internally every row reads nᵢᵀx ≥ βᵢ with nᵢ = −aᵢ, βᵢ = −bᵢ, the orientation of the paper, so
 //! Hx + g = Σ uᵢnᵢ with u ≥ 0 on the inequalities.
 
 use crate::error::{ensure_finite, HdmpcError, Result};
 use nalgebra::{Cholesky, DMatrix};
+use std::cmp::Reverse;
 
 /// Violation allowed on a row, relative to ‖aᵢ‖·max(1, ‖x‖∞) + |bᵢ|: far above the rounding in
 /// aᵢᵀx − bᵢ for n ≤ ~100, so a row just added never looks violated again, yet far below any
@@ -30,19 +41,40 @@ const DEP_TOL: f64 = 1e-10;
 /// would silently solve a different problem.
 const SYM_TOL: f64 = 1e-10;
 
+/// Each row's nonzero envelope, stored contiguously: pricing streams through memory and skips
+/// the zeros outside the envelope.
+struct Envelope {
+    first: Vec<usize>,
+    start: Vec<usize>,
+    values: Vec<f64>,
+}
+
+impl Envelope {
+    /// The first column of row i's envelope and its values.
+    fn row(&self, i: usize) -> (usize, &[f64]) {
+        (
+            self.first[i],
+            &self.values[self.start[i]..self.start[i + 1]],
+        )
+    }
+}
+
 /// Goldfarb–Idnani solver for one fixed (H, A_eq, A_in); g, b_eq and b_in change per solve.
 pub struct ActiveSetQp {
     n: usize,
     m_eq: usize,
     m_in: usize,
     max_iter: u32,
-    /// L⁻ᵀ for H = LLᵀ: the J of the empty active set, and H⁻¹ = L⁻ᵀL⁻¹ for the start point.
+    /// Internal variable k is the caller's variable perm[k].
+    perm: Vec<usize>,
+    /// L⁻ᵀ for H = LLᵀ (internal order): the J of the empty active set.
     l_inv_t: DMatrix<f64>,
-    /// Column i is nᵢ, equalities first, so every product nᵢᵀv reads contiguous memory.
-    normals: DMatrix<f64>,
+    /// Normals nᵢ in internal order, equalities first.
+    normals: Envelope,
     row_norm: Vec<f64>,
-    /// βᵢ of the current solve.
+    /// βᵢ and g of the current solve, g in internal order.
     beta: Vec<f64>,
+    g: Vec<f64>,
     j: DMatrix<f64>,
     /// Only the leading q×q upper triangle is meaningful, q = active.len().
     r: DMatrix<f64>,
@@ -64,17 +96,22 @@ pub struct ActiveSetQp {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ActiveSetSolution {
     pub x: Vec<f64>,
-    /// Constraint additions (equalities included) plus drops.
+    /// Constraint additions (equalities included) plus drops, of both attempts when the warm one
+    /// was abandoned.
     pub iterations: u32,
     /// False if infeasible or the iteration cap was hit.
     pub converged: bool,
     pub infeasible: bool,
+    /// A warm start was given and failed (infeasible or the cap hit): the result is that of a
+    /// cold start from the unconstrained minimiser.
+    pub cold_restart: bool,
     /// Indices into the rows of A_in active at the solution, ascending.
     pub active: Vec<usize>,
     /// Multiplier of every row of A_in (0 where inactive): Hx + g + A_eqᵀν + A_inᵀλ = 0.
     pub multipliers: Vec<f64>,
 }
 
+#[derive(PartialEq)]
 enum Outcome {
     Optimal,
     Infeasible,
@@ -117,6 +154,13 @@ impl ActiveSetQp {
         if (0..n).any(|i| (0..i).any(|k| (h[(i, k)] - h[(k, i)]).abs() > SYM_TOL * scale)) {
             return Err(not_spd());
         }
+        let rows: Vec<Vec<f64>> = a_eq
+            .row_iter()
+            .chain(a_in.row_iter())
+            .map(|row| row.iter().copied().collect())
+            .collect();
+        let perm = prefix_order(&rows, n);
+        let h = DMatrix::from_fn(n, n, |i, k| h[(perm[i], perm[k])]);
         let max_diag = h.diagonal().max();
         let l = Cholesky::new(h).ok_or_else(not_spd)?.unpack();
         // Cholesky succeeds on matrices that are singular to working precision; a pivot that small
@@ -130,24 +174,36 @@ impl ActiveSetQp {
             .ok_or_else(not_spd)?
             .transpose();
 
-        let (m_eq, m_in) = (a_eq.nrows(), a_in.nrows());
-        let m = m_eq + m_in;
-        let mut normals = DMatrix::zeros(n, m);
-        for (i, row) in a_eq.row_iter().chain(a_in.row_iter()).enumerate() {
-            for (k, v) in row.iter().enumerate() {
-                normals[(k, i)] = -v;
-            }
+        let m = rows.len();
+        let mut normals = Envelope {
+            first: Vec::with_capacity(m),
+            start: vec![0],
+            values: Vec::new(),
+        };
+        let mut row_norm = Vec::with_capacity(m);
+        for row in &rows {
+            let internal: Vec<f64> = perm.iter().map(|&k| -row[k]).collect();
+            let first = internal.iter().position(|v| *v != 0.0).unwrap_or(0);
+            let end = internal
+                .iter()
+                .rposition(|v| *v != 0.0)
+                .map_or(first, |e| e + 1);
+            normals.first.push(first);
+            normals.values.extend_from_slice(&internal[first..end]);
+            normals.start.push(normals.values.len());
+            row_norm.push(internal.iter().map(|v| v * v).sum::<f64>().sqrt());
         }
-        let row_norm = normals.column_iter().map(|c| c.norm()).collect();
         Ok(Self {
             n,
-            m_eq,
-            m_in,
+            m_eq: a_eq.nrows(),
+            m_in: a_in.nrows(),
             max_iter,
+            perm,
             l_inv_t,
             normals,
             row_norm,
             beta: vec![0.0; m],
+            g: vec![0.0; n],
             j: DMatrix::zeros(n, n),
             r: DMatrix::zeros(n, n),
             x: vec![0.0; n],
@@ -169,9 +225,20 @@ impl ActiveSetQp {
         self.m_eq + self.m_in
     }
 
-    /// Solves with new vectors. Never panics on finite input; returns converged = false on
-    /// failure (infeasible, or the iteration cap hit with x the last dual-feasible iterate).
-    pub fn solve(&mut self, g: &[f64], b_eq: &[f64], b_in: &[f64]) -> Result<ActiveSetSolution> {
+    /// Solves with new vectors, starting from the working set `warm` (rows of A_in, e.g. the
+    /// previous solve's active set; empty for a cold start). Rows of `warm` that are dependent on
+    /// the ones before or whose multipliers come out negative are left out, so any set is
+    /// acceptable. If the warm attempt ends infeasible or at the iteration cap, the solve starts
+    /// again cold (`cold_restart`): the verdict never rests on the warm set. Never panics on
+    /// finite input; returns converged = false on failure (infeasible, or the iteration cap hit
+    /// with x the last dual-feasible iterate).
+    pub fn solve(
+        &mut self,
+        g: &[f64],
+        b_eq: &[f64],
+        b_in: &[f64],
+        warm: &[usize],
+    ) -> Result<ActiveSetSolution> {
         for (arg, v, len) in [
             ("g", g, self.n),
             ("b_eq", b_eq, self.m_eq),
@@ -186,28 +253,26 @@ impl ActiveSetQp {
             }
             ensure_finite(arg, v.iter())?;
         }
+        if let Some(&row) = warm.iter().find(|&&row| row >= self.m_in) {
+            return Err(HdmpcError::invalid(
+                "warm",
+                format!("row indices below {} (got {row})", self.m_in),
+            ));
+        }
         for (beta, b) in self.beta.iter_mut().zip(b_eq.iter().chain(b_in)) {
             *beta = -b;
         }
-        self.j.copy_from(&self.l_inv_t);
-        self.u.clear();
-        self.active.clear();
-        self.is_active.fill(false);
-
-        let n = self.n;
-        let js = self.j.as_slice();
-        for (dk, col) in self.d.iter_mut().zip(js.chunks_exact(n)) {
-            *dk = dot(col, g);
-        }
-        self.x.fill(0.0);
-        for (&dk, col) in self.d.iter().zip(js.chunks_exact(n)) {
-            axpy(-dk, col, &mut self.x);
+        for (gk, &k) in self.g.iter_mut().zip(&self.perm) {
+            *gk = g[k];
         }
 
         let mut iterations = 0;
-        let outcome = self.run(&mut iterations);
-        let infeasible = matches!(outcome, Outcome::Infeasible);
-        let converged = matches!(outcome, Outcome::Optimal) && self.x.iter().all(|v| v.is_finite());
+        let mut outcome = self.run(warm, &mut iterations);
+        let cold_restart = !warm.is_empty() && outcome != Outcome::Optimal;
+        if cold_restart {
+            outcome = self.run(&[], &mut iterations);
+        }
+        let converged = outcome == Outcome::Optimal && self.x.iter().all(|v| v.is_finite());
         let mut active: Vec<usize> = self
             .active
             .iter()
@@ -221,17 +286,29 @@ impl ActiveSetQp {
                 multipliers[row - self.m_eq] = u;
             }
         }
+        let mut x = vec![0.0; self.n];
+        for (&k, &v) in self.perm.iter().zip(&self.x) {
+            x[k] = v;
+        }
         Ok(ActiveSetSolution {
-            x: self.x.clone(),
+            x,
             iterations,
             converged,
-            infeasible,
+            infeasible: outcome == Outcome::Infeasible,
+            cold_restart,
             active,
             multipliers,
         })
     }
 
-    fn run(&mut self, iterations: &mut u32) -> Outcome {
+    /// One attempt from the empty active set plus the warm rows; `iterations` counts on.
+    fn run(&mut self, warm: &[usize], iterations: &mut u32) -> Outcome {
+        self.j.copy_from(&self.l_inv_t);
+        self.u.clear();
+        self.active.clear();
+        self.is_active.fill(false);
+        self.minimise_on_active_set();
+
         // Equalities go in first with full steps of either sign; their multipliers are free, so
         // they never block a dual step and are never dropped.
         for e in 0..self.m_eq {
@@ -254,6 +331,9 @@ impl ActiveSetQp {
             }
         }
         let n_eq_active = self.active.len();
+        if !warm.is_empty() {
+            self.enter_warm_set(warm, n_eq_active, iterations);
+        }
 
         loop {
             let Some(p) = self.most_violated() else {
@@ -297,6 +377,66 @@ impl ActiveSetQp {
         }
     }
 
+    /// Factorises the warm rows into (J, R) by the same rotations as an add, without dual
+    /// steps, then drops rows with a negative multiplier (most negative first) until the
+    /// minimiser on the remaining working set is dual feasible: the starting point Goldfarb and
+    /// Idnani's method needs, reached in one pass instead of one dual step per row.
+    fn enter_warm_set(&mut self, warm: &[usize], n_eq_active: usize, iterations: &mut u32) {
+        for &row in warm {
+            let p = self.m_eq + row;
+            if !self.is_active[p] && self.directions(p).is_some() {
+                self.add(p, 0.0);
+                *iterations += 1;
+            }
+        }
+        loop {
+            self.minimise_on_active_set();
+            let most_negative = (n_eq_active..self.active.len())
+                .filter(|&pos| self.u[pos] < 0.0)
+                .min_by(|&a, &b| self.u[a].total_cmp(&self.u[b]));
+            match most_negative {
+                Some(pos) => {
+                    self.remove(pos);
+                    *iterations += 1;
+                }
+                None => break,
+            }
+        }
+    }
+
+    /// x and u of the active set held as equalities, from the factors: with w = R⁻ᵀβ_A,
+    /// x = J₁w − J₂J₂ᵀg and Ru = w + J₁ᵀg (from JᵀN_A = [R; 0] and H⁻¹ = JJᵀ).
+    fn minimise_on_active_set(&mut self) {
+        let (n, q) = (self.n, self.active.len());
+        let js = self.j.as_slice();
+        let rs = self.r.as_slice();
+        // d = Jᵀg, step_u = w: both are scratch here.
+        for (dk, col) in self.d.iter_mut().zip(js.chunks_exact(n)) {
+            *dk = dot(col, &self.g);
+        }
+        for c in 0..q {
+            let col = &rs[c * n..c * n + c + 1];
+            let w = self.beta[self.active[c]] - dot(&col[..c], &self.step_u[..c]);
+            self.step_u[c] = w / col[c];
+        }
+        self.x.fill(0.0);
+        for (k, col) in js.chunks_exact(n).enumerate() {
+            let coef = if k < q { self.step_u[k] } else { -self.d[k] };
+            axpy(coef, col, &mut self.x);
+        }
+        self.u.clear();
+        self.u
+            .extend(self.step_u[..q].iter().zip(&self.d).map(|(w, jg)| w + jg));
+        for c in (0..q).rev() {
+            let col = &rs[c * n..c * n + c + 1];
+            self.u[c] /= col[c];
+            let v = self.u[c];
+            for (s, &rij) in self.u[..c].iter_mut().zip(&col[..c]) {
+                *s -= rij * v;
+            }
+        }
+    }
+
     fn x_scale(&self) -> f64 {
         self.x.iter().fold(1.0, |acc, v| acc.max(v.abs()))
     }
@@ -307,8 +447,8 @@ impl ActiveSetQp {
 
     /// nᵢᵀx − βᵢ = bᵢ − aᵢᵀx: negative when row i is violated.
     fn slack(&self, i: usize) -> f64 {
-        let n = self.n;
-        dot(&self.normals.as_slice()[i * n..(i + 1) * n], &self.x) - self.beta[i]
+        let (first, values) = self.normals.row(i);
+        dot(values, &self.x[first..first + values.len()]) - self.beta[i]
     }
 
     /// The inactive inequality with the largest violation per unit row norm, so that the choice
@@ -342,10 +482,10 @@ impl ActiveSetQp {
     /// primal direction z = J₂d₂; returns ‖d₂‖² = zᵀnₚ in that case.
     fn directions(&mut self, p: usize) -> Option<f64> {
         let (n, q) = (self.n, self.active.len());
-        let np = &self.normals.as_slice()[p * n..(p + 1) * n];
+        let (first, np) = self.normals.row(p);
         let js = self.j.as_slice();
         for (dk, col) in self.d.iter_mut().zip(js.chunks_exact(n)) {
-            *dk = dot(col, np);
+            *dk = dot(&col[first..first + np.len()], np);
         }
 
         let rs = self.r.as_slice();
@@ -424,6 +564,24 @@ impl ActiveSetQp {
         self.u.remove(pos);
         self.is_active[dropped] = false;
     }
+}
+
+/// The variables ordered by how many general rows (two or more nonzeros) touch them, most
+/// first, ties in the caller's order: rows that share a dense core then start at column 0, and
+/// the condensed MPC's stage rows become prefixes.
+fn prefix_order(rows: &[Vec<f64>], n: usize) -> Vec<usize> {
+    let mut touched = vec![0usize; n];
+    for row in rows
+        .iter()
+        .filter(|r| r.iter().filter(|v| **v != 0.0).count() > 1)
+    {
+        for (count, v) in touched.iter_mut().zip(row) {
+            *count += usize::from(*v != 0.0);
+        }
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by_key(|&k| Reverse(touched[k]));
+    order
 }
 
 /// (cos, sin, r) with [cos sin; −sin cos]·(a, b) = (r, 0); None when b is already zero.
@@ -556,7 +714,7 @@ pub(crate) mod tests {
         let h = rng.spd(n);
         let g = rng.vector(n);
         let mut qp = ActiveSetQp::new(h.clone(), none(n), none(n), 10).unwrap();
-        let sol = qp.solve(&g, &[], &[]).unwrap();
+        let sol = qp.solve(&g, &[], &[], &[]).unwrap();
         let expected = -h.cholesky().unwrap().solve(&DVector::from_column_slice(&g));
         assert!(sol.converged && sol.iterations == 0 && sol.active.is_empty());
         let err = (DVector::from_column_slice(&sol.x) - expected).amax();
@@ -571,7 +729,7 @@ pub(crate) mod tests {
         let a_in = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 0.0]);
         let mut qp = ActiveSetQp::new(h, none(2), a_in, 10).unwrap();
         assert_eq!((qp.n_variables(), qp.n_constraints()), (2, 2));
-        let sol = qp.solve(&[-4.0, -2.0], &[], &[1.0, 5.0]).unwrap();
+        let sol = qp.solve(&[-4.0, -2.0], &[], &[1.0, 5.0], &[]).unwrap();
         assert!(sol.converged && !sol.infeasible);
         assert_eq!(sol.active, vec![0]);
         assert_eq!(sol.iterations, 1);
@@ -594,7 +752,7 @@ pub(crate) mod tests {
         };
         let mut qp = ActiveSetQp::new(pb.h.clone(), none(2), a_in, 10).unwrap();
         let (g, b) = ([-1.0, -2.0], [0.0; 3]);
-        let sol = qp.solve(&g, &[], &b).unwrap();
+        let sol = qp.solve(&g, &[], &b, &[]).unwrap();
         assert_kkt(&qp, &pb, &g, &[], &b, &sol);
         assert!(sol.x.iter().all(|v| v.abs() < 1e-12));
     }
@@ -622,7 +780,7 @@ pub(crate) mod tests {
                     dense.iter().map(|v| v + 0.5 * (rng.next() + 1.0)).collect();
                 b_in.resize(m + 2 * n, 1.0);
                 let g: Vec<f64> = rng.vector(n).iter().map(|v| 20.0 * v).collect();
-                let sol = qp.solve(&g, &b_eq, &b_in).unwrap();
+                let sol = qp.solve(&g, &b_eq, &b_in, &[]).unwrap();
                 assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &sol);
                 total_active += sol.active.len();
             }
@@ -632,13 +790,85 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn any_warm_set_gives_the_cold_solution() {
+        let mut rng = Lcg(3);
+        let (n, m) = (12, 30);
+        let mut warm_starts_kept = 0;
+        for trial in 0..30 {
+            let m_eq = if trial % 3 == 0 { 2 } else { 0 };
+            let pb = Problem {
+                h: rng.spd(n),
+                a_eq: rng.matrix(m_eq, n),
+                a_in: boxed(&rng.matrix(m, n)),
+            };
+            let mut qp =
+                ActiveSetQp::new(pb.h.clone(), pb.a_eq.clone(), pb.a_in.clone(), 500).unwrap();
+            let x_feas = DVector::from_vec(rng.vector(n)) * 0.5;
+            let b_eq: Vec<f64> = (&pb.a_eq * &x_feas).iter().copied().collect();
+            let mut b_in: Vec<f64> = (&pb.a_in * &x_feas)
+                .rows(0, m)
+                .iter()
+                .map(|v| v + 0.3)
+                .collect();
+            b_in.resize(m + 2 * n, 1.0);
+            let g: Vec<f64> = rng.vector(n).iter().map(|v| 20.0 * v).collect();
+            let cold = qp.solve(&g, &b_eq, &b_in, &[]).unwrap();
+            assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &cold);
+            // The exact set, the exact set with every other row added, and a random one (which
+            // may hold more rows than variables and dependent ones).
+            let everything: Vec<usize> = (0..m + 2 * n).collect();
+            let random: Vec<usize> = everything
+                .iter()
+                .copied()
+                .filter(|_| rng.next() > 0.3)
+                .collect();
+            for warm in [cold.active.clone(), everything, random] {
+                let sol = qp.solve(&g, &b_eq, &b_in, &warm).unwrap();
+                assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &sol);
+                let dx = sol
+                    .x
+                    .iter()
+                    .zip(&cold.x)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                assert!(dx < 1e-9, "warm and cold differ by {dx}");
+                warm_starts_kept += usize::from(!sol.cold_restart);
+            }
+            // From its own active set the warm start needs no dual step.
+            let again = qp.solve(&g, &b_eq, &b_in, &cold.active).unwrap();
+            assert!(!again.cold_restart && again.active == cold.active);
+        }
+        assert_eq!(
+            warm_starts_kept, 90,
+            "a warm start was abandoned on a feasible problem"
+        );
+    }
+
+    #[test]
+    fn an_infeasible_problem_restarts_cold_and_says_so() {
+        let a_in = DMatrix::from_row_slice(3, 2, &[1.0, 0.0, -1.0, 0.0, 0.0, 1.0]);
+        let mut qp = ActiveSetQp::new(DMatrix::identity(2, 2), none(2), a_in, 10).unwrap();
+        let sol = qp
+            .solve(&[0.0, 0.0], &[], &[-1.0, -1.0, 1.0], &[2, 0])
+            .unwrap();
+        assert!(
+            sol.infeasible && !sol.converged && sol.cold_restart,
+            "{sol:?}"
+        );
+        let err = qp
+            .solve(&[0.0, 0.0], &[], &[1.0, 1.0, 1.0], &[3])
+            .unwrap_err();
+        assert!(err.to_string().starts_with("warm"), "{err}");
+    }
+
+    #[test]
     fn contradictory_bounds_are_infeasible() {
         let a_in = DMatrix::from_row_slice(2, 1, &[1.0, -1.0]);
         let mut qp = ActiveSetQp::new(DMatrix::identity(1, 1), none(1), a_in, 10).unwrap();
-        let sol = qp.solve(&[0.0], &[], &[-1.0, -1.0]).unwrap();
+        let sol = qp.solve(&[0.0], &[], &[-1.0, -1.0], &[]).unwrap();
         assert!(sol.infeasible && !sol.converged, "{sol:?}");
         // The same solver still works once the data are consistent.
-        let sol = qp.solve(&[0.0], &[], &[-1.0, 2.0]).unwrap();
+        let sol = qp.solve(&[0.0], &[], &[-1.0, 2.0], &[]).unwrap();
         assert!(sol.converged && (sol.x[0] + 1.0).abs() < 1e-14);
     }
 
@@ -650,14 +880,14 @@ pub(crate) mod tests {
         let mut b_in = vec![1.0; 5];
         b_in[4] = -3.0;
         let mut qp = ActiveSetQp::new(DMatrix::identity(2, 2), none(2), a_in.clone(), 20).unwrap();
-        let sol = qp.solve(&[0.3, -0.1], &[], &b_in).unwrap();
+        let sol = qp.solve(&[0.3, -0.1], &[], &b_in, &[]).unwrap();
         assert!(sol.infeasible && !sol.converged, "{sol:?}");
 
         let a_eq = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 2.0, 0.0]);
         let mut qp = ActiveSetQp::new(DMatrix::identity(2, 2), a_eq, none(2), 20).unwrap();
-        let sol = qp.solve(&[0.0, 0.0], &[1.0, 3.0], &[]).unwrap();
+        let sol = qp.solve(&[0.0, 0.0], &[1.0, 3.0], &[], &[]).unwrap();
         assert!(sol.infeasible && !sol.converged, "{sol:?}");
-        let sol = qp.solve(&[0.0, 0.0], &[1.0, 2.0], &[]).unwrap();
+        let sol = qp.solve(&[0.0, 0.0], &[1.0, 2.0], &[], &[]).unwrap();
         assert!(sol.converged && (sol.x[0] - 1.0).abs() < 1e-14, "{sol:?}");
     }
 
@@ -681,7 +911,7 @@ pub(crate) mod tests {
             let b_eq: Vec<f64> = (&pb.a_eq * &x_feas).iter().copied().collect();
             let b_in: Vec<f64> = (&pb.a_in * &x_feas).iter().map(|v| v + 0.2).collect();
             let g: Vec<f64> = rng.vector(n).iter().map(|v| 1e3 * v).collect();
-            let sol = qp.solve(&g, &b_eq, &b_in).unwrap();
+            let sol = qp.solve(&g, &b_eq, &b_in, &[]).unwrap();
             assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &sol);
         }
     }
@@ -690,7 +920,7 @@ pub(crate) mod tests {
     fn iteration_cap_is_reported() {
         let mut qp =
             ActiveSetQp::new(DMatrix::identity(2, 2), none(2), DMatrix::identity(2, 2), 1).unwrap();
-        let sol = qp.solve(&[-1.0, -1.0], &[], &[0.0, 0.0]).unwrap();
+        let sol = qp.solve(&[-1.0, -1.0], &[], &[0.0, 0.0], &[]).unwrap();
         assert!(
             !sol.converged && !sol.infeasible && sol.iterations == 1,
             "{sol:?}"
@@ -723,15 +953,15 @@ pub(crate) mod tests {
         ));
         let mut qp = ActiveSetQp::new(id(), DMatrix::zeros(0, 0), id(), 10).unwrap();
         assert!(matches!(
-            qp.solve(&[0.0], &[], &[1.0, 1.0]),
+            qp.solve(&[0.0], &[], &[1.0, 1.0], &[]),
             Err(HdmpcError::Dimension { arg: "g", .. })
         ));
         assert!(matches!(
-            qp.solve(&[0.0, 0.0], &[], &[1.0]),
+            qp.solve(&[0.0, 0.0], &[], &[1.0], &[]),
             Err(HdmpcError::Dimension { arg: "b_in", .. })
         ));
         assert_eq!(
-            qp.solve(&[0.0, f64::NAN], &[], &[1.0, 1.0]),
+            qp.solve(&[0.0, f64::NAN], &[], &[1.0, 1.0], &[]),
             Err(HdmpcError::NonFinite { arg: "g" })
         );
     }

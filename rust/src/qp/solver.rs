@@ -269,7 +269,7 @@ impl Engine {
             }
             Self::ActiveSet(dense) => {
                 let DenseEngine { solver, hessian } = dense.as_mut();
-                let sol = solver.solve(q, &b[..n_eq], &b[n_eq..])?;
+                let sol = solver.solve(q, &b[..n_eq], &b[n_eq..], &[])?;
                 let z = DVector::from_column_slice(&sol.x);
                 let linear: f64 = z.iter().zip(q).map(|(a, b)| a * b).sum();
                 let objective = 0.5 * z.dot(&(&*hessian * &z)) + linear;
