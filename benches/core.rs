@@ -125,6 +125,48 @@ fn qp_long_horizon(c: &mut Criterion) {
     group.finish();
 }
 
+/// The engines `solver="auto"` chooses between, on the four-tank regulation QP and one agent's
+/// QP (N = 10 is the distributed schemes' local QP), for the measured table of benches/README.md.
+fn qp_auto_table(c: &mut Criterion) {
+    let mut group = c.benchmark_group("qp_auto_table");
+    let xs = states(64);
+    let variants = [
+        (Form::Condensed, Backend::ActiveSet, true, "active_set_warm"),
+        (
+            Form::Condensed,
+            Backend::ActiveSet,
+            false,
+            "active_set_cold",
+        ),
+        (Form::Sparse, Backend::Riccati, true, "riccati_sparse"),
+    ];
+    for horizon in [5, 10, 25, 100] {
+        for (form, backend, warm_start, id) in variants {
+            let options = SolverOptions {
+                backend,
+                warm_start,
+                ..Default::default()
+            };
+            if horizon != 10 {
+                let spec = fourtank_regulation_spec(horizon).unwrap();
+                let qp = ParametricQp::build(&spec, form).unwrap();
+                bench_solver(&mut group, id, horizon, qp, options.clone(), &xs, 4);
+            }
+            let qp = ParametricQp::build(&agent_spec(horizon), form).unwrap();
+            bench_solver(
+                &mut group,
+                &format!("agent_{id}"),
+                horizon,
+                qp,
+                options,
+                &xs,
+                2,
+            );
+        }
+    }
+    group.finish();
+}
+
 fn bench_solver(
     group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
     id: &str,
@@ -189,6 +231,6 @@ fn closed_loop(c: &mut Criterion) {
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(2));
-    targets = plant_step, qp_solve, qp_long_horizon, qp_build, closed_loop
+    targets = plant_step, qp_solve, qp_long_horizon, qp_auto_table, qp_build, closed_loop
 }
 criterion_main!(benches);

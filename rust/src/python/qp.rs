@@ -1,6 +1,9 @@
-use super::convert::{matrix, py_rows, py_vector, values, vec_of, vector, IntoPyResult, Mat, Vec1};
+use super::convert::{
+    matrix, py_matrix, py_rows, py_vector, values, vec_of, vector, IntoPyResult, Mat, Vec1,
+};
 use crate::error::HdmpcError;
-use crate::qp::{Backend, Cone, ConicProgram as CoreConic};
+use crate::qp::active_set::ActiveSetQp as CoreActiveSet;
+use crate::qp::{csc_to_dense, Backend, Cone, ConicProgram as CoreConic};
 use crate::qp::{
     Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, ParametricQp, QpSolver, SolverOptions,
     Terminal, TrackingSpec,
@@ -56,7 +59,7 @@ pub struct MpcQp {
 #[pymethods]
 impl MpcQp {
     #[new]
-    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel", control_horizon=None))]
+    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel", control_horizon=None, warm_start=true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         a: PyReadonlyArray2<'_, f64>,
@@ -81,6 +84,7 @@ impl MpcQp {
         iterative_refinement: bool,
         solver: &str,
         control_horizon: Option<i64>,
+        warm_start: bool,
     ) -> PyResult<Self> {
         let horizon = usize::try_from(horizon).map_err(|_| {
             super::convert::to_py_err(HdmpcError::invalid("horizon", "an integer ≥ 1"))
@@ -128,6 +132,7 @@ impl MpcQp {
             tolerance,
             equilibrate,
             iterative_refinement,
+            warm_start,
         };
         let qp = ParametricQp::build(&spec, form).py()?;
         Ok(Self {
@@ -152,15 +157,7 @@ impl MpcQp {
         y_target: Option<PyReadonlyArray1<'_, f64>>,
         c_ss: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<MpcSolution> {
-        let params = MpcParams {
-            x0: x0.as_array().iter().copied().collect(),
-            x_ref: vec_of(&x_ref),
-            u_ref: vec_of(&u_ref),
-            c: vec_of(&c),
-            u_lin: vec_of(&u_lin),
-            y_target: vec_of(&y_target),
-            c_ss: vec_of(&c_ss),
-        };
+        let params = mpc_params(&x0, [&x_ref, &u_ref, &c, &u_lin, &y_target, &c_ss]);
         // Without the GIL while solving: agents of a distributed scheme may solve in parallel
         // threads (the data are copied out of the arrays above).
         let solver = &mut self.solver;
@@ -171,6 +168,38 @@ impl MpcQp {
             nx: qp.nx,
             nu: qp.nu,
         })
+    }
+
+    /// The QP a solve with these parameters hands its engine, dense: (H, q, A, b, n_eq) for
+    /// min ½zᵀHz + qᵀz s.t. the first n_eq rows of A z = b hold with equality and the rest
+    /// with ≤ (to give the very same problem to another solver).
+    #[pyo3(signature = (x0, x_ref=None, u_ref=None, c=None, u_lin=None, y_target=None, c_ss=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn dense_qp<'py>(
+        &mut self,
+        py: Python<'py>,
+        x0: PyReadonlyArray1<'_, f64>,
+        x_ref: Option<PyReadonlyArray1<'_, f64>>,
+        u_ref: Option<PyReadonlyArray1<'_, f64>>,
+        c: Option<PyReadonlyArray1<'_, f64>>,
+        u_lin: Option<PyReadonlyArray1<'_, f64>>,
+        y_target: Option<PyReadonlyArray1<'_, f64>>,
+        c_ss: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<(Mat<'py>, Vec1<'py>, Mat<'py>, Vec1<'py>, usize)> {
+        let params = mpc_params(&x0, [&x_ref, &u_ref, &c, &u_lin, &y_target, &c_ss]);
+        let (q, b) = self.solver.data(&params).py()?;
+        let (q, b) = (py_vector(py, q), py_vector(py, b));
+        let qp = self.solver.qp();
+        let upper = csc_to_dense(&qp.hessian_upper);
+        let hessian =
+            &upper + upper.transpose() - nalgebra::DMatrix::from_diagonal(&upper.diagonal());
+        Ok((
+            py_matrix(py, &hessian)?,
+            q,
+            py_matrix(py, &csc_to_dense(&qp.a))?,
+            b,
+            qp.n_eq,
+        ))
     }
 
     /// Forget the previous plan used by the fallback.
@@ -205,6 +234,22 @@ impl MpcQp {
             Form::Sparse => "sparse",
             Form::Condensed => "condensed",
         }
+    }
+}
+
+fn mpc_params(
+    x0: &PyReadonlyArray1<'_, f64>,
+    rest: [&Option<PyReadonlyArray1<'_, f64>>; 6],
+) -> MpcParams {
+    let [x_ref, u_ref, c, u_lin, y_target, c_ss] = rest;
+    MpcParams {
+        x0: x0.as_array().iter().copied().collect(),
+        x_ref: vec_of(x_ref),
+        u_ref: vec_of(u_ref),
+        c: vec_of(c),
+        u_lin: vec_of(u_lin),
+        y_target: vec_of(y_target),
+        c_ss: vec_of(c_ss),
     }
 }
 
@@ -254,6 +299,12 @@ impl MpcSolution {
         self.inner.fallback
     }
 
+    /// The active-set solver's warm start failed and it solved again from cold.
+    #[getter]
+    fn cold_restart(&self) -> bool {
+        self.inner.cold_restart
+    }
+
     /// The plan relies on the state-bound slack (beyond 1e-6 in the state's units).
     #[getter]
     fn soft_violation(&self) -> bool {
@@ -296,7 +347,67 @@ impl MpcSolution {
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<MpcQp>()?;
     m.add_class::<MpcSolution>()?;
+    m.add_class::<ActiveSetQp>()?;
     m.add_class::<ConicProgram>()
+}
+
+/// The dense dual active-set solver on its own: min ½xᵀHx + gᵀx s.t. A_eq x = b_eq,
+/// A_in x ≤ b_in, H fixed and factorised once (H positive definite).
+#[pyclass(module = "hdmpc._core")]
+pub struct ActiveSetQp {
+    inner: CoreActiveSet,
+}
+
+#[pymethods]
+impl ActiveSetQp {
+    #[new]
+    #[pyo3(signature = (h, a_eq, a_in, max_iter=1000))]
+    fn new(
+        h: PyReadonlyArray2<'_, f64>,
+        a_eq: PyReadonlyArray2<'_, f64>,
+        a_in: PyReadonlyArray2<'_, f64>,
+        max_iter: u32,
+    ) -> PyResult<Self> {
+        let inner = CoreActiveSet::new(matrix(&h), matrix(&a_eq), matrix(&a_in), max_iter).py()?;
+        Ok(Self { inner })
+    }
+
+    /// Returns (x, status, active rows of A_in, multipliers of A_in's rows, iterations,
+    /// cold_restart); status is "solved", "infeasible" or "max_iterations". `warm` is a working
+    /// set of A_in's rows to start from (any set: unusable rows are left out).
+    #[pyo3(signature = (g, b_eq, b_in, warm=None))]
+    #[allow(clippy::type_complexity)]
+    fn solve<'py>(
+        &mut self,
+        py: Python<'py>,
+        g: PyReadonlyArray1<'_, f64>,
+        b_eq: PyReadonlyArray1<'_, f64>,
+        b_in: PyReadonlyArray1<'_, f64>,
+        warm: Option<Vec<usize>>,
+    ) -> PyResult<(Vec1<'py>, &'static str, Vec<usize>, Vec1<'py>, u32, bool)> {
+        let sol = self
+            .inner
+            .solve(
+                &values(&g),
+                &values(&b_eq),
+                &values(&b_in),
+                &warm.unwrap_or_default(),
+            )
+            .py()?;
+        let status = match (sol.converged, sol.infeasible) {
+            (true, _) => "solved",
+            (false, true) => "infeasible",
+            (false, false) => "max_iterations",
+        };
+        Ok((
+            py_vector(py, &sol.x),
+            status,
+            sol.active,
+            py_vector(py, &sol.multipliers),
+            sol.iterations,
+            sol.cold_restart,
+        ))
+    }
 }
 
 fn parse_cones(cones: Vec<(String, usize)>) -> PyResult<Vec<Cone>> {

@@ -90,6 +90,12 @@ pub struct ActiveSetQp {
     u: Vec<f64>,
     active: Vec<usize>,
     is_active: Vec<bool>,
+    /// Scratch: the rows of the warm set being entered.
+    in_warm: Vec<bool>,
+    /// Active equalities (the leading entries of `active`).
+    n_eq_active: usize,
+    /// The factors hold the converged active set of the last solve, with every equality in.
+    factors_reusable: bool,
 }
 
 /// Result of one solve.
@@ -213,6 +219,9 @@ impl ActiveSetQp {
             u: Vec::with_capacity(n),
             active: Vec::with_capacity(n),
             is_active: vec![false; m],
+            in_warm: vec![false; m],
+            n_eq_active: 0,
+            factors_reusable: false,
         })
     }
 
@@ -301,26 +310,46 @@ impl ActiveSetQp {
         })
     }
 
-    /// One attempt from the empty active set plus the warm rows; `iterations` counts on.
+    /// One attempt; `iterations` counts on. A warm attempt after a converged solve keeps that
+    /// solve's factors and edits them into the warm set's (rows dropped, then rows added);
+    /// otherwise it starts from the empty active set.
     fn run(&mut self, warm: &[usize], iterations: &mut u32) -> Outcome {
+        let keep_factors = !warm.is_empty() && self.factors_reusable;
+        self.factors_reusable = false;
+        if !keep_factors {
+            if let Err(outcome) = self.start_cold(iterations) {
+                return outcome;
+            }
+        }
+        let n_eq_active = self.n_eq_active;
+        if !warm.is_empty() {
+            self.enter_warm_set(warm, n_eq_active, iterations);
+        }
+        let outcome = self.price_and_step(n_eq_active, iterations);
+        // A dependent equality was skipped against its b_eq of this solve: the next one must
+        // check it again, from cold.
+        self.factors_reusable = outcome == Outcome::Optimal && n_eq_active == self.m_eq;
+        outcome
+    }
+
+    /// The unconstrained minimiser, then the equalities with full steps of either sign; their
+    /// multipliers are free, so they never block a dual step and are never dropped.
+    fn start_cold(&mut self, iterations: &mut u32) -> std::result::Result<(), Outcome> {
         self.j.copy_from(&self.l_inv_t);
         self.u.clear();
         self.active.clear();
         self.is_active.fill(false);
         self.minimise_on_active_set();
-
-        // Equalities go in first with full steps of either sign; their multipliers are free, so
-        // they never block a dual step and are never dropped.
         for e in 0..self.m_eq {
             let x_scale = self.x_scale();
             let slack = self.slack(e);
             match self.directions(e) {
                 // A dependent equality is either implied by the earlier ones or contradicts them.
                 None if slack.abs() <= self.tolerance(e, x_scale) => continue,
-                None => return Outcome::Infeasible,
+                None => return Err(Outcome::Infeasible),
                 Some(d2sq) => {
                     if *iterations >= self.max_iter {
-                        return Outcome::IterationLimit;
+                        return Err(Outcome::IterationLimit);
                     }
                     let t = -slack / d2sq;
                     self.dual_step(t, self.active.len());
@@ -330,11 +359,13 @@ impl ActiveSetQp {
                 }
             }
         }
-        let n_eq_active = self.active.len();
-        if !warm.is_empty() {
-            self.enter_warm_set(warm, n_eq_active, iterations);
-        }
+        self.n_eq_active = self.active.len();
+        Ok(())
+    }
 
+    /// Goldfarb and Idnani's iteration from a dual feasible (x, active set): add the most
+    /// violated row, dropping the rows whose multipliers reach zero on the way.
+    fn price_and_step(&mut self, n_eq_active: usize, iterations: &mut u32) -> Outcome {
         loop {
             let Some(p) = self.most_violated() else {
                 return Outcome::Optimal;
@@ -377,11 +408,22 @@ impl ActiveSetQp {
         }
     }
 
-    /// Factorises the warm rows into (J, R) by the same rotations as an add, without dual
-    /// steps, then drops rows with a negative multiplier (most negative first) until the
-    /// minimiser on the remaining working set is dual feasible: the starting point Goldfarb and
-    /// Idnani's method needs, reached in one pass instead of one dual step per row.
+    /// Edits the factors into those of the warm rows by the same rotations as an add or a drop,
+    /// without dual steps, then drops the rows with negative multipliers (all at once, until
+    /// none is left) so that the minimiser on the remaining working set is dual feasible: the
+    /// starting point Goldfarb and Idnani's method needs, reached without one dual step per row.
     fn enter_warm_set(&mut self, warm: &[usize], n_eq_active: usize, iterations: &mut u32) {
+        self.in_warm.fill(false);
+        for &row in warm {
+            self.in_warm[self.m_eq + row] = true;
+        }
+        // Drops first: they shrink the factors that the adds then rotate.
+        for pos in (n_eq_active..self.active.len()).rev() {
+            if !self.in_warm[self.active[pos]] {
+                self.remove(pos);
+                *iterations += 1;
+            }
+        }
         for &row in warm {
             let p = self.m_eq + row;
             if !self.is_active[p] && self.directions(p).is_some() {
@@ -391,15 +433,15 @@ impl ActiveSetQp {
         }
         loop {
             self.minimise_on_active_set();
-            let most_negative = (n_eq_active..self.active.len())
-                .filter(|&pos| self.u[pos] < 0.0)
-                .min_by(|&a, &b| self.u[a].total_cmp(&self.u[b]));
-            match most_negative {
-                Some(pos) => {
+            let before = self.active.len();
+            for pos in (n_eq_active..before).rev() {
+                if self.u[pos] < 0.0 {
                     self.remove(pos);
                     *iterations += 1;
                 }
-                None => break,
+            }
+            if self.active.len() == before {
+                break;
             }
         }
     }
@@ -584,13 +626,18 @@ fn prefix_order(rows: &[Vec<f64>], n: usize) -> Vec<usize> {
     order
 }
 
-/// (cos, sin, r) with [cos sin; −sin cos]·(a, b) = (r, 0); None when b is already zero.
+/// (cos, sin, r) with [cos sin; −sin cos]·(a, b) = (r, 0); None when b is already zero. The
+/// pair is scaled to unit size first: for subnormal a and b (warm-started factors meet entries
+/// near 1e-316) their hypot loses bits, and cos² + sin² fell 2e-9 short of 1, which rotated J
+/// out of H⁻¹ = JJᵀ within a few dozen solves.
 fn givens(a: f64, b: f64) -> Option<(f64, f64, f64)> {
     if b == 0.0 {
         return None;
     }
-    let h = a.hypot(b);
-    Some((a / h, b / h, h))
+    let scale = a.abs().max(b.abs());
+    let (a1, b1) = (a / scale, b / scale);
+    let h = a1.hypot(b1);
+    Some((a1 / h, b1 / h, h * scale))
 }
 
 /// Applies the rotation to columns k and k + 1 of the column-major n×n matrix in `m`, so that
@@ -604,8 +651,24 @@ fn rotate_columns(m: &mut [f64], n: usize, k: usize, cos: f64, sin: f64) {
     }
 }
 
+/// Four running sums: one sum is a serial chain of dependent adds that the compiler may not
+/// reorder, and pricing the rows is mostly dot products.
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let len = a.len().min(b.len());
+    let (a4, b4) = (a[..len].chunks_exact(4), b[..len].chunks_exact(4));
+    let tail: f64 = a4
+        .remainder()
+        .iter()
+        .zip(b4.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    let mut sums = [0.0; 4];
+    for (x, y) in a4.zip(b4) {
+        for k in 0..4 {
+            sums[k] += x[k] * y[k];
+        }
+    }
+    (sums[0] + sums[1]) + (sums[2] + sums[3]) + tail
 }
 
 fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
@@ -859,6 +922,18 @@ pub(crate) mod tests {
             .solve(&[0.0, 0.0], &[], &[1.0, 1.0, 1.0], &[3])
             .unwrap_err();
         assert!(err.to_string().starts_with("warm"), "{err}");
+    }
+
+    #[test]
+    fn rotations_of_subnormal_pairs_stay_orthogonal() {
+        // The pair a warm-started four-tank solve met at N = 100.
+        let (c, s, h) = givens(-5.8269182e-316, 3.7625026e-317).unwrap();
+        assert!(
+            (c * c + s * s - 1.0).abs() <= 4.0 * f64::EPSILON,
+            "{}",
+            c * c + s * s - 1.0
+        );
+        assert!((h - 5.8390530e-316).abs() <= 1e-7 * h);
     }
 
     #[test]

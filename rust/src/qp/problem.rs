@@ -312,6 +312,55 @@ pub struct ParametricQp {
     pub state_p: CscMatrix<f64>,
     /// The state-bound rows among the inequalities (their multipliers price the states).
     pub state_rows: Vec<StateRow>,
+    pub row_shift: RowShift,
+}
+
+/// Where each inequality row goes when the plan moves on by one sample: the warm start of the
+/// active-set solver. A bound active at stage k is expected at stage k − 1 next sample, and one
+/// at the last stage at both (the shifted plan repeats its last move); rows without a stage (the
+/// slack's sign, the steady-state bounds) stay.
+#[derive(Clone, Debug, Default)]
+pub struct RowShift {
+    earlier: Vec<Option<usize>>,
+    stays: Vec<bool>,
+}
+
+impl RowShift {
+    /// `keys[r]` = (kind, stage, slot) of inequality row r, None for rows without a stage.
+    fn new(keys: &[Option<(u8, usize, usize)>], last_stage: impl Fn(u8) -> usize) -> Self {
+        let index: std::collections::HashMap<_, _> = keys
+            .iter()
+            .enumerate()
+            .filter_map(|(r, key)| key.map(|key| (key, r)))
+            .collect();
+        let earlier = keys
+            .iter()
+            .map(|key| {
+                key.and_then(|(kind, stage, slot)| {
+                    let before = stage.checked_sub(1)?;
+                    index.get(&(kind, before, slot)).copied()
+                })
+            })
+            .collect();
+        let stays = keys
+            .iter()
+            .map(|key| key.map_or(true, |(kind, stage, _)| stage == last_stage(kind)))
+            .collect();
+        Self { earlier, stays }
+    }
+
+    /// The shifted working set of `active` (ascending, no repeats) into `out`.
+    pub fn shifted(&self, active: &[usize], out: &mut Vec<usize>) {
+        out.clear();
+        for &row in active {
+            out.extend(self.earlier[row]);
+            if self.stays[row] {
+                out.push(row);
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+    }
 }
 
 /// Rows of the stacked problem in the sparse variable space, each an affine map of (z, p).
@@ -386,6 +435,7 @@ struct Stacked {
     equality: Rows,
     inequality: Rows,
     state_rows: Vec<StateRow>,
+    row_shift: RowShift,
 }
 
 /// An inequality row bounding one predicted state: sign · x ≤ limit + ε.
@@ -535,15 +585,24 @@ impl Stacked {
             }
             added
         };
+        // (kind, stage, slot) per row for the warm start's shift: kind 0 inputs, 1 states.
+        let mut keys = Vec::new();
+        let key_rows = |keys: &mut Vec<_>, added: &[(usize, f64)], kind, stage, i| {
+            for &(r, sign) in added {
+                keys.resize(r + 1, None);
+                keys[r] = Some((kind, stage, 2 * i + usize::from(sign < 0.0)));
+            }
+        };
         for k in 0..nc {
             for i in 0..nu {
-                bound(
+                let added = bound(
                     &mut inequality,
                     ucol(k) + i,
                     spec.u_min[i],
                     spec.u_max[i],
                     None,
                 );
+                key_rows(&mut keys, &added, 0, k, i);
             }
         }
         let mut state_rows = Vec::new();
@@ -556,6 +615,7 @@ impl Stacked {
                     spec.x_max[i],
                     slack,
                 );
+                key_rows(&mut keys, &added, 1, k, i);
                 state_rows.extend(added.into_iter().map(|(r, sign)| StateRow {
                     row: r,
                     state: (k - 1) * nx + i,
@@ -587,6 +647,8 @@ impl Stacked {
             let r = inequality.grow(1);
             inequality.z[(r, s)] = -1.0;
         }
+        keys.resize(inequality.len, None);
+        let row_shift = RowShift::new(&keys, |kind| if kind == 0 { nc - 1 } else { n });
 
         Self {
             vars,
@@ -600,6 +662,7 @@ impl Stacked {
             equality: equality.finish(),
             inequality: inequality.finish(),
             state_rows,
+            row_shift,
         }
     }
 
@@ -682,6 +745,7 @@ impl Stacked {
             equality: substitute_constraint(equality),
             inequality: substitute_constraint(inequality),
             state_rows: self.state_rows,
+            row_shift: self.row_shift,
         };
         (condensed, state_w, state_p)
     }
@@ -745,6 +809,7 @@ impl Stacked {
             state_z: csc_from_dense(&state_z, false),
             state_p: csc_from_dense(&state_p, false),
             state_rows: self.state_rows,
+            row_shift: self.row_shift,
         }
     }
 }

@@ -2,7 +2,7 @@
 
 use super::active_set::ActiveSetQp;
 use super::csc::{csc_matvec_add, csc_to_dense};
-use super::problem::{MpcParams, ParametricQp};
+use super::problem::{MpcParams, ParametricQp, RowShift};
 use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
 use clarabel::solver::{
@@ -44,6 +44,9 @@ pub struct SolverOptions {
     /// Clarabel's KKT iterative refinement: robust on ill-conditioned KKT systems, and ~40 % of
     /// the solve time on the small four-tank QPs (measured, benches/README.md).
     pub iterative_refinement: bool,
+    /// The active-set solver starts from the last solve's active set (shifted by one stage when
+    /// the initial state moved); off, every solve starts from the unconstrained minimiser.
+    pub warm_start: bool,
 }
 
 impl Default for SolverOptions {
@@ -54,6 +57,7 @@ impl Default for SolverOptions {
             tolerance: 1e-8,
             equilibrate: true,
             iterative_refinement: true,
+            warm_start: true,
         }
     }
 }
@@ -144,6 +148,8 @@ pub struct MpcSolution {
     /// The solve gave no usable plan: `inputs`/`states` are the previous plan shifted by one
     /// sample (last input repeated), or the input closest to 0 within its bounds at the start.
     pub fallback: bool,
+    /// The active-set solver's warm start failed and it solved again from cold.
+    pub cold_restart: bool,
 }
 
 /// A plan whose slack exceeds this (in the state's units) counts as a soft-constraint event.
@@ -158,6 +164,11 @@ impl MpcSolution {
 struct DenseEngine {
     solver: ActiveSetQp,
     hessian: DMatrix<f64>,
+    row_shift: RowShift,
+    warm_start: bool,
+    /// Active rows of the last usable solve, empty after a failure or a reset.
+    last_active: Vec<usize>,
+    warm: Vec<usize>,
 }
 
 enum Engine {
@@ -174,6 +185,7 @@ struct EngineResult {
     status: QpStatus,
     iterations: u32,
     objective: f64,
+    cold_restart: bool,
 }
 
 impl Engine {
@@ -229,14 +241,37 @@ impl Engine {
                     ),
                     other => other,
                 })?;
-                Ok(Self::ActiveSet(Box::new(DenseEngine { solver, hessian })))
+                Ok(Self::ActiveSet(Box::new(DenseEngine {
+                    solver,
+                    hessian,
+                    row_shift: qp.row_shift.clone(),
+                    warm_start: options.warm_start,
+                    last_active: Vec::new(),
+                    warm: Vec::new(),
+                })))
             }
         }
     }
 
+    /// Drops what the engine carries from one solve to the next (the active set's warm start).
+    fn forget(&mut self) {
+        if let Self::ActiveSet(dense) = self {
+            dense.last_active.clear();
+        }
+    }
+
+    /// `new_sample`: the initial state moved since the last solve, so the active set's warm
+    /// start shifts the last active set by one stage; a re-solve of the same sample (an
+    /// iteration of a distributed scheme) starts from that set as it is.
     // Vec, not a slice: Clarabel's update_* are generic over a Sized data type.
     #[allow(clippy::ptr_arg)]
-    fn solve(&mut self, q: &Vec<f64>, b: &Vec<f64>, n_eq: usize) -> Result<EngineResult> {
+    fn solve(
+        &mut self,
+        q: &Vec<f64>,
+        b: &Vec<f64>,
+        n_eq: usize,
+        new_sample: bool,
+    ) -> Result<EngineResult> {
         match self {
             Self::Clarabel(solver) => {
                 solver
@@ -251,6 +286,7 @@ impl Engine {
                     status: QpStatus::from_clarabel(sol.status),
                     iterations: sol.iterations,
                     objective: sol.obj_val,
+                    cold_restart: false,
                 })
             }
             Self::Riccati(ipm) => {
@@ -265,11 +301,29 @@ impl Engine {
                     },
                     iterations: sol.iterations,
                     objective: sol.objective,
+                    cold_restart: false,
                 })
             }
             Self::ActiveSet(dense) => {
-                let DenseEngine { solver, hessian } = dense.as_mut();
-                let sol = solver.solve(q, &b[..n_eq], &b[n_eq..], &[])?;
+                let DenseEngine {
+                    solver,
+                    hessian,
+                    row_shift,
+                    warm_start,
+                    last_active,
+                    warm,
+                } = dense.as_mut();
+                if new_sample {
+                    row_shift.shifted(last_active, warm);
+                } else {
+                    warm.clone_from(last_active);
+                }
+                let sol = solver.solve(q, &b[..n_eq], &b[n_eq..], warm)?;
+                if sol.converged && *warm_start {
+                    last_active.clone_from(&sol.active);
+                } else {
+                    last_active.clear();
+                }
                 let z = DVector::from_column_slice(&sol.x);
                 let linear: f64 = z.iter().zip(q).map(|(a, b)| a * b).sum();
                 let objective = 0.5 * z.dot(&(&*hessian * &z)) + linear;
@@ -284,6 +338,7 @@ impl Engine {
                     status,
                     iterations: sol.iterations,
                     objective,
+                    cold_restart: sol.cold_restart,
                 })
             }
         }
@@ -298,6 +353,8 @@ pub struct QpSolver {
     b: Vec<f64>,
     /// Inputs and states of the last usable plan, for the fallback.
     last: Option<(Vec<f64>, Vec<f64>)>,
+    /// x0 of the last solve: an unchanged one marks a re-solve of the same sample.
+    last_x0: Vec<f64>,
 }
 
 impl QpSolver {
@@ -310,12 +367,14 @@ impl QpSolver {
             qp,
             engine,
             last: None,
+            last_x0: Vec::new(),
         })
     }
 
     /// Forget the previous plan (the next fallback starts from the hold input).
     pub fn reset(&mut self) {
         self.last = None;
+        self.engine.forget();
     }
 
     pub fn qp(&self) -> &ParametricQp {
@@ -338,11 +397,26 @@ impl QpSolver {
         self.solve_packed()
     }
 
+    /// The gradient q and right-hand side b the next solve with these parameters would hand its
+    /// engine (to give the same QP to another solver).
+    pub fn data(&mut self, params: &MpcParams) -> Result<(&[f64], &[f64])> {
+        params.pack_into(&self.qp.params, &mut self.p)?;
+        self.qp.fill_free_response(&mut self.p);
+        self.qp.fill_data(&self.p, &mut self.q, &mut self.b);
+        Ok((&self.q, &self.b))
+    }
+
     fn solve_packed(&mut self) -> Result<MpcSolution> {
         let qp = &self.qp;
         qp.fill_data(&self.p, &mut self.q, &mut self.b);
         let start = Instant::now();
-        let sol = self.engine.solve(&self.q, &self.b, qp.n_eq)?;
+        let x0 = &self.p[qp.params.x0.clone()];
+        let new_sample = self.last_x0 != x0;
+        if new_sample {
+            self.last_x0.clear();
+            self.last_x0.extend_from_slice(x0);
+        }
+        let sol = self.engine.solve(&self.q, &self.b, qp.n_eq, new_sample)?;
         let solve_time_s = start.elapsed().as_secs_f64();
         let z = &sol.z;
         let mut constant = vec![0.0; self.p.len()];
@@ -363,6 +437,7 @@ impl QpSolver {
             slack: qp.vars.slack.map_or(0.0, |s| z[s].max(0.0)),
             state_multipliers: qp.state_multipliers(&sol.duals),
             fallback: false,
+            cold_restart: sol.cold_restart,
         };
         if sol.status.is_usable() {
             self.last = Some((solution.inputs.clone(), solution.states.clone()));
