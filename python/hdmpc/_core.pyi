@@ -9,6 +9,7 @@ _F = NDArray[np.float64]
 
 __version__: str
 __all__ = [
+    "ActiveSetQp",
     "ConicProgram",
     "FourTank",
     "KalmanFilter",
@@ -100,6 +101,8 @@ class MpcSolution:
     @property
     def fallback(self) -> bool: ...
     @property
+    def cold_restart(self) -> bool: ...
+    @property
     def soft_violation(self) -> bool: ...
     @property
     def inputs(self) -> _F: ...
@@ -140,6 +143,7 @@ class MpcQp:
         iterative_refinement: bool = True,
         solver: str = "clarabel",
         control_horizon: Optional[int] = None,
+        warm_start: bool = True,
     ) -> MpcQp: ...
     def solve(
         self,
@@ -151,6 +155,16 @@ class MpcQp:
         y_target: Optional[_F] = None,
         c_ss: Optional[_F] = None,
     ) -> MpcSolution: ...
+    def dense_qp(
+        self,
+        x0: _F,
+        x_ref: Optional[_F] = None,
+        u_ref: Optional[_F] = None,
+        c: Optional[_F] = None,
+        u_lin: Optional[_F] = None,
+        y_target: Optional[_F] = None,
+        c_ss: Optional[_F] = None,
+    ) -> tuple[_F, _F, _F, _F, int]: ...
     def reset(self) -> None: ...
     @property
     def n_variables(self) -> int: ...
@@ -185,6 +199,13 @@ class OffsetFreeRegulator:
     def n_constraints(self) -> int: ...
     @property
     def solver(self) -> str: ...
+
+@final
+class ActiveSetQp:
+    def __new__(cls, h: _F, a_eq: _F, a_in: _F, max_iter: int = 1000) -> ActiveSetQp: ...
+    def solve(
+        self, g: _F, b_eq: _F, b_in: _F, warm: Optional[list[int]] = None
+    ) -> tuple[_F, str, list[int], _F, int, bool]: ...
 
 @final
 class ConicProgram:

@@ -79,7 +79,9 @@ class MpcProblem:
     a positive definite Hessian: use with `form="condensed"`), "riccati" (structured interior
     point whose cost grows linearly with N: `form="sparse"`, no tracking, no terminal equality),
     or "auto" (active-set when it applies and the QP has ≤ 60 variables, else Riccati where it
-    applies, else Clarabel). `solver_name` tells what is used.
+    applies, else Clarabel). `solver_name` tells what is used. `warm_start`: the active-set
+    solver starts from the last active set (shifted by one stage when x0 moved); off, from the
+    unconstrained minimiser every time (same solutions: tested).
     """
 
     def __init__(
@@ -101,6 +103,7 @@ class MpcProblem:
         iterative_refinement: bool = True,
         solver: SolverKind = "clarabel",
         control_horizon: Optional[int] = None,
+        warm_start: bool = True,
     ) -> None:
         nx, nu = model.nx, model.nu
         q_ = as_matrix("q", q, nx, nx)
@@ -141,6 +144,7 @@ class MpcProblem:
             iterative_refinement=bool(iterative_refinement),
             solver=solver,
             control_horizon=self.control_horizon,
+            warm_start=bool(warm_start),
         )
         self.counters = SolveCounters()
 
