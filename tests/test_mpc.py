@@ -163,17 +163,23 @@ def test_riccati_refuses_what_it_cannot_solve():
     with pytest.raises(ValueError, match="terminal equality"):
         MpcProblem(model, 3, np.eye(2), np.eye(1), *bounds, form="sparse", solver="riccati",
                    terminal="equality")
-    auto = MpcProblem(model, 70, np.eye(2), np.eye(1), *bounds, form="sparse", solver="auto")
-    assert auto.solver_name == "riccati"
+    auto = MpcProblem(model, 301, np.eye(2), np.eye(1), *bounds, form="condensed", solver="auto")
+    assert (auto.solver_name, auto.form) == ("riccati", "sparse")  # 302 moves: past the active set
 
 
-def test_auto_solver_falls_back_to_clarabel_for_a_singular_hessian():
+def test_auto_solver_picks_the_form_too_and_falls_back_to_clarabel():
     model = _double_integrator()
     bounds = ([-1.0] * 2, [1.0] * 2), ([-1.0], [1.0])
+    # The sparse Hessian is singular along x2, the condensed one is not: auto condenses.
     sparse = MpcProblem(model, 3, np.diag([1.0, 0.0]), np.eye(1), *bounds, form="sparse", solver="auto")
-    assert sparse.solver_name == "clarabel"  # the sparse Hessian is singular along x2
-    condensed = MpcProblem(model, 3, np.eye(2), np.eye(1), *bounds, form="condensed", solver="auto")
-    assert condensed.solver_name == "active-set"
+    assert (sparse.solver_name, sparse.form) == ("active-set", "condensed")
+    for form in ("sparse", "condensed"):
+        long = MpcProblem(model, 100, np.eye(2), np.eye(1), *bounds, form=form, solver="auto")
+        assert (long.solver_name, long.form) == ("active-set", "condensed")  # was Clarabel: 100×
+    # Tracking with a terminal equality: no Riccati structure, a singular condensed Hessian.
+    tracking = MpcProblem(model, 3, np.zeros((2, 2)), np.eye(1), *bounds, p=np.zeros((2, 2)), form="sparse",
+                          solver="auto", terminal="equality", tracking=(np.zeros((1, 2)), np.eye(1)))
+    assert (tracking.solver_name, tracking.form) == ("clarabel", "sparse")
     with pytest.raises(ValueError, match="solver"):
         MpcProblem(model, 3, np.diag([1.0, 0.0]), np.eye(1), *bounds, form="sparse", solver="active-set")
 

@@ -78,8 +78,10 @@ class MpcProblem:
     `solver`: "clarabel" (interior point, any problem), "active-set" (dense Goldfarb–Idnani, needs
     a positive definite Hessian: use with `form="condensed"`), "riccati" (structured interior
     point whose cost grows linearly with N: `form="sparse"`, no tracking, no terminal equality),
-    or "auto" (active-set when it applies and the QP has ≤ 60 variables, else Riccati where it
-    applies, else Clarabel). `solver_name` tells what is used. `warm_start`: the active-set
+    or "auto": form and solver by the measured table of benches/README.md, whatever `form` asks
+    (the condensed form with the active set where its Hessian is positive definite and it has
+    ≤ 300 variables, else the sparse form with Riccati where that applies, else Clarabel in
+    the form asked for). `solver_name` and `form` tell what is used. `warm_start`: the active-set
     solver starts from the last active set (shifted by one stage when x0 moved); off, from the
     unconstrained minimiser every time (same solutions: tested).
     """

@@ -81,8 +81,9 @@ class PlantDesign:
         return [i for i in range(self.tracked.shape[0]) if not np.delete(self.tracked[i], xs).any()]
 
 
-ACTIVE_SET_MAX_VARIABLES = 60
-"""Largest condensed QP given to the dense active-set solver (the Rust core's crossover)."""
+ACTIVE_SET_MAX_VARIABLES = 300
+"""Largest condensed QP given to the dense active-set solver (the Rust core's measured crossover
+with the Riccati method, `AUTO_ACTIVE_SET_MAX_VARIABLES`; benches/README.md)."""
 
 
 @dataclass(frozen=True)
@@ -101,9 +102,9 @@ class MpcTuning:
     """Tracking MPC: T = offset_weight · H P Hᵀ on ‖H x_s − y_t‖² (Limon et al. 2008 take
     T = 100 P; P is the LQR cost-to-go)."""
     form: str = "auto"
-    """"auto": condensed while the inputs over the horizon number ≤ 60 (the dense active-set
+    """"auto": condensed while the inputs over the horizon number ≤ 300 (the dense active-set
     solver's range), sparse beyond (the Riccati method's and Clarabel's banded KKT); or
-    "condensed" / "sparse"."""
+    "condensed" / "sparse". With `solver="auto"` the Rust core picks the form as well."""
     solver: SolverKind = "auto"
     """"auto": the dense active-set solver where the condensed Hessian is positive definite and
     small, the Riccati interior-point method on long sparse regulation QPs, Clarabel elsewhere

@@ -5,8 +5,8 @@ use crate::error::HdmpcError;
 use crate::qp::active_set::ActiveSetQp as CoreActiveSet;
 use crate::qp::{csc_to_dense, Backend, Cone, ConicProgram as CoreConic};
 use crate::qp::{
-    Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, ParametricQp, QpSolver, SolverOptions,
-    Terminal, TrackingSpec,
+    Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, QpSolver, SolverOptions, Terminal,
+    TrackingSpec,
 };
 use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
@@ -134,11 +134,11 @@ impl MpcQp {
             iterative_refinement,
             warm_start,
         };
-        let qp = ParametricQp::build(&spec, form).py()?;
+        let solver = QpSolver::build(&spec, form, &options).py()?;
         Ok(Self {
-            solver: QpSolver::new(qp, &options).py()?,
+            form: solver.qp().form,
+            solver,
             spec,
-            form,
             options,
         })
     }

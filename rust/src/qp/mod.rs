@@ -329,6 +329,43 @@ mod backend_tests {
     }
 
     #[test]
+    fn auto_picks_form_and_engine_by_the_measured_table() {
+        let auto = SolverOptions {
+            backend: Backend::Auto,
+            ..Default::default()
+        };
+        // 31 inputs over 10 steps: 311 condensed variables, just past the active set's range.
+        let mut wide = super::tests::spec(10);
+        wide.b = DMatrix::from_fn(2, 31, |i, k| 0.1 / (1.0 + (i + k) as f64));
+        wide.r = DMatrix::identity(31, 31) * 0.1;
+        wide.u_min = DVector::from_element(31, -1.0);
+        wide.u_max = DVector::from_element(31, 1.0);
+        for (spec, form, backend) in [
+            (super::tests::spec(10), Form::Condensed, "active-set"),
+            (wide, Form::Sparse, "riccati"),
+        ] {
+            for asked in [Form::Sparse, Form::Condensed] {
+                let solver = QpSolver::build(&spec, asked, &auto).unwrap();
+                assert_eq!((solver.qp().form, solver.backend_name()), (form, backend));
+            }
+        }
+        // Tracking: no Riccati structure; the condensed Hessian is singular along the steady
+        // state here, so Clarabel in the form asked for.
+        let mut spec = super::tests::spec(4);
+        spec.q = DMatrix::zeros(2, 2);
+        spec.p = DMatrix::zeros(2, 2);
+        spec.tracking = Some(TrackingSpec {
+            h: DMatrix::zeros(1, 2),
+            weight: DMatrix::identity(1, 1),
+        });
+        let solver = QpSolver::build(&spec, Form::Sparse, &auto).unwrap();
+        assert_eq!(
+            (solver.qp().form, solver.backend_name()),
+            (Form::Sparse, "clarabel")
+        );
+    }
+
+    #[test]
     fn active_set_refuses_a_singular_hessian_with_a_clear_error() {
         let mut spec = MpcSpec {
             a: DMatrix::from_row_slice(1, 1, &[0.9]),

@@ -2,7 +2,7 @@
 
 use super::active_set::ActiveSetQp;
 use super::csc::{csc_matvec_add, csc_to_dense};
-use super::problem::{MpcParams, ParametricQp, RowShift};
+use super::problem::{Form, MpcParams, MpcSpec, ParametricQp, RowShift};
 use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
 use clarabel::solver::{
@@ -23,15 +23,16 @@ pub enum Backend {
     /// The structured interior-point method of `riccati`: sparse form only (no terminal
     /// equality, no tracking); its cost grows linearly with the horizon.
     Riccati,
-    /// The active-set method when the Hessian allows it and the problem is small (≤ 60
-    /// variables); beyond that the Riccati method where the problem has its structure, Clarabel
-    /// otherwise.
+    /// `QpSolver::build` picks form and engine by the measured table (see there); on a form
+    /// already stacked, the active set for the condensed form and the Riccati method for the
+    /// sparse one, Clarabel where they do not apply.
     Auto,
 }
 
-/// Measured crossover (benches/README.md): at 51 variables the active-set solve is 20× faster
-/// than Clarabel's sparse form, at 101 variables with ~600 rows it is 2.6× slower.
-pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 60;
+/// Measured crossover of the warm-started active set (condensed) and the Riccati method
+/// (sparse), benches/README.md: the active set is 1.4–3× faster up to 201 variables, even at
+/// 301 (four-tank N = 150 and agent N = 300), 1.8× slower at 401 and 2.2× at 601.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 300;
 
 /// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
 #[derive(Clone, Debug, PartialEq)]
@@ -200,10 +201,11 @@ impl Engine {
             )
         };
         match options.backend {
-            Backend::Auto if qp.n_variables() > AUTO_ACTIVE_SET_MAX_VARIABLES => {
-                with(Backend::Riccati).or_else(|_| with(Backend::Clarabel))
+            Backend::Auto => match qp.form {
+                Form::Condensed => with(Backend::ActiveSet),
+                Form::Sparse => with(Backend::Riccati),
             }
-            Backend::Auto => with(Backend::ActiveSet).or_else(|_| with(Backend::Clarabel)),
+            .or_else(|_| with(Backend::Clarabel)),
             Backend::Riccati => {
                 options.settings()?;
                 let ipm = RiccatiIpm::new(qp, options.max_iter, options.tolerance)?;
@@ -358,6 +360,33 @@ pub struct QpSolver {
 }
 
 impl QpSolver {
+    /// Stacks `spec` and builds the solver. With `Backend::Auto` the form is part of the choice
+    /// (the measured table of benches/README.md): the condensed form with the active set where
+    /// its Hessian is positive definite and it has ≤ AUTO_ACTIVE_SET_MAX_VARIABLES variables,
+    /// else the sparse form with the Riccati method where the problem has its structure, else
+    /// `form` with the rest of `Engine::new`'s order. So asking for a form never costs the 10–100×
+    /// of Clarabel where another engine applies; `qp().form` tells the form in use.
+    pub fn build(spec: &MpcSpec, form: Form, options: &SolverOptions) -> Result<Self> {
+        if options.backend != Backend::Auto {
+            return Self::new(ParametricQp::build(spec, form)?, options);
+        }
+        let backend = |backend| SolverOptions {
+            backend,
+            ..options.clone()
+        };
+        let sparse = ParametricQp::build(spec, Form::Sparse)?;
+        // The condensed form drops the predicted states; it is stacked only if it is to be used
+        // (its rows are dense in the moves: O(N²) memory).
+        if sparse.n_variables() - sparse.vars.x.len() <= AUTO_ACTIVE_SET_MAX_VARIABLES {
+            let condensed = ParametricQp::build(spec, Form::Condensed)?;
+            if let Ok(solver) = Self::new(condensed, &backend(Backend::ActiveSet)) {
+                return Ok(solver);
+            }
+        }
+        Self::new(sparse, &backend(Backend::Riccati))
+            .or_else(|_| Self::new(ParametricQp::build(spec, form)?, options))
+    }
+
     pub fn new(qp: ParametricQp, options: &SolverOptions) -> Result<Self> {
         let engine = Engine::new(&qp, options)?;
         Ok(Self {
