@@ -51,6 +51,7 @@ struct Envelope {
 
 impl Envelope {
     /// The first column of row i's envelope and its values.
+    #[inline]
     fn row(&self, i: usize) -> (usize, &[f64]) {
         (
             self.first[i],
@@ -488,9 +489,15 @@ impl ActiveSetQp {
     }
 
     /// nᵢᵀx − βᵢ = bᵢ − aᵢᵀx: negative when row i is violated.
+    #[inline]
     fn slack(&self, i: usize) -> f64 {
         let (first, values) = self.normals.row(i);
-        dot(values, &self.x[first..first + values.len()]) - self.beta[i]
+        // A simple bound skips the dot product's set-up: pricing is mostly such rows.
+        let product = match values {
+            [v] => v * self.x[first],
+            _ => dot(values, &self.x[first..first + values.len()]),
+        };
+        product - self.beta[i]
     }
 
     /// The inactive inequality with the largest violation per unit row norm, so that the choice
@@ -636,7 +643,9 @@ fn givens(a: f64, b: f64) -> Option<(f64, f64, f64)> {
     }
     let scale = a.abs().max(b.abs());
     let (a1, b1) = (a / scale, b / scale);
-    let h = a1.hypot(b1);
+    // One of a1, b1 is ±1, so the plain root neither overflows nor underflows (libm's hypot
+    // was 5 % of a solve).
+    let h = (a1 * a1 + b1 * b1).sqrt();
     Some((a1 / h, b1 / h, h * scale))
 }
 
