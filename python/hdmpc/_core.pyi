@@ -155,16 +155,7 @@ class MpcQp:
         y_target: Optional[_F] = None,
         c_ss: Optional[_F] = None,
     ) -> MpcSolution: ...
-    def dense_qp(
-        self,
-        x0: _F,
-        x_ref: Optional[_F] = None,
-        u_ref: Optional[_F] = None,
-        c: Optional[_F] = None,
-        u_lin: Optional[_F] = None,
-        y_target: Optional[_F] = None,
-        c_ss: Optional[_F] = None,
-    ) -> tuple[_F, _F, _F, _F, int]: ...
+    def dense_qp(self, x0: _F) -> tuple[_F, _F, _F, _F, int]: ...
     def reset(self) -> None: ...
     @property
     def n_variables(self) -> int: ...

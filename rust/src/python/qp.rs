@@ -157,7 +157,15 @@ impl MpcQp {
         y_target: Option<PyReadonlyArray1<'_, f64>>,
         c_ss: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<MpcSolution> {
-        let params = mpc_params(&x0, [&x_ref, &u_ref, &c, &u_lin, &y_target, &c_ss]);
+        let params = MpcParams {
+            x0: x0.as_array().iter().copied().collect(),
+            x_ref: vec_of(&x_ref),
+            u_ref: vec_of(&u_ref),
+            c: vec_of(&c),
+            u_lin: vec_of(&u_lin),
+            y_target: vec_of(&y_target),
+            c_ss: vec_of(&c_ss),
+        };
         // Without the GIL while solving: agents of a distributed scheme may solve in parallel
         // threads (the data are copied out of the arrays above).
         let solver = &mut self.solver;
@@ -170,23 +178,19 @@ impl MpcQp {
         })
     }
 
-    /// The QP a solve with these parameters hands its engine, dense: (H, q, A, b, n_eq) for
-    /// min ½zᵀHz + qᵀz s.t. the first n_eq rows of A z = b hold with equality and the rest
-    /// with ≤ (to give the very same problem to another solver).
-    #[pyo3(signature = (x0, x_ref=None, u_ref=None, c=None, u_lin=None, y_target=None, c_ss=None))]
-    #[allow(clippy::too_many_arguments)]
+    /// The QP a solve from x0 (the other parameters zero) hands its engine, dense:
+    /// (H, q, A, b, n_eq) for min ½zᵀHz + qᵀz s.t. the first n_eq rows of A z = b hold with
+    /// equality and the rest with ≤ (to give the very same problem to another solver).
+    #[allow(clippy::type_complexity)]
     fn dense_qp<'py>(
         &mut self,
         py: Python<'py>,
         x0: PyReadonlyArray1<'_, f64>,
-        x_ref: Option<PyReadonlyArray1<'_, f64>>,
-        u_ref: Option<PyReadonlyArray1<'_, f64>>,
-        c: Option<PyReadonlyArray1<'_, f64>>,
-        u_lin: Option<PyReadonlyArray1<'_, f64>>,
-        y_target: Option<PyReadonlyArray1<'_, f64>>,
-        c_ss: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<(Mat<'py>, Vec1<'py>, Mat<'py>, Vec1<'py>, usize)> {
-        let params = mpc_params(&x0, [&x_ref, &u_ref, &c, &u_lin, &y_target, &c_ss]);
+        let params = MpcParams {
+            x0: values(&x0),
+            ..Default::default()
+        };
         let (q, b) = self.solver.data(&params).py()?;
         let (q, b) = (py_vector(py, q), py_vector(py, b));
         let qp = self.solver.qp();
@@ -234,22 +238,6 @@ impl MpcQp {
             Form::Sparse => "sparse",
             Form::Condensed => "condensed",
         }
-    }
-}
-
-fn mpc_params(
-    x0: &PyReadonlyArray1<'_, f64>,
-    rest: [&Option<PyReadonlyArray1<'_, f64>>; 6],
-) -> MpcParams {
-    let [x_ref, u_ref, c, u_lin, y_target, c_ss] = rest;
-    MpcParams {
-        x0: x0.as_array().iter().copied().collect(),
-        x_ref: vec_of(x_ref),
-        u_ref: vec_of(u_ref),
-        c: vec_of(c),
-        u_lin: vec_of(u_lin),
-        y_target: vec_of(y_target),
-        c_ss: vec_of(c_ss),
     }
 }
 

@@ -829,29 +829,45 @@ pub(crate) mod tests {
         assert!(sol.x.iter().all(|v| v.abs() < 1e-12));
     }
 
+    /// A random strictly convex QP (n variables, m dense rows, m_eq equalities, the box
+    /// |x| ≤ 1 among the inequalities) and its solver.
+    fn random_problem(rng: &mut Lcg, n: usize, m: usize, m_eq: usize) -> (Problem, ActiveSetQp) {
+        let pb = Problem {
+            h: rng.spd(n),
+            a_eq: rng.matrix(m_eq, n),
+            a_in: boxed(&rng.matrix(m, n)),
+        };
+        let qp = ActiveSetQp::new(pb.h.clone(), pb.a_eq.clone(), pb.a_in.clone(), 500).unwrap();
+        (pb, qp)
+    }
+
+    /// (g, b_eq, b_in) feasible at a random point of the half box, each dense row with the
+    /// margin `margin` draws.
+    fn random_data(
+        rng: &mut Lcg,
+        pb: &Problem,
+        mut margin: impl FnMut(&mut Lcg) -> f64,
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let n = pb.h.nrows();
+        let m = pb.a_in.nrows() - 2 * n;
+        let x_feas = DVector::from_vec(rng.vector(n)) * 0.5;
+        let b_eq = (&pb.a_eq * &x_feas).iter().copied().collect();
+        let dense = (&pb.a_in * &x_feas).rows(0, m).into_owned();
+        let mut b_in: Vec<f64> = dense.iter().map(|v| v + margin(rng)).collect();
+        b_in.resize(m + 2 * n, 1.0);
+        let g = rng.vector(n).iter().map(|v| 20.0 * v).collect();
+        (g, b_eq, b_in)
+    }
+
     #[test]
     fn random_box_constrained_problems_satisfy_kkt() {
         let mut rng = Lcg(42);
-        let (n, m) = (10, 40);
         let mut total_active = 0;
         for trial in 0..40 {
-            let m_eq = if trial % 2 == 0 { 0 } else { 2 };
-            let pb = Problem {
-                h: rng.spd(n),
-                a_eq: rng.matrix(m_eq, n),
-                a_in: boxed(&rng.matrix(m, n)),
-            };
-            let mut qp =
-                ActiveSetQp::new(pb.h.clone(), pb.a_eq.clone(), pb.a_in.clone(), 500).unwrap();
+            let (pb, mut qp) = random_problem(&mut rng, 10, 40, 2 * (trial % 2));
             // Several right-hand sides per solver, so stale workspace state would show.
             for _ in 0..5 {
-                let x_feas = DVector::from_vec(rng.vector(n)) * 0.5;
-                let b_eq: Vec<f64> = (&pb.a_eq * &x_feas).iter().copied().collect();
-                let dense = (&pb.a_in * &x_feas).rows(0, m).into_owned();
-                let mut b_in: Vec<f64> =
-                    dense.iter().map(|v| v + 0.5 * (rng.next() + 1.0)).collect();
-                b_in.resize(m + 2 * n, 1.0);
-                let g: Vec<f64> = rng.vector(n).iter().map(|v| 20.0 * v).collect();
+                let (g, b_eq, b_in) = random_data(&mut rng, &pb, |r| 0.5 * (r.next() + 1.0));
                 let sol = qp.solve(&g, &b_eq, &b_in, &[]).unwrap();
                 assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &sol);
                 total_active += sol.active.len();
@@ -864,31 +880,15 @@ pub(crate) mod tests {
     #[test]
     fn any_warm_set_gives_the_cold_solution() {
         let mut rng = Lcg(3);
-        let (n, m) = (12, 30);
         let mut warm_starts_kept = 0;
         for trial in 0..30 {
-            let m_eq = if trial % 3 == 0 { 2 } else { 0 };
-            let pb = Problem {
-                h: rng.spd(n),
-                a_eq: rng.matrix(m_eq, n),
-                a_in: boxed(&rng.matrix(m, n)),
-            };
-            let mut qp =
-                ActiveSetQp::new(pb.h.clone(), pb.a_eq.clone(), pb.a_in.clone(), 500).unwrap();
-            let x_feas = DVector::from_vec(rng.vector(n)) * 0.5;
-            let b_eq: Vec<f64> = (&pb.a_eq * &x_feas).iter().copied().collect();
-            let mut b_in: Vec<f64> = (&pb.a_in * &x_feas)
-                .rows(0, m)
-                .iter()
-                .map(|v| v + 0.3)
-                .collect();
-            b_in.resize(m + 2 * n, 1.0);
-            let g: Vec<f64> = rng.vector(n).iter().map(|v| 20.0 * v).collect();
+            let (pb, mut qp) = random_problem(&mut rng, 12, 30, if trial % 3 == 0 { 2 } else { 0 });
+            let (g, b_eq, b_in) = random_data(&mut rng, &pb, |_| 0.3);
             let cold = qp.solve(&g, &b_eq, &b_in, &[]).unwrap();
             assert_kkt(&qp, &pb, &g, &b_eq, &b_in, &cold);
             // The exact set, the exact set with every other row added, and a random one (which
             // may hold more rows than variables and dependent ones).
-            let everything: Vec<usize> = (0..m + 2 * n).collect();
+            let everything: Vec<usize> = (0..b_in.len()).collect();
             let random: Vec<usize> = everything
                 .iter()
                 .copied()
