@@ -97,6 +97,14 @@ pub struct ActiveSetQp {
     n_eq_active: usize,
     /// The factors hold the converged active set of the last solve, with every equality in.
     factors_reusable: bool,
+    /// Pricing skips rows that cannot be violated: row i's slack is at least
+    /// floor_at[i] − ‖nᵢ‖·drift (Cauchy–Schwarz), drift = Σ t‖z‖ over the steps since x was
+    /// last computed from scratch, and floor_at[i] is refreshed whenever row i is priced.
+    floor_at: Vec<f64>,
+    drift: f64,
+    floors_valid: bool,
+    /// ‖z‖ of the last direction.
+    z_norm: f64,
 }
 
 /// Result of one solve.
@@ -223,6 +231,10 @@ impl ActiveSetQp {
             in_warm: vec![false; m],
             n_eq_active: 0,
             factors_reusable: false,
+            floor_at: vec![0.0; m],
+            drift: 0.0,
+            floors_valid: false,
+            z_norm: 0.0,
         })
     }
 
@@ -354,7 +366,7 @@ impl ActiveSetQp {
                     }
                     let t = -slack / d2sq;
                     self.dual_step(t, self.active.len());
-                    axpy(t, &self.z, &mut self.x);
+                    self.step_x(t);
                     self.add(e, t);
                     *iterations += 1;
                 }
@@ -395,7 +407,7 @@ impl ActiveSetQp {
                 self.dual_step(t, n_eq_active);
                 u_p += t;
                 if full.is_some() {
-                    axpy(t, &self.z, &mut self.x);
+                    self.step_x(t);
                 }
                 *iterations += 1;
                 match drop {
@@ -450,6 +462,8 @@ impl ActiveSetQp {
     /// x and u of the active set held as equalities, from the factors: with w = R⁻ᵀβ_A,
     /// x = J₁w − J₂J₂ᵀg and Ru = w + J₁ᵀg (from JᵀN_A = [R; 0] and H⁻¹ = JJᵀ).
     fn minimise_on_active_set(&mut self) {
+        self.floors_valid = false;
+        self.drift = 0.0;
         let (n, q) = (self.n, self.active.len());
         let js = self.j.as_slice();
         let rs = self.r.as_slice();
@@ -502,15 +516,18 @@ impl ActiveSetQp {
 
     /// The inactive inequality with the largest violation per unit row norm, so that the choice
     /// does not depend on how the rows are scaled.
-    fn most_violated(&self) -> Option<usize> {
+    fn most_violated(&mut self) -> Option<usize> {
         let x_scale = self.x_scale();
         let mut best = None;
         let mut worst = 0.0;
         for i in self.m_eq..self.m_eq + self.m_in {
-            if self.is_active[i] {
+            if self.is_active[i]
+                || (self.floors_valid && self.floor_at[i] >= self.row_norm[i] * self.drift)
+            {
                 continue;
             }
             let slack = self.slack(i);
+            self.floor_at[i] = slack + self.row_norm[i] * self.drift;
             if slack < -self.tolerance(i, x_scale) {
                 // A zero row with bᵢ < 0 goes first: it proves infeasibility at once.
                 let score = if self.row_norm[i] > 0.0 {
@@ -524,7 +541,14 @@ impl ActiveSetQp {
                 }
             }
         }
+        self.floors_valid = true;
         best
+    }
+
+    /// x ← x + t·z, and the pricing floors' drift with it.
+    fn step_x(&mut self, t: f64) {
+        axpy(t, &self.z, &mut self.x);
+        self.drift += t.abs() * self.z_norm;
     }
 
     /// Fills d = Jᵀnₚ and step_u = R⁻¹d₁ and, when nₚ is independent of the active normals, the
@@ -557,6 +581,7 @@ impl ActiveSetQp {
         for (&dk, col) in self.d[q..].iter().zip(js[q * n..].chunks_exact(n)) {
             axpy(dk, col, &mut self.z);
         }
+        self.z_norm = dot(&self.z, &self.z).sqrt();
         Some(d2sq)
     }
 
@@ -612,6 +637,8 @@ impl ActiveSetQp {
         let dropped = self.active.remove(pos);
         self.u.remove(pos);
         self.is_active[dropped] = false;
+        // It leaves with zero slack: x is still on it.
+        self.floor_at[dropped] = self.row_norm[dropped] * self.drift;
     }
 }
 
