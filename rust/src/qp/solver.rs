@@ -2,7 +2,7 @@
 
 use super::active_set::ActiveSetQp;
 use super::csc::{csc_matvec_add, csc_to_dense};
-use super::problem::{MpcParams, ParametricQp};
+use super::problem::{Form, MpcParams, MpcSpec, ParametricQp, RowShift};
 use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
 use clarabel::solver::{
@@ -23,15 +23,16 @@ pub enum Backend {
     /// The structured interior-point method of `riccati`: sparse form only (no terminal
     /// equality, no tracking); its cost grows linearly with the horizon.
     Riccati,
-    /// The active-set method when the Hessian allows it and the problem is small (≤ 60
-    /// variables); beyond that the Riccati method where the problem has its structure, Clarabel
-    /// otherwise.
+    /// `QpSolver::build` picks form and engine by the measured table (see there); on a form
+    /// already stacked, the active set for the condensed form and the Riccati method for the
+    /// sparse one, Clarabel where they do not apply.
     Auto,
 }
 
-/// Measured crossover (benches/README.md): at 51 variables the active-set solve is 20× faster
-/// than Clarabel's sparse form, at 101 variables with ~600 rows it is 2.6× slower.
-pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 60;
+/// Measured crossover of the warm-started active set (condensed) and the Riccati method
+/// (sparse), benches/README.md: the active set is 1.4–3× faster up to 201 variables, even at
+/// 301 (four-tank N = 150 and agent N = 300), 1.8× slower at 401 and 2.2× at 601.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 300;
 
 /// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
 #[derive(Clone, Debug, PartialEq)]
@@ -44,6 +45,9 @@ pub struct SolverOptions {
     /// Clarabel's KKT iterative refinement: robust on ill-conditioned KKT systems, and ~40 % of
     /// the solve time on the small four-tank QPs (measured, benches/README.md).
     pub iterative_refinement: bool,
+    /// The active-set solver starts from the last solve's active set (shifted by one stage when
+    /// the initial state moved); off, every solve starts from the unconstrained minimiser.
+    pub warm_start: bool,
 }
 
 impl Default for SolverOptions {
@@ -54,6 +58,7 @@ impl Default for SolverOptions {
             tolerance: 1e-8,
             equilibrate: true,
             iterative_refinement: true,
+            warm_start: true,
         }
     }
 }
@@ -144,6 +149,8 @@ pub struct MpcSolution {
     /// The solve gave no usable plan: `inputs`/`states` are the previous plan shifted by one
     /// sample (last input repeated), or the input closest to 0 within its bounds at the start.
     pub fallback: bool,
+    /// The active-set solver's warm start failed and it solved again from cold.
+    pub cold_restart: bool,
 }
 
 /// A plan whose slack exceeds this (in the state's units) counts as a soft-constraint event.
@@ -158,6 +165,11 @@ impl MpcSolution {
 struct DenseEngine {
     solver: ActiveSetQp,
     hessian: DMatrix<f64>,
+    row_shift: RowShift,
+    warm_start: bool,
+    /// Active rows of the last usable solve, empty after a failure or a reset.
+    last_active: Vec<usize>,
+    warm: Vec<usize>,
 }
 
 enum Engine {
@@ -174,6 +186,7 @@ struct EngineResult {
     status: QpStatus,
     iterations: u32,
     objective: f64,
+    cold_restart: bool,
 }
 
 impl Engine {
@@ -188,10 +201,11 @@ impl Engine {
             )
         };
         match options.backend {
-            Backend::Auto if qp.n_variables() > AUTO_ACTIVE_SET_MAX_VARIABLES => {
-                with(Backend::Riccati).or_else(|_| with(Backend::Clarabel))
+            Backend::Auto => match qp.form {
+                Form::Condensed => with(Backend::ActiveSet),
+                Form::Sparse => with(Backend::Riccati),
             }
-            Backend::Auto => with(Backend::ActiveSet).or_else(|_| with(Backend::Clarabel)),
+            .or_else(|_| with(Backend::Clarabel)),
             Backend::Riccati => {
                 options.settings()?;
                 let ipm = RiccatiIpm::new(qp, options.max_iter, options.tolerance)?;
@@ -229,14 +243,37 @@ impl Engine {
                     ),
                     other => other,
                 })?;
-                Ok(Self::ActiveSet(Box::new(DenseEngine { solver, hessian })))
+                Ok(Self::ActiveSet(Box::new(DenseEngine {
+                    solver,
+                    hessian,
+                    row_shift: qp.row_shift.clone(),
+                    warm_start: options.warm_start,
+                    last_active: Vec::new(),
+                    warm: Vec::new(),
+                })))
             }
         }
     }
 
+    /// Drops what the engine carries from one solve to the next (the active set's warm start).
+    fn forget(&mut self) {
+        if let Self::ActiveSet(dense) = self {
+            dense.last_active.clear();
+        }
+    }
+
+    /// `new_sample`: the initial state moved since the last solve, so the active set's warm
+    /// start shifts the last active set by one stage; a re-solve of the same sample (an
+    /// iteration of a distributed scheme) starts from that set as it is.
     // Vec, not a slice: Clarabel's update_* are generic over a Sized data type.
     #[allow(clippy::ptr_arg)]
-    fn solve(&mut self, q: &Vec<f64>, b: &Vec<f64>, n_eq: usize) -> Result<EngineResult> {
+    fn solve(
+        &mut self,
+        q: &Vec<f64>,
+        b: &Vec<f64>,
+        n_eq: usize,
+        new_sample: bool,
+    ) -> Result<EngineResult> {
         match self {
             Self::Clarabel(solver) => {
                 solver
@@ -251,6 +288,7 @@ impl Engine {
                     status: QpStatus::from_clarabel(sol.status),
                     iterations: sol.iterations,
                     objective: sol.obj_val,
+                    cold_restart: false,
                 })
             }
             Self::Riccati(ipm) => {
@@ -265,11 +303,29 @@ impl Engine {
                     },
                     iterations: sol.iterations,
                     objective: sol.objective,
+                    cold_restart: false,
                 })
             }
             Self::ActiveSet(dense) => {
-                let DenseEngine { solver, hessian } = dense.as_mut();
-                let sol = solver.solve(q, &b[..n_eq], &b[n_eq..])?;
+                let DenseEngine {
+                    solver,
+                    hessian,
+                    row_shift,
+                    warm_start,
+                    last_active,
+                    warm,
+                } = dense.as_mut();
+                if new_sample {
+                    row_shift.shifted(last_active, warm);
+                } else {
+                    warm.clone_from(last_active);
+                }
+                let sol = solver.solve(q, &b[..n_eq], &b[n_eq..], warm)?;
+                if sol.converged && *warm_start {
+                    last_active.clone_from(&sol.active);
+                } else {
+                    last_active.clear();
+                }
                 let z = DVector::from_column_slice(&sol.x);
                 let linear: f64 = z.iter().zip(q).map(|(a, b)| a * b).sum();
                 let objective = 0.5 * z.dot(&(&*hessian * &z)) + linear;
@@ -284,6 +340,7 @@ impl Engine {
                     status,
                     iterations: sol.iterations,
                     objective,
+                    cold_restart: sol.cold_restart,
                 })
             }
         }
@@ -298,9 +355,38 @@ pub struct QpSolver {
     b: Vec<f64>,
     /// Inputs and states of the last usable plan, for the fallback.
     last: Option<(Vec<f64>, Vec<f64>)>,
+    /// x0 of the last solve: an unchanged one marks a re-solve of the same sample.
+    last_x0: Vec<f64>,
 }
 
 impl QpSolver {
+    /// Stacks `spec` and builds the solver. With `Backend::Auto` the form is part of the choice
+    /// (the measured table of benches/README.md): the condensed form with the active set where
+    /// its Hessian is positive definite and it has ≤ AUTO_ACTIVE_SET_MAX_VARIABLES variables,
+    /// else the sparse form with the Riccati method where the problem has its structure, else
+    /// `form` with the rest of `Engine::new`'s order. So asking for a form never costs the 10–100×
+    /// of Clarabel where another engine applies; `qp().form` tells the form in use.
+    pub fn build(spec: &MpcSpec, form: Form, options: &SolverOptions) -> Result<Self> {
+        if options.backend != Backend::Auto {
+            return Self::new(ParametricQp::build(spec, form)?, options);
+        }
+        let backend = |backend| SolverOptions {
+            backend,
+            ..options.clone()
+        };
+        let sparse = ParametricQp::build(spec, Form::Sparse)?;
+        // The condensed form drops the predicted states; it is stacked only if it is to be used
+        // (its rows are dense in the moves: O(N²) memory).
+        if sparse.n_variables() - sparse.vars.x.len() <= AUTO_ACTIVE_SET_MAX_VARIABLES {
+            let condensed = ParametricQp::build(spec, Form::Condensed)?;
+            if let Ok(solver) = Self::new(condensed, &backend(Backend::ActiveSet)) {
+                return Ok(solver);
+            }
+        }
+        Self::new(sparse, &backend(Backend::Riccati))
+            .or_else(|_| Self::new(ParametricQp::build(spec, form)?, options))
+    }
+
     pub fn new(qp: ParametricQp, options: &SolverOptions) -> Result<Self> {
         let engine = Engine::new(&qp, options)?;
         Ok(Self {
@@ -310,12 +396,14 @@ impl QpSolver {
             qp,
             engine,
             last: None,
+            last_x0: Vec::new(),
         })
     }
 
     /// Forget the previous plan (the next fallback starts from the hold input).
     pub fn reset(&mut self) {
         self.last = None;
+        self.engine.forget();
     }
 
     pub fn qp(&self) -> &ParametricQp {
@@ -338,11 +426,26 @@ impl QpSolver {
         self.solve_packed()
     }
 
+    /// The gradient q and right-hand side b the next solve with these parameters would hand its
+    /// engine (to give the same QP to another solver).
+    pub fn data(&mut self, params: &MpcParams) -> Result<(&[f64], &[f64])> {
+        params.pack_into(&self.qp.params, &mut self.p)?;
+        self.qp.fill_free_response(&mut self.p);
+        self.qp.fill_data(&self.p, &mut self.q, &mut self.b);
+        Ok((&self.q, &self.b))
+    }
+
     fn solve_packed(&mut self) -> Result<MpcSolution> {
         let qp = &self.qp;
         qp.fill_data(&self.p, &mut self.q, &mut self.b);
         let start = Instant::now();
-        let sol = self.engine.solve(&self.q, &self.b, qp.n_eq)?;
+        let x0 = &self.p[qp.params.x0.clone()];
+        let new_sample = self.last_x0 != x0;
+        if new_sample {
+            self.last_x0.clear();
+            self.last_x0.extend_from_slice(x0);
+        }
+        let sol = self.engine.solve(&self.q, &self.b, qp.n_eq, new_sample)?;
         let solve_time_s = start.elapsed().as_secs_f64();
         let z = &sol.z;
         let mut constant = vec![0.0; self.p.len()];
@@ -363,6 +466,7 @@ impl QpSolver {
             slack: qp.vars.slack.map_or(0.0, |s| z[s].max(0.0)),
             state_multipliers: qp.state_multipliers(&sol.duals),
             fallback: false,
+            cold_restart: sol.cold_restart,
         };
         if sol.status.is_usable() {
             self.last = Some((solution.inputs.clone(), solution.states.clone()));
