@@ -423,6 +423,7 @@ mod backend_tests {
         spec.tracking = Some(TrackingSpec {
             h: DMatrix::zeros(1, 2),
             weight: DMatrix::identity(1, 1),
+            terminal_set: None,
         });
         let solver = QpSolver::build(&spec, Form::Sparse, &auto).unwrap();
         assert_eq!(
