@@ -80,7 +80,8 @@ def test_cli_montecarlo_writes_stats_and_the_box_plot(tmp_path, run_cli):
     assert again.returncode == 0, again.stderr
     docs = [json.loads((tmp_path / d / "results.json").read_text()) for d in ("a", "b")]
     assert docs[0]["controllers"] == docs[1]["controllers"]
-    assert docs[0]["montecarlo"] == {"noise_m": 0.005, "mismatch": 0.05, "seeds": [0, 1]}
+    assert docs[0]["montecarlo"] == {"noise_m": 0.005, "mismatch": 0.05, "seeds": [0, 1],
+                                     "message_loss": 0.0, "outages": []}
     assert not (tmp_path / "b" / "montecarlo.png").exists()
 
 

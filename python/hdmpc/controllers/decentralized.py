@@ -159,7 +159,6 @@ class Decentralized(Controller):
         self._outputs = {n: list(part.subsystem(n).outputs) for n in names}
         self._inputs = {n: list(self.pairing[n]) for n in names}
         self._setpoints = {n: design.tracked_rows(n) for n in names}
-        self._rule = pairing if isinstance(pairing, str) else "explicit"
 
     def problems(self) -> Sequence[MpcProblem]:
         return tuple(a.problem for a in self.agents.values())
@@ -169,7 +168,7 @@ class Decentralized(Controller):
             a.reset()
 
     def design_summary(self) -> dict[str, object]:
-        return {"pairing": {n: list(u) for n, u in self.pairing.items()}, "pairing_rule": self._rule}
+        return {"pairing": {n: list(u) for n, u in self.pairing.items()}, "pairing_rule": self.pairing_used}
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         u = np.empty(self.design.model.nu)
