@@ -93,10 +93,18 @@ class NashBargaining:
 
     def solve(self, linear: list[FloatArray], constants: list[float], disagreement: list[float]
               ) -> tuple[FloatArray | None, str, float]:
-        """U at the bargaining solution (None if there is none), the solver status, time (s)."""
-        for (first, last), g, c, d in zip(self._g_rows, linear, constants, disagreement):
-            self.a[first, : self.n] = self.a[last, : self.n] = g
-            self.b[first], self.b[last] = d - c + 1.0, d - c - 1.0
+        """U at the bargaining solution (None if there is none), the solver status, time (s).
+
+        Each player's cost enters divided by its disagreement value, max Σ_k log(1 − J_k/d_k):
+        the same optimum (log(d − J) = log d + log(1 − J/d)), but the cone rows are of order one
+        whatever the costs' units. Unscaled (costs of 1e-4 m² here), Clarabel stopped at
+        "almost solved" in 595 of the first phase's 600 samples and failed in 62 of the second's."""
+        players = zip(self._g_rows, self.factors, linear, constants, disagreement)
+        for (first, last), factor, g, c, d in players:
+            scale = 1.0 / d if d > 0 else 1.0
+            self.a[first + 1: last, : self.n] = -2.0 * np.sqrt(scale) * factor
+            self.a[first, : self.n] = self.a[last, : self.n] = scale * g
+            self.b[first], self.b[last] = scale * (d - c) + 1.0, scale * (d - c) - 1.0
         self.program.update(a=self.a, b=self.b)
         x, _, status, iterations, seconds = self.program.solve()
         solved = status in ("solved", "almost_solved")
