@@ -163,8 +163,8 @@ def test_riccati_refuses_what_it_cannot_solve():
     with pytest.raises(ValueError, match="terminal equality"):
         MpcProblem(model, 3, np.eye(2), np.eye(1), *bounds, form="sparse", solver="riccati",
                    terminal="equality")
-    auto = MpcProblem(model, 301, np.eye(2), np.eye(1), *bounds, form="condensed", solver="auto")
-    assert (auto.solver_name, auto.form) == ("riccati", "sparse")  # 302 moves: past the active set
+    auto = MpcProblem(model, 351, np.eye(2), np.eye(1), *bounds, form="condensed", solver="auto")
+    assert (auto.solver_name, auto.form) == ("riccati", "sparse")  # 352 variables: past the active set
 
 
 def test_auto_solver_picks_the_form_too_and_falls_back_to_clarabel():

@@ -80,7 +80,7 @@ class MpcProblem:
     point whose cost grows linearly with N: `form="sparse"`, no tracking, no terminal equality),
     or "auto": form and solver by the measured table of benches/README.md, whatever `form` asks
     (the condensed form with the active set where its Hessian is positive definite and it has
-    ≤ 300 variables, else the sparse form with Riccati where that applies, else Clarabel in
+    ≤ 350 variables, else the sparse form with Riccati where that applies, else Clarabel in
     the form asked for). `solver_name` and `form` tell what is used. `warm_start`: the active-set
     solver starts from the last active set (shifted by one stage when x0 moved); off, from the
     unconstrained minimiser every time (same solutions: tested).

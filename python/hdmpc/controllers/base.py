@@ -81,7 +81,7 @@ class PlantDesign:
         return [i for i in range(self.tracked.shape[0]) if not np.delete(self.tracked[i], xs).any()]
 
 
-ACTIVE_SET_MAX_VARIABLES = 300
+ACTIVE_SET_MAX_VARIABLES = 350
 """Largest condensed QP given to the dense active-set solver (the Rust core's measured crossover
 with the Riccati method, `AUTO_ACTIVE_SET_MAX_VARIABLES`; benches/README.md)."""
 
@@ -102,7 +102,7 @@ class MpcTuning:
     """Tracking MPC: T = offset_weight · H P Hᵀ on ‖H x_s − y_t‖² (Limon et al. 2008 take
     T = 100 P; P is the LQR cost-to-go)."""
     form: str = "auto"
-    """"auto": condensed while the inputs over the horizon number ≤ 300 (the dense active-set
+    """"auto": condensed while the inputs over the horizon number ≤ 350 (the dense active-set
     solver's range), sparse beyond (the Riccati method's and Clarabel's banded KKT); or
     "condensed" / "sparse". With `solver="auto"` the Rust core picks the form as well."""
     solver: SolverKind = "auto"

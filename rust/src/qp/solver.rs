@@ -29,10 +29,10 @@ pub enum Backend {
     Auto,
 }
 
-/// Measured crossover of the warm-started active set (condensed) and the Riccati method
-/// (sparse), benches/README.md: the active set is 1.4–3× faster up to 201 variables, even at
-/// 301 (four-tank N = 150 and agent N = 300), 1.8× slower at 401 and 2.2× at 601.
-pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 300;
+/// Between the measured points of the crossover of the warm-started active set (condensed)
+/// and the Riccati method (sparse), benches/README.md: the active set is 1.4–6× faster up to
+/// 201 variables, 1.05–1.09× at 301 (four-tank N = 150, agent N = 300), 1.15× slower at 401.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 350;
 
 /// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
 #[derive(Clone, Debug, PartialEq)]
