@@ -295,6 +295,8 @@ impl ActiveSetQp {
             outcome = self.run(&[], &mut iterations);
         }
         let converged = outcome == Outcome::Optimal && self.x.iter().all(|v| v.is_finite());
+        // Factors that produced a non-finite x are not worth editing.
+        self.factors_reusable &= converged;
         let mut active: Vec<usize> = self
             .active
             .iter()
