@@ -221,6 +221,21 @@ mod tests {
     }
 
     #[test]
+    fn the_warm_start_shift_moves_each_bound_one_stage_earlier() {
+        // Rows: u_k ≤ / ≥ at 2k, 2k + 1 (k < 4); x_k,1 ≤ / ≥ at 8 + 2(k − 1) (+1); the slack's
+        // sign at 16.
+        for form in [Form::Sparse, Form::Condensed] {
+            let qp = ParametricQp::build(&spec(4), form).unwrap();
+            assert_eq!(qp.n_ineq, 17);
+            let mut warm = Vec::new();
+            qp.row_shift.shifted(&[0, 3, 7, 9, 15, 16], &mut warm);
+            // u_0 ≤ and x_1 ≥ leave; u_1 ≥ → u_0 ≥; the last stage's rows stay and move (the
+            // shifted plan repeats its last move); the slack's sign stays.
+            assert_eq!(warm, vec![1, 5, 7, 13, 15, 16]);
+        }
+    }
+
+    #[test]
     fn bad_params_are_reported_by_name() {
         let qp = ParametricQp::build(&spec(3), Form::Sparse).unwrap();
         let mut solver = QpSolver::new(qp, &SolverOptions::default()).unwrap();
