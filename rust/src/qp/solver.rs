@@ -400,7 +400,8 @@ impl QpSolver {
         })
     }
 
-    /// Forget the previous plan (the next fallback starts from the hold input).
+    /// Forget the previous plan (the next fallback starts from the hold input) and the active
+    /// set the active-set solver would warm-start from.
     pub fn reset(&mut self) {
         self.last = None;
         self.engine.forget();
