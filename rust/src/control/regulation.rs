@@ -11,8 +11,10 @@ use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::estimate::SteadyStateKalman;
 use crate::linalg::ensure_shape;
 use crate::model::{pseudo_inverse, target_matrix};
+use crate::qp::active_set::ActiveSetQp;
 use crate::qp::{Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal};
 use nalgebra::{DMatrix, DVector};
+use std::ops::AddAssign;
 
 /// Everything the regulator is built from; the model is in deviation from (x_op, u_op).
 #[derive(Clone, Debug)]
@@ -47,6 +49,7 @@ pub struct OffsetFreeRegulator {
     u_op: DVector<f64>,
     target_map: DMatrix<f64>,
     bounds: [DVector<f64>; 4],
+    limited_target: LimitedTarget,
     kalman: SteadyStateKalman,
     solver: QpSolver,
     params: MpcParams,
@@ -87,6 +90,7 @@ impl OffsetFreeRegulator {
             u_op: design.u_op,
             a: spec.a.clone(),
             b: spec.b.clone(),
+            limited_target: LimitedTarget::new(&spec.a, &spec.b, &design.tracked, &bounds)?,
             target_map,
             bounds,
             kalman,
@@ -129,8 +133,15 @@ impl OffsetFreeRegulator {
         for (i, (s, r0)) in setpoint.iter().zip(self.r_op.iter()).enumerate() {
             rhs[nx + i] = s - r0;
         }
-        let target = &self.target_map * rhs;
-        self.count_target(&target, nx);
+        let mut target = &self.target_map * &rhs;
+        if self.count_target(&target, nx) {
+            if let Some(limited) = self
+                .limited_target
+                .solve(d_hat, rhs.rows(nx, rhs.len() - nx))?
+            {
+                target = limited;
+            }
+        }
         let p = &mut self.params;
         p.x0.clear();
         p.x0.extend_from_slice(x_hat);
@@ -151,7 +162,8 @@ impl OffsetFreeRegulator {
         Ok(u.iter().zip(self.u_op.iter()).map(|(a, b)| a + b).collect())
     }
 
-    fn count_target(&mut self, target: &DVector<f64>, nx: usize) {
+    /// Counts a target outside the limits; returns whether it is.
+    fn count_target(&mut self, target: &DVector<f64>, nx: usize) -> bool {
         let [x_lo, x_hi, u_lo, u_hi] = &self.bounds;
         let outside = |v: f64, lo: f64, hi: f64| v < lo || v > hi;
         let x_out = (0..nx).any(|i| outside(target[i], x_lo[i], x_hi[i]));
@@ -159,5 +171,130 @@ impl OffsetFreeRegulator {
         if x_out || u_out {
             self.stats.targets_outside_bounds += 1;
         }
+        x_out || u_out
+    }
+}
+
+/// The target calculation under limits (Muske & Badgwell, J. Process Control 12, 2002): for a
+/// set-point no admissible steady state reaches, the steady state closest to it,
+///
+/// ```text
+/// min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²)  s.t.  (I − A) x_s − B u_s = d,  limits on x_s, u_s
+/// ```
+///
+/// as a dense QP for the active-set solver, built once (ε keeps the Hessian definite). Used
+/// where the least-squares target leaves the limits.
+struct LimitedTarget {
+    qp: ActiveSetQp,
+    tracked: DMatrix<f64>,
+    b_in: Vec<f64>,
+}
+
+const TARGET_REGULARIZATION: f64 = 1e-8;
+
+impl LimitedTarget {
+    fn new(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        tracked: &DMatrix<f64>,
+        bounds: &[DVector<f64>; 4],
+    ) -> Result<Self> {
+        let (nx, nu) = (a.nrows(), b.ncols());
+        let n = nx + nu;
+        let mut h = DMatrix::identity(n, n) * (2.0 * TARGET_REGULARIZATION);
+        let hth = tracked.transpose() * tracked * 2.0;
+        h.view_mut((0, 0), (nx, nx)).add_assign(&hth);
+        let mut a_eq = DMatrix::zeros(nx, n);
+        a_eq.view_mut((0, 0), (nx, nx))
+            .copy_from(&(DMatrix::identity(nx, nx) - a));
+        a_eq.view_mut((0, nx), (nx, nu)).copy_from(&(-b));
+        let [x_lo, x_hi, u_lo, u_hi] = bounds;
+        let (lo, hi): (Vec<f64>, Vec<f64>) = (
+            x_lo.iter().chain(u_lo.iter()).copied().collect(),
+            x_hi.iter().chain(u_hi.iter()).copied().collect(),
+        );
+        let mut rows = Vec::new();
+        let mut b_in = Vec::new();
+        for (k, (&l, &u)) in lo.iter().zip(&hi).enumerate() {
+            if u.is_finite() {
+                rows.push((k, 1.0));
+                b_in.push(u);
+            }
+            if l.is_finite() {
+                rows.push((k, -1.0));
+                b_in.push(-l);
+            }
+        }
+        let mut a_in = DMatrix::zeros(rows.len(), n);
+        for (i, &(k, sign)) in rows.iter().enumerate() {
+            a_in[(i, k)] = sign;
+        }
+        let qp = ActiveSetQp::new(h, a_eq, a_in, 200)?;
+        Ok(Self {
+            qp,
+            tracked: tracked.clone(),
+            b_in,
+        })
+    }
+
+    /// The limited target, or None if the QP has no solution (no admissible steady state).
+    fn solve(
+        &mut self,
+        d: &[f64],
+        r: nalgebra::DVectorView<'_, f64>,
+    ) -> Result<Option<DVector<f64>>> {
+        let nx = self.tracked.ncols();
+        let mut g = vec![0.0; self.qp.n_variables()];
+        let grad = self.tracked.transpose() * r * (-2.0);
+        g[..nx].copy_from_slice(grad.as_slice());
+        let sol = self.qp.solve(&g, d, &self.b_in, &[])?;
+        Ok(sol.converged.then(|| DVector::from_vec(sol.x)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::qp::{Form, SolverOptions};
+    use crate::sim::benchmark::{fourtank_regulator, H0_M};
+
+    #[test]
+    fn an_unreachable_setpoint_gets_the_closest_admissible_steady_state() {
+        let mut reg = fourtank_regulator(5, Form::Condensed, SolverOptions::default()).unwrap();
+        let u = reg.step(&H0_M, &[5.0, -3.0]).unwrap();
+        assert_eq!(reg.stats.targets_outside_bounds, 1);
+        let [x_lo, x_hi, u_lo, u_hi] = &reg.bounds;
+        let inside = |v: &[f64], lo: &nalgebra::DVector<f64>, hi: &nalgebra::DVector<f64>| {
+            v.iter()
+                .zip(lo.iter().zip(hi.iter()))
+                .all(|(&x, (&l, &h))| x >= l - 1e-9 && x <= h + 1e-9)
+        };
+        assert!(
+            inside(&reg.params.x_ref, x_lo, x_hi),
+            "{:?}",
+            reg.params.x_ref
+        );
+        assert!(
+            inside(&reg.params.u_ref, u_lo, u_hi),
+            "{:?}",
+            reg.params.u_ref
+        );
+        // A steady state of the model with the estimate's disturbance (c = d̂).
+        let (x, us) = (
+            nalgebra::DVector::from_column_slice(&reg.params.x_ref),
+            nalgebra::DVector::from_column_slice(&reg.params.u_ref),
+        );
+        let d = nalgebra::DVector::from_column_slice(&reg.params.c);
+        let residual = &x - (&reg.a * &x + &reg.b * &us + d);
+        assert!(residual.amax() < 1e-8, "{residual}");
+        // h1 as high and h2 as low as the limits let them (the set-point asks 5 m and −3 m).
+        assert!(x[0] > x[1], "{x}");
+        assert!(u.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn a_reachable_setpoint_keeps_the_least_squares_target() {
+        let mut reg = fourtank_regulator(5, Form::Condensed, SolverOptions::default()).unwrap();
+        reg.step(&H0_M, &[0.5, 0.75]).unwrap();
+        assert_eq!(reg.stats.targets_outside_bounds, 0);
     }
 }
