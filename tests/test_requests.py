@@ -67,3 +67,32 @@ def test_the_admissible_target_is_the_least_squares_steady_state_inside_the_limi
         x = np.linalg.solve(np.eye(4) - m.a, m.b @ u)
         if target.admissible(x, u):
             assert np.sum((DESIGN.tracked @ x - np.array([4.35, -3.65])) ** 2) >= best - 1e-6
+
+
+@pytest.fixture(scope="module")
+def truck_design():
+    from hdmpc.benchmarks.trucks import TrucksExperiment, trucks_design
+    from hdmpc.plants import TrucksParams
+
+    return TrucksParams(), trucks_design(TrucksParams(), TrucksExperiment())
+
+
+POSITIONS_M = st.lists(st.floats(-100.0, 100.0), min_size=4, max_size=4)
+
+
+@settings(max_examples=10, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(start=st.lists(st.floats(-10.0, 10.0), min_size=8, max_size=8),
+       measurements=st.lists(POSITIONS_M, min_size=1, max_size=4))
+def test_dpc_keeps_every_truck_input_in_its_set_for_any_measurement(truck_design, start, measurements):
+    """DPC (chapter 3) on the four trucks: positions far outside the tubes it was designed for
+    (its problems then go infeasible and the agents fall back, counted) still give |u_i| ≤ u_max,i."""
+    from hdmpc.controllers import DpcController
+
+    params, design = truck_design
+    ctrl = DpcController(design)
+    ctrl.start(np.array(start))
+    for y in measurements:
+        u = ctrl.step(np.array(y))
+        assert np.isfinite(u).all()
+        assert np.all(np.abs(u) <= np.array(params.u_max) + 1e-9), u
