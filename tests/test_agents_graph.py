@@ -173,9 +173,11 @@ def test_an_agent_without_inputs_is_refused():
         CONTROLLERS["admm"](design, MpcTuning())
 
 
-def test_a_local_pair_without_an_lqr_weight_is_refused_by_the_game_schemes():
-    a = np.array([[1.2, 0.0], [0.1, 0.5]])  # agent "a" unstable and without an input of its own
-    model = LinearModel(a, np.array([[0.0, 0.0], [0.0, 1.0]]), np.eye(2), 1.0)
+def test_a_local_pair_without_an_lqr_weight_is_refused_where_the_cooperative_game_needs_one():
+    """Agent "a" is unstable and its own input does not move it; agent b's input does, so the
+    plant is stabilisable, but a's wish for b is proposed with a's own LQR weight."""
+    a = np.array([[1.2, 0.0], [0.1, 0.5]])
+    model = LinearModel(a, np.array([[0.0, 0.5], [0.0, 1.0]]), np.eye(2), 1.0)
     part = PartitionedModel(model, (Subsystem("a", (0,), (0,), (0,)), Subsystem("b", (1,), (1,), (1,))))
     design = PlantDesign(model=model, x_op=np.zeros(2), u_op=np.zeros(2), x_min=np.full(2, -1.0),
                          x_max=np.full(2, 1.0), u_min=np.full(2, -1.0), u_max=np.full(2, 1.0),

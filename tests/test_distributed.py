@@ -243,10 +243,13 @@ def test_bargaining_solution_satisfies_the_kkt_conditions_of_the_log_sum_problem
         # Clarabel meets its 1e-8 gap on the conic form; mapped back through 1/(d_k − J_k) that
         # leaves stationarity residuals up to ~3e-4 of the largest term (measured): 1e-3 bounds it.
         tol = 1e-3 * scale
-        inside = (u > lo + 1e-6) & (u < hi - 1e-6)
+        # An interior point stops up to ~√gap short of a weakly active bound (1.3e-6 here on one
+        # sample, measured): a bound counts as active within 1e-4.
+        near = 1e-4
+        inside = (u > lo + near) & (u < hi - near)
         assert np.abs(grad[inside]).max(initial=0.0) <= tol
-        assert (grad[u >= hi - 1e-6] <= tol).all()  # pushing up is blocked by the upper bound
-        assert (grad[u <= lo + 1e-6] >= -tol).all()
+        assert (grad[u >= hi - near] <= tol).all()  # pushing up is blocked by the upper bound
+        assert (grad[u <= lo + near] >= -tol).all()
         checked += 1
     assert checked > len(records) // 4
 
@@ -275,10 +278,12 @@ def test_serial_refuses_bad_configuration(kwargs, match):
 
 
 @pytest.mark.parametrize(("name", "printed"),
-                         [("serial", 20.45), ("cooperative-game", 69.29), ("admm", 20.45)])
+                         [("serial", 20.45), ("admm", 20.45)])
 def test_four_tank_rows_keep_their_index_on_the_m_agent_path(name, printed):
-    """The four-tank is the M = 2 case of the general schemes: the two-agent code's J (serial,
-    cooperative game; measured before the generalisation) to the printed digits, and ADMM's."""
+    """The four-tank is the M = 2 case of the general schemes: the two-agent code's J (serial;
+    measured before the generalisation) to the printed digits, and ADMM's. (The cooperative
+    game's inputs also equalled the two-agent code's, to 3e-14, until its terminal weights were
+    changed on purpose: issue 10's chattering.)"""
     from hdmpc.benchmarks.fourtank import run_controller
 
     assert round(run_controller(name).J, 2) == printed

@@ -64,7 +64,9 @@ def test_any_loss_pattern_and_outage_leaves_inputs_in_range(name, loss, seed, wi
     assert report.messages_lost <= report.messages_sent
 
 
-@pytest.mark.parametrize("name", ["sd-dmpc-kf", "serial", "admm", "bargaining-game"])
+# The cooperative game fails it (a tank runs dry): with a table or a choice lost, an agent's
+# estimator is told a neighbour input that was not applied (README, "Faults"). Open in issue 11.
+@pytest.mark.parametrize("name", [n for n in DISTRIBUTED if n != "cooperative-game"])
 def test_at_twenty_percent_loss_levels_stay_within_five_cm_of_their_limits(name):
     plant = FourTank()
     _, levels, ctrl = _run(name, Faults(message_loss=0.2, seed=1), 800, start=1400)

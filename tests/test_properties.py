@@ -12,6 +12,7 @@ from hdmpc.benchmarks.properties import (
     measure_properties,
     properties_markdown,
 )
+from hdmpc.controllers import CONTROLLERS
 
 DESIGN = fourtank_design(FourTankParams(), 5.0)
 
@@ -72,11 +73,7 @@ def test_cli_prints_and_writes_table_2_1(tmp_path, run_cli):
     assert (tmp_path / "properties.md").read_text().startswith("# Table 2.1")
 
 
-CHATTERS = pytest.mark.xfail(strict=True, reason="issue 10: the cooperative game's chattering is open")
-
-
-@pytest.mark.parametrize("name", [pytest.param("cooperative-game", marks=CHATTERS),
-                                  *(n for n in PUBLISHED_TABLE_2_1 if n != "cooperative-game")])
+@pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_every_row_keeps_its_levels_and_comes_to_rest(default_run, name):
     """Issue 10's properties per row: levels within the limits ± 1 cm, no spill, mean |Δq| over
     the last 1000 s of every phase ≤ 0.02 m³/h."""

@@ -134,7 +134,7 @@ class Admm(DistributedController):
                  tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False) -> None:
         """`penalty`: ρ, per (unit of the coupling variables)²; `tolerance`: ε of the residual
         test, in the coupling variables' units (the four-tank: m³/h)."""
-        super().__init__(design, tuning, threads, coupled_terminal=True)
+        super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.penalty = positive_float("penalty", penalty)
         self.agents = [AdmmAgent(v, tuning, self.channel, self.penalty, self.terminal_weight)

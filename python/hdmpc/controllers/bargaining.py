@@ -27,14 +27,23 @@ is exact under state coupling too; the best reply of step 2 holds the others' st
 their shifted plans predict.
 
 The paper solves an NLP; the problem is convex (a sum of logarithms of concave functions), so
-the conic form finds its exact optimum. Choices of ours: the disagreement point (the pair of best
-replies), the local LQR terminal costs, and exchanging the cost models (the paper's messages are
-not public).
+the conic form finds its exact optimum. Choices of ours: the disagreement point (the best
+replies), the terminal costs, and exchanging the cost models (the paper's messages are not
+public). Terminal costs: each agent's own LQR cost-to-go of (A_ii, B_ii). It is the cause of
+the slow drift in phases 3 and 4 (measured, nominal four-tank run): the levels are still 5 cm and
+6 cm off their set-points at the ends of those phases (J 34.82). With the blocks P_ii of the
+centralized cost-to-go they are 5 mm and 2 mm off and J is 22.01, but the inputs no longer come
+to rest (mean |Δq| over the last 1000 s of a phase 0.034 m³/h against the 0.02 the benchmark's
+properties ask, tests/test_properties.py), so the local weights stay. The disagreement spikes right after a
+set-point change are samples where no joint plan is better for both agents than their best
+replies (the program is infeasible: Clarabel reports it failed), e.g. the first ten samples
+after the step at 3000 s.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Optional
 
 import numpy as np
 
@@ -121,8 +130,8 @@ class BargainingAgent(DistributedAgent):
     whole plant's prediction (the rows of its own states)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, design: PlantDesign,
-                 order: list[LocalView]) -> None:
-        super().__init__(view, tuning, channel)
+                 order: list[LocalView], terminal_weight: Optional[FloatArray] = None) -> None:
+        super().__init__(view, tuning, channel, terminal_weight=terminal_weight)
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
         self.order = order
         phi, self.gamma, g_d = _joint_prediction(view, order, design, tuning.horizon)
@@ -329,8 +338,9 @@ class BargainingGame(DistributedController):
     name = "bargaining-game"
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False) -> None:
-        super().__init__(design, tuning, threads)
-        self.agents = [BargainingAgent(v, tuning, self.channel, design, self.views) for v in self.views]
+        super().__init__(design, tuning, threads)  # local terminal weights: see the module doc
+        self.agents = [BargainingAgent(v, tuning, self.channel, design, self.views, self.terminal_weight)
+                       for v in self.views]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)

@@ -166,7 +166,8 @@ class MpcTuning:
 
     def problem(self, design: PlantDesign, **kwargs: object) -> MpcProblem:
         q, r = self.weights(design)
-        kwargs.setdefault("p", self.terminal_weight(design))
+        if "p" not in kwargs:  # not setdefault: it would solve a DARE the caller does not need
+            kwargs["p"] = self.terminal_weight(design)
         x_bounds, u_bounds = design.deviation_bounds()
         return MpcProblem(
             design.model, self.horizon, q, r, x_bounds, u_bounds,

@@ -24,8 +24,22 @@ Per sample:
 The current pair is always an option, so every edge's choice lowers (or keeps) the summed cost of
 the agents it affects, and the others' costs do not change: the global cost of the chosen plans
 never exceeds that of the shifted plans. For two agents there is one edge and one round, the
-original game. J_i uses the agent's local LQR terminal weight (no cross terms), and peers' state
-trajectories, where states couple, are held at the last plan they sent (the options move inputs).
+original game. Peers' state trajectories, where states couple, are held at the last plan they sent
+(the options move inputs).
+
+Terminal ingredient: J_i's terminal weight is the agent's block P_ii of the centralized LQR
+cost-to-go (no cross terms), for the selfish plan and for scoring the table; the wish is
+proposed with the agent's own LQR cost-to-go of (A_ii, B_ii). Measured on the four-tank (nominal
+run, mean |Δq| over the last 1000 s of phases 3 and 4, m³/h):
+- local LQR weights everywhere (the first build): J 69.29, |Δq| up to 0.99: the 25 s horizon
+  against 150–250 s time constants, with a weight that knows only the agent's own pump, made
+  extreme plans look cheap, and the choice cycled (shifted, wish) → (shifted, selfish) →
+  (shifted, shifted) with every table gain < 1 %;
+- P_ii everywhere: J 40.77, |Δq| 0.49 / 0.58: the wishes became extreme (qb = 0) and the cycle
+  stayed;
+- P_ii for plans and scores, the local weight for the wish (this module): J 24.17, |Δq| ≤ 1e-4,
+  levels within 0.7 cm of their limits; with noise σ = 5 mm and 5 % mismatch, 10 seeds,
+  J 35.04 ± 0.91 (was 146.36 ± 58.93).
 Choices where the papers are silent: the shifted plan repeats the last input (instead of a
 terminal controller), the wish adds the neighbour's own input cost (so that it is a well-posed QP),
 the edge order (the partition's order of agents, greedily grouped into rounds). `option_set="2x2"`
@@ -35,6 +49,7 @@ drops the wish.
 from __future__ import annotations
 
 import itertools
+from typing import Optional
 
 import numpy as np
 
@@ -43,17 +58,18 @@ from ..comm import Channel
 from ..models import LinearModel
 from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import DistributedAgent, DistributedController, LocalView, Prediction
+from .distributed import DistributedAgent, DistributedController, LocalView, Prediction, local_terminal_weight
 
 OPTION_SETS = ("3x3", "2x2")
 
 
 class GameAgent(DistributedAgent):
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, wish: bool,
-                 input_sizes: dict[str, int]) -> None:
+                 input_sizes: dict[str, int], terminal_weight: Optional[FloatArray]) -> None:
         """`input_sizes`: every agent's number of inputs (to read the proposals of players this
-        agent is not coupled to, whose options then do not move its cost)."""
-        super().__init__(view, tuning, channel)
+        agent is not coupled to, whose options then do not move its cost). `terminal_weight`:
+        the centralized P whose diagonal block is this agent's terminal weight."""
+        super().__init__(view, tuning, channel, terminal_weight=terminal_weight)
         self.input_sizes = input_sizes
         m = view.local.model
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
@@ -62,12 +78,16 @@ class GameAgent(DistributedAgent):
         if wish:
             (x_lo, x_hi), _ = view.local.deviation_bounds()
             q, _ = tuning.weights(view.local)
+            # The wish is proposed with the agent's own LQR cost-to-go, not its block of the
+            # centralized one (module doc: with P_ii the wishes are extreme plans and the choice
+            # cycles among them).
+            p_wish = local_terminal_weight(view, tuning)
             for j, link in view.in_links.items():
                 if link.through_inputs:
                     peer = view.peers[j]
                     self.wish_qps[j] = MpcProblem(
                         LinearModel(m.a, link.b, m.c, m.ts_s), tuning.horizon, q,
-                        tuning.r_scale * np.eye(peer.nu), (x_lo, x_hi), peer.u_bounds, p=self.cost.p,
+                        tuning.r_scale * np.eye(peer.nu), (x_lo, x_hi), peer.u_bounds, p=p_wish,
                         form=tuning.form_for(peer.nu), solver=tuning.solver, soft_penalty=tuning.soft_penalty,
                     )
         self.last_table: FloatArray | None = None
@@ -153,7 +173,7 @@ class GameAgent(DistributedAgent):
         if not complete or any(t.shape != self.own_table.shape for t in tables.values()):
             # A table is lost: no agreement on a pair; keep the pair that needs none, the
             # current plans. (Measured at 20 % loss: each agent's best reply instead was worse,
-            # h4 up to 1.78 m against 1.61 m.)
+            # J 324 against 146 and 31 on seeds 0 and 1; a tank ran dry.)
             self.fallbacks += 1
             index = 0
         else:
@@ -188,9 +208,10 @@ class CooperativeGame(DistributedController):
         """`threads=True`: see `DistributedController`; the inputs are the same as in-process."""
         if option_set not in OPTION_SETS:
             raise ValueError(f"option_set: expected one of {', '.join(OPTION_SETS)}, got {option_set!r}")
-        super().__init__(design, tuning, threads)
+        super().__init__(design, tuning, threads, terminal="blocks")
         sizes = {v.name: len(v.inputs) for v in self.views}
-        self.agents = [GameAgent(v, tuning, self.channel, option_set == "3x3", sizes) for v in self.views]
+        self.agents = [GameAgent(v, tuning, self.channel, option_set == "3x3", sizes, self.terminal_weight)
+                       for v in self.views]
         self.by_name = {a.name: a for a in self.agents}
         self.rounds = self._edge_rounds()
 

@@ -368,9 +368,10 @@ class DistributedAgent:
         self.offset_free = offset_free
         q, r = tuning.weights(view.local)
         if terminal_weight is None:
-            p = _local_terminal_weight(view, tuning)
+            p = local_terminal_weight(view, tuning)
             self.cost = LocalCost(q, r, p, {})
         else:
+            # The cross terms are those of the view: none where the controller took only blocks.
             self.cost = LocalCost(q, r, terminal_weight[np.ix_(view.states, view.states)],
                                   {j: p for j, p in view.terminal.items()})
         self.horizon = tuning.horizon
@@ -511,7 +512,7 @@ class DistributedAgent:
             p.reset()
 
 
-def _local_terminal_weight(view: LocalView, tuning: MpcTuning) -> FloatArray:
+def local_terminal_weight(view: LocalView, tuning: MpcTuning) -> FloatArray:
     """The agent's own LQR cost-to-go of (A_ii, B_ii, Q_ii, R_ii)."""
     try:
         return tuning.terminal_weight(view.local)
@@ -532,12 +533,19 @@ class DistributedController(Controller):
     offset_free: ClassVar[bool] = True
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False,
-                 coupled_terminal: bool = False) -> None:
+                 terminal: str = "local") -> None:
+        """`terminal`: the agents' terminal weights. "local": each agent's own LQR cost-to-go of
+        (A_ii, B_ii); "blocks": the P_ii blocks of the centralized LQR cost-to-go, no cross terms
+        (each agent's cost stays local); "coupled": its blocks and the cross terms P_ij, shared
+        so that the agents' costs add up to the centralized cost (the iterative schemes)."""
         if not self.blocks_moves and tuning.control_horizon not in (None, tuning.horizon):
             raise ValueError(f"control_horizon: {self.name} needs all N moves free "
                              f"(None or {tuning.horizon}), got {tuning.control_horizon}")
-        self.terminal_weight = tuning.terminal_weight(design) if coupled_terminal else None
-        self.views = decompose(design, tuning, self.name, self.terminal_weight)
+        if terminal not in ("local", "blocks", "coupled"):
+            raise ValueError(f"terminal: expected 'local', 'blocks' or 'coupled', got {terminal!r}")
+        self.terminal_weight = None if terminal == "local" else tuning.terminal_weight(design)
+        self.views = decompose(design, tuning, self.name,
+                               self.terminal_weight if terminal == "coupled" else None)
         super().__init__(design, tuning, agents=[v.name for v in self.views], services=(TARGET_LAYER,))
         self.targets = TargetLayer(design, self.views, self.channel, self.offset_free)
         self.iterations: list[int] = []

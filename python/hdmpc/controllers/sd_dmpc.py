@@ -162,7 +162,7 @@ class SensitivityDrivenDmpc(DistributedController):
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
                  tolerance: float = 1e-6, damping: float = 0.25, threads: bool = False) -> None:
         """`threads=True` solves the agents' QPs of every iteration in parallel threads."""
-        super().__init__(design, tuning, threads, coupled_terminal=True)
+        super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.damping = positive_float("damping", damping)
         if self.damping > 1:

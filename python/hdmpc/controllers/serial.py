@@ -157,7 +157,7 @@ class SerialDmpc(DistributedController):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.01, threads: bool = False) -> None:
-        super().__init__(design, tuning, threads, coupled_terminal=True)
+        super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         penalty = positive_float("penalty", penalty)
         self.agents = [SerialAgent(v, tuning, self.channel, penalty, self.terminal_weight)
