@@ -40,7 +40,7 @@ import numpy as np
 from .._validate import FloatArray, positive_float
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
-from .distributed import CopyingAgent, DistributedController, LocalView, PeerPlan
+from .distributed import CopyingAgent, DistributedController, LocalView
 
 
 class AdmmAgent(CopyingAgent):
@@ -80,7 +80,7 @@ class AdmmAgent(CopyingAgent):
         for k, b in enumerate(self.local.blocks):
             lin[:, b.columns] = self.y_copy[k] - rho * self.peer_value(b.owner, b.kind)
         lin_x[-1] += self.cost.cross_gradient(self.ends())
-        self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x, self.x_s)
+        self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x)
         for owner in dict.fromkeys(b.owner for b in self.local.blocks):
             mine = [self.copies[k].ravel() for k, b in enumerate(self.local.blocks) if b.owner == owner]
             self.channel.send(self.name, owner, "copies", np.concatenate(mine))
@@ -117,8 +117,7 @@ class AdmmAgent(CopyingAgent):
     def update_duals(self) -> None:
         """Step c, after the owners' consensus values arrived."""
         for j, payload in self.channel.collect(self.name, "consensus").items():
-            plan, _ = self.codec_from(j, self.horizon).unpack(payload, lambda moves: moves)
-            self.book[j] = PeerPlan(plan.inputs, plan.states, plan.end)
+            self.book[j], _ = self.codec_from(j, self.horizon).unpack(payload, lambda moves: moves)
         for kind in self.owned:
             self.y_own[kind] = self.y_own[kind] + self.rho * (self.own_value(kind) - self.z[kind])
         for k, b in enumerate(self.local.blocks):

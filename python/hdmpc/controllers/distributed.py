@@ -550,8 +550,6 @@ class DistributedController(Controller):
         self.targets = TargetLayer(design, self.views, self.channel, self.offset_free)
         self.iterations: list[int] = []
         self.early_stops = 0
-        self.fallbacks_by_scheme = 0
-        """Samples an agent fell back to the plan that needs no agreement (game schemes)."""
         self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), os.cpu_count() or 1)) if threads \
             else None
 
@@ -599,7 +597,6 @@ class DistributedController(Controller):
             a.reset()
         self.iterations = []
         self.early_stops = 0
-        self.fallbacks_by_scheme = 0
 
     def apply(self) -> FloatArray:
         """Every working agent applies its u_i(0); returns the plant input (`held_inputs`)."""
@@ -628,8 +625,6 @@ class DistributedController(Controller):
             out["unreachable_setpoints"] = self.targets.unreachable
         if self.early_stops:
             out["iterations_ended_by_loss"] = self.early_stops
-        if self.fallbacks_by_scheme:
-            out["fallbacks_without_agreement"] = self.fallbacks_by_scheme
         return out
 
 
@@ -692,15 +687,15 @@ class CopyingQp:
                              soft_penalty=tuning.soft_penalty)
         self.prediction = Prediction(m.a, b_aug, tuning.horizon, tuning.horizon)
 
-    def solve(self, agent: DistributedAgent, lin_inputs: FloatArray, lin_states: FloatArray,
-              state_reference: FloatArray) -> tuple[FloatArray, dict[int, FloatArray], FloatArray]:
+    def solve(self, agent: DistributedAgent, lin_inputs: FloatArray, lin_states: FloatArray
+              ) -> tuple[FloatArray, dict[int, FloatArray], FloatArray]:
         """Minimises the built-in quadratic terms plus `lin_inputs`ᵀ(U, copies) (N, width) and
-        `lin_states`ᵀX (N, n_x on x_1..x_N). `state_reference`: the x_ref the QP's state weight
-        is centred on (the built-in own-state penalty is cancelled there by the caller's
-        linear term). Returns (own plan (N, n_u), copies by block index, predicted x_1..x_N)."""
+        `lin_states`ᵀX (N, n_x on x_1..x_N), the state weight centred on the agent's x_s (the
+        built-in own-state penalty is cancelled there by the caller's linear term). Returns
+        (own plan (N, n_u), copies by block index, predicted x_1..x_N)."""
         n = agent.horizon
         u_lin = lin_inputs + self.prediction.through_moves(lin_states)
-        plan = self.qp.solve(agent.x_hat, x_ref=state_reference, c=np.tile(agent.d_hat, n),
+        plan = self.qp.solve(agent.x_hat, x_ref=agent.x_s, c=np.tile(agent.d_hat, n),
                              u_lin=u_lin.ravel()).inputs
         copies = {k: plan[:, b.columns] for k, b in enumerate(self.blocks)}
         states = self.prediction.states(agent.x_hat, plan, np.tile(agent.d_hat, (n, 1)))

@@ -122,7 +122,7 @@ class SerialAgent(CopyingAgent):
         for k, b in enumerate(self.local.blocks):
             lin[:, b.columns] = -c * self.peer_value(b.owner, b.kind) + self.multipliers[k]
         lin_x[-1] += self.cost.cross_gradient(self.ends())
-        self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x, self.x_s)
+        self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x)
         trajectory, end = self.state_trajectory(self.states), self.states[-1] - self.x_s
         for j in self.view.peers:
             payload = self.exchange.payload(j, self.plan, trajectory, end, self.copies)
