@@ -52,11 +52,14 @@ def test_the_admissible_target_is_the_least_squares_steady_state_inside_the_limi
     (x_lo, x_hi), (u_lo, u_hi) = DESIGN.deviation_bounds()
     target = AdmissibleTarget(m.a, m.b, DESIGN.tracked, (x_lo, x_hi), (u_lo, u_hi))
     reachable = np.array([0.05, -0.05])
-    x_s, u_s, status = target.solve(reachable)
-    assert status == "solved"
+    found = target.solve(reachable)
+    assert found is not None
+    x_s, u_s = found
     np.testing.assert_allclose(DESIGN.tracked @ x_s, reachable, atol=1e-6)  # reached exactly
     np.testing.assert_allclose(x_s, m.a @ x_s + m.b @ u_s, atol=1e-8)  # a steady state
-    x_s, u_s, _ = target.solve(np.array([4.35, -3.65]))  # far outside
+    found = target.solve(np.array([4.35, -3.65]))  # far outside
+    assert found is not None
+    x_s, u_s = found
     assert target.admissible(x_s, u_s, tol=1e-6)
     np.testing.assert_allclose(x_s, m.a @ x_s + m.b @ u_s, atol=1e-7)
     # No admissible steady state is closer: the same problem from many feasible points.

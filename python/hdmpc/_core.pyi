@@ -10,6 +10,7 @@ _F = NDArray[np.float64]
 __version__: str
 __all__ = [
     "ActiveSetQp",
+    "AdmissibleTarget",
     "ConicProgram",
     "FourTank",
     "KalmanFilter",
@@ -201,6 +202,13 @@ class ActiveSetQp:
     def solve(
         self, g: _F, b_eq: _F, b_in: _F, warm: Optional[list[int]] = None
     ) -> tuple[_F, str, list[int], _F, int, bool]: ...
+
+@final
+class AdmissibleTarget:
+    def __new__(
+        cls, a: _F, b: _F, h: _F, x_min: _F, x_max: _F, u_min: _F, u_max: _F
+    ) -> AdmissibleTarget: ...
+    def solve(self, r: _F, c: _F) -> Optional[tuple[_F, _F]]: ...
 
 @final
 class ConicProgram:

@@ -267,44 +267,30 @@ class AdmissibleTarget:
         s.t. x_s = A x_s + B u_s + c,  x_min ≤ x_s ≤ x_max,  u_min ≤ u_s ≤ u_max,
 
     for set-points no admissible steady state reaches (Muske & Badgwell, J. Process Control 12,
-    2002, eq. 13 without output weights). ε = `regularization` makes the optimum unique where H
-    does not pin every state. A quadratic program over Clarabel, built once; each call updates
-    the right-hand side. Units: the model's (deviation variables)."""
+    2002, eq. 13 without output weights); ε = 1e-8 makes the optimum unique where H does not pin
+    every state. The Rust core's dense active-set QP, built once (the centralized regulator uses
+    the same one). Units: the model's (deviation variables)."""
 
     def __init__(self, a: object, b: object, h: object, x_bounds: tuple[object, object],
-                 u_bounds: tuple[object, object], regularization: float = 1e-8) -> None:
+                 u_bounds: tuple[object, object]) -> None:
         a_ = as_matrix("a", a)
         nx = a_.shape[0]
         b_ = as_matrix("b", b, rows=nx)
         h_ = as_matrix("h", h, cols=nx)
         nu = b_.shape[1]
-        lo = np.concatenate([as_vector("x_bounds[0]", x_bounds[0], nx, allow_inf=True),
-                             as_vector("u_bounds[0]", u_bounds[0], nu, allow_inf=True)])
-        hi = np.concatenate([as_vector("x_bounds[1]", x_bounds[1], nx, allow_inf=True),
-                             as_vector("u_bounds[1]", u_bounds[1], nu, allow_inf=True)])
-        eps = positive_float("regularization", regularization)
-        n = nx + nu
-        p = eps * np.eye(n)
-        p[:nx, :nx] += h_.T @ h_
-        self._h, self.nx, self.nu = h_, nx, nu
-        eye = np.eye(n)
-        upper, lower = np.isfinite(hi), np.isfinite(lo)
-        rows = [np.hstack([np.eye(nx) - a_, -b_]), eye[upper], -eye[lower]]
-        self._bounds = np.concatenate([hi[upper], -lo[lower]])
-        self._a = np.vstack(rows)
-        cones = [("zero", nx)] + ([("nonneg", len(self._bounds))] if len(self._bounds) else [])
-        self.lower, self.upper = lo, hi
-        self._program = _core.ConicProgram(2.0 * p, np.zeros(n), self._a,
-                                           np.concatenate([np.zeros(nx), self._bounds]), cones)
+        lo = (as_vector("x_bounds[0]", x_bounds[0], nx, allow_inf=True),
+              as_vector("u_bounds[0]", u_bounds[0], nu, allow_inf=True))
+        hi = (as_vector("x_bounds[1]", x_bounds[1], nx, allow_inf=True),
+              as_vector("u_bounds[1]", u_bounds[1], nu, allow_inf=True))
+        self._core = _core.AdmissibleTarget(a_, b_, h_, lo[0], hi[0], lo[1], hi[1])
+        self.lower, self.upper = np.concatenate(lo), np.concatenate(hi)
+        self.nx, self.nt = nx, h_.shape[0]
 
-    def solve(self, r: object, c: Optional[object] = None) -> tuple[FloatArray, FloatArray, str]:
-        """(x_s, u_s, Clarabel's status) for the set-point deviation r and the additive term c."""
-        r_ = as_vector("r", r, self._h.shape[0])
+    def solve(self, r: object, c: Optional[object] = None) -> Optional[tuple[FloatArray, FloatArray]]:
+        """(x_s, u_s) for the set-point deviation r and the additive term c, or None when no
+        steady state lies within the limits."""
         c_ = np.zeros(self.nx) if c is None else as_vector("c", c, self.nx)
-        self._program.update(q=-2.0 * np.concatenate([self._h.T @ r_, np.zeros(self.nu)]),
-                             b=np.concatenate([c_, self._bounds]))
-        z, _, status, _, _ = self._program.solve()
-        return z[: self.nx], z[self.nx:], status
+        return self._core.solve(as_vector("r", r, self.nt), c_)
 
     def admissible(self, x_s: FloatArray, u_s: FloatArray, tol: float = 1e-9) -> bool:
         """Whether a steady state lies inside the limits (to `tol`)."""

@@ -336,9 +336,9 @@ class TargetLayer:
         x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, r, c=d)
         if not self.limited.admissible(x_s, u_s):
             self.unreachable += 1
-            x_lim, u_lim, status = self.limited.solve(r, d)
-            if status in ("solved", "almost_solved"):
-                x_s, u_s = x_lim, u_lim
+            limited = self.limited.solve(r, d)
+            if limited is not None:
+                x_s, u_s = limited
         for v in self.views:
             parts = [x_s[v.states], u_s[v.inputs]]
             for p in v.peers.values():

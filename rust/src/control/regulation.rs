@@ -10,11 +10,9 @@
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::estimate::SteadyStateKalman;
 use crate::linalg::ensure_shape;
-use crate::model::{pseudo_inverse, target_matrix};
-use crate::qp::active_set::ActiveSetQp;
+use crate::model::{pseudo_inverse, target_matrix, AdmissibleTarget};
 use crate::qp::{Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal};
 use nalgebra::{DMatrix, DVector};
-use std::ops::AddAssign;
 
 /// Everything the regulator is built from; the model is in deviation from (x_op, u_op).
 #[derive(Clone, Debug)]
@@ -49,7 +47,7 @@ pub struct OffsetFreeRegulator {
     u_op: DVector<f64>,
     target_map: DMatrix<f64>,
     bounds: [DVector<f64>; 4],
-    limited_target: LimitedTarget,
+    limited_target: AdmissibleTarget,
     kalman: SteadyStateKalman,
     solver: QpSolver,
     params: MpcParams,
@@ -90,7 +88,7 @@ impl OffsetFreeRegulator {
             u_op: design.u_op,
             a: spec.a.clone(),
             b: spec.b.clone(),
-            limited_target: LimitedTarget::new(&spec.a, &spec.b, &design.tracked, &bounds)?,
+            limited_target: AdmissibleTarget::new(&spec.a, &spec.b, &design.tracked, &bounds)?,
             target_map,
             bounds,
             kalman,
@@ -172,83 +170,6 @@ impl OffsetFreeRegulator {
             self.stats.targets_outside_bounds += 1;
         }
         x_out || u_out
-    }
-}
-
-/// The target calculation under limits (Muske & Badgwell, J. Process Control 12, 2002): for a
-/// set-point no admissible steady state reaches, the steady state closest to it,
-///
-/// ```text
-/// min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²)  s.t.  (I − A) x_s − B u_s = d,  limits on x_s, u_s
-/// ```
-///
-/// as a dense QP for the active-set solver, built once (ε keeps the Hessian definite). Used
-/// where the least-squares target leaves the limits.
-struct LimitedTarget {
-    qp: ActiveSetQp,
-    tracked: DMatrix<f64>,
-    b_in: Vec<f64>,
-}
-
-const TARGET_REGULARIZATION: f64 = 1e-8;
-
-impl LimitedTarget {
-    fn new(
-        a: &DMatrix<f64>,
-        b: &DMatrix<f64>,
-        tracked: &DMatrix<f64>,
-        bounds: &[DVector<f64>; 4],
-    ) -> Result<Self> {
-        let (nx, nu) = (a.nrows(), b.ncols());
-        let n = nx + nu;
-        let mut h = DMatrix::identity(n, n) * (2.0 * TARGET_REGULARIZATION);
-        let hth = tracked.transpose() * tracked * 2.0;
-        h.view_mut((0, 0), (nx, nx)).add_assign(&hth);
-        let mut a_eq = DMatrix::zeros(nx, n);
-        a_eq.view_mut((0, 0), (nx, nx))
-            .copy_from(&(DMatrix::identity(nx, nx) - a));
-        a_eq.view_mut((0, nx), (nx, nu)).copy_from(&(-b));
-        let [x_lo, x_hi, u_lo, u_hi] = bounds;
-        let (lo, hi): (Vec<f64>, Vec<f64>) = (
-            x_lo.iter().chain(u_lo.iter()).copied().collect(),
-            x_hi.iter().chain(u_hi.iter()).copied().collect(),
-        );
-        let mut rows = Vec::new();
-        let mut b_in = Vec::new();
-        for (k, (&l, &u)) in lo.iter().zip(&hi).enumerate() {
-            if u.is_finite() {
-                rows.push((k, 1.0));
-                b_in.push(u);
-            }
-            if l.is_finite() {
-                rows.push((k, -1.0));
-                b_in.push(-l);
-            }
-        }
-        let mut a_in = DMatrix::zeros(rows.len(), n);
-        for (i, &(k, sign)) in rows.iter().enumerate() {
-            a_in[(i, k)] = sign;
-        }
-        let qp = ActiveSetQp::new(h, a_eq, a_in, 200)?;
-        Ok(Self {
-            qp,
-            tracked: tracked.clone(),
-            b_in,
-        })
-    }
-
-    /// The limited target, or None if the QP has no solution (no admissible steady state).
-    fn solve(
-        &mut self,
-        d: &[f64],
-        r: nalgebra::DVectorView<'_, f64>,
-    ) -> Result<Option<DVector<f64>>> {
-        let nx = self.tracked.ncols();
-        let mut g = vec![0.0; self.qp.n_variables()];
-        let grad = self.tracked.transpose() * r * (-2.0);
-        g[..nx].copy_from_slice(grad.as_slice());
-        let sol = self.qp.solve(&g, d, &self.b_in, &[])?;
-        Ok(sol.converged.then(|| DVector::from_vec(sol.x)))
     }
 }
 

@@ -2,7 +2,9 @@
 
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::linalg::{ensure_shape, ensure_square, expm};
+use crate::qp::active_set::ActiveSetQp;
 use nalgebra::{DMatrix, DVector};
+use std::ops::AddAssign;
 
 /// x⁺ = A x + B u (discrete) or ẋ = A x + B u (continuous), y = C x + D u.
 #[derive(Debug, Clone, PartialEq)]
@@ -111,6 +113,107 @@ pub fn steady_state_target(
         sol.rows(nx, nu).into_owned(),
         residual,
     ))
+}
+
+/// The target calculation under limits (Muske & Badgwell, J. Process Control 12, 2002): for a
+/// set-point no admissible steady state reaches, the steady state closest to it,
+///
+/// ```text
+/// min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²)  s.t.  (I − A) x_s − B u_s = d,  limits on x_s, u_s
+/// ```
+///
+/// as a dense QP for the active-set solver, built once (ε keeps the Hessian definite). The
+/// regulator and the distributed schemes' target layer use it where the least-squares target
+/// leaves the limits.
+pub struct AdmissibleTarget {
+    qp: ActiveSetQp,
+    tracked: DMatrix<f64>,
+    b_in: Vec<f64>,
+}
+
+const TARGET_REGULARIZATION: f64 = 1e-8;
+
+impl AdmissibleTarget {
+    /// `bounds`: x_min, x_max, u_min, u_max (±∞ allowed: no row).
+    pub fn new(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        tracked: &DMatrix<f64>,
+        bounds: &[DVector<f64>; 4],
+    ) -> Result<Self> {
+        let (nx, nu) = (a.nrows(), b.ncols());
+        ensure_square("a", a)?;
+        ensure_shape("b", b, nx, nu)?;
+        ensure_shape("h", tracked, tracked.nrows(), nx)?;
+        for (arg, v, n) in [
+            ("x_min", &bounds[0], nx),
+            ("x_max", &bounds[1], nx),
+            ("u_min", &bounds[2], nu),
+            ("u_max", &bounds[3], nu),
+        ] {
+            // ±∞ is allowed (no limit), NaN is not.
+            if v.len() != n {
+                return Err(HdmpcError::dimension(
+                    arg,
+                    format!("({n},)"),
+                    format!("({},)", v.len()),
+                ));
+            }
+            if v.iter().any(|x| x.is_nan()) {
+                return Err(HdmpcError::invalid(arg, "no NaN"));
+            }
+        }
+        let n = nx + nu;
+        let mut h = DMatrix::identity(n, n) * (2.0 * TARGET_REGULARIZATION);
+        let hth = tracked.transpose() * tracked * 2.0;
+        h.view_mut((0, 0), (nx, nx)).add_assign(&hth);
+        let mut a_eq = DMatrix::zeros(nx, n);
+        a_eq.view_mut((0, 0), (nx, nx))
+            .copy_from(&(DMatrix::identity(nx, nx) - a));
+        a_eq.view_mut((0, nx), (nx, nu)).copy_from(&(-b));
+        let [x_lo, x_hi, u_lo, u_hi] = bounds;
+        let (lo, hi): (Vec<f64>, Vec<f64>) = (
+            x_lo.iter().chain(u_lo.iter()).copied().collect(),
+            x_hi.iter().chain(u_hi.iter()).copied().collect(),
+        );
+        let mut rows = Vec::new();
+        let mut b_in = Vec::new();
+        for (k, (&l, &u)) in lo.iter().zip(&hi).enumerate() {
+            if u.is_finite() {
+                rows.push((k, 1.0));
+                b_in.push(u);
+            }
+            if l.is_finite() {
+                rows.push((k, -1.0));
+                b_in.push(-l);
+            }
+        }
+        let mut a_in = DMatrix::zeros(rows.len(), n);
+        for (i, &(k, sign)) in rows.iter().enumerate() {
+            a_in[(i, k)] = sign;
+        }
+        let qp = ActiveSetQp::new(h, a_eq, a_in, 200)?;
+        Ok(Self {
+            qp,
+            tracked: tracked.clone(),
+            b_in,
+        })
+    }
+
+    /// (x_s; u_s) stacked, or None if the QP has no solution (no admissible steady state).
+    pub fn solve(
+        &mut self,
+        d: &[f64],
+        r: nalgebra::DVectorView<'_, f64>,
+    ) -> Result<Option<DVector<f64>>> {
+        let nx = self.tracked.ncols();
+        ensure_vector("r", r.as_slice(), self.tracked.nrows())?;
+        let mut g = vec![0.0; self.qp.n_variables()];
+        let grad = self.tracked.transpose() * r * (-2.0);
+        g[..nx].copy_from_slice(grad.as_slice());
+        let sol = self.qp.solve(&g, d, &self.b_in, &[])?;
+        Ok(sol.converged.then(|| DVector::from_vec(sol.x)))
+    }
 }
 
 #[cfg(test)]

@@ -98,7 +98,60 @@ fn steady_state_target<'py>(
     ))
 }
 
+/// The steady state closest to a set-point within the limits (`model::AdmissibleTarget`).
+#[pyclass(module = "hdmpc._core")]
+pub struct AdmissibleTarget {
+    inner: model::AdmissibleTarget,
+    nx: usize,
+}
+
+#[pymethods]
+impl AdmissibleTarget {
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        a: PyReadonlyArray2<'_, f64>,
+        b: PyReadonlyArray2<'_, f64>,
+        h: PyReadonlyArray2<'_, f64>,
+        x_min: PyReadonlyArray1<'_, f64>,
+        x_max: PyReadonlyArray1<'_, f64>,
+        u_min: PyReadonlyArray1<'_, f64>,
+        u_max: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Self> {
+        let a = matrix(&a);
+        let nx = a.nrows();
+        let bounds = [
+            vector(&x_min),
+            vector(&x_max),
+            vector(&u_min),
+            vector(&u_max),
+        ];
+        let inner = model::AdmissibleTarget::new(&a, &matrix(&b), &matrix(&h), &bounds).py()?;
+        Ok(Self { inner, nx })
+    }
+
+    /// (x_s, u_s) for the set-point deviation r and the additive term c, or None if no steady
+    /// state lies within the limits.
+    fn solve<'py>(
+        &mut self,
+        py: Python<'py>,
+        r: PyReadonlyArray1<'py, f64>,
+        c: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Option<(Vec1<'py>, Vec1<'py>)>> {
+        let r = vector(&r);
+        let z = self
+            .inner
+            .solve(vector(&c).as_slice(), r.rows(0, r.len()))
+            .py()?;
+        Ok(z.map(|z| {
+            let (x, u) = z.as_slice().split_at(self.nx);
+            (py_vector(py, x), py_vector(py, u))
+        }))
+    }
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<AdmissibleTarget>()?;
     m.add_function(wrap_pyfunction!(expm, m)?)?;
     m.add_function(wrap_pyfunction!(discretize_zoh, m)?)?;
     m.add_function(wrap_pyfunction!(dare, m)?)?;
