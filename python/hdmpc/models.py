@@ -38,6 +38,14 @@ def dare(a: object, b: object, q: object, r: object) -> FloatArray:
     return _core.dare(a_, b_, as_matrix("q", q), as_matrix("r", r))
 
 
+def spectral_radius(a: object) -> float:
+    """max |λ_i(A)| of a square matrix."""
+    a_ = as_matrix("a", a)
+    if a_.shape[0] != a_.shape[1]:
+        raise ValueError(f"a: expected a square matrix, got shape {a_.shape}")
+    return float(_core.spectral_radius(a_))
+
+
 def dlqr(a: object, b: object, q: object, r: object) -> tuple[FloatArray, FloatArray]:
     """Infinite-horizon discrete LQR: (K, X) with u = −K x."""
     a_ = as_matrix("a", a)

@@ -232,3 +232,43 @@ class MpcProblem:
         n.soft_violations += sol.soft_violation
         return Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s,
                     sol.fallback, sol.state_multipliers)
+
+
+@dataclass(frozen=True)
+class ConicSolution:
+    """One solve of a `ConicProgram`: primal x, dual z, Clarabel's status, interior-point
+    iterations and time inside the solver (s)."""
+
+    x: FloatArray
+    z: FloatArray
+    status: str
+    iterations: int
+    solve_time_s: float
+
+    @property
+    def solved(self) -> bool:
+        return self.status in ("solved", "almost_solved")
+
+
+class ConicProgram:
+    """min ½xᵀPx + qᵀx s.t. A x + s = b, s ∈ K over Clarabel, built once and updated in place.
+    `cones`: blocks of ("zero" | "nonneg", rows), ("soc", dimension), ("exp", count); `structure`
+    marks entries of A that later updates may fill (default: the nonzeros of `a`)."""
+
+    def __init__(self, p: object, q: object, a: object, b: object, cones: list[tuple[str, int]],
+                 structure: Optional[object] = None, tolerance: float = 1e-8) -> None:
+        a_ = as_matrix("a", a)
+        n = a_.shape[1]
+        self._core = _core.ConicProgram(
+            as_matrix("p", p, n, n), as_vector("q", q, n), a_, as_vector("b", b, a_.shape[0]), cones,
+            structure=None if structure is None else as_matrix("structure", structure, *a_.shape),
+            tolerance=positive_float("tolerance", tolerance),
+        )
+
+    def update(self, q: Optional[object] = None, a: Optional[object] = None,
+               b: Optional[object] = None) -> None:
+        self._core.update(q=_vec("q", q), a=None if a is None else as_matrix("a", a), b=_vec("b", b))
+
+    def solve(self) -> ConicSolution:
+        x, z, status, iterations, seconds = self._core.solve()
+        return ConicSolution(x, z, status, iterations, seconds)

@@ -47,10 +47,9 @@ from typing import Optional
 
 import numpy as np
 
-from .. import _core
 from .._validate import FloatArray
 from ..comm import Channel
-from ..mpc import SolveCounters
+from ..mpc import ConicProgram, SolveCounters
 from .base import MpcTuning, PlantDesign
 from .distributed import DistributedAgent, DistributedController, LocalView, Prediction
 
@@ -91,8 +90,8 @@ class NashBargaining:
         q = np.zeros(nz)
         q[t:s] = -1.0
         cones = [("nonneg", 2 * n)] + [("soc", n + 2)] * k + [("exp", k)]
-        self.program = _core.ConicProgram(np.zeros((nz, nz)), q, self.a, self.b, cones,
-                                          structure=structure.astype(float))
+        self.program = ConicProgram(np.zeros((nz, nz)), q, self.a, self.b, cones,
+                                    structure=structure.astype(float))
         self.counters = SolveCounters()
         self.n_variables, self.n_constraints = nz, len(self.b)
         self.solver_name = "clarabel"
@@ -115,14 +114,13 @@ class NashBargaining:
             self.a[first, : self.n] = self.a[last, : self.n] = scale * g
             self.b[first], self.b[last] = scale * (d - c) + 1.0, scale * (d - c) - 1.0
         self.program.update(a=self.a, b=self.b)
-        x, _, status, iterations, seconds = self.program.solve()
-        solved = status in ("solved", "almost_solved")
+        sol = self.program.solve()
         n = self.counters
         n.solves += 1
-        n.iterations += iterations
-        n.solver_time_s += seconds
-        n.fallbacks += not solved
-        return (x[: self.n] if solved else None), status, seconds
+        n.iterations += sol.iterations
+        n.solver_time_s += sol.solve_time_s
+        n.fallbacks += not sol.solved
+        return (sol.x[: self.n] if sol.solved else None), sol.status, sol.solve_time_s
 
 
 class BargainingAgent(DistributedAgent):

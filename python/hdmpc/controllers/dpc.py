@@ -67,11 +67,10 @@ from typing import Optional
 
 import numpy as np
 
-from .. import _core
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel
-from ..models import PartitionedModel
-from ..mpc import SolveCounters
+from ..models import PartitionedModel, spectral_radius
+from ..mpc import ConicProgram, SolveCounters
 from ..sets import Polytope, max_positively_invariant, mrpi_outer
 from .base import ControllerReport, account
 
@@ -113,7 +112,7 @@ def place_poles(a: object, b: object, poles: Sequence[complex]) -> FloatArray:
 
 
 def _spectral_radius(m: FloatArray) -> float:
-    return float(_core.spectral_radius(np.ascontiguousarray(m))) if m.size else 0.0
+    return spectral_radius(m) if m.size else 0.0
 
 
 def _require_schur(what: str, m: FloatArray) -> None:
@@ -127,8 +126,8 @@ def _max_scalings(rows: FloatArray, rhs: FloatArray, what: str) -> FloatArray:
     m = rows.shape[1]
     a = np.vstack([rows, np.eye(m), -np.eye(m)])
     b = np.concatenate([rhs, np.ones(m), np.full(m, -MIN_SCALING)])
-    lp = _core.ConicProgram(np.zeros((m, m)), -np.ones(m), a, b, [("nonneg", len(b))])
-    s, _, status, _, _ = lp.solve()
+    sol = ConicProgram(np.zeros((m, m)), -np.ones(m), a, b, [("nonneg", len(b))]).solve()
+    s, status = sol.x, sol.status
     if status != "solved" or (rows @ s - rhs).max() > 1e-9 * max(1.0, np.abs(rhs).max()):
         raise ValueError(f"{what}: the set-scaling LP has no solution with all scalings in "
                          f"[{MIN_SCALING:g}, 1] (solver status {status!r})")
@@ -632,7 +631,7 @@ class _Qp:
         self.b = np.concatenate([np.zeros(N * n)] + [blk[1] for blk in blocks])
         self.n_dyn, self.n_z = N * n, len(loc.z.b)
         cones = [("zero", self.n_dyn), ("nonneg", len(self.b) - self.n_dyn)]
-        self.program = _core.ConicProgram(hess, np.zeros(nz), a, self.b, cones)
+        self.program = ConicProgram(hess, np.zeros(nz), a, self.b, cones)
         self.loc = loc
         self.counters = SolveCounters()
         self.n_variables, self.n_constraints = nz, len(self.b)
@@ -668,15 +667,15 @@ class _Qp:
         e0, ne = z0 + self.n_z, len(loc.e.b)
         b[e0:e0 + N * ne] = (loc.e.b + own_ref @ loc.e.A.T).ravel()
         self.program.update(b=b)
-        sol, _, status, iterations, seconds = self.program.solve()
+        sol = self.program.solve()
         c = self.counters
         c.solves += 1
-        c.iterations += iterations
-        c.solver_time_s += seconds
-        if status not in ("solved", "almost_solved"):
+        c.iterations += sol.iterations
+        c.solver_time_s += sol.solve_time_s
+        if not sol.solved:
             c.fallbacks += 1
             return None
-        return sol[: (N + 1) * n].reshape(N + 1, n), sol[(N + 1) * n:].reshape(N, self.m)
+        return sol.x[: (N + 1) * n].reshape(N + 1, n), sol.x[(N + 1) * n:].reshape(N, self.m)
 
 
 class DpcAgent:
