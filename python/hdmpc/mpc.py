@@ -18,6 +18,7 @@ import numpy as np
 from . import _core
 from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from .models import LinearModel, dare
+from .plants import FourTank
 
 Form = Literal["sparse", "condensed"]
 SolverKind = Literal["auto", "clarabel", "active-set", "riccati"]
@@ -272,3 +273,59 @@ class ConicProgram:
     def solve(self) -> ConicSolution:
         x, z, status, iterations, seconds = self._core.solve()
         return ConicSolution(x, z, status, iterations, seconds)
+
+
+class OffsetFreeRegulator:
+    """The offset-free regulation MPC as one Rust object: steady-state Kalman filter with a
+    disturbance on every state, target calculation (least squares, the closest admissible steady
+    state where that leaves the limits), and `problem`'s QP. `step` is one sample, absolute y and
+    set-points in, absolute u out; `simulate_fourtank` keeps a whole four-tank run in Rust.
+    Variances (state, disturbance, measurement) in the model's units squared."""
+
+    def __init__(self, problem: MpcProblem, c: object, tracked: object, x_op: object, u_op: object,
+                 noise: tuple[float, float, float]) -> None:
+        nx = problem.model.nx
+        self._core = _core.OffsetFreeRegulator(
+            problem._qp, as_matrix("c", c, cols=nx), as_matrix("tracked", tracked, cols=nx),
+            as_vector("x_op", x_op, nx), as_vector("u_op", u_op, problem.model.nu),
+            *(positive_float(name, v) for name, v in zip(("state_noise", "disturbance_noise",
+                                                          "measurement_noise"), noise)),
+        )
+
+    def step(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
+        return self._core.step(y, setpoint)
+
+    def reset(self) -> None:
+        self._core.reset()
+
+    @property
+    def counters(self) -> SolveCounters:
+        solves, iterations, solver_s, fallbacks, soft, _ = self._core.counters()
+        return SolveCounters(solves, iterations, solver_s, fallbacks, soft)
+
+    @property
+    def targets_outside_bounds(self) -> int:
+        """Samples whose least-squares target left the limits."""
+        return int(self._core.counters()[5])
+
+    @property
+    def n_variables(self) -> int:
+        return self._core.n_variables
+
+    @property
+    def n_constraints(self) -> int:
+        return self._core.n_constraints
+
+    @property
+    def solver_name(self) -> str:
+        return self._core.solver
+
+    def simulate_fourtank(self, plant: FourTank, setpoints: FloatArray, h0_m: FloatArray, ts_s: float,
+                          noise_m: Optional[FloatArray] = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """A whole closed-loop run in Rust: (levels m, applied flows m³/h, volume spilled per
+        tank m³) per sample; the regulator measures levels + `noise_m` (n, 4) when given."""
+        return _core.simulate_fourtank_regulator(
+            plant.core, self._core, np.ascontiguousarray(setpoints, dtype=float),
+            np.asarray(h0_m, dtype=float), positive_float("ts_s", ts_s),
+            None if noise_m is None else np.ascontiguousarray(noise_m, dtype=float),
+        )

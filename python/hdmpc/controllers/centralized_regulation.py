@@ -8,7 +8,7 @@ Per sample (Maeder & Morari, CDC 2007):
    pump limits, softened level limits
 4. apply u_0 (the shifted previous plan if the QP fails, counted)
 
-The whole sample is one call into the Rust core (`_core.OffsetFreeRegulator`), and a whole run
+The whole sample is one call into the Rust core (`mpc.OffsetFreeRegulator`), and a whole run
 can stay there (`simulate`): this controller is the speed reference of the benchmark, so its
 loop is kept free of Python overhead. The QP is the one `MpcTuning.problem` describes.
 """
@@ -18,37 +18,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Optional
 
-import numpy as np
-
-from .. import _core
 from .._validate import FloatArray
-from ..mpc import SolveCounters
+from ..mpc import OffsetFreeRegulator
 from ..plants import FourTank
 from .base import Accounted, Controller, MpcTuning, PlantDesign
-
-
-class _RegulatorAccount:
-    """Presents the Rust regulator's counters like an `MpcProblem`'s."""
-
-    def __init__(self, core: _core.OffsetFreeRegulator) -> None:
-        self._core = core
-
-    @property
-    def counters(self) -> SolveCounters:
-        solves, iterations, solver_s, fallbacks, soft, _ = self._core.counters()
-        return SolveCounters(solves, iterations, solver_s, fallbacks, soft)
-
-    @property
-    def n_variables(self) -> int:
-        return self._core.n_variables
-
-    @property
-    def n_constraints(self) -> int:
-        return self._core.n_constraints
-
-    @property
-    def solver_name(self) -> str:
-        return self._core.solver
 
 
 class CentralizedRegulation(Controller):
@@ -56,17 +29,16 @@ class CentralizedRegulation(Controller):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
         super().__init__(design, tuning, agents=("central",))
-        qp = tuning.problem(design).core
-        self.core = _core.OffsetFreeRegulator(
-            qp, design.model.c, design.tracked, design.x_op, design.u_op,
-            tuning.state_noise, tuning.disturbance_noise, tuning.measurement_noise,
+        self.core = OffsetFreeRegulator(
+            tuning.problem(design), design.model.c, design.tracked, design.x_op, design.u_op,
+            (tuning.state_noise, tuning.disturbance_noise, tuning.measurement_noise),
         )
 
     def problems(self) -> Sequence[Accounted]:
-        return (_RegulatorAccount(self.core),)
+        return (self.core,)
 
     def events(self) -> dict[str, int]:
-        return {"targets_outside_bounds": self.core.counters()[5]}
+        return {"targets_outside_bounds": self.core.targets_outside_bounds}
 
     def reset(self) -> None:
         self.core.reset()
@@ -80,11 +52,7 @@ class CentralizedRegulation(Controller):
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """A whole closed-loop run in Rust: (levels m, applied flows m³/h, volume spilled per
         tank m³) per sample; the controller measures levels + `noise_m` (n, 4) when given."""
-        h, q, spilled = _core.simulate_fourtank_regulator(
-            plant.core, self.core, np.ascontiguousarray(setpoints, dtype=float),
-            np.asarray(h0_m, dtype=float), float(ts_s),
-            None if noise_m is None else np.ascontiguousarray(noise_m, dtype=float),
-        )
+        h, q, spilled = self.core.simulate_fourtank(plant, setpoints, h0_m, ts_s, noise_m)
         self.samples += len(setpoints)
         for _ in range(len(setpoints)):
             self.channel.end_sample()
