@@ -592,3 +592,12 @@ def test_support_at_the_tip_of_a_thin_image_is_exact(pts, m):
     mapped = p.vertices() @ m.T
     d = _directions(_rng(0), 3, 200)
     np.testing.assert_allclose(p.linear_map(m).support(d), _support_points(mapped, d), atol=1e-9)
+
+
+def test_mpi_of_an_unstable_spiral_says_it_is_not_finitely_determined():
+    """A CI draw: |λ| = 1.1875 (complex pair), so the iterates shrink towards {0} and their LPs
+    stalled (Clarabel's MaxIterations came out as a RuntimeError). It is the non-Schur verdict."""
+    a = np.array([[3.8516727, 1.89257469], [-3.77186152, -1.48724304]])
+    x = Polytope.from_box([-0.76348343, -0.55037836], [1.59448317, 1.78610641])
+    with pytest.raises(ValueError, match=r"max_iterations.*spectral radius is 1\.1875"):
+        max_positively_invariant(a, x, max_iterations=60)

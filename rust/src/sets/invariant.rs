@@ -206,12 +206,42 @@ pub fn max_positively_invariant(
     max_iterations: usize,
     tol: f64,
 ) -> Result<Invariant> {
-    let n = check_dynamics(a, x.dim(), "X")?;
+    check_dynamics(a, x.dim(), "X")?;
     if let Some(w) = w {
         check_dynamics(a, w.dim(), "W")?;
     }
     ensure_tol(tol)?;
     let x = x.remove_redundancy(tol)?;
+    // Gilbert & Tan's finite determination assumes A asymptotically stable: say when it is
+    // not, since more iterations may then never help. Without it the iterates can also shrink
+    // towards a point or a sliver on which the LPs stall (an unstable spiral: O∞ = {0} only in
+    // the limit), which is the same verdict, not a solver fault.
+    let rho = spectral_radius(a)?;
+    let hint = if rho >= 1.0 {
+        format!("; A's spectral radius is {rho:.4} ≥ 1, so O∞ need not be finitely determined")
+    } else {
+        String::new()
+    };
+    match gilbert_tan(a, &x, w, max_iterations, tol) {
+        Ok(Some(set)) => Ok(set),
+        Ok(None) => Err(not_determined(max_iterations, &hint)),
+        Err(HdmpcError::Solver(msg)) if rho >= 1.0 => Err(not_determined(
+            max_iterations,
+            &format!("{hint}; an LP on the shrinking set failed: {msg}"),
+        )),
+        Err(e) => Err(e),
+    }
+}
+
+/// The iteration of `max_positively_invariant`; None when it did not stop within the limit.
+fn gilbert_tan(
+    a: &DMatrix<f64>,
+    x: &Polytope,
+    w: Option<SetRef<'_>>,
+    max_iterations: usize,
+    tol: f64,
+) -> Result<Option<Invariant>> {
+    let n = x.dim();
     let (h, g) = (x.a().clone(), x.b().clone());
     let mut rows: Vec<DVector<f64>> = h.row_iter().map(|r| r.transpose()).collect();
     let mut rhs: Vec<f64> = g.iter().copied().collect();
@@ -226,10 +256,10 @@ pub fn max_positively_invariant(
         power = a * power;
         let current = stack(&rows, &rhs, n)?;
         if current.is_empty(tol)? {
-            return Ok(Invariant {
+            return Ok(Some(Invariant {
                 set: Polytope::empty(n),
                 iterations: k,
-            });
+            }));
         }
         let mut added = false;
         for i in 0..h.nrows() {
@@ -242,21 +272,13 @@ pub fn max_positively_invariant(
             }
         }
         if !added {
-            return Ok(Invariant {
+            return Ok(Some(Invariant {
                 set: current.remove_redundancy(tol)?,
                 iterations: k,
-            });
+            }));
         }
     }
-    // Gilbert & Tan's finite determination assumes A asymptotically stable: say when it is
-    // not, since more iterations may then never help.
-    let rho = spectral_radius(a)?;
-    let hint = if rho >= 1.0 {
-        format!("; A's spectral radius is {rho:.4} ≥ 1, so O∞ need not be finitely determined")
-    } else {
-        String::new()
-    };
-    Err(not_determined(max_iterations, &hint))
+    Ok(None)
 }
 
 fn stack(rows: &[DVector<f64>], rhs: &[f64], n: usize) -> Result<Polytope> {
