@@ -4,6 +4,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hdmpc import FourTank, FourTankParams
+from hdmpc.models import LinearModel
 
 PLANT = FourTank()
 levels = st.tuples(*[st.floats(0.2, 1.36)] * 4).map(np.array)
@@ -104,3 +105,74 @@ def test_tank_heights_are_checked():
         FourTank(FourTankParams(height_m=(1.4, 1.4, 0.0, 1.4)))
     with pytest.raises(ValueError, match="tank heights"):
         FourTank().step([0.5, 0.5, 0.5, 1.5], [1.0, 1.0], 5.0)
+
+
+# ---------------------------------------------------------------- the tank ring
+
+def test_ring_of_two_units_is_the_four_tank_plant():
+    from hdmpc.plants import FOURTANK_AGENTS, TankRing
+
+    four, ring = FourTank(), TankRing(units=2)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        h = rng.uniform(0.0, 1.4, 4)
+        q = rng.uniform(0.0, 4.0, 2)
+        np.testing.assert_allclose(ring.step(h, q, 5.0), four.step(h, q, 5.0), rtol=0, atol=1e-15)
+    model = ring.linear_model(5.0)
+    reference = LinearModel(*four.core.linearize(np.array(FourTankParams().h0_m)), np.eye(4)).discretize(5.0)
+    np.testing.assert_allclose(model.a, reference.a, atol=1e-15)
+    np.testing.assert_allclose(model.b, reference.b, atol=1e-15)
+    assert ring.partition(model).subsystems == FOURTANK_AGENTS
+    h, q = ring.steady_state([0.5, 0.75])
+    h4, q4 = four.steady_state(0.5, 0.75)
+    np.testing.assert_allclose(h, h4, rtol=1e-14)
+    np.testing.assert_allclose(q, q4, rtol=1e-14)
+
+
+def test_ring_units_alternate_the_four_tank_parameters_and_conserve_water():
+    from hdmpc.plants import TankRing
+
+    ring = TankRing(units=5)
+    p, four = ring.params, FourTankParams()
+    assert p.outlet_lower_m2 == (four.outlet_m2[0], four.outlet_m2[1]) * 2 + (four.outlet_m2[0],)
+    assert p.gamma[3] == four.gamma[1] and p.q_max_m3h[4] == four.q_max_m3h[0]
+    # Over 10 ms (outflows nearly constant) the volume gained is the volume pumped in less what
+    # the lower tanks drain: the ring loses no water between units.
+    h0 = np.full(10, 0.3)
+    q = np.array([1.0, 2.0, 0.5, 3.0, 1.5])
+    h1, spilled = ring.step_spilling(h0, q, 0.01)
+    outflow = np.array(p.outlet_lower_m2) * np.sqrt(2 * p.gravity_m_s2 * h0[:5])
+    gained = p.area_m2 * (h1 - h0).sum()
+    assert spilled.sum() == 0.0
+    assert gained == pytest.approx((q.sum() / 3600.0 - outflow.sum()) * 0.01, rel=1e-4)
+
+
+def test_ring_steady_state_holds_the_levels_and_the_model_is_its_jacobian():
+    from hdmpc.plants import TankRing
+
+    ring = TankRing(units=7)
+    h, q = ring.steady_state(np.full(7, 0.6))
+    np.testing.assert_allclose(ring.step(h, q, 500.0), h, atol=1e-12)
+    np.testing.assert_allclose(ring.equilibrium(q), h, rtol=1e-12)
+    model = ring.linear_model(5.0, h)
+    dx = np.zeros(14)
+    dx[[2, 9]] = 1e-4
+    nonlinear = ring.step(h + dx, q, 5.0) - h
+    np.testing.assert_allclose(nonlinear, model.a @ dx, atol=1e-8)
+    assert model.a[0, 1] == 0.0 and model.b[7 + 1, 0] > 0.0  # pump 1 feeds U_2 only
+
+
+def test_ring_refuses_bad_input():
+    from hdmpc.plants import TankRing, TankRingParams
+
+    with pytest.raises(ValueError, match="units"):
+        TankRing(units=0)
+    with pytest.raises(ValueError, match="params"):
+        TankRing(units=3, params=TankRingParams.from_fourtank(4))
+    ring = TankRing(units=3)
+    with pytest.raises(ValueError, match="h_m"):
+        ring.step(np.full(5, 0.5), np.ones(3), 5.0)
+    with pytest.raises(ValueError, match="lower_m"):
+        ring.steady_state([0.5, 0.5])
+    with pytest.raises(ValueError, match="setpoint"):
+        ring.steady_state([0.5, 0.5, -0.1])

@@ -66,6 +66,29 @@ class FourTank:
     def max_substep_s(self) -> float: ...
 
 @final
+class TankRing:
+    def __new__(
+        cls,
+        area_m2: float,
+        outlet_lower_m2: _F,
+        outlet_upper_m2: _F,
+        gamma: _F,
+        gravity_m_s2: float,
+        h_min_m: _F,
+        h_max_m: _F,
+        q_min_m3h: _F,
+        q_max_m3h: _F,
+        height_m: _F,
+        max_substep_s: float,
+    ) -> TankRing: ...
+    @property
+    def units(self) -> int: ...
+    def step_spilling(self, h: _F, q: _F, dt: float) -> tuple[_F, _F]: ...
+    def step_reference(self, h: _F, q: _F, dt: float, tol: float) -> _F: ...
+    def steady_state(self, lower: _F) -> tuple[_F, _F]: ...
+    def linearize(self, h0: _F) -> tuple[_F, _F]: ...
+
+@final
 class KalmanFilter:
     def __new__(cls, a: _F, b: _F, c: _F, w: _F, v: _F) -> KalmanFilter: ...
     @staticmethod

@@ -1,4 +1,5 @@
-"""The HD-MPC four-tank plant (spec eq. 2.1) and its linearised, partitioned model.
+"""The HD-MPC four-tank plant (spec eq. 2.1), the tank ring of M units that generalises it, and
+their linearised, partitioned models; the four trucks of spec section 3.5.
 
 Parameters: Alvarado et al., J. Process Control 21(5) (2011) 800–815, as collected (third-party
 and partly recalled, see the field docs) in shared/notes/fourtank-benchmark.md §2. Levels in m,
@@ -8,12 +9,13 @@ flows in m³/h, time in s.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
 from . import _core
-from ._validate import FloatArray, as_vector, positive_float
-from .models import LinearModel, PartitionedModel, Subsystem
+from ._validate import FloatArray, as_vector, positive_float, positive_int
+from .models import LinearModel, PartitionedModel, Subsystem, discretize_zoh
 
 
 @dataclass(frozen=True)
@@ -88,14 +90,7 @@ class FourTank:
     def equilibrium(self, q_m3h: object) -> FloatArray:
         """Steady levels (m) for constant flows q_m3h (m³/h): each tank's outflow equals its
         inflow, a_i √(2 g h_i) = inflow_i."""
-        q = as_vector("q_m3h", q_m3h, 2) / 3600.0
-        p = self.params
-        (ga, gb), a, g2 = p.gamma, np.array(p.outlet_m2), 2.0 * p.gravity_m_s2
-        if (q < 0).any():
-            raise ValueError(f"q_m3h: expected flows ≥ 0 m³/h, got {q * 3600.0}")
-        upper = np.array([(1 - gb) * q[1], (1 - ga) * q[0]])
-        lower = np.array([ga * q[0], gb * q[1]]) + upper
-        return np.concatenate([lower, upper]) ** 2 / (g2 * a**2)
+        return self.ring.equilibrium(as_vector("q_m3h", q_m3h, 2))
 
     def linear_model(self, ts_s: float, h0_m: object = None) -> LinearModel:
         """ZOH model of the Jacobians at h0_m (default: the benchmark operating point h⁰), in
@@ -104,14 +99,163 @@ class FourTank:
         f(h⁰, q⁰) ≠ 0 is left out, and the offset-free estimators absorb it like any other
         plant–model mismatch. Pass h0_m = `equilibrium(q0)` for a drift-free model."""
         h0 = as_vector("h0_m", self.params.h0_m if h0_m is None else h0_m, 4)
-        a, b = self._core.linearize(h0)
-        return LinearModel(a, b, np.eye(4)).discretize(ts_s)
+        return self.ring.linear_model(ts_s, h0)
+
+    @property
+    def ring(self) -> TankRing:
+        """The same plant as the tank ring of two units (tanks 3 and 4 are U_1 and U_2)."""
+        return TankRing(2, TankRingParams.from_fourtank(2, self.params), self.max_substep_s)
 
     def state_bounds(self) -> tuple[FloatArray, FloatArray]:
         return np.array(self.params.h_min_m), np.array(self.params.h_max_m)
 
     def input_bounds(self) -> tuple[FloatArray, FloatArray]:
         return np.array(self.params.q_min_m3h), np.array(self.params.q_max_m3h)
+
+
+@dataclass(frozen=True)
+class TankRingParams:
+    """Parameters of the tank ring of M units, per unit or per tank (tanks in the state order
+    L_1..L_M, U_1..U_M). `from_fourtank` repeats the four-tank's: odd units take (a1, a3, γa),
+    even units (a2, a4, γb), with the four-tank's limits and operating point."""
+
+    area_m2: float
+    outlet_lower_m2: tuple[float, ...]
+    """Discharge constant of each lower tank L_i, m²."""
+    outlet_upper_m2: tuple[float, ...]
+    """Discharge constant of each upper tank U_i, m²."""
+    gamma: tuple[float, ...]
+    """Valve ratio γ_i: the fraction of pump i's flow sent to L_i (the rest goes to U_{i+1})."""
+    gravity_m_s2: float
+    h_min_m: tuple[float, ...]
+    h_max_m: tuple[float, ...]
+    q_min_m3h: tuple[float, ...]
+    q_max_m3h: tuple[float, ...]
+    h0_m: tuple[float, ...]
+    """Operating point: the linearisation levels, m."""
+    q0_m3h: tuple[float, ...]
+    """Operating flows, m³/h."""
+    height_m: tuple[float, ...]
+    """Physical height of each tank, m (water above it spills over the rim)."""
+
+    @property
+    def units(self) -> int:
+        return len(self.gamma)
+
+    @classmethod
+    def from_fourtank(cls, units: int, four: Optional[FourTankParams] = None) -> TankRingParams:
+        """M units repeating the four-tank's (default parameters unless `four` is given)."""
+        m = positive_int("units", units)
+        p = four or FourTankParams()
+
+        def alternate(odd: float, even: float) -> tuple[float, ...]:
+            return tuple(odd if i % 2 == 0 else even for i in range(m))
+
+        def tanks(values: tuple[float, ...]) -> tuple[float, ...]:
+            return alternate(values[0], values[1]) + alternate(values[2], values[3])
+
+        def pumps(values: tuple[float, ...]) -> tuple[float, ...]:
+            return alternate(values[0], values[1])
+
+        return cls(p.area_m2, pumps(p.outlet_m2[:2]), pumps(p.outlet_m2[2:]), pumps(p.gamma), p.gravity_m_s2,
+                   tanks(p.h_min_m), tanks(p.h_max_m), pumps(p.q_min_m3h), pumps(p.q_max_m3h), tanks(p.h0_m),
+                   pumps(p.q0_m3h), tanks(p.height_m))
+
+
+@dataclass
+class TankRing:
+    """The tank ring of M units: unit i has a lower tank L_i, an upper tank U_i and pump i; the
+    pump sends γ_i q_i to L_i and (1 − γ_i) q_i to U_{i+1 mod M}; U_i drains into L_i and L_i
+    drains out. With M = 2 it is eq. (2.1): U_1 is tank 3, U_2 tank 4 (`FourTank` is this ring).
+    State order (L_1..L_M, U_1..U_M) in m, inputs (q_1..q_M) in m³/h; integrated by RK4 in the
+    Rust core, substeps of at most `max_substep_s` s."""
+
+    units: int = 2
+    params: Optional[TankRingParams] = None
+    """Default: `TankRingParams.from_fourtank(units)`."""
+    max_substep_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        m = positive_int("units", self.units)
+        if self.params is None:
+            self.params = TankRingParams.from_fourtank(m)
+        p = self.params
+        if p.units != m:
+            raise ValueError(f"params: expected parameters of {m} units, got {p.units}")
+        for name, n in (("h0_m", 2 * m), ("q0_m3h", m)):
+            as_vector(f"params.{name}", getattr(p, name), n)
+        self._core = _core.TankRing(
+            float(p.area_m2), *(as_vector(f"params.{name}", getattr(p, name)) for name in (
+                "outlet_lower_m2", "outlet_upper_m2", "gamma")),
+            float(p.gravity_m_s2), *(as_vector(f"params.{name}", getattr(p, name)) for name in (
+                "h_min_m", "h_max_m", "q_min_m3h", "q_max_m3h", "height_m")),
+            positive_float("max_substep_s", self.max_substep_s),
+        )
+
+    @property
+    def nx(self) -> int:
+        return 2 * self.units
+
+    def step(self, h_m: object, q_m3h: object, dt_s: float) -> FloatArray:
+        """Levels (m) after dt_s seconds with flows q_m3h held (clamped to the pump limits)."""
+        return self.step_spilling(h_m, q_m3h, dt_s)[0]
+
+    def step_spilling(self, h_m: object, q_m3h: object, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """`step`, and the volume (m³) each tank spilled over its rim meanwhile."""
+        return self._core.step_spilling(as_vector("h_m", h_m, self.nx), as_vector("q_m3h", q_m3h, self.units),
+                                        float(dt_s))
+
+    def steady_state(self, lower_m: object) -> tuple[FloatArray, FloatArray]:
+        """Steady levels (m) and flows (m³/h) holding the lower tanks at `lower_m` (M levels, m)."""
+        return self._core.steady_state(as_vector("lower_m", lower_m, self.units))
+
+    def equilibrium(self, q_m3h: object) -> FloatArray:
+        """Steady levels (m) for constant flows q_m3h (m³/h): each tank's outflow equals its
+        inflow, a √(2 g h) = inflow."""
+        assert self.params is not None
+        p = self.params
+        q = as_vector("q_m3h", q_m3h, self.units) / 3600.0
+        if (q < 0).any():
+            raise ValueError(f"q_m3h: expected flows ≥ 0 m³/h, got {q * 3600.0}")
+        gamma = np.array(p.gamma)
+        upper = np.roll((1.0 - gamma) * q, 1)
+        lower = gamma * q + upper
+        outlets = np.concatenate([p.outlet_lower_m2, p.outlet_upper_m2])
+        return np.concatenate([lower, upper]) ** 2 / (2.0 * p.gravity_m_s2 * outlets**2)
+
+    def linear_model(self, ts_s: float, h0_m: object = None) -> LinearModel:
+        """ZOH model of the Jacobians at h0_m (default: the operating point `params.h0_m`) in
+        deviation variables (m, m³/h), all levels measured (C = I). Each unit's tanks depend on
+        no other unit's levels, so A is block-diagonal by unit and the ZOH is taken unit by unit
+        (exact, and linear in M): A_d = e^{A_i ts}, B_d's rows of unit i = ∫₀^ts e^{A_i s} ds B_i."""
+        assert self.params is not None
+        m = self.units
+        h0 = as_vector("h0_m", self.params.h0_m if h0_m is None else h0_m, self.nx)
+        a, b = self._core.linearize(h0)
+        ts = positive_float("ts_s", ts_s)
+        a_d, b_d = np.zeros_like(a), np.zeros_like(b)
+        for i in range(m):
+            rows = [i, m + i]
+            block = a[np.ix_(rows, rows)]
+            phi, psi = discretize_zoh(block, np.eye(2), ts)
+            a_d[np.ix_(rows, rows)] = phi
+            b_d[rows] = psi @ b[rows]
+        return LinearModel(a_d, b_d, np.eye(self.nx), ts)
+
+    def state_bounds(self) -> tuple[FloatArray, FloatArray]:
+        assert self.params is not None
+        return np.array(self.params.h_min_m), np.array(self.params.h_max_m)
+
+    def input_bounds(self) -> tuple[FloatArray, FloatArray]:
+        assert self.params is not None
+        return np.array(self.params.q_min_m3h), np.array(self.params.q_max_m3h)
+
+    def partition(self, model: LinearModel) -> PartitionedModel:
+        """Agent i is unit i: its levels L_i, U_i (both measured) and pump i; the four-tank's
+        partition generalised (`FOURTANK_AGENTS` for M = 2)."""
+        m = self.units
+        return PartitionedModel(model, tuple(
+            Subsystem(f"agent{i + 1}", states=(i, m + i), inputs=(i,), outputs=(i, m + i)) for i in range(m)))
 
 
 FOURTANK_AGENTS = (

@@ -1,14 +1,9 @@
 //! The HD-MPC four-tank plant, eq. (2.1) of the spec (Alvarado et al., J. Process Control 21(5),
 //! 2011). Levels in m, pump flows in m³/h (the ODE divides by 3600 to work in m³/s).
 
-use super::integrate::{dopri45, rk4};
-use crate::error::{ensure_finite, HdmpcError, Result};
+use super::tankring::{TankRing, TankRingParams};
+use crate::error::Result;
 use nalgebra::DMatrix;
-use std::cell::Cell;
-
-const SECONDS_PER_HOUR: f64 = 3600.0;
-/// Longest single call of `step`: one day, far beyond any sampling time.
-const MAX_STEP_S: f64 = 86400.0;
 
 /// Physical parameters and limits; defaults are the benchmark's (notes §2).
 #[derive(Debug, Clone, PartialEq)]
@@ -49,119 +44,52 @@ impl Default for FourTankParams {
 }
 
 impl FourTankParams {
-    /// Refuses non-physical values (non-positive areas, valve ratios outside (0, 1), inverted limits).
-    pub fn validate(&self) -> Result<()> {
-        let all = [self.area_m2, self.gravity_m_s2]
-            .into_iter()
-            .chain(self.outlet_m2)
-            .chain(self.gamma)
-            .chain(self.h_min_m)
-            .chain(self.h_max_m)
-            .chain(self.q_min_m3h)
-            .chain(self.q_max_m3h)
-            .chain(self.height_m)
-            .collect::<Vec<_>>();
-        ensure_finite("params", all.iter())?;
-        if self.area_m2 <= 0.0
-            || self.gravity_m_s2 <= 0.0
-            || self.outlet_m2.iter().any(|&a| a <= 0.0)
-        {
-            return Err(HdmpcError::invalid(
-                "params",
-                "positive area_m2, outlet_m2 and gravity_m_s2",
-            ));
+    /// The same plant as a ring of two units: tanks 1, 2 are the lower tanks, 3 and 4 the upper.
+    pub fn as_ring(&self) -> TankRingParams {
+        TankRingParams {
+            area_m2: self.area_m2,
+            outlet_lower_m2: self.outlet_m2[..2].to_vec(),
+            outlet_upper_m2: self.outlet_m2[2..].to_vec(),
+            gamma: self.gamma.to_vec(),
+            gravity_m_s2: self.gravity_m_s2,
+            h_min_m: self.h_min_m.to_vec(),
+            h_max_m: self.h_max_m.to_vec(),
+            q_min_m3h: self.q_min_m3h.to_vec(),
+            q_max_m3h: self.q_max_m3h.to_vec(),
+            height_m: self.height_m.to_vec(),
         }
-        if self.height_m.iter().any(|&h| h <= 0.0) {
-            return Err(HdmpcError::invalid("params.height_m", "tank heights > 0 m"));
-        }
-        if self.gamma.iter().any(|&g| !(0.0..=1.0).contains(&g)) {
-            return Err(HdmpcError::invalid(
-                "params.gamma",
-                "valve ratios in [0, 1]",
-            ));
-        }
-        if (0..4).any(|i| self.h_min_m[i] >= self.h_max_m[i])
-            || (0..2).any(|i| self.q_min_m3h[i] >= self.q_max_m3h[i])
-        {
-            return Err(HdmpcError::invalid(
-                "params",
-                "lower limits below upper limits",
-            ));
-        }
-        Ok(())
     }
 }
 
-/// The nonlinear plant with its fixed-step integrator.
+/// The nonlinear plant: the tank ring of two units (`TankRing`), with the four-tank's
+/// fixed-size interface.
 #[derive(Debug, Clone)]
 pub struct FourTank {
     pub params: FourTankParams,
-    /// Longest RK4 substep, s: each `step` of dt seconds takes ⌈dt / max_substep_s⌉ substeps.
-    /// 1 s keeps the error of a 5 s sample ≤ 1e-7 m over the operating range (tested).
-    pub max_substep_s: f64,
+    ring: TankRing,
 }
 
 impl FourTank {
+    /// `max_substep_s`: the longest RK4 substep, s; 1 s keeps the error of a 5 s sample ≤ 1e-7 m
+    /// over the operating range (tested).
     pub fn new(params: FourTankParams, max_substep_s: f64) -> Result<Self> {
-        params.validate()?;
-        if !(max_substep_s.is_finite() && max_substep_s > 0.0) {
-            return Err(HdmpcError::invalid(
-                "max_substep_s",
-                "a finite substep > 0 s",
-            ));
-        }
-        Ok(Self {
-            params,
-            max_substep_s,
-        })
+        let ring = TankRing::new(params.as_ring(), max_substep_s)?;
+        Ok(Self { params, ring })
     }
 
-    fn substeps(&self, dt: f64) -> usize {
-        (dt / self.max_substep_s).ceil().max(1.0) as usize
+    pub fn max_substep_s(&self) -> f64 {
+        self.ring.max_substep_s
     }
 
-    /// dh/dt in m/s for levels h (m) and flows q (m³/h). A level outside [0, height] (only
-    /// reachable inside an integrator stage) drains as at the nearer end: the square root never
-    /// sees a negative number, and a tank at its rim drains at the rim's head.
+    /// dh/dt in m/s for levels h (m) and flows q (m³/h).
     pub fn derivative(&self, h: &[f64; 4], q: &[f64; 2]) -> [f64; 4] {
-        let p = &self.params;
-        let out: [f64; 4] = std::array::from_fn(|i| {
-            p.outlet_m2[i] * (2.0 * p.gravity_m_s2 * h[i].clamp(0.0, p.height_m[i])).sqrt()
-        });
-        let (qa, qb) = (q[0] / SECONDS_PER_HOUR, q[1] / SECONDS_PER_HOUR);
-        let [ga, gb] = p.gamma;
-        [
-            (-out[0] + out[2] + ga * qa) / p.area_m2,
-            (-out[1] + out[3] + gb * qb) / p.area_m2,
-            (-out[2] + (1.0 - gb) * qb) / p.area_m2,
-            (-out[3] + (1.0 - ga) * qa) / p.area_m2,
-        ]
+        four(self.ring.derivative(h, q))
     }
 
     /// The pumps cannot deliver outside their limits: the applied flow is the command clamped there.
     pub fn saturate(&self, q: &[f64; 2]) -> [f64; 2] {
-        std::array::from_fn(|i| q[i].clamp(self.params.q_min_m3h[i], self.params.q_max_m3h[i]))
-    }
-
-    fn check_step_args(&self, h: &[f64; 4], q: &[f64; 2], dt: f64) -> Result<()> {
-        ensure_finite("h", h.iter())?;
-        ensure_finite("q", q.iter())?;
-        if !(dt.is_finite() && dt > 0.0 && dt <= MAX_STEP_S) {
-            return Err(HdmpcError::invalid(
-                "dt",
-                format!("a step in (0, {MAX_STEP_S}] s"),
-            ));
-        }
-        if h.iter().any(|&v| v < 0.0) {
-            return Err(HdmpcError::invalid("h", "levels ≥ 0 m"));
-        }
-        if h.iter().zip(&self.params.height_m).any(|(v, top)| v > top) {
-            return Err(HdmpcError::invalid(
-                "h",
-                "levels ≤ the tank heights (params.height_m)",
-            ));
-        }
-        Ok(())
+        let q = self.ring.saturate(q);
+        [q[0], q[1]]
     }
 
     /// Levels after `dt` seconds with the (saturated) flows q held constant.
@@ -169,41 +97,15 @@ impl FourTank {
         self.step_spilling(h, q, dt).map(|(h, _)| h)
     }
 
-    /// `step`, and the volume (m³) each tank spilled over its rim during it. Levels are kept in
-    /// [0, height] after every RK4 substep; what rose above the rim is the spilled volume.
+    /// `step`, and the volume (m³) each tank spilled over its rim during it.
     pub fn step_spilling(
         &self,
         h: &[f64; 4],
         q: &[f64; 2],
         dt: f64,
     ) -> Result<([f64; 4], [f64; 4])> {
-        self.check_step_args(h, q, dt)?;
-        let q = self.saturate(q);
-        let spilled = Cell::new([0.0; 4]);
-        let next = rk4(
-            |x| self.derivative(x, &q),
-            *h,
-            dt,
-            self.substeps(dt),
-            |x| {
-                let mut total = spilled.get();
-                for (v, over) in self.keep_in_tanks(x).iter().zip(total.iter_mut()) {
-                    *over += v;
-                }
-                spilled.set(total);
-            },
-        );
-        Ok((next, spilled.get()))
-    }
-
-    /// Clamps levels to [0, height]; returns the volume (m³) above each rim.
-    fn keep_in_tanks(&self, h: &mut [f64; 4]) -> [f64; 4] {
-        let p = &self.params;
-        std::array::from_fn(|i| {
-            let excess = (h[i] - p.height_m[i]).max(0.0);
-            h[i] = h[i].clamp(0.0, p.height_m[i]);
-            excess * p.area_m2
-        })
+        let (next, spilled) = self.ring.step_spilling(h, q, dt)?;
+        Ok((four(next), four(spilled)))
     }
 
     /// The same step by adaptive Dormand–Prince with tolerance `tol`: the accuracy reference.
@@ -214,106 +116,32 @@ impl FourTank {
         dt: f64,
         tol: f64,
     ) -> Result<[f64; 4]> {
-        self.check_step_args(h, q, dt)?;
-        if !(tol.is_finite() && tol > 0.0) {
-            return Err(HdmpcError::invalid("tol", "a tolerance > 0"));
-        }
-        let q = self.saturate(q);
-        dopri45(
-            |x| self.derivative(x, &q),
-            *h,
-            dt,
-            tol,
-            |x| {
-                self.keep_in_tanks(x);
-            },
-        )
-        .map(|(x, _)| x)
-        .ok_or_else(|| HdmpcError::Solver("reference integrator step size collapsed".into()))
+        self.ring.step_reference(h, q, dt, tol).map(four)
     }
 
-    /// Steady levels (m) and flows (m³/h) for set-points (h1s, h2s) in m: the flows solve the 2×2
-    /// linear system of notes §4, the upper tanks follow from their balance.
+    /// Steady levels (m) and flows (m³/h) for set-points (h1s, h2s) in m (notes §4).
     pub fn steady_state(&self, h1s: f64, h2s: f64) -> Result<([f64; 4], [f64; 2])> {
-        ensure_finite("setpoint", [h1s, h2s].iter())?;
-        if h1s < 0.0 || h2s < 0.0 {
-            return Err(HdmpcError::invalid("setpoint", "levels ≥ 0 m"));
-        }
-        let p = &self.params;
-        let g2 = 2.0 * p.gravity_m_s2;
-        let [ga, gb] = p.gamma;
-        let det = 1.0 - ga - gb;
-        if det.abs() < 1e-12 {
-            return Err(HdmpcError::invalid(
-                "params.gamma",
-                "γa + γb ≠ 1 (else no unique steady flow)",
-            ));
-        }
-        let f1 = p.outlet_m2[0] * (g2 * h1s).sqrt();
-        let f2 = p.outlet_m2[1] * (g2 * h2s).sqrt();
-        let qa = (-gb * f1 + (1.0 - gb) * f2) / det;
-        let qb = ((1.0 - ga) * f1 - ga * f2) / det;
-        if qa < 0.0 || qb < 0.0 {
-            return Err(HdmpcError::invalid(
-                "setpoint",
-                format!(
-                    "levels held by non-negative flows; ({h1s}, {h2s}) m needs qa = {:.3}, qb = {:.3} m³/h",
-                    qa * SECONDS_PER_HOUR,
-                    qb * SECONDS_PER_HOUR
-                ),
-            ));
-        }
-        let h3 = ((1.0 - gb) * qb).powi(2) / (g2 * p.outlet_m2[2].powi(2));
-        let h4 = ((1.0 - ga) * qa).powi(2) / (g2 * p.outlet_m2[3].powi(2));
-        Ok((
-            [h1s, h2s, h3, h4],
-            [qa * SECONDS_PER_HOUR, qb * SECONDS_PER_HOUR],
-        ))
+        let (h, q) = self.ring.steady_state(&[h1s, h2s])?;
+        Ok((four(h), [q[0], q[1]]))
     }
 
     /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 > 0 m.
     pub fn linearize(&self, h0: &[f64; 4]) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
-        ensure_finite("h0", h0.iter())?;
-        if h0.iter().any(|&v| v <= 0.0) {
-            return Err(HdmpcError::invalid(
-                "h0",
-                "levels > 0 m (the outflow is not differentiable at 0 m)",
-            ));
-        }
-        let p = &self.params;
-        let slope: [f64; 4] = std::array::from_fn(|i| {
-            p.outlet_m2[i] / p.area_m2 * (p.gravity_m_s2 / (2.0 * h0[i])).sqrt()
-        });
-        let mut a = DMatrix::zeros(4, 4);
-        for i in 0..4 {
-            a[(i, i)] = -slope[i];
-        }
-        a[(0, 2)] = slope[2];
-        a[(1, 3)] = slope[3];
-        let s = SECONDS_PER_HOUR * p.area_m2;
-        let [ga, gb] = p.gamma;
-        let b = DMatrix::from_row_slice(
-            4,
-            2,
-            &[
-                ga / s,
-                0.0,
-                0.0,
-                gb / s,
-                0.0,
-                (1.0 - gb) / s,
-                (1.0 - ga) / s,
-                0.0,
-            ],
-        );
-        Ok((a, b))
+        self.ring.linearize(h0)
     }
+}
+
+fn four(v: Vec<f64>) -> [f64; 4] {
+    [v[0], v[1], v[2], v[3]]
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::HdmpcError;
     use crate::model::LinearModel;
+
+    const SECONDS_PER_HOUR: f64 = 3600.0;
 
     fn plant() -> FourTank {
         FourTank::new(FourTankParams::default(), 1.0).unwrap()

@@ -1,31 +1,33 @@
-//! Explicit Runge–Kutta integrators for small autonomous-in-input ODEs (input held over the step).
+//! Explicit Runge–Kutta integrators for autonomous-in-input ODEs (input held over the step).
 
-/// Classical RK4 over `dt` in `substeps` equal steps; `project` is applied after each substep
-/// (the four-tank plant clamps levels at 0 m there).
-pub fn rk4<const N: usize>(
-    f: impl Fn(&[f64; N]) -> [f64; N],
-    x0: [f64; N],
+/// Classical RK4 over `dt` in `substeps` equal steps for ẋ = f(x), `f(x, out)` writing ẋ into
+/// `out`; `project` is applied after each substep (the tank plants clamp levels there).
+pub fn rk4(
+    f: impl Fn(&[f64], &mut [f64]),
+    x0: Vec<f64>,
     dt: f64,
     substeps: usize,
-    project: impl Fn(&mut [f64; N]),
-) -> [f64; N] {
+    mut project: impl FnMut(&mut [f64]),
+) -> Vec<f64> {
+    let n = x0.len();
     let h = dt / substeps as f64;
     let mut x = x0;
+    let mut k = [vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+    let mut stage = vec![0.0; n];
     for _ in 0..substeps {
-        let k1 = f(&x);
-        let k2 = f(&axpy(&x, 0.5 * h, &k1));
-        let k3 = f(&axpy(&x, 0.5 * h, &k2));
-        let k4 = f(&axpy(&x, h, &k3));
-        for i in 0..N {
-            x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        f(&x, &mut k[0]);
+        for (s, weight) in [(1, 0.5), (2, 0.5), (3, 1.0)] {
+            for i in 0..n {
+                stage[i] = x[i] + weight * h * k[s - 1][i];
+            }
+            f(&stage, &mut k[s]);
+        }
+        for i in 0..n {
+            x[i] += h / 6.0 * (k[0][i] + 2.0 * k[1][i] + 2.0 * k[2][i] + k[3][i]);
         }
         project(&mut x);
     }
     x
-}
-
-fn axpy<const N: usize>(x: &[f64; N], a: f64, k: &[f64; N]) -> [f64; N] {
-    std::array::from_fn(|i| x[i] + a * k[i])
 }
 
 // Dormand–Prince 5(4) tableau (Dormand & Prince, J. Comput. Appl. Math. 6, 1980).
@@ -81,35 +83,38 @@ const B4: [f64; 7] = [
 /// Adaptive Dormand–Prince 5(4) with mixed absolute/relative tolerance `tol`; the reference
 /// against which the fixed-step plant integrator is checked. Returns the state and the number of
 /// accepted steps, or `None` if the step size collapses (a non-integrable right-hand side).
-pub fn dopri45<const N: usize>(
-    f: impl Fn(&[f64; N]) -> [f64; N],
-    x0: [f64; N],
+pub fn dopri45(
+    f: impl Fn(&[f64], &mut [f64]),
+    x0: Vec<f64>,
     dt: f64,
     tol: f64,
-    project: impl Fn(&mut [f64; N]),
-) -> Option<([f64; N], usize)> {
+    mut project: impl FnMut(&mut [f64]),
+) -> Option<(Vec<f64>, usize)> {
+    let n = x0.len();
     let mut x = x0;
     let mut t = 0.0;
     let mut h = dt / 100.0;
     let mut accepted = 0;
+    let mut k = vec![vec![0.0; n]; 7];
+    let mut xs = vec![0.0; n];
     while t < dt {
         h = h.min(dt - t);
         if h < dt * 1e-14 {
             return None;
         }
-        let mut k = [[0.0; N]; 7];
-        for s in 0..7 {
-            let mut xs = x;
-            for (j, kj) in k.iter().enumerate().take(s) {
-                for i in 0..N {
-                    xs[i] += h * A[s][j] * kj[i];
+        for (s, a_row) in A.iter().enumerate() {
+            xs.copy_from_slice(&x);
+            let (done, rest) = k.split_at_mut(s);
+            for (kj, a) in done.iter().zip(a_row) {
+                for i in 0..n {
+                    xs[i] += h * a * kj[i];
                 }
             }
-            k[s] = f(&xs);
+            f(&xs, &mut rest[0]);
         }
-        let mut x5 = x;
+        let mut x5 = x.clone();
         let mut err: f64 = 0.0;
-        for i in 0..N {
+        for i in 0..n {
             let (mut d5, mut d4) = (0.0, 0.0);
             for s in 0..7 {
                 d5 += B5[s] * k[s][i];
@@ -141,10 +146,10 @@ mod tests {
 
     #[test]
     fn both_integrate_exponential_decay() {
-        let f = |x: &[f64; 1]| [-0.3 * x[0]];
+        let f = |x: &[f64], dx: &mut [f64]| dx[0] = -0.3 * x[0];
         let exact = (-0.3f64 * 2.0).exp();
-        let rk = rk4(f, [1.0], 2.0, 20, |_| {});
-        let (dp, _) = dopri45(f, [1.0], 2.0, 1e-12, |_| {}).unwrap();
+        let rk = rk4(f, vec![1.0], 2.0, 20, |_| {});
+        let (dp, _) = dopri45(f, vec![1.0], 2.0, 1e-12, |_| {}).unwrap();
         assert!((rk[0] - exact).abs() < 1e-8);
         assert!((dp[0] - exact).abs() < 1e-11);
     }
