@@ -18,6 +18,7 @@ __all__ = [
     "MpcSolution",
     "OffsetFreeRegulator",
     "Polytope",
+    "TankRing",
     "Zonotope",
     "__version__",
     "dare",
