@@ -140,27 +140,36 @@ class CouplingGraph:
     def __init__(self, partition: PartitionedModel) -> None:
         self.agents = tuple(s.name for s in partition.subsystems)
         tol = partition.coupling_tol
+        m = partition.model
+        by_x = partition.agent_pairs(m.a, "states", "states", tol)
+        by_u = partition.agent_pairs(m.b, "states", "inputs", tol)
+        # Found from the non-zero pattern, not by visiting all M² pairs; sorted so that the
+        # links keep the partition's order (target, then source).
         self.links: dict[tuple[str, str], Link] = {}
-        for target in self.agents:
-            for source in self.agents:
-                if source == target:
-                    continue
-                a, b = partition.a_block(target, source), partition.b_block(target, source)
-                by_x, by_u = bool((np.abs(a) > tol).any()), bool((np.abs(b) > tol).any())
-                if by_x or by_u:
-                    self.links[(target, source)] = Link(target, source, a, b, by_x, by_u)
+        for t, src in sorted(by_x | by_u):
+            target, source = self.agents[t], self.agents[src]
+            self.links[(target, source)] = Link(target, source, partition.a_block(target, source),
+                                                partition.b_block(target, source), (t, src) in by_x,
+                                                (t, src) in by_u)
+        self._order = {a: k for k, a in enumerate(self.agents)}
+        self._in: dict[str, list[str]] = {a: [] for a in self.agents}
+        self._out: dict[str, list[str]] = {a: [] for a in self.agents}
+        for target, source in self.links:
+            self._in[target].append(source)
+            self._out[source].append(target)
 
     def in_neighbours(self, agent: str) -> tuple[str, ...]:
         """Agents whose state or input enters `agent`'s dynamics."""
-        return tuple(s for s in self.agents if (agent, s) in self.links)
+        return tuple(self._in[agent])
 
     def out_neighbours(self, agent: str) -> tuple[str, ...]:
         """Agents whose dynamics `agent`'s state or input enters."""
-        return tuple(t for t in self.agents if (t, agent) in self.links)
+        return tuple(self._out[agent])
 
     def neighbours(self, agent: str) -> tuple[str, ...]:
         """In- and out-neighbours, in the partition's order."""
-        return tuple(a for a in self.agents if (agent, a) in self.links or (a, agent) in self.links)
+        either = set(self._in[agent]) | set(self._out[agent])
+        return tuple(sorted(either, key=self._order.__getitem__))
 
     def link(self, target: str, source: str) -> Link:
         return self.links[(target, source)]
@@ -235,15 +244,39 @@ class PartitionedModel:
         """The agent graph (in- and out-neighbours by A_ij, B_ij ≠ 0, colouring)."""
         return CouplingGraph(self)
 
+    @cached_property
+    def _by_name(self) -> dict[str, Subsystem]:
+        return {s.name: s for s in self.subsystems}
+
+    @cached_property
+    def owners(self) -> dict[str, np.ndarray]:
+        """The index of the agent owning each state ("states") and each input ("inputs")."""
+        out = {}
+        for kind, size in (("states", self.model.nx), ("inputs", self.model.nu)):
+            owner = np.empty(size, dtype=np.int64)
+            for k, sub in enumerate(self.subsystems):
+                owner[list(getattr(sub, kind))] = k
+            out[kind] = owner
+        return out
+
+    def agent_pairs(self, matrix: FloatArray, rows: str, cols: str, tol: float = 0.0) -> set[tuple[int, int]]:
+        """(i, j), i ≠ j, for the agents whose blocks of `matrix` (rows indexed by the `rows`
+        kind, "states" or "inputs", columns by `cols`) have an entry above `tol` in magnitude:
+        O(entries), where visiting every pair of agents would be O(M²)."""
+        r, c = np.nonzero(np.abs(matrix) > tol)
+        i, j = self.owners[rows][r], self.owners[cols][c]
+        keep = i != j
+        return set(zip(i[keep].tolist(), j[keep].tolist()))
+
     def subsystem(self, name_or_index: str | int) -> Subsystem:
         if isinstance(name_or_index, int):
             if not 0 <= name_or_index < len(self.subsystems):
                 raise ValueError(f"subsystem: expected an index in 0..{len(self.subsystems) - 1}")
             return self.subsystems[name_or_index]
-        for s in self.subsystems:
-            if s.name == name_or_index:
-                return s
-        raise ValueError(f"subsystem: expected one of {[s.name for s in self.subsystems]}")
+        found = self._by_name.get(name_or_index)
+        if found is None:
+            raise ValueError(f"subsystem: expected one of {[s.name for s in self.subsystems]}")
+        return found
 
     def a_block(self, i: str | int, j: str | int) -> FloatArray:
         si, sj = self.subsystem(i), self.subsystem(j)

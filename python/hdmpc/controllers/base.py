@@ -9,6 +9,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar, Optional, Protocol
 
 import numpy as np
@@ -81,8 +82,19 @@ class PlantDesign:
         """Indices of the set-points that belong to `agent`."""
         if self.partition is None:
             raise ValueError("partition: this design has no partition into agents")
-        xs = list(self.partition.subsystem(agent).states)
-        return [i for i in range(self.tracked.shape[0]) if not np.delete(self.tracked[i], xs).any()]
+        return self._tracked_by_agent.get(agent, [])
+
+    @cached_property
+    def _tracked_by_agent(self) -> dict[str, list[int]]:
+        """The set-points of each agent: the rows of `tracked` on its states alone."""
+        assert self.partition is not None
+        owner = self.partition.owners["states"]
+        out: dict[str, list[int]] = {}
+        for row, h in enumerate(self.tracked):
+            agents = np.unique(owner[np.flatnonzero(h)])
+            if len(agents) == 1:
+                out.setdefault(self.partition.subsystems[int(agents[0])].name, []).append(row)
+        return out
 
 
 ACTIVE_SET_MAX_VARIABLES = 350

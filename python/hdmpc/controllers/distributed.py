@@ -124,25 +124,27 @@ def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
             raise ValueError(f"design.partition: agent {sub.name!r} has no inputs ({scheme} needs them)")
     _check_tracked_rows(design)
     q, _ = tuning.weights(design)
+    names = [sub.name for sub in part.subsystems]
+    shared_cost = part.agent_pairs(q, "states", "states")
+    if shared_cost:
+        a, b = min(shared_cost)
+        raise ValueError(f"q: the state weight couples agents {names[a]!r} and {names[b]!r}; "
+                         f"{scheme} needs a block-diagonal one (each agent owns its stage cost)")
+    terminal_peers: dict[int, set[int]] = {k: set() for k in range(len(names))}
+    if terminal_weight is not None:
+        for a, b in part.agent_pairs(terminal_weight, "states", "states"):
+            terminal_peers[a].add(b)
     graph = part.graph
-    for a in graph.agents:
-        for b in graph.agents:
-            if a != b and np.abs(q[np.ix_(part.subsystem(a).states, part.subsystem(b).states)]).max() > 0:
-                raise ValueError(f"q: the state weight couples agents {a!r} and {b!r}; "
-                                 f"{scheme} needs a block-diagonal one (each agent owns its stage cost)")
+    order = {name: k for k, name in enumerate(names)}
     views = []
-    for sub in part.subsystems:
+    for k, sub in enumerate(part.subsystems):
+        coupled = {order[n] for n in graph.neighbours(sub.name)} | terminal_peers[k]
         peers = {}
-        for other in part.subsystems:
-            if other.name == sub.name:
-                continue
-            p_ij = None
-            if terminal_weight is not None:
-                block = terminal_weight[np.ix_(sub.states, other.states)]
-                p_ij = block if np.abs(block).max() > 0 else None
+        for j in sorted(coupled):
+            other = part.subsystems[j]
+            p_ij = None if terminal_weight is None or j not in terminal_peers[k] else \
+                terminal_weight[np.ix_(sub.states, other.states)]
             into, out = graph.links.get((sub.name, other.name)), graph.links.get((other.name, sub.name))
-            if into is None and out is None and p_ij is None:
-                continue
             us = list(other.inputs)
             peers[other.name] = Peer(other.name, list(other.states), us, into, out, p_ij,
                                      (design.u_min[us] - design.u_op[us], design.u_max[us] - design.u_op[us]))
@@ -154,10 +156,12 @@ def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
 def _check_tracked_rows(design: PlantDesign) -> None:
     part = design.partition
     assert part is not None
+    owner = part.owners["states"]
     for row, h in enumerate(design.tracked):
-        owners = [s.name for s in part.subsystems if np.abs(h[list(s.states)]).max() > 0]
+        owners = np.unique(owner[np.flatnonzero(h)])
         if len(owners) > 1:
-            raise ValueError(f"tracked: output {row} spans agents {owners}; each tracked output must "
+            spanned = [part.subsystems[k].name for k in owners]
+            raise ValueError(f"tracked: output {row} spans agents {spanned}; each tracked output must "
                              f"belong to one agent")
 
 
