@@ -53,6 +53,17 @@ def dlqr(a: object, b: object, q: object, r: object) -> tuple[FloatArray, FloatA
     return _core.dlqr(a_, b_, as_matrix("q", q), as_matrix("r", r))
 
 
+def dlyap(f: object, q: object) -> FloatArray:
+    """P with Fᵀ P F − P = −Q (F Schur), through the Kronecker form: for the small matrices of
+    one agent (cost O(n⁶))."""
+    f_ = as_matrix("f", f)
+    n = f_.shape[0]
+    q_ = as_matrix("q", q, n, n)
+    vec = np.linalg.solve(np.eye(n * n) - np.kron(f_.T, f_.T), q_.reshape(-1))
+    p = vec.reshape(n, n)
+    return 0.5 * (p + p.T)
+
+
 def steady_state_target(
     a: object, b: object, h: object, r: object, c: Optional[object] = None
 ) -> tuple[FloatArray, FloatArray, float]:
@@ -337,3 +348,95 @@ class AdmissibleTarget:
         """Whether a steady state lies inside the limits (to `tol`)."""
         z = np.concatenate([x_s, u_s])
         return bool(np.all(z >= self.lower - tol) and np.all(z <= self.upper + tol))
+
+
+@dataclass(frozen=True)
+class StructuredTerminal:
+    """A block-diagonal terminal weight P = diag(P_i) with block-diagonal terminal gains
+    u_i = u_s,i − K_i (x_i − x_s,i), and the evidence that it is a control Lyapunov function of
+    the whole plant: V_f(x⁺) − V_f(x) ≤ −(‖x‖²_Q + ‖Kx‖²_R) for x⁺ = (A − BK) x, checked block by
+    block (`structured_terminal`)."""
+
+    p: FloatArray
+    """(n_x, n_x) block-diagonal."""
+    gains: FloatArray
+    """(n_u, n_x) K, block-diagonal: zero for the agents whose own dynamics A_ii are Schur."""
+    margin: float
+    """ε: the agents' local designs used Q_ii + ε I (0: the exact local solutions sufficed)."""
+    worst_row: float
+    """max over agents of λ_max(M_ii) + Σ_k ‖M_ik‖₂ for M = A_clᵀ P A_cl − P + Q + KᵀRK: ≤ 0
+    proves M ≼ 0 (block Gershgorin), the decrease condition."""
+
+
+def structured_terminal(partition: PartitionedModel, q: FloatArray, r: FloatArray,
+                        margins: Sequence[float] = (0.0, 1e-3, 1e-2, 1e-1, 1.0)) -> StructuredTerminal:
+    """A terminal weight that keeps each agent's cost local and the closed loop stable, built
+    agent by agent (linear in M; no centralized Riccati equation).
+
+    Agent i's block: where A_ii is Schur, the cost-to-go of its free response,
+    P_i = A_iiᵀ P_i A_ii + Q_ii + ε I, with K_i = 0 (the terminal cost of Rawlings & Muske,
+    IEEE TAC 38(10), 1993, for stable plants: every agent holds its steady input after the
+    horizon); otherwise its LQR cost-to-go of (A_ii, B_ii, Q_ii + ε I, R_ii) and gain. The
+    decrease condition of the whole plant is then checked on the blocks of
+    M = A_clᵀ P A_cl − P + Q + KᵀRK (A_cl = A − BK, blocks only where agents are coupled): by
+    block Gershgorin, M ≼ 0 when λ_max(M_ii) + Σ_{k≠i} ‖M_ik‖₂ ≤ 0 for every agent (Q and R
+    block-diagonal by agent, as the distributed schemes require). The margin
+    ε is the first of `margins` (relative to the largest entry of Q) that passes; the plant's
+    coupling is what it must dominate. For a plant whose states are not coupled across agents
+    (A block-diagonal) and Schur blocks, ε = 0 passes exactly: M = 0.
+
+    Raises ValueError when no margin passes (the agents are coupled too strongly for a
+    block-diagonal terminal weight)."""
+    a, b = partition.model.a, partition.model.b
+    subs = partition.subsystems
+    scale = max(float(np.abs(q).max()), 1e-12)
+    graph = partition.graph
+    order = {s.name: k for k, s in enumerate(subs)}
+    # N(i): agent i and its in-neighbours, the blocks of row i of A_cl.
+    rows = [[k] + [order[n] for n in graph.in_neighbours(s.name)] for k, s in enumerate(subs)]
+    worst = np.inf
+    for eps in margins:
+        p_blocks, k_blocks = [], []
+        for s in subs:
+            xs, us = list(s.states), list(s.inputs)
+            a_ii, q_ii = a[np.ix_(xs, xs)], q[np.ix_(xs, xs)] + eps * scale * np.eye(len(xs))
+            if spectral_radius(a_ii) < 1.0:
+                p_blocks.append(dlyap(a_ii, q_ii))
+                k_blocks.append(np.zeros((len(us), len(xs))))
+            else:
+                k_i, p_i = dlqr(a_ii, b[np.ix_(xs, us)], q_ii, r[np.ix_(us, us)])
+                p_blocks.append(p_i)
+                k_blocks.append(k_i)
+        worst = _decrease_check(partition, q, r, p_blocks, k_blocks, rows)
+        if worst <= 1e-9 * max(float(np.abs(p).max()) for p in p_blocks):
+            p_full, k_full = np.zeros_like(q), np.zeros((b.shape[1], a.shape[0]))
+            for s, p_i, k_i in zip(subs, p_blocks, k_blocks):
+                p_full[np.ix_(s.states, s.states)] = p_i
+                k_full[np.ix_(s.inputs, s.states)] = k_i
+            return StructuredTerminal(p_full, k_full, eps * scale, worst)
+    raise ValueError(f"partition: no block-diagonal terminal weight passed the decrease check "
+                     f"(margins up to {margins[-1]} × max Q; worst row {worst:.3g} > 0): the agents "
+                     f"are coupled too strongly for one")
+
+
+def _decrease_check(partition: PartitionedModel, q: FloatArray, r: FloatArray, p_blocks: list[FloatArray],
+                    k_blocks: list[FloatArray], rows: list[list[int]]) -> float:
+    """max over agents j of λ_max(M_jj) + Σ_{k≠j} ‖M_jk‖₂ for M = A_clᵀ P A_cl − P + Q + KᵀRK."""
+    a, b = partition.model.a, partition.model.b
+    subs = partition.subsystems
+    blocks: list[dict[int, FloatArray]] = [{} for _ in subs]
+    for i, neighbours in enumerate(rows):
+        xi = list(subs[i].states)
+        a_cl = {j: a[np.ix_(xi, subs[j].states)] - b[np.ix_(xi, subs[j].inputs)] @ k_blocks[j]
+                for j in neighbours}
+        for j in neighbours:
+            for k in neighbours:
+                term = a_cl[j].T @ p_blocks[i] @ a_cl[k]
+                blocks[j][k] = blocks[j][k] + term if k in blocks[j] else term
+    worst = -np.inf
+    for j, s in enumerate(subs):
+        xs, us = list(s.states), list(s.inputs)
+        own = blocks[j][j] - p_blocks[j] + q[np.ix_(xs, xs)] + k_blocks[j].T @ r[np.ix_(us, us)] @ k_blocks[j]
+        off = sum(np.linalg.norm(m, 2) for k, m in blocks[j].items() if k != j)
+        worst = max(worst, float(np.linalg.eigvalsh(0.5 * (own + own.T)).max()) + off)
+    return worst

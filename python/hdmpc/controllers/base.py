@@ -16,7 +16,7 @@ import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel, Faults
-from ..models import LinearModel, PartitionedModel, dare
+from ..models import LinearModel, PartitionedModel, dare, structured_terminal
 from ..mpc import Form, MpcProblem, SolveCounters, SolverKind
 
 
@@ -102,6 +102,9 @@ ACTIVE_SET_MAX_VARIABLES = 350
 with the Riccati method, `AUTO_ACTIVE_SET_MAX_VARIABLES`; benches/README.md)."""
 
 
+TERMINAL_WEIGHTS = ("global-lqr", "local-lqr", "structured")
+
+
 @dataclass(frozen=True)
 class MpcTuning:
     """Weights and solver choices. Defaults mirror the benchmark index J (notes: controllers.md):
@@ -128,7 +131,7 @@ class MpcTuning:
     iterative_refinement: bool = True
     """Clarabel's KKT refinement (off: ~40 % faster Clarabel solves here)."""
     terminal: str = "global-lqr"
-    """Terminal weight P: "global-lqr" or "local-lqr" (see `terminal_weight`)."""
+    """Terminal weight P: "global-lqr", "local-lqr" or "structured" (see `terminal_weight`)."""
     soft_penalty: float = 1e4
     """Linear (exact) penalty on the state-bound slack, per m."""
     state_noise: float = 1e-8
@@ -141,8 +144,9 @@ class MpcTuning:
     def __post_init__(self) -> None:
         if self.form not in ("auto", "condensed", "sparse"):
             raise ValueError(f"form: expected 'auto', 'condensed' or 'sparse', got {self.form!r}")
-        if self.terminal not in ("local-lqr", "global-lqr"):
-            raise ValueError(f"terminal: expected 'local-lqr' or 'global-lqr', got {self.terminal!r}")
+        if self.terminal not in TERMINAL_WEIGHTS:
+            raise ValueError(f"terminal: expected one of {', '.join(TERMINAL_WEIGHTS)}, "
+                             f"got {self.terminal!r}")
         positive_int("horizon", self.horizon)
         positive_float("r_scale", self.r_scale)
         positive_float("offset_weight", self.offset_weight)
@@ -164,11 +168,15 @@ class MpcTuning:
         (A, B, Q, R); the iterative distributed schemes split it exactly (`LocalCost`).
         "local-lqr": block-diagonal, each agent's own LQR cost-to-go of (A_ii, B_ii, Q_ii, R_ii):
         what agents without any exchange would use (measured: J 34.4 instead of 20.4 for the
-        centralized regulation MPC, N = 5)."""
+        centralized regulation MPC, N = 5). "structured": block-diagonal with a checked decrease
+        condition for the whole plant, built agent by agent (`models.structured_terminal`): the
+        terminal weight of large plants, where a centralized Riccati equation is out of reach."""
         q, r = self.weights(design)
         part = design.partition
         if self.terminal == "global-lqr" or part is None:
             return dare(design.model.a, design.model.b, q, r)
+        if self.terminal == "structured":
+            return structured_terminal(part, q, r).p
         p = np.zeros_like(q)
         for sub in part.subsystems:
             xs, us = list(sub.states), list(sub.inputs)

@@ -37,7 +37,7 @@ from .._validate import FloatArray, positive_float, positive_int
 from ..comm import Channel
 from ..estimators import OffsetFreeEstimator
 from ..models import AdmissibleTarget, LinearModel, Link, steady_state_target
-from ..mpc import MpcProblem
+from ..mpc import ConicProgram, MpcProblem
 from .base import Controller, MpcTuning, PlantDesign
 
 T = TypeVar("T")
@@ -311,11 +311,58 @@ class PlanCodec:
         return plan, [take(n) for n in self.extra]
 
 
+UNREACHABLE_TOL = 1e-6
+"""A QP target further than this from the set-point (in the tracked outputs' units, m for the
+tanks) counts as unreachable."""
+
+DENSE_TARGET_MAX_STATES = 64
+"""Plants up to this many states get their targets from the dense least-squares solve (and the
+dense admissible-target QP when that leaves the limits); larger ones from one sparse QP per
+sample (`SteadyTargetQp`): the dense solve costs O(n³) per sample (53 ms at 300 states here)."""
+
+
+class SteadyTargetQp:
+    """The admissible steady-state target of `models.AdmissibleTarget` (Muske & Badgwell 2002,
+    eq. 13: min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²), ε = 1e-8, s.t. the steady state of the model
+    with the additive term c, and the limits) as one Clarabel QP, built once with the plant's
+    sparsity and re-solved per sample with new r and c: 36 ms at 3000 unknowns (the tank ring
+    of 1000 units) against seconds for the dense route."""
+
+    EPSILON = 1e-8
+
+    def __init__(self, design: PlantDesign) -> None:
+        m = design.model
+        nx, nu = m.nx, m.nu
+        n = nx + nu
+        h = design.tracked
+        (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
+        lo, hi = np.concatenate([x_lo, u_lo]), np.concatenate([x_hi, u_hi])
+        upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
+        eye = np.eye(n)
+        hessian = 2.0 * self.EPSILON * eye
+        hessian[:nx, :nx] += 2.0 * h.T @ h
+        rows = np.vstack([np.hstack([np.eye(nx) - m.a, -m.b]), eye[upper], -eye[lower]])
+        self._limits = np.concatenate([hi[upper], -lo[lower]])
+        self._h, self.nx, self._no_input_term = h, nx, np.zeros(nu)
+        self._qp = ConicProgram(hessian, np.zeros(n), rows, np.concatenate([np.zeros(nx), self._limits]),
+                                [("zero", nx), ("nonneg", len(upper) + len(lower))])
+
+    def solve(self, r: FloatArray, c: FloatArray) -> Optional[tuple[FloatArray, FloatArray]]:
+        """(x_s, u_s), or None when the QP finds no steady state within the limits."""
+        self._qp.update(q=np.concatenate([-2.0 * self._h.T @ r, self._no_input_term]),
+                        b=np.concatenate([c, self._limits]))
+        sol = self._qp.solve()
+        if not sol.solved:
+            return None
+        return sol.x[: self.nx], sol.x[self.nx:]
+
+
 class TargetLayer:
     """The layer above the agents: steady-state targets (x_s, u_s) of the whole plant for the
     set-points, from the disturbance estimates the agents report (the least-squares target of
-    `models.steady_state_target`). It sends each agent its own rows and its peers'; what it
-    sends is counted apart from the agents' messages (`Channel.service_floats`)."""
+    `models.steady_state_target`, the closest admissible one where that leaves the limits; for
+    large plants both at once, `SteadyTargetQp`). It sends each agent its own rows and its
+    peers'; what it sends is counted apart from the agents' messages (`Channel.service_floats`)."""
 
     def __init__(self, design: PlantDesign, views: Sequence[LocalView], channel: Channel,
                  reports_disturbance: bool) -> None:
@@ -323,8 +370,10 @@ class TargetLayer:
         self.reports_disturbance = reports_disturbance
         self.disturbance = np.zeros(design.model.nx)
         """The last d̂ each agent reported (a lost report leaves its last one)."""
-        self.limited = AdmissibleTarget(design.model.a, design.model.b, design.tracked,
-                                        *design.deviation_bounds())
+        dense = design.model.nx <= DENSE_TARGET_MAX_STATES
+        self.limited: Any = AdmissibleTarget(design.model.a, design.model.b, design.tracked,
+                                             *design.deviation_bounds()) if dense else SteadyTargetQp(design)
+        self.dense = dense
         self.unreachable = 0
         """Samples whose set-point had no admissible steady state (the closest one was used)."""
 
@@ -337,17 +386,30 @@ class TargetLayer:
                 if v.name in received:
                     d[v.states] = received[v.name]
         r = setpoint - g.tracked @ g.x_op
-        x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, r, c=d)
-        if not self.limited.admissible(x_s, u_s):
-            self.unreachable += 1
-            limited = self.limited.solve(r, d)
-            if limited is not None:
-                x_s, u_s = limited
+        x_s, u_s = self.target(r, d)
         for v in self.views:
             parts = [x_s[v.states], u_s[v.inputs]]
             for p in v.peers.values():
                 parts += [x_s[p.states], u_s[p.inputs]]
             self.channel.send(TARGET_LAYER, v.name, "targets", np.concatenate(parts))
+
+    def target(self, r: FloatArray, d: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(x_s, u_s) for the set-point deviation r and disturbance d (counts the unreachable)."""
+        g = self.design
+        if self.dense:
+            x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, r, c=d)
+            if self.limited.admissible(x_s, u_s):
+                return x_s, u_s
+            self.unreachable += 1
+            limited = self.limited.solve(r, d)
+            return (x_s, u_s) if limited is None else limited
+        found = self.limited.solve(r, d)
+        if found is None:
+            self.unreachable += 1
+            return np.zeros(g.model.nx), np.zeros(g.model.nu)
+        if np.abs(g.tracked @ found[0] - r).max() > UNREACHABLE_TOL:
+            self.unreachable += 1
+        return found
 
 
 class DistributedAgent:
@@ -536,6 +598,9 @@ class DistributedController(Controller):
     """Whether the scheme accepts a control horizon shorter than N."""
     offset_free: ClassVar[bool] = True
 
+    services: ClassVar[tuple[str, ...]] = ()
+    """Channel participants besides the agents and the target layer."""
+
     def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False,
                  terminal: str = "local") -> None:
         """`terminal`: the agents' terminal weights. "local": each agent's own LQR cost-to-go of
@@ -547,10 +612,13 @@ class DistributedController(Controller):
                              f"(None or {tuning.horizon}), got {tuning.control_horizon}")
         if terminal not in ("local", "blocks", "coupled"):
             raise ValueError(f"terminal: expected 'local', 'blocks' or 'coupled', got {terminal!r}")
+        if terminal == "local" and tuning.terminal == "structured":
+            terminal = "blocks"  # the structured weight is the agents' own blocks, checked together
         self.terminal_weight = None if terminal == "local" else tuning.terminal_weight(design)
         self.views = decompose(design, tuning, self.name,
                                self.terminal_weight if terminal == "coupled" else None)
-        super().__init__(design, tuning, agents=[v.name for v in self.views], services=(TARGET_LAYER,))
+        super().__init__(design, tuning, agents=[v.name for v in self.views],
+                         services=(TARGET_LAYER, *self.services))
         self.targets = TargetLayer(design, self.views, self.channel, self.offset_free)
         self.iterations: list[int] = []
         self.early_stops = 0

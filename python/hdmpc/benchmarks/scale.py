@@ -1,0 +1,225 @@
+"""How the schemes scale: the tank ring of M units (`plants.TankRing`) under every scheme, with
+computation, communication and optimality against M (`hdmpc scale`).
+
+The experiment is the four-tank benchmark's mapped onto the ring: odd units follow s1, even
+units s2, the schedule compressed to `samples` samples of 5 s with each phase keeping its
+fraction of the run, and J per unit is the benchmark index (spec eq. 2.2) summed over the
+units and divided by M, over the same fraction of the run as the benchmark's window
+(2700–12000 s of 12000 s). For M = 2 with 2400 samples this is the benchmark itself.
+
+Every controller meets the same optimisation problem: N = `horizon`, Q on the lower tanks,
+R = 0.01 I, the structured terminal weight (block-diagonal, checked decrease condition,
+`models.structured_terminal`), the agents' local offset-free estimators and the target layer.
+The baseline is the centralized MPC over those estimators (`CentralizedOverAgents`), so that
+the "J gap" measures the price of distribution alone. Each run is a fresh process, so that the
+peak memory (`peak_rss_mb`) is that run's.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import resource
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from typing import Optional
+
+import numpy as np
+
+from .._validate import FloatArray, positive_int
+from ..controllers import CONTROLLERS, Controller, MpcTuning, PlantDesign
+from ..controllers.centralized_agents import CentralizedOverAgents
+from ..metrics import INPUT_WEIGHT
+from ..plants import TankRing
+from .fourtank import FourTankExperiment
+
+SCALE_CONTROLLERS: dict[str, type[Controller]] = {
+    "centralized": CentralizedOverAgents,
+    **{name: CONTROLLERS[name] for name in ("decentralized", "sd-dmpc", "sd-dmpc-kf", "serial", "admm",
+                                            "cooperative-game", "bargaining-game")},
+}
+"""The schemes `hdmpc scale` runs, the baseline first."""
+
+LIMITS: dict[str, tuple[int, str]] = {
+    "bargaining-game": (10, "its joint prediction of all agents grows as (M·N)² per agent"),
+}
+"""The largest M a scheme runs at, and why (beyond it the run is skipped, not started)."""
+
+
+@dataclass(frozen=True)
+class RingExperiment:
+    """The benchmark's experiment on the tank ring; every field is a parameter a user may change."""
+
+    units: int = 2
+    samples: int = 240
+    ts_s: float = 5.0
+    horizon: int = 10
+    max_iterations: int = 10
+    """Iteration limit of the iterative schemes."""
+
+    def __post_init__(self) -> None:
+        positive_int("units", self.units)
+        positive_int("samples", self.samples, minimum=4)
+        positive_int("horizon", self.horizon)
+        positive_int("max_iterations", self.max_iterations)
+
+    def setpoints(self) -> FloatArray:
+        """(samples, M) lower-tank set-points, m: the benchmark's phases at their fractions of
+        the run, s1 for odd units and s2 for even ones."""
+        bench = FourTankExperiment()
+        run = bench.n_samples * bench.ts_s
+        starts = np.array([p[0] for p in bench.schedule]) / run * self.samples
+        levels = np.array([p[1:] for p in bench.schedule])
+        phase = np.searchsorted(starts, np.arange(self.samples), side="right") - 1
+        return levels[phase][:, np.arange(self.units) % 2]
+
+    def window(self) -> slice:
+        """The samples J sums over: the benchmark window's fraction of the run."""
+        bench = FourTankExperiment()
+        run = bench.n_samples * bench.ts_s
+        lo, hi = (round(t / run * self.samples) for t in bench.index_window_s)
+        return slice(lo, hi)
+
+    def tuning(self) -> MpcTuning:
+        return MpcTuning(horizon=self.horizon, terminal="structured")
+
+
+def ring_design(ring: TankRing, ts_s: float) -> PlantDesign:
+    """The ring's linear model at its operating point, limits, tracked lower tanks, one agent
+    per unit."""
+    assert ring.params is not None
+    p = ring.params
+    model = ring.linear_model(ts_s)
+    return PlantDesign(model=model, x_op=np.array(p.h0_m), u_op=np.array(p.q0_m3h),
+                       x_min=np.array(p.h_min_m), x_max=np.array(p.h_max_m), u_min=np.array(p.q_min_m3h),
+                       u_max=np.array(p.q_max_m3h), tracked=np.eye(ring.units, 2 * ring.units),
+                       partition=ring.partition(model))
+
+
+@dataclass(frozen=True)
+class ScaleRun:
+    """One scheme on one ring: indices, computation and communication (per sample, per agent)."""
+
+    units: int
+    controller: str
+    J: float
+    """Benchmark index per unit (m² and 0.01 (m³/h)²)."""
+    per_sample_s: float
+    """Wall time of the controller per sample (plant simulation excluded)."""
+    solver_s: float
+    """Time inside the QP solvers per sample."""
+    floats: float
+    """Floats sent per agent per sample."""
+    transmissions: float
+    """Messages sent per agent per sample."""
+    iterations: float
+    """Iterations per sample (0 for the non-iterative schemes)."""
+    max_level_violation_m: float
+    setup_s: float
+    """Building the controller (terminal weight, estimators, QPs)."""
+    peak_rss_mb: float
+    """Peak resident memory of the run's process."""
+
+
+@dataclass(frozen=True)
+class Skipped:
+    units: int
+    controller: str
+    reason: str
+
+
+def run_ring(name: str, experiment: RingExperiment) -> ScaleRun:
+    """Runs scheme `name` on the ring of `experiment.units` units."""
+    if name not in SCALE_CONTROLLERS:
+        raise ValueError(f"name: expected one of {', '.join(SCALE_CONTROLLERS)}, got {name!r}")
+    m = experiment.units
+    ring = TankRing(m)
+    design = ring_design(ring, experiment.ts_s)
+    cls = SCALE_CONTROLLERS[name]
+    start = time.perf_counter()
+    options = {"max_iterations": experiment.max_iterations} if cls.iterative else {}
+    controller = cls(design, experiment.tuning(), **options)
+    setup = time.perf_counter() - start
+    s = experiment.setpoints()
+    steady = {tuple(sp): ring.steady_state(sp)[1] for sp in np.unique(s, axis=0)}
+    assert ring.params is not None
+    h = np.array(ring.params.h0_m)
+    lo, hi = ring.state_bounds()
+    cost, violation, busy = np.zeros(len(s)), 0.0, 0.0
+    for k, sp in enumerate(s):
+        tick = time.perf_counter()
+        u = controller.step(h, sp)
+        busy += time.perf_counter() - tick
+        cost[k] = ((h[:m] - sp) ** 2).sum() + INPUT_WEIGHT * ((u - steady[tuple(sp)]) ** 2).sum()
+        violation = max(violation, float(np.maximum(h - hi, lo - h).max()))
+        h = ring.step(h, u, experiment.ts_s)
+    report = controller.report()
+    iterations = getattr(controller, "iterations", [])
+    return ScaleRun(m, name, float(cost[experiment.window()].sum() / m), busy / len(s),
+                    report.solver_time_s / len(s), report.floats, report.transmissions,
+                    float(np.mean(iterations)) if iterations else 0.0, max(0.0, violation), setup,
+                    resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+
+
+def skip_reason(name: str, units: int) -> Optional[str]:
+    """Why scheme `name` does not run on `units` units (None: it runs)."""
+    limit = LIMITS.get(name)
+    if limit is not None and units > limit[0]:
+        return f"skipped above M = {limit[0]}: {limit[1]}"
+    return None
+
+
+@dataclass
+class ScaleResult:
+    runs: list[ScaleRun]
+    skipped: list[Skipped]
+    experiment: dict[str, object]
+
+    def to_json_dict(self) -> dict[str, object]:
+        return {"experiment": self.experiment, "runs": [asdict(r) for r in self.runs],
+                "skipped": [asdict(s) for s in self.skipped]}
+
+    def gap_percent(self, run: ScaleRun) -> Optional[float]:
+        """J gap to the centralized MPC on the same ring, % (None without that baseline)."""
+        base = [r for r in self.runs if r.units == run.units and r.controller == "centralized"]
+        return None if not base else 100.0 * (run.J - base[0].J) / abs(base[0].J)
+
+    def table(self) -> str:
+        head = (f"{'M':>6} {'controller':<18}{'J/unit':>10}{'gap %':>9}{'ms/sample':>11}{'solver ms':>11}"
+                f"{'floats':>8}{'msgs':>7}{'iter.':>7}{'setup s':>9}{'MB':>8}")
+        lines = [head, "-" * len(head)]
+        for r in self.runs:
+            gap = self.gap_percent(r)
+            lines.append(f"{r.units:>6} {r.controller:<18}{r.J:>10.4f}{'–' if gap is None else f'{gap:.2f}':>9}"
+                         f"{1e3 * r.per_sample_s:>11.1f}{1e3 * r.solver_s:>11.1f}{r.floats:>8.1f}"
+                         f"{r.transmissions:>7.1f}{r.iterations:>7.1f}{r.setup_s:>9.2f}{r.peak_rss_mb:>8.0f}")
+        for s in self.skipped:
+            lines.append(f"{s.units:>6} {s.controller:<18}{s.reason}")
+        return "\n".join(lines)
+
+
+def _run_in_child(args: tuple[str, RingExperiment]) -> ScaleRun:
+    return run_ring(*args)
+
+
+def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperiment,
+              on_done: Optional[Callable[[], None]] = None) -> ScaleResult:
+    """Every scheme of `names` on rings of each size in `units`, one fresh process per run, one
+    run at a time (so that timings do not share the cores)."""
+    runs, skipped = [], []
+    context = multiprocessing.get_context("spawn")
+    for m in units:
+        for name in names:
+            reason = skip_reason(name, m)
+            if reason is not None:
+                skipped.append(Skipped(m, name, reason))
+            else:
+                sized = RingExperiment(m, experiment.samples, experiment.ts_s, experiment.horizon,
+                                       experiment.max_iterations)
+                with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+                    runs.append(pool.submit(_run_in_child, (name, sized)).result())
+            if on_done is not None:
+                on_done()
+    info = {k: v for k, v in asdict(experiment).items() if k != "units"}
+    return ScaleResult(runs, skipped, {**info, "terminal": "structured", "baseline": "centralized"})
