@@ -5,7 +5,7 @@ Matrices are numpy arrays; the numerics run in the Rust core.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Optional
@@ -130,6 +130,43 @@ class Link:
     through_inputs: bool
 
 
+def connected_groups(n: int, pairs: Iterable[tuple[int, int]]) -> list[list[int]]:
+    """The nodes 0..n−1 grouped by the undirected edges `pairs` (connected components): each
+    group sorted, the groups in the order of their first node."""
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in pairs:
+        parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    return sorted(groups.values())
+
+
+def coupled_blocks(partition: PartitionedModel, matrix: str, tol: float = 0.0) -> list[tuple[int, int]]:
+    """The subsystem pairs (i, j), i ≠ j, whose block of the model's A ("a": A_ij) or B ("b": B_ij)
+    has an entry of magnitude > `tol`, sorted (i first). Read from the matrix's nonzero pattern in
+    one pass, so the cost is one scan of the matrix, not one per pair of subsystems."""
+    if matrix not in ("a", "b"):
+        raise ValueError(f"matrix: expected 'a' or 'b', got {matrix!r}")
+    model = partition.model
+    m = model.a if matrix == "a" else model.b
+    kind = "states" if matrix == "a" else "inputs"
+    row_owner, col_owner = np.empty(model.nx, dtype=np.intp), np.empty(m.shape[1], dtype=np.intp)
+    for k, sub in enumerate(partition.subsystems):
+        row_owner[list(sub.states)] = k
+        col_owner[list(getattr(sub, kind))] = k
+    rows, cols = np.nonzero(np.abs(m) > tol)
+    pairs = np.unique(np.stack([row_owner[rows], col_owner[cols]], axis=1), axis=0)
+    return [(int(i), int(j)) for i, j in pairs if i != j]
+
+
 class CouplingGraph:
     """The agent graph of a partition: j is an in-neighbour of i when A_ij ≠ 0 or B_ij ≠ 0
     (j's state or input enters i's dynamics), and i is then an out-neighbour of j.
@@ -140,15 +177,12 @@ class CouplingGraph:
     def __init__(self, partition: PartitionedModel) -> None:
         self.agents = tuple(s.name for s in partition.subsystems)
         tol = partition.coupling_tol
+        by_x, by_u = (set(coupled_blocks(partition, m, tol)) for m in ("a", "b"))
         self.links: dict[tuple[str, str], Link] = {}
-        for target in self.agents:
-            for source in self.agents:
-                if source == target:
-                    continue
-                a, b = partition.a_block(target, source), partition.b_block(target, source)
-                by_x, by_u = bool((np.abs(a) > tol).any()), bool((np.abs(b) > tol).any())
-                if by_x or by_u:
-                    self.links[(target, source)] = Link(target, source, a, b, by_x, by_u)
+        for t, s in sorted(by_x | by_u):  # (target, source) in the partition's order
+            target, source = self.agents[t], self.agents[s]
+            self.links[(target, source)] = Link(target, source, partition.a_block(t, s),
+                                                partition.b_block(t, s), (t, s) in by_x, (t, s) in by_u)
 
     def in_neighbours(self, agent: str) -> tuple[str, ...]:
         """Agents whose state or input enters `agent`'s dynamics."""

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _core
-from ._validate import FloatArray, as_vector, positive_float
-from .models import LinearModel, PartitionedModel, Subsystem
+from ._validate import FloatArray, as_vector, positive_float, positive_int
+from .models import LinearModel, PartitionedModel, Subsystem, connected_groups, discretize_zoh
 
 
 @dataclass(frozen=True)
@@ -126,36 +126,91 @@ def fourtank_partition(model: LinearModel) -> PartitionedModel:
     return PartitionedModel(model, FOURTANK_AGENTS)
 
 
+SPEC_TRUCKS = 4
+"""Trucks in the spec's example (section 3.5): the period of `TrucksParams.platoon`."""
+
+
+SPEC_LINKS = ((0.5, 0.2), None, (1.0, 0.3), (1.0, 0.3))
+"""(k, h) of the link between truck i and truck i + 1 by i mod 4 (0-based), for
+`TrucksParams.platoon`: the spec's k12, h12 and k34, h34 (section 3.5), no link 2–3 as in the
+spec, and the link from a block's last truck to the next block's first one, which the spec does
+not have (our choice: k34, h34 repeated, see `TrucksParams.platoon`)."""
+
+
 @dataclass(frozen=True)
 class TrucksParams:
-    """The four trucks of spec section 3.5 (Figure 3.1). Positions in m from each truck's
-    equilibrium, velocities in m/s, time in s; u is the engine command (force 100·u N)."""
+    """A platoon of trucks; the default is the four of spec section 3.5 (Figure 3.1). Positions in
+    m from each truck's equilibrium, velocities in m/s, time in s; u is the engine command (force
+    100·u N). `platoon(m)` extends the spec's four to m trucks."""
 
-    masses_kg: tuple[float, float, float, float] = (3.0, 2.0, 3.0, 6.0)
+    masses_kg: tuple[float, ...] = (3.0, 2.0, 3.0, 6.0)
     force_per_input_n: float = 100.0
     """Engine force per unit of command, N (spec: force 100 u)."""
     links: tuple[tuple[int, int, float, float], ...] = ((0, 1, 0.5, 0.2), (2, 3, 1.0, 0.3))
-    """(truck i, truck j, spring k_ij in N/m, damper h_ij in N·s/m): k12 = 0.5, h12 = 0.2,
+    """(truck i, truck j, spring k_ij in N/m, damper h_ij in N·s/m), 0-based: k12 = 0.5, h12 = 0.2,
     k34 = 1, h34 = 0.3 (spec section 3.5). Trucks 2 and 3 are not linked."""
-    u_max: tuple[float, float, float, float] = (0.5, 0.5, 0.5, 1.0)
+    u_max: tuple[float, ...] = (0.5, 0.5, 0.5, 1.0)
     """|u_i| ≤ u_max_i (spec section 3.5)."""
     ts_s: float = 0.1
     """Sampling interval τ, s (spec section 3.5)."""
 
+    @classmethod
+    def platoon(cls, n_trucks: int) -> TrucksParams:
+        """The spec's four trucks repeated to `n_trucks` (≥ 1): truck i (0-based) has the mass
+        and the input limit of spec truck i mod 4 + 1, and truck i is linked to truck i + 1 with
+        the (k, h) of `SPEC_LINKS[i mod 4]`. So every block of four is the spec's platoon (1–2
+        and 3–4 linked, 2–3 not), and a block's fourth truck pulls the next block's first one.
 
-TRUCK_NAMES = ("truck1", "truck2", "truck3", "truck4")
+        Why this chain: `platoon(4)` is exactly the spec's example, and repeating it keeps the
+        spec's missing 2–3 link in every block, so the links form chains of at most four trucks
+        (1–2, then 3–4–5–6, 7–8–9–10, ...). The exact ZOH model then couples a truck only to the
+        trucks of its own chain (≤ 3 neighbours), so every subsystem's design stays local; a
+        chain through all trucks would couple every pair after the ZOH (blocks decaying like
+        (k τ² / m)^d / (2d)! at distance d), i.e. every truck a neighbour of every other."""
+        n = positive_int("n_trucks", n_trucks)
+        base = cls()
+        links = tuple((i, i + 1, *kh) for i in range(n - 1)
+                      if (kh := SPEC_LINKS[i % SPEC_TRUCKS]) is not None)
+        return cls(masses_kg=tuple(base.masses_kg[i % SPEC_TRUCKS] for i in range(n)),
+                   force_per_input_n=base.force_per_input_n, links=links,
+                   u_max=tuple(base.u_max[i % SPEC_TRUCKS] for i in range(n)), ts_s=base.ts_s)
+
+    @property
+    def n_trucks(self) -> int:
+        return len(self.masses_kg)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """truck1, truck2, ...: the subsystems of `Trucks.partition`."""
+        return tuple(f"truck{i + 1}" for i in range(self.n_trucks))
 
 
 @dataclass
 class Trucks:
-    """Four spring-damper-coupled trucks, m_i v̇_i = 100 u_i − Σ_j [k_ij (p_i − p_j) + h_ij (v_i − v_j)],
+    """Spring-damper-coupled trucks, m_i v̇_i = 100 u_i − Σ_j [k_ij (p_i − p_j) + h_ij (v_i − v_j)],
     simulated exactly for inputs held over each sample (ZOH of the continuous model at
-    `params.ts_s`). State (p1, v1, ..., p4, v4), outputs the positions p_i (spec: y_i = x_i,1)."""
+    `params.ts_s`). State (p1, v1, ..., pM, vM), outputs the positions p_i (spec: y_i = x_i,1)."""
 
     params: TrucksParams = field(default_factory=TrucksParams)
 
     def __post_init__(self) -> None:
-        self._discrete = self.continuous_model().discretize(self.params.ts_s)
+        p = self.params
+        n = p.n_trucks
+        if n < 1:
+            raise ValueError("masses_kg: expected at least one truck")
+        if len(p.u_max) != n:
+            raise ValueError(f"u_max: expected {n} limits (one per truck), got {len(p.u_max)}")
+        for i, j, _, _ in p.links:
+            if not (0 <= i < n and 0 <= j < n and i != j):
+                raise ValueError(f"links: expected two distinct trucks in 0..{n - 1}, got ({i}, {j})")
+        cont = self.continuous_model()
+        a, b = np.zeros_like(cont.a), np.zeros_like(cont.b)
+        # the ZOH of each group of linked trucks alone: exact, as no link leaves a group
+        for trucks in connected_groups(n, [(i, j) for i, j, _, _ in p.links]):
+            xs = [2 * i + k for i in trucks for k in (0, 1)]
+            a[np.ix_(xs, xs)], b[np.ix_(xs, trucks)] = discretize_zoh(
+                cont.a[np.ix_(xs, xs)], cont.b[np.ix_(xs, trucks)], p.ts_s)
+        self._discrete = LinearModel(a, b, cont.c, p.ts_s)
 
     def continuous_model(self) -> LinearModel:
         """ẋ = A x + B u, y = C x; the interconnection enters A only."""
@@ -163,8 +218,9 @@ class Trucks:
         m = np.array(p.masses_kg, dtype=float)
         if (m <= 0).any():
             raise ValueError(f"masses_kg: expected masses > 0 kg, got {p.masses_kg}")
-        a, b = np.zeros((8, 8)), np.zeros((8, 4))
-        for i in range(4):
+        n = p.n_trucks
+        a, b = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, n))
+        for i in range(n):
             a[2 * i, 2 * i + 1] = 1.0
             b[2 * i + 1, i] = p.force_per_input_n / m[i]
         for i, j, k_n_m, h_ns_m in p.links:
@@ -172,12 +228,12 @@ class Trucks:
                 row = 2 * me + 1
                 a[row, [2 * me, 2 * other]] += np.array([-k_n_m, k_n_m]) / m[me]
                 a[row, [2 * me + 1, 2 * other + 1]] += np.array([-h_ns_m, h_ns_m]) / m[me]
-        return LinearModel(a, b, np.kron(np.eye(4), [[1.0, 0.0]]))
+        return LinearModel(a, b, np.kron(np.eye(n), [[1.0, 0.0]]))
 
     @property
     def model(self) -> LinearModel:
         """The ZOH model at `params.ts_s`. Its B is not block diagonal: within a sample one
-        truck's engine moves its linked neighbour a little (|B_ij| ≤ 0.018 for the default
+        truck's engine moves the trucks linked to it a little (|B_ij| ≤ 0.018 for the spec's
         parameters); `controllers.dpc` treats that as a bounded disturbance."""
         return self._discrete
 
@@ -185,16 +241,17 @@ class Trucks:
         """One subsystem per truck: its (p_i, v_i), its u_i, and its measured position."""
         subs = tuple(
             Subsystem(name, states=(2 * i, 2 * i + 1), inputs=(i,), outputs=(i,))
-            for i, name in enumerate(TRUCK_NAMES)
+            for i, name in enumerate(self.params.names)
         )
         return PartitionedModel(self._discrete, subs)
 
     def step(self, x: object, u: object) -> FloatArray:
         """State one sample later, with u held and clamped to |u_i| ≤ u_max_i."""
+        n = self.params.n_trucks
         lim = np.array(self.params.u_max)
-        u_ = np.clip(as_vector("u", u, 4), -lim, lim)
-        return self._discrete.a @ as_vector("x", x, 8) + self._discrete.b @ u_
+        u_ = np.clip(as_vector("u", u, n), -lim, lim)
+        return self._discrete.a @ as_vector("x", x, 2 * n) + self._discrete.b @ u_
 
     def measure(self, x: object) -> FloatArray:
-        """Positions p1..p4, m."""
-        return self._discrete.c @ as_vector("x", x, 8)
+        """Positions p_1..p_M, m."""
+        return self._discrete.c @ as_vector("x", x, 2 * self.params.n_trucks)

@@ -69,7 +69,7 @@ import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel
-from ..models import PartitionedModel, spectral_radius
+from ..models import PartitionedModel, connected_groups, coupled_blocks, spectral_radius
 from ..mpc import ConicProgram, SolveCounters
 from ..sets import Polytope, max_positively_invariant, mrpi_outer
 from .base import ControllerReport, account
@@ -80,6 +80,12 @@ SUPPORT_TAIL = 1e-12
 """The minimal-RPI support sums of the 𝓔 LP stop at the first power F^k with entries below this."""
 INTERIOR_MARGIN = 1e-9
 """A set holds the origin in its interior when every facet offset exceeds this."""
+BATCH_SUBSYSTEMS = 64
+"""The set-scaling LPs, the Schur checks of Assumptions 1 and 3 (i) and γ of (3.18) are computed
+on batches of whole coupled groups of subsystems (connected components of A_ij ≠ 0), at most this
+many subsystems per batch unless one group is larger. Groups share no variable, so per batch the
+result is exact; the batches keep the dense matrices small, so the design's cost grows linearly
+with the number of subsystems. A system of at most this many subsystems is one batch."""
 
 
 def place_poles(a: object, b: object, poles: Sequence[complex]) -> FloatArray:
@@ -134,30 +140,47 @@ def _max_scalings(rows: FloatArray, rhs: FloatArray, what: str) -> FloatArray:
     return np.clip(s, MIN_SCALING, 1.0)
 
 
-def _invariant_product_scalings(
-    blocks: list[list[FloatArray]], shapes: Sequence[Polytope], offsets: Sequence[FloatArray], what: str
-) -> FloatArray:
-    """Largest s ∈ (0, 1]^M with Π s_i S_i invariant for x⁺ = F x + d, d_i in a set with support
-    `offsets[i]` along the facets of S_i: Σ_j s_j h_{S_j}(F_ijᵀ c_l) + h_{D_i}(c_l) ≤ s_i d_l for
-    every facet c_lᵀ x ≤ d_l of every S_i (notes §6.4); the condition is exact for products."""
-    m = len(shapes)
-    rows, rhs = [], []
-    for i, shape in enumerate(shapes):
-        row = np.zeros((len(shape.b), m))
-        for j, other in enumerate(shapes):
-            if np.any(blocks[i][j]):
-                row[:, j] = np.asarray(other.support(shape.A @ blocks[i][j]))
-        row[:, i] -= shape.b
-        rows.append(row)
-        rhs.append(-offsets[i])
-    return _max_scalings(np.vstack(rows), np.concatenate(rhs), what)
+LpRows = list[tuple[dict[int, FloatArray], FloatArray]]
+"""One subsystem's rows of a set-scaling LP: blocks (coefficients of s_j by subsystem j, rhs)."""
 
 
-def _with_diagonal(base: FloatArray, partition: PartitionedModel, blocks: Sequence[FloatArray]) -> FloatArray:
-    """`base` with its subsystem diagonal blocks replaced by `blocks` (partition order)."""
-    out = base.copy()
-    for sub, blk in zip(partition.subsystems, blocks):
-        out[np.ix_(sub.states, sub.states)] = blk
+def _invariance_rows(i: int, blocks: Mapping[int, FloatArray], shapes: Sequence[Polytope],
+                     offset: FloatArray) -> LpRows:
+    """Subsystem i's rows of the largest s ∈ (0, 1]^M with Π s_j S_j invariant for x⁺ = F x + d,
+    d_i in a set with support `offset` along the facets of S_i: Σ_j s_j h_{S_j}(F_ijᵀ c_l) +
+    h_{D_i}(c_l) ≤ s_i d_l for every facet c_lᵀ x ≤ d_l of S_i (notes §6.4); the condition is
+    exact for products. `blocks`: the nonzero F_ij of row i, by j (F_ii included)."""
+    shape = shapes[i]
+    coeffs = {j: np.asarray(shapes[j].support(shape.A @ f_ij)) for j, f_ij in blocks.items()}
+    coeffs[i] = coeffs.get(i, 0.0) - shape.b
+    return [(coeffs, -offset)]
+
+
+def _assembled(partition: PartitionedModel, agents: Sequence[int], blocks: Sequence[FloatArray],
+               base: Optional[FloatArray] = None) -> FloatArray:
+    """`base` (zeros if None) on the states of `agents` (in the model's state order), with the
+    diagonal block of each agent replaced by its entry of `blocks`."""
+    xs = sorted(x for i in agents for x in partition.subsystems[i].states)
+    out = np.zeros((len(xs), len(xs))) if base is None else base[np.ix_(xs, xs)]
+    at = {x: k for k, x in enumerate(xs)}
+    for i, blk in zip(agents, blocks):
+        local = [at[x] for x in partition.subsystems[i].states]
+        out[np.ix_(local, local)] = blk
+    return out
+
+
+def _batches(groups: Sequence[Sequence[int]], size: int) -> list[list[int]]:
+    """Consecutive groups merged while a batch holds at most `size` members (a larger group is a
+    batch of its own); each batch sorted."""
+    out: list[list[int]] = []
+    current: list[int] = []
+    for g in groups:
+        if current and len(current) + len(g) > size:
+            out.append(sorted(current))
+            current = []
+        current += g
+    if current:
+        out.append(sorted(current))
     return out
 
 
@@ -310,7 +333,7 @@ class DpcDesign:
             raise ValueError(f"which: expected 'controller' or 'observer', got {which!r}")
         diag = [loc.a + (loc.b @ loc.k_aux if which == "controller" else loc.l_obs @ loc.c)
                 for loc in self.locals]
-        return _with_diagonal(self.partition.model.a, self.partition, diag)
+        return _assembled(self.partition, range(len(self.locals)), diag, self.partition.model.a)
 
     def auxiliary_reference(self, xbar0: object) -> FloatArray:
         """x̃_k = (A + B K)^k x̄_0, k = 0..N−1 (N × n): a default initial reference (notes §6.5)."""
@@ -344,6 +367,19 @@ class _Builder:
             "state_sets", state_sets if state_sets is not None else [None] * self.m, "states", optional=True)
         self.sigma_bounds = self._required("sigma_bounds", sigma_bounds)
         self.shapes = self._required("deviation_shapes", deviation_shapes)
+        a_pairs = coupled_blocks(partition, "a")
+        self.a_off: list[dict[int, FloatArray]] = [{} for _ in range(self.m)]
+        """A_ij ≠ 0, j ≠ i, by j."""
+        for i, j in a_pairs:
+            self.a_off[i][j] = self.blk(partition.model.a, i, j)
+        self.in_neighbours: list[list[int]] = [[] for _ in range(self.m)]
+        """N_i: the j whose state enters i's dynamics (|A_ij| > coupling_tol, section 3.2)."""
+        self.receivers: list[list[int]] = [[] for _ in range(self.m)]
+        """The i that have j as a neighbour, by j."""
+        for i, j in coupled_blocks(partition, "a", partition.coupling_tol):
+            self.in_neighbours[i].append(j)
+            self.receivers[j].append(i)
+        self.batches = _batches(connected_groups(self.m, a_pairs), BATCH_SUBSYSTEMS)
         self._check_structure()
         self.k, self.l = self._gains(gains)
         a, lam = partition.model.a, tuning.contraction
@@ -394,15 +430,13 @@ class _Builder:
                 raise ValueError(f"partition: the outputs of {sub.name} must depend on its own states "
                                  "only (C block diagonal, spec section 3.2)")
         self.c = [part.c_block(i) for i in range(self.m)]
-        self.b_off = []
-        for sub in self.subs:
-            off = model.b[list(sub.states)].copy()
-            off[:, list(sub.inputs)] = 0.0
-            for j, other in enumerate(self.subs):
-                if np.any(off[:, list(other.inputs)]) and self.u_sets[j] is None:
-                    raise ValueError(f"input_sets: {other.name}'s input enters {sub.name} (B_ij ≠ 0), "
-                                     "so its input set must be bounded")
-            self.b_off.append(off)
+        self.b_off: list[dict[int, FloatArray]] = [{} for _ in range(self.m)]
+        """B_ij ≠ 0, j ≠ i, by j."""
+        for i, j in coupled_blocks(part, "b"):
+            if self.u_sets[j] is None:
+                raise ValueError(f"input_sets: {self.names[j]}'s input enters {self.names[i]} (B_ij ≠ 0), "
+                                 "so its input set must be bounded")
+            self.b_off[i][j] = part.b_block(i, j)
 
     def _gains(self, gains: Optional[Sequence[tuple[object, object]]]) -> tuple[list, list]:
         t = self.tuning
@@ -420,14 +454,40 @@ class _Builder:
             l_.append(-place_poles(a_ii.T, self.c[i].T, t.observer_poles).T)
         return k, l_
 
-    def _blocks(self, diagonal: list[FloatArray]) -> list[list[FloatArray]]:
-        a = self.part.model.a
-        return [[diagonal[i] if i == j else self.blk(a, i, j) for j in range(self.m)] for i in range(self.m)]
+    def _blocks(self, diagonal: list[FloatArray]) -> list[dict[int, FloatArray]]:
+        """The nonzero blocks of row i of the collective matrix with `diagonal`, by column j."""
+        out = [dict(off) for off in self.a_off]
+        for i, d in enumerate(diagonal):
+            if np.any(d):
+                out[i][i] = d
+        return out
+
+    def _collective(self, diagonal: list[FloatArray], batch: Sequence[int]) -> FloatArray:
+        """The collective matrix with `diagonal` on the states of `batch`: exact, no A_ij leaves it."""
+        return _assembled(self.part, batch, [diagonal[i] for i in batch], self.part.model.a)
+
+    def _scalings(self, rows: Sequence[LpRows], what: str) -> FloatArray:
+        """The scalings of `_max_scalings` for the LP of every subsystem's `rows`, one LP per
+        batch: batches share no scaling, so together they solve the LP over all subsystems."""
+        out = np.empty(self.m)
+        for batch in self.batches:
+            at = {i: k for k, i in enumerate(batch)}
+            mats, rhs = [], []
+            for i in batch:
+                for coeffs, r in rows[i]:
+                    mat = np.zeros((len(r), len(batch)))
+                    for j, col in coeffs.items():
+                        mat[:, at[j]] = col
+                    mats.append(mat)
+                    rhs.append(r)
+            out[batch] = _max_scalings(np.vstack(mats), np.concatenate(rhs), what)
+        return out
 
     def build(self) -> DpcDesign:
         t = self.tuning
-        _require_schur("Assumption 1: A + L C", self._collective(self.f_obs))
-        _require_schur("Assumption 3 (i): A + B K", self._collective(self.f_ctrl))
+        for batch in self.batches:
+            _require_schur("Assumption 1: A + L C", self._collective(self.f_obs, batch))
+            _require_schur("Assumption 3 (i): A + B K", self._collective(self.f_ctrl, batch))
         sigma, s = self._sigma_sets()
         deviation, mu = self._deviation_sets(sigma)
         z = [self._z_set(i, sigma, deviation) for i in range(self.m)]
@@ -439,8 +499,8 @@ class _Builder:
         locals_ = tuple(
             LocalDesign(
                 name=self.names[i], a=self.blk(self.part.model.a, i, i), b=self.b[i], c=self.c[i],
-                couplings={self.names[j]: self.blk(self.part.model.a, i, j) for j in self._in_neighbours(i)},
-                receivers=tuple(self.names[j] for j in range(self.m) if i in self._in_neighbours(j)),
+                couplings={self.names[j]: self.a_off[i][j] for j in self.in_neighbours[i]},
+                receivers=tuple(self.names[j] for j in self.receivers[i]),
                 k_aux=self.k[i], l_obs=self.l[i],
                 q=t.state_weight * np.eye(len(self.subs[i].states)),
                 r=t.input_weight * np.eye(len(self.subs[i].inputs)), p=p[i],
@@ -451,26 +511,15 @@ class _Builder:
         )
         return DpcDesign(self.part, t, locals_, s, mu, f, gamma)
 
-    def _collective(self, diagonal: list[FloatArray]) -> FloatArray:
-        return _with_diagonal(self.part.model.a, self.part, diagonal)
-
-    def _in_neighbours(self, i: int) -> list[int]:
-        """N_i: the j whose state enters i's dynamics (A_ij ≠ 0, section 3.2)."""
-        tol = self.part.coupling_tol
-        a = self.part.model.a
-        return [j for j in range(self.m) if j != i and (np.abs(self.blk(a, i, j)) > tol).any()]
-
     def _coupling_offsets(self, shapes: Sequence[Polytope]) -> list[FloatArray]:
         """h_{D_i}(c_l) with D_i = ⊕_j B_ij U_j, along the facets of each shape."""
         out = []
         for i, shape in enumerate(shapes):
             h = np.zeros(len(shape.b))
-            for j, sub in enumerate(self.subs):
-                b_ij = self.b_off[i][:, list(sub.inputs)]
-                if np.any(b_ij):
-                    u_j = self.u_sets[j]
-                    assert u_j is not None  # checked in _check_structure
-                    h += np.asarray(u_j.support(shape.A @ b_ij))
+            for j, b_ij in self.b_off[i].items():
+                u_j = self.u_sets[j]
+                assert u_j is not None  # checked in _check_structure
+                h += np.asarray(u_j.support(shape.A @ b_ij))
             out.append(h)
         return out
 
@@ -480,13 +529,16 @@ class _Builder:
 
     def _sigma_sets(self) -> tuple[list[Polytope], FloatArray]:
         shapes = [self._contractive_shape(self.f_obs[i], self.sigma_bounds[i]) for i in range(self.m)]
-        s = _invariant_product_scalings(self._blocks(self.f_obs), shapes, self._coupling_offsets(shapes),
-                                        "Assumption 1: Σ_i jointly invariant for A + L C")
+        blocks, offsets = self._blocks(self.f_obs), self._coupling_offsets(shapes)
+        s = self._scalings([_invariance_rows(i, blocks[i], shapes, offsets[i]) for i in range(self.m)],
+                           "Assumption 1: Σ_i jointly invariant for A + L C")
         return [shape.scale(si) for shape, si in zip(shapes, s)], s
 
-    def _tube_support(self, i: int, dirs: FloatArray, sigma: list[Polytope]) -> tuple[FloatArray, FloatArray]:
+    def _tube_support(self, i: int, dirs: FloatArray, sigma: list[Polytope]
+                      ) -> tuple[dict[int, FloatArray], FloatArray]:
         """h_{Z∞,i}(d) ≈ Σ_k h_{W_i}((F_ii^k)ᵀ d) for each row d of `dirs`, split as g · μ + β:
-        g_j = Σ_k h_{𝓔_j⁰}((F_ii^k A_ij)ᵀ d) and β = Σ_k h_{Σ_i}(−(F_ii^k L_i C_i)ᵀ d)."""
+        g_j = Σ_k h_{𝓔_j⁰}((F_ii^k A_ij)ᵀ d) for j ∈ N_i (g by j) and β = Σ_k h_{Σ_i}(−(F_ii^k L_i
+        C_i)ᵀ d)."""
         f = self.f_ctrl[i]
         powers = [np.eye(f.shape[0])]
         while len(powers) < self.tuning.support_terms and np.abs(powers[-1]).max() > SUPPORT_TAIL:
@@ -497,39 +549,37 @@ class _Builder:
         def summed(m: Polytope, mat: FloatArray) -> FloatArray:
             return np.asarray(m.support(stacked @ mat)).reshape(n_terms, len(dirs)).sum(axis=0)
 
-        g = np.zeros((len(dirs), self.m))
-        for j in self._in_neighbours(i):
-            g[:, j] = summed(self.shapes[j], self.blk(self.part.model.a, i, j))
+        g = {j: summed(self.shapes[j], self.a_off[i][j]) for j in self.in_neighbours[i]}
         return g, summed(sigma[i], -self.l[i] @ self.c[i])
 
-    def _deviation_sets(self, sigma: list[Polytope]) -> tuple[list[Polytope], FloatArray]:
+    def _deviation_rows(self, i: int, sigma: list[Polytope]) -> LpRows:
+        """Subsystem i's rows of the 𝓔 LP: the tube's support along 𝓔_i⁰'s facets within θ μ_i,
+        and K_i Z_i (Z_i ⊕ Σ_i) within `tube_share` of U_i (X_i)."""
         theta, share = self.tuning.theta, self.tuning.tube_share
-        rows, rhs = [], []
-        for i in range(self.m):
-            shape = self.shapes[i]
-            g, beta = self._tube_support(i, shape.A, sigma)
-            g[:, i] -= theta * shape.b
-            rows.append(g)
-            rhs.append(-beta)
-            u = self.u_sets[i]
-            if u is not None:
-                g, beta = self._tube_support(i, u.A @ self.k[i], sigma)
-                rows.append(g)
-                rhs.append(share * u.b - beta)
-            x = self.x_sets[i]
-            if x is not None:
-                g, beta = self._tube_support(i, x.A, sigma)
-                rows.append(g)
-                rhs.append(share * x.b - beta - np.asarray(sigma[i].support(x.A)))
-        mu = _max_scalings(np.vstack(rows), np.concatenate(rhs),
-                           "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i")
+        shape = self.shapes[i]
+        g, beta = self._tube_support(i, shape.A, sigma)
+        g[i] = -theta * shape.b
+        rows = [(g, -beta)]
+        u = self.u_sets[i]
+        if u is not None:
+            g, beta = self._tube_support(i, u.A @ self.k[i], sigma)
+            rows.append((g, share * u.b - beta))
+        x = self.x_sets[i]
+        if x is not None:
+            g, beta = self._tube_support(i, x.A, sigma)
+            rows.append((g, share * x.b - beta - np.asarray(sigma[i].support(x.A))))
+        return rows
+
+    def _deviation_sets(self, sigma: list[Polytope]) -> tuple[list[Polytope], FloatArray]:
+        mu = self._scalings([self._deviation_rows(i, sigma) for i in range(self.m)],
+                            "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i")
         return [shape.scale(mi) for shape, mi in zip(self.shapes, mu)], mu
 
     def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
         """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i."""
         w = sigma[i].linear_map(-self.l[i] @ self.c[i])
-        for j in self._in_neighbours(i):
-            w = w.minkowski_sum(deviation[j].linear_map(self.blk(self.part.model.a, i, j)))
+        for j in self.in_neighbours[i]:
+            w = w.minkowski_sum(deviation[j].linear_map(self.a_off[i][j]))
         return mrpi_outer(self.f_ctrl[i], w, self.tuning.mrpi_eps).set.remove_redundancy()
 
     def _e_set(self, i: int, deviation: Polytope, z: Polytope) -> Polytope:
@@ -571,9 +621,9 @@ class _Builder:
                                  "so no bounded terminal set can be designed")
             bound = admissible[0] if len(admissible) == 1 else admissible[0].intersect(admissible[1])
             shapes.append(self._contractive_shape(self.f_ctrl[i], bound))
-        zero = [np.zeros(len(s.b)) for s in shapes]
-        f = _invariant_product_scalings(self._blocks(self.f_ctrl), shapes, zero,
-                                        "Assumption 3 (iii): X̂^F invariant for A + B K")
+        blocks = self._blocks(self.f_ctrl)
+        f = self._scalings([_invariance_rows(i, blocks[i], shapes, np.zeros(len(shapes[i].b)))
+                            for i in range(self.m)], "Assumption 3 (iii): X̂^F invariant for A + B K")
         return [shape.scale(fi) for shape, fi in zip(shapes, f)], f
 
     def _terminal_weights(self) -> tuple[list[FloatArray], float]:
@@ -582,18 +632,20 @@ class _Builder:
         q_l = [t.state_weight * np.eye(f.shape[0]) + t.input_weight * k.T @ k
                for f, k in zip(self.f_ctrl, self.k)]
         p0 = [_lyapunov(f, q) for f, q in zip(self.f_ctrl, q_l)]
-        f = self._collective(self.f_ctrl)
-        zero = np.zeros_like(f)
-        p0_all, ql_all = _with_diagonal(zero, self.part, p0), _with_diagonal(zero, self.part, q_l)
-        decrease = p0_all - f.T @ p0_all @ f
-        decrease = 0.5 * (decrease + decrease.T)
-        try:
-            chol = np.linalg.cholesky(decrease)
-        except np.linalg.LinAlgError:
-            raise ValueError("Assumption 3 (v): the block-diagonal Lyapunov weight of the local "
-                             "A_ii + B_i K_i does not decrease along the coupled A + B K") from None
-        inv = np.linalg.inv(chol)
-        gamma = (1.0 + t.kappa) * float(np.linalg.eigvalsh(inv @ ql_all @ inv.T).max())
+        gamma = 0.0
+        for batch in self.batches:  # (3.18) holds for the whole F if it holds on every batch
+            f = self._collective(self.f_ctrl, batch)
+            p0_all = _assembled(self.part, batch, [p0[i] for i in batch])
+            ql_all = _assembled(self.part, batch, [q_l[i] for i in batch])
+            decrease = p0_all - f.T @ p0_all @ f
+            decrease = 0.5 * (decrease + decrease.T)
+            try:
+                chol = np.linalg.cholesky(decrease)
+            except np.linalg.LinAlgError:
+                raise ValueError("Assumption 3 (v): the block-diagonal Lyapunov weight of the local "
+                                 "A_ii + B_i K_i does not decrease along the coupled A + B K") from None
+            inv = np.linalg.inv(chol)
+            gamma = max(gamma, (1.0 + t.kappa) * float(np.linalg.eigvalsh(inv @ ql_all @ inv.T).max()))
         return [gamma * p for p in p0], gamma
 
 
