@@ -5,11 +5,12 @@
     hdmpc fourtank ... [--message-loss P] [--agent-outage NAME:T0:T1]...
     hdmpc faults [--loss P[,P...]] [--controllers ...] [--seeds K] [--agent-outage NAME:T0:T1]...
                  [--jobs J] [--out DIR] [--no-plots]
-    hdmpc trucks [--out DIR] [--no-plots]
+    hdmpc trucks [--trucks M] [--samples S] [--out DIR] [--no-plots]
 
 Any of --noise, --mismatch, --seed, --seeds makes `hdmpc fourtank` a Monte-Carlo run (one run per
 controller and seed; --jobs processes, default the number of cores).
-`hdmpc trucks` exits with status 1 when a check of the run fails (spec section 3.5).
+`hdmpc trucks` runs the spec's four trucks (section 3.5), or with --trucks M the platoon of M
+trucks (`plants.TrucksParams.platoon`), and exits with status 1 when a check of the run fails.
 Bad arguments print one line naming what is allowed and exit with status 2.
 """
 
@@ -22,7 +23,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, NoReturn, Optional
+from typing import TYPE_CHECKING, Any, NoReturn, Optional
 
 from .comm import Faults, Outage
 from .controllers import CONTROLLERS
@@ -35,6 +36,8 @@ MAX_HORIZON = 1000
 MAX_ITERATIONS = 100_000
 MAX_SEEDS = 100_000
 MAX_JOBS = 1024
+MAX_TRUCKS = 100_000
+MAX_SAMPLES = 1_000_000
 
 
 class _Parser(argparse.ArgumentParser):
@@ -82,6 +85,9 @@ def _parser() -> argparse.ArgumentParser:
     fs.add_argument("--out", default="hdmpc-faults", help="folder for results.json and faults.png")
     fs.add_argument("--no-plots", action="store_true", help="skip faults.png")
     tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
+    tr.add_argument("--trucks", default=None,
+                    help="M trucks: the spec's four repeated in a chain (default 4, the spec's example)")
+    tr.add_argument("--samples", default=None, help="closed-loop samples of 0.1 s (default 300)")
     tr.add_argument("--out", default="hdmpc-trucks", help="folder for results.json, trucks.csv and PNG files")
     tr.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     return p
@@ -287,11 +293,19 @@ def faults_sweep(args: argparse.Namespace) -> int:
 
 
 def trucks(args: argparse.Namespace) -> int:
-    from .benchmarks.trucks import run_trucks
+    from .benchmarks.trucks import TrucksExperiment, run_trucks
+    from .plants import TrucksParams
 
+    n_trucks = _count("--trucks", args.trucks, MAX_TRUCKS)
+    samples = _count("--samples", args.samples, MAX_SAMPLES)
     out = _writable_folder(args.out)
-    print(f"hdmpc trucks: results in {out}", file=sys.stderr)
-    result = run_trucks()
+    print(f"hdmpc trucks: {n_trucks or TrucksParams().n_trucks} trucks, results in {out}", file=sys.stderr)
+    given: dict[str, Any] = {}  # only what was asked for: run_trucks' defaults are the spec's
+    if n_trucks is not None:
+        given["params"] = TrucksParams.platoon(n_trucks)
+    if samples is not None:
+        given["experiment"] = TrucksExperiment(n_samples=samples)
+    result = run_trucks(**given)
     with open(os.path.join(out, "results.json"), "w") as fh:
         json.dump(result.to_json_dict(), fh, indent=2)
     result.write_csv(os.path.join(out, "trucks.csv"))

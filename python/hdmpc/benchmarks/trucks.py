@@ -1,4 +1,5 @@
-"""The four-truck example of spec section 3.5, controlled by output-feedback DPC (chapter 3).
+"""The four-truck example of spec section 3.5, controlled by output-feedback DPC (chapter 3), and
+its extension to a platoon of M trucks (`plants.TrucksParams.platoon`: the spec's four repeated).
 
 From the spec: masses, springs, dampers and input limits (`plants.TrucksParams`); Ts = 0.1 s;
 positions measured; observer start x̄_0^[i] = (5 m, 0 m/s); true start x_0 = x̄_0 + σ_0 with
@@ -9,7 +10,7 @@ Chosen here (the spec does not give them): the velocity references are the deriv
 continuous exponential through the position references, ṽ_k = p̃_k ln(0.96) / Ts; σ_0 is a
 random convex combination of the vertices of Σ_i (seeded); Σ_i must fit in the box ±0.05 m,
 ±0.3 m/s; 𝓔_i is a scaling of the box ±1 m, ±3 m/s; Q_i = I, R_i = 1 (`DpcTuning`); 300
-samples (30 s).
+samples (30 s). For M trucks every truck starts the same way (x̄_0^[i] = (5 m, 0 m/s)).
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from ..sets import Polytope
 
 MEMBERSHIP_TOL = 1e-7
 """Largest facet excess that still counts as inside a set: the QPs are solved to 1e-8."""
+LISTED_TRUCKS = 4
+"""`TrucksChecks.lines` lists every truck's largest |u_i| up to this many trucks, the worst beyond."""
 
 
 @dataclass(frozen=True)
@@ -67,14 +70,16 @@ def trucks_design(params: TrucksParams, experiment: TrucksExperiment,
     sigma = Polytope.from_box(-np.array(experiment.sigma_box), np.array(experiment.sigma_box))
     dev = Polytope.from_box(-np.array(experiment.deviation_box), np.array(experiment.deviation_box))
     inputs = [Polytope.from_box([-u], [u]) for u in params.u_max]
-    return DpcDesign.build(plant.partition(), inputs, [sigma] * 4, [dev] * 4, tuning=tuning)
+    n = params.n_trucks
+    return DpcDesign.build(plant.partition(), inputs, [sigma] * n, [dev] * n, tuning=tuning)
 
 
 def exponential_reference(xbar0: FloatArray, decay: float, ts_s: float, horizon: int) -> FloatArray:
-    """x̃_k (N × 8): p̃_k = decay^k p̄_0 and ṽ_k = p̃_k ln(decay) / ts_s for every truck."""
+    """x̃_k (N × 2M for xbar0 = (p_1, v_1, ..., p_M, v_M)): p̃_k = decay^k p̄_0 and ṽ_k = p̃_k
+    ln(decay) / ts_s for every truck; m and m/s."""
     p0 = xbar0[0::2]
     p = decay ** np.arange(horizon)[:, None] * p0
-    ref = np.empty((horizon, 8))
+    ref = np.empty((horizon, xbar0.size))
     ref[:, 0::2], ref[:, 1::2] = p, p * np.log(decay) / ts_s
     return ref
 
@@ -141,9 +146,16 @@ class TrucksChecks:
         def verdict(ok: bool) -> str:
             return "ok" if ok else "VIOLATED"
 
+        if len(self.u_max) <= LISTED_TRUCKS:
+            inputs = (f"  max |u_i|      {', '.join(f'{v:.4f}' for v in self.max_abs_u)} "
+                      f"(limits {', '.join(f'{v:g}' for v in self.u_max)})")
+        else:
+            ratios = np.array(self.max_abs_u) / np.array(self.u_max)
+            worst = int(ratios.argmax())
+            inputs = (f"  max |u_i|/u_max_i {ratios[worst]:.4f} "
+                      f"(truck{worst + 1}, the largest of {len(ratios)})")
         return [
-            f"  max |u_i|      {', '.join(f'{v:.4f}' for v in self.max_abs_u)} "
-            f"(limits {', '.join(f'{v:g}' for v in self.u_max)}): {verdict(self.inputs_within_limits)}",
+            f"{inputs}: {verdict(self.inputs_within_limits)}",
             f"  x − x̄ ∈ Σ_i    {verdict(self.inside(self.sigma_excess))} "
             f"(largest facet excess {max(self.sigma_excess):.3g})",
             f"  x̄ − x̂ ∈ Z_i    {verdict(self.inside(self.z_excess))} "
@@ -172,6 +184,9 @@ class TrucksResult:
     experiment: TrucksExperiment
     report: ControllerReport
     wall_s: float
+    """Wall time of the closed loop (controller, plant and logging), s."""
+    design_s: float
+    """Wall time of the off-line design (`trucks_design`), s."""
     checks: TrucksChecks = field(init=False)
 
     def __post_init__(self) -> None:
@@ -194,9 +209,17 @@ class TrucksResult:
             out.append(_excess(getattr(loc, attr), left[:, xs] - right[:, xs]))
         return out
 
+    @property
+    def per_sample_s(self) -> float:
+        """Closed-loop wall time per sample, s."""
+        return self.wall_s / len(self.t)
+
     def to_json_dict(self) -> dict[str, object]:
         d, r = self.design, self.report
         return {
+            "trucks": self.params.n_trucks,
+            "design_s": self.design_s,
+            "per_sample_s": self.per_sample_s,
             "checks": self.checks.to_json_dict(),
             "events": r.events,
             "communication": {"floats_per_agent_per_sample": r.floats,
@@ -219,17 +242,22 @@ class TrucksResult:
         }
 
     def write_csv(self, path: str) -> None:
-        """Columns t,p1,v1,...,p4,v4,u1..u4: t in s, true states, the input held over [t, t+Ts)."""
-        head = ",".join(["t", *[f"{c}{i + 1}" for i in range(4) for c in ("p", "v")],
-                         *[f"u{i + 1}" for i in range(4)]])
+        """Columns t,p1,v1,...,pM,vM,u1..uM: t in s, true states (m, m/s), the input held over
+        [t, t+Ts)."""
+        n = self.params.n_trucks
+        head = ",".join(["t", *[f"{c}{i + 1}" for i in range(n) for c in ("p", "v")],
+                         *[f"u{i + 1}" for i in range(n)]])
         np.savetxt(path, np.column_stack([self.t, self.x, self.u]), delimiter=",", header=head,
                    comments="", fmt="%.10g")
 
     def summary_text(self) -> str:
         r = self.report
         return "\n".join([
-            f"hdmpc trucks: {len(self.t)} samples, N = {self.design.tuning.horizon}, "
-            f"wall {self.wall_s:.2f} s (solver {r.solver_time_s:.2f} s)",
+            f"hdmpc trucks: {self.params.n_trucks} trucks, {len(self.t)} samples, "
+            f"N = {self.design.tuning.horizon}",
+            f"  design         {self.design_s:.2f} s off-line",
+            f"  on-line        {1e3 * self.per_sample_s:.2f} ms per sample (wall {self.wall_s:.2f} s, "
+            f"solver {r.solver_time_s:.2f} s)",
             *self.checks.lines(),
             f"  events         {r.events}",
             f"  communication  {r.floats:.2f} floats, {r.transmissions:.2f} messages per agent per sample",
@@ -253,19 +281,22 @@ def run_trucks(
     params: Optional[TrucksParams] = None,
     tuning: Optional[DpcTuning] = None,
 ) -> TrucksResult:
-    """Designs DPC off-line, then runs the closed loop on the trucks for `n_samples` samples."""
+    """Designs DPC off-line (timed), then runs the closed loop on the trucks for `n_samples`
+    samples (timed); the default is the spec's four trucks."""
     experiment = experiment or TrucksExperiment()
     params = params or TrucksParams()
+    start = time.perf_counter()
     design = trucks_design(params, experiment, tuning)
+    design_s = time.perf_counter() - start
     plant = Trucks(params)
     rng = np.random.default_rng(experiment.seed)
-    xbar0 = np.tile(np.array(experiment.xbar0, dtype=float), 4)
+    xbar0 = np.tile(np.array(experiment.xbar0, dtype=float), params.n_trucks)
     x = xbar0 + np.concatenate([_random_point(loc.sigma, rng) for loc in design.locals])
     ref0 = exponential_reference(xbar0, experiment.reference_decay, params.ts_s, design.tuning.horizon)
     controller = DpcController(design)
     n = experiment.n_samples
-    logs = {k: np.empty((n, 8)) for k in ("x", "xbar", "x_hat", "x_ref")}
-    logs_u = {k: np.empty((n, 4)) for k in ("u", "u_hat")}
+    logs = {k: np.empty((n, xbar0.size)) for k in ("x", "xbar", "x_hat", "x_ref")}
+    logs_u = {k: np.empty((n, params.n_trucks)) for k in ("u", "u_hat")}
     start = time.perf_counter()
     controller.start(xbar0, ref0)
     for k in range(n):
@@ -280,7 +311,7 @@ def run_trucks(
     return TrucksResult(
         t=np.arange(n, dtype=np.float64) * params.ts_s, x=logs["x"], u=logs_u["u"], xbar=logs["xbar"],
         x_hat=logs["x_hat"], u_hat=logs_u["u_hat"], x_ref=logs["x_ref"], x_final=x, design=design,
-        params=params, experiment=experiment, report=controller.report(), wall_s=wall,
+        params=params, experiment=experiment, report=controller.report(), wall_s=wall, design_s=design_s,
     )
 
 

@@ -80,6 +80,14 @@ SUPPORT_TAIL = 1e-12
 """The minimal-RPI support sums of the 𝓔 LP stop at the first power F^k with entries below this."""
 INTERIOR_MARGIN = 1e-9
 """A set holds the origin in its interior when every facet offset exceeds this."""
+THIN_IMAGE = 1e-6
+"""A term A_ij 𝓔_j of W_i (3.4) thinner than this (σ_min(A_ij) times the radius of the ball
+about the origin inside 𝓔_j, in the state's units) is not added by an exact Minkowski sum, whose
+vertex enumeration fails on nearly flat sets (in a chain of trucks, the ZOH couples trucks two
+apart by ~1e-4 with σ_min ~2e-8), but bounded: the facets of the rest of W_i move out by the
+term's support. That outer bound of W_i keeps Z_i robustly invariant for (3.7). Ten times the
+set toolbox's tolerance (sets.DEFAULT_TOL); the spec's four trucks have no thin term (σ_min ≥
+1.3e-5)."""
 BATCH_SUBSYSTEMS = 64
 """The set-scaling LPs, the Schur checks of Assumptions 1 and 3 (i) and γ of (3.18) are computed
 on batches of whole coupled groups of subsystems (connected components of A_ij ≠ 0), at most this
@@ -576,10 +584,19 @@ class _Builder:
         return [shape.scale(mi) for shape, mi in zip(self.shapes, mu)], mu
 
     def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
-        """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i."""
+        """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i, or for an
+        outer bound of W_i where a term A_ij 𝓔_j is thin (see THIN_IMAGE)."""
         w = sigma[i].linear_map(-self.l[i] @ self.c[i])
+        thin = []
         for j in self.in_neighbours[i]:
-            w = w.minkowski_sum(deviation[j].linear_map(self.a_off[i][j]))
+            a_ij = self.a_off[i][j]
+            if np.linalg.svd(a_ij, compute_uv=False).min() * deviation[j].b.min() > THIN_IMAGE:
+                w = w.minkowski_sum(deviation[j].linear_map(a_ij))
+            else:
+                thin.append(j)
+        if thin:  # w ⊕ A_ij 𝓔_j ⊆ {x : c_lᵀ x ≤ d_l + h_{A_ij 𝓔_j}(c_l)} for the facets of w
+            w = Polytope(w.A, w.b + sum(np.asarray(deviation[j].support(w.A @ self.a_off[i][j]))
+                                        for j in thin))
         return mrpi_outer(self.f_ctrl[i], w, self.tuning.mrpi_eps).set.remove_redundancy()
 
     def _e_set(self, i: int, deviation: Polytope, z: Polytope) -> Polytope:
