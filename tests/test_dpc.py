@@ -3,6 +3,7 @@ four-truck example and its command line."""
 
 import csv
 import json
+import os
 
 import numpy as np
 import pytest
@@ -449,3 +450,135 @@ def test_cli_trucks_exit_1_when_a_check_fails(tmp_path, monkeypatch, capsys):
     assert main(["trucks", "--out", str(tmp_path), "--no-plots"]) == 1
     assert "NOT converged" in capsys.readouterr().out
     assert json.loads((tmp_path / "results.json").read_text())["checks"]["passed"] is False
+
+
+# ---------------------------------------------------------------- a platoon of M trucks
+
+
+@pytest.fixture(scope="module")
+def platoon_run():
+    """Six trucks: one spec block and half of the next (1–2, 3–4–5–6 linked), 300 samples."""
+    return run_trucks(params=TrucksParams.platoon(6))
+
+
+def test_platoon_repeats_the_spec_trucks():
+    assert TrucksParams.platoon(4) == TrucksParams()  # the spec's example, field by field
+    p = TrucksParams.platoon(9)
+    assert p.masses_kg == (3.0, 2.0, 3.0, 6.0) * 2 + (3.0,)
+    assert p.u_max == (0.5, 0.5, 0.5, 1.0) * 2 + (0.5,)
+    assert p.links == ((0, 1, 0.5, 0.2), (2, 3, 1.0, 0.3), (3, 4, 1.0, 0.3), (4, 5, 0.5, 0.2),
+                       (6, 7, 1.0, 0.3), (7, 8, 1.0, 0.3))  # no 2–3 or 6–7 link, as in the spec
+    assert TrucksParams.platoon(1).links == ()
+    with pytest.raises(ValueError, match="n_trucks"):
+        TrucksParams.platoon(0)
+
+
+def test_platoon_model_is_the_exact_zoh_of_the_chain():
+    """The ZOH per group of linked trucks equals the ZOH of the whole platoon."""
+    plant = Trucks(TrucksParams.platoon(8))
+    whole = plant.continuous_model().discretize(0.1)
+    np.testing.assert_allclose(plant.model.a, whole.a, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(plant.model.b, whole.b, rtol=0, atol=1e-15)
+    assert not plant.model.a[:4, 4:].any() and not plant.model.a[4:, :4].any()  # 2–3 not linked
+
+
+@pytest.mark.parametrize(("params", "match"), [
+    (TrucksParams(u_max=(0.5, 0.5, 0.5)), "u_max: expected 4 limits"),
+    (TrucksParams(links=((0, 4, 1.0, 0.3),)), "links: expected two distinct trucks in 0..3"),
+    (TrucksParams(links=((1, 1, 1.0, 0.3),)), "links"),
+])
+def test_trucks_reject_inconsistent_params(params, match):
+    with pytest.raises(ValueError, match=match):
+        Trucks(params)
+
+
+def test_four_trucks_are_todays_run(trucks_run):
+    """`hdmpc trucks` before the platoon: the same design and the same run, to round-off."""
+    assert trucks_run.design.terminal_gamma == pytest.approx(1.1369636055850911, rel=1e-12)
+    np.testing.assert_allclose(trucks_run.checks.max_abs_u, [0.4442, 0.4639, 0.4461, 0.8869], atol=5e-5)
+    assert [len(loc.z.b) for loc in trucks_run.design.locals] == [80, 83, 84, 81]
+    assert trucks_run.checks.final_state_norm == pytest.approx(1.22e-11, rel=0.01)
+
+
+def test_platoon_design_meets_the_inclusions(platoon_run):
+    design = platoon_run.design
+    _check_sets(design)
+    # the ZOH couples truck 3 to every truck of its chain 3–4–5–6, and to no other
+    assert _receivers(design)["truck3"] == ("truck4", "truck5", "truck6")
+    assert _receivers(design)["truck1"] == ("truck2",)
+
+
+def test_platoon_checks_pass(platoon_run):
+    r = platoon_run
+    assert r.checks.passed and r.checks.inputs_within_limits
+    assert r.report.events == {"infeasible": 0, "shifted_plan": 0, "auxiliary_law": 0}
+    for loc, sub in zip(r.design.locals, r.design.partition.subsystems):
+        xs = list(sub.states)
+        assert all(_members(loc.sigma, r.x[:, xs] - r.xbar[:, xs])), f"x − x̄ ∉ Σ of {loc.name}"
+        assert all(_members(loc.z, r.xbar[:, xs] - r.x_hat[:, xs])), f"x̄ − x̂ ∉ Z of {loc.name}"
+    floats, messages = _expected_counts(r.design, len(r.t))
+    assert r.report.floats == pytest.approx(floats, rel=1e-12)
+    assert r.report.transmissions == pytest.approx(messages, rel=1e-12)
+
+
+def test_coupled_blocks_and_graph_match_the_pairwise_definition():
+    """`coupled_blocks` and `CouplingGraph` read the nonzero pattern; the same as testing every pair."""
+    from hdmpc.models import CouplingGraph, coupled_blocks
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        nx, nu = int(rng.integers(1, 9)), int(rng.integers(0, 5))
+        model = LinearModel(rng.normal(size=(nx, nx)) * (rng.random((nx, nx)) < 0.3),
+                            rng.normal(size=(nx, nu)) * (rng.random((nx, nu)) < 0.3), np.eye(nx), 1.0)
+        k = int(rng.integers(1, nx + 1))
+        owner = rng.permutation(np.concatenate([np.arange(k), rng.integers(0, k, nx - k)]))
+        u_owner = rng.integers(0, k, nu)
+        subs = tuple(Subsystem(f"s{i}", states=tuple(np.flatnonzero(owner == i).tolist()),
+                               inputs=tuple(np.flatnonzero(u_owner == i).tolist())) for i in range(k))
+        part = PartitionedModel(model, subs, coupling_tol=float(rng.choice([0.0, 0.5])))
+        tol = part.coupling_tol
+        pairs = {m: [(i, j) for i in range(k) for j in range(k) if i != j
+                     and (np.abs(getattr(part, f"{m}_block")(i, j)) > tol).any()] for m in ("a", "b")}
+        assert coupled_blocks(part, "a", tol) == pairs["a"] and coupled_blocks(part, "b", tol) == pairs["b"]
+        links = CouplingGraph(part).links
+        assert list(links) == [(f"s{i}", f"s{j}") for i, j in sorted(set(pairs["a"]) | set(pairs["b"]))]
+        for (t, s), link in links.items():
+            np.testing.assert_array_equal(link.a, part.a_block(t, s))
+            np.testing.assert_array_equal(link.b, part.b_block(t, s))
+            assert link.through_states == ((int(t[1:]), int(s[1:])) in pairs["a"])
+            assert link.through_inputs == ((int(t[1:]), int(s[1:])) in pairs["b"])
+
+
+def test_truck_figures_draw_at_most_four_trucks(platoon_run, tmp_path):
+    from hdmpc.plots import _shown_trucks, plot_trucks
+
+    assert _shown_trucks(4) == ([0, 1, 2, 3], "")
+    assert _shown_trucks(1000) == ([0, 333, 666, 999], " — trucks 1, 334, 667, 1000 of 1000")
+    assert _shown_trucks(1)[0] == [0]
+    for path in plot_trucks(platoon_run, str(tmp_path)):
+        assert os.path.getsize(path) > 10_000
+
+
+def test_cli_trucks_platoon(tmp_path, run_cli):
+    out = tmp_path / "res"
+    proc = run_cli("trucks", "--trucks", "6", "--samples", "300", "--out", str(out), "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    assert "6 trucks" in proc.stdout and "ms per sample" in proc.stdout and "s off-line" in proc.stdout
+    res = json.loads((out / "results.json").read_text())
+    assert res["trucks"] == 6 and res["design_s"] > 0 and res["per_sample_s"] > 0
+    assert res["checks"]["passed"]
+    with open(out / "trucks.csv") as fh:
+        head = next(csv.reader(fh))
+    assert head[-1] == "u6" and len(head) == 1 + 3 * 6
+
+
+@pytest.mark.parametrize("args", [("--trucks", "0"), ("--trucks", "x"), ("--trucks", "2.5"),
+                                  ("--trucks", "-4"), ("--samples", "0"), ("--samples", "1e3")])
+def test_cli_trucks_bad_arguments_exit_2(args, tmp_path, capsys):
+    from hdmpc.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["trucks", *args, "--out", str(tmp_path), "--no-plots"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"hdmpc: {args[0]}: expected an integer") and "\n" not in err

@@ -10,7 +10,8 @@
 - faults.png: J against the message-loss rate, one line per scheme (`hdmpc faults`).
 
 Four-truck DPC (spec chapter 3): sigma_sets.png (Figure 3.2), tube_sets.png (Figure 3.3),
-truck_inputs.png (Figure 3.4), truck_states.png (Figure 3.5).
+truck_inputs.png (Figure 3.4), truck_states.png (Figure 3.5); a platoon of more trucks draws
+SHOWN_TRUCKS of them, spread from the first to the last.
 """
 
 from __future__ import annotations
@@ -169,15 +170,28 @@ def _polygon(ax: plt.Axes, poly: Polytope, **style: object) -> None:
     ax.fill(v[:, 0], v[:, 1], **style)  # type: ignore[arg-type]
 
 
+SHOWN_TRUCKS = 4
+"""The truck figures draw every truck up to this many, else this many spread over the platoon."""
+
+
+def _shown_trucks(n: int) -> tuple[list[int], str]:
+    """Indices of the trucks drawn among n, and a title suffix naming them when some are left out."""
+    shown = sorted(set(np.linspace(0, n - 1, min(n, SHOWN_TRUCKS)).round().astype(int).tolist()))
+    if len(shown) == n:
+        return shown, ""
+    return shown, f" — trucks {', '.join(str(i + 1) for i in shown)} of {n}"
+
+
 def _per_truck_sets(design: DpcDesign, layers: list[tuple[str, str, str]], title: str, path: str) -> str:
-    fig, axes = plt.subplots(1, len(design.locals), figsize=(3.4 * len(design.locals), 3.4))
-    for ax, loc in zip(np.atleast_1d(axes), design.locals):
+    shown, suffix = _shown_trucks(len(design.locals))
+    fig, axes = plt.subplots(1, len(shown), figsize=(3.4 * len(shown), 3.4))
+    for ax, loc in zip(np.atleast_1d(axes), [design.locals[i] for i in shown]):
         for attr, label, color in layers:
             _polygon(ax, getattr(loc, attr), facecolor=color, edgecolor="k", linewidth=0.7, alpha=0.6,
                      label=label)
         ax.set(title=loc.name, xlabel="position [m]", ylabel="velocity [m/s]")
     np.atleast_1d(axes)[0].legend(fontsize=8, loc="upper left")
-    fig.suptitle(title)
+    fig.suptitle(title + suffix)
     return _save(fig, path)
 
 
@@ -195,43 +209,46 @@ def plot_tube_sets(design: DpcDesign, path: str) -> str:
 
 def plot_truck_inputs(result: TrucksResult, path: str) -> str:
     """Left u_i with |u_i| ≤ u_max_i, right û_i with the tightened Û_i, dotted (spec Figure 3.4)."""
-    fig, axes = plt.subplots(4, 2, figsize=(10, 8), sharex=True)
-    for i, loc in enumerate(result.design.locals):
-        u_max = result.params.u_max[i]
-        axes[i, 0].plot(result.t, result.u[:, i], linewidth=1.1)
+    shown, suffix = _shown_trucks(result.params.n_trucks)
+    fig, axes = plt.subplots(len(shown), 2, figsize=(10, 2 * len(shown)), sharex=True, squeeze=False)
+    for row, i in enumerate(shown):
+        loc, u_max = result.design.locals[i], result.params.u_max[i]
+        axes[row, 0].plot(result.t, result.u[:, i], linewidth=1.1)
         for v in (-u_max, u_max):
-            axes[i, 0].axhline(v, color="r", linestyle=":", linewidth=0.9)
-        axes[i, 1].plot(result.t, result.u_hat[:, i], linewidth=1.1)
+            axes[row, 0].axhline(v, color="r", linestyle=":", linewidth=0.9)
+        axes[row, 1].plot(result.t, result.u_hat[:, i], linewidth=1.1)
         if loc.u_hat is not None:
             for d in (-1.0, 1.0):
-                axes[i, 1].axhline(d * float(loc.u_hat.support(np.array([d]))), color="r", linestyle=":",
-                                   linewidth=0.9)
-        axes[i, 0].set_ylabel(f"u{i + 1}")
-        axes[i, 1].set_ylabel(f"û{i + 1}")
+                axes[row, 1].axhline(d * float(loc.u_hat.support(np.array([d]))), color="r", linestyle=":",
+                                     linewidth=0.9)
+        axes[row, 0].set_ylabel(f"u{i + 1}")
+        axes[row, 1].set_ylabel(f"û{i + 1}")
     axes[0, 0].set_title("applied u_t (limits dotted)")
     axes[0, 1].set_title("nominal û_t/t (Û_i dotted)")
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    fig.suptitle("Input trajectories (spec Figure 3.4)")
+    fig.suptitle("Input trajectories (spec Figure 3.4)" + suffix)
     return _save(fig, path)
 
 
 def plot_truck_states(result: TrucksResult, path: str) -> str:
     """Positions p_i (solid), first entries of x̃_t (dotted) and of x̂_t/t (dashed) (spec Figure 3.5)."""
-    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
-    for i, ax in enumerate(axes):
+    shown, suffix = _shown_trucks(result.params.n_trucks)
+    fig, axes = plt.subplots(len(shown), 1, figsize=(9, 2 * len(shown)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for i, ax in zip(shown, axes):
         ax.plot(result.t, result.x[:, 2 * i], label="p (true)", linewidth=1.2)
         ax.plot(result.t, result.x_ref[:, 2 * i], ":", color="k", label="x̃ (reference)")
         ax.plot(result.t, result.x_hat[:, 2 * i], "--", color="C3", label="x̂ (nominal)", linewidth=0.9)
         ax.set_ylabel(f"p{i + 1} [m]")
     axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle("Controlled positions with DPC (spec Figure 3.5)")
+    fig.suptitle("Controlled positions with DPC (spec Figure 3.5)" + suffix)
     return _save(fig, path)
 
 
 def plot_trucks(result: TrucksResult, out_dir: str) -> list[str]:
-    """Figures 3.2–3.5 of the four-truck run; returns the paths."""
+    """Figures 3.2–3.5 of the trucks' run (at most SHOWN_TRUCKS trucks each); returns the paths."""
     return [
         plot_sigma_sets(result.design, os.path.join(out_dir, "sigma_sets.png")),
         plot_tube_sets(result.design, os.path.join(out_dir, "tube_sets.png")),

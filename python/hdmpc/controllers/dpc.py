@@ -34,8 +34,9 @@ shared/notes/sets-and-dpc.md §6.3–6.4, and each is a field of `DpcTuning` or 
   Σ μ_i in the LP of notes §6.3 step 4: along every facet of 𝓔_i⁰ the support of the minimal RPI
   set of (3.7), summed to `support_terms` powers, is at most θ μ_i d_l (θ = `theta`), and K_i Z_i
   (Z_i ⊕ Σ_i) takes at most `tube_share` of U_i (of X_i).
-- W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i as written below (3.4); Z_i the ε-outer approximation
-  (ε = `mrpi_eps`) of the minimal RPI set of (3.7).
+- W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i as written below (3.4), a thin term A_ij 𝓔_j bounded by
+  its support (`THIN_IMAGE`); Z_i the ε-outer approximation (ε = `mrpi_eps`) of the minimal RPI
+  set of (3.7).
 - E_i = 𝓔_i ⊖ Z_i, the largest E_i with E_i ⊕ Z_i ⊆ 𝓔_i; it must contain the origin in its
   interior.
 - X̂_i = X_i ⊖ (Z_i ⊕ Σ_i) and Û_i = U_i ⊖ K_i Z_i, the tightenings below (3.12).
@@ -45,6 +46,11 @@ shared/notes/sets-and-dpc.md §6.3–6.4, and each is a field of `DpcTuning` or 
 - l_i = ‖x̂‖²_{Q_i} + ‖û‖²_{R_i} and V_i^F = ‖x̂‖²_{P_i} (3.15). P_i = γ P_i⁰, where P_i⁰ solves
   the local Lyapunov equation F_iiᵀ P F_ii − P = −(Q_i + K_iᵀ R_i K_i), and γ is the least scale
   for which (3.18) holds for the coupled F = A + B K with κ = `kappa`.
+- Scale. The three LPs, the Schur checks and γ are solved per batch of whole coupled groups
+  of subsystems (`BATCH_SUBSYSTEMS`): the same optimum as one LP over all subsystems, since
+  groups share no variable. Every other step is per subsystem and its neighbours, and the
+  couplings are read from the model's nonzero pattern, so the design's cost grows linearly
+  with M for bounded groups.
 - Initial reference: the caller's, or by default x̃_k = (A + B K)^k x̄_0 (notes §6.5).
 - Not supported: the regional (coupled) state constraints (3.13), i.e. n_c = 0.
 - Input coupling. The chapter assumes B = diag(B_i) (section 3.2), but a ZOH of coupled
