@@ -5,7 +5,7 @@ Matrices are numpy arrays; the numerics run in the Rust core.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Optional
@@ -139,6 +139,35 @@ class Link:
     """B_ts (n_x,t × n_u,s); all zeros when only states couple."""
     through_states: bool
     through_inputs: bool
+
+
+def connected_groups(n: int, pairs: Iterable[tuple[int, int]]) -> list[list[int]]:
+    """The nodes 0..n−1 grouped by the undirected edges `pairs` (connected components): each
+    group sorted, the groups in the order of their first node."""
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in pairs:
+        parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    return sorted(groups.values())
+
+
+def coupled_blocks(partition: PartitionedModel, matrix: str, tol: float = 0.0) -> list[tuple[int, int]]:
+    """The subsystem pairs (i, j), i ≠ j, whose block of the model's A ("a": A_ij) or B ("b": B_ij)
+    has an entry of magnitude > `tol`, sorted (i first), from the nonzero pattern
+    (`PartitionedModel.agent_pairs`)."""
+    if matrix not in ("a", "b"):
+        raise ValueError(f"matrix: expected 'a' or 'b', got {matrix!r}")
+    m = partition.model.a if matrix == "a" else partition.model.b
+    return sorted(partition.agent_pairs(m, "states", "states" if matrix == "a" else "inputs", tol))
 
 
 class CouplingGraph:

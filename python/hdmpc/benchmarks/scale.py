@@ -191,7 +191,8 @@ class ScaleResult:
         lines = [head, "-" * len(head)]
         for r in self.runs:
             gap = self.gap_percent(r)
-            lines.append(f"{r.units:>6} {r.controller:<18}{r.J:>10.4f}{'–' if gap is None else f'{gap:.2f}':>9}"
+            shown = "–" if gap is None else f"{gap:.2f}"
+            lines.append(f"{r.units:>6} {r.controller:<18}{r.J:>10.4f}{shown:>9}"
                          f"{1e3 * r.per_sample_s:>11.1f}{1e3 * r.solver_s:>11.1f}{r.floats:>8.1f}"
                          f"{r.transmissions:>7.1f}{r.iterations:>7.1f}{r.setup_s:>9.2f}{r.peak_rss_mb:>8.0f}")
         for s in self.skipped:
