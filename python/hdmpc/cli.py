@@ -84,6 +84,18 @@ def _parser() -> argparse.ArgumentParser:
     fs.add_argument("--jobs", default=None, help="processes (default: the number of cores)")
     fs.add_argument("--out", default="hdmpc-faults", help="folder for results.json and faults.png")
     fs.add_argument("--no-plots", action="store_true", help="skip faults.png")
+    sc = sub.add_parser("scale", help="the tank ring of M units under every scheme: time, J gap and "
+                                      "floats against M")
+    sc.add_argument("--units", default="2,10,100,1000",
+                    help="comma-separated ring sizes M (default 2,10,100,1000)")
+    sc.add_argument("--controllers", default=None,
+                    help="comma-separated schemes (default: every one that runs at each size)")
+    sc.add_argument("--horizon", default=None, help="prediction horizon N in samples (default 10)")
+    sc.add_argument("--max-iterations", default=None,
+                    help="iteration limit of the iterative schemes (default 10)")
+    sc.add_argument("--samples", default=None, help="samples of 5 s per run (default 240)")
+    sc.add_argument("--out", default="hdmpc-scale", help="folder for results.json and scale.png")
+    sc.add_argument("--no-plots", action="store_true", help="skip scale.png")
     tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
     tr.add_argument("--trucks", default=None,
                     help="M trucks: the spec's four repeated in a chain (default 4, the spec's example)")
@@ -292,6 +304,48 @@ def faults_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_UNITS = 100_000
+MAX_SAMPLES = 1_000_000
+
+
+def scale(args: argparse.Namespace) -> int:
+    """`hdmpc scale`: every scheme on rings of each size, one fresh process per run."""
+    from tqdm import tqdm
+
+    from .benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, run_scale
+
+    units = [_count("--units", t.strip(), MAX_UNITS) for t in args.units.split(",") if t.strip()]
+    if not units:
+        _usage_error("--units: expected one or more ring sizes ≥ 1")
+    names = list(SCALE_CONTROLLERS) if args.controllers is None else \
+        [n.strip() for n in args.controllers.split(",") if n.strip()]
+    unknown = [n for n in names if n not in SCALE_CONTROLLERS]
+    if unknown or not names:
+        _usage_error(f"unknown controller {', '.join(unknown) or '(none given)'}; "
+                     f"allowed: {', '.join(SCALE_CONTROLLERS)}")
+    experiment = RingExperiment(
+        samples=_count("--samples", args.samples, MAX_SAMPLES) or 240,
+        horizon=_count("--horizon", args.horizon, MAX_HORIZON) or 10,
+        max_iterations=_count("--max-iterations", args.max_iterations, MAX_ITERATIONS) or 10,
+    )
+    if experiment.samples < 4:
+        _usage_error(f"--samples: expected an integer ≥ 4, got {experiment.samples}")
+    out = _writable_folder(args.out)
+    print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "
+          f"{experiment.samples} samples each, results in {out}", file=sys.stderr)
+    with tqdm(total=len(units) * len(names), desc="runs", unit="run", file=sys.stderr) as bar:
+        result = run_scale([u for u in units if u is not None], names, experiment,
+                           on_done=lambda: bar.update(1))
+    with open(os.path.join(out, "results.json"), "w") as fh:
+        json.dump(result.to_json_dict(), fh, indent=2)
+    if not args.no_plots:
+        from .plots import plot_scale
+
+        plot_scale(result, os.path.join(out, "scale.png"))
+    print(result.table())
+    return 0
+
+
 def trucks(args: argparse.Namespace) -> int:
     from .benchmarks.trucks import TrucksExperiment, run_trucks
     from .plants import TrucksParams
@@ -325,6 +379,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return trucks(args)
     if args.command == "faults":
         return faults_sweep(args)
+    if args.command == "scale":
+        return scale(args)
     return EXIT_USAGE
 
 

@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt
 
 from .benchmarks.faults import FaultSweep
 from .benchmarks.fourtank import FourTankExperiment, MonteCarloResult, RunResult, admissible_setpoints
+from .benchmarks.scale import ScaleResult
 from .benchmarks.trucks import TrucksResult
 from .controllers.dpc import DpcDesign
 from .plants import FourTankParams
@@ -159,6 +160,35 @@ def plot_faults(sweep: FaultSweep, path: str) -> str:
                  f"seed(s) per point)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_scale(result: ScaleResult, path: str) -> str:
+    """Per-sample time, J gap to the centralized MPC and floats per agent against the ring size
+    M, log–log (the gap on a symmetric log axis: a scheme may beat the baseline's J)."""
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    names = list(dict.fromkeys(r.controller for r in result.runs))
+    for name in names:
+        runs = sorted((r for r in result.runs if r.controller == name), key=lambda r: r.units)
+        m = [r.units for r in runs]
+        axes[0].plot(m, [1e3 * r.per_sample_s for r in runs], marker="o", label=name)
+        gaps = [(r.units, result.gap_percent(r)) for r in runs]
+        shown = [(u, g) for u, g in gaps if g is not None]
+        if name != "centralized" and shown:
+            axes[1].plot(*zip(*shown), marker="o", label=name)
+        if any(r.floats > 0 for r in runs):
+            axes[2].plot(m, [r.floats for r in runs], marker="o", label=name)
+    axes[0].set(xscale="log", yscale="log", xlabel="units M", ylabel="time per sample [ms]",
+                title="Computation")
+    axes[1].set(xscale="log", xlabel="units M", ylabel="J gap to centralized [%]", title="Optimality")
+    axes[1].set_yscale("symlog", linthresh=0.1)
+    axes[2].set(xscale="log", yscale="log", xlabel="units M", ylabel="floats per agent per sample",
+                title="Communication")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"Tank ring, N = {result.experiment['horizon']}, {result.experiment['samples']} samples, "
+                 f"≤ {result.experiment['max_iterations']} iterations")
     return _save(fig, path)
 
 
