@@ -96,6 +96,9 @@ def _parser() -> argparse.ArgumentParser:
     sc.add_argument("--samples", default=None, help="samples of 5 s per run (default 240)")
     sc.add_argument("--out", default="hdmpc-scale", help="folder for results.json and scale.png")
     sc.add_argument("--no-plots", action="store_true", help="skip scale.png")
+    scale_faults = sc.add_argument_group("faults in the agents' channel")
+    _fault_options(scale_faults)
+    scale_faults.add_argument("--seed", default=None, help="seed S ≥ 0 of the message losses (default 0)")
     tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
     tr.add_argument("--trucks", default=None,
                     help="M trucks: the spec's four repeated in a chain (default 4, the spec's example)")
@@ -115,15 +118,15 @@ def _fault_options(group: argparse._ArgumentGroup) -> None:
                        help="agent NAME neither computes nor sends during [T0, T1) s (repeatable)")
 
 
-def _outages(texts: Sequence[str]) -> tuple[Outage, ...]:
-    """The four-tank's outages (its agents: agent1, agent2)."""
+def _outages(texts: Sequence[str], names: Optional[Sequence[str]] = None) -> tuple[Outage, ...]:
+    """Outages of the agents `names` (default: the four-tank's, agent1 and agent2)."""
     from .plants import FOURTANK_AGENTS
 
     try:
         outages = tuple(Outage.parse(t) for t in texts)
     except ValueError as exc:
         _usage_error(f"--{exc}".replace("agent_outage:", "agent-outage:", 1))
-    names = [a.name for a in FOURTANK_AGENTS]
+    names = [a.name for a in FOURTANK_AGENTS] if names is None else names
     for o in outages:
         if o.agent not in names:
             _usage_error(f"--agent-outage: expected an agent from {', '.join(names)}, got {o.agent!r}")
@@ -165,6 +168,16 @@ def _number(flag: str, arg: Optional[str], allowed: str, ok: Callable[[float], b
     return v
 
 
+def _seed(arg: str) -> int:
+    try:
+        seed = int(arg)
+    except ValueError:
+        _usage_error(f"--seed: expected an integer ≥ 0, got {arg!r}")
+    if seed < 0:
+        _usage_error(f"--seed: expected an integer ≥ 0, got {seed}")
+    return seed
+
+
 def _montecarlo(args: argparse.Namespace) -> Optional[MonteCarlo]:
     """The Monte-Carlo set-up the arguments ask for, or None for the nominal run."""
     from .benchmarks.fourtank import MonteCarlo
@@ -174,13 +187,7 @@ def _montecarlo(args: argparse.Namespace) -> Optional[MonteCarlo]:
     noise = _number("--noise", args.noise, "a standard deviation ≥ 0 m", lambda v: v >= 0)
     mismatch = _number("--mismatch", args.mismatch, "a fraction F with 0 ≤ F < 1", lambda v: 0 <= v < 1)
     if args.seed is not None:
-        try:
-            seed = int(args.seed)
-        except ValueError:
-            _usage_error(f"--seed: expected an integer ≥ 0, got {args.seed!r}")
-        if seed < 0:
-            _usage_error(f"--seed: expected an integer ≥ 0, got {seed}")
-        seeds: tuple[int, ...] = (seed,)
+        seeds: tuple[int, ...] = (_seed(args.seed),)
     else:
         k = _count("--seeds", args.seeds, MAX_SEEDS) or 1
         seeds = tuple(range(k))
@@ -323,13 +330,19 @@ def scale(args: argparse.Namespace) -> int:
     if unknown or not names:
         _usage_error(f"unknown controller {', '.join(unknown) or '(none given)'}; "
                      f"allowed: {', '.join(SCALE_CONTROLLERS)}")
+    samples = _count("--samples", args.samples, MAX_SAMPLES) or 240
+    if samples < 4:
+        _usage_error(f"--samples: expected an integer ≥ 4, got {samples}")
+    loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
+    seed = 0 if args.seed is None else _seed(args.seed)
+    smallest = min(u for u in units if u is not None)
+    outages = _outages(args.agent_outage, [f"agent{k + 1}" for k in range(smallest)])
     experiment = RingExperiment(
-        samples=_count("--samples", args.samples, MAX_SAMPLES) or 240,
+        samples=samples,
         horizon=_count("--horizon", args.horizon, MAX_HORIZON) or 10,
         max_iterations=_count("--max-iterations", args.max_iterations, MAX_ITERATIONS) or 10,
+        faults=Faults(loss, outages, seed),
     )
-    if experiment.samples < 4:
-        _usage_error(f"--samples: expected an integer ≥ 4, got {experiment.samples}")
     out = _writable_folder(args.out)
     print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "
           f"{experiment.samples} samples each, results in {out}", file=sys.stderr)

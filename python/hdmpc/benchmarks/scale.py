@@ -22,12 +22,13 @@ import resource
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
 import numpy as np
 
 from .._validate import FloatArray, positive_int
+from ..comm import Faults
 from ..controllers import CONTROLLERS, Controller, MpcTuning, PlantDesign
 from ..controllers.centralized_agents import CentralizedOverAgents
 from ..metrics import INPUT_WEIGHT
@@ -57,6 +58,8 @@ class RingExperiment:
     horizon: int = 10
     max_iterations: int = 10
     """Iteration limit of the iterative schemes."""
+    faults: Faults = field(default_factory=Faults)
+    """Message loss and agent outages on the agents' channel (`comm.Faults`; none by default)."""
 
     def __post_init__(self) -> None:
         positive_int("units", self.units)
@@ -120,6 +123,10 @@ class ScaleRun:
     """Building the controller (terminal weight, estimators, QPs)."""
     peak_rss_mb: float
     """Peak resident memory of the run's process."""
+    messages_sent: int = 0
+    messages_lost: int = 0
+    outage_samples: int = 0
+    events: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -141,6 +148,7 @@ def run_ring(name: str, experiment: RingExperiment) -> ScaleRun:
     options = {"max_iterations": experiment.max_iterations} if cls.iterative else {}
     controller = cls(design, experiment.tuning(), **options)
     setup = time.perf_counter() - start
+    controller.set_faults(experiment.faults)
     s = experiment.setpoints()
     steady = {tuple(sp): ring.steady_state(sp)[1] for sp in np.unique(s, axis=0)}
     assert ring.params is not None
@@ -159,7 +167,8 @@ def run_ring(name: str, experiment: RingExperiment) -> ScaleRun:
     return ScaleRun(m, name, float(cost[experiment.window()].sum() / m), busy / len(s),
                     report.solver_time_s / len(s), report.floats, report.transmissions,
                     float(np.mean(iterations)) if iterations else 0.0, max(0.0, violation), setup,
-                    resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+                    resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, report.messages_sent,
+                    report.messages_lost, report.outage_samples, dict(report.events))
 
 
 def skip_reason(name: str, units: int) -> Optional[str]:
@@ -216,11 +225,12 @@ def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperi
             if reason is not None:
                 skipped.append(Skipped(m, name, reason))
             else:
-                sized = RingExperiment(m, experiment.samples, experiment.ts_s, experiment.horizon,
-                                       experiment.max_iterations)
+                sized = replace(experiment, units=m)
                 with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
                     runs.append(pool.submit(_run_in_child, (name, sized)).result())
             if on_done is not None:
                 on_done()
     info = {k: v for k, v in asdict(experiment).items() if k != "units"}
+    info["faults"] = {"message_loss": experiment.faults.message_loss, "seed": experiment.faults.seed,
+                      "outages": [asdict(o) for o in experiment.faults.outages]}
     return ScaleResult(runs, skipped, {**info, "terminal": "structured", "baseline": "centralized"})
