@@ -184,6 +184,16 @@ def test_auto_solver_picks_the_form_too_and_falls_back_to_clarabel():
         MpcProblem(model, 3, np.diag([1.0, 0.0]), np.eye(1), *bounds, form="sparse", solver="active-set")
 
 
+def test_auto_leaves_riccati_to_small_state_dimensions():
+    """Past 20 states the Riccati method's dense stage factorisations lose to Clarabel's sparse
+    one (benches/README.md): a long horizon (no active set) takes Clarabel in the sparse form."""
+    for nx, engine in ((20, "riccati"), (21, "clarabel")):
+        model = LinearModel(0.9 * np.eye(nx), np.linspace(0.1, 0.2, nx)[:, None], np.eye(nx), 1.0)
+        prob = MpcProblem(model, 351, np.eye(nx), np.eye(1), ([-1.0] * nx, [1.0] * nx), ([-1.0], [1.0]),
+                          p=np.eye(nx), form="condensed", solver="auto")
+        assert (prob.solver_name, prob.form) == (engine, "sparse")
+
+
 def _double_integrator():
     a = np.array([[1.0, 1.0], [0.0, 1.0]])
     b = np.array([[0.5], [1.0]])

@@ -84,10 +84,12 @@ class MpcProblem:
     point whose cost grows linearly with N: `form="sparse"`, no tracking, no terminal equality),
     or "auto": form and solver by the measured table of benches/README.md, whatever `form` asks
     (the condensed form with the active set where its Hessian is positive definite and it has
-    ≤ 350 variables, else the sparse form with Riccati where that applies, else Clarabel in
-    the form asked for). `solver_name` and `form` tell what is used. `warm_start`: the active-set
-    solver starts from the last active set (shifted by one stage when x0 moved); off, from the
-    unconstrained minimiser every time (same solutions: tested).
+    ≤ 350 variables, else the sparse form with Riccati where that applies and n_x ≤ 20, else
+    Clarabel in the form asked for). The sparse form is assembled from the non-zeros of A, B,
+    Q, R and P: its memory grows with theirs, not with (N·n_x)². `solver_name` and `form` tell
+    what is used. `warm_start`: the active-set solver starts from the last active set (shifted
+    by one stage when x0 moved); off, from the unconstrained minimiser every time (same
+    solutions: tested).
     """
 
     def __init__(

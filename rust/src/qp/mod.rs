@@ -19,7 +19,9 @@ pub use csc::{csc_from_dense, csc_matvec_add, csc_to_dense};
 pub use problem::{
     Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TerminalSet, TrackingSpec,
 };
-pub use solver::{Backend, MpcSolution, QpSolver, QpStatus, SolverOptions};
+pub use solver::{
+    Backend, MpcSolution, QpSolver, QpStatus, SolverOptions, AUTO_RICCATI_MAX_STATES,
+};
 
 #[cfg(test)]
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
@@ -445,6 +447,29 @@ mod backend_tests {
             (solver.qp().form, solver.backend_name()),
             (Form::Sparse, "clarabel")
         );
+    }
+
+    #[test]
+    fn auto_keeps_riccati_to_small_state_dimensions() {
+        let auto = SolverOptions {
+            backend: Backend::Auto,
+            ..Default::default()
+        };
+        for (nx, engine) in [
+            (AUTO_RICCATI_MAX_STATES, "riccati"),
+            (AUTO_RICCATI_MAX_STATES + 1, "clarabel"),
+        ] {
+            let mut spec = super::tests::spec(5);
+            spec.a = DMatrix::identity(nx, nx) * 0.9;
+            spec.b = DMatrix::from_fn(nx, 1, |i, _| 0.1 / (1.0 + i as f64));
+            spec.q = DMatrix::identity(nx, nx);
+            spec.p = DMatrix::identity(nx, nx);
+            spec.x_min = DVector::from_element(nx, -1.0);
+            spec.x_max = DVector::from_element(nx, 1.0);
+            let qp = ParametricQp::build(&spec, Form::Sparse).unwrap();
+            let solver = QpSolver::new(qp, &auto).unwrap();
+            assert_eq!(solver.backend_name(), engine, "n_x = {nx}");
+        }
     }
 
     #[test]

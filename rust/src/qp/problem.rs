@@ -1,8 +1,11 @@
 //! The MPC problem description and its stacking into a parametric QP (sparse or condensed).
 
-use super::csc::{csc_from_dense, csc_matvec_add};
+use super::csc::{
+    csc_from_dense, csc_matvec_add, ensure_blockwise, matmul, select_rows, sum, transpose, vstack,
+    widen, Triplets,
+};
 use crate::error::{ensure_finite, HdmpcError, Result};
-use crate::linalg::{ensure_shape, ensure_square, ensure_symmetric_pd, ensure_symmetric_psd};
+use crate::linalg::{ensure_shape, ensure_square, ensure_symmetric_psd};
 use clarabel::algebra::CscMatrix;
 use nalgebra::{DMatrix, DVector};
 use std::ops::Range;
@@ -65,8 +68,8 @@ pub struct MpcSpec {
     pub soft_quadratic: f64,
 }
 
-/// Set-up builds dense blocks of (N·(n_x + n_u))² entries: beyond this horizon memory, not the
-/// controller, would be the limit.
+/// The condensed form's state map has N·n_x × N_c·n_u entries: beyond this horizon memory, not
+/// the controller, would be the limit.
 pub const MAX_HORIZON: usize = 1000;
 
 fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
@@ -146,9 +149,9 @@ impl MpcSpec {
         ensure_len("u_max", &self.u_max, nu)?;
         ensure_bounds(["x_min", "x_max"], &self.x_min, &self.x_max)?;
         ensure_bounds(["u_min", "u_max"], &self.u_min, &self.u_max)?;
-        ensure_symmetric_psd("q", &self.q)?;
-        ensure_symmetric_psd("p", &self.p)?;
-        ensure_symmetric_pd("r", &self.r)?;
+        ensure_blockwise("q", &csc_from_dense(&self.q, false), false)?;
+        ensure_blockwise("p", &csc_from_dense(&self.p, false), false)?;
+        ensure_blockwise("r", &csc_from_dense(&self.r, false), true)?;
         if !(self.soft_linear.is_finite() && self.soft_linear > 0.0) {
             return Err(HdmpcError::invalid("soft_penalty", "a finite penalty > 0"));
         }
@@ -315,7 +318,7 @@ pub struct ParametricQp {
     pub horizon: usize,
     pub control_horizon: usize,
     /// The model's A, for the free response of the condensed form.
-    pub a_model: DMatrix<f64>,
+    pub a_model: CscMatrix<f64>,
     pub hessian_upper: CscMatrix<f64>,
     pub q0: Vec<f64>,
     pub f: CscMatrix<f64>,
@@ -385,77 +388,66 @@ impl RowShift {
     }
 }
 
-/// Rows of the stacked problem in the sparse variable space, each an affine map of (z, p).
+/// Rows of the stacked problem in the sparse variable space, each an affine map of (z, p),
+/// while they are assembled.
+#[derive(Default)]
 struct Rows {
-    z: DMatrix<f64>,
-    p: DMatrix<f64>,
-    rhs: DVector<f64>,
-    /// Rows in use; the matrices hold spare zero rows so that growing row by row stays linear.
-    len: usize,
+    z: Triplets,
+    p: Triplets,
+    rhs: Vec<f64>,
 }
 
 impl Rows {
-    fn new(nz: usize, np: usize) -> Self {
-        Self {
-            z: DMatrix::zeros(0, nz),
-            p: DMatrix::zeros(0, np),
-            rhs: DVector::zeros(0),
-            len: 0,
-        }
-    }
-
     /// Appends `count` zero rows and returns their first index.
     fn grow(&mut self, count: usize) -> usize {
-        let at = self.len;
-        self.len += count;
-        if self.len > self.z.nrows() {
-            self.reserve(self.len.max(2 * self.z.nrows()));
-        }
+        let at = self.rhs.len();
+        self.rhs.resize(at + count, 0.0);
         at
     }
 
-    fn reserve(&mut self, rows: usize) {
-        let (nz, np) = (self.z.ncols(), self.p.ncols());
-        self.z = std::mem::replace(&mut self.z, DMatrix::zeros(0, 0)).resize(rows, nz, 0.0);
-        self.p = std::mem::replace(&mut self.p, DMatrix::zeros(0, 0)).resize(rows, np, 0.0);
-        self.rhs = std::mem::replace(&mut self.rhs, DVector::zeros(0)).resize_vertically(rows, 0.0);
-    }
-
-    /// Drops the spare rows.
-    fn finish(mut self) -> Self {
-        self.reserve(self.len);
-        self
+    fn finish(self, nz: usize, np: usize) -> Block {
+        let m = self.rhs.len();
+        Block {
+            z: self.z.into_csc(m, nz),
+            p: self.p.into_csc(m, np),
+            rhs: self.rhs,
+        }
     }
 }
 
-fn set_block(m: &mut DMatrix<f64>, row: usize, col: usize, block: &DMatrix<f64>) {
-    m.view_mut((row, col), block.shape()).copy_from(block);
+/// Assembled rows: z-part, p-part and constant right-hand side.
+struct Block {
+    z: CscMatrix<f64>,
+    p: CscMatrix<f64>,
+    rhs: Vec<f64>,
 }
 
-fn block_diag(blocks: &[DMatrix<f64>]) -> DMatrix<f64> {
-    let n = blocks.iter().map(|b| b.nrows()).sum();
-    let mut out = DMatrix::zeros(n, n);
-    let mut at = 0;
-    for b in blocks {
-        set_block(&mut out, at, at, b);
-        at += b.nrows();
+impl Block {
+    /// Substitutes z = T w + T_s s (s a new parameter block): the z-part becomes Z T and
+    /// `sign` · Z T_s joins the p-part (−1 for constraint rows, whose p-part is on the right).
+    fn substitute(self, t: &CscMatrix<f64>, ts: &CscMatrix<f64>, sign: f64) -> Self {
+        let p = widen(self.p, ts.n);
+        Self {
+            p: sum(&[(&p, 1.0), (&matmul(&self.z, ts), sign)]),
+            z: matmul(&self.z, t),
+            rhs: self.rhs,
+        }
     }
-    out
 }
 
 struct Stacked {
     vars: VarLayout,
     params: ParamLayout,
     /// Least-squares residuals e = Rz z + Rp p with weight W: the quadratic cost is Σ eᵀWe.
-    residual: Rows,
-    weight: DMatrix<f64>,
+    residual: Block,
+    weight: CscMatrix<f64>,
     /// Linear cost (q0 + G p)ᵀ z.
-    lin_z: DVector<f64>,
-    lin_p: DMatrix<f64>,
+    lin_z: Vec<f64>,
+    lin_p: CscMatrix<f64>,
     slack_quadratic: f64,
-    dynamics: Rows,
-    equality: Rows,
-    inequality: Rows,
+    dynamics: Block,
+    equality: Block,
+    inequality: Block,
     state_rows: Vec<StateRow>,
     row_shift: RowShift,
 }
@@ -470,8 +462,30 @@ pub struct StateRow {
     pub sign: f64,
 }
 
+/// The spec's matrices without their zeros, read once: each is copied N times into the stack.
+struct SparseModel {
+    a: CscMatrix<f64>,
+    b: CscMatrix<f64>,
+    q: CscMatrix<f64>,
+    r: CscMatrix<f64>,
+    p: CscMatrix<f64>,
+}
+
+impl SparseModel {
+    fn new(spec: &MpcSpec) -> Self {
+        let csc = |m| csc_from_dense(m, false);
+        Self {
+            a: csc(&spec.a),
+            b: csc(&spec.b),
+            q: csc(&spec.q),
+            r: csc(&spec.r),
+            p: csc(&spec.p),
+        }
+    }
+}
+
 impl Stacked {
-    fn build(spec: &MpcSpec) -> Self {
+    fn build(spec: &MpcSpec, model: &SparseModel) -> Self {
         let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
         let nt = spec.tracking.as_ref().map_or(0, |t| t.h.nrows());
         let tracking = spec.tracking.is_some();
@@ -497,109 +511,102 @@ impl Stacked {
         };
         let params = ParamLayout::new(nx, nu, n, nt, tracking);
         let np = params.len;
-        let id_x = DMatrix::<f64>::identity(nx, nx);
-        let id_u = DMatrix::<f64>::identity(nu, nu);
         // Blocked stages reuse the last free move.
         let ucol = |k: usize| vars.u.start + k.min(nc - 1) * nu;
         // x_k for k ≥ 1 is a variable; x_0 is the parameter.
         let xcol = |k: usize| vars.x.start + (k - 1) * nx;
 
-        let mut residual = Rows::new(nz, np);
-        let mut weights = Vec::new();
-        let mut add_state_residual = |res: &mut Rows, k: usize, w: &DMatrix<f64>| {
+        let mut residual = Rows::default();
+        // Block-diagonal, one block per residual block, at that block's rows.
+        let mut weight = Triplets::default();
+        let mut add_state_residual = |res: &mut Rows, k: usize, w: &CscMatrix<f64>| {
             let r = res.grow(nx);
             if k == 0 {
-                set_block(&mut res.p, r, params.x0.start, &id_x);
+                res.p.push_identity(r, params.x0.start, nx, 1.0);
             } else {
-                set_block(&mut res.z, r, xcol(k), &id_x);
+                res.z.push_identity(r, xcol(k), nx, 1.0);
             }
             if tracking {
-                set_block(&mut res.z, r, vars.xs.start, &(-&id_x));
+                res.z.push_identity(r, vars.xs.start, nx, -1.0);
             } else {
-                set_block(&mut res.p, r, params.x_ref.start, &(-&id_x));
+                res.p.push_identity(r, params.x_ref.start, nx, -1.0);
             }
-            weights.push(w.clone());
+            weight.push_csc(r, r, w, 1.0);
         };
         for k in 0..n {
-            add_state_residual(&mut residual, k, &spec.q);
+            add_state_residual(&mut residual, k, &model.q);
         }
-        add_state_residual(&mut residual, n, &spec.p);
+        add_state_residual(&mut residual, n, &model.p);
         for k in 0..n {
             let r = residual.grow(nu);
-            set_block(&mut residual.z, r, ucol(k), &id_u);
+            residual.z.push_identity(r, ucol(k), nu, 1.0);
             if tracking {
-                set_block(&mut residual.z, r, vars.us.start, &(-&id_u));
+                residual.z.push_identity(r, vars.us.start, nu, -1.0);
             } else {
-                set_block(&mut residual.p, r, params.u_ref.start, &(-&id_u));
+                residual.p.push_identity(r, params.u_ref.start, nu, -1.0);
             }
-            weights.push(spec.r.clone());
+            weight.push_csc(r, r, &model.r, 1.0);
         }
         if let Some(t) = &spec.tracking {
             let r = residual.grow(nt);
-            set_block(&mut residual.z, r, vars.xs.start, &t.h);
-            set_block(
-                &mut residual.p,
-                r,
-                params.y_target.start,
-                &(-DMatrix::<f64>::identity(nt, nt)),
-            );
-            weights.push(t.weight.clone());
+            residual.z.push_dense(r, vars.xs.start, &t.h, 1.0);
+            residual.p.push_identity(r, params.y_target.start, nt, -1.0);
+            weight.push_dense(r, r, &t.weight, 1.0);
         }
+        let n_res = residual.rhs.len();
 
-        let mut lin_z = DVector::zeros(nz);
-        let mut lin_p = DMatrix::zeros(nz, np);
+        let mut lin_z = vec![0.0; nz];
+        let mut lin_p = Triplets::default();
         for k in 0..n {
-            set_block(
-                &mut lin_p,
-                ucol(k),
-                params.u_lin.start + k * nu,
-                &DMatrix::identity(nu, nu),
-            );
+            lin_p.push_identity(ucol(k), params.u_lin.start + k * nu, nu, 1.0);
         }
         if let Some(s) = slack {
             lin_z[s] = spec.soft_linear;
         }
 
-        let mut dynamics = Rows::new(nz, np);
+        let mut dynamics = Rows::default();
         for k in 0..n {
             let r = dynamics.grow(nx);
-            set_block(&mut dynamics.z, r, xcol(k + 1), &id_x);
-            set_block(&mut dynamics.z, r, ucol(k), &(-&spec.b));
+            dynamics.z.push_identity(r, xcol(k + 1), nx, 1.0);
+            dynamics.z.push_csc(r, ucol(k), &model.b, -1.0);
             if k == 0 {
-                set_block(&mut dynamics.p, r, params.x0.start, &spec.a);
+                dynamics.p.push_csc(r, params.x0.start, &model.a, 1.0);
             } else {
-                set_block(&mut dynamics.z, r, xcol(k), &(-&spec.a));
+                dynamics.z.push_csc(r, xcol(k), &model.a, -1.0);
             }
-            set_block(&mut dynamics.p, r, params.c.start + k * nx, &id_x);
+            dynamics
+                .p
+                .push_identity(r, params.c.start + k * nx, nx, 1.0);
         }
 
-        let mut equality = Rows::new(nz, np);
+        let mut equality = Rows::default();
         if tracking {
             let r = equality.grow(nx);
-            set_block(&mut equality.z, r, vars.xs.start, &(&id_x - &spec.a));
-            set_block(&mut equality.z, r, vars.us.start, &(-&spec.b));
-            set_block(&mut equality.p, r, params.c_ss.start, &id_x);
+            equality.z.push_identity(r, vars.xs.start, nx, 1.0);
+            equality.z.push_csc(r, vars.xs.start, &model.a, -1.0);
+            equality.z.push_csc(r, vars.us.start, &model.b, -1.0);
+            equality.p.push_identity(r, params.c_ss.start, nx, 1.0);
         }
         if spec.terminal == Terminal::Equality {
             let r = equality.grow(nx);
-            set_block(&mut equality.z, r, xcol(n), &id_x);
+            equality.z.push_identity(r, xcol(n), nx, 1.0);
             if tracking {
-                set_block(&mut equality.z, r, vars.xs.start, &(-&id_x));
+                equality.z.push_identity(r, vars.xs.start, nx, -1.0);
             } else {
-                set_block(&mut equality.p, r, params.x_ref.start, &id_x);
+                equality.p.push_identity(r, params.x_ref.start, nx, 1.0);
             }
         }
 
-        let mut inequality = Rows::new(nz, np);
+        let mut inequality = Rows::default();
         // Returns the (row, sign) of each bound row it adds.
         let bound = |rows: &mut Rows, col: usize, lo: f64, hi: f64, slack: Option<usize>| {
             let mut added = Vec::new();
             for (sign, limit) in [(1.0, hi), (-1.0, -lo)] {
                 if limit.is_finite() {
                     let r = rows.grow(1);
-                    rows.z[(r, col)] = sign;
+                    rows.z.push(r, col, sign);
                     if let Some(s) = slack {
-                        rows.z[(r, s)] = -1.0;
+                        rows.z.push(r, s, -1.0);
                     }
                     rows.rhs[r] = limit;
                     added.push((r, sign));
@@ -668,39 +675,33 @@ impl Stacked {
         if let Some(set) = spec.tracking.as_ref().and_then(|t| t.terminal_set.as_ref()) {
             let m = set.a.nrows();
             let r = inequality.grow(m);
-            set_block(
-                &mut inequality.z,
-                r,
-                xcol(n),
-                &set.a.columns(0, nx).into_owned(),
-            );
+            inequality
+                .z
+                .push_dense(r, xcol(n), &set.a.columns(0, nx), 1.0);
             // x_s and u_s are adjacent variables, in the set's column order.
-            set_block(
-                &mut inequality.z,
-                r,
-                vars.xs.start,
-                &set.a.columns(nx, nx + nu).into_owned(),
-            );
-            inequality.rhs.rows_mut(r, m).copy_from(&set.b);
+            inequality
+                .z
+                .push_dense(r, vars.xs.start, &set.a.columns(nx, nx + nu), 1.0);
+            inequality.rhs[r..r + m].copy_from_slice(set.b.as_slice());
         }
         if let Some(s) = slack {
             let r = inequality.grow(1);
-            inequality.z[(r, s)] = -1.0;
+            inequality.z.push(r, s, -1.0);
         }
-        keys.resize(inequality.len, None);
+        keys.resize(inequality.rhs.len(), None);
         let row_shift = RowShift::new(&keys, |kind| if kind == 0 { nc - 1 } else { n });
 
         Self {
             vars,
             params,
-            residual: residual.finish(),
-            weight: block_diag(&weights),
+            residual: residual.finish(nz, np),
+            weight: weight.into_csc(n_res, n_res),
             lin_z,
-            lin_p,
+            lin_p: lin_p.into_csc(nz, np),
             slack_quadratic: spec.soft_quadratic,
-            dynamics: dynamics.finish(),
-            equality: equality.finish(),
-            inequality: inequality.finish(),
+            dynamics: dynamics.finish(nz, np),
+            equality: equality.finish(nz, np),
+            inequality: inequality.finish(nz, np),
             state_rows,
             row_shift,
         }
@@ -709,7 +710,11 @@ impl Stacked {
     /// Substitutes z = T w + T_s s, where w drops the predicted states (they follow from the
     /// dynamics rows, which disappear) and s is the free response, a new parameter block.
     /// Returns the new problem and the state map rows.
-    fn condense(self, spec: &MpcSpec) -> (Self, DMatrix<f64>, DMatrix<f64>) {
+    fn condense(
+        self,
+        spec: &MpcSpec,
+        model: &SparseModel,
+    ) -> (Self, CscMatrix<f64>, CscMatrix<f64>) {
         let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
         let old = &self.vars;
         let nw = old.len - old.x.len();
@@ -724,47 +729,31 @@ impl Stacked {
                 col
             }
         };
-        let mut t = DMatrix::zeros(old.len, nw);
-        let mut tp = DMatrix::zeros(old.len, np);
+        let mut t = Triplets::default();
+        let mut tp = Triplets::default();
         for col in (0..old.len).filter(|c| !old.x.contains(c)) {
-            t[(col, shift(col))] = 1.0;
+            t.push(col, shift(col), 1.0);
         }
-        set_block(
-            &mut tp,
-            old.x.start,
-            params.free_response.start,
-            &DMatrix::identity(n * nx, n * nx),
-        );
+        tp.push_identity(old.x.start, params.free_response.start, n * nx, 1.0);
         // x_k = s_k + Σ_{j<k} A^{k−1−j} B u_j: the input part by recursion.
-        let mut prev_w = DMatrix::zeros(nx, nw);
+        let mut prev_w = CscMatrix::zeros((nx, nw));
         for k in 0..n {
-            let mut next_w = &spec.a * &prev_w;
             let free_move = old.u.start + k.min(spec.control_horizon - 1) * nu;
-            let mut u_block = next_w.view_mut((0, free_move), (nx, nu));
-            u_block += &spec.b;
-            set_block(&mut t, old.x.start + k * nx, 0, &next_w);
+            let mut b_at_move = Triplets::default();
+            b_at_move.push_csc(0, free_move, &model.b, 1.0);
+            let next_w = sum(&[
+                (&matmul(&model.a, &prev_w), 1.0),
+                (&b_at_move.into_csc(nx, nw), 1.0),
+            ]);
+            t.push_csc(old.x.start + k * nx, 0, &next_w, 1.0);
             prev_w = next_w;
         }
-        let widen = |rows: Rows| Rows {
-            p: rows.p.resize_horizontally(np, 0.0),
-            ..rows
-        };
-        let (residual, equality, inequality) = (
-            widen(self.residual),
-            widen(self.equality),
-            widen(self.inequality),
-        );
-        let substitute = |rows: Rows| Rows {
-            p: &rows.p + &rows.z * &tp,
-            z: &rows.z * &t,
-            rhs: rows.rhs,
-            len: rows.len,
-        };
-        let negate_p = |rows: Rows| Rows { p: -rows.p, ..rows };
-        // Constraint rows read A z ≤ rhs + E p: moving A T_s s to the right flips its sign.
-        let substitute_constraint = |rows: Rows| negate_p(substitute(negate_p(rows)));
-        let state_w = t.rows(old.x.start, old.x.len()).into_owned();
-        let state_p = tp.rows(old.x.start, old.x.len()).into_owned();
+        let (t, tp) = (t.into_csc(old.len, nw), tp.into_csc(old.len, np));
+        let state_w = select_rows(&t, old.x.clone());
+        let state_p = select_rows(&tp, old.x.clone());
+        let t_transposed = transpose(&t);
+        let mut lin_z = vec![0.0; nw];
+        csc_matvec_add(&t_transposed, &self.lin_z, &mut lin_z);
         let vars = VarLayout {
             u: old.u.clone(),
             x: old.u.end..old.u.end,
@@ -776,14 +765,14 @@ impl Stacked {
         let condensed = Self {
             vars,
             params,
-            residual: substitute(residual),
+            residual: self.residual.substitute(&t, &tp, 1.0),
             weight: self.weight,
-            lin_z: t.transpose() * &self.lin_z,
-            lin_p: t.transpose() * self.lin_p.resize_horizontally(np, 0.0),
+            lin_z,
+            lin_p: matmul(&t_transposed, &widen(self.lin_p, np)),
             slack_quadratic: self.slack_quadratic,
-            dynamics: Rows::new(nw, np),
-            equality: substitute_constraint(equality),
-            inequality: substitute_constraint(inequality),
+            dynamics: Rows::default().finish(nw, np),
+            equality: self.equality.substitute(&t, &tp, -1.0),
+            inequality: self.inequality.substitute(&t, &tp, -1.0),
             state_rows: self.state_rows,
             row_shift: self.row_shift,
         };
@@ -794,38 +783,29 @@ impl Stacked {
         self,
         form: Form,
         spec: &MpcSpec,
-        state_z: DMatrix<f64>,
-        state_p: DMatrix<f64>,
+        model: SparseModel,
+        state_z: CscMatrix<f64>,
+        state_p: CscMatrix<f64>,
     ) -> ParametricQp {
-        let wr = &self.weight * &self.residual.z;
-        let mut hessian = self.residual.z.transpose() * &wr * 2.0;
+        let (rz, rp) = (&self.residual.z, &self.residual.p);
+        let wr_transposed = transpose(&matmul(&self.weight, rz));
+        let mut slack_curvature = Triplets::default();
         if let Some(s) = self.vars.slack {
-            hessian[(s, s)] += 2.0 * self.slack_quadratic;
+            slack_curvature.push(s, s, 2.0 * self.slack_quadratic);
         }
-        let f = wr.transpose() * &self.residual.p * 2.0 + &self.lin_p;
-        let k = self.residual.p.transpose() * &self.weight * &self.residual.p;
-        let eq_rows = self.dynamics.z.nrows() + self.equality.z.nrows();
-        let n_ineq = self.inequality.z.nrows();
-        let stack = |parts: [&DMatrix<f64>; 3]| {
-            let cols = parts[0].ncols();
-            let mut out = DMatrix::zeros(eq_rows + n_ineq, cols);
-            let mut at = 0;
-            for m in parts {
-                set_block(&mut out, at, 0, m);
-                at += m.nrows();
-            }
-            out
-        };
-        let a = stack([&self.dynamics.z, &self.equality.z, &self.inequality.z]);
-        let e = stack([&self.dynamics.p, &self.equality.p, &self.inequality.p]);
-        let b0: Vec<f64> = self
-            .dynamics
-            .rhs
-            .iter()
-            .chain(self.equality.rhs.iter())
-            .chain(self.inequality.rhs.iter())
-            .copied()
-            .collect();
+        let nz = self.vars.len;
+        let hessian = sum(&[
+            (&matmul(&wr_transposed, rz), 2.0),
+            (&slack_curvature.into_csc(nz, nz), 1.0),
+        ]);
+        let f = sum(&[(&matmul(&wr_transposed, rp), 2.0), (&self.lin_p, 1.0)]);
+        let k = matmul(&transpose(rp), &matmul(&self.weight, rp));
+        let parts = [&self.dynamics, &self.equality, &self.inequality];
+        let n_eq = self.dynamics.rhs.len() + self.equality.rhs.len();
+        let n_ineq = self.inequality.rhs.len();
+        let a = vstack(&parts.map(|b| &b.z));
+        let e = vstack(&parts.map(|b| &b.p));
+        let b0: Vec<f64> = parts.iter().flat_map(|b| b.rhs.iter().copied()).collect();
         ParametricQp {
             form,
             vars: self.vars,
@@ -834,20 +814,20 @@ impl Stacked {
             nu: spec.nu(),
             horizon: spec.horizon,
             control_horizon: spec.control_horizon,
-            a_model: spec.a.clone(),
-            hessian_upper: csc_from_dense(&hessian, true),
-            q0: self.lin_z.iter().copied().collect(),
-            f: csc_from_dense(&f, false),
-            k: csc_from_dense(&k, false),
-            a: csc_from_dense(&a, false),
+            a_model: model.a,
+            hessian_upper: hessian.to_triu(),
+            q0: self.lin_z,
+            f,
+            k,
+            a,
             b0,
-            e: csc_from_dense(&e, false),
-            n_eq: eq_rows,
+            e,
+            n_eq,
             n_ineq,
             u_min: spec.u_min.iter().copied().collect(),
             u_max: spec.u_max.iter().copied().collect(),
-            state_z: csc_from_dense(&state_z, false),
-            state_p: csc_from_dense(&state_p, false),
+            state_z,
+            state_p,
             state_rows: self.state_rows,
             row_shift: self.row_shift,
         }
@@ -858,21 +838,20 @@ impl ParametricQp {
     /// Stacks `spec` once, in the requested form.
     pub fn build(spec: &MpcSpec, form: Form) -> Result<Self> {
         spec.validate()?;
-        let stacked = Stacked::build(spec);
+        let model = SparseModel::new(spec);
+        let stacked = Stacked::build(spec, &model);
         Ok(match form {
             Form::Sparse => {
-                let nz = stacked.vars.len;
                 let x = stacked.vars.x.clone();
-                let mut select = DMatrix::zeros(x.len(), nz);
-                for (row, col) in x.enumerate() {
-                    select[(row, col)] = 1.0;
-                }
-                let zero_p = DMatrix::zeros(select.nrows(), stacked.params.len);
-                stacked.into_qp(form, spec, select, zero_p)
+                let mut select = Triplets::default();
+                select.push_identity(0, x.start, x.len(), 1.0);
+                let select = select.into_csc(x.len(), stacked.vars.len);
+                let zero_p = CscMatrix::zeros((x.len(), stacked.params.len));
+                stacked.into_qp(form, spec, model, select, zero_p)
             }
             Form::Condensed => {
-                let (condensed, sw, sp) = stacked.condense(spec);
-                condensed.into_qp(form, spec, sw, sp)
+                let (condensed, sw, sp) = stacked.condense(spec, &model);
+                condensed.into_qp(form, spec, model, sw, sp)
             }
         })
     }
@@ -892,10 +871,9 @@ impl ParametricQp {
         let mut x = p[layout.x0.clone()].to_vec();
         let mut next = vec![0.0; nx];
         for k in 0..self.horizon {
-            for (i, v) in next.iter_mut().enumerate() {
-                *v = p[layout.c.start + k * nx + i]
-                    + (0..nx).map(|j| self.a_model[(i, j)] * x[j]).sum::<f64>();
-            }
+            let c = layout.c.start + k * nx;
+            next.copy_from_slice(&p[c..c + nx]);
+            csc_matvec_add(&self.a_model, &x, &mut next);
             let at = layout.free_response.start + k * nx;
             p[at..at + nx].copy_from_slice(&next);
             std::mem::swap(&mut x, &mut next);
@@ -952,5 +930,336 @@ impl ParametricQp {
     /// Number of constraint rows (equalities and inequalities).
     pub fn n_constraints(&self) -> usize {
         self.n_eq + self.n_ineq
+    }
+}
+
+/// The stacked data against the MPC written out stage by stage: for random points (z, p), not
+/// only feasible ones, the QP's cost ½zᵀHz + (q0 + F p)ᵀz + pᵀKp, its rows b0 + E p − A z and
+/// its state map must equal the cost, the constraint margins and the states computed from the
+/// spec directly. A quadratic that agrees at many random points has the same coefficients, so
+/// this checks H, q0, F, K, A, b0 and E entry by entry, in both forms.
+#[cfg(test)]
+mod assembly_tests {
+    use super::*;
+    use crate::qp::csc::csc_to_dense;
+
+    struct Lcg(u64);
+
+    impl Lcg {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+
+        fn vector(&mut self, n: usize) -> DVector<f64> {
+            DVector::from_fn(n, |_, _| self.uniform())
+        }
+
+        /// About a third of the entries exactly zero, as in a sparse model.
+        fn sparse(&mut self, r: usize, c: usize) -> DMatrix<f64> {
+            DMatrix::from_fn(r, c, |_, _| {
+                let v = self.uniform();
+                if v.abs() < 0.33 {
+                    0.0
+                } else {
+                    v
+                }
+            })
+        }
+
+        fn psd(&mut self, n: usize, shift: f64) -> DMatrix<f64> {
+            let m = self.sparse(n, n);
+            &m * m.transpose() + DMatrix::identity(n, n) * shift
+        }
+    }
+
+    /// (nx, nu, N, N_c, terminal, tracking, terminal set)
+    type Case = (usize, usize, usize, usize, Terminal, bool, bool);
+
+    fn draw_spec(rng: &mut Lcg, case: Case) -> MpcSpec {
+        let (nx, nu, n, nc, terminal, tracking, set) = case;
+        let bounds = |rng: &mut Lcg, n: usize| {
+            let lo = DVector::from_fn(n, |i, _| {
+                if i % 3 == 2 {
+                    f64::NEG_INFINITY
+                } else {
+                    -1.0 + 0.5 * rng.uniform()
+                }
+            });
+            let hi = DVector::from_fn(n, |i, _| {
+                if i % 4 == 1 {
+                    f64::INFINITY
+                } else {
+                    1.0 + 0.5 * rng.uniform()
+                }
+            });
+            (lo, hi)
+        };
+        let (x_min, x_max) = bounds(rng, nx);
+        let (u_min, u_max) = bounds(rng, nu);
+        let tracking = tracking.then(|| TrackingSpec {
+            h: rng.sparse(2, nx),
+            weight: rng.psd(2, 0.5),
+            terminal_set: set.then(|| TerminalSet {
+                a: rng.sparse(3, 2 * nx + nu),
+                b: rng.vector(3),
+            }),
+        });
+        MpcSpec {
+            a: rng.sparse(nx, nx),
+            b: rng.sparse(nx, nu),
+            q: rng.psd(nx, 0.0),
+            r: rng.psd(nu, 0.1),
+            p: rng.psd(nx, 0.0),
+            horizon: n,
+            control_horizon: nc,
+            x_min,
+            x_max,
+            u_min,
+            u_max,
+            terminal,
+            tracking,
+            soft_linear: 10.0 + rng.uniform(),
+            soft_quadratic: 2.0 + rng.uniform(),
+        }
+    }
+
+    /// A point of the MPC: moves, states x_0..x_N (x_0 = the parameter), x_s, u_s, ε.
+    struct Point {
+        moves: Vec<DVector<f64>>,
+        x: Vec<DVector<f64>>,
+        xs: DVector<f64>,
+        us: DVector<f64>,
+        eps: f64,
+    }
+
+    fn input(spec: &MpcSpec, pt: &Point, k: usize) -> DVector<f64> {
+        pt.moves[k.min(spec.control_horizon - 1)].clone()
+    }
+
+    fn quad(v: &DVector<f64>, w: &DMatrix<f64>) -> f64 {
+        v.dot(&(w * v))
+    }
+
+    fn cost(spec: &MpcSpec, pt: &Point, prm: &MpcParams) -> f64 {
+        let (nx, nu) = (spec.nx(), spec.nu());
+        let tracking = spec.tracking.as_ref();
+        let x_ref =
+            tracking.map_or_else(|| DVector::from_column_slice(&prm.x_ref), |_| pt.xs.clone());
+        let u_ref =
+            tracking.map_or_else(|| DVector::from_column_slice(&prm.u_ref), |_| pt.us.clone());
+        let mut total = spec.soft_linear * pt.eps + spec.soft_quadratic * pt.eps * pt.eps;
+        for k in 0..spec.horizon {
+            let u = input(spec, pt, k);
+            total += quad(&(&pt.x[k] - &x_ref), &spec.q) + quad(&(&u - &u_ref), &spec.r);
+            total += u.dot(&DVector::from_column_slice(
+                &prm.u_lin[k * nu..(k + 1) * nu],
+            ));
+        }
+        total += quad(&(&pt.x[spec.horizon] - &x_ref), &spec.p);
+        if let Some(t) = tracking {
+            total += quad(
+                &(&t.h * &pt.xs - DVector::from_column_slice(&prm.y_target)),
+                &t.weight,
+            );
+        }
+        debug_assert_eq!(x_ref.len(), nx);
+        total
+    }
+
+    /// b − A z row by row, in the stacking's order (the dynamics rows only in the sparse form).
+    fn margins(spec: &MpcSpec, pt: &Point, prm: &MpcParams, form: Form) -> Vec<f64> {
+        let (nx, n) = (spec.nx(), spec.horizon);
+        let c = |k: usize| DVector::from_column_slice(&prm.c[k * nx..(k + 1) * nx]);
+        let mut out = Vec::new();
+        if form == Form::Sparse {
+            for k in 0..n {
+                let next = &spec.a * &pt.x[k] + &spec.b * input(spec, pt, k) + c(k);
+                out.extend((next - &pt.x[k + 1]).iter());
+            }
+        }
+        if spec.tracking.is_some() {
+            let steady =
+                &spec.a * &pt.xs + &spec.b * &pt.us + DVector::from_column_slice(&prm.c_ss);
+            out.extend((steady - &pt.xs).iter());
+        }
+        if spec.terminal == Terminal::Equality {
+            let target = if spec.tracking.is_some() {
+                pt.xs.clone()
+            } else {
+                DVector::from_column_slice(&prm.x_ref)
+            };
+            out.extend((target - &pt.x[n]).iter());
+        }
+        let mut bound = |v: f64, lo: f64, hi: f64, eps: f64| {
+            for (sign, limit) in [(1.0, hi), (-1.0, -lo)] {
+                if limit.is_finite() {
+                    out.push(limit - sign * v + eps);
+                }
+            }
+        };
+        let soft = spec
+            .x_min
+            .iter()
+            .chain(spec.x_max.iter())
+            .any(|v| v.is_finite());
+        let eps = if soft { pt.eps } else { 0.0 };
+        for m in &pt.moves {
+            for i in 0..spec.nu() {
+                bound(m[i], spec.u_min[i], spec.u_max[i], 0.0);
+            }
+        }
+        for x in &pt.x[1..] {
+            for i in 0..nx {
+                bound(x[i], spec.x_min[i], spec.x_max[i], eps);
+            }
+        }
+        if spec.tracking.is_some() {
+            for i in 0..nx {
+                bound(pt.xs[i], spec.x_min[i], spec.x_max[i], eps);
+            }
+            for i in 0..spec.nu() {
+                bound(pt.us[i], spec.u_min[i], spec.u_max[i], 0.0);
+            }
+        }
+        if let Some(set) = spec.tracking.as_ref().and_then(|t| t.terminal_set.as_ref()) {
+            let stacked: Vec<f64> = pt.x[n]
+                .iter()
+                .chain(pt.xs.iter())
+                .chain(pt.us.iter())
+                .copied()
+                .collect();
+            out.extend((&set.b - &set.a * DVector::from_vec(stacked)).iter());
+        }
+        if soft {
+            out.push(pt.eps);
+        }
+        out
+    }
+
+    fn draw_point(rng: &mut Lcg, spec: &MpcSpec, prm: &MpcParams, form: Form) -> Point {
+        let (nx, nu) = (spec.nx(), spec.nu());
+        let moves: Vec<_> = (0..spec.control_horizon).map(|_| rng.vector(nu)).collect();
+        let mut x = vec![DVector::from_column_slice(&prm.x0)];
+        for k in 0..spec.horizon {
+            x.push(match form {
+                Form::Sparse => rng.vector(nx),
+                Form::Condensed => {
+                    let u = moves[k.min(spec.control_horizon - 1)].clone();
+                    &spec.a * &x[k]
+                        + &spec.b * u
+                        + DVector::from_column_slice(&prm.c[k * nx..(k + 1) * nx])
+                }
+            });
+        }
+        let tracking = spec.tracking.is_some();
+        Point {
+            moves,
+            x,
+            xs: if tracking {
+                rng.vector(nx)
+            } else {
+                DVector::zeros(0)
+            },
+            us: if tracking {
+                rng.vector(nu)
+            } else {
+                DVector::zeros(0)
+            },
+            eps: rng.uniform().abs(),
+        }
+    }
+
+    fn decision_vector(qp: &ParametricQp, pt: &Point) -> Vec<f64> {
+        let mut z: Vec<f64> = pt.moves.iter().flat_map(|m| m.iter().copied()).collect();
+        if qp.form == Form::Sparse {
+            z.extend(pt.x[1..].iter().flat_map(|x| x.iter().copied()));
+        }
+        z.extend(pt.xs.iter().chain(pt.us.iter()));
+        if qp.vars.slack.is_some() {
+            z.push(pt.eps);
+        }
+        assert_eq!(z.len(), qp.vars.len);
+        z
+    }
+
+    fn check(case: Case, seed: u64) {
+        let mut rng = Lcg(seed);
+        let spec = draw_spec(&mut rng, case);
+        let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
+        let nt = spec.tracking.as_ref().map_or(0, |t| t.h.nrows());
+        for form in [Form::Sparse, Form::Condensed] {
+            let qp = ParametricQp::build(&spec, form).unwrap();
+            let upper = csc_to_dense(&qp.hessian_upper);
+            let hessian = &upper + upper.transpose() - DMatrix::from_diagonal(&upper.diagonal());
+            for _ in 0..4 {
+                let prm = MpcParams {
+                    x0: rng.vector(nx).as_slice().to_vec(),
+                    x_ref: rng.vector(nx).as_slice().to_vec(),
+                    u_ref: rng.vector(nu).as_slice().to_vec(),
+                    c: rng.vector(n * nx).as_slice().to_vec(),
+                    u_lin: rng.vector(n * nu).as_slice().to_vec(),
+                    y_target: rng.vector(nt).as_slice().to_vec(),
+                    c_ss: if spec.tracking.is_some() {
+                        rng.vector(nx).as_slice().to_vec()
+                    } else {
+                        Vec::new()
+                    },
+                };
+                let mut p = vec![0.0; qp.params.len];
+                prm.pack_into(&qp.params, &mut p).unwrap();
+                qp.fill_free_response(&mut p);
+                let pt = draw_point(&mut rng, &spec, &prm, form);
+                let z = decision_vector(&qp, &pt);
+                let (mut q, mut b) = (vec![0.0; z.len()], vec![0.0; qp.n_constraints()]);
+                qp.fill_data(&p, &mut q, &mut b);
+                let zv = DVector::from_column_slice(&z);
+                let mut kp = vec![0.0; p.len()];
+                csc_matvec_add(&qp.k, &p, &mut kp);
+                let qp_cost = 0.5 * quad(&zv, &hessian)
+                    + zv.dot(&DVector::from_column_slice(&q))
+                    + kp.iter().zip(&p).map(|(a, b)| a * b).sum::<f64>();
+                let want = cost(&spec, &pt, &prm);
+                assert!(
+                    (qp_cost - want).abs() < 1e-10 * want.abs().max(1.0),
+                    "{case:?} {form:?}: cost {qp_cost} vs {want}"
+                );
+                let mut az = vec![0.0; b.len()];
+                csc_matvec_add(&qp.a, &z, &mut az);
+                let got: Vec<f64> = b.iter().zip(&az).map(|(b, a)| b - a).collect();
+                let want = margins(&spec, &pt, &prm, form);
+                assert_eq!(got.len(), want.len(), "{case:?} {form:?}: rows");
+                assert!(
+                    crate::qp::max_abs_diff(&got, &want) < 1e-12,
+                    "{case:?} {form:?}: rows"
+                );
+                let mut states = vec![0.0; n * nx];
+                csc_matvec_add(&qp.state_z, &z, &mut states);
+                csc_matvec_add(&qp.state_p, &p, &mut states);
+                let want: Vec<f64> = pt.x[1..].iter().flat_map(|x| x.iter().copied()).collect();
+                assert!(
+                    crate::qp::max_abs_diff(&states, &want) < 1e-12,
+                    "{case:?} {form:?}: states"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn stacked_data_equal_the_mpc_written_out() {
+        let cases: [Case; 6] = [
+            (3, 2, 4, 4, Terminal::Free, false, false),
+            (4, 2, 5, 2, Terminal::Free, false, false),
+            (3, 1, 4, 3, Terminal::Equality, false, false),
+            (3, 2, 5, 5, Terminal::Free, true, false),
+            (4, 2, 6, 3, Terminal::Free, true, true),
+            (2, 2, 3, 1, Terminal::Equality, true, false),
+        ];
+        for (seed, case) in cases.into_iter().enumerate() {
+            check(case, 17 + seed as u64);
+        }
     }
 }

@@ -25,7 +25,7 @@ pub enum Backend {
     Riccati,
     /// `QpSolver::build` picks form and engine by the measured table (see there); on a form
     /// already stacked, the active set for the condensed form and the Riccati method for the
-    /// sparse one, Clarabel where they do not apply.
+    /// sparse one up to AUTO_RICCATI_MAX_STATES states, Clarabel where they do not apply.
     Auto,
 }
 
@@ -33,6 +33,21 @@ pub enum Backend {
 /// and the Riccati method (sparse), benches/README.md: the active set is 1.4–6× faster up to
 /// 201 variables, 1.05–1.09× at 301 (four-tank N = 150, agent N = 300), 1.15× slower at 401.
 pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 350;
+
+/// The Riccati method factorises dense n_x × n_x stage blocks, O(N·n_x³) per iteration, where
+/// Clarabel's sparse LDLᵀ follows the model's sparsity. On the tank ring (benches/README.md,
+/// N = 10) Riccati is 1.4× faster at n_x = 16, level at 20, 1.5× slower at 24, 4× at 50 and
+/// 70× at 200: "auto" takes it up to this many states.
+pub const AUTO_RICCATI_MAX_STATES: usize = 20;
+
+/// The backend "auto" gives a sparse-form QP.
+fn auto_sparse_backend(qp: &ParametricQp) -> Backend {
+    if qp.nx <= AUTO_RICCATI_MAX_STATES {
+        Backend::Riccati
+    } else {
+        Backend::Clarabel
+    }
+}
 
 /// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
 #[derive(Clone, Debug, PartialEq)]
@@ -203,7 +218,7 @@ impl Engine {
         match options.backend {
             Backend::Auto => match qp.form {
                 Form::Condensed => with(Backend::ActiveSet),
-                Form::Sparse => with(Backend::Riccati),
+                Form::Sparse => with(auto_sparse_backend(qp)),
             }
             .or_else(|_| with(Backend::Clarabel)),
             Backend::Riccati => {
@@ -363,8 +378,9 @@ impl QpSolver {
     /// Stacks `spec` and builds the solver. With `Backend::Auto` the form is part of the choice
     /// (the measured table of benches/README.md): the condensed form with the active set where
     /// its Hessian is positive definite and it has ≤ AUTO_ACTIVE_SET_MAX_VARIABLES variables,
-    /// else the sparse form with the Riccati method where the problem has its structure, else
-    /// `form` with the rest of `Engine::new`'s order. So asking for a form never costs the 10–100×
+    /// else the sparse form with the Riccati method where the problem has its structure and at
+    /// most AUTO_RICCATI_MAX_STATES states, else `form` with the rest of `Engine::new`'s order
+    /// (Clarabel). So asking for a form never costs the 10–100×
     /// of Clarabel where another engine applies; `qp().form` tells the form in use.
     pub fn build(spec: &MpcSpec, form: Form, options: &SolverOptions) -> Result<Self> {
         if options.backend != Backend::Auto {
@@ -383,7 +399,8 @@ impl QpSolver {
                 return Ok(solver);
             }
         }
-        Self::new(sparse, &backend(Backend::Riccati))
+        let engine = auto_sparse_backend(&sparse);
+        Self::new(sparse, &backend(engine))
             .or_else(|_| Self::new(ParametricQp::build(spec, form)?, options))
     }
 
