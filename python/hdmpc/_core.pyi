@@ -1,6 +1,6 @@
 """Stub of the Rust extension (kept by hand; checked with `python -m mypy.stubtest hdmpc._core`)."""
 
-from typing import Optional, final
+from typing import Optional, Union, final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -210,20 +210,25 @@ class AdmissibleTarget:
     ) -> AdmissibleTarget: ...
     def solve(self, r: _F, c: _F) -> Optional[tuple[_F, _F]]: ...
 
+# A dense matrix or COO triplets (rows, cols, values, (m, n)).
+_Matrix = Union[_F, tuple[NDArray[np.int64], NDArray[np.int64], _F, tuple[int, int]]]
+
 @final
 class ConicProgram:
     def __new__(
         cls,
-        p: _F,
+        p: _Matrix,
         q: _F,
-        a: _F,
+        a: _Matrix,
         b: _F,
         cones: list[tuple[str, int]],
-        structure: Optional[_F] = None,
+        structure: Optional[_Matrix] = None,
         max_iter: int = 100,
         tolerance: float = 1e-8,
     ) -> ConicProgram: ...
-    def update(self, q: Optional[_F] = None, a: Optional[_F] = None, b: Optional[_F] = None) -> None: ...
+    def update(
+        self, q: Optional[_F] = None, a: Optional[_Matrix] = None, b: Optional[_F] = None
+    ) -> None: ...
     def solve(self) -> tuple[_F, _F, str, int, float]: ...
 
 def simulate_fourtank_regulator(

@@ -11,9 +11,10 @@ and the event is counted.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Literal, Optional, Union
 
 import numpy as np
+from numpy.typing import NDArray
 
 from . import _core
 from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
@@ -253,24 +254,88 @@ class ConicSolution:
         return self.status in ("solved", "almost_solved")
 
 
+IntArray = NDArray[np.int64]
+
+
+def _index_array(name: str, value: object) -> IntArray:
+    arr = np.asarray(value)
+    if arr.ndim != 1 or not (arr.size == 0 or np.issubdtype(arr.dtype, np.integer)):
+        raise ValueError(f"{name}: expected a 1-D array of integers, got {arr.dtype} of shape {arr.shape}")
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class SparseMatrix:
+    """A sparse matrix as COO triplets: `values[k]` at (`rows[k]`, `cols[k]`) of a `shape`
+    matrix; repeated entries add up. The triplets given (explicit zeros included) are the
+    matrix's pattern, which is where a `ConicProgram`'s A may later be updated."""
+
+    rows: IntArray
+    cols: IntArray
+    values: FloatArray
+    shape: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.shape, tuple) and len(self.shape) == 2):
+            raise ValueError(f"shape: expected (rows, cols), got {self.shape!r}")
+        m, n = (positive_int(f"shape[{axis}]", v, minimum=0) for axis, v in enumerate(self.shape))
+        values = as_vector("values", self.values)
+        rows, cols = _index_array("rows", self.rows), _index_array("cols", self.cols)
+        for name, idx, bound in (("rows", rows, m), ("cols", cols, n)):
+            if len(idx) != len(values):
+                raise ValueError(f"{name}: expected {len(values)} indices (one per value), got {len(idx)}")
+            if len(idx) and (idx.min() < 0 or idx.max() >= bound):
+                raise ValueError(f"{name}: expected indices in 0..{bound - 1}, got {idx.min()}..{idx.max()}")
+        for name, value in (("rows", rows), ("cols", cols), ("values", values), ("shape", (m, n))):
+            object.__setattr__(self, name, value)
+
+    def toarray(self) -> FloatArray:
+        """The dense matrix (for small matrices: tests, inspection)."""
+        out = np.zeros(self.shape)
+        np.add.at(out, (self.rows, self.cols), self.values)
+        return out
+
+    def _triplets(self) -> Triplets:
+        return self.rows, self.cols, self.values, self.shape
+
+
+Triplets = tuple[IntArray, IntArray, FloatArray, tuple[int, int]]
+
+
+def _matrix_arg(name: str, value: object, rows: Optional[int] = None,
+                cols: Optional[int] = None) -> Union[FloatArray, Triplets]:
+    """A dense array or the triplets of a `SparseMatrix`, with the expected shape."""
+    if not isinstance(value, SparseMatrix):
+        return as_matrix(name, value, rows, cols)
+    for axis, (want, got) in enumerate(zip((rows, cols), value.shape)):
+        if want is not None and want != got:
+            raise ValueError(f"{name}: expected shape {(rows, cols)}, got {value.shape} (axis {axis})")
+    return value._triplets()
+
+
 class ConicProgram:
     """min ½xᵀPx + qᵀx s.t. A x + s = b, s ∈ K over Clarabel, built once and updated in place.
-    `cones`: blocks of ("zero" | "nonneg", rows), ("soc", dimension), ("exp", count); `structure`
-    marks entries of A that later updates may fill (default: the nonzeros of `a`)."""
+    `cones`: blocks of ("zero" | "nonneg", rows), ("soc", dimension), ("exp", count). P and A
+    are dense arrays or `SparseMatrix` (never made dense): P is the whole symmetric matrix,
+    not a triangle. `structure` (dense or sparse) marks entries of A that later updates may
+    fill; default: the nonzeros of a dense `a`, the triplets of a sparse one. `update(a=...)`
+    takes either kind, inside the structure."""
 
     def __init__(self, p: object, q: object, a: object, b: object, cones: list[tuple[str, int]],
                  structure: Optional[object] = None, tolerance: float = 1e-8) -> None:
-        a_ = as_matrix("a", a)
-        n = a_.shape[1]
+        a_ = _matrix_arg("a", a)
+        m, n = a_[3] if isinstance(a_, tuple) else a_.shape
+        self._shape = (m, n)
         self._core = _core.ConicProgram(
-            as_matrix("p", p, n, n), as_vector("q", q, n), a_, as_vector("b", b, a_.shape[0]), cones,
-            structure=None if structure is None else as_matrix("structure", structure, *a_.shape),
+            _matrix_arg("p", p, n, n), as_vector("q", q, n), a_, as_vector("b", b, m), cones,
+            structure=None if structure is None else _matrix_arg("structure", structure, m, n),
             tolerance=positive_float("tolerance", tolerance),
         )
 
     def update(self, q: Optional[object] = None, a: Optional[object] = None,
                b: Optional[object] = None) -> None:
-        self._core.update(q=_vec("q", q), a=None if a is None else as_matrix("a", a), b=_vec("b", b))
+        self._core.update(q=_vec("q", q), a=None if a is None else _matrix_arg("a", a, *self._shape),
+                          b=_vec("b", b))
 
     def solve(self) -> ConicSolution:
         x, z, status, iterations, seconds = self._core.solve()

@@ -3,11 +3,14 @@ use super::convert::{
 };
 use crate::error::HdmpcError;
 use crate::qp::active_set::ActiveSetQp as CoreActiveSet;
-use crate::qp::{csc_to_dense, Backend, Cone, ConicProgram as CoreConic};
+use crate::qp::{
+    csc_from_dense, csc_from_triplets, csc_to_dense, Backend, Cone, ConicProgram as CoreConic,
+};
 use crate::qp::{
     Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, QpSolver, SolverOptions, Terminal,
     TerminalSet, TrackingSpec,
 };
+use clarabel::algebra::CscMatrix;
 use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
@@ -435,9 +438,40 @@ fn parse_cones(cones: Vec<(String, usize)>) -> PyResult<Vec<Cone>> {
         .collect()
 }
 
+/// A matrix argument: a dense 2-D array, or COO triplets (rows, cols, values, (m, n)).
+#[derive(FromPyObject)]
+pub enum MatrixArg<'py> {
+    Dense(PyReadonlyArray2<'py, f64>),
+    Triplets(
+        PyReadonlyArray1<'py, i64>,
+        PyReadonlyArray1<'py, i64>,
+        PyReadonlyArray1<'py, f64>,
+        (usize, usize),
+    ),
+}
+
+impl MatrixArg<'_> {
+    /// The CSC matrix: a dense one without its zeros, triplets with their explicit zeros (they
+    /// mark a pattern), repeats summed.
+    fn csc(&self, arg: &'static str) -> PyResult<CscMatrix<f64>> {
+        match self {
+            Self::Dense(m) => Ok(csc_from_dense(&matrix(m), false)),
+            Self::Triplets(rows, cols, vals, shape) => csc_from_triplets(
+                arg,
+                *shape,
+                &rows.as_array().iter().copied().collect::<Vec<_>>(),
+                &cols.as_array().iter().copied().collect::<Vec<_>>(),
+                &values(vals),
+            )
+            .py(),
+        }
+    }
+}
+
 /// min ½xᵀPx + qᵀx s.t. A x + s = b, s ∈ K (K: blocks of ("zero"|"nonneg", rows), ("soc",
-/// dimension), ("exp", count)); built once, updated in place. `structure` marks where A may be
-/// non-zero (default: A's own non-zeros).
+/// dimension), ("exp", count)); built once, updated in place. P (the whole symmetric matrix)
+/// and A are dense arrays or COO triplets. `structure` marks where A may be non-zero (default:
+/// A's own non-zeros, or its stored triplets).
 #[pyclass(module = "hdmpc._core")]
 pub struct ConicProgram {
     inner: CoreConic,
@@ -449,24 +483,24 @@ impl ConicProgram {
     #[pyo3(signature = (p, q, a, b, cones, structure=None, max_iter=100, tolerance=1e-8))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        p: PyReadonlyArray2<'_, f64>,
+        p: MatrixArg<'_>,
         q: PyReadonlyArray1<'_, f64>,
-        a: PyReadonlyArray2<'_, f64>,
+        a: MatrixArg<'_>,
         b: PyReadonlyArray1<'_, f64>,
         cones: Vec<(String, usize)>,
-        structure: Option<PyReadonlyArray2<'_, f64>>,
+        structure: Option<MatrixArg<'_>>,
         max_iter: u32,
         tolerance: f64,
     ) -> PyResult<Self> {
-        let a = matrix(&a);
-        let structure = structure.map_or_else(|| a.clone(), |s| matrix(&s));
+        let a = a.csc("a")?;
+        let structure = structure.map_or_else(|| Ok(a.clone()), |s| s.csc("structure"))?;
         let options = SolverOptions {
             max_iter,
             tolerance,
             ..Default::default()
         };
         let inner = CoreConic::new(
-            &matrix(&p),
+            &p.csc("p")?,
             &values(&q),
             &a,
             &structure,
@@ -483,11 +517,11 @@ impl ConicProgram {
     fn update(
         &mut self,
         q: Option<PyReadonlyArray1<'_, f64>>,
-        a: Option<PyReadonlyArray2<'_, f64>>,
+        a: Option<MatrixArg<'_>>,
         b: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<()> {
         let (q, b) = (q.map(|v| values(&v)), b.map(|v| values(&v)));
-        let a = a.map(|m| matrix(&m));
+        let a = a.map(|m| m.csc("a")).transpose()?;
         self.inner
             .update(q.as_deref(), a.as_ref(), b.as_deref())
             .py()

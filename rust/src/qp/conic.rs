@@ -2,16 +2,14 @@
 //! cones — built once and updated in place: min ½xᵀPx + qᵀx s.t. A x + s = b, s ∈ K.
 //! The bargaining DMPC solves its Nash bargaining problem (a sum of logarithms) with it.
 
-use super::csc::csc_from_dense;
+use super::csc::{ensure_blockwise, entries};
 use super::solver::{QpStatus, SolverOptions};
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
-use crate::linalg::{ensure_shape, ensure_symmetric_psd};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSolver, ExponentialConeT, IPSolver, NonnegativeConeT, SecondOrderConeT, SupportedConeT,
     ZeroConeT,
 };
-use nalgebra::DMatrix;
 use std::time::Instant;
 
 /// One block of rows of the cone K, in order.
@@ -60,25 +58,38 @@ pub struct ConicProgram {
     b: Vec<f64>,
 }
 
+fn ensure_csc_shape(arg: &'static str, m: &CscMatrix<f64>, rows: usize, cols: usize) -> Result<()> {
+    if (m.m, m.n) == (rows, cols) {
+        Ok(())
+    } else {
+        Err(HdmpcError::dimension(
+            arg,
+            format!("({rows}, {cols})"),
+            format!("({}, {})", m.m, m.n),
+        ))
+    }
+}
+
 impl ConicProgram {
-    /// `structure` marks (non-zero entries) where A may ever be non-zero; A's later values must
-    /// stay inside it, so that Clarabel keeps its factorisation pattern.
+    /// `p` is the whole symmetric matrix (not a triangle). The stored entries of `structure`
+    /// mark where A may ever be non-zero; A's later values must stay inside it, so that
+    /// Clarabel keeps its factorisation pattern.
     pub fn new(
-        p: &DMatrix<f64>,
+        p: &CscMatrix<f64>,
         q: &[f64],
-        a: &DMatrix<f64>,
-        structure: &DMatrix<f64>,
+        a: &CscMatrix<f64>,
+        structure: &CscMatrix<f64>,
         b: &[f64],
         cones: &[Cone],
         options: &SolverOptions,
     ) -> Result<Self> {
-        let (m, n) = a.shape();
-        ensure_symmetric_psd("p", p)?;
-        ensure_shape("p", p, n, n)?;
-        ensure_shape("structure", structure, m, n)?;
+        let (m, n) = (a.m, a.n);
+        ensure_csc_shape("p", p, n, n)?;
+        ensure_blockwise("p", p, false)?;
+        ensure_csc_shape("structure", structure, m, n)?;
         ensure_vector("q", q, n)?;
         ensure_vector("b", b, m)?;
-        ensure_finite("a", a.iter())?;
+        ensure_finite("a", a.nzval.iter())?;
         if cones.iter().map(|c| c.rows()).sum::<usize>() != m {
             return Err(HdmpcError::invalid(
                 "cones",
@@ -94,23 +105,15 @@ impl ConicProgram {
                 "second-order cones of dimension ≥ 2",
             ));
         }
-        let mut pattern =
-            csc_from_dense(&structure.map(|v| if v != 0.0 { 1.0 } else { 0.0 }), false);
+        let mut pattern = structure.clone();
         pattern.nzval = values_in_pattern(&pattern, a)?;
         let mut clarabel_cones = Vec::new();
         for c in cones {
             c.push_clarabel(&mut clarabel_cones);
         }
         let settings = options.settings()?;
-        let solver = DefaultSolver::new(
-            &csc_from_dense(p, true),
-            q,
-            &pattern,
-            b,
-            &clarabel_cones,
-            settings,
-        )
-        .map_err(|e| HdmpcError::Solver(e.to_string()))?;
+        let solver = DefaultSolver::new(&p.to_triu(), q, &pattern, b, &clarabel_cones, settings)
+            .map_err(|e| HdmpcError::Solver(e.to_string()))?;
         Ok(Self {
             solver: Box::new(solver),
             pattern,
@@ -123,7 +126,7 @@ impl ConicProgram {
     pub fn update(
         &mut self,
         q: Option<&[f64]>,
-        a: Option<&DMatrix<f64>>,
+        a: Option<&CscMatrix<f64>>,
         b: Option<&[f64]>,
     ) -> Result<()> {
         let upd = |e: clarabel::solver::DataUpdateError| HdmpcError::Solver(e.to_string());
@@ -133,8 +136,8 @@ impl ConicProgram {
             self.solver.update_q(&self.q).map_err(upd)?;
         }
         if let Some(a) = a {
-            ensure_shape("a", a, self.pattern.m, self.pattern.n)?;
-            ensure_finite("a", a.iter())?;
+            ensure_csc_shape("a", a, self.pattern.m, self.pattern.n)?;
+            ensure_finite("a", a.nzval.iter())?;
             let values = values_in_pattern(&self.pattern, a)?;
             self.solver.update_A(&values).map_err(upd)?;
         }
@@ -161,20 +164,18 @@ impl ConicProgram {
     }
 }
 
-/// A's entries in the pattern's order; an entry outside the pattern is an error.
-fn values_in_pattern(pattern: &CscMatrix<f64>, a: &DMatrix<f64>) -> Result<Vec<f64>> {
-    let values: Vec<f64> = (0..pattern.n)
-        .flat_map(|j| {
-            (pattern.colptr[j]..pattern.colptr[j + 1]).map(move |k| (pattern.rowval[k], j))
-        })
-        .map(|(i, j)| a[(i, j)])
-        .collect();
-    let nonzero = |v: &&f64| **v != 0.0;
-    if a.iter().filter(nonzero).count() != values.iter().filter(nonzero).count() {
-        return Err(HdmpcError::invalid(
-            "a",
-            "non-zero entries only where `structure` is non-zero",
-        ));
+/// A's entries in the pattern's order (0 where A has none); a non-zero of A outside the
+/// pattern is an error. Both are canonical: rows ascending within each column.
+fn values_in_pattern(pattern: &CscMatrix<f64>, a: &CscMatrix<f64>) -> Result<Vec<f64>> {
+    let mut values = vec![0.0; pattern.nzval.len()];
+    for (i, j, v) in entries(a).filter(|(_, _, v)| *v != 0.0) {
+        let column = pattern.colptr[j]..pattern.colptr[j + 1];
+        let at = pattern.rowval[column.clone()]
+            .binary_search(&i)
+            .map_err(|_| {
+                HdmpcError::invalid("a", "non-zero entries only where `structure` is non-zero")
+            })?;
+        values[column.start + at] += v;
     }
     Ok(values)
 }
@@ -182,6 +183,8 @@ fn values_in_pattern(pattern: &CscMatrix<f64>, a: &DMatrix<f64>) -> Result<Vec<f
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::qp::csc::csc_from_dense;
+    use nalgebra::DMatrix;
 
     /// max log(s) s.t. s ≤ 2 − x², i.e. max log(2 − x²): x = 0, s = 2, t = log 2.
     #[test]
@@ -204,6 +207,7 @@ mod tests {
         );
         let b = [3.0, 0.0, 1.0, 0.0, 1.0, 0.0];
         let cones = [Cone::SecondOrder(3), Cone::Exponential(1)];
+        let (p, a) = (csc_from_dense(&p, false), csc_from_dense(&a, false));
         let mut prog =
             ConicProgram::new(&p, &q, &a, &a, &b, &cones, &SolverOptions::default()).unwrap();
         let sol = prog.solve();
@@ -222,12 +226,12 @@ mod tests {
 
     #[test]
     fn refuses_values_outside_the_structure() {
-        let a = DMatrix::from_row_slice(1, 1, &[1.0]);
+        let a = csc_from_dense(&DMatrix::from_row_slice(1, 1, &[1.0]), false);
         let err = ConicProgram::new(
-            &DMatrix::identity(1, 1),
+            &csc_from_dense(&DMatrix::identity(1, 1), false),
             &[0.0],
             &a,
-            &DMatrix::zeros(1, 1),
+            &CscMatrix::zeros((1, 1)),
             &[1.0],
             &[Cone::Nonnegative(1)],
             &SolverOptions::default(),

@@ -2,7 +2,7 @@
 //! per-sample path. Nothing here makes a dense copy, so the stacked QP of a large sparse model
 //! costs memory in proportion to its non-zeros.
 
-use crate::error::Result;
+use crate::error::{ensure_finite, HdmpcError, Result};
 use crate::linalg::{ensure_symmetric_pd, ensure_symmetric_psd};
 use clarabel::algebra::CscMatrix;
 use nalgebra::{DMatrix, Dyn, Matrix, Storage};
@@ -48,6 +48,42 @@ pub fn entries(m: &CscMatrix<f64>) -> impl Iterator<Item = (usize, usize, f64)> 
     (0..m.n).flat_map(move |j| {
         (m.colptr[j]..m.colptr[j + 1]).map(move |k| (m.rowval[k], j, m.nzval[k]))
     })
+}
+
+/// The matrix of `shape` with `values[k]` at (`rows[k]`, `cols[k]`), repeats summed; explicit
+/// zeros stay stored, so that they can mark a pattern. `arg` names the matrix in errors.
+pub fn csc_from_triplets(
+    arg: &'static str,
+    shape: (usize, usize),
+    rows: &[i64],
+    cols: &[i64],
+    values: &[f64],
+) -> Result<CscMatrix<f64>> {
+    let (m, n) = shape;
+    if rows.len() != values.len() || cols.len() != values.len() {
+        return Err(HdmpcError::invalid(
+            arg,
+            format!(
+                "rows, cols and values of one length, got {}, {} and {}",
+                rows.len(),
+                cols.len(),
+                values.len()
+            ),
+        ));
+    }
+    let index = |v: &[i64], bound: usize| -> Option<Vec<usize>> {
+        v.iter()
+            .map(|&i| usize::try_from(i).ok().filter(|&i| i < bound))
+            .collect()
+    };
+    let (Some(i), Some(j)) = (index(rows, m), index(cols, n)) else {
+        return Err(HdmpcError::invalid(
+            arg,
+            format!("row indices in 0..{m} and column indices in 0..{n}"),
+        ));
+    };
+    ensure_finite(arg, values.iter())?;
+    Ok(CscMatrix::new_from_triplets(m, n, i, j, values.to_vec()))
 }
 
 /// Entries of a matrix under assembly; repeated entries add up.
@@ -279,6 +315,31 @@ mod tests {
         let cancel = csc_from_dense(&DMatrix::from_row_slice(1, 2, &[1.0, -1.0]), false);
         let ones = csc_from_dense(&DMatrix::from_element(2, 1, 1.0), false);
         assert_eq!(matmul(&cancel, &ones).nzval.len(), 0);
+    }
+
+    #[test]
+    fn triplets_sum_repeats_keep_zeros_and_are_checked() {
+        let m = csc_from_triplets(
+            "a",
+            (2, 3),
+            &[0, 1, 0, 1],
+            &[2, 0, 2, 1],
+            &[1.0, 2.0, 3.0, 0.0],
+        )
+        .unwrap();
+        assert_eq!(m.nzval.len(), 3, "the explicit zero at (1, 1) is kept");
+        let want = DMatrix::from_row_slice(2, 3, &[0.0, 0.0, 4.0, 2.0, 0.0, 0.0]);
+        assert_eq!(csc_to_dense(&m), want);
+        for (rows, cols, values) in [
+            (&[0, 2][..], &[0, 0][..], &[1.0, 1.0][..]),
+            (&[0, -1], &[0, 0], &[1.0, 1.0]),
+            (&[0, 0], &[0, 3], &[1.0, 1.0]),
+            (&[0], &[0, 1], &[1.0, 1.0]),
+            (&[0, 1], &[0, 1], &[1.0, f64::NAN]),
+        ] {
+            let err = csc_from_triplets("a", (2, 3), rows, cols, values).unwrap_err();
+            assert!(err.to_string().starts_with('a'), "{err}");
+        }
     }
 
     #[test]

@@ -15,7 +15,7 @@ pub mod riccati;
 mod solver;
 
 pub use conic::{Cone, ConicProgram, ConicSolution};
-pub use csc::{csc_from_dense, csc_matvec_add, csc_to_dense};
+pub use csc::{csc_from_dense, csc_from_triplets, csc_matvec_add, csc_to_dense};
 pub use problem::{
     Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TerminalSet, TrackingSpec,
 };
