@@ -1,12 +1,16 @@
 //! Criterion benchmarks of the per-sample kernels: plant step, QP update + solve (both forms,
-//! both solvers), the one-off stacking of the condensed and sparse QPs, and a whole 2400-sample
-//! closed loop of the regulation MPC. Results: benches/README.md.
+//! both solvers), the one-off stacking of the condensed and sparse QPs (the four-tank's and a
+//! 200- and 2000-state tank ring's), and a whole 2400-sample closed loop of the regulation MPC.
+//! Results: benches/README.md.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use hdmpc::plant::{FourTank, FourTankParams};
-use hdmpc::qp::{Backend, Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions};
+use hdmpc::qp::{
+    Backend, Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal,
+};
 use hdmpc::sim::benchmark::{fourtank_regulation_spec, fourtank_regulator, H0_M};
 use hdmpc::sim::simulate_fourtank;
+use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
 
 /// Deterministic states spread over the admissible box, some with active constraints.
@@ -203,6 +207,58 @@ fn qp_build(c: &mut Criterion) {
     group.finish();
 }
 
+/// The tank ring of tests/benchmarks/test_sparse_mpc_bench.py: M two-tank units, unit i's
+/// input into its lower tank and unit i+1's upper tank, N = 10.
+fn ring_spec(units: usize) -> MpcSpec {
+    let (nx, nu) = (2 * units, units);
+    let mut a = DMatrix::zeros(nx, nx);
+    let mut b = DMatrix::zeros(nx, nu);
+    let mut p = DMatrix::zeros(nx, nx);
+    for i in 0..units {
+        let (lo, up) = (2 * i, 2 * i + 1);
+        a[(lo, lo)] = 0.99;
+        a[(lo, up)] = 0.009;
+        a[(up, up)] = 0.985;
+        b[(lo, i)] = 0.001 * 0.6;
+        b[(2 * ((i + 1) % units) + 1, i)] = 0.001 * 0.4;
+        p[(lo, lo)] = 50.0;
+        p[(lo, up)] = 5.0;
+        p[(up, lo)] = 5.0;
+        p[(up, up)] = 20.0;
+    }
+    MpcSpec {
+        a,
+        b,
+        q: DMatrix::from_diagonal(&DVector::from_fn(nx, |i, _| ((i + 1) % 2) as f64)),
+        r: DMatrix::identity(nu, nu) * 0.01,
+        p,
+        horizon: 10,
+        control_horizon: 10,
+        x_min: DVector::from_element(nx, -0.45),
+        x_max: DVector::from_element(nx, 0.7),
+        u_min: DVector::from_element(nu, -1.6),
+        u_max: DVector::from_element(nu, 1.6),
+        terminal: Terminal::Free,
+        tracking: None,
+        soft_linear: 1e4,
+        soft_quadratic: 1e2,
+    }
+}
+
+fn qp_build_ring(c: &mut Criterion) {
+    let mut group = c.benchmark_group("qp_build_ring_sparse");
+    group.sample_size(10);
+    for units in [100, 1000] {
+        let spec = ring_spec(units);
+        group.bench_with_input(
+            BenchmarkId::from_parameter(2 * units),
+            &units,
+            |bench, _| bench.iter(|| ParametricQp::build(black_box(&spec), Form::Sparse).unwrap()),
+        );
+    }
+    group.finish();
+}
+
 fn closed_loop(c: &mut Criterion) {
     let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
     let mut schedule = vec![[0.65, 0.65]; 600];
@@ -231,6 +287,6 @@ fn closed_loop(c: &mut Criterion) {
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(2));
-    targets = plant_step, qp_solve, qp_long_horizon, qp_auto_table, qp_build, closed_loop
+    targets = plant_step, qp_solve, qp_long_horizon, qp_auto_table, qp_build, qp_build_ring, closed_loop
 }
 criterion_main!(benches);

@@ -134,15 +134,10 @@ impl Triplets {
     /// The m × n matrix, rows sorted within each column, repeats summed, exact zeros (entries
     /// that cancelled) dropped.
     pub fn into_csc(self, m: usize, n: usize) -> CscMatrix<f64> {
-        let mut out = self.into_csc_keeping_zeros(m, n);
+        debug_assert!(self.rows.iter().all(|&i| i < m) && self.cols.iter().all(|&j| j < n));
+        let mut out = CscMatrix::new_from_triplets(m, n, self.rows, self.cols, self.vals);
         out.dropzeros();
         out
-    }
-
-    /// As `into_csc`, but an entry that sums to zero stays in the pattern.
-    pub fn into_csc_keeping_zeros(self, m: usize, n: usize) -> CscMatrix<f64> {
-        debug_assert!(self.rows.iter().all(|&i| i < m) && self.cols.iter().all(|&j| j < n));
-        CscMatrix::new_from_triplets(m, n, self.rows, self.cols, self.vals)
     }
 }
 
