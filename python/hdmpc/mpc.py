@@ -10,6 +10,7 @@ and the event is counted.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Optional, Union
 
@@ -288,6 +289,24 @@ class SparseMatrix:
                 raise ValueError(f"{name}: expected indices in 0..{bound - 1}, got {idx.min()}..{idx.max()}")
         for name, value in (("rows", rows), ("cols", cols), ("values", values), ("shape", (m, n))):
             object.__setattr__(self, name, value)
+
+    @classmethod
+    def from_dense(cls, a: object) -> SparseMatrix:
+        """The non-zero entries of a dense matrix."""
+        a_ = as_matrix("a", a)
+        rows, cols = np.nonzero(a_)
+        return cls(rows, cols, a_[rows, cols], a_.shape)
+
+    @classmethod
+    def stack(cls, blocks: Sequence[SparseMatrix]) -> SparseMatrix:
+        """The blocks one above the other (equal column counts)."""
+        widths = {b.shape[1] for b in blocks}
+        if len(widths) != 1:
+            raise ValueError(f"blocks: expected one column count, got {sorted(widths)}")
+        offsets = np.cumsum([0] + [b.shape[0] for b in blocks])
+        return cls(np.concatenate([b.rows + at for b, at in zip(blocks, offsets)]),
+                   np.concatenate([b.cols for b in blocks]), np.concatenate([b.values for b in blocks]),
+                   (int(offsets[-1]), widths.pop()))
 
     def toarray(self) -> FloatArray:
         """The dense matrix (for small matrices: tests, inspection)."""

@@ -37,7 +37,7 @@ from .._validate import FloatArray, positive_float, positive_int
 from ..comm import Channel
 from ..estimators import OffsetFreeEstimator
 from ..models import AdmissibleTarget, LinearModel, Link, steady_state_target
-from ..mpc import ConicProgram, MpcProblem
+from ..mpc import ConicProgram, MpcProblem, SparseMatrix
 from .base import Controller, MpcTuning, PlantDesign
 
 T = TypeVar("T")
@@ -324,9 +324,9 @@ sample (`SteadyTargetQp`): the dense solve costs O(n³) per sample (53 ms at 300
 class SteadyTargetQp:
     """The admissible steady-state target of `models.AdmissibleTarget` (Muske & Badgwell 2002,
     eq. 13: min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²), ε = 1e-8, s.t. the steady state of the model
-    with the additive term c, and the limits) as one Clarabel QP, built once with the plant's
-    sparsity and re-solved per sample with new r and c: 36 ms at 3000 unknowns (the tank ring
-    of 1000 units) against seconds for the dense route."""
+    with the additive term c, and the limits) as one Clarabel QP, built once from the plant's
+    non-zeros and re-solved per sample with new r and c: 26 ms in Clarabel at 3000 unknowns (the
+    tank ring of 1000 units) against seconds for the dense route."""
 
     EPSILON = 1e-8
 
@@ -338,13 +338,17 @@ class SteadyTargetQp:
         (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
         lo, hi = np.concatenate([x_lo, u_lo]), np.concatenate([x_hi, u_hi])
         upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
-        eye = np.eye(n)
-        hessian = 2.0 * self.EPSILON * eye
-        hessian[:nx, :nx] += 2.0 * h.T @ h
-        rows = np.vstack([np.hstack([np.eye(nx) - m.a, -m.b]), eye[upper], -eye[lower]])
+        tracked = SparseMatrix.from_dense(2.0 * h.T @ h)
+        hessian = SparseMatrix(np.concatenate([tracked.rows, np.arange(n)]),
+                               np.concatenate([tracked.cols, np.arange(n)]),
+                               np.concatenate([tracked.values, np.full(n, 2.0 * self.EPSILON)]), (n, n))
+        bounds = [SparseMatrix(np.arange(len(idx)), idx, np.full(len(idx), sign), (len(idx), n))
+                  for idx, sign in ((upper, 1.0), (lower, -1.0))]
+        steady = SparseMatrix.from_dense(np.hstack([np.eye(nx) - m.a, -m.b]))
         self._limits = np.concatenate([hi[upper], -lo[lower]])
         self._h, self.nx, self._no_input_term = h, nx, np.zeros(nu)
-        self._qp = ConicProgram(hessian, np.zeros(n), rows, np.concatenate([np.zeros(nx), self._limits]),
+        self._qp = ConicProgram(hessian, np.zeros(n), SparseMatrix.stack([steady, *bounds]),
+                                np.concatenate([np.zeros(nx), self._limits]),
                                 [("zero", nx), ("nonneg", len(upper) + len(lower))])
 
     def solve(self, r: FloatArray, c: FloatArray) -> Optional[tuple[FloatArray, FloatArray]]:
