@@ -84,7 +84,8 @@ def test_the_sparse_target_qp_is_the_least_squares_target_when_it_is_admissible(
     # A set-point above every limit: the closest admissible steady state, inside the limits.
     (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
     x_far, u_far = target.solve(np.full(40, 2.0), np.zeros(80))
-    assert (x_far <= x_hi + 1e-7).all() and (u_far <= u_hi + 1e-7).all()
+    assert ((x_lo - 1e-7 <= x_far) & (x_far <= x_hi + 1e-7)).all()
+    assert ((u_lo - 1e-7 <= u_far) & (u_far <= u_hi + 1e-7)).all()
 
 
 @pytest.mark.parametrize("scheme", ["sd-dmpc-kf", "serial", "admm"])
@@ -92,7 +93,7 @@ def test_iterative_schemes_reach_the_centralized_j_within_one_percent_with_many_
     experiment = RingExperiment(units=4, samples=40, max_iterations=300)
     baseline = run_ring("centralized", experiment)
     run = run_ring(scheme, experiment)
-    assert run.J == pytest.approx(baseline.J, rel=0.01)
+    assert pytest.approx(baseline.J, rel=0.01) == run.J
     assert run.iterations > 1.0  # they iterated: the optimum is not reached by the first guess
 
 

@@ -68,3 +68,40 @@ def test_bench_chain_sample(benchmark, name, agents):
     step, _ = _stepper(name, chain_design(agents), 10, 10)
     benchmark.pedantic(step, rounds=5 if agents >= 32 else 15, iterations=1, warmup_rounds=1)
     benchmark.extra_info["agents"] = agents
+
+
+def _ring_stepper(name, agents, threads=False):
+    """A warmed-up controller of `hdmpc scale`'s set-up on the tank ring (N = 10, structured
+    terminal weight, exactly 10 iterations per sample)."""
+    from hdmpc.benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, ring_design
+    from hdmpc.plants import TankRing
+
+    ring = TankRing(agents)
+    design = ring_design(ring, 5.0)
+    cls = SCALE_CONTROLLERS[name]
+    options = {"max_iterations": 10, "tolerance": 1e-300} if cls.iterative else {}
+    if threads:
+        options["threads"] = True
+    ctrl = cls(design, RingExperiment(units=agents).tuning(), **options)
+    h = np.array(ring.params.h0_m)
+    s = RingExperiment(units=agents, samples=40).setpoints()[12]  # the second phase: levels move
+    for _ in range(2):
+        ctrl.step(h, s)
+    return lambda: ctrl.step(h, s)
+
+
+@pytest.mark.parametrize("agents", [10, 100, 1000])
+@pytest.mark.parametrize("name", ["centralized", "admm", "serial", "sd-dmpc-kf"])
+def test_bench_ring_sample(benchmark, name, agents):
+    """Issue 9's targets: per-sample time on the tank ring against M (N = 10, 10 iterations),
+    the centralized MPC over the same estimators and terminal weight as the baseline."""
+    step = _ring_stepper(name, agents)
+    benchmark.pedantic(step, rounds=3 if agents >= 1000 else 10, iterations=1, warmup_rounds=1)
+    benchmark.extra_info["agents"] = agents
+
+
+@pytest.mark.parametrize("threads", [False, True])
+def test_bench_ring_threads(benchmark, threads):
+    """ADMM at M = 1000 with the agents' parts of each phase in a 2-thread pool or in turn."""
+    step = _ring_stepper("admm", 1000, threads)
+    benchmark.pedantic(step, rounds=3, iterations=1, warmup_rounds=1)

@@ -43,7 +43,8 @@ SCALE_CONTROLLERS: dict[str, type[Controller]] = {
 """The schemes `hdmpc scale` runs, the baseline first."""
 
 LIMITS: dict[str, tuple[int, str]] = {
-    "bargaining-game": (10, "its joint prediction of all agents grows as (M·N)² per agent"),
+    "bargaining-game": (4, "each agent predicts the whole plant, so a sample costs ~M³ "
+                           "(measured 78 ms per sample at M = 4, 2.8 s at M = 10)"),
 }
 """The largest M a scheme runs at, and why (beyond it the run is skipped, not started)."""
 
