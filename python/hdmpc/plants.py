@@ -48,44 +48,36 @@ class FourTankParams:
 @dataclass
 class FourTank:
     """Nonlinear four-tank plant integrated by RK4 with substeps of at most `max_substep_s`
-    seconds (Rust core); with 1 s a 5 s sample is within 1e-7 m of a tight adaptive reference."""
+    seconds (Rust core); with 1 s a 5 s sample is within 1e-7 m of a tight adaptive reference.
+    It is the tank ring of two units (`TankRing`, `ring`) with the four-tank's interface."""
 
     params: FourTankParams = field(default_factory=FourTankParams)
     max_substep_s: float = 1.0
 
     def __post_init__(self) -> None:
         p = self.params
-        self._core = _core.FourTank(
-            float(p.area_m2),
-            as_vector("outlet_m2", p.outlet_m2, 4),
-            as_vector("gamma", p.gamma, 2),
-            float(p.gravity_m_s2),
-            as_vector("h_min_m", p.h_min_m, 4),
-            as_vector("h_max_m", p.h_max_m, 4),
-            as_vector("q_min_m3h", p.q_min_m3h, 2),
-            as_vector("q_max_m3h", p.q_max_m3h, 2),
-            as_vector("height_m", p.height_m, 4),
-            positive_float("max_substep_s", self.max_substep_s),
-        )
+        for name, n in (("outlet_m2", 4), ("h_min_m", 4), ("h_max_m", 4), ("height_m", 4), ("h0_m", 4),
+                        ("gamma", 2), ("q_min_m3h", 2), ("q_max_m3h", 2), ("q0_m3h", 2)):
+            as_vector(name, getattr(p, name), n)
+        self.ring = TankRing(2, TankRingParams.from_fourtank(2, p), self.max_substep_s)
+        """The same plant as the tank ring of two units (tanks 3 and 4 are U_1 and U_2)."""
 
     @property
-    def core(self) -> _core.FourTank:
-        return self._core
+    def core(self) -> _core.TankRing:
+        return self.ring.core
 
     def step(self, h_m: object, q_m3h: object, dt_s: float) -> FloatArray:
         """Levels (m) after dt_s seconds with flows q_m3h held (clamped to the pump limits); each
         level stays within [0, height_m]."""
-        return self._core.step(as_vector("h_m", h_m, 4), as_vector("q_m3h", q_m3h, 2), float(dt_s))
+        return self.ring.step(h_m, q_m3h, dt_s)
 
     def step_spilling(self, h_m: object, q_m3h: object, dt_s: float) -> tuple[FloatArray, FloatArray]:
         """`step`, and the volume (m³) each tank spilled over its rim meanwhile."""
-        return self._core.step_spilling(
-            as_vector("h_m", h_m, 4), as_vector("q_m3h", q_m3h, 2), float(dt_s)
-        )
+        return self.ring.step_spilling(h_m, q_m3h, dt_s)
 
     def steady_state(self, h1s_m: float, h2s_m: float) -> tuple[FloatArray, FloatArray]:
         """Steady levels (m) and flows (m³/h) of the nonlinear model for set-points h1s, h2s."""
-        return self._core.steady_state(float(h1s_m), float(h2s_m))
+        return self.ring.steady_state([float(h1s_m), float(h2s_m)])
 
     def equilibrium(self, q_m3h: object) -> FloatArray:
         """Steady levels (m) for constant flows q_m3h (m³/h): each tank's outflow equals its
@@ -100,11 +92,6 @@ class FourTank:
         plant–model mismatch. Pass h0_m = `equilibrium(q0)` for a drift-free model."""
         h0 = as_vector("h0_m", self.params.h0_m if h0_m is None else h0_m, 4)
         return self.ring.linear_model(ts_s, h0)
-
-    @property
-    def ring(self) -> TankRing:
-        """The same plant as the tank ring of two units (tanks 3 and 4 are U_1 and U_2)."""
-        return TankRing(2, TankRingParams.from_fourtank(2, self.params), self.max_substep_s)
 
     def state_bounds(self) -> tuple[FloatArray, FloatArray]:
         return np.array(self.params.h_min_m), np.array(self.params.h_max_m)
@@ -195,6 +182,10 @@ class TankRing:
     @property
     def nx(self) -> int:
         return 2 * self.units
+
+    @property
+    def core(self) -> _core.TankRing:
+        return self._core
 
     def step(self, h_m: object, q_m3h: object, dt_s: float) -> FloatArray:
         """Levels (m) after dt_s seconds with flows q_m3h held (clamped to the pump limits)."""

@@ -2,7 +2,7 @@
 //! 2011). Levels in m, pump flows in m³/h (the ODE divides by 3600 to work in m³/s).
 
 use super::tankring::{TankRing, TankRingParams};
-use crate::error::Result;
+use crate::error::{HdmpcError, Result};
 use nalgebra::DMatrix;
 
 /// Physical parameters and limits; defaults are the benchmark's (notes §2).
@@ -77,8 +77,37 @@ impl FourTank {
         Ok(Self { params, ring })
     }
 
-    pub fn max_substep_s(&self) -> f64 {
-        self.ring.max_substep_s
+    /// The four-tank interface of a ring of two units.
+    pub fn from_ring(ring: TankRing) -> Result<Self> {
+        if ring.units() != 2 {
+            return Err(HdmpcError::invalid(
+                "plant",
+                format!(
+                    "a ring of 2 units (the four-tank plant), got {}",
+                    ring.units()
+                ),
+            ));
+        }
+        let p = &ring.params;
+        let pair = |v: &[f64]| [v[0], v[1]];
+        let quad = |v: &[f64]| [v[0], v[1], v[2], v[3]];
+        let params = FourTankParams {
+            area_m2: p.area_m2,
+            outlet_m2: [
+                p.outlet_lower_m2[0],
+                p.outlet_lower_m2[1],
+                p.outlet_upper_m2[0],
+                p.outlet_upper_m2[1],
+            ],
+            gamma: pair(&p.gamma),
+            gravity_m_s2: p.gravity_m_s2,
+            h_min_m: quad(&p.h_min_m),
+            h_max_m: quad(&p.h_max_m),
+            q_min_m3h: pair(&p.q_min_m3h),
+            q_max_m3h: pair(&p.q_max_m3h),
+            height_m: quad(&p.height_m),
+        };
+        Ok(Self { params, ring })
     }
 
     /// dh/dt in m/s for levels h (m) and flows q (m³/h).
@@ -138,7 +167,6 @@ fn four(v: Vec<f64>) -> [f64; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::error::HdmpcError;
     use crate::model::LinearModel;
 
     const SECONDS_PER_HOUR: f64 = 3600.0;

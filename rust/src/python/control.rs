@@ -1,7 +1,8 @@
 use super::convert::{fixed, matrix, py_rows, py_vector, values, vector, IntoPyResult, Mat, Vec1};
-use super::plant::FourTank;
+use super::plant::TankRing;
 use super::qp::MpcQp;
 use crate::control::{OffsetFreeRegulator as CoreRegulator, RegulatorDesign};
+use crate::plant::FourTank;
 use crate::sim::simulate_fourtank;
 use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -88,13 +89,13 @@ impl OffsetFreeRegulator {
     }
 }
 
-/// Runs the regulator on the four-tank plant, one sample per row of `setpoints` (m), from
+/// Runs the regulator on the four-tank plant (a ring of two units), one sample per row of `setpoints` (m), from
 /// levels `h0` (m): returns (h, q), the measured levels and the applied flows (m³/h).
 #[pyfunction]
 #[pyo3(signature = (plant, controller, setpoints, h0, ts, noise=None))]
 fn simulate_fourtank_regulator<'py>(
     py: Python<'py>,
-    plant: PyRef<'py, FourTank>,
+    plant: PyRef<'py, TankRing>,
     controller: PyRefMut<'py, OffsetFreeRegulator>,
     setpoints: PyReadonlyArray2<'py, f64>,
     h0: PyReadonlyArray1<'py, f64>,
@@ -107,8 +108,9 @@ fn simulate_fourtank_regulator<'py>(
         None => Vec::new(),
     };
     let mut controller = controller;
+    let plant = FourTank::from_ring(plant.core().clone()).py()?;
     let log = simulate_fourtank(
-        plant.core(),
+        &plant,
         &mut controller.inner,
         &rows,
         fixed("h0", &h0)?,
