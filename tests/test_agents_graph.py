@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from partitioned_plants import random_design
 
 from hdmpc import LinearModel, MpcProblem, PartitionedModel, Subsystem, simulate
+from hdmpc.comm import Faults
 from hdmpc.controllers import CONTROLLERS, MpcTuning, PlantDesign
 
 # Jacobi with a fixed damping has no convergence guarantee: ω = 0.2 reached the optimum on 28 of
@@ -129,6 +130,25 @@ def test_cooperative_game_never_raises_the_cost_of_the_shifted_plans_on_a_graph(
     for a in ctrl.agents:
         if a.last_table is not None:
             assert a.last_table.min() <= a.last_table[0, 0]
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), agents=st.integers(3, 6), loss=st.floats(0.05, 0.5))
+def test_on_a_graph_a_book_that_is_wrong_after_a_loss_is_in_doubt_until_resynced(seed, agents, loss):
+    """The cooperative game on a random graph under loss: after every sample, an agent's book
+    of a peer's inputs is the plan the peer applies, unless one of the two doubts the other
+    (a table, choice or resync message was lost; it asks again next sample)."""
+    design, y, s = _draw(seed, agents)
+    ctrl = CONTROLLERS["cooperative-game"](design, MpcTuning(horizon=4))
+    ctrl.set_faults(Faults(message_loss=loss, seed=seed))
+    by_name = {a.name: a for a in ctrl.agents}
+    for _ in range(8):
+        u = ctrl.step(y, s)
+        assert np.all(u >= design.u_min - 1e-9) and np.all(u <= design.u_max + 1e-9)
+        for a in ctrl.agents:
+            for peer, plan in a.book.items():
+                if plan.inputs is not None and peer not in a.doubted and a.name not in by_name[peer].doubted:
+                    np.testing.assert_array_equal(plan.inputs, by_name[peer].plan)
 
 
 def _chain_model():

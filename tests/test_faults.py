@@ -1,5 +1,7 @@
 """Message loss and agent outages in the channel: every distributed scheme survives them."""
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -14,9 +16,9 @@ DISTRIBUTED = ["cooperative-game", "sd-dmpc", "sd-dmpc-kf", "bargaining-game", "
 EXP = FourTankExperiment()
 
 
-def _run(name, faults, samples, start=0, horizon=None):
+def _run(name, faults, samples, start=0, horizon=None, after_step=None):
     """`samples` samples of the benchmark schedule from sample `start`, from h⁰; returns the
-    applied inputs, levels and the controller."""
+    applied inputs, levels and the controller. `after_step(k, controller)` after each step."""
     plant = FourTank()
     design = fourtank_design(plant.params, EXP.ts_s)
     cls = CONTROLLERS[name]
@@ -28,6 +30,8 @@ def _run(name, faults, samples, start=0, horizon=None):
     for s in EXP.setpoints()[start: start + samples]:
         u = ctrl.step(h, s)
         assert np.all(u >= lo - 1e-9) and np.all(u <= hi + 1e-9), (name, u)
+        if after_step is not None:
+            after_step(len(inputs), ctrl)
         inputs.append(u)
         h = plant.step(h, u, EXP.ts_s)
         levels.append(h)
@@ -64,9 +68,7 @@ def test_any_loss_pattern_and_outage_leaves_inputs_in_range(name, loss, seed, wi
     assert report.messages_lost <= report.messages_sent
 
 
-# The cooperative game fails it (a tank runs dry): with a table or a choice lost, an agent's
-# estimator is told a neighbour input that was not applied (README, "Faults"). Open in issue 11.
-@pytest.mark.parametrize("name", [n for n in DISTRIBUTED if n != "cooperative-game"])
+@pytest.mark.parametrize("name", DISTRIBUTED)
 def test_at_twenty_percent_loss_levels_stay_within_five_cm_of_their_limits(name):
     plant = FourTank()
     _, levels, ctrl = _run(name, Faults(message_loss=0.2, seed=1), 800, start=1400)
@@ -78,6 +80,36 @@ def test_at_twenty_percent_loss_levels_stay_within_five_cm_of_their_limits(name)
     assert abs(r.messages_lost / n - p) <= 3 * np.sqrt(p * (1 - p) / n)
     if ctrl.iterative:
         assert ctrl.events()["iterations_ended_by_loss"] > 0
+
+
+@dataclass(frozen=True)
+class LoseOne(Faults):
+    """Loses the messages of one (sample, sender, receiver, topic) and nothing else."""
+
+    message: tuple[int, str, str, str] = (0, "", "", "")
+
+    def lost(self, sample, sender, receiver, topic, number):
+        return (sample, sender, receiver, topic) == self.message
+
+
+def test_a_lost_cost_table_leaves_the_two_agents_knowing_what_the_other_applied():
+    """At sample 3 of the schedule the fault-free game takes the wishes, (2, 2). Agent 1's table
+    to agent 2 lost: agent 1 takes the pair, agent 2 falls back to its current plan and asks
+    agent 1 for its plan (and tells its own) before the inputs reach the estimators."""
+    seen = {}
+
+    def at(k, ctrl):
+        a1, a2 = ctrl.agents
+        if k == 3:
+            seen["picks"] = (a1.plan is a1.edge_options[0][2], a2.plan is a2.edge_options[1][0])
+        np.testing.assert_array_equal(a1.book["agent2"].inputs, a2.plan)
+        np.testing.assert_array_equal(a2.book["agent1"].inputs, a1.plan)
+
+    _, _, ctrl = _run("cooperative-game", LoseOne(message=(3, "agent1", "agent2", "costs")), 6, horizon=5,
+                      after_step=at)
+    assert seen["picks"] == (True, True)  # agent 1 took its wish, agent 2 its current plan
+    assert ctrl.events()["fallbacks_without_agreement"] == 1 and ctrl.events()["plans_resynced"] == 1
+    assert ctrl.report().messages_lost == 1
 
 
 @pytest.mark.parametrize("name", DISTRIBUTED)

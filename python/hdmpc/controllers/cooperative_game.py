@@ -21,6 +21,26 @@ Per sample:
       the index of the pair goes to the edge's other affected agents
 4. apply u_i(0) of U_i^c
 
+Under message loss (`comm.Faults`): a player whose proposal is lost offers its current plan only;
+a decider that lacks a table (or gets one of another shape) falls back to the current pair, the
+option that needs no agreement (counted as `fallbacks_without_agreement`); an observer books each
+player's plan from that player's own choice. A decider's partner may still have taken the pair
+(its own tables arrived), so the two may now believe different plans of each other; an agent
+that fell back, or lost a player's choice, doubts that peer. Before the inputs reach the
+estimators, every agent in doubt sends its plan to the doubted peer, which books it and answers
+with its own (the doubt ends with the answer, counted as `plans_resynced`; without one it asks
+again next sample). Nothing is sent when nothing was lost: the fault-free run, its floats and
+transmissions are unchanged. Measured at 20 % loss (the test's run, samples 1400–2199 of the
+benchmark, seeds 0–2): before the resync the books stayed apart for up to 374 samples (agent 2
+booked qa = 0 while agent 1 applied 3.26 m³/h, agent 1 booked qb = 4 while agent 2 applied 0),
+the disturbance estimates absorbed the difference (d̂ of tanks 3 and 4: ∓0.05 m), the targets
+left the limits and a tank ran dry on seeds 1 and 2 (on seed 0 a level rose 5.1 cm above its
+limit); with it the books differ for at most 2 samples, no level goes below 0.30 m (limit
+0.2 m) and none more than 3.6 cm above its upper limit. An acknowledgement of every choice would
+cost a message per sample without loss; a notice from the agent that fell back, on which its
+partner also falls back, leaves the books apart whenever the notice is lost (a tank still ran
+dry on two of the three seeds).
+
 The current pair is always an option, so every edge's choice lowers (or keeps) the summed cost of
 the agents it affects, and the others' costs do not change: the global cost of the chosen plans
 never exceeds that of the shifted plans. For two agents there is one edge and one round, the
@@ -93,6 +113,10 @@ class GameAgent(DistributedAgent):
         self.last_table: FloatArray | None = None
         self.fallbacks = 0
         self.affected_count = 0
+        self.doubted: set[str] = set()
+        """Peers whose plan in this agent's book may not be the one they apply (a table or a
+        choice was lost), until a resync answers (`request_plans`)."""
+        self.resyncs = 0
 
     def problems(self) -> list[MpcProblem]:
         return [self.own_qp, *self.wish_qps.values()]
@@ -172,9 +196,12 @@ class GameAgent(DistributedAgent):
         complete = len(tables) >= self.expected_tables
         if not complete or any(t.shape != self.own_table.shape for t in tables.values()):
             # A table is lost: no agreement on a pair; keep the pair that needs none, the
-            # current plans. (Measured at 20 % loss: each agent's best reply instead was worse,
-            # J 324 against 146 and 31 on seeds 0 and 1; a tank ran dry.)
+            # current plans. (Measured at 20 % loss before the resync: each agent's best reply
+            # instead was worse, J 324 against 146 and 31 on seeds 0 and 1; a tank ran dry.)
+            # The partner may have taken the pair, so the two books may now differ either way
+            # (also where only one of the two agents' dynamics holds the other's inputs).
             self.fallbacks += 1
+            self.doubted.add(second if self.name == first else first)
             index = 0
         else:
             total = self.own_table + sum(tables.values())
@@ -185,18 +212,61 @@ class GameAgent(DistributedAgent):
             self.channel.send(self.name, k, "choice", np.array([float(index)]))
 
     def observe(self, first: str, second: str) -> None:
-        """The players' choice (lost: the current plans stay, as they would for a player)."""
-        choices = list(self.channel.collect(self.name, "choice").values())
-        if choices:
-            self._take(first, second, int(choices[0][0]))
+        """Each player's plan from that player's own choice: the two players pick alike unless
+        one of them fell back, and each knows its own pick. A lost choice leaves that player's
+        current plan in the book, in doubt."""
+        choices = self.channel.collect(self.name, "choice")
+        shape = tuple(len(o) for o in self.edge_options)
+        for s, (player, options) in enumerate(zip((first, second), self.edge_options)):
+            if player in choices:
+                self._believe(player, options[np.unravel_index(int(choices[player][0]), shape)[s]])
+            elif player in self.book and self.book[player].inputs is not None:
+                self.doubted.add(player)  # this book may be wrong; the player's of it is not
 
     def _take(self, first: str, second: str, index: int) -> None:
-        i, j = np.unravel_index(index, tuple(len(o) for o in self.edge_options))
-        for player, options, pick in ((first, self.edge_options[0], i), (second, self.edge_options[1], j)):
+        picks = np.unravel_index(index, tuple(len(o) for o in self.edge_options))
+        for player, options, pick in zip((first, second), self.edge_options, picks):
             if player == self.name:
                 self.plan = options[pick]
-            elif player in self.book and self.book[player].inputs is not None:
-                self.book[player].inputs = options[pick]
+            else:
+                self._believe(player, options[pick])
+
+    def _believe(self, peer: str, inputs: FloatArray) -> None:
+        """Books `inputs` as the peer's plan, where its inputs enter this agent's dynamics."""
+        if peer in self.book and self.book[peer].inputs is not None:
+            self.book[peer].inputs = inputs
+
+    # -- resync after a loss: no message when nothing was lost ---------------------------------
+    # A lost table or choice can leave two agents believing different plans of each other (one
+    # applies the pair, the other falls back to its current plan). Left alone, the books stay
+    # apart for as long as the current plans keep being chosen (measured: 374 samples at 20 %
+    # loss, a tank ran dry), and each estimator is told a neighbour input that was not applied.
+
+    def request_plans(self) -> None:
+        """To every doubted peer: this agent's plan, asking for the peer's."""
+        assert self.plan is not None
+        for peer in self.view.peers:
+            if peer in self.doubted:
+                self.channel.send(self.name, peer, "plan-request", self.plan.ravel())
+
+    def answer_plans(self) -> None:
+        """Books the requesters' plans and answers each with this agent's."""
+        assert self.plan is not None
+        for peer, payload in self.channel.collect(self.name, "plan-request").items():
+            self._believe(peer, payload.reshape(self.horizon, self.input_sizes[peer]))
+            self.channel.send(self.name, peer, "plan", self.plan.ravel())
+
+    def settle_plans(self) -> None:
+        """Books the answers; a peer that answered is no longer in doubt (one that did not is
+        asked again next sample)."""
+        for peer, payload in self.channel.collect(self.name, "plan").items():
+            self._believe(peer, payload.reshape(self.horizon, self.input_sizes[peer]))
+            self.doubted.discard(peer)
+            self.resyncs += 1
+
+    def reset(self) -> None:
+        super().reset()
+        self.doubted.clear()
 
 
 class CooperativeGame(DistributedController):
@@ -257,6 +327,10 @@ class CooperativeGame(DistributedController):
                        [(self.by_name[p], e, aff) for e, aff in plays for p in e])
             self.phase(lambda job: job[0].observe(*job[1]),
                        [(self.by_name[k], e) for e, aff in plays for k in aff if k not in e])
+        # Before the inputs reach the estimators: the books of agents in doubt made to agree.
+        self.phase(lambda a: a.request_plans())
+        self.phase(lambda a: a.answer_plans())
+        self.phase(lambda a: a.settle_plans())
         return self.apply()
 
     def events(self) -> dict[str, int]:
@@ -264,4 +338,7 @@ class CooperativeGame(DistributedController):
         fallbacks = sum(a.fallbacks for a in self.agents)
         if fallbacks:
             out["fallbacks_without_agreement"] = fallbacks
+        resyncs = sum(a.resyncs for a in self.agents)
+        if resyncs:
+            out["plans_resynced"] = resyncs
         return out
