@@ -168,16 +168,17 @@ def plot_scale(result: ScaleResult, path: str) -> str:
     M, log–log (the gap on a symmetric log axis: a scheme may beat the baseline's J)."""
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     names = list(dict.fromkeys(r.controller for r in result.runs))
-    for name in names:
+    for k, name in enumerate(names):
+        style = {"marker": "o", "label": name, "color": f"C{k}"}  # one colour per scheme in every panel
         runs = sorted((r for r in result.runs if r.controller == name), key=lambda r: r.units)
         m = [r.units for r in runs]
-        axes[0].plot(m, [1e3 * r.per_sample_s for r in runs], marker="o", label=name)
+        axes[0].plot(m, [1e3 * r.per_sample_s for r in runs], **style)
         gaps = [(r.units, result.gap_percent(r)) for r in runs]
         shown = [(u, g) for u, g in gaps if g is not None]
         if name != "centralized" and shown:
-            axes[1].plot(*zip(*shown), marker="o", label=name)
+            axes[1].plot(*zip(*shown), **style)
         if any(r.floats > 0 for r in runs):
-            axes[2].plot(m, [r.floats for r in runs], marker="o", label=name)
+            axes[2].plot(m, [r.floats for r in runs], **style)
     axes[0].set(xscale="log", yscale="log", xlabel="units M", ylabel="time per sample [ms]",
                 title="Computation")
     axes[1].set(xscale="log", xlabel="units M", ylabel="J gap to centralized [%]", title="Optimality")
@@ -188,7 +189,8 @@ def plot_scale(result: ScaleResult, path: str) -> str:
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(f"Tank ring, N = {result.experiment['horizon']}, {result.experiment['samples']} samples, "
-                 f"≤ {result.experiment['max_iterations']} iterations")
+                 f"≤ {result.experiment['max_iterations']} iterations (J per unit against the centralized "
+                 f"MPC on the same ring)")
     return _save(fig, path)
 
 
