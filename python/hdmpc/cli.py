@@ -3,12 +3,18 @@
     hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--max-iterations K]
                    [--no-plots] [--noise SIGMA] [--mismatch F] [--seed S | --seeds K] [--jobs J]
     hdmpc fourtank ... [--message-loss P] [--agent-outage NAME:T0:T1]...
+    hdmpc fourtank ... [--backend inprocess|ray] [--workers W] [--ray-address ADDRESS]
     hdmpc faults [--loss P[,P...]] [--controllers ...] [--seeds K] [--agent-outage NAME:T0:T1]...
-                 [--jobs J] [--out DIR] [--no-plots]
+                 [--jobs J] [--out DIR] [--no-plots] [--backend ...] [--workers W] [--ray-address ADDRESS]
+    hdmpc scale [--units M[,M...]] [--controllers ...] [--horizon N] [--max-iterations K] [--samples S]
+                [--out DIR] [--no-plots] [--message-loss P] [--agent-outage ...] [--seed S]
+                [--backend ...] [--workers W] [--ray-address ADDRESS]
     hdmpc trucks [--trucks M] [--samples S] [--out DIR] [--no-plots]
 
 Any of --noise, --mismatch, --seed, --seeds makes `hdmpc fourtank` a Monte-Carlo run (one run per
-controller and seed; --jobs processes, default the number of cores).
+controller and seed; --jobs processes, default the number of cores). Sweeps (Monte-Carlo
+runs, `hdmpc faults`, `hdmpc scale`) run on the local pool or, with --backend ray, as Ray tasks
+(`engines`): --workers runs at once, --ray-address joins an existing cluster.
 `hdmpc trucks` runs the spec's four trucks (section 3.5), or with --trucks M the platoon of M
 trucks (`plants.TrucksParams.platoon`), and exits with status 1 when a check of the run fails.
 Bad arguments print one line naming what is allowed and exit with status 2.
@@ -27,6 +33,7 @@ from typing import TYPE_CHECKING, Any, NoReturn, Optional
 
 from .comm import Faults, Outage
 from .controllers import CONTROLLERS
+from .engines import Engine, EngineError, LocalPool, RayEngine
 
 if TYPE_CHECKING:
     from .benchmarks.fourtank import MonteCarlo, RunIndices
@@ -70,8 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     seeds = mc.add_mutually_exclusive_group()
     seeds.add_argument("--seed", default=None, help="one run per controller with seed S ≥ 0")
     seeds.add_argument("--seeds", default=None, help="K runs per controller, seeds 0..K−1")
-    mc.add_argument("--jobs", default=None,
-                    help="processes for the Monte-Carlo runs (default: the number of cores)")
+    _engine_options(mc, "the Monte-Carlo runs", "the number of cores", jobs=True)
     faults = ft.add_argument_group("faults in the agents' channel")
     _fault_options(faults)
     fs = sub.add_parser("faults", help="the four-tank benchmark at several message-loss rates")
@@ -81,9 +87,10 @@ def _parser() -> argparse.ArgumentParser:
     fs.add_argument("--seeds", default="3", help="runs per controller and rate, seeds 0..K−1 (default 3)")
     fs.add_argument("--agent-outage", action="append", default=[], metavar="NAME:T0:T1",
                     help="agent NAME down during [T0, T1) s in every run (repeatable)")
-    fs.add_argument("--jobs", default=None, help="processes (default: the number of cores)")
     fs.add_argument("--out", default="hdmpc-faults", help="folder for results.json and faults.png")
     fs.add_argument("--no-plots", action="store_true", help="skip faults.png")
+    _engine_options(fs.add_argument_group("where the runs execute"), "the runs", "the number of cores",
+                    jobs=True)
     sc = sub.add_parser("scale", help="the tank ring of M units under every scheme: time, J gap and "
                                       "floats against M")
     sc.add_argument("--units", default="2,10,100,1000",
@@ -99,6 +106,8 @@ def _parser() -> argparse.ArgumentParser:
     scale_faults = sc.add_argument_group("faults in the agents' channel")
     _fault_options(scale_faults)
     scale_faults.add_argument("--seed", default=None, help="seed S ≥ 0 of the message losses (default 0)")
+    _engine_options(sc.add_argument_group("where the runs execute (each in a fresh process)"), "the runs",
+                    "1, so that timings do not share the cores", jobs=False)
     tr = sub.add_parser("trucks", help="run the four-truck output-feedback DPC example (spec section 3.5)")
     tr.add_argument("--trucks", default=None,
                     help="M trucks: the spec's four repeated in a chain (default 4, the spec's example)")
@@ -116,6 +125,53 @@ def _fault_options(group: argparse._ArgumentGroup) -> None:
                        help="each message between agents lost with probability P (seeded by --seed)")
     group.add_argument("--agent-outage", action="append", default=[], metavar="NAME:T0:T1",
                        help="agent NAME neither computes nor sends during [T0, T1) s (repeatable)")
+
+
+BACKENDS = ("inprocess", "ray")
+
+
+def _engine_options(group: argparse._ArgumentGroup, runs: str, local_default: str, jobs: bool) -> None:
+    """--backend, --workers (and its older name --jobs), --ray-address."""
+    group.add_argument("--backend", default="inprocess", choices=BACKENDS,
+                       help=f"where {runs} execute: this machine's processes (default) or Ray tasks")
+    workers = group.add_mutually_exclusive_group()
+    workers.add_argument("--workers", default=None,
+                         help=f"{runs} executing at once (inprocess: processes, default {local_default}; "
+                              "ray: tasks of one CPU each, default the cluster's CPUs)")
+    if jobs:
+        workers.add_argument("--jobs", default=None, help="the same as --workers (its older name)")
+    group.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                       help="join the Ray cluster at ADDRESS (host:port; default: start a local Ray "
+                            "instance and shut it down after the run)")
+
+
+def _engine(args: argparse.Namespace, local_default: int) -> Engine:
+    """The engine the arguments ask for; Ray is imported (and started or joined) only here."""
+    jobs = getattr(args, "jobs", None)
+    flag = "--jobs" if jobs is not None else "--workers"
+    workers = _count(flag, jobs if jobs is not None else args.workers, MAX_JOBS)
+    if args.backend == "inprocess":
+        if args.ray_address is not None:
+            _usage_error("--ray-address: expected with --backend ray only")
+        return LocalPool(workers or local_default)
+    try:
+        return RayEngine(args.ray_address, workers)
+    except EngineError as exc:
+        _usage_error(f"--backend ray: {exc}")
+
+
+def _where(engine: Engine) -> str:
+    if engine.name == "ray":
+        return f"as Ray tasks, {engine.workers} at a time"
+    return f"in {engine.workers} process(es)"
+
+
+def _write_results(out: str, doc: dict[str, object], engine: Optional[Engine] = None) -> None:
+    """`out/results.json`, with the engine that ran the sweep as "backend"."""
+    if engine is not None:
+        doc["backend"] = engine.info().to_json_dict()
+    with open(os.path.join(out, "results.json"), "w") as fh:
+        json.dump(doc, fh, indent=2)
 
 
 def _outages(texts: Sequence[str], names: Optional[Sequence[str]] = None) -> tuple[Outage, ...]:
@@ -225,10 +281,12 @@ def fourtank(args: argparse.Namespace) -> int:
     montecarlo = _montecarlo(args)
     loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
     faults = Faults(loss, _outages(args.agent_outage))
-    jobs = _count("--jobs", args.jobs, MAX_JOBS) or os.cpu_count() or 1
+    if montecarlo is None and args.backend != "inprocess":
+        _usage_error("--backend: expected with a Monte-Carlo run (--seed, --seeds, --noise or --mismatch)")
     out = _writable_folder(args.out)
     if montecarlo is not None:
-        return _fourtank_montecarlo(names, montecarlo, horizon, iterations, jobs, out, args.no_plots)
+        with _engine(args, os.cpu_count() or 1) as engine:
+            return _fourtank_montecarlo(names, montecarlo, horizon, iterations, engine, out, args.no_plots)
     n_text = "each controller's N" if horizon is None else f"N = {horizon}"
     print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
     result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
@@ -257,7 +315,7 @@ def fourtank(args: argparse.Namespace) -> int:
 
 def _fourtank_montecarlo(
     names: list[str], montecarlo: MonteCarlo, horizon: Optional[int], iterations: Optional[int],
-    jobs: int, out: str, no_plots: bool,
+    engine: Engine, out: str, no_plots: bool,
 ) -> int:
     from tqdm import tqdm
 
@@ -265,16 +323,15 @@ def _fourtank_montecarlo(
 
     total = len(names) * len(montecarlo.seeds)
     print(f"hdmpc fourtank: Monte-Carlo, {len(names)} controller(s) × {len(montecarlo.seeds)} seed(s) "
-          f"in {jobs} process(es), results in {out}", file=sys.stderr)
+          f"{_where(engine)}, results in {out}", file=sys.stderr)
     with tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
         def done(run: RunIndices) -> None:
             bar.set_postfix_str(f"{run.name} seed {run.seed}")
             bar.update(1)
 
         result = run_montecarlo(names, montecarlo, horizon=horizon, max_iterations=iterations,
-                                jobs=jobs, on_done=done)
-    with open(os.path.join(out, "results.json"), "w") as fh:
-        json.dump(result.to_json_dict(), fh, indent=2)
+                                on_done=done, engine=engine)
+    _write_results(out, result.to_json_dict(), engine)
     if not no_plots:
         from .plots import plot_montecarlo
 
@@ -294,15 +351,14 @@ def faults_sweep(args: argparse.Namespace) -> int:
     if not rates:
         _usage_error("--loss: expected one or more probabilities in [0, 1]")
     seeds = _count("--seeds", args.seeds, MAX_SEEDS) or 3
-    jobs = _count("--jobs", args.jobs, MAX_JOBS) or os.cpu_count() or 1
     outages = _outages(args.agent_outage)
     out = _writable_folder(args.out)
-    print(f"hdmpc faults: {len(names)} controller(s) × {len(rates)} loss rate(s) × {seeds} seed(s) in "
-          f"{jobs} process(es), results in {out}", file=sys.stderr)
-    with tqdm(total=len(names) * len(rates) * seeds, desc="runs", unit="run", file=sys.stderr) as bar:
-        sweep = run_fault_sweep(names, rates, seeds, outages, jobs=jobs, on_done=lambda _: bar.update(1))
-    with open(os.path.join(out, "results.json"), "w") as fh:
-        json.dump(sweep.to_json_dict(), fh, indent=2)
+    with _engine(args, os.cpu_count() or 1) as engine:
+        print(f"hdmpc faults: {len(names)} controller(s) × {len(rates)} loss rate(s) × {seeds} seed(s) "
+              f"{_where(engine)}, results in {out}", file=sys.stderr)
+        with tqdm(total=len(names) * len(rates) * seeds, desc="runs", unit="run", file=sys.stderr) as bar:
+            sweep = run_fault_sweep(names, rates, seeds, outages, engine, on_done=lambda _: bar.update(1))
+        _write_results(out, sweep.to_json_dict(), engine)
     if not args.no_plots:
         from .plots import plot_faults
 
@@ -344,13 +400,13 @@ def scale(args: argparse.Namespace) -> int:
         faults=Faults(loss, outages, seed),
     )
     out = _writable_folder(args.out)
-    print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "
-          f"{experiment.samples} samples each, results in {out}", file=sys.stderr)
-    with tqdm(total=len(units) * len(names), desc="runs", unit="run", file=sys.stderr) as bar:
-        result = run_scale([u for u in units if u is not None], names, experiment,
-                           on_done=lambda: bar.update(1))
-    with open(os.path.join(out, "results.json"), "w") as fh:
-        json.dump(result.to_json_dict(), fh, indent=2)
+    with _engine(args, 1) as engine:
+        print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "
+              f"{experiment.samples} samples each {_where(engine)}, results in {out}", file=sys.stderr)
+        with tqdm(total=len(units) * len(names), desc="runs", unit="run", file=sys.stderr) as bar:
+            result = run_scale([u for u in units if u is not None], names, experiment,
+                               on_done=lambda: bar.update(1), engine=engine)
+        _write_results(out, result.to_json_dict(), engine)
     if not args.no_plots:
         from .plots import plot_scale
 
@@ -384,17 +440,19 @@ def trucks(args: argparse.Namespace) -> int:
     return 0 if result.checks.passed else 1
 
 
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "fourtank": fourtank, "trucks": trucks, "faults": faults_sweep, "scale": scale,
+}
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Runs a command; a sweep whose runs were lost (`engines.LostRunsError`) prints them, exit 1."""
     args = _parser().parse_args(argv)
-    if args.command == "fourtank":
-        return fourtank(args)
-    if args.command == "trucks":
-        return trucks(args)
-    if args.command == "faults":
-        return faults_sweep(args)
-    if args.command == "scale":
-        return scale(args)
-    return EXIT_USAGE
+    try:
+        return COMMANDS[args.command](args)
+    except EngineError as exc:
+        print(f"hdmpc: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Every run is the benchmark's experiment with `comm.Faults(message_loss=P, outages, seed)` on the
 controller's channel; seeds 0..K−1 per rate, the same seeds at every rate. Runs go through the
-Monte-Carlo machinery (a process pool), without noise or model mismatch.
+Monte-Carlo machinery (`engines`: a local process pool or Ray), without noise or model mismatch.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..comm import Outage
+from ..engines import Engine, LocalPool
 from ..metrics import mean_std
 from .fourtank import MonteCarlo, MonteCarloResult, RunDone, run_montecarlo
 
@@ -55,10 +56,12 @@ class FaultSweep:
 
 
 def run_fault_sweep(names: Sequence[str], rates: Sequence[float], seeds: int,
-                    outages: tuple[Outage, ...] = (), jobs: int = 1,
+                    outages: tuple[Outage, ...] = (), engine: Engine | None = None,
                     on_done: RunDone | None = None) -> FaultSweep:
-    """Each controller at each loss rate with seeds 0..`seeds`−1."""
+    """Each controller at each loss rate with seeds 0..`seeds`−1, run by `engine` (default: in
+    this process)."""
+    engine = engine or LocalPool(1)
     results = [run_montecarlo(names, MonteCarlo(seeds=tuple(range(seeds)), message_loss=float(p),
-                                                outages=outages), jobs=jobs, on_done=on_done)
+                                                outages=outages), engine=engine, on_done=on_done)
                for p in rates]
     return FaultSweep([float(p) for p in rates], results)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
@@ -23,6 +22,7 @@ import numpy as np
 from .._validate import FloatArray, as_vector, positive_float, positive_int
 from ..comm import Faults, Outage
 from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
+from ..engines import Engine, LocalPool
 from ..metrics import change_times, mean_std, performance_index, settling_times, transient_index
 from ..plants import FourTank, FourTankParams, fourtank_partition
 
@@ -429,7 +429,7 @@ def run_once(
     name: str, seed: int, mc: MonteCarlo, experiment: FourTankExperiment, params: FourTankParams,
     horizon: Optional[int], max_iterations: Optional[int],
 ) -> RunIndices:
-    """One controller on the plant and noise of `seed` (a process-pool task)."""
+    """One controller on the plant and noise of `seed` (a task of the sweep's engine)."""
     plant_params, noise = mc.draw(seed, params, experiment.n_samples)
     run = run_controller(name, experiment, params, CONTROLLERS[name].default_tuning(horizon),
                          None, max_iterations, plant_params, noise, mc.faults(seed))
@@ -499,26 +499,22 @@ def run_montecarlo(
     max_iterations: Optional[int] = None,
     jobs: int = 1,
     on_done: Optional[RunDone] = None,
+    engine: Optional[Engine] = None,
 ) -> MonteCarloResult:
-    """Every controller on every seed's plant and noise; `jobs` > 1 runs them in that many
-    processes. The result does not depend on `jobs` or on the order the runs finish in."""
+    """Every controller on every seed's plant and noise, run by `engine` (default: the local
+    pool of `jobs` processes; `jobs` is for that default only). The result does not depend on
+    the engine, its workers or the order the runs finish in."""
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
-    jobs = positive_int("jobs", jobs)
-    tasks = [(n, s, montecarlo, experiment, params, horizon, max_iterations)
-             for n in names for s in montecarlo.seeds]
-    done: list[RunIndices] = []
-    if jobs == 1:
-        for task in tasks:
-            done.append(run_once(*task))
-            if on_done is not None:
-                on_done(done[-1])
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for future in as_completed([pool.submit(run_once, *task) for task in tasks]):
-                done.append(future.result())
-                if on_done is not None:
-                    on_done(done[-1])
-    runs = {n: sorted((r for r in done if r.name == n), key=lambda r: montecarlo.seeds.index(r.seed))
-            for n in names}
+    if engine is None:
+        engine = LocalPool(jobs)
+    elif jobs != 1:
+        raise ValueError("jobs: the default local pool's size; give it to the engine instead")
+    pairs = [(n, s) for n in names for s in montecarlo.seeds]
+    loss = f", message loss {montecarlo.message_loss:g}" if montecarlo.message_loss else ""
+    done = engine.map_runs(
+        run_once, [(n, s, montecarlo, experiment, params, horizon, max_iterations) for n, s in pairs],
+        labels=[f"{n} seed {s}{loss}" for n, s in pairs], on_done=on_done,
+    )
+    runs = {n: [r for r in done if r.name == n] for n in names}
     return MonteCarloResult(runs, montecarlo, experiment, params)

@@ -11,17 +11,15 @@ Every controller meets the same optimisation problem: N = `horizon`, Q on the lo
 R = 0.01 I, the structured terminal weight (block-diagonal, checked decrease condition,
 `models.structured_terminal`), the agents' local offset-free estimators and the target layer.
 The baseline is the centralized MPC over those estimators (`CentralizedOverAgents`), so that
-the "J gap" measures the price of distribution alone. Each run is a fresh process, so that the
-peak memory (`peak_rss_mb`) is that run's.
+the "J gap" measures the price of distribution alone. Each run is a fresh process (local or a
+Ray worker, `engines`), so that the peak memory (`peak_rss_mb`) is that run's.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import resource
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
@@ -31,6 +29,7 @@ from .._validate import FloatArray, positive_int
 from ..comm import Faults
 from ..controllers import CONTROLLERS, Controller, MpcTuning, PlantDesign
 from ..controllers.centralized_agents import CentralizedOverAgents
+from ..engines import Engine, LocalPool
 from ..metrics import INPUT_WEIGHT
 from ..plants import TankRing
 from .fourtank import FourTankExperiment
@@ -209,27 +208,25 @@ class ScaleResult:
         return "\n".join(lines)
 
 
-def _run_in_child(args: tuple[str, RingExperiment]) -> ScaleRun:
-    return run_ring(*args)
-
-
 def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperiment,
-              on_done: Optional[Callable[[], None]] = None) -> ScaleResult:
-    """Every scheme of `names` on rings of each size in `units`, one fresh process per run, one
-    run at a time (so that timings do not share the cores)."""
-    runs, skipped = [], []
-    context = multiprocessing.get_context("spawn")
+              on_done: Optional[Callable[[], None]] = None, engine: Optional[Engine] = None) -> ScaleResult:
+    """Every scheme of `names` on rings of each size in `units`, each run in a fresh process of
+    `engine` (default: the local pool, one run at a time, so that timings do not share the
+    cores). `on_done()` after each run, skipped ones included."""
+    engine = engine or LocalPool(1)
+    skipped, tasks = [], []
     for m in units:
         for name in names:
             reason = skip_reason(name, m)
             if reason is not None:
                 skipped.append(Skipped(m, name, reason))
             else:
-                sized = replace(experiment, units=m)
-                with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-                    runs.append(pool.submit(_run_in_child, (name, sized)).result())
-            if on_done is not None:
-                on_done()
+                tasks.append((name, replace(experiment, units=m)))
+    if on_done is not None:
+        for _ in skipped:
+            on_done()
+    runs = engine.map_runs(run_ring, tasks, labels=[f"{name} M = {e.units}" for name, e in tasks],
+                           on_done=None if on_done is None else lambda _: on_done(), fresh_process=True)
     info = {k: v for k, v in asdict(experiment).items() if k != "units"}
     info["faults"] = {"message_loss": experiment.faults.message_loss, "seed": experiment.faults.seed,
                       "outages": [asdict(o) for o in experiment.faults.outages]}
