@@ -4,13 +4,16 @@ Ray instance. Skipped without Ray (`pip install ".[ray]"`; `.ci/run` installs it
 
 import json
 import os
+import socket
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from hdmpc import FourTankParams
 from hdmpc.benchmarks.fourtank import FourTankExperiment, MonteCarlo, run_controller, run_montecarlo
+from hdmpc.benchmarks.scale import RingExperiment, run_ring, run_scale
 from hdmpc.controllers import CONTROLLERS
 from hdmpc.engines import LocalPool, LostRunsError, RayEngine
 
@@ -26,7 +29,7 @@ MC = MonteCarlo(noise_m=0.005, mismatch=0.05, seeds=(0, 1), message_loss=0.1)
 @pytest.fixture(scope="module")
 def session():
     """One local Ray instance of 2 CPUs for the module; engines made meanwhile leave it running."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray.get_runtime_context().gcs_address
     ray.shutdown()
 
@@ -75,6 +78,17 @@ def test_a_montecarlo_sweep_on_ray_is_the_local_one(session):
         for key in ("J_runs", "J_t_runs", "t_s_runs"):
             assert b[key] == pytest.approx(a[key], rel=1e-9, abs=0.0)
         assert b["messages_lost"] == a["messages_lost"]
+
+
+def test_scale_runs_each_ring_in_a_fresh_ray_worker(session):
+    experiment = RingExperiment(samples=8)
+    with RayEngine(workers=1) as engine:
+        result = run_scale([2, 3], ["centralized"], experiment, engine=engine)
+        pids = engine.info().worker_pids
+    assert len(pids) == 2  # one worker process per run (max_calls=1), as the local pool's spawn
+    for run in result.runs:
+        local = run_ring("centralized", replace(experiment, units=run.units))
+        assert abs(run.J - local.J) <= 1e-9 * abs(local.J)
 
 
 def test_a_killed_worker_is_re_run_once_then_named(session, tmp_path):
@@ -134,3 +148,14 @@ def test_cli_without_an_address_starts_its_own_instance(session, tmp_path, run_c
     assert doc["backend"]["address"] != session and len(doc["backend"]["worker_pids"]) == 1
     local = run_montecarlo(["decentralized"], MonteCarlo(noise_m=0.005, seeds=(0, 1))).row("decentralized")
     assert doc["controllers"]["decentralized"]["J_runs"] == pytest.approx(local["J_runs"], rel=1e-9, abs=0.0)
+
+
+def test_cli_with_an_unreachable_address_exits_2_at_once(tmp_path, run_cli):
+    with socket.socket() as free:  # a port nobody listens on
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    proc = run_cli("faults", "--backend", "ray", "--ray-address", address, "--out", str(tmp_path))
+    assert proc.returncode == 2
+    reason = "(Connection refused)"
+    assert proc.stderr == f"hdmpc: --backend ray: no Ray cluster reachable at {address} {reason}\n"

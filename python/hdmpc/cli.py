@@ -145,14 +145,20 @@ def _engine_options(group: argparse._ArgumentGroup, runs: str, local_default: st
                             "instance and shut it down after the run)")
 
 
+def _workers(args: argparse.Namespace) -> Optional[int]:
+    """--workers or --jobs, checked (None: not given); --ray-address only with --backend ray."""
+    if args.backend == "inprocess" and args.ray_address is not None:
+        _usage_error("--ray-address: expected with --backend ray only")
+    jobs = getattr(args, "jobs", None)
+    if jobs is not None:
+        return _count("--jobs", jobs, MAX_JOBS)
+    return _count("--workers", args.workers, MAX_JOBS)
+
+
 def _engine(args: argparse.Namespace, local_default: int) -> Engine:
     """The engine the arguments ask for; Ray is imported (and started or joined) only here."""
-    jobs = getattr(args, "jobs", None)
-    flag = "--jobs" if jobs is not None else "--workers"
-    workers = _count(flag, jobs if jobs is not None else args.workers, MAX_JOBS)
+    workers = _workers(args)
     if args.backend == "inprocess":
-        if args.ray_address is not None:
-            _usage_error("--ray-address: expected with --backend ray only")
         return LocalPool(workers or local_default)
     try:
         return RayEngine(args.ray_address, workers)
@@ -166,10 +172,9 @@ def _where(engine: Engine) -> str:
     return f"in {engine.workers} process(es)"
 
 
-def _write_results(out: str, doc: dict[str, object], engine: Optional[Engine] = None) -> None:
+def _write_results(out: str, doc: dict[str, object], engine: Engine) -> None:
     """`out/results.json`, with the engine that ran the sweep as "backend"."""
-    if engine is not None:
-        doc["backend"] = engine.info().to_json_dict()
+    doc["backend"] = engine.info().to_json_dict()
     with open(os.path.join(out, "results.json"), "w") as fh:
         json.dump(doc, fh, indent=2)
 
@@ -281,6 +286,7 @@ def fourtank(args: argparse.Namespace) -> int:
     montecarlo = _montecarlo(args)
     loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
     faults = Faults(loss, _outages(args.agent_outage))
+    _workers(args)
     if montecarlo is None and args.backend != "inprocess":
         _usage_error("--backend: expected with a Monte-Carlo run (--seed, --seeds, --noise or --mismatch)")
     out = _writable_folder(args.out)

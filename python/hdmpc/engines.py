@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import socket
 import time
 from abc import ABC, abstractmethod
 from collections import deque
@@ -54,6 +55,9 @@ POLL_S = 1.0
 """Longest single wait on Ray, s: the loop checks the runs' deadlines at least this often."""
 GET_TIMEOUT_S = 120.0
 """Longest wait for a finished run's result to arrive from its node, s."""
+CONNECT_TIMEOUT_S = 10.0
+"""Longest wait for a cluster's address to accept a connection, s (`ray.init` itself retries an
+unreachable address for minutes)."""
 
 
 class EngineError(RuntimeError):
@@ -201,6 +205,19 @@ class LocalPool(Engine):
                 shared.shutdown(cancel_futures=True)
 
 
+def _probe(address: str) -> None:
+    """Raises EngineError unless `address` ("host:port", "ray://host:port"; others are left to
+    Ray, e.g. "auto") accepts a TCP connection within CONNECT_TIMEOUT_S."""
+    host, _, port = address.split("://", 1)[-1].rpartition(":")
+    if not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise EngineError(f"no Ray cluster reachable at {address} ({reason})") from None
+
+
 class RayEngine(Engine):
     """Ray tasks, one CPU each, at most `workers` in flight. Without `address`, starts a local
     Ray instance (`workers` CPUs, default the machine's) and shuts it down on `close`; with it,
@@ -222,6 +239,8 @@ class RayEngine(Engine):
         self._ray = ray
         self.run_timeout_s = float(run_timeout_s)
         self._started = not ray.is_initialized()
+        if self._started and address:
+            _probe(address)
         if self._started:
             # "local": a new instance even where `ray start` left one running on this machine.
             options: dict[str, Any] = {"address": address} if address else {"address": "local",
@@ -229,7 +248,8 @@ class RayEngine(Engine):
             try:
                 ray.init(**options, ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
             except ConnectionError as exc:
-                raise EngineError(f"no Ray cluster reachable at {address} ({exc})") from None
+                detail = " ".join(str(exc).split())
+                raise EngineError(f"no Ray cluster reachable at {address} ({detail})") from None
         super().__init__(workers or max(1, int(ray.cluster_resources().get("CPU", 1))))
         remote = ray.remote(num_cpus=1, max_retries=1)
         self._shared = remote(_call)
