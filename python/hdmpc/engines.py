@@ -251,9 +251,9 @@ class RayEngine(Engine):
                 detail = " ".join(str(exc).split())
                 raise EngineError(f"no Ray cluster reachable at {address} ({detail})") from None
         super().__init__(workers or max(1, int(ray.cluster_resources().get("CPU", 1))))
-        remote = ray.remote(num_cpus=1, max_retries=1)
-        self._shared = remote(_call)
-        self._fresh = ray.remote(num_cpus=1, max_retries=1, max_calls=1)(_call)
+        # Ray's remote functions: a worker kept for many runs, or one that exits after its run.
+        self._shared: Any = ray.remote(num_cpus=1, max_retries=1)(_call)
+        self._fresh: Any = ray.remote(num_cpus=1, max_retries=1, max_calls=1)(_call)
 
     def close(self) -> None:
         if self._started and self._ray.is_initialized():
