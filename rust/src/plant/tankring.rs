@@ -94,6 +94,18 @@ impl TankRingParams {
     }
 }
 
+/// `v` has `n` finite values (the error names `arg`).
+fn finite_of_len(arg: &'static str, v: &[f64], n: usize) -> Result<()> {
+    if v.len() != n {
+        return Err(HdmpcError::dimension(
+            arg,
+            n.to_string(),
+            v.len().to_string(),
+        ));
+    }
+    ensure_finite(arg, v.iter())
+}
+
 /// The nonlinear ring with its fixed-step integrator.
 #[derive(Debug, Clone)]
 pub struct TankRing {
@@ -168,22 +180,8 @@ impl TankRing {
 
     fn check_step_args(&self, h: &[f64], q: &[f64], dt: f64) -> Result<()> {
         let m = self.units();
-        if h.len() != 2 * m {
-            return Err(HdmpcError::dimension(
-                "h",
-                (2 * m).to_string(),
-                h.len().to_string(),
-            ));
-        }
-        if q.len() != m {
-            return Err(HdmpcError::dimension(
-                "q",
-                m.to_string(),
-                q.len().to_string(),
-            ));
-        }
-        ensure_finite("h", h.iter())?;
-        ensure_finite("q", q.iter())?;
+        finite_of_len("h", h, 2 * m)?;
+        finite_of_len("q", q, m)?;
         if !(dt.is_finite() && dt > 0.0 && dt <= MAX_STEP_S) {
             return Err(HdmpcError::invalid(
                 "dt",
@@ -253,14 +251,7 @@ impl TankRing {
     /// smaller (|γ_i / (1 − γ_{i−1})| or its inverse), so that errors shrink on the way round.
     pub fn steady_state(&self, lower: &[f64]) -> Result<(Vec<f64>, Vec<f64>)> {
         let m = self.units();
-        if lower.len() != m {
-            return Err(HdmpcError::dimension(
-                "setpoint",
-                m.to_string(),
-                lower.len().to_string(),
-            ));
-        }
-        ensure_finite("setpoint", lower.iter())?;
+        finite_of_len("setpoint", lower, m)?;
         if lower.iter().any(|&v| v < 0.0) {
             return Err(HdmpcError::invalid("setpoint", "levels ≥ 0 m"));
         }
@@ -330,14 +321,7 @@ impl TankRing {
     /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 > 0 m.
     pub fn linearize(&self, h0: &[f64]) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
         let m = self.units();
-        if h0.len() != 2 * m {
-            return Err(HdmpcError::dimension(
-                "h0",
-                (2 * m).to_string(),
-                h0.len().to_string(),
-            ));
-        }
-        ensure_finite("h0", h0.iter())?;
+        finite_of_len("h0", h0, 2 * m)?;
         if h0.iter().any(|&v| v <= 0.0) {
             return Err(HdmpcError::invalid(
                 "h0",
