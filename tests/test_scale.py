@@ -113,8 +113,9 @@ def test_an_exponential_scheme_is_skipped_at_scale_with_a_reason():
 def test_scale_command_writes_results_and_refuses_bad_arguments(tmp_path, capsys):
     out = tmp_path / "scale"
     code = main(["scale", "--units", "2,3", "--controllers", "centralized,admm", "--samples", "8",
-                 "--out", str(out), "--no-plots"])
+                 "--out", str(out)])
     assert code == 0
+    assert (out / "scale.png").stat().st_size > 10_000  # the three panels were drawn
     runs = json.loads((out / "results.json").read_text())["runs"]
     assert [(r["units"], r["controller"]) for r in runs] == [(2, "centralized"), (2, "admm"),
                                                              (3, "centralized"), (3, "admm")]
