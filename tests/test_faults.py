@@ -179,3 +179,35 @@ def test_cli_bad_fault_arguments_exit_2_with_one_line(args, match, run_cli):
     done = run_cli(*args)
     assert done.returncode == 2
     assert match in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_an_observer_that_loses_a_choice_resyncs_on_a_ring_of_three():
+    """On the tank ring of three units agent2's pump feeds agent3, which watches the edge
+    (agent1, agent2). Losing agent2's choice to agent3 at one sample (each of the first six in
+    turn): after every sample every agent's book holds the plan each peer it tracks really
+    applied, and each lost choice was repaired by one resync."""
+    from hdmpc.benchmarks.scale import RingExperiment, ring_design
+    from hdmpc.controllers import CONTROLLERS
+    from hdmpc.plants import TankRing
+
+    ring = TankRing(3)
+    design = ring_design(ring, 5.0)
+    experiment = RingExperiment(units=3, samples=40)
+    setpoints = experiment.setpoints()[8:]  # from just before the first step
+    resynced = 0
+    for lost_at in range(6):
+        ctrl = CONTROLLERS["cooperative-game"](design, experiment.tuning())
+        ctrl.set_faults(LoseOne(message=(lost_at, "agent2", "agent3", "choice")))
+        h = np.array(ring.params.h0_m)
+        for s in setpoints[:8]:
+            u = ctrl.step(h, s)
+            h = ring.step(h, u, 5.0)
+            for a in ctrl.agents:
+                for j, link in a.view.in_links.items():
+                    if link.through_inputs:
+                        peer = next(p for p in ctrl.agents if p.name == j)
+                        # to round-off: a plan that crossed the channel was shifted or blocked
+                        np.testing.assert_allclose(a.book[j].inputs, peer.plan, rtol=0, atol=1e-12)
+        assert ctrl.report().messages_lost == 1
+        resynced += ctrl.events().get("plans_resynced", 0)
+    assert resynced == 6
