@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from hdmpc.benchmarks.fourtank import fourtank_design
 from hdmpc.controllers import CONTROLLERS
-from hdmpc.models import AdmissibleTarget
+from hdmpc.models import AdmissibleTarget, steady_state_target
 from hdmpc.plants import FourTank
 
 PLANT = FourTank()
@@ -70,6 +70,23 @@ def test_the_admissible_target_is_the_least_squares_steady_state_inside_the_limi
         x = np.linalg.solve(np.eye(4) - m.a, m.b @ u)
         if target.admissible(x, u):
             assert np.sum((DESIGN.tracked @ x - np.array([4.35, -3.65])) ** 2) >= best - 1e-6
+
+
+def test_the_target_calculation_is_least_squares_inside_the_limits_and_the_qp_outside():
+    m = DESIGN.model
+    target = AdmissibleTarget(m.a, m.b, DESIGN.tracked, *DESIGN.deviation_bounds())
+    d = np.array([1e-4, -2e-4, 0.0, 5e-5])
+    x_s, u_s, outside = target.target(np.array([0.05, -0.05]), d)
+    x_ls, u_ls, _ = steady_state_target(m.a, m.b, DESIGN.tracked, np.array([0.05, -0.05]), c=d)
+    assert not outside
+    np.testing.assert_allclose(x_s, x_ls, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(u_s, u_ls, rtol=0, atol=1e-14)
+    far = np.array([4.35, -3.65])
+    x_s, u_s, outside = target.target(far, d)
+    assert outside
+    x_qp, u_qp = target.solve(far, d)
+    np.testing.assert_array_equal(x_s, x_qp)
+    np.testing.assert_array_equal(u_s, u_qp)
 
 
 @pytest.fixture(scope="module")

@@ -78,12 +78,14 @@ def test_the_sparse_target_qp_is_the_least_squares_target_when_it_is_admissible(
         r = rng.uniform(-0.1, 0.1, 40)
         d = rng.uniform(-1e-4, 1e-4, 80)
         x_ls, u_ls, _ = steady_state_target(design.model.a, design.model.b, design.tracked, r, c=d)
-        x_qp, u_qp = target.solve(r, d)
+        x_qp, u_qp, unreachable = target.target(r, d)
+        assert not unreachable
         np.testing.assert_allclose(x_qp, x_ls, atol=1e-6)
         np.testing.assert_allclose(u_qp, u_ls, atol=1e-5)
     # A set-point above every limit: the closest admissible steady state, inside the limits.
     (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
-    x_far, u_far = target.solve(np.full(40, 2.0), np.zeros(80))
+    x_far, u_far, unreachable = target.target(np.full(40, 2.0), np.zeros(80))
+    assert unreachable
     assert ((x_lo - 1e-7 <= x_far) & (x_far <= x_hi + 1e-7)).all()
     assert ((u_lo - 1e-7 <= u_far) & (u_far <= u_hi + 1e-7)).all()
 

@@ -367,6 +367,13 @@ class AdmissibleTarget:
         self.lower, self.upper = np.concatenate(lo), np.concatenate(hi)
         self.nx, self.nt = nx, h_.shape[0]
 
+    def target(self, r: object, c: Optional[object] = None) -> tuple[FloatArray, FloatArray, bool]:
+        """The target calculation: (x_s, u_s) for the set-point deviation r and the additive term
+        c, the least-squares steady state (its map computed once), or the closest admissible one
+        where that leaves the limits; and whether it left them."""
+        c_ = np.zeros(self.nx) if c is None else as_vector("c", c, self.nx)
+        return self._core.target(as_vector("r", r, self.nt), c_)
+
     def solve(self, r: object, c: Optional[object] = None) -> Optional[tuple[FloatArray, FloatArray]]:
         """(x_s, u_s) for the set-point deviation r and the additive term c, or None when no
         steady state lies within the limits."""

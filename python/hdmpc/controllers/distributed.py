@@ -29,14 +29,14 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Optional, TypeVar
+from typing import Any, ClassVar, Optional, TypeVar, Union
 
 import numpy as np
 
 from .._validate import FloatArray, positive_float, positive_int
 from ..comm import Channel
 from ..estimators import OffsetFreeEstimator
-from ..models import AdmissibleTarget, LinearModel, Link, steady_state_target
+from ..models import AdmissibleTarget, LinearModel, Link
 from ..mpc import ConicProgram, MpcProblem, SparseMatrix
 from .base import Controller, MpcTuning, PlantDesign
 
@@ -316,9 +316,10 @@ UNREACHABLE_TOL = 1e-6
 tanks) counts as unreachable."""
 
 DENSE_TARGET_MAX_STATES = 64
-"""Plants up to this many states get their targets from the dense least-squares solve (and the
-dense admissible-target QP when that leaves the limits); larger ones from one sparse QP per
-sample (`SteadyTargetQp`): the dense solve costs O(n³) per sample (53 ms at 300 states here)."""
+"""Plants up to this many states get their targets from `models.AdmissibleTarget` (dense: the
+least-squares map, then its active-set QP where that leaves the limits); larger ones from one
+sparse QP per sample (`SteadyTargetQp`), where the dense map (a pseudo-inverse) would cost O(n³)
+to build and O(n²) per sample."""
 
 
 class SteadyTargetQp:
@@ -351,14 +352,17 @@ class SteadyTargetQp:
                                 np.concatenate([np.zeros(nx), self._limits]),
                                 [("zero", nx), ("nonneg", len(upper) + len(lower))])
 
-    def solve(self, r: FloatArray, c: FloatArray) -> Optional[tuple[FloatArray, FloatArray]]:
-        """(x_s, u_s), or None when the QP finds no steady state within the limits."""
+    def target(self, r: FloatArray, c: FloatArray) -> tuple[FloatArray, FloatArray, bool]:
+        """(x_s, u_s) and whether the set-point was unreachable: its closest admissible steady
+        state misses it by more than `UNREACHABLE_TOL`, or there is none (then the operating
+        point)."""
         self._qp.update(q=np.concatenate([-2.0 * self._h.T @ r, self._no_input_term]),
                         b=np.concatenate([c, self._limits]))
         sol = self._qp.solve()
         if not sol.solved:
-            return None
-        return sol.x[: self.nx], sol.x[self.nx:]
+            return np.zeros(self.nx), np.zeros_like(self._no_input_term), True
+        x_s = sol.x[: self.nx]
+        return x_s, sol.x[self.nx:], bool(np.abs(self._h @ x_s - r).max() > UNREACHABLE_TOL)
 
 
 class TargetLayer:
@@ -374,10 +378,9 @@ class TargetLayer:
         self.reports_disturbance = reports_disturbance
         self.disturbance = np.zeros(design.model.nx)
         """The last d̂ each agent reported (a lost report leaves its last one)."""
-        dense = design.model.nx <= DENSE_TARGET_MAX_STATES
-        self.limited: Any = AdmissibleTarget(design.model.a, design.model.b, design.tracked,
-                                             *design.deviation_bounds()) if dense else SteadyTargetQp(design)
-        self.dense = dense
+        self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = (
+            AdmissibleTarget(design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
+            if design.model.nx <= DENSE_TARGET_MAX_STATES else SteadyTargetQp(design))
         self.unreachable = 0
         """Samples whose set-point had no admissible steady state (the closest one was used)."""
 
@@ -389,31 +392,13 @@ class TargetLayer:
             for v in self.views:
                 if v.name in received:
                     d[v.states] = received[v.name]
-        r = setpoint - g.tracked @ g.x_op
-        x_s, u_s = self.target(r, d)
+        x_s, u_s, unreachable = self.calculation.target(setpoint - g.tracked @ g.x_op, d)
+        self.unreachable += unreachable
         for v in self.views:
             parts = [x_s[v.states], u_s[v.inputs]]
             for p in v.peers.values():
                 parts += [x_s[p.states], u_s[p.inputs]]
             self.channel.send(TARGET_LAYER, v.name, "targets", np.concatenate(parts))
-
-    def target(self, r: FloatArray, d: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(x_s, u_s) for the set-point deviation r and disturbance d (counts the unreachable)."""
-        g = self.design
-        if self.dense:
-            x_s, u_s, _ = steady_state_target(g.model.a, g.model.b, g.tracked, r, c=d)
-            if self.limited.admissible(x_s, u_s):
-                return x_s, u_s
-            self.unreachable += 1
-            limited = self.limited.solve(r, d)
-            return (x_s, u_s) if limited is None else limited
-        found = self.limited.solve(r, d)
-        if found is None:
-            self.unreachable += 1
-            return np.zeros(g.model.nx), np.zeros(g.model.nu)
-        if np.abs(g.tracked @ found[0] - r).max() > UNREACHABLE_TOL:
-            self.unreachable += 1
-        return found
 
 
 class DistributedAgent:

@@ -10,7 +10,7 @@
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use crate::estimate::SteadyStateKalman;
 use crate::linalg::ensure_shape;
-use crate::model::{pseudo_inverse, target_matrix, AdmissibleTarget};
+use crate::model::AdmissibleTarget;
 use crate::qp::{Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal};
 use nalgebra::{DMatrix, DVector};
 
@@ -45,9 +45,7 @@ pub struct OffsetFreeRegulator {
     y_op: DVector<f64>,
     r_op: DVector<f64>,
     u_op: DVector<f64>,
-    target_map: DMatrix<f64>,
-    bounds: [DVector<f64>; 4],
-    limited_target: AdmissibleTarget,
+    target: AdmissibleTarget,
     kalman: SteadyStateKalman,
     solver: QpSolver,
     params: MpcParams,
@@ -74,7 +72,6 @@ impl OffsetFreeRegulator {
         ensure_vector("u_op", design.u_op.as_slice(), nu)?;
         let kalman =
             SteadyStateKalman::offset_free(&spec.a, &spec.b, &design.c, design.noise, true)?;
-        let target_map = pseudo_inverse(&target_matrix(&spec.a, &spec.b, &design.tracked)?)?;
         let bounds = [
             spec.x_min.clone(),
             spec.x_max.clone(),
@@ -88,9 +85,7 @@ impl OffsetFreeRegulator {
             u_op: design.u_op,
             a: spec.a.clone(),
             b: spec.b.clone(),
-            limited_target: AdmissibleTarget::new(&spec.a, &spec.b, &design.tracked, &bounds)?,
-            target_map,
-            bounds,
+            target: AdmissibleTarget::new(&spec.a, &spec.b, &design.tracked, &bounds)?,
             kalman,
             solver: QpSolver::new(qp, &design.options)?,
             params: MpcParams::default(),
@@ -126,20 +121,13 @@ impl OffsetFreeRegulator {
         let y_dev: Vec<f64> = y.iter().zip(self.y_op.iter()).map(|(a, b)| a - b).collect();
         let estimate = self.kalman.correct(&y_dev)?.to_vec();
         let (x_hat, d_hat) = estimate.split_at(nx);
-        let mut rhs = DVector::zeros(self.target_map.ncols());
-        rhs.rows_mut(0, nx).copy_from_slice(d_hat);
-        for (i, (s, r0)) in setpoint.iter().zip(self.r_op.iter()).enumerate() {
-            rhs[nx + i] = s - r0;
-        }
-        let mut target = &self.target_map * &rhs;
-        if self.count_target(&target, nx) {
-            if let Some(limited) = self
-                .limited_target
-                .solve(d_hat, rhs.rows(nx, rhs.len() - nx))?
-            {
-                target = limited;
-            }
-        }
+        let r: Vec<f64> = setpoint
+            .iter()
+            .zip(self.r_op.iter())
+            .map(|(s, r0)| s - r0)
+            .collect();
+        let (target, outside) = self.target.target(d_hat, &r)?;
+        self.stats.targets_outside_bounds += u64::from(outside);
         let p = &mut self.params;
         p.x0.clear();
         p.x0.extend_from_slice(x_hat);
@@ -159,31 +147,20 @@ impl OffsetFreeRegulator {
         self.kalman.predict(&u)?;
         Ok(u.iter().zip(self.u_op.iter()).map(|(a, b)| a + b).collect())
     }
-
-    /// Counts a target outside the limits; returns whether it is.
-    fn count_target(&mut self, target: &DVector<f64>, nx: usize) -> bool {
-        let [x_lo, x_hi, u_lo, u_hi] = &self.bounds;
-        let outside = |v: f64, lo: f64, hi: f64| v < lo || v > hi;
-        let x_out = (0..nx).any(|i| outside(target[i], x_lo[i], x_hi[i]));
-        let u_out = (0..u_lo.len()).any(|i| outside(target[nx + i], u_lo[i], u_hi[i]));
-        if x_out || u_out {
-            self.stats.targets_outside_bounds += 1;
-        }
-        x_out || u_out
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use crate::qp::{Form, SolverOptions};
-    use crate::sim::benchmark::{fourtank_regulator, H0_M};
+    use crate::sim::benchmark::{fourtank_regulation_spec, fourtank_regulator, H0_M};
 
     #[test]
     fn an_unreachable_setpoint_gets_the_closest_admissible_steady_state() {
         let mut reg = fourtank_regulator(5, Form::Condensed, SolverOptions::default()).unwrap();
         let u = reg.step(&H0_M, &[5.0, -3.0]).unwrap();
         assert_eq!(reg.stats.targets_outside_bounds, 1);
-        let [x_lo, x_hi, u_lo, u_hi] = &reg.bounds;
+        let spec = fourtank_regulation_spec(5).unwrap();
+        let (x_lo, x_hi, u_lo, u_hi) = (&spec.x_min, &spec.x_max, &spec.u_min, &spec.u_max);
         let inside = |v: &[f64], lo: &nalgebra::DVector<f64>, hi: &nalgebra::DVector<f64>| {
             v.iter()
                 .zip(lo.iter().zip(hi.iter()))

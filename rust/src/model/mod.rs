@@ -122,13 +122,17 @@ pub fn steady_state_target(
 /// min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²)  s.t.  (I − A) x_s − B u_s = d,  limits on x_s, u_s
 /// ```
 ///
-/// as a dense QP for the active-set solver, built once (ε keeps the Hessian definite). The
-/// regulator and the distributed schemes' target layer use it where the least-squares target
-/// leaves the limits.
+/// as a dense QP for the active-set solver, built once (ε keeps the Hessian definite), beside the
+/// least-squares map of `steady_state_target`, also built once: `target` is the standard target
+/// calculation of the regulator and the distributed schemes' target layer (least squares, this
+/// QP where that leaves the limits).
 pub struct AdmissibleTarget {
     qp: ActiveSetQp,
     tracked: DMatrix<f64>,
     b_in: Vec<f64>,
+    least_squares: DMatrix<f64>,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
 }
 
 const TARGET_REGULARIZATION: f64 = 1e-8;
@@ -197,7 +201,30 @@ impl AdmissibleTarget {
             qp,
             tracked: tracked.clone(),
             b_in,
+            least_squares: pseudo_inverse(&target_matrix(a, b, tracked)?)?,
+            lower: lo,
+            upper: hi,
         })
+    }
+
+    /// (x_s; u_s) stacked for the additive term `c` and the set-point deviation `r`, and whether
+    /// the least-squares target left the limits (then the closest admissible steady state, if
+    /// there is one).
+    pub fn target(&mut self, c: &[f64], r: &[f64]) -> Result<(DVector<f64>, bool)> {
+        let nx = self.tracked.ncols();
+        ensure_vector("c", c, nx)?;
+        ensure_vector("r", r, self.tracked.nrows())?;
+        let rhs = DVector::from_iterator(nx + r.len(), c.iter().chain(r).copied());
+        let target = &self.least_squares * &rhs;
+        let outside = target
+            .iter()
+            .zip(self.lower.iter().zip(&self.upper))
+            .any(|(&v, (&lo, &hi))| v < lo || v > hi);
+        if !outside {
+            return Ok((target, false));
+        }
+        let limited = self.solve(c, rhs.rows(nx, r.len()))?;
+        Ok((limited.unwrap_or(target), true))
     }
 
     /// (x_s; u_s) stacked, or None if the QP has no solution (no admissible steady state).

@@ -1,4 +1,4 @@
-use super::convert::{matrix, py_matrix, py_vector, vector, IntoPyResult, Mat, Vec1};
+use super::convert::{matrix, py_matrix, py_vector, values, vector, IntoPyResult, Mat, Vec1};
 use crate::{linalg, model};
 use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
@@ -128,6 +128,20 @@ impl AdmissibleTarget {
         ];
         let inner = model::AdmissibleTarget::new(&a, &matrix(&b), &matrix(&h), &bounds).py()?;
         Ok(Self { inner, nx })
+    }
+
+    /// The target calculation: (x_s, u_s) for the set-point deviation r and the additive term
+    /// c (least squares; the closest admissible steady state where that leaves the limits), and
+    /// whether it left them.
+    fn target<'py>(
+        &mut self,
+        py: Python<'py>,
+        r: PyReadonlyArray1<'py, f64>,
+        c: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<(Vec1<'py>, Vec1<'py>, bool)> {
+        let (z, outside) = self.inner.target(&values(&c), &values(&r)).py()?;
+        let (x, u) = z.as_slice().split_at(self.nx);
+        Ok((py_vector(py, x), py_vector(py, u), outside))
     }
 
     /// (x_s, u_s) for the set-point deviation r and the additive term c, or None if no steady
