@@ -113,6 +113,8 @@ class GameAgent(DistributedAgent):
         self.last_table: FloatArray | None = None
         self.fallbacks = 0
         self.affected_count = 0
+        self.proposal_lost = False
+        """Whether a player's proposal of the current edge did not arrive."""
         self.doubted: set[str] = set()
         """Peers whose plan in this agent's book may not be the one they apply (a table or a
         choice was lost), until a resync answers (`request_plans`)."""
@@ -143,6 +145,7 @@ class GameAgent(DistributedAgent):
         """Both players' options (current, selfish, wished) from the proposals received (and,
         for a player, its own)."""
         received = self.channel.collect(self.name, "proposal")
+        self.proposal_lost = False
         n = self.horizon
         selfish: dict[str, FloatArray] = {}
         wishes: dict[str, FloatArray] = {}  # the wish of the key's partner for the key
@@ -153,7 +156,8 @@ class GameAgent(DistributedAgent):
                     wishes[partner] = self.wished
                 continue
             payload = received.get(player)
-            if payload is None:  # lost: this player offers its current plan only
+            if payload is None:  # lost: this agent cannot score the options the others see
+                self.proposal_lost = True
                 continue
             width = self.input_sizes[player]
             selfish[player] = payload[: n * width].reshape(n, width)
@@ -186,14 +190,17 @@ class GameAgent(DistributedAgent):
             table.append(self.cost.value(self.x_hat, states, own, self.x_s, self.u_s, {}))
         self.own_table = np.array(table)
         self.expected_tables = self.affected_count - 1
+        # Without a proposal this table scores other option sets than the players' (of the
+        # same length, possibly): an empty table says so, and the deciders fall back.
+        sent = np.zeros(0) if self.proposal_lost else self.own_table
         for k in deciders:
-            self.channel.send(self.name, k, "costs", self.own_table)
+            self.channel.send(self.name, k, "costs", sent)
 
     def decide(self, first: str, second: str, observers: list[str]) -> None:
         """Sums the tables (all affected agents'), takes the least pair and tells the observers."""
         tables = self.channel.collect(self.name, "costs")
         shape = tuple(len(o) for o in self.edge_options)
-        complete = len(tables) >= self.expected_tables
+        complete = len(tables) >= self.expected_tables and not self.proposal_lost
         if not complete or any(t.shape != self.own_table.shape for t in tables.values()):
             # A table is lost: no agreement on a pair; keep the pair that needs none, the
             # current plans. (Measured at 20 % loss before the resync: each agent's best reply
@@ -214,11 +221,12 @@ class GameAgent(DistributedAgent):
     def observe(self, first: str, second: str) -> None:
         """Each player's plan from that player's own choice: the two players pick alike unless
         one of them fell back, and each knows its own pick. A lost choice leaves that player's
-        current plan in the book, in doubt."""
+        current plan in the book, in doubt; so does a lost proposal (the choice indexes options
+        this agent does not have)."""
         choices = self.channel.collect(self.name, "choice")
         shape = tuple(len(o) for o in self.edge_options)
         for s, (player, options) in enumerate(zip((first, second), self.edge_options)):
-            if player in choices:
+            if player in choices and not self.proposal_lost:
                 self._believe(player, options[np.unravel_index(int(choices[player][0]), shape)[s]])
             elif player in self.book and self.book[player].inputs is not None:
                 self.doubted.add(player)  # this book may be wrong; the player's of it is not
