@@ -85,15 +85,21 @@ class PlantDesign:
         return self._tracked_by_agent.get(agent, [])
 
     @cached_property
+    def tracked_owners(self) -> list[list[int]]:
+        """For each tracked output, the indices of the agents whose states it reads."""
+        if self.partition is None:
+            raise ValueError("partition: this design has no partition into agents")
+        owner = self.partition.owners["states"]
+        return [np.unique(owner[np.flatnonzero(h)]).tolist() for h in self.tracked]
+
+    @cached_property
     def _tracked_by_agent(self) -> dict[str, list[int]]:
         """The set-points of each agent: the rows of `tracked` on its states alone."""
         assert self.partition is not None
-        owner = self.partition.owners["states"]
         out: dict[str, list[int]] = {}
-        for row, h in enumerate(self.tracked):
-            agents = np.unique(owner[np.flatnonzero(h)])
+        for row, agents in enumerate(self.tracked_owners):
             if len(agents) == 1:
-                out.setdefault(self.partition.subsystems[int(agents[0])].name, []).append(row)
+                out.setdefault(self.partition.subsystems[agents[0]].name, []).append(row)
         return out
 
 

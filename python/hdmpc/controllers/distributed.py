@@ -156,9 +156,7 @@ def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
 def _check_tracked_rows(design: PlantDesign) -> None:
     part = design.partition
     assert part is not None
-    owner = part.owners["states"]
-    for row, h in enumerate(design.tracked):
-        owners = np.unique(owner[np.flatnonzero(h)])
+    for row, owners in enumerate(design.tracked_owners):
         if len(owners) > 1:
             spanned = [part.subsystems[k].name for k in owners]
             raise ValueError(f"tracked: output {row} spans agents {spanned}; each tracked output must "
