@@ -39,7 +39,8 @@ class CentralizedOverAgents(DistributedController):
     def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
         super().__init__(design, tuning, terminal="blocks")
         assert self.terminal_weight is not None
-        self.agents = [DistributedAgent(v, tuning, self.channel) for v in self.views]
+        self.agents = [DistributedAgent(v, tuning, self.channel, terminal_weight=self.terminal_weight)
+                       for v in self.views]
         self.qp = tuning.problem(design, p=self.terminal_weight)
         self._x_hat = np.zeros(design.model.nx)
         self._states = {v.name: v.states for v in self.views}
