@@ -33,7 +33,7 @@ fn states(count: usize) -> Vec<Vec<f64>> {
 fn plant_step(c: &mut Criterion) {
     let plant = FourTank::new(FourTankParams::default(), 1.0).unwrap();
     c.bench_function("plant_step_5s", |bench| {
-        bench.iter(|| plant.step(black_box(&H0_M), black_box(&[1.63, 2.0]), 5.0))
+        bench.iter(|| plant.step_spilling(black_box(&H0_M), black_box(&[1.63, 2.0]), 5.0))
     });
 }
 

@@ -3,7 +3,6 @@
 
 use super::tankring::{TankRing, TankRingParams};
 use crate::error::{HdmpcError, Result};
-use nalgebra::DMatrix;
 
 /// Physical parameters and limits; defaults are the benchmark's (notes §2).
 #[derive(Debug, Clone, PartialEq)]
@@ -110,23 +109,14 @@ impl FourTank {
         Ok(Self { params, ring })
     }
 
-    /// dh/dt in m/s for levels h (m) and flows q (m³/h).
-    pub fn derivative(&self, h: &[f64; 4], q: &[f64; 2]) -> [f64; 4] {
-        four(self.ring.derivative(h, q))
-    }
-
     /// The pumps cannot deliver outside their limits: the applied flow is the command clamped there.
     pub fn saturate(&self, q: &[f64; 2]) -> [f64; 2] {
         let q = self.ring.saturate(q);
         [q[0], q[1]]
     }
 
-    /// Levels after `dt` seconds with the (saturated) flows q held constant.
-    pub fn step(&self, h: &[f64; 4], q: &[f64; 2], dt: f64) -> Result<[f64; 4]> {
-        self.step_spilling(h, q, dt).map(|(h, _)| h)
-    }
-
-    /// `step`, and the volume (m³) each tank spilled over its rim during it.
+    /// Levels after `dt` seconds with the (saturated) flows q held, and the volume (m³) each tank
+    /// spilled over its rim meanwhile.
     pub fn step_spilling(
         &self,
         h: &[f64; 4],
@@ -137,26 +127,9 @@ impl FourTank {
         Ok((four(next), four(spilled)))
     }
 
-    /// The same step by adaptive Dormand–Prince with tolerance `tol`: the accuracy reference.
-    pub fn step_reference(
-        &self,
-        h: &[f64; 4],
-        q: &[f64; 2],
-        dt: f64,
-        tol: f64,
-    ) -> Result<[f64; 4]> {
-        self.ring.step_reference(h, q, dt, tol).map(four)
-    }
-
-    /// Steady levels (m) and flows (m³/h) for set-points (h1s, h2s) in m (notes §4).
-    pub fn steady_state(&self, h1s: f64, h2s: f64) -> Result<([f64; 4], [f64; 2])> {
-        let (h, q) = self.ring.steady_state(&[h1s, h2s])?;
-        Ok((four(h), [q[0], q[1]]))
-    }
-
-    /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 > 0 m.
-    pub fn linearize(&self, h0: &[f64; 4]) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
-        self.ring.linearize(h0)
+    /// The ring of two units this plant is (levels as slices, in the four-tank's order).
+    pub fn ring(&self) -> &TankRing {
+        &self.ring
     }
 }
 
@@ -168,6 +141,7 @@ fn four(v: Vec<f64>) -> [f64; 4] {
 mod tests {
     use super::*;
     use crate::model::LinearModel;
+    use nalgebra::DMatrix;
 
     const SECONDS_PER_HOUR: f64 = 3600.0;
 
@@ -179,8 +153,8 @@ mod tests {
     fn steady_state_is_an_equilibrium() {
         let p = plant();
         for (s1, s2) in [(0.65, 0.65), (0.3, 0.3), (0.5, 0.75), (0.9, 0.75)] {
-            let (h, q) = p.steady_state(s1, s2).unwrap();
-            let d = p.derivative(&h, &q);
+            let (h, q) = p.ring().steady_state(&[s1, s2]).unwrap();
+            let d = p.ring().derivative(&h, &q);
             assert!(d.iter().all(|v| v.abs() < 1e-15), "{d:?}");
         }
         // Notes §4 table, computed from the 3-digit outlet areas: (0.5, 0.75) → qa 2.2011, qb 1.3613 m³/h,
@@ -191,7 +165,8 @@ mod tests {
         };
         let (h, q) = FourTank::new(params, 1.0)
             .unwrap()
-            .steady_state(0.5, 0.75)
+            .ring()
+            .steady_state(&[0.5, 0.75])
             .unwrap();
         for (got, want) in [
             (q[0], 2.2011),
@@ -214,8 +189,8 @@ mod tests {
             [0.2, 1.36, 1.3, 0.2],
         ] {
             for &q in &[[0.0, 0.0], [3.26, 4.0], [1.63, 2.0], [3.26, 0.0]] {
-                let fast = p.step(&h, &q, 5.0).unwrap();
-                let exact = p.step_reference(&h, &q, 5.0, 1e-13).unwrap();
+                let fast = p.step_spilling(&h, &q, 5.0).unwrap().0;
+                let exact = p.ring().step_reference(&h, &q, 5.0, 1e-13).unwrap();
                 for i in 0..4 {
                     worst = worst.max((fast[i] - exact[i]).abs());
                 }
@@ -229,10 +204,10 @@ mod tests {
         let p = plant();
         let mut h = [0.0, 1e-9, 0.0, 1e-4];
         for _ in 0..200 {
-            h = p.step(&h, &[0.0, 0.0], 5.0).unwrap();
+            h = p.step_spilling(&h, &[0.0, 0.0], 5.0).unwrap().0;
             assert!(h.iter().all(|v| v.is_finite() && *v >= 0.0), "{h:?}");
         }
-        let refilled = p.step(&[0.0; 4], &[1.0, 1.0], 5.0).unwrap();
+        let refilled = p.step_spilling(&[0.0; 4], &[1.0, 1.0], 5.0).unwrap().0;
         assert!(refilled.iter().all(|v| v.is_finite() && *v >= 0.0));
     }
 
@@ -257,7 +232,7 @@ mod tests {
         let (_, none) = p.step_spilling(&[0.65; 4], &[1.63, 2.0], 5.0).unwrap();
         assert_eq!(none, [0.0; 4]);
         assert!(p
-            .step(&[0.65, 0.65, 0.65, top + 0.01], &[0.0, 0.0], 5.0)
+            .step_spilling(&[0.65, 0.65, 0.65, top + 0.01], &[0.0, 0.0], 5.0)
             .is_err());
     }
 
@@ -270,7 +245,7 @@ mod tests {
         };
         let p = FourTank::new(params, 1.0).unwrap();
         let h0 = [0.65, 0.66, 0.65, 0.66];
-        let (a, b) = p.linearize(&h0).unwrap();
+        let (a, b) = p.ring().linearize(&h0).unwrap();
         let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2)).unwrap();
         let d = m.discretize_zoh(5.0).unwrap();
         let expected_a = [
@@ -296,11 +271,11 @@ mod tests {
     fn refuses_bad_input() {
         let p = plant();
         assert!(matches!(
-            p.step(&[f64::NAN, 0.0, 0.0, 0.0], &[0.0, 0.0], 5.0),
+            p.step_spilling(&[f64::NAN, 0.0, 0.0, 0.0], &[0.0, 0.0], 5.0),
             Err(HdmpcError::NonFinite { arg: "h" })
         ));
         assert!(matches!(
-            p.step(&[0.1; 4], &[0.0, 0.0], 0.0),
+            p.step_spilling(&[0.1; 4], &[0.0, 0.0], 0.0),
             Err(HdmpcError::InvalidValue { arg: "dt", .. })
         ));
         assert!(FourTank::new(

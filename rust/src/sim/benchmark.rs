@@ -18,7 +18,7 @@ pub const Q0_M3H: [f64; 2] = [1.63, 2.0];
 pub fn fourtank_regulation_spec(horizon: usize) -> Result<MpcSpec> {
     let params = FourTankParams::default();
     let plant = FourTank::new(params.clone(), 1.0)?;
-    let (a, b) = plant.linearize(&H0_M)?;
+    let (a, b) = plant.ring().linearize(&H0_M)?;
     let m = LinearModel::new(a, b, DMatrix::identity(4, 4), DMatrix::zeros(4, 2))?
         .discretize_zoh(5.0)?;
     let q = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 0.0, 0.0]));
