@@ -14,8 +14,11 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ._validate import FloatArray
+
+IntArray = NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -28,6 +31,53 @@ class Message:
     @property
     def floats(self) -> int:
         return int(self.payload.size)
+
+
+@dataclass(frozen=True)
+class Bulk:
+    """Many messages on one topic as flat arrays (what a Rust agent engine sends in one phase):
+    message k goes from participant `senders[k]` to `receivers[k]` (indices into the channel's
+    `names`) and carries `data[offsets[k]:offsets[k + 1]]`."""
+
+    senders: IntArray
+    receivers: IntArray
+    offsets: IntArray
+    data: FloatArray
+
+    @classmethod
+    def empty(cls) -> Bulk:
+        none = np.zeros(0, dtype=np.int64)
+        return cls(none, none, np.zeros(1, dtype=np.int64), np.zeros(0))
+
+    def __len__(self) -> int:
+        return len(self.senders)
+
+    @property
+    def sizes(self) -> IntArray:
+        return np.diff(self.offsets)
+
+    def select(self, keep: NDArray[np.bool_]) -> Bulk:
+        """The messages where `keep` is true, in their order."""
+        if keep.all():
+            return self
+        sizes = self.sizes[keep]
+        starts = self.offsets[:-1][keep]
+        data = np.concatenate([self.data[a: a + n] for a, n in zip(starts, sizes)]) if len(sizes) \
+            else np.zeros(0)
+        return Bulk(self.senders[keep], self.receivers[keep],
+                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), data)
+
+    @staticmethod
+    def join(parts: Sequence[Bulk]) -> Bulk:
+        """The messages of `parts`, in their order."""
+        if not parts:
+            return Bulk.empty()
+        if len(parts) == 1:
+            return parts[0]
+        sizes = np.concatenate([p.sizes for p in parts])
+        return Bulk(np.concatenate([p.senders for p in parts]), np.concatenate([p.receivers for p in parts]),
+                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                    np.concatenate([p.data for p in parts]))
 
 
 @dataclass(frozen=True)
@@ -100,9 +150,13 @@ class Channel:
             raise ValueError(f"agents: expected distinct names (services included), got {names}")
         self.agents = tuple(agents)
         self.services = tuple(services)
+        self.names = tuple(names)
+        """Every participant, agents first: what a `Bulk`'s indices refer to."""
+        self.index = {name: k for k, name in enumerate(names)}
         self._inbox: dict[str, list[Message]] = defaultdict(list)
-        self._floats = dict.fromkeys(names, 0)
-        self._messages = dict.fromkeys(names, 0)
+        self._bulk: dict[str, list[Bulk]] = defaultdict(list)
+        self._floats = np.zeros(len(names), dtype=np.int64)
+        self._messages = np.zeros(len(names), dtype=np.int64)
         self.service_floats = 0
         self.faults = Faults()
         self.set_faults(faults or Faults())
@@ -119,7 +173,7 @@ class Channel:
 
     def send(self, sender: str, receiver: str, topic: str, payload: object) -> None:
         for role, name in (("sender", sender), ("receiver", receiver)):
-            if name not in self._floats:
+            if name not in self.index:
                 raise ValueError(f"{role}: expected one of {list(self.agents)}, got {name!r}")
         if sender == receiver:
             raise ValueError(f"receiver: an agent does not message itself ({sender!r})")
@@ -127,16 +181,54 @@ class Channel:
         if not np.isfinite(msg.payload).all():
             raise ValueError(f"payload: {sender!r} → {receiver!r} on {topic!r} holds NaN or inf")
         with self._lock:
-            self._floats[sender] += msg.floats
-            self._messages[sender] += 1
-            self.messages_sent += 1
-            number = self._link_counts[(sender, receiver, topic)]
-            self._link_counts[(sender, receiver, topic)] = number + 1
-            if self.down(receiver) or self.faults.lost(self._samples, sender, receiver, topic, number):
-                self.messages_lost += 1
-                self._lost_in_sample += 1
-                return
-            self._inbox[receiver].append(msg)
+            self._floats[self.index[sender]] += msg.floats
+            self._messages[self.index[sender]] += 1
+            if self._arrives(sender, receiver, topic):
+                self._inbox[receiver].append(msg)
+
+    def send_bulk(self, topic: str, bulk: Bulk) -> None:
+        """Sends every message of `bulk` on `topic`, counted and exposed to faults one by one
+        exactly as `send` would (the same draws, in the bulk's order)."""
+        self._check_bulk(topic, bulk)
+        with self._lock:
+            np.add.at(self._floats, bulk.senders, bulk.sizes)
+            np.add.at(self._messages, bulk.senders, 1)
+            if self.faults.message_loss == 0.0 and not self.faults.outages:
+                self.messages_sent += len(bulk)
+                arrived = bulk
+            else:
+                names = self.names
+                keep = np.array([self._arrives(names[s], names[r], topic)
+                                 for s, r in zip(bulk.senders, bulk.receivers)], dtype=bool)
+                arrived = bulk.select(keep)
+            if len(arrived):
+                self._bulk[topic].append(arrived)
+
+    def _check_bulk(self, topic: str, bulk: Bulk) -> None:
+        n = len(bulk)
+        if len(bulk.receivers) != n or len(bulk.offsets) != n + 1 or bulk.offsets[0] != 0 \
+                or bulk.offsets[-1] != len(bulk.data) or (n and np.diff(bulk.offsets).min() < 0):
+            raise ValueError(f"bulk: on {topic!r}, expected senders and receivers of one length n and "
+                             f"offsets of n + 1 rising from 0 to len(data)")
+        for role, idx in (("senders", bulk.senders), ("receivers", bulk.receivers)):
+            if n and (idx.min() < 0 or idx.max() >= len(self.names)):
+                raise ValueError(f"bulk.{role}: on {topic!r}, expected indices into {len(self.names)} "
+                                 f"participants")
+        if np.any(bulk.senders == bulk.receivers):
+            raise ValueError(f"bulk.receivers: on {topic!r}, an agent does not message itself")
+        if not np.isfinite(bulk.data).all():
+            raise ValueError(f"bulk.data: on {topic!r}, holds NaN or inf")
+
+    def _arrives(self, sender: str, receiver: str, topic: str) -> bool:
+        """Counts one message sent and draws its fate (under the lock)."""
+        self.messages_sent += 1
+        number = self._link_counts[(sender, receiver, topic)]
+        self._link_counts[(sender, receiver, topic)] = number + 1
+        if self.down(receiver) or self.faults.lost(self._samples, sender, receiver, topic, number):
+            self.messages_lost += 1
+            self._lost_in_sample += 1
+            return False
+        return True
 
     def receive(self, receiver: str, topic: str) -> list[Message]:
         """Takes the receiver's messages on `topic` out of its mailbox, oldest first."""
@@ -145,6 +237,13 @@ class Channel:
             taken = [m for m in box if m.topic == topic]
             self._inbox[receiver] = [m for m in box if m.topic != topic]
         return taken
+
+    def receive_bulk(self, topic: str) -> Bulk:
+        """Takes every message sent in bulk on `topic` that arrived, in the order sent (its
+        receivers are those of the messages; a Rust engine hands each its own)."""
+        with self._lock:
+            parts = self._bulk.pop(topic, [])
+        return Bulk.join(parts)
 
     def collect(self, receiver: str, topic: str) -> dict[str, FloatArray]:
         """Takes the receiver's messages on `topic`, keyed by sender (a sender's newest wins)."""
@@ -175,12 +274,14 @@ class Channel:
         self._samples += 1
         self._lost_in_sample = 0
         self._link_counts.clear()
-        self._total_floats += sum(self._floats[a] for a in self.agents)
-        self._total_messages += sum(self._messages[a] for a in self.agents)
-        self.service_floats += sum(self._floats[s] for s in self.services)
-        self._floats = dict.fromkeys(self._floats, 0)
-        self._messages = dict.fromkeys(self._messages, 0)
+        agents = len(self.agents)
+        self._total_floats += int(self._floats[:agents].sum())
+        self._total_messages += int(self._messages[:agents].sum())
+        self.service_floats += int(self._floats[agents:].sum())
+        self._floats[:] = 0
+        self._messages[:] = 0
         self._inbox.clear()
+        self._bulk.clear()
 
     @property
     def samples(self) -> int:

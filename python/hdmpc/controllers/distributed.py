@@ -632,6 +632,12 @@ class DistributedController(Controller):
             return [work(a) for a in group]
         return list(self._pool.map(work, group))
 
+    def batch(self, work: Callable[[list[Any]], T]) -> list[T]:
+        """One communication round done for a group of agents at once (a Rust engine's phase):
+        `work` gets the working agents (not in an outage) of each group, in the partition's
+        order, and returns the group's result. In one process there is one group, all agents."""
+        return [work([a for a in self.agents if not self.channel.down(a.name)])]
+
     def begin_sample(self, y: FloatArray, setpoint: FloatArray) -> None:
         """Estimates, reports to the target layer, targets, and the peers' plans shifted. An
         agent back from an outage starts afresh (estimator restarted, plans from the targets)."""
