@@ -1,6 +1,7 @@
 //! Numeric core of hdmpc: linear algebra, models, the four-tank plant, MPC quadratic programs over
 //! Clarabel, and steady-state estimators. Plain Rust; the PyO3 bindings live in `python/` only.
 
+pub mod agents;
 pub mod control;
 pub mod error;
 pub mod estimate;

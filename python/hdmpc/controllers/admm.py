@@ -35,16 +35,16 @@ from __future__ import annotations
 
 from typing import Optional
 
-import numpy as np
-
 from .._validate import FloatArray, positive_float
+from ..batched import AdmmAgentSpec, AdmmGroup, CopyBlockSpec, PlanLayoutSpec
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
 from .distributed import CopyingAgent, DistributedController, LocalView
 
 
 class AdmmAgent(CopyingAgent):
-    carried = ("z", "y_own", "y_copy")
+    """Agent i: its estimator, targets and peers' plans here; its QP, multipliers, consensus
+    values and copies in the group's engine (`batched.AdmmGroup`)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
                  terminal_weight: Optional[FloatArray]) -> None:
@@ -54,75 +54,42 @@ class AdmmAgent(CopyingAgent):
         half = 0.5 * penalty
         own_weights = tuple(half if kind in self.owned else 0.0 for kind in ("inputs", "states"))
         super().__init__(view, tuning, channel, terminal_weight, (half, *own_weights))
-        self.rho = penalty
-        self.z: dict[str, FloatArray] = {}
-        self.y_own: dict[str, FloatArray] = {}
-        self.y_copy: dict[int, FloatArray] = {}
-        self.copies: dict[int, FloatArray] = {}
 
-    def first_sample(self) -> None:
-        self.z = {k: self.own_value(k).copy() for k in self.owned}
-        self.y_own = {k: np.zeros_like(v) for k, v in self.z.items()}
-        self.y_copy = {k: np.zeros((self.horizon, b.matrix.shape[1]))
-                       for k, b in enumerate(self.local.blocks)}
+    def engine_spec(self) -> AdmmAgentSpec:
+        index = self.channel.index
+        n = self.horizon
 
-    def solve(self) -> None:
-        """Step a: the local QP, then each copy to its owner."""
-        rho, n = self.rho, self.horizon
-        nu, nx = len(self.view.inputs), len(self.view.states)
-        lin = np.zeros((n, self.local.width))
-        lin[:, :nu] = -2.0 * (self.u_s @ self.cost.r)
-        lin_x = np.zeros((n, nx))
-        if "inputs" in self.owned:
-            lin[:, :nu] += self.y_own["inputs"] - rho * self.z["inputs"]
-        if "states" in self.owned:  # on x_1..x_N−1; the penalty built into Q is centred on x_s
-            lin_x[:-1] += (self.y_own["states"] - rho * self.z["states"])[1:] + rho * self.x_s
-        for k, b in enumerate(self.local.blocks):
-            lin[:, b.columns] = self.y_copy[k] - rho * self.peer_value(b.owner, b.kind)
-        lin_x[-1] += self.cost.cross_gradient(self.ends())
-        self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x)
-        for owner in dict.fromkeys(b.owner for b in self.local.blocks):
-            mine = [self.copies[k].ravel() for k, b in enumerate(self.local.blocks) if b.owner == owner]
-            self.channel.send(self.name, owner, "copies", np.concatenate(mine))
+        def layout(peer: str, codec_width: tuple[int, int, int]) -> PlanLayoutSpec:
+            return PlanLayoutSpec(index[peer], *codec_width)
 
-    def average(self) -> tuple[float, float, int]:
-        """Step b: z ← mean of the own value and the copies; returns (r², s², entries summed)
-        and sends z to the agents that use it."""
-        received = self.channel.collect(self.name, "copies")
-        values: dict[str, list[FloatArray]] = {k: [self.own_value(k)] for k in self.owned}
-        for j, payload in received.items():
-            link, at = self.view.out_links[j], 0
-            for kind, used, width in (("inputs", link.through_inputs, len(self.view.inputs)),
-                                      ("states", link.through_states, len(self.view.states))):
-                if used:
-                    size = self.horizon * width
-                    values[kind].append(payload[at: at + size].reshape(self.horizon, width))
-                    at += size
-        primal = dual = 0.0
-        entries = 0
-        for kind, vs in values.items():
-            z = np.mean(vs, axis=0)
-            primal += sum(float(np.sum((v - z) ** 2)) for v in vs)
-            dual += self.rho ** 2 * len(vs) * float(np.sum((z - self.z[kind]) ** 2))
-            entries += z.size * len(vs)
-            self.z[kind] = z
-        end = self.states[-1] - self.x_s
-        for j in self.audience():
-            codec = self.codec_to(j, self.horizon)
-            self.channel.send(self.name, j, "consensus",
-                              codec.pack(self.z.get("inputs", self.plan), self.z.get("states", self.states),
-                                         end))
-        return primal, dual, entries
+        def widths(codec: object) -> tuple[int, int, int]:
+            return codec.input_width, codec.state_width, codec.end_width  # type: ignore[attr-defined]
 
-    def update_duals(self) -> None:
-        """Step c, after the owners' consensus values arrived."""
-        for j, payload in self.channel.collect(self.name, "consensus").items():
-            self.book[j], _ = self.codec_from(j, self.horizon).unpack(payload, lambda moves: moves)
-        for kind in self.owned:
-            self.y_own[kind] = self.y_own[kind] + self.rho * (self.own_value(kind) - self.z[kind])
-        for k, b in enumerate(self.local.blocks):
-            gap = self.copies[k] - self.peer_value(b.owner, b.kind)
-            self.y_copy[k] = self.y_copy[k] + self.rho * gap
+        return AdmmAgentSpec(
+            index[self.name], self.local.qp, len(self.view.inputs), self.cost.r, "inputs" in self.owned,
+            "states" in self.owned,
+            [CopyBlockSpec(index[b.owner], b.kind == "states", b.columns.start, b.matrix.shape[1])
+             for b in self.local.blocks],
+            [(index[j], p) for j, p in self.cost.terminal.items()],
+            [(index[j], lk.through_inputs, lk.through_states) for j, lk in self.view.out_links.items()],
+            [layout(j, widths(self.codec_to(j, n))) for j in self.audience()],
+            [layout(j, widths(self.codec_from(j, n))) for j in self.sources()])
+
+    def books(self) -> list[FloatArray]:
+        """The peers' plans of this sample, in the engine's source layouts."""
+        n = self.horizon
+        out = []
+        for j in self.sources():
+            plan = self.book[j]
+            out.append(self.codec_from(j, n).pack(plan.inputs, plan.states, plan.end))
+        return out
+
+    def take_back(self, plan: FloatArray, books: list[FloatArray]) -> None:
+        """The engine's plan and book at the end of the sample."""
+        self.plan = plan
+        n = self.horizon
+        for j, payload in zip(self.sources(), books):
+            self.book[j], _ = self.codec_from(j, n).unpack(payload, lambda moves: moves)
 
 
 class Admm(DistributedController):
@@ -132,25 +99,54 @@ class Admm(DistributedController):
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False) -> None:
         """`penalty`: ρ, per (unit of the coupling variables)²; `tolerance`: ε of the residual
-        test, in the coupling variables' units (the four-tank: m³/h)."""
-        super().__init__(design, tuning, threads, terminal="coupled")
+        test, in the coupling variables' units (the four-tank: m³/h); `threads`: the agents'
+        local QPs solved in parallel (Rust threads, one per core)."""
+        super().__init__(design, tuning, False, terminal="coupled")
+        self.parallel = bool(threads)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.penalty = positive_float("penalty", penalty)
         self.agents = [AdmmAgent(v, tuning, self.channel, self.penalty, self.terminal_weight)
                        for v in self.views]
+        self.group = AdmmGroup(self.penalty, [a.engine_spec() for a in self.agents])
+        self._place = {a.name: k for k, a in enumerate(self.agents)}
+
+    def problems(self) -> list[AdmmGroup]:  # type: ignore[override]
+        return [self.group]
+
+    def active(self, agents: list[AdmmAgent]) -> list[bool]:
+        working = {a.name for a in agents}
+        return [a.name in working for a in self.agents]
+
+    def start(self, agents: list[AdmmAgent]) -> list[bool]:
+        """Step 2 for the group: the carried state shifted (or set up afresh), the peers'
+        plans handed over."""
+        for a in agents:
+            k, fresh = self._place[a.name], a.plan is None
+            if fresh:
+                self.group.reset(k)
+            self.group.start(k, fresh, a.x_hat, a.d_hat, a.x_s, a.u_s, a.books())
+        return self.active(agents)
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
-        self.phase(lambda a: a.start())
+        (active,) = self.batch(self.start)
+        channel, group = self.channel, self.group
         p = 0
         while p < self.max_iterations:
-            lost = self.channel.lost_in_sample
-            self.phase(lambda a: a.solve())
-            residuals = self.phase(lambda a: a.average())
-            self.phase(lambda a: a.update_duals())
+            lost = channel.lost_in_sample
+            channel.send_bulk("copies", group.solve(active, self.parallel))
+            residuals, consensus = group.average(active, channel.receive_bulk("copies"))
+            channel.send_bulk("consensus", consensus)
+            group.update_duals(active, channel.receive_bulk("consensus"))
             p += 1
             eps2 = self.tolerance ** 2
             if self.lost_since(lost) or all(r <= e * eps2 and s <= e * eps2 for r, s, e in residuals):
                 break
         self.iterations.append(p)
+        self.batch(self.finish)
         return self.apply()
+
+    def finish(self, agents: list[AdmmAgent]) -> None:
+        for a in agents:
+            k = self._place[a.name]
+            a.take_back(self.group.plan(k), self.group.books(k))

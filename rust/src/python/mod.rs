@@ -1,5 +1,6 @@
 //! The PyO3 bindings: the only place Python types appear. Builds the private `hdmpc._core`.
 
+mod agents;
 mod control;
 mod convert;
 mod estimate;
@@ -13,6 +14,7 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     linalg::register(m)?;
+    agents::register(m)?;
     plant::register(m)?;
     qp::register(m)?;
     estimate::register(m)?;

@@ -1,0 +1,140 @@
+"""The agents' per-iteration numerics in Rust, for a group of agents at once (the agents one
+process hosts): their local QPs solved in parallel without the GIL, their messages handed out
+and taken back as `comm.Bulk`, so that the Channel still counts, loses and delivers every one.
+
+A scheme module keeps its algorithm box and calls one method per step for the whole group.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import _core
+from ._validate import FloatArray
+from .comm import Bulk
+from .mpc import MpcProblem, SolveCounters
+
+
+@dataclass(frozen=True)
+class CopyBlockSpec:
+    """Columns [first, first + width) of an agent's QP inputs: its copy of agent `owner`'s
+    inputs (states=False) or states x_0..x_N−1 (states=True)."""
+
+    owner: int
+    states: bool
+    first: int
+    width: int
+
+
+@dataclass(frozen=True)
+class PlanLayoutSpec:
+    """A plan message between an agent and `peer`: widths of its inputs, states x_0..x_N−1 and
+    terminal deviation x_N − x_s (0 where the message leaves them out)."""
+
+    peer: int
+    inputs: int
+    states: int
+    end: int
+
+
+@dataclass(frozen=True)
+class AdmmAgentSpec:
+    """What `AdmmGroup` needs of an agent; indices are Channel participant indices."""
+
+    index: int
+    qp: MpcProblem
+    """The local QP: own inputs first, then the copies; ρ/2 penalties in its weights."""
+    nu: int
+    r: FloatArray
+    """R_ii, (n_u, n_u)."""
+    owns_inputs: bool
+    owns_states: bool
+    blocks: Sequence[CopyBlockSpec]
+    terminal: Sequence[tuple[int, FloatArray]]
+    """(peer, P_ij) terminal cross blocks."""
+    copied_by: Sequence[tuple[int, bool, bool]]
+    """(out-neighbour, copies my inputs?, copies my states?)."""
+    audience: Sequence[PlanLayoutSpec]
+    sources: Sequence[PlanLayoutSpec]
+
+
+def _bulk(arrays: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], FloatArray]) -> Bulk:
+    return Bulk(*arrays)
+
+
+class AdmmGroup:
+    """The ADMM agents of one group (`controllers.admm`): steps a–c of its algorithm box for
+    every working agent per call. Agents are addressed by their place k in the group; `active`
+    masks the working ones (an agent in an outage takes no part)."""
+
+    def __init__(self, penalty: float, agents: Sequence[AdmmAgentSpec]) -> None:
+        self._core = _core.AdmmGroup(penalty)
+        self._qps = [a.qp for a in agents]
+        self._nu = [a.nu for a in agents]
+        for a in agents:
+            self._core.add_agent(
+                a.index, a.qp.core, a.nu, np.asarray(a.r, dtype=np.float64), a.owns_inputs, a.owns_states,
+                [(b.owner, b.states, b.first, b.width) for b in a.blocks],
+                [(j, np.asarray(p, dtype=np.float64)) for j, p in a.terminal], list(a.copied_by),
+                [(s.peer, s.inputs, s.states, s.end) for s in a.audience],
+                [(s.peer, s.inputs, s.states, s.end) for s in a.sources])
+
+    def __len__(self) -> int:
+        return len(self._qps)
+
+    def start(self, k: int, fresh: bool, x_hat: FloatArray, d_hat: FloatArray, x_s: FloatArray,
+              u_s: FloatArray, books: Sequence[FloatArray]) -> None:
+        """Agent k's sample: its estimates, targets (deviations from the operating point) and
+        peers' plans (one payload per source, in its layout). `fresh`: it has no plan yet."""
+        self._core.start(k, fresh, x_hat, d_hat, x_s, u_s, [np.asarray(b, dtype=np.float64) for b in books])
+
+    def solve(self, active: Sequence[bool], parallel: bool = False) -> Bulk:
+        """Step a: the working agents' local QPs (`parallel`: on Rust threads, one per core);
+        the copies for their owners."""
+        return _bulk(self._core.solve(list(active), parallel))
+
+    def average(self, active: Sequence[bool], copies: Bulk) -> tuple[FloatArray, Bulk]:
+        """Step b: (r², s², entries) per working agent, and their consensus values."""
+        residuals, out = self._core.average(list(active), copies.senders, copies.receivers, copies.offsets,
+                                            copies.data)
+        return residuals, _bulk(out)
+
+    def update_duals(self, active: Sequence[bool], consensus: Bulk) -> None:
+        """Step c, from the consensus values that arrived."""
+        self._core.update_duals(list(active), consensus.senders, consensus.receivers, consensus.offsets,
+                                consensus.data)
+
+    def plan(self, k: int) -> FloatArray:
+        """Agent k's plan of own inputs (N, n_u)."""
+        return self._core.plan(k, self._nu[k])
+
+    def books(self, k: int) -> list[FloatArray]:
+        """Agent k's peers' plans as it last heard them (one payload per source)."""
+        return self._core.books(k)
+
+    def reset(self, k: int) -> None:
+        """Agent k restarts: no plan, multipliers zero, no fallback plan."""
+        self._core.reset(k)
+
+    # -- what `controllers.base.account` reads ----------------------------------------------
+
+    @property
+    def counters(self) -> SolveCounters:
+        solves, iterations, time_s, fallbacks, soft = self._core.counters()
+        return SolveCounters(solves, iterations, time_s, fallbacks, soft)
+
+    @property
+    def n_variables(self) -> int:
+        return max(q.n_variables for q in self._qps)
+
+    @property
+    def n_constraints(self) -> int:
+        return max(q.n_constraints for q in self._qps)
+
+    @property
+    def solver_name(self) -> str:
+        return "/".join(sorted({q.solver_name for q in self._qps}))

@@ -1,0 +1,239 @@
+//! Bindings of the agents' engines (`crate::agents`).
+
+use super::convert::{matrix, py_rows, values, IntoPyResult, Mat};
+use super::qp::MpcQp;
+use crate::agents::admm::{AdmmAgentSpec, AdmmGroup as Group, CopiedBy, CopyBlock, PlanLayout};
+use crate::agents::Bulk;
+use crate::error::HdmpcError;
+use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::prelude::*;
+
+type IndexArray<'py> = Bound<'py, PyArray1<i64>>;
+type BulkArrays<'py> = (
+    IndexArray<'py>,
+    IndexArray<'py>,
+    IndexArray<'py>,
+    Bound<'py, PyArray1<f64>>,
+);
+
+fn indices(arg: &'static str, a: &PyReadonlyArray1<'_, i64>) -> PyResult<Vec<usize>> {
+    a.as_array()
+        .iter()
+        .map(|&v| usize::try_from(v))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|_| super::convert::to_py_err(HdmpcError::invalid(arg, "indices ≥ 0")))
+}
+
+fn bulk_in(
+    senders: PyReadonlyArray1<'_, i64>,
+    receivers: PyReadonlyArray1<'_, i64>,
+    offsets: PyReadonlyArray1<'_, i64>,
+    data: PyReadonlyArray1<'_, f64>,
+) -> PyResult<Bulk> {
+    Bulk::from_parts(
+        indices("senders", &senders)?,
+        indices("receivers", &receivers)?,
+        indices("offsets", &offsets)?,
+        values(&data),
+    )
+    .py()
+}
+
+fn bulk_out<'py>(py: Python<'py>, b: &Bulk) -> BulkArrays<'py> {
+    let ints = |v: &[usize]| PyArray1::from_iter(py, v.iter().map(|&x| x as i64));
+    (
+        ints(&b.senders),
+        ints(&b.receivers),
+        ints(&b.offsets),
+        PyArray1::from_slice(py, &b.data),
+    )
+}
+
+/// The ADMM agents of one group (`hdmpc.controllers.admm`): their local QPs, multipliers,
+/// consensus values and copies; steps a–c of the algorithm box for all of them per call, the
+/// local QPs solved in parallel without the GIL.
+#[pyclass(module = "hdmpc._core")]
+pub struct AdmmGroup {
+    inner: Group,
+}
+
+#[pymethods]
+impl AdmmGroup {
+    #[new]
+    fn new(penalty: f64) -> PyResult<Self> {
+        Ok(Self {
+            inner: Group::new(penalty).py()?,
+        })
+    }
+
+    /// Adds agent `index` (its Channel index): `qp` its local QP (own `nu` inputs first, then
+    /// the copy columns of `blocks` = (owner, states?, first column, width)), `r` its input
+    /// weight, `terminal` its (peer, P_ij) blocks, `copied_by` (agent, inputs?, states?) the
+    /// out-neighbours that copy it, `audience` and `sources` the (peer, input width, state
+    /// width, terminal width) layouts of the consensus messages it sends and keeps.
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn add_agent(
+        &mut self,
+        index: usize,
+        qp: PyRef<'_, MpcQp>,
+        nu: usize,
+        r: PyReadonlyArray2<'_, f64>,
+        owns_inputs: bool,
+        owns_states: bool,
+        blocks: Vec<(usize, bool, usize, usize)>,
+        terminal: Vec<(usize, PyReadonlyArray2<'_, f64>)>,
+        copied_by: Vec<(usize, bool, bool)>,
+        audience: Vec<(usize, usize, usize, usize)>,
+        sources: Vec<(usize, usize, usize, usize)>,
+    ) -> PyResult<()> {
+        let layout = |(peer, inputs, states, end)| PlanLayout {
+            peer,
+            inputs,
+            states,
+            end,
+        };
+        let spec = AdmmAgentSpec {
+            index,
+            r: matrix(&r),
+            owns_inputs,
+            owns_states,
+            blocks: blocks
+                .into_iter()
+                .map(|(owner, states, start, width)| CopyBlock {
+                    owner,
+                    states,
+                    columns: start..start + width,
+                })
+                .collect(),
+            terminal: terminal.iter().map(|(j, p)| (*j, matrix(p))).collect(),
+            copied_by: copied_by
+                .into_iter()
+                .map(|(agent, inputs, states)| CopiedBy {
+                    agent,
+                    inputs,
+                    states,
+                })
+                .collect(),
+            audience: audience.into_iter().map(layout).collect(),
+            sources: sources.into_iter().map(layout).collect(),
+        };
+        self.inner
+            .add(spec, &qp.spec, qp.form, &qp.options, nu)
+            .py()
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.len()
+    }
+
+    /// Agent k's sample (k: its place in the group): estimates, targets, its peers' plans.
+    #[allow(clippy::too_many_arguments)]
+    fn start(
+        &mut self,
+        k: usize,
+        fresh: bool,
+        x_hat: PyReadonlyArray1<'_, f64>,
+        d_hat: PyReadonlyArray1<'_, f64>,
+        x_s: PyReadonlyArray1<'_, f64>,
+        u_s: PyReadonlyArray1<'_, f64>,
+        books: Vec<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<()> {
+        let books: Vec<Vec<f64>> = books.iter().map(values).collect();
+        let refs: Vec<&[f64]> = books.iter().map(Vec::as_slice).collect();
+        self.inner
+            .start(
+                k,
+                fresh,
+                &values(&x_hat),
+                &values(&d_hat),
+                &values(&x_s),
+                &values(&u_s),
+                &refs,
+            )
+            .py()
+    }
+
+    /// Step a for the agents with `active` set (`parallel`: on rayon's threads): the copies
+    /// each sends its owners.
+    fn solve<'py>(
+        &mut self,
+        py: Python<'py>,
+        active: Vec<bool>,
+        parallel: bool,
+    ) -> PyResult<BulkArrays<'py>> {
+        let inner = &mut self.inner;
+        let out = py.detach(|| inner.solve(&active, parallel)).py()?;
+        Ok(bulk_out(py, &out))
+    }
+
+    /// Step b: (r², s², entries) per working agent, and the consensus values they send.
+    #[allow(clippy::type_complexity)]
+    fn average<'py>(
+        &mut self,
+        py: Python<'py>,
+        active: Vec<bool>,
+        senders: PyReadonlyArray1<'_, i64>,
+        receivers: PyReadonlyArray1<'_, i64>,
+        offsets: PyReadonlyArray1<'_, i64>,
+        data: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<(Mat<'py>, BulkArrays<'py>)> {
+        let copies = bulk_in(senders, receivers, offsets, data)?;
+        let (residuals, out) = self.inner.average(&active, &copies).py()?;
+        let flat: Vec<f64> = residuals.iter().flatten().copied().collect();
+        Ok((py_rows(py, &flat, 3)?, bulk_out(py, &out)))
+    }
+
+    /// Step c, from the consensus values that arrived.
+    fn update_duals(
+        &mut self,
+        active: Vec<bool>,
+        senders: PyReadonlyArray1<'_, i64>,
+        receivers: PyReadonlyArray1<'_, i64>,
+        offsets: PyReadonlyArray1<'_, i64>,
+        data: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<()> {
+        let consensus = bulk_in(senders, receivers, offsets, data)?;
+        self.inner.update_duals(&active, &consensus).py()
+    }
+
+    /// Agent k's plan of own inputs, (N, n_u).
+    fn plan<'py>(&self, py: Python<'py>, k: usize, nu: usize) -> PyResult<Mat<'py>> {
+        let plan = self.inner.plan(k).ok_or_else(|| out_of_group(k))?;
+        py_rows(py, plan, nu)
+    }
+
+    /// Agent k's peers' plans as it last heard them, one payload per source.
+    fn books<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
+        let books = self.inner.books(k).ok_or_else(|| out_of_group(k))?;
+        Ok(books.iter().map(|b| PyArray1::from_slice(py, b)).collect())
+    }
+
+    /// Agent k restarts: no plan, no fallback plan.
+    fn reset(&mut self, k: usize) -> PyResult<()> {
+        self.inner.reset(k).py()
+    }
+
+    /// (solves, solver iterations, solver time in s, fallbacks, soft-bound violations) summed
+    /// over the group's agents.
+    fn counters(&self) -> (u64, u64, f64, u64, u64) {
+        let c = self.inner.counters();
+        (
+            c.solves,
+            c.iterations,
+            c.solve_time_s,
+            c.fallbacks,
+            c.soft_violations,
+        )
+    }
+}
+
+fn out_of_group(k: usize) -> PyErr {
+    super::convert::to_py_err(HdmpcError::invalid(
+        "k",
+        format!("an agent of the group (got {k})"),
+    ))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<AdmmGroup>()
+}

@@ -1,0 +1,74 @@
+"""The Rust agent engines behind the Channel: bulk messages and the ADMM group's guards."""
+
+import numpy as np
+import pytest
+from partitioned_plants import random_design
+
+from hdmpc.comm import Bulk, Channel, Faults
+from hdmpc.controllers import CONTROLLERS, MpcTuning
+
+
+def _bulk(pairs, sizes):
+    senders = np.array([s for s, _ in pairs], dtype=np.int64)
+    receivers = np.array([r for _, r in pairs], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    return Bulk(senders, receivers, offsets, np.arange(offsets[-1], dtype=np.float64))
+
+
+def test_bulk_messages_are_counted_and_lost_as_single_messages_are():
+    pairs, sizes = [(0, 1), (1, 2), (2, 0), (0, 2)], [3, 1, 2, 4]
+    faults = Faults(message_loss=0.5, seed=7)
+    one_by_one, in_bulk = (Channel(["a", "b", "c"], faults=faults) for _ in range(2))
+    bulk = _bulk(pairs, sizes)
+    for k, (s, r) in enumerate(pairs):
+        payload = bulk.data[bulk.offsets[k]: bulk.offsets[k + 1]]
+        one_by_one.send("abc"[s], "abc"[r], "x", payload)
+    in_bulk.send_bulk("x", bulk)
+    arrived = in_bulk.receive_bulk("x")
+    expected = [(m.sender, m.receiver, list(m.payload))
+                for name in "abc" for m in one_by_one.receive(name, "x")]
+    got = [("abc"[s], "abc"[r], list(arrived.data[arrived.offsets[k]: arrived.offsets[k + 1]]))
+           for k, (s, r) in enumerate(zip(arrived.senders, arrived.receivers))]
+    assert sorted(got) == sorted(expected)
+    assert 0 < len(arrived) < len(pairs)  # seed 7 loses some and keeps some
+    assert in_bulk.messages_lost == one_by_one.messages_lost
+    for ch in (one_by_one, in_bulk):
+        ch.end_sample()
+    assert in_bulk.mean_floats_per_agent() == one_by_one.mean_floats_per_agent() == sum(sizes) / 3
+    assert in_bulk.mean_transmissions_per_agent() == 4 / 3
+
+
+@pytest.mark.parametrize("bad, match", [
+    (Bulk(np.array([0]), np.array([0]), np.array([0, 1]), np.zeros(1)), "itself"),
+    (Bulk(np.array([0]), np.array([5]), np.array([0, 1]), np.zeros(1)), "receivers"),
+    (Bulk(np.array([0]), np.array([1]), np.array([0, 2]), np.zeros(1)), "offsets"),
+    (Bulk(np.array([0]), np.array([1]), np.array([0, 1]), np.array([np.nan])), "NaN"),
+])
+def test_bad_bulks_are_refused_with_a_clear_error(bad, match):
+    with pytest.raises(ValueError, match=match):
+        Channel(["a", "b"]).send_bulk("x", bad)
+
+
+def test_admm_group_refuses_bulks_it_cannot_read():
+    ctrl = CONTROLLERS["admm"](random_design(5, 3), MpcTuning(horizon=5))
+    ctrl.step(np.zeros(ctrl.design.model.ny), np.zeros(len(ctrl.design.tracked)))
+    group, active = ctrl.group, [True] * 3
+    copies = group.solve(active)
+    wrong = Bulk(copies.senders, copies.receivers, copies.offsets, copies.data)
+    with pytest.raises(ValueError, match="copies"):
+        short = Bulk(wrong.senders[:1], wrong.receivers[:1], np.array([0, 1]), wrong.data[:1])
+        group.average(active, short)
+    with pytest.raises(ValueError, match="active"):
+        group.solve([True])
+    with pytest.raises(ValueError, match="bulk"):
+        group.update_duals(active, Bulk(np.array([0]), np.array([1]), np.array([0, 3]), np.zeros(1)))
+
+
+def test_parallel_local_solves_give_the_sequential_plans():
+    design = random_design(11, 4)
+    y, s = np.full(design.model.ny, 0.1), np.zeros(len(design.tracked))
+    runs = []
+    for threads in (False, True):
+        ctrl = CONTROLLERS["admm"](design, MpcTuning(horizon=6), threads=threads)
+        runs.append([ctrl.step(y, s) for _ in range(3)])
+    np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
