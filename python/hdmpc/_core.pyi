@@ -11,12 +11,14 @@ __version__: str
 __all__ = [
     "ActiveSetQp",
     "AdmissibleTarget",
+    "AdmmGroup",
     "ConicProgram",
     "KalmanFilter",
     "MpcQp",
     "MpcSolution",
     "OffsetFreeRegulator",
     "Polytope",
+    "SensitivityGroup",
     "TankRing",
     "Zonotope",
     "__version__",
@@ -212,6 +214,75 @@ class AdmissibleTarget:
     ) -> AdmissibleTarget: ...
     def target(self, r: _F, c: _F) -> tuple[_F, _F, bool]: ...
     def solve(self, r: _F, c: _F) -> Optional[tuple[_F, _F]]: ...
+
+_I = NDArray[np.int64]
+_Bulk = tuple[_I, _I, _I, _F]
+
+class _Group:
+    def __len__(self) -> int: ...
+    def start(
+        self, k: int, fresh: bool, x_hat: _F, d_hat: _F, x_s: _F, u_s: _F, books: list[_F]
+    ) -> None: ...
+    def plan(self, k: int, nu: int) -> _F: ...
+    def books(self, k: int) -> list[_F]: ...
+    def reset(self, k: int) -> None: ...
+    def counters(self) -> tuple[int, int, float, int, int]: ...
+
+@final
+class AdmmGroup(_Group):
+    def __new__(cls, penalty: float) -> AdmmGroup: ...
+    def add_agent(
+        self,
+        index: int,
+        qp: MpcQp,
+        nu: int,
+        r: _F,
+        owns_inputs: bool,
+        owns_states: bool,
+        blocks: list[tuple[int, bool, int, int]],
+        terminal: list[tuple[int, _F]],
+        copied_by: list[tuple[int, bool, bool]],
+        audience: list[tuple[int, int, int, int]],
+        sources: list[tuple[int, int, int, int]],
+    ) -> None: ...
+    def solve(self, active: list[bool], parallel: bool) -> _Bulk: ...
+    def average(
+        self, active: list[bool], senders: _I, receivers: _I, offsets: _I, data: _F
+    ) -> tuple[_F, _Bulk]: ...
+    def update_duals(
+        self, active: list[bool], senders: _I, receivers: _I, offsets: _I, data: _F
+    ) -> None: ...
+
+@final
+class SensitivityGroup(_Group):
+    def __new__(cls) -> SensitivityGroup: ...
+    def add_agent(
+        self,
+        index: int,
+        qp: MpcQp,
+        q: _F,
+        p: _F,
+        terminal: list[tuple[int, _F]],
+        in_links: list[tuple[int, Optional[_F], Optional[_F]]],
+        out_links: list[tuple[int, bool, bool]],
+        audience: list[tuple[int, int, int, int]],
+        sources: list[tuple[int, int, int, int]],
+    ) -> None: ...
+    def announce(self, mask: list[bool]) -> _Bulk: ...
+    def sensitivities(self, mask: list[bool]) -> _Bulk: ...
+    def improve(
+        self,
+        mask: list[bool],
+        senders: _I,
+        receivers: _I,
+        offsets: _I,
+        data: _F,
+        damping: float,
+        parallel: bool,
+    ) -> tuple[list[float], _Bulk]: ...
+    def receive_plans(
+        self, mask: list[bool], senders: _I, receivers: _I, offsets: _I, data: _F, with_step: bool
+    ) -> list[float]: ...
 
 # A dense matrix or COO triplets (rows, cols, values, (m, n)).
 _Matrix = Union[_F, tuple[NDArray[np.int64], NDArray[np.int64], _F, tuple[int, int]]]

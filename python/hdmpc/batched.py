@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Optional, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,22 +67,18 @@ def _bulk(arrays: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
     return Bulk(*arrays)
 
 
-class AdmmGroup:
-    """The ADMM agents of one group (`controllers.admm`): steps a–c of its algorithm box for
-    every working agent per call. Agents are addressed by their place k in the group; `active`
-    masks the working ones (an agent in an outage takes no part)."""
+def _layouts(specs: Sequence[PlanLayoutSpec]) -> list[tuple[int, int, int, int]]:
+    return [(s.peer, s.inputs, s.states, s.end) for s in specs]
 
-    def __init__(self, penalty: float, agents: Sequence[AdmmAgentSpec]) -> None:
-        self._core = _core.AdmmGroup(penalty)
-        self._qps = [a.qp for a in agents]
-        self._nu = [a.nu for a in agents]
-        for a in agents:
-            self._core.add_agent(
-                a.index, a.qp.core, a.nu, np.asarray(a.r, dtype=np.float64), a.owns_inputs, a.owns_states,
-                [(b.owner, b.states, b.first, b.width) for b in a.blocks],
-                [(j, np.asarray(p, dtype=np.float64)) for j, p in a.terminal], list(a.copied_by),
-                [(s.peer, s.inputs, s.states, s.end) for s in a.audience],
-                [(s.peer, s.inputs, s.states, s.end) for s in a.sources])
+
+class _Group:
+    """What every group has: agents addressed by their place k in the group; `active` masks
+    the ones taking part in a step (an agent in an outage takes no part)."""
+
+    _core: Union[_core.AdmmGroup, _core.SensitivityGroup]
+
+    def __init__(self, qps: Sequence[MpcProblem], nu: Sequence[int]) -> None:
+        self._qps, self._nu = list(qps), list(nu)
 
     def __len__(self) -> int:
         return len(self._qps)
@@ -92,22 +89,6 @@ class AdmmGroup:
         peers' plans (one payload per source, in its layout). `fresh`: it has no plan yet."""
         self._core.start(k, fresh, x_hat, d_hat, x_s, u_s, [np.asarray(b, dtype=np.float64) for b in books])
 
-    def solve(self, active: Sequence[bool], parallel: bool = False) -> Bulk:
-        """Step a: the working agents' local QPs (`parallel`: on Rust threads, one per core);
-        the copies for their owners."""
-        return _bulk(self._core.solve(list(active), parallel))
-
-    def average(self, active: Sequence[bool], copies: Bulk) -> tuple[FloatArray, Bulk]:
-        """Step b: (r², s², entries) per working agent, and their consensus values."""
-        residuals, out = self._core.average(list(active), copies.senders, copies.receivers, copies.offsets,
-                                            copies.data)
-        return residuals, _bulk(out)
-
-    def update_duals(self, active: Sequence[bool], consensus: Bulk) -> None:
-        """Step c, from the consensus values that arrived."""
-        self._core.update_duals(list(active), consensus.senders, consensus.receivers, consensus.offsets,
-                                consensus.data)
-
     def plan(self, k: int) -> FloatArray:
         """Agent k's plan of own inputs (N, n_u)."""
         return self._core.plan(k, self._nu[k])
@@ -117,7 +98,7 @@ class AdmmGroup:
         return self._core.books(k)
 
     def reset(self, k: int) -> None:
-        """Agent k restarts: no plan, multipliers zero, no fallback plan."""
+        """Agent k restarts: no plan, no fallback plan."""
         self._core.reset(k)
 
     # -- what `controllers.base.account` reads ----------------------------------------------
@@ -138,3 +119,100 @@ class AdmmGroup:
     @property
     def solver_name(self) -> str:
         return "/".join(sorted({q.solver_name for q in self._qps}))
+
+
+class AdmmGroup(_Group):
+    """The ADMM agents of one group (`controllers.admm`): steps a–c of its algorithm box for
+    every working agent per call."""
+
+    def __init__(self, penalty: float, agents: Sequence[AdmmAgentSpec]) -> None:
+        super().__init__([a.qp for a in agents], [a.nu for a in agents])
+        self._core = core = _core.AdmmGroup(penalty)
+        for a in agents:
+            core.add_agent(a.index, a.qp.core, a.nu, np.asarray(a.r, dtype=np.float64), a.owns_inputs,
+                           a.owns_states, [(b.owner, b.states, b.first, b.width) for b in a.blocks],
+                           [(j, np.asarray(p, dtype=np.float64)) for j, p in a.terminal], list(a.copied_by),
+                           _layouts(a.audience), _layouts(a.sources))
+
+    def solve(self, active: Sequence[bool], parallel: bool = False) -> Bulk:
+        """Step a: the working agents' local QPs (`parallel`: on Rust threads, one per core);
+        the copies for their owners."""
+        assert isinstance(self._core, _core.AdmmGroup)
+        return _bulk(self._core.solve(list(active), parallel))
+
+    def average(self, active: Sequence[bool], copies: Bulk) -> tuple[FloatArray, Bulk]:
+        """Step b: (r², s², entries) per working agent, and their consensus values."""
+        assert isinstance(self._core, _core.AdmmGroup)
+        residuals, out = self._core.average(list(active), copies.senders, copies.receivers, copies.offsets,
+                                            copies.data)
+        return residuals, _bulk(out)
+
+    def update_duals(self, active: Sequence[bool], consensus: Bulk) -> None:
+        """Step c, from the consensus values that arrived."""
+        assert isinstance(self._core, _core.AdmmGroup)
+        self._core.update_duals(list(active), consensus.senders, consensus.receivers, consensus.offsets,
+                                consensus.data)
+
+
+@dataclass(frozen=True)
+class SensitivityAgentSpec:
+    """What `SensitivityGroup` needs of an agent; indices are Channel participant indices."""
+
+    index: int
+    qp: MpcProblem
+    """The local QP (own inputs, N_c free moves)."""
+    q: FloatArray
+    p: FloatArray
+    """Q_ii, P_ii: the agent's stage and terminal weights (n_x, n_x)."""
+    terminal: Sequence[tuple[int, FloatArray]]
+    """(peer, P_ij) terminal cross blocks."""
+    in_links: Sequence[tuple[int, Optional[FloatArray], Optional[FloatArray]]]
+    """(in-neighbour, B_ij or None, A_ij or None)."""
+    out_links: Sequence[tuple[int, bool, bool]]
+    """(out-neighbour, its sensitivity holds input moves?, states x_1..x_N−1?)."""
+    audience: Sequence[PlanLayoutSpec]
+    sources: Sequence[PlanLayoutSpec]
+
+
+class SensitivityGroup(_Group):
+    """The sensitivity-driven agents of one group (`controllers.sd_dmpc`): steps 2 and 3a–c of
+    its algorithm box for every agent in a mask per call."""
+
+    def __init__(self, agents: Sequence[SensitivityAgentSpec]) -> None:
+        super().__init__([a.qp for a in agents], [a.qp.model.nu for a in agents])
+        self._core = core = _core.SensitivityGroup()
+
+        def f64(m: Optional[FloatArray]) -> Optional[FloatArray]:
+            return None if m is None else np.asarray(m, dtype=np.float64)
+
+        for a in agents:
+            core.add_agent(a.index, a.qp.core, f64(a.q), f64(a.p), [(j, f64(p)) for j, p in a.terminal],
+                           [(j, f64(b), f64(m)) for j, b, m in a.in_links], list(a.out_links),
+                           _layouts(a.audience), _layouts(a.sources))
+
+    @property
+    def _sd(self) -> _core.SensitivityGroup:
+        assert isinstance(self._core, _core.SensitivityGroup)
+        return self._core
+
+    def announce(self, mask: Sequence[bool]) -> Bulk:
+        """The plans of the agents in `mask`, without a step (the start of the sample)."""
+        return _bulk(self._sd.announce(list(mask)))
+
+    def sensitivities(self, mask: Sequence[bool]) -> Bulk:
+        """Step 3a for the agents in `mask`."""
+        return _bulk(self._sd.sensitivities(list(mask)))
+
+    def improve(self, mask: Sequence[bool], sensitivities: Bulk, damping: float, parallel: bool = False
+                ) -> tuple[list[float], Bulk]:
+        """Step 3b–c for the agents in `mask` (every agent keeps the sensitivities it
+        received): every agent's last step (∞-norm), and the plans sent."""
+        b = sensitivities
+        steps, out = self._sd.improve(list(mask), b.senders, b.receivers, b.offsets, b.data, damping,
+                                      parallel)
+        return steps, _bulk(out)
+
+    def receive_plans(self, mask: Sequence[bool], plans: Bulk, with_step: bool) -> list[float]:
+        """The agents in `mask` take their peers' newest plans: the largest step each heard."""
+        return self._sd.receive_plans(list(mask), plans.senders, plans.receivers, plans.offsets, plans.data,
+                                      with_step)

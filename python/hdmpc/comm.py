@@ -189,10 +189,11 @@ class Channel:
     def send_bulk(self, topic: str, bulk: Bulk) -> None:
         """Sends every message of `bulk` on `topic`, counted and exposed to faults one by one
         exactly as `send` would (the same draws, in the bulk's order)."""
-        self._check_bulk(topic, bulk)
+        sizes = self._check_bulk(topic, bulk)
         with self._lock:
-            np.add.at(self._floats, bulk.senders, bulk.sizes)
-            np.add.at(self._messages, bulk.senders, 1)
+            everyone = len(self.names)
+            self._floats += np.bincount(bulk.senders, weights=sizes, minlength=everyone).astype(np.int64)
+            self._messages += np.bincount(bulk.senders, minlength=everyone)
             if self.faults.message_loss == 0.0 and not self.faults.outages:
                 self.messages_sent += len(bulk)
                 arrived = bulk
@@ -204,20 +205,26 @@ class Channel:
             if len(arrived):
                 self._bulk[topic].append(arrived)
 
-    def _check_bulk(self, topic: str, bulk: Bulk) -> None:
-        n = len(bulk)
-        if len(bulk.receivers) != n or len(bulk.offsets) != n + 1 or bulk.offsets[0] != 0 \
-                or bulk.offsets[-1] != len(bulk.data) or (n and np.diff(bulk.offsets).min() < 0):
+    def _check_bulk(self, topic: str, bulk: Bulk) -> IntArray:
+        """The messages' sizes, once the layout, the indices and the data are checked."""
+        n, offsets = len(bulk.senders), bulk.offsets
+        if len(bulk.receivers) != n or len(offsets) != n + 1 or offsets[0] != 0 \
+                or offsets[-1] != len(bulk.data):
             raise ValueError(f"bulk: on {topic!r}, expected senders and receivers of one length n and "
                              f"offsets of n + 1 rising from 0 to len(data)")
-        for role, idx in (("senders", bulk.senders), ("receivers", bulk.receivers)):
-            if n and (idx.min() < 0 or idx.max() >= len(self.names)):
-                raise ValueError(f"bulk.{role}: on {topic!r}, expected indices into {len(self.names)} "
-                                 f"participants")
-        if np.any(bulk.senders == bulk.receivers):
-            raise ValueError(f"bulk.receivers: on {topic!r}, an agent does not message itself")
+        sizes = np.diff(offsets)
+        if n:
+            ends = np.concatenate([bulk.senders, bulk.receivers])
+            if ends.min() < 0 or ends.max() >= len(self.names):
+                raise ValueError(f"bulk.senders, bulk.receivers: on {topic!r}, expected indices into "
+                                 f"{len(self.names)} participants")
+            if sizes.min() < 0:
+                raise ValueError(f"bulk.offsets: on {topic!r}, expected them rising")
+            if (bulk.senders == bulk.receivers).any():
+                raise ValueError(f"bulk.receivers: on {topic!r}, an agent does not message itself")
         if not np.isfinite(bulk.data).all():
             raise ValueError(f"bulk.data: on {topic!r}, holds NaN or inf")
+        return sizes
 
     def _arrives(self, sender: str, receiver: str, topic: str) -> bool:
         """Counts one message sent and draws its fate (under the lock)."""
@@ -248,6 +255,15 @@ class Channel:
     def collect(self, receiver: str, topic: str) -> dict[str, FloatArray]:
         """Takes the receiver's messages on `topic`, keyed by sender (a sender's newest wins)."""
         return {m.sender: m.payload for m in self.receive(receiver, topic)}
+
+    def collect_bulk(self, topic: str) -> dict[str, dict[str, FloatArray]]:
+        """`receive_bulk`, by receiver and then sender (a sender's newest wins)."""
+        bulk = self.receive_bulk(topic)
+        out: dict[str, dict[str, FloatArray]] = defaultdict(dict)
+        names, at = self.names, bulk.offsets
+        for k, (s, r) in enumerate(zip(bulk.senders.tolist(), bulk.receivers.tolist())):
+            out[names[r]][names[s]] = bulk.data[at[k]: at[k + 1]]
+        return out
 
     def set_faults(self, faults: Faults) -> None:
         """Replaces the fault model (before a run, or between runs)."""

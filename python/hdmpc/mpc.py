@@ -199,12 +199,6 @@ class MpcProblem:
         tail = np.repeat(moves[-1:], self.horizon - self.control_horizon, axis=0)
         return np.concatenate([moves, tail])
 
-    def lift_gradient(self, moves_gradient: FloatArray) -> FloatArray:
-        """An (N, n_u) `u_lin` whose cost on the free moves is `moves_gradient` (N_c, n_u)."""
-        out = np.zeros((self.horizon, *moves_gradient.shape[1:]))
-        out[: self.control_horizon] = moves_gradient
-        return out
-
     def reset(self) -> None:
         """Forget the previous plan (used by the fallback)."""
         self._qp.reset()

@@ -36,7 +36,7 @@ from __future__ import annotations
 from typing import Optional
 
 from .._validate import FloatArray, positive_float
-from ..batched import AdmmAgentSpec, AdmmGroup, CopyBlockSpec, PlanLayoutSpec
+from ..batched import AdmmAgentSpec, AdmmGroup, CopyBlockSpec
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
 from .distributed import CopyingAgent, DistributedController, LocalView
@@ -57,14 +57,7 @@ class AdmmAgent(CopyingAgent):
 
     def engine_spec(self) -> AdmmAgentSpec:
         index = self.channel.index
-        n = self.horizon
-
-        def layout(peer: str, codec_width: tuple[int, int, int]) -> PlanLayoutSpec:
-            return PlanLayoutSpec(index[peer], *codec_width)
-
-        def widths(codec: object) -> tuple[int, int, int]:
-            return codec.input_width, codec.state_width, codec.end_width  # type: ignore[attr-defined]
-
+        audience, sources = self.plan_layouts(self.horizon)
         return AdmmAgentSpec(
             index[self.name], self.local.qp, len(self.view.inputs), self.cost.r, "inputs" in self.owned,
             "states" in self.owned,
@@ -72,29 +65,13 @@ class AdmmAgent(CopyingAgent):
              for b in self.local.blocks],
             [(index[j], p) for j, p in self.cost.terminal.items()],
             [(index[j], lk.through_inputs, lk.through_states) for j, lk in self.view.out_links.items()],
-            [layout(j, widths(self.codec_to(j, n))) for j in self.audience()],
-            [layout(j, widths(self.codec_from(j, n))) for j in self.sources()])
-
-    def books(self) -> list[FloatArray]:
-        """The peers' plans of this sample, in the engine's source layouts."""
-        n = self.horizon
-        out = []
-        for j in self.sources():
-            plan = self.book[j]
-            out.append(self.codec_from(j, n).pack(plan.inputs, plan.states, plan.end))
-        return out
-
-    def take_back(self, plan: FloatArray, books: list[FloatArray]) -> None:
-        """The engine's plan and book at the end of the sample."""
-        self.plan = plan
-        n = self.horizon
-        for j, payload in zip(self.sources(), books):
-            self.book[j], _ = self.codec_from(j, n).unpack(payload, lambda moves: moves)
+            audience, sources)
 
 
 class Admm(DistributedController):
     name = "admm"
     iterative = True
+    group: AdmmGroup
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False) -> None:
@@ -108,28 +85,10 @@ class Admm(DistributedController):
         self.agents = [AdmmAgent(v, tuning, self.channel, self.penalty, self.terminal_weight)
                        for v in self.views]
         self.group = AdmmGroup(self.penalty, [a.engine_spec() for a in self.agents])
-        self._place = {a.name: k for k, a in enumerate(self.agents)}
-
-    def problems(self) -> list[AdmmGroup]:  # type: ignore[override]
-        return [self.group]
-
-    def active(self, agents: list[AdmmAgent]) -> list[bool]:
-        working = {a.name for a in agents}
-        return [a.name in working for a in self.agents]
-
-    def start(self, agents: list[AdmmAgent]) -> list[bool]:
-        """Step 2 for the group: the carried state shifted (or set up afresh), the peers'
-        plans handed over."""
-        for a in agents:
-            k, fresh = self._place[a.name], a.plan is None
-            if fresh:
-                self.group.reset(k)
-            self.group.start(k, fresh, a.x_hat, a.d_hat, a.x_s, a.u_s, a.books())
-        return self.active(agents)
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
-        (active,) = self.batch(self.start)
+        (active,) = self.batch(self.start_group)
         channel, group = self.channel, self.group
         p = 0
         while p < self.max_iterations:
@@ -143,10 +102,5 @@ class Admm(DistributedController):
             if self.lost_since(lost) or all(r <= e * eps2 and s <= e * eps2 for r, s, e in residuals):
                 break
         self.iterations.append(p)
-        self.batch(self.finish)
+        self.batch(self.finish_group)
         return self.apply()
-
-    def finish(self, agents: list[AdmmAgent]) -> None:
-        for a in agents:
-            k = self._place[a.name]
-            a.take_back(self.group.plan(k), self.group.books(k))

@@ -28,13 +28,14 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Optional, TypeVar, Union
 
 import numpy as np
 
 from .._validate import FloatArray, positive_float, positive_int
-from ..comm import Channel
+from ..batched import AdmmGroup, PlanLayoutSpec, SensitivityGroup
+from ..comm import Bulk, Channel
 from ..estimators import OffsetFreeEstimator
 from ..models import AdmissibleTarget, LinearModel, Link
 from ..mpc import ConicProgram, MpcProblem, SparseMatrix
@@ -49,14 +50,6 @@ TARGET_LAYER = "targets"
 def shift(plan: FloatArray) -> FloatArray:
     """The plan one sample later: drop the first row, repeat the last."""
     return np.vstack([plan[1:], plan[-1:]])
-
-
-def on_moves(per_step: FloatArray, moves: int) -> FloatArray:
-    """(N_c, w): a gradient on the N steps of a plan (N, w) seen from its N_c free moves (the
-    last free move is held over the remaining steps, so it collects their gradients)."""
-    if moves == len(per_step):
-        return per_step
-    return np.vstack([per_step[: moves - 1], per_step[moves - 1:].sum(axis=0, keepdims=True)])
 
 
 @dataclass(frozen=True)
@@ -189,10 +182,6 @@ class Prediction:
         x = self.phi @ x0 + self.gamma_moves @ moves[: self.control_horizon].ravel() + self.g @ c.ravel()
         return x.reshape(self.horizon, self.nx)
 
-    def through_c(self, state_gradient: FloatArray) -> FloatArray:
-        """(N, n_x): ∂/∂c_k of a cost with gradient `state_gradient` (N, n_x) on x_1..x_N."""
-        return (self.g.T @ state_gradient.ravel()).reshape(self.horizon, self.nx)
-
     def through_moves(self, state_gradient: FloatArray) -> FloatArray:
         """(N_c, n_u): the same gradient carried to the free moves."""
         return (self.gamma_moves.T @ state_gradient.ravel()).reshape(self.control_horizon, self.nu)
@@ -205,20 +194,12 @@ class LocalCost:
               + Σ_{j≠i} (x_iN − x_s,i)ᵀ P_ij (x_jN − x_s,j),
 
     so that Σ_i J_i is the centralized cost exactly (Q and R block-diagonal by agent, P the
-    centralized terminal weight, `terminal` its off-diagonal blocks). `state_gradient` is the
-    gradient of the centralized cost with respect to this agent's states, the others' held:
-    the cross terms enter it twice (once from each side's share)."""
+    centralized terminal weight, `terminal` its off-diagonal blocks). In the gradient of the
+    centralized cost with respect to this agent's states, the others' held, the cross terms
+    enter twice (once from each side's share: `cross_gradient`)."""
 
     def __init__(self, q: FloatArray, r: FloatArray, p: FloatArray, terminal: dict[str, FloatArray]) -> None:
         self.q, self.r, self.p, self.terminal = q, r, p, terminal
-
-    def state_gradient(self, states: FloatArray, x_s: FloatArray, ends: dict[str, FloatArray]) -> FloatArray:
-        """(N, n_x) gradient on x_1..x_N; `ends` the peers' terminal deviations x_jN − x_s,j."""
-        dx = states - x_s
-        grad = 2.0 * dx @ self.q
-        end = dx[-1] @ self.p + sum((p_ij @ ends[j] for j, p_ij in self.terminal.items()), np.zeros(len(x_s)))
-        grad[-1] = 2.0 * end
-        return grad
 
     def cross_gradient(self, ends: dict[str, FloatArray]) -> FloatArray:
         """(n_x,): ∂/∂x_iN of the terminal cross terms, both shares, the peers' ends held."""
@@ -381,6 +362,16 @@ class TargetLayer:
             if design.model.nx <= DENSE_TARGET_MAX_STATES else SteadyTargetQp(design))
         self.unreachable = 0
         """Samples whose set-point had no admissible steady state (the closest one was used)."""
+        nx = design.model.nx
+        rows = [np.concatenate([v.states, nx + np.asarray(v.inputs, dtype=np.int64)]
+                               + [np.concatenate([p.states, nx + np.asarray(p.inputs, dtype=np.int64)])
+                                  for p in v.peers.values()]).astype(np.int64) for v in views]
+        self._rows = np.concatenate(rows)
+        """Each agent's message: its rows of (x_s, u_s), then its peers', in the views' order."""
+        self._bulk = Bulk(np.full(len(views), channel.index[TARGET_LAYER], dtype=np.int64),
+                          np.array([channel.index[v.name] for v in views], dtype=np.int64),
+                          np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64),
+                          np.zeros(0))
 
     def publish(self, setpoint: FloatArray) -> None:
         g = self.design
@@ -392,11 +383,7 @@ class TargetLayer:
                     d[v.states] = received[v.name]
         x_s, u_s, unreachable = self.calculation.target(setpoint - g.tracked @ g.x_op, d)
         self.unreachable += unreachable
-        for v in self.views:
-            parts = [x_s[v.states], u_s[v.inputs]]
-            for p in v.peers.values():
-                parts += [x_s[p.states], u_s[p.inputs]]
-            self.channel.send(TARGET_LAYER, v.name, "targets", np.concatenate(parts))
+        self.channel.send_bulk("targets", replace(self._bulk, data=np.concatenate([x_s, u_s])[self._rows]))
 
 
 class DistributedAgent:
@@ -443,11 +430,12 @@ class DistributedAgent:
         if self.offset_free:
             self.channel.send(self.name, TARGET_LAYER, "disturbance", self.d_hat)
 
-    def receive_targets(self) -> None:
-        """x_s, u_s of this agent and of its peers, from the target layer (if the message is
-        lost: the last ones received, or the operating point before any)."""
+    def receive_targets(self, received: dict[str, FloatArray]) -> None:
+        """x_s, u_s of this agent and of its peers, from the target layer's message among
+        those `received` (if it was lost: the last ones received, or the operating point
+        before any)."""
         nx, nu = len(self.view.states), len(self.view.inputs)
-        payload = self.channel.collect(self.name, "targets").get(TARGET_LAYER)
+        payload = received.get(TARGET_LAYER)
         if payload is None:
             payload = getattr(self, "_targets", None)
             if payload is None:
@@ -539,6 +527,35 @@ class DistributedAgent:
         """Applies u_i(0) of the plan (`applied`)."""
         assert self.plan is not None
         return self.applied(self.plan[0])
+
+    # -- an engine's agent (`batched`) --------------------------------------------------------
+
+    def plan_layouts(self, moves: int) -> tuple[list[PlanLayoutSpec], list[PlanLayoutSpec]]:
+        """The plan messages' layouts to the audience and from the sources (inputs as `moves`
+        rows), with Channel indices."""
+        index = self.channel.index
+
+        def layout(peer: str, codec: PlanCodec) -> PlanLayoutSpec:
+            return PlanLayoutSpec(index[peer], codec.input_width, codec.state_width, codec.end_width)
+
+        return ([layout(j, self.codec_to(j, moves)) for j in self.audience()],
+                [layout(j, self.codec_from(j, moves)) for j in self.sources()])
+
+    def books(self) -> list[FloatArray]:
+        """The peers' plans of this sample, in the engine's source layouts (N input rows)."""
+        n = self.horizon
+        out = []
+        for j in self.sources():
+            plan = self.book[j]
+            out.append(self.codec_from(j, n).pack(plan.inputs, plan.states, plan.end))
+        return out
+
+    def take_back(self, plan: FloatArray, books: list[FloatArray]) -> None:
+        """The engine's plan and book at the end of the sample."""
+        self.plan = plan
+        n = self.horizon
+        for j, payload in zip(self.sources(), books):
+            self.book[j], _ = self.codec_from(j, n).unpack(payload, lambda moves: moves)
 
     def peer_value(self, owner: str, kind: str) -> FloatArray:
         """A peer's latest inputs or states x_0..x_N−1 (`kind`), as this agent last heard them."""
@@ -638,6 +655,34 @@ class DistributedController(Controller):
         order, and returns the group's result. In one process there is one group, all agents."""
         return [work([a for a in self.agents if not self.channel.down(a.name)])]
 
+    group: Optional[Union[AdmmGroup, SensitivityGroup]] = None
+    """The engine of a scheme whose agents compute in Rust (`batched`), else None."""
+
+    def mask(self, agents: Iterable[Any]) -> list[bool]:
+        """The engine's mask of `agents`, in the partition's order."""
+        names = {a.name for a in agents}
+        return [a.name in names for a in self.agents]
+
+    def start_group(self, agents: list[DistributedAgent]) -> list[bool]:
+        """Step 2 for an engine's agents: their sample, their peers' plans, the carried state
+        shifted (or set up afresh); returns their mask."""
+        assert self.group is not None
+        place = {a.name: k for k, a in enumerate(self.agents)}
+        for a in agents:
+            k, fresh = place[a.name], a.plan is None
+            if fresh:
+                self.group.reset(k)
+            self.group.start(k, fresh, a.x_hat, a.d_hat, a.x_s, a.u_s, a.books())
+        return self.mask(agents)
+
+    def finish_group(self, agents: list[DistributedAgent]) -> None:
+        """Every working agent takes its plan and book back from the engine."""
+        assert self.group is not None
+        place = {a.name: k for k, a in enumerate(self.agents)}
+        for a in agents:
+            k = place[a.name]
+            a.take_back(self.group.plan(k), self.group.books(k))
+
     def begin_sample(self, y: FloatArray, setpoint: FloatArray) -> None:
         """Estimates, reports to the target layer, targets, and the peers' plans shifted. An
         agent back from an outage starts afresh (estimator restarted, plans from the targets)."""
@@ -648,13 +693,16 @@ class DistributedController(Controller):
             a.was_down = down
         self.phase(lambda a: a.measure(y[a.view.outputs]))
         self.targets.publish(setpoint)
-        self.phase(lambda a: (a.receive_targets(), a.start_book()))
+        targets = self.channel.collect_bulk("targets")
+        self.phase(lambda a: (a.receive_targets(targets.get(a.name, {})), a.start_book()))
 
     @staticmethod
     def iteration_limits(max_iterations: int, tolerance: float) -> tuple[int, float]:
         return positive_int("max_iterations", max_iterations), positive_float("tolerance", tolerance)
 
     def problems(self) -> Sequence[Any]:
+        if self.group is not None:
+            return [self.group]
         return [p for a in self.agents for p in a.problems()]
 
     def reset(self) -> None:

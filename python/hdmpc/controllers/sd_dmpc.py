@@ -53,102 +53,36 @@ from __future__ import annotations
 
 from typing import Optional
 
-import numpy as np
-
 from .._validate import FloatArray, positive_float
+from ..batched import SensitivityAgentSpec, SensitivityGroup
 from ..comm import Channel
 from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import DistributedAgent, DistributedController, LocalView, Prediction, on_moves
+from .distributed import DistributedAgent, DistributedController, LocalView
 
 
 class SensitivityAgent(DistributedAgent):
+    """Agent i: its estimator, targets and peers' plans here; its QP, prediction and
+    sensitivities in the group's engine (`batched.SensitivityGroup`)."""
+
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, offset_free: bool,
                  terminal_weight: Optional[FloatArray]) -> None:
         super().__init__(view, tuning, channel, offset_free, terminal_weight)
         self.qp = tuning.problem(view.local, p=self.cost.p)
-        self.moves = self.qp.control_horizon
-        m = view.local.model
-        self.prediction = Prediction(m.a, m.b, tuning.horizon, self.moves)
-        self.step = 0.0
 
     def problems(self) -> list[MpcProblem]:
         return [self.qp]
 
-    def start(self) -> None:
-        self.plan = self.own_start()
-        self.sensitivities: dict[str, FloatArray] = {}
-        self.state_sensitivity = np.zeros((self.horizon, len(self.view.states)))
-        self._predict()
-        self._send_plan(step=None)
-
-    def _predict(self) -> None:
-        assert self.plan is not None
-        self.states = self.prediction.states(self.x_hat, self.plan, self.coupling())
-
-    def _send_plan(self, step: Optional[float]) -> None:
-        """The plan's free moves, states and terminal deviation, as each peer uses them, and,
-        inside the iteration, the step just taken."""
-        assert self.plan is not None
-        extra = () if step is None else (1,)
-        trajectory, end = self.state_trajectory(self.states), self.states[-1] - self.x_s
-        for j in self.audience():
-            codec = self.codec_to(j, self.moves, extra)
-            tail = () if step is None else [np.array([step])]
-            self.channel.send(self.name, j, "plan", codec.pack(self.plan, trajectory, end, tail))
-
-    def receive_plans(self, with_step: bool) -> float:
-        """Takes the peers' newest plans; returns the largest step among them (0 if none)."""
-        largest = 0.0
-        extra = (1,) if with_step else ()
-        for j, payload in self.channel.collect(self.name, "plan").items():
-            plan, tail = self.codec_from(j, self.moves, extra).unpack(payload, self.qp.expand)
-            self.book[j] = plan
-            if tail:
-                largest = max(largest, float(tail[0][0]))
-        return largest
-
-    def send_sensitivities(self) -> None:
-        """∂(J_i + s_iᵀX_i)/∂(each in-neighbour's coupling variables), through i's dynamics, at
-        the peers' newest plans."""
-        self._predict()
-        gradient = self.cost.state_gradient(self.states, self.x_s, self.ends()) + self.state_sensitivity
-        by_c = self.prediction.through_c(gradient)
-        for j, link in self.view.in_links.items():
-            parts = []
-            if link.through_inputs:
-                parts.append(on_moves(by_c @ link.b, self.moves).ravel())
-            if link.through_states:
-                parts.append((by_c[1:] @ link.a).ravel())
-            self.channel.send(self.name, j, "sensitivity", np.concatenate(parts))
-
-    def improve(self, damping: float) -> float:
-        """One sensitivity-augmented local QP; returns the own step size (∞-norm)."""
-        assert self.plan is not None
-        self.sensitivities.update(self.channel.collect(self.name, "sensitivity"))
-        nu, nx = len(self.view.inputs), len(self.view.states)
-        on_inputs = np.zeros((self.moves, nu))
-        on_states = np.zeros((self.horizon, nx))
-        for k, payload in self.sensitivities.items():
-            link = self.view.out_links[k]
-            at = 0
-            if link.through_inputs:
-                at = self.moves * nu
-                on_inputs += payload[:at].reshape(self.moves, nu)
-            if link.through_states:
-                on_states[:-1] += payload[at:].reshape(self.horizon - 1, nx)
-        self.state_sensitivity = on_states
-        cross = on_states.copy()
-        cross[-1] += self.cost.cross_gradient(self.ends())
-        moves_gradient = on_inputs + self.prediction.through_moves(cross)
-        new = self.qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=self.coupling().ravel(),
-                            u_lin=self.qp.lift_gradient(moves_gradient).ravel()).inputs
-        updated = (1.0 - damping) * self.plan + damping * new
-        self.step = float(np.abs(updated - self.plan).max())
-        self.plan = updated
-        self._predict()
-        self._send_plan(self.step)
-        return self.step
+    def engine_spec(self) -> SensitivityAgentSpec:
+        index = self.channel.index
+        audience, sources = self.plan_layouts(self.qp.control_horizon)
+        return SensitivityAgentSpec(
+            index[self.name], self.qp, self.cost.q, self.cost.p,
+            [(index[j], p) for j, p in self.cost.terminal.items()],
+            [(index[j], lk.b if lk.through_inputs else None, lk.a if lk.through_states else None)
+             for j, lk in self.view.in_links.items()],
+            [(index[j], lk.through_inputs, lk.through_states) for j, lk in self.view.out_links.items()],
+            audience, sources)
 
 
 class SensitivityDrivenDmpc(DistributedController):
@@ -158,37 +92,44 @@ class SensitivityDrivenDmpc(DistributedController):
     default_control_horizon = 3
     iterative = True
     offset_free = False
+    group: SensitivityGroup
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
                  tolerance: float = 1e-6, damping: float = 0.25, threads: bool = False) -> None:
-        """`threads=True` solves the agents' QPs of every iteration in parallel threads."""
-        super().__init__(design, tuning, threads, terminal="coupled")
+        """`threads=True` solves the agents' QPs of every iteration in parallel (Rust threads,
+        one per core)."""
+        super().__init__(design, tuning, False, terminal="coupled")
+        self.parallel = bool(threads)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.damping = positive_float("damping", damping)
         if self.damping > 1:
             raise ValueError(f"damping: expected a value in (0, 1], got {damping}")
         self.agents = [SensitivityAgent(v, tuning, self.channel, self.offset_free, self.terminal_weight)
                        for v in self.views]
+        self.group = SensitivityGroup([a.engine_spec() for a in self.agents])
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
-        self.phase(lambda a: a.start())
-        self.phase(lambda a: a.receive_plans(with_step=False))
-        active = list(self.agents)
+        (working,) = self.batch(self.start_group)
+        channel, group = self.channel, self.group
+        channel.send_bulk("plan", group.announce(working))
+        group.receive_plans(working, channel.receive_bulk("plan"), with_step=False)
+        active = working
         p = 0
-        while active and p < self.max_iterations:
-            lost = self.channel.lost_in_sample
-            self.phase(lambda a: a.send_sensitivities(), active)
-            self.phase(lambda a: a.improve(self.damping), active)
-            working = [a for a in self.agents if not self.channel.down(a.name)]
-            received = self.phase(lambda a: a.receive_plans(with_step=True), working)
-            moved = {id(a) for a in active}
-            active = [a for a, r in zip(working, received)
-                      if max(r, a.step if id(a) in moved else 0.0) >= self.tolerance]
+        while any(active) and p < self.max_iterations:
+            lost = channel.lost_in_sample
+            channel.send_bulk("sensitivity", group.sensitivities(active))
+            sensitivities = channel.receive_bulk("sensitivity")
+            steps, plans = group.improve(active, sensitivities, self.damping, self.parallel)
+            channel.send_bulk("plan", plans)
+            received = group.receive_plans(working, channel.receive_bulk("plan"), with_step=True)
+            active = [w and max(r, s if moved else 0.0) >= self.tolerance
+                      for w, moved, r, s in zip(working, active, received, steps)]
             p += 1
             if self.lost_since(lost):
                 break
         self.iterations.append(p)
+        self.batch(self.finish_group)
         return self.apply()
 
 

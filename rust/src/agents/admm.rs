@@ -8,12 +8,12 @@
 //! of its model), with ρ/2‖·‖² on copies and on its own copied variables built into the QP; the
 //! multipliers, consensus values and references enter each solve as a linear term.
 
+use super::group::{Group, Member};
+use super::peers::{Book, Counters, PlanLayout, Sample};
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
 use crate::qp::{Form, MpcParams, MpcSpec, QpSolver, SolverOptions};
 use nalgebra::DMatrix;
-use rayon::prelude::*;
-use std::collections::HashMap;
 use std::ops::Range;
 
 /// An agent's local copy of an in-neighbour's inputs u_j,0..u_j,N−1 or states x_j,0..x_j,N−1.
@@ -23,22 +23,6 @@ pub struct CopyBlock {
     pub states: bool,
     /// Its columns among the QP's inputs (the agent's own inputs come first).
     pub columns: Range<usize>,
-}
-
-/// The layout of a plan message between the agent and `peer`: widths of the inputs (N rows),
-/// the states x_0..x_N−1 (N rows) and the terminal deviation x_N − x_s; 0 where absent.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct PlanLayout {
-    pub peer: usize,
-    pub inputs: usize,
-    pub states: usize,
-    pub end: usize,
-}
-
-impl PlanLayout {
-    fn size(&self, horizon: usize) -> usize {
-        horizon * (self.inputs + self.states) + self.end
-    }
 }
 
 /// An out-neighbour that copies this agent's inputs and/or states (what its copies hold).
@@ -67,37 +51,9 @@ pub struct AdmmAgentSpec {
     pub sources: Vec<PlanLayout>,
 }
 
-/// A peer's consensus values as this agent last heard them.
-#[derive(Clone, Debug, Default)]
-struct PeerBook {
-    inputs: Vec<f64>,
-    states: Vec<f64>,
-    end: Vec<f64>,
-}
-
-/// Solver counts of one agent.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Counters {
-    pub solves: u64,
-    pub iterations: u64,
-    pub solve_time_s: f64,
-    pub fallbacks: u64,
-    pub soft_violations: u64,
-}
-
-impl Counters {
-    fn add(&mut self, other: &Self) {
-        self.solves += other.solves;
-        self.iterations += other.iterations;
-        self.solve_time_s += other.solve_time_s;
-        self.fallbacks += other.fallbacks;
-        self.soft_violations += other.soft_violations;
-    }
-}
-
 /// One agent: its QP, its iteration state (carried from sample to sample, shifted) and what it
 /// heard of its peers.
-struct Agent {
+pub struct AdmmAgent {
     spec: AdmmAgentSpec,
     solver: QpSolver,
     a: DMatrix<f64>,
@@ -110,10 +66,7 @@ struct Agent {
     u_max: Vec<f64>,
     block_source: Vec<usize>,
     terminal_source: Vec<usize>,
-    x_hat: Vec<f64>,
-    d_hat: Vec<f64>,
-    x_s: Vec<f64>,
-    u_s: Vec<f64>,
+    sample: Sample,
     started: bool,
     plan: Vec<f64>,
     /// x_1..x_N of the last solve.
@@ -125,19 +78,19 @@ struct Agent {
     y_inputs: Vec<f64>,
     y_states: Vec<f64>,
     y_copies: Vec<Vec<f64>>,
-    book: Vec<PeerBook>,
+    book: Book,
     counters: Counters,
+    rho: f64,
 }
 
-fn position(layouts: &[PlanLayout], peer: usize, what: &'static str) -> Result<usize> {
-    layouts
-        .iter()
-        .position(|l| l.peer == peer)
-        .ok_or_else(|| HdmpcError::invalid(what, format!("a source layout for agent {peer}")))
-}
-
-impl Agent {
-    fn new(spec: AdmmAgentSpec, model: &MpcSpec, solver: QpSolver, nu: usize) -> Result<Self> {
+impl AdmmAgent {
+    fn new(
+        spec: AdmmAgentSpec,
+        model: &MpcSpec,
+        solver: QpSolver,
+        nu: usize,
+        rho: f64,
+    ) -> Result<Self> {
         let (a, b) = (model.a.clone(), model.b.clone());
         let (horizon, nx, width) = (model.horizon, a.nrows(), b.ncols());
         if nu == 0 || nu > width || spec.r.shape() != (nu, nu) {
@@ -154,15 +107,16 @@ impl Agent {
                 ));
             }
         }
+        let book = Book::new(spec.sources.clone(), horizon);
         let block_source = spec
             .blocks
             .iter()
-            .map(|b| position(&spec.sources, b.owner, "sources"))
+            .map(|b| book.source(b.owner, "sources"))
             .collect::<Result<Vec<_>>>()?;
         let terminal_source = spec
             .terminal
             .iter()
-            .map(|(j, _)| position(&spec.sources, *j, "sources"))
+            .map(|(j, _)| book.source(*j, "sources"))
             .collect::<Result<Vec<_>>>()?;
         let u_min = model.u_min.as_slice()[..nu].to_vec();
         let u_max = model.u_max.as_slice()[..nu].to_vec();
@@ -171,7 +125,6 @@ impl Agent {
             .iter()
             .map(|b| vec![0.0; horizon * b.columns.len()])
             .collect();
-        let book = vec![PeerBook::default(); spec.sources.len()];
         Ok(Self {
             spec,
             solver,
@@ -185,10 +138,7 @@ impl Agent {
             u_max,
             block_source,
             terminal_source,
-            x_hat: vec![0.0; nx],
-            d_hat: vec![0.0; nx],
-            x_s: vec![0.0; nx],
-            u_s: vec![0.0; nu],
+            sample: Sample::zeros(nx, nu),
             started: false,
             plan: vec![0.0; horizon * nu],
             states: vec![0.0; horizon * nx],
@@ -200,18 +150,19 @@ impl Agent {
             y_copies,
             book,
             counters: Counters::default(),
+            rho,
         })
     }
 
     /// x_0..x_N−1 of the plan: what peers copy of this agent's states.
     fn trajectory(&self) -> Vec<f64> {
-        let mut out = self.x_hat.clone();
+        let mut out = self.sample.x_hat.clone();
         out.extend_from_slice(&self.states[..(self.horizon - 1) * self.nx]);
         out
     }
 
     fn peer_value(&self, block: usize) -> &[f64] {
-        let book = &self.book[self.block_source[block]];
+        let book = &self.book.plans[self.block_source[block]];
         if self.spec.blocks[block].states {
             &book.states
         } else {
@@ -220,23 +171,15 @@ impl Agent {
     }
 
     fn start(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        if books.len() != self.spec.sources.len() {
-            return Err(HdmpcError::dimension(
-                "books",
-                format!("{} peer plans", self.spec.sources.len()),
-                format!("{}", books.len()),
-            ));
-        }
-        for (k, payload) in books.iter().enumerate() {
-            self.book[k] = self.unpack(k, payload)?;
-        }
+        self.book.load(books)?;
         let (n, nx, nu) = (self.horizon, self.nx, self.nu);
         if fresh || !self.started {
             // The steady target held, inside the input limits (a target may lie outside them).
+            let u_s = &self.sample.u_s;
             self.plan = (0..n * nu)
-                .map(|k| self.u_s[k % nu].clamp(self.u_min[k % nu], self.u_max[k % nu]))
+                .map(|k| u_s[k % nu].clamp(self.u_min[k % nu], self.u_max[k % nu]))
                 .collect();
-            self.states = (0..n * nx).map(|k| self.x_s[k % nx]).collect();
+            self.states = (0..n * nx).map(|k| self.sample.x_s[k % nx]).collect();
             self.z_inputs = if self.spec.owns_inputs {
                 self.plan.clone()
             } else {
@@ -267,31 +210,13 @@ impl Agent {
         Ok(())
     }
 
-    fn unpack(&self, source: usize, payload: &[f64]) -> Result<PeerBook> {
-        let l = self.spec.sources[source];
-        let n = self.horizon;
-        if payload.len() != l.size(n) {
-            return Err(HdmpcError::dimension(
-                "payload",
-                format!("({},) from agent {}", l.size(n), l.peer),
-                format!("({},)", payload.len()),
-            ));
-        }
-        let (inputs, rest) = payload.split_at(n * l.inputs);
-        let (states, end) = rest.split_at(n * l.states);
-        Ok(PeerBook {
-            inputs: inputs.to_vec(),
-            states: states.to_vec(),
-            end: end.to_vec(),
-        })
-    }
-
     /// Step a: the local QP with every linear term of this iteration.
-    fn solve(&mut self, rho: f64) -> Result<()> {
+    fn solve(&mut self) -> Result<()> {
+        let rho = self.rho;
         let (n, nx, nu, w) = (self.horizon, self.nx, self.nu, self.width);
         let mut lin = vec![0.0; n * w];
         let mut lin_x = vec![0.0; n * nx];
-        let ur = self.spec.r.transpose() * nalgebra::DVector::from_column_slice(&self.u_s);
+        let ur = self.spec.r.transpose() * nalgebra::DVector::from_column_slice(&self.sample.u_s);
         for k in 0..n {
             for i in 0..nu {
                 let mut v = -2.0 * ur[i];
@@ -307,7 +232,7 @@ impl Agent {
                 for i in 0..nx {
                     let at = (k + 1) * nx + i;
                     lin_x[k * nx + i] +=
-                        self.y_states[at] - rho * self.z_states[at] + rho * self.x_s[i];
+                        self.y_states[at] - rho * self.z_states[at] + rho * self.sample.x_s[i];
                 }
             }
         }
@@ -321,7 +246,7 @@ impl Agent {
             }
         }
         for ((_, p_ij), &src) in self.spec.terminal.iter().zip(&self.terminal_source) {
-            let end = nalgebra::DVector::from_column_slice(&self.book[src].end);
+            let end = nalgebra::DVector::from_column_slice(&self.book.plans[src].end);
             let g = p_ij * end * 2.0;
             for i in 0..nx {
                 lin_x[(n - 1) * nx + i] += g[i];
@@ -329,20 +254,14 @@ impl Agent {
         }
         self.add_through_inputs(&lin_x, &mut lin);
         let params = MpcParams {
-            x0: self.x_hat.clone(),
-            x_ref: self.x_s.clone(),
-            c: self.d_hat.clone(),
+            x0: self.sample.x_hat.clone(),
+            x_ref: self.sample.x_s.clone(),
+            c: self.sample.d_hat.clone(),
             u_lin: lin,
             ..Default::default()
         };
         let sol = self.solver.solve(&params)?;
-        self.counters.add(&Counters {
-            solves: 1,
-            iterations: u64::from(sol.iterations),
-            solve_time_s: sol.solve_time_s,
-            fallbacks: u64::from(sol.fallback),
-            soft_violations: u64::from(sol.violates_soft_bounds()),
-        });
+        self.counters.record(&sol);
         for k in 0..n {
             self.plan[k * nu..(k + 1) * nu].copy_from_slice(&sol.inputs[k * w..k * w + nu]);
         }
@@ -382,7 +301,8 @@ impl Agent {
 
     /// Step b: z ← the mean of the own value and the copies received; returns (r², s²,
     /// entries summed).
-    fn average(&mut self, rho: f64, received: &[(usize, &[f64])]) -> Result<[f64; 3]> {
+    fn average(&mut self, received: &[(usize, &[f64])]) -> Result<[f64; 3]> {
+        let rho = self.rho;
         let (n, nx, nu) = (self.horizon, self.nx, self.nu);
         let mut inputs: Vec<&[f64]> = Vec::new();
         let mut states: Vec<&[f64]> = Vec::new();
@@ -425,7 +345,7 @@ impl Agent {
 
     /// The consensus values (with the terminal deviation) for one peer of the audience.
     fn consensus_for(&self, layout: &PlanLayout, trajectory: &[f64]) -> Vec<f64> {
-        let mut out = Vec::with_capacity(layout.size(self.horizon));
+        let mut out = Vec::with_capacity(layout.size(self.horizon, self.horizon, 0));
         if layout.inputs > 0 {
             out.extend_from_slice(if self.spec.owns_inputs {
                 &self.z_inputs
@@ -442,16 +362,17 @@ impl Agent {
         }
         if layout.end > 0 {
             let last = &self.states[(self.horizon - 1) * self.nx..];
-            out.extend(last.iter().zip(&self.x_s).map(|(x, s)| x - s));
+            out.extend(last.iter().zip(&self.sample.x_s).map(|(x, s)| x - s));
         }
         out
     }
 
     /// Step c, after the owners' consensus values arrived.
-    fn update_duals(&mut self, rho: f64, received: &[(usize, &[f64])]) -> Result<()> {
+    fn update_duals(&mut self, received: &[(usize, &[f64])]) -> Result<()> {
+        let rho = self.rho;
         for &(sender, payload) in received {
-            let source = position(&self.spec.sources, sender, "consensus")?;
-            self.book[source] = self.unpack(source, payload)?;
+            let source = self.book.source(sender, "consensus")?;
+            self.book.read(source, payload, self.horizon, 0)?;
         }
         if self.spec.owns_inputs {
             for ((y, u), z) in self.y_inputs.iter_mut().zip(&self.plan).zip(&self.z_inputs) {
@@ -482,13 +403,6 @@ impl Agent {
             }
         }
         Ok(())
-    }
-
-    fn book_payloads(&self) -> Vec<Vec<f64>> {
-        self.book
-            .iter()
-            .map(|b| [b.inputs.as_slice(), &b.states, &b.end].concat())
-            .collect()
     }
 }
 
@@ -522,27 +436,43 @@ fn consensus(rho: f64, own: &[f64], copies: &[&[f64]], z: &mut [f64], out: &mut 
     z.copy_from_slice(&mean);
 }
 
-/// The ADMM agents of one group.
-pub struct AdmmGroup {
-    rho: f64,
-    agents: Vec<Agent>,
-    local: HashMap<usize, usize>,
-}
-
-impl AdmmGroup {
-    pub fn new(rho: f64) -> Result<Self> {
-        if !(rho.is_finite() && rho > 0.0) {
-            return Err(HdmpcError::invalid("penalty", "a finite ρ > 0"));
-        }
-        Ok(Self {
-            rho,
-            agents: Vec::new(),
-            local: HashMap::new(),
-        })
+impl Member for AdmmAgent {
+    fn index(&self) -> usize {
+        self.spec.index
     }
 
+    fn sample_mut(&mut self) -> &mut Sample {
+        &mut self.sample
+    }
+
+    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
+        self.start(fresh, books)
+    }
+
+    fn plan(&self) -> &[f64] {
+        &self.plan
+    }
+
+    fn book(&self) -> &Book {
+        &self.book
+    }
+
+    fn restart(&mut self) {
+        self.solver.reset();
+        self.started = false;
+    }
+
+    fn counters(&self) -> &Counters {
+        &self.counters
+    }
+}
+
+/// The ADMM agents of one group.
+pub type AdmmGroup = Group<AdmmAgent>;
+
+impl Group<AdmmAgent> {
     /// Adds an agent whose local QP is `model` (own inputs first, `nu` of them, then the
-    /// copies' columns; the ρ/2 penalties built into its weights).
+    /// copies' columns; the ρ/2 penalties built into its weights), `rho` its penalty.
     pub fn add(
         &mut self,
         spec: AdmmAgentSpec,
@@ -550,146 +480,45 @@ impl AdmmGroup {
         form: Form,
         options: &SolverOptions,
         nu: usize,
+        rho: f64,
     ) -> Result<()> {
-        if self.local.contains_key(&spec.index) {
-            return Err(HdmpcError::invalid(
-                "index",
-                format!("a new agent, {} is here", spec.index),
-            ));
+        if !(rho.is_finite() && rho > 0.0) {
+            return Err(HdmpcError::invalid("penalty", "a finite ρ > 0"));
         }
         let solver = QpSolver::build(model, form, options)?;
-        let agent = Agent::new(spec, model, solver, nu)?;
-        self.local.insert(agent.spec.index, self.agents.len());
-        self.agents.push(agent);
-        Ok(())
+        self.insert(AdmmAgent::new(spec, model, solver, nu, rho)?)
     }
 
-    pub fn len(&self) -> usize {
-        self.agents.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.agents.is_empty()
-    }
-
-    fn agent(&mut self, k: usize) -> Result<&mut Agent> {
-        let n = self.agents.len();
-        self.agents
-            .get_mut(k)
-            .ok_or_else(|| HdmpcError::invalid("agent", format!("an agent of the group, < {n}")))
-    }
-
-    /// Agent k's sample: estimates, targets, and its peers' plans (`books`, one payload per
-    /// source in its layout). `fresh`: no plan yet (first sample, or back from an outage).
-    #[allow(clippy::too_many_arguments)]
-    pub fn start(
-        &mut self,
-        k: usize,
-        fresh: bool,
-        x_hat: &[f64],
-        d_hat: &[f64],
-        x_s: &[f64],
-        u_s: &[f64],
-        books: &[&[f64]],
-    ) -> Result<()> {
-        let a = self.agent(k)?;
-        for (arg, src, dst) in [
-            ("x_hat", x_hat, &mut a.x_hat),
-            ("d_hat", d_hat, &mut a.d_hat),
-            ("x_s", x_s, &mut a.x_s),
-            ("u_s", u_s, &mut a.u_s),
-        ] {
-            if src.len() != dst.len() || src.iter().any(|v| !v.is_finite()) {
-                return Err(HdmpcError::invalid(
-                    arg,
-                    format!("{} finite values", dst.len()),
-                ));
-            }
-            dst.copy_from_slice(src);
-        }
-        a.start(fresh, books)
-    }
-
-    fn check_active(&self, active: &[bool]) -> Result<()> {
-        if active.len() != self.agents.len() {
-            return Err(HdmpcError::dimension(
-                "active",
-                format!("({},)", self.agents.len()),
-                format!("({},)", active.len()),
-            ));
-        }
-        Ok(())
-    }
-
-    /// Step a for the working agents (`parallel`: on rayon's threads, worth it once the
-    /// group's solves outweigh waking them); the copies for their owners.
-    pub fn solve(&mut self, active: &[bool], parallel: bool) -> Result<Bulk> {
-        self.check_active(active)?;
-        let rho = self.rho;
-        if parallel {
-            self.agents
-                .par_iter_mut()
-                .zip(active.par_iter())
-                .filter(|(_, &on)| on)
-                .try_for_each(|(a, _)| a.solve(rho))?;
-        } else {
-            self.agents
-                .iter_mut()
-                .zip(active)
-                .filter(|(_, &on)| on)
-                .try_for_each(|(a, _)| a.solve(rho))?;
-        }
-        let mut out = Bulk::default();
-        for a in self.working(active) {
-            let mut owners: Vec<usize> = a.spec.blocks.iter().map(|b| b.owner).collect();
-            owners.dedup();
-            let mut seen = Vec::new();
-            for o in owners {
-                if !seen.contains(&o) {
-                    seen.push(o);
-                    out.push(a.spec.index, o, a.copies_to(o));
+    /// Step a for the agents in `mask`; the copies for their owners.
+    pub fn solve(&mut self, mask: &[bool], parallel: bool) -> Result<Bulk> {
+        self.each(mask, parallel, AdmmAgent::solve)?;
+        self.gather(mask, |a, out| {
+            let mut owners: Vec<usize> = Vec::new();
+            for b in &a.spec.blocks {
+                if !owners.contains(&b.owner) {
+                    owners.push(b.owner);
                 }
             }
-        }
-        Ok(out)
-    }
-
-    fn working<'a>(&'a self, active: &'a [bool]) -> impl Iterator<Item = &'a Agent> {
-        self.agents
-            .iter()
-            .zip(active)
-            .filter(|(_, &on)| on)
-            .map(|(a, _)| a)
-    }
-
-    /// The messages of `bulk` for each agent of the group, in the bulk's order.
-    fn inboxes<'b>(&self, bulk: &'b Bulk) -> Vec<Vec<(usize, &'b [f64])>> {
-        let mut out = vec![Vec::new(); self.agents.len()];
-        for k in 0..bulk.len() {
-            let (sender, receiver, data) = bulk.message(k);
-            if let Some(&local) = self.local.get(&receiver) {
-                out[local].push((sender, data));
+            for o in owners {
+                out.push(a.spec.index, o, a.copies_to(o));
             }
-        }
-        out
+        })
     }
 
-    /// Step b for the working agents: (r², s², entries) each, and the consensus values for
+    /// Step b for the agents in `mask`: (r², s², entries) each, and the consensus values for
     /// their audiences.
-    pub fn average(&mut self, active: &[bool], copies: &Bulk) -> Result<(Vec<[f64; 3]>, Bulk)> {
-        self.check_active(active)?;
+    pub fn average(&mut self, mask: &[bool], copies: &Bulk) -> Result<(Vec<[f64; 3]>, Bulk)> {
+        self.check(mask)?;
         let inboxes = self.inboxes(copies);
-        let rho = self.rho;
         let residuals = self
             .agents
             .iter_mut()
-            .zip(active)
+            .zip(mask)
             .zip(&inboxes)
             .filter(|((_, &on), _)| on)
-            .map(|((a, _), inbox)| a.average(rho, inbox))
+            .map(|((a, _), inbox)| a.average(inbox))
             .collect::<Result<Vec<_>>>()?;
-        let mut out = Bulk::default();
-        for a in self.working(active) {
+        let out = self.gather(mask, |a, out| {
             let trajectory = a.trajectory();
             for layout in &a.spec.audience {
                 out.push(
@@ -698,46 +527,19 @@ impl AdmmGroup {
                     a.consensus_for(layout, &trajectory),
                 );
             }
-        }
+        })?;
         Ok((residuals, out))
     }
 
-    /// Step c for the working agents.
-    pub fn update_duals(&mut self, active: &[bool], consensus: &Bulk) -> Result<()> {
-        self.check_active(active)?;
+    /// Step c for the agents in `mask`.
+    pub fn update_duals(&mut self, mask: &[bool], consensus: &Bulk) -> Result<()> {
+        self.check(mask)?;
         let inboxes = self.inboxes(consensus);
-        let rho = self.rho;
-        for ((a, &on), inbox) in self.agents.iter_mut().zip(active).zip(&inboxes) {
+        for ((a, &on), inbox) in self.agents.iter_mut().zip(mask).zip(&inboxes) {
             if on {
-                a.update_duals(rho, inbox)?;
+                a.update_duals(inbox)?;
             }
         }
         Ok(())
-    }
-
-    /// Agent k's plan (N, n_u) of own inputs, row-major.
-    pub fn plan(&self, k: usize) -> Option<&[f64]> {
-        self.agents.get(k).map(|a| a.plan.as_slice())
-    }
-
-    /// Agent k's peers' plans, one payload per source in its layout.
-    pub fn books(&self, k: usize) -> Option<Vec<Vec<f64>>> {
-        self.agents.get(k).map(Agent::book_payloads)
-    }
-
-    /// Forgets agent k's fallback plan (it restarts).
-    pub fn reset(&mut self, k: usize) -> Result<()> {
-        let a = self.agent(k)?;
-        a.solver.reset();
-        a.started = false;
-        Ok(())
-    }
-
-    pub fn counters(&self) -> Counters {
-        let mut total = Counters::default();
-        for a in &self.agents {
-            total.add(&a.counters);
-        }
-        total
     }
 }

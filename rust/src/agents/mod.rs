@@ -5,8 +5,12 @@
 
 pub mod admm;
 mod bulk;
+mod group;
+pub mod peers;
+pub mod sensitivity;
 
 pub use bulk::Bulk;
+pub use group::{Group, Member};
 
 /// Drops the first row of a row-major (rows, `width`) buffer and repeats the last: a plan one
 /// sample later.

@@ -2,7 +2,9 @@
 
 use super::convert::{matrix, py_rows, values, IntoPyResult, Mat};
 use super::qp::MpcQp;
-use crate::agents::admm::{AdmmAgentSpec, AdmmGroup as Group, CopiedBy, CopyBlock, PlanLayout};
+use crate::agents::admm::{AdmmAgentSpec, AdmmGroup as Admm, CopiedBy, CopyBlock};
+use crate::agents::peers::PlanLayout;
+use crate::agents::sensitivity::{InLink, SensitivityAgentSpec, SensitivityGroup as Sensitivity};
 use crate::agents::Bulk;
 use crate::error::HdmpcError;
 use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2};
@@ -49,21 +51,98 @@ fn bulk_out<'py>(py: Python<'py>, b: &Bulk) -> BulkArrays<'py> {
     )
 }
 
-/// The ADMM agents of one group (`hdmpc.controllers.admm`): their local QPs, multipliers,
-/// consensus values and copies; steps a–c of the algorithm box for all of them per call, the
-/// local QPs solved in parallel without the GIL.
-#[pyclass(module = "hdmpc._core")]
-pub struct AdmmGroup {
-    inner: Group,
+fn layout((peer, inputs, states, end): (usize, usize, usize, usize)) -> PlanLayout {
+    PlanLayout {
+        peer,
+        inputs,
+        states,
+        end,
+    }
 }
 
-#[pymethods]
-impl AdmmGroup {
+fn layouts(v: Vec<(usize, usize, usize, usize)>) -> Vec<PlanLayout> {
+    v.into_iter().map(layout).collect()
+}
+
+fn out_of_group(k: usize) -> PyErr {
+    super::convert::to_py_err(HdmpcError::invalid(
+        "k",
+        format!("an agent of the group (got {k})"),
+    ))
+}
+
+/// The methods every group binding has (`crate::agents::Group`), and its own ones.
+macro_rules! group_class {
+    ($name:ident, { $($own:tt)* }) => {
+        #[pymethods]
+        impl $name {
+            fn __len__(&self) -> usize {
+                self.inner.len()
+            }
+
+            /// Agent k's sample (k: its place in the group): estimates, targets, peers' plans.
+            #[allow(clippy::too_many_arguments)]
+            fn start(
+                &mut self,
+                k: usize,
+                fresh: bool,
+                x_hat: PyReadonlyArray1<'_, f64>,
+                d_hat: PyReadonlyArray1<'_, f64>,
+                x_s: PyReadonlyArray1<'_, f64>,
+                u_s: PyReadonlyArray1<'_, f64>,
+                books: Vec<PyReadonlyArray1<'_, f64>>,
+            ) -> PyResult<()> {
+                let books: Vec<Vec<f64>> = books.iter().map(values).collect();
+                let refs: Vec<&[f64]> = books.iter().map(Vec::as_slice).collect();
+                self.inner
+                    .start(k, fresh, &values(&x_hat), &values(&d_hat), &values(&x_s), &values(&u_s), &refs)
+                    .py()
+            }
+
+            /// Agent k's plan of own inputs, (N, n_u).
+            fn plan<'py>(&self, py: Python<'py>, k: usize, nu: usize) -> PyResult<Mat<'py>> {
+                let plan = self.inner.plan(k).ok_or_else(|| out_of_group(k))?;
+                py_rows(py, plan, nu)
+            }
+
+            /// Agent k's peers' plans as it last heard them, one payload per source.
+            fn books<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
+                let books = self.inner.books(k).ok_or_else(|| out_of_group(k))?;
+                Ok(books.iter().map(|b| PyArray1::from_slice(py, b)).collect())
+            }
+
+            /// Agent k restarts: no plan, no fallback plan.
+            fn reset(&mut self, k: usize) -> PyResult<()> {
+                self.inner.reset(k).py()
+            }
+
+            /// (solves, solver iterations, solver time in s, fallbacks, soft-bound
+            /// violations) summed over the group's agents.
+            fn counters(&self) -> (u64, u64, f64, u64, u64) {
+                let c = self.inner.counters();
+                (c.solves, c.iterations, c.solve_time_s, c.fallbacks, c.soft_violations)
+            }
+
+            $($own)*
+        }
+    };
+}
+
+/// The ADMM agents of one group (`hdmpc.controllers.admm`): their local QPs, multipliers,
+/// consensus values and copies; steps a–c of the algorithm box for all of them per call.
+#[pyclass(module = "hdmpc._core")]
+pub struct AdmmGroup {
+    inner: Admm,
+    penalty: f64,
+}
+
+group_class!(AdmmGroup, {
     #[new]
-    fn new(penalty: f64) -> PyResult<Self> {
-        Ok(Self {
-            inner: Group::new(penalty).py()?,
-        })
+    fn new(penalty: f64) -> Self {
+        Self {
+            inner: Admm::default(),
+            penalty,
+        }
     }
 
     /// Adds agent `index` (its Channel index): `qp` its local QP (own `nu` inputs first, then
@@ -86,12 +165,6 @@ impl AdmmGroup {
         audience: Vec<(usize, usize, usize, usize)>,
         sources: Vec<(usize, usize, usize, usize)>,
     ) -> PyResult<()> {
-        let layout = |(peer, inputs, states, end)| PlanLayout {
-            peer,
-            inputs,
-            states,
-            end,
-        };
         let spec = AdmmAgentSpec {
             index,
             r: matrix(&r),
@@ -114,47 +187,16 @@ impl AdmmGroup {
                     states,
                 })
                 .collect(),
-            audience: audience.into_iter().map(layout).collect(),
-            sources: sources.into_iter().map(layout).collect(),
+            audience: layouts(audience),
+            sources: layouts(sources),
         };
         self.inner
-            .add(spec, &qp.spec, qp.form, &qp.options, nu)
+            .add(spec, &qp.spec, qp.form, &qp.options, nu, self.penalty)
             .py()
     }
 
-    fn __len__(&self) -> usize {
-        self.inner.len()
-    }
-
-    /// Agent k's sample (k: its place in the group): estimates, targets, its peers' plans.
-    #[allow(clippy::too_many_arguments)]
-    fn start(
-        &mut self,
-        k: usize,
-        fresh: bool,
-        x_hat: PyReadonlyArray1<'_, f64>,
-        d_hat: PyReadonlyArray1<'_, f64>,
-        x_s: PyReadonlyArray1<'_, f64>,
-        u_s: PyReadonlyArray1<'_, f64>,
-        books: Vec<PyReadonlyArray1<'_, f64>>,
-    ) -> PyResult<()> {
-        let books: Vec<Vec<f64>> = books.iter().map(values).collect();
-        let refs: Vec<&[f64]> = books.iter().map(Vec::as_slice).collect();
-        self.inner
-            .start(
-                k,
-                fresh,
-                &values(&x_hat),
-                &values(&d_hat),
-                &values(&x_s),
-                &values(&u_s),
-                &refs,
-            )
-            .py()
-    }
-
-    /// Step a for the agents with `active` set (`parallel`: on rayon's threads): the copies
-    /// each sends its owners.
+    /// Step a for the agents in `active` (`parallel`: on rayon's threads): the copies each
+    /// sends its owners.
     fn solve<'py>(
         &mut self,
         py: Python<'py>,
@@ -195,45 +237,117 @@ impl AdmmGroup {
         let consensus = bulk_in(senders, receivers, offsets, data)?;
         self.inner.update_duals(&active, &consensus).py()
     }
+});
 
-    /// Agent k's plan of own inputs, (N, n_u).
-    fn plan<'py>(&self, py: Python<'py>, k: usize, nu: usize) -> PyResult<Mat<'py>> {
-        let plan = self.inner.plan(k).ok_or_else(|| out_of_group(k))?;
-        py_rows(py, plan, nu)
-    }
-
-    /// Agent k's peers' plans as it last heard them, one payload per source.
-    fn books<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
-        let books = self.inner.books(k).ok_or_else(|| out_of_group(k))?;
-        Ok(books.iter().map(|b| PyArray1::from_slice(py, b)).collect())
-    }
-
-    /// Agent k restarts: no plan, no fallback plan.
-    fn reset(&mut self, k: usize) -> PyResult<()> {
-        self.inner.reset(k).py()
-    }
-
-    /// (solves, solver iterations, solver time in s, fallbacks, soft-bound violations) summed
-    /// over the group's agents.
-    fn counters(&self) -> (u64, u64, f64, u64, u64) {
-        let c = self.inner.counters();
-        (
-            c.solves,
-            c.iterations,
-            c.solve_time_s,
-            c.fallbacks,
-            c.soft_violations,
-        )
-    }
+/// The sensitivity-driven agents of one group (`hdmpc.controllers.sd_dmpc`): their local QPs,
+/// plans, predictions and sensitivities; steps 2 and 3a–c for all of them per call.
+#[pyclass(module = "hdmpc._core")]
+pub struct SensitivityGroup {
+    inner: Sensitivity,
 }
 
-fn out_of_group(k: usize) -> PyErr {
-    super::convert::to_py_err(HdmpcError::invalid(
-        "k",
-        format!("an agent of the group (got {k})"),
-    ))
-}
+group_class!(SensitivityGroup, {
+    #[new]
+    fn new() -> Self {
+        Self {
+            inner: Sensitivity::default(),
+        }
+    }
+
+    /// Adds agent `index` (its Channel index): `qp` its local QP, `q`, `p` its stage and
+    /// terminal weights, `terminal` its (peer, P_ij) blocks, `in_links` (peer, B_ij or None,
+    /// A_ij or None), `out_links` (peer, inputs?, states?), `audience` and `sources` the plan
+    /// messages' layouts (peer, input width, state width, terminal width).
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn add_agent(
+        &mut self,
+        index: usize,
+        qp: PyRef<'_, MpcQp>,
+        q: PyReadonlyArray2<'_, f64>,
+        p: PyReadonlyArray2<'_, f64>,
+        terminal: Vec<(usize, PyReadonlyArray2<'_, f64>)>,
+        in_links: Vec<(
+            usize,
+            Option<PyReadonlyArray2<'_, f64>>,
+            Option<PyReadonlyArray2<'_, f64>>,
+        )>,
+        out_links: Vec<(usize, bool, bool)>,
+        audience: Vec<(usize, usize, usize, usize)>,
+        sources: Vec<(usize, usize, usize, usize)>,
+    ) -> PyResult<()> {
+        let spec = SensitivityAgentSpec {
+            index,
+            q: matrix(&q),
+            p: matrix(&p),
+            terminal: terminal.iter().map(|(j, p)| (*j, matrix(p))).collect(),
+            in_links: in_links
+                .iter()
+                .map(|(peer, b, a)| InLink {
+                    peer: *peer,
+                    b: b.as_ref().map(matrix),
+                    a: a.as_ref().map(matrix),
+                })
+                .collect(),
+            out_links,
+            audience: layouts(audience),
+            sources: layouts(sources),
+        };
+        self.inner.add(spec, &qp.spec, qp.form, &qp.options).py()
+    }
+
+    /// The plans of the agents in `mask`, without a step (the start of the sample).
+    fn announce<'py>(&self, py: Python<'py>, mask: Vec<bool>) -> PyResult<BulkArrays<'py>> {
+        Ok(bulk_out(py, &self.inner.announce(&mask).py()?))
+    }
+
+    /// Step 3a for the agents in `mask`.
+    fn sensitivities<'py>(
+        &mut self,
+        py: Python<'py>,
+        mask: Vec<bool>,
+    ) -> PyResult<BulkArrays<'py>> {
+        Ok(bulk_out(py, &self.inner.sensitivities(&mask).py()?))
+    }
+
+    /// Step 3b–c for the agents in `mask` (every agent keeps the sensitivities it received):
+    /// every agent's last step, and the plans sent.
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn improve<'py>(
+        &mut self,
+        py: Python<'py>,
+        mask: Vec<bool>,
+        senders: PyReadonlyArray1<'_, i64>,
+        receivers: PyReadonlyArray1<'_, i64>,
+        offsets: PyReadonlyArray1<'_, i64>,
+        data: PyReadonlyArray1<'_, f64>,
+        damping: f64,
+        parallel: bool,
+    ) -> PyResult<(Vec<f64>, BulkArrays<'py>)> {
+        let received = bulk_in(senders, receivers, offsets, data)?;
+        let inner = &mut self.inner;
+        let (steps, out) = py
+            .detach(|| inner.improve(&mask, &received, damping, parallel))
+            .py()?;
+        Ok((steps, bulk_out(py, &out)))
+    }
+
+    /// The agents in `mask` take their peers' newest plans: the largest step each heard.
+    #[allow(clippy::too_many_arguments)]
+    fn receive_plans(
+        &mut self,
+        mask: Vec<bool>,
+        senders: PyReadonlyArray1<'_, i64>,
+        receivers: PyReadonlyArray1<'_, i64>,
+        offsets: PyReadonlyArray1<'_, i64>,
+        data: PyReadonlyArray1<'_, f64>,
+        with_step: bool,
+    ) -> PyResult<Vec<f64>> {
+        let plans = bulk_in(senders, receivers, offsets, data)?;
+        self.inner.receive_plans(&mask, &plans, with_step).py()
+    }
+});
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_class::<AdmmGroup>()
+    m.add_class::<AdmmGroup>()?;
+    m.add_class::<SensitivityGroup>()
 }

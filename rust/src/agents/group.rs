@@ -1,0 +1,162 @@
+use super::peers::{Book, Counters, Sample};
+use super::Bulk;
+use crate::error::{HdmpcError, Result};
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// What a group needs of any scheme's agent.
+pub trait Member: Send {
+    /// The agent's Channel participant index.
+    fn index(&self) -> usize;
+    fn sample_mut(&mut self) -> &mut Sample;
+    /// Step 2 of every scheme: the peers' plans of the sample, the own plan shifted (or, when
+    /// `fresh`, set up from the targets).
+    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()>;
+    /// The plan of own inputs, (N, n_u) row-major.
+    fn plan(&self) -> &[f64];
+    fn book(&self) -> &Book;
+    /// No plan any more, and none for the solver's fallback.
+    fn restart(&mut self);
+    fn counters(&self) -> &Counters;
+}
+
+/// The agents one process hosts, addressed by their place k; `mask`s follow that order.
+pub struct Group<A> {
+    pub(crate) agents: Vec<A>,
+    local: HashMap<usize, usize>,
+}
+
+impl<A> Default for Group<A> {
+    fn default() -> Self {
+        Self {
+            agents: Vec::new(),
+            local: HashMap::new(),
+        }
+    }
+}
+
+impl<A: Member> Group<A> {
+    pub fn insert(&mut self, agent: A) -> Result<()> {
+        let index = agent.index();
+        if self.local.contains_key(&index) {
+            return Err(HdmpcError::invalid(
+                "index",
+                format!("a new agent, {index} is here"),
+            ));
+        }
+        self.local.insert(index, self.agents.len());
+        self.agents.push(agent);
+        Ok(())
+    }
+
+    pub fn len(&self) -> usize {
+        self.agents.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.agents.is_empty()
+    }
+
+    fn agent(&mut self, k: usize) -> Result<&mut A> {
+        let n = self.agents.len();
+        self.agents
+            .get_mut(k)
+            .ok_or_else(|| HdmpcError::invalid("k", format!("an agent of the group, < {n}")))
+    }
+
+    /// Agent k's sample: estimates, targets (deviations from the operating point) and its
+    /// peers' plans (one payload per source in its layout). `fresh`: it has no plan yet.
+    #[allow(clippy::too_many_arguments)]
+    pub fn start(
+        &mut self,
+        k: usize,
+        fresh: bool,
+        x_hat: &[f64],
+        d_hat: &[f64],
+        x_s: &[f64],
+        u_s: &[f64],
+        books: &[&[f64]],
+    ) -> Result<()> {
+        let a = self.agent(k)?;
+        a.sample_mut().set(x_hat, d_hat, x_s, u_s)?;
+        a.begin(fresh, books)
+    }
+
+    pub fn check(&self, mask: &[bool]) -> Result<()> {
+        if mask.len() != self.agents.len() {
+            return Err(HdmpcError::dimension(
+                "active",
+                format!("({},)", self.agents.len()),
+                format!("({},)", mask.len()),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The messages of `bulk` for each agent of the group, in the bulk's order.
+    pub fn inboxes<'b>(&self, bulk: &'b Bulk) -> Vec<Vec<(usize, &'b [f64])>> {
+        let mut out = vec![Vec::new(); self.agents.len()];
+        for k in 0..bulk.len() {
+            let (sender, receiver, data) = bulk.message(k);
+            if let Some(&local) = self.local.get(&receiver) {
+                out[local].push((sender, data));
+            }
+        }
+        out
+    }
+
+    /// `work` on every agent in `mask` (`parallel`: on rayon's threads, worth it once the
+    /// solves outweigh waking them).
+    pub fn each(
+        &mut self,
+        mask: &[bool],
+        parallel: bool,
+        work: impl Fn(&mut A) -> Result<()> + Sync,
+    ) -> Result<()> {
+        self.check(mask)?;
+        if parallel {
+            self.agents
+                .par_iter_mut()
+                .zip(mask.par_iter())
+                .filter(|(_, &on)| on)
+                .try_for_each(|(a, _)| work(a))
+        } else {
+            self.agents
+                .iter_mut()
+                .zip(mask)
+                .filter(|(_, &on)| on)
+                .try_for_each(|(a, _)| work(a))
+        }
+    }
+
+    /// The messages every agent in `mask` sends, in the group's order.
+    pub fn gather(&self, mask: &[bool], send: impl Fn(&A, &mut Bulk)) -> Result<Bulk> {
+        self.check(mask)?;
+        let mut out = Bulk::default();
+        for (a, _) in self.agents.iter().zip(mask).filter(|(_, &on)| on) {
+            send(a, &mut out);
+        }
+        Ok(out)
+    }
+
+    pub fn plan(&self, k: usize) -> Option<&[f64]> {
+        self.agents.get(k).map(Member::plan)
+    }
+
+    pub fn books(&self, k: usize) -> Option<Vec<Vec<f64>>> {
+        self.agents.get(k).map(|a| a.book().payloads())
+    }
+
+    pub fn reset(&mut self, k: usize) -> Result<()> {
+        self.agent(k)?.restart();
+        Ok(())
+    }
+
+    pub fn counters(&self) -> Counters {
+        let mut total = Counters::default();
+        for a in &self.agents {
+            total.add(a.counters());
+        }
+        total
+    }
+}
