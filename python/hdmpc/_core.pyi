@@ -19,6 +19,7 @@ __all__ = [
     "OffsetFreeRegulator",
     "Polytope",
     "SensitivityGroup",
+    "SerialGroup",
     "TankRing",
     "Zonotope",
     "__version__",
@@ -283,6 +284,25 @@ class SensitivityGroup(_Group):
     def receive_plans(
         self, mask: list[bool], senders: _I, receivers: _I, offsets: _I, data: _F, with_step: bool
     ) -> list[float]: ...
+
+@final
+class SerialGroup(_Group):
+    def __new__(cls, penalty: float) -> SerialGroup: ...
+    def add_agent(
+        self,
+        index: int,
+        qp: MpcQp,
+        nu: int,
+        r: _F,
+        blocks: list[tuple[int, bool, int, int]],
+        terminal: list[tuple[int, _F]],
+        copied_by: list[tuple[int, bool, bool]],
+        peers: list[tuple[int, int, int, int]],
+        sources: list[tuple[int, int, int, int]],
+    ) -> None: ...
+    def deliver(self, senders: _I, receivers: _I, offsets: _I, data: _F) -> None: ...
+    def solve(self, mask: list[bool], parallel: bool) -> _Bulk: ...
+    def update_multipliers(self, mask: list[bool]) -> list[float]: ...
 
 # A dense matrix or COO triplets (rows, cols, values, (m, n)).
 _Matrix = Union[_F, tuple[NDArray[np.int64], NDArray[np.int64], _F, tuple[int, int]]]

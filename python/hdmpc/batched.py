@@ -43,24 +43,28 @@ class PlanLayoutSpec:
 
 
 @dataclass(frozen=True)
-class AdmmAgentSpec:
-    """What `AdmmGroup` needs of an agent; indices are Channel participant indices."""
+class CopyingAgentSpec:
+    """What a group of a copying scheme (serial, ADMM) needs of an agent; indices are Channel
+    participant indices."""
 
     index: int
     qp: MpcProblem
-    """The local QP: own inputs first, then the copies; ρ/2 penalties in its weights."""
+    """The local QP: own inputs first, then the copies; the scheme's penalties in its weights."""
     nu: int
     r: FloatArray
     """R_ii, (n_u, n_u)."""
-    owns_inputs: bool
-    owns_states: bool
     blocks: Sequence[CopyBlockSpec]
     terminal: Sequence[tuple[int, FloatArray]]
     """(peer, P_ij) terminal cross blocks."""
     copied_by: Sequence[tuple[int, bool, bool]]
     """(out-neighbour, copies my inputs?, copies my states?)."""
-    audience: Sequence[PlanLayoutSpec]
     sources: Sequence[PlanLayoutSpec]
+
+    def arguments(self) -> tuple[int, _core.MpcQp, int, FloatArray, list[tuple[int, bool, int, int]],
+                                 list[tuple[int, FloatArray]], list[tuple[int, bool, bool]]]:
+        return (self.index, self.qp.core, self.nu, np.asarray(self.r, dtype=np.float64),
+                [(b.owner, b.states, b.first, b.width) for b in self.blocks],
+                [(j, np.asarray(p, dtype=np.float64)) for j, p in self.terminal], list(self.copied_by))
 
 
 def _bulk(arrays: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], FloatArray]) -> Bulk:
@@ -75,7 +79,7 @@ class _Group:
     """What every group has: agents addressed by their place k in the group; `active` masks
     the ones taking part in a step (an agent in an outage takes no part)."""
 
-    _core: Union[_core.AdmmGroup, _core.SensitivityGroup]
+    _core: Union[_core.AdmmGroup, _core.SensitivityGroup, _core.SerialGroup]
 
     def __init__(self, qps: Sequence[MpcProblem], nu: Sequence[int]) -> None:
         self._qps, self._nu = list(qps), list(nu)
@@ -123,16 +127,17 @@ class _Group:
 
 class AdmmGroup(_Group):
     """The ADMM agents of one group (`controllers.admm`): steps a–c of its algorithm box for
-    every working agent per call."""
+    every working agent per call. `agents`: (spec, owns inputs?, owns states?, the audience's
+    layouts) each."""
 
-    def __init__(self, penalty: float, agents: Sequence[AdmmAgentSpec]) -> None:
-        super().__init__([a.qp for a in agents], [a.nu for a in agents])
+    def __init__(self, penalty: float,
+                 agents: Sequence[tuple[CopyingAgentSpec, bool, bool, Sequence[PlanLayoutSpec]]]) -> None:
+        super().__init__([a.qp for a, *_ in agents], [a.nu for a, *_ in agents])
         self._core = core = _core.AdmmGroup(penalty)
-        for a in agents:
-            core.add_agent(a.index, a.qp.core, a.nu, np.asarray(a.r, dtype=np.float64), a.owns_inputs,
-                           a.owns_states, [(b.owner, b.states, b.first, b.width) for b in a.blocks],
-                           [(j, np.asarray(p, dtype=np.float64)) for j, p in a.terminal], list(a.copied_by),
-                           _layouts(a.audience), _layouts(a.sources))
+        for a, owns_inputs, owns_states, audience in agents:
+            index, qp, nu, r, blocks, terminal, copied_by = a.arguments()
+            core.add_agent(index, qp, nu, r, owns_inputs, owns_states, blocks, terminal, copied_by,
+                           _layouts(audience), _layouts(a.sources))
 
     def solve(self, active: Sequence[bool], parallel: bool = False) -> Bulk:
         """Step a: the working agents' local QPs (`parallel`: on Rust threads, one per core);
@@ -216,3 +221,33 @@ class SensitivityGroup(_Group):
         """The agents in `mask` take their peers' newest plans: the largest step each heard."""
         return self._sd.receive_plans(list(mask), plans.senders, plans.receivers, plans.offsets, plans.data,
                                       with_step)
+
+
+class SerialGroup(_Group):
+    """The serial agents of one group (`controllers.serial`): one stage of its sweep per call.
+    `agents`: (spec, the iterate messages' layouts to every peer) each."""
+
+    def __init__(self, penalty: float, agents: Sequence[tuple[CopyingAgentSpec, Sequence[PlanLayoutSpec]]]
+                 ) -> None:
+        super().__init__([a.qp for a, _ in agents], [a.nu for a, _ in agents])
+        self._core = core = _core.SerialGroup(penalty)
+        for a, peers in agents:
+            core.add_agent(*a.arguments(), _layouts(peers), _layouts(a.sources))
+
+    @property
+    def _serial(self) -> _core.SerialGroup:
+        assert isinstance(self._core, _core.SerialGroup)
+        return self._core
+
+    def deliver(self, iterates: Bulk) -> None:
+        """Hands each agent the iterates sent to it (read when it next solves or updates)."""
+        self._serial.deliver(iterates.senders, iterates.receivers, iterates.offsets, iterates.data)
+
+    def solve(self, mask: Sequence[bool], parallel: bool = False) -> Bulk:
+        """One stage of the sweep: the agents in `mask` (no two coupled) read what was
+        delivered and solve; their iterates."""
+        return _bulk(self._serial.solve(list(mask), parallel))
+
+    def update_multipliers(self, mask: Sequence[bool]) -> list[float]:
+        """The end of a sweep for the agents in `mask`: each one's largest mismatch."""
+        return self._serial.update_multipliers(list(mask))

@@ -36,7 +36,7 @@ from __future__ import annotations
 from typing import Optional
 
 from .._validate import FloatArray, positive_float
-from ..batched import AdmmAgentSpec, AdmmGroup, CopyBlockSpec
+from ..batched import AdmmGroup, CopyingAgentSpec, PlanLayoutSpec
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
 from .distributed import CopyingAgent, DistributedController, LocalView
@@ -55,17 +55,9 @@ class AdmmAgent(CopyingAgent):
         own_weights = tuple(half if kind in self.owned else 0.0 for kind in ("inputs", "states"))
         super().__init__(view, tuning, channel, terminal_weight, (half, *own_weights))
 
-    def engine_spec(self) -> AdmmAgentSpec:
-        index = self.channel.index
-        audience, sources = self.plan_layouts(self.horizon)
-        return AdmmAgentSpec(
-            index[self.name], self.local.qp, len(self.view.inputs), self.cost.r, "inputs" in self.owned,
-            "states" in self.owned,
-            [CopyBlockSpec(index[b.owner], b.kind == "states", b.columns.start, b.matrix.shape[1])
-             for b in self.local.blocks],
-            [(index[j], p) for j, p in self.cost.terminal.items()],
-            [(index[j], lk.through_inputs, lk.through_states) for j, lk in self.view.out_links.items()],
-            audience, sources)
+    def engine_spec(self) -> tuple[CopyingAgentSpec, bool, bool, list[PlanLayoutSpec]]:
+        audience, _ = self.plan_layouts(self.horizon)
+        return self.copying_spec(), "inputs" in self.owned, "states" in self.owned, audience
 
 
 class Admm(DistributedController):

@@ -34,7 +34,14 @@ from typing import Any, ClassVar, Optional, TypeVar, Union
 import numpy as np
 
 from .._validate import FloatArray, positive_float, positive_int
-from ..batched import AdmmGroup, PlanLayoutSpec, SensitivityGroup
+from ..batched import (
+    AdmmGroup,
+    CopyBlockSpec,
+    CopyingAgentSpec,
+    PlanLayoutSpec,
+    SensitivityGroup,
+    SerialGroup,
+)
 from ..comm import Bulk, Channel
 from ..estimators import OffsetFreeEstimator
 from ..models import AdmissibleTarget, LinearModel, Link
@@ -181,10 +188,6 @@ class Prediction:
         """(N, n_x) predicted x_1..x_N for (N_c, n_u) free moves and (N, n_x) additive terms."""
         x = self.phi @ x0 + self.gamma_moves @ moves[: self.control_horizon].ravel() + self.g @ c.ravel()
         return x.reshape(self.horizon, self.nx)
-
-    def through_moves(self, state_gradient: FloatArray) -> FloatArray:
-        """(N_c, n_u): the same gradient carried to the free moves."""
-        return (self.gamma_moves.T @ state_gradient.ravel()).reshape(self.control_horizon, self.nu)
 
 
 class LocalCost:
@@ -491,10 +494,6 @@ class DistributedAgent:
     def ends(self) -> dict[str, FloatArray]:
         return {j: self.book[j].end for j in self.view.terminal}
 
-    def state_trajectory(self, states: FloatArray) -> FloatArray:
-        """(N, n_x) x_0..x_N−1: what peers whose dynamics this agent's state enters receive."""
-        return np.vstack([self.x_hat, states[:-1]])
-
     def codec_to(self, receiver: str, moves: int, extra: tuple[int, ...] = ()) -> PlanCodec:
         p = self.view.peers[receiver]
         nx, nu = len(self.view.states), len(self.view.inputs)
@@ -556,18 +555,6 @@ class DistributedAgent:
         n = self.horizon
         for j, payload in zip(self.sources(), books):
             self.book[j], _ = self.codec_from(j, n).unpack(payload, lambda moves: moves)
-
-    def peer_value(self, owner: str, kind: str) -> FloatArray:
-        """A peer's latest inputs or states x_0..x_N−1 (`kind`), as this agent last heard them."""
-        plan = self.book[owner]
-        value = plan.inputs if kind == "inputs" else plan.states
-        assert value is not None
-        return value
-
-    def own_value(self, kind: str) -> FloatArray:
-        """This agent's inputs or states x_0..x_N−1, as its peers receive them."""
-        assert self.plan is not None
-        return self.plan if kind == "inputs" else self.state_trajectory(self.states)
 
     def problems(self) -> list[Any]:
         """The agent's QPs (and conic programs); every scheme's agent lists its own."""
@@ -655,7 +642,7 @@ class DistributedController(Controller):
         order, and returns the group's result. In one process there is one group, all agents."""
         return [work([a for a in self.agents if not self.channel.down(a.name)])]
 
-    group: Optional[Union[AdmmGroup, SensitivityGroup]] = None
+    group: Optional[Union[AdmmGroup, SensitivityGroup, SerialGroup]] = None
     """The engine of a scheme whose agents compute in Rust (`batched`), else None."""
 
     def mask(self, agents: Iterable[Any]) -> list[bool]:
@@ -766,7 +753,8 @@ class CopyingQp:
     Quadratic penalties on the copies and on the own variables other agents copy (their weights
     `copy_weight` and `own_input_weight` / `own_state_weight`, fixed by the scheme) are built into
     the QP once; every linear term (multipliers, the values copied, the stage references, the
-    terminal cross terms) is passed per solve as a linear term on the inputs."""
+    terminal cross terms) is passed per solve as a linear term on the inputs (by the engines of
+    `batched`, which solve it)."""
 
     def __init__(self, agent: DistributedAgent, copy_weight: float, own_input_weight: float,
                  own_state_weight: float) -> None:
@@ -798,38 +786,11 @@ class CopyingQp:
         self.qp = MpcProblem(LinearModel(m.a, b_aug, m.c, m.ts_s), tuning.horizon, q, r, (x_lo, x_hi),
                              (lower, upper), p=agent.cost.p, form=tuning.form_for(at), solver=tuning.solver,
                              soft_penalty=tuning.soft_penalty)
-        self.prediction = Prediction(m.a, b_aug, tuning.horizon, tuning.horizon)
-
-    def solve(self, agent: DistributedAgent, lin_inputs: FloatArray, lin_states: FloatArray
-              ) -> tuple[FloatArray, dict[int, FloatArray], FloatArray]:
-        """Minimises the built-in quadratic terms plus `lin_inputs`ᵀ(U, copies) (N, width) and
-        `lin_states`ᵀX (N, n_x on x_1..x_N), the state weight centred on the agent's x_s (the
-        built-in own-state penalty is cancelled there by the caller's linear term). Returns
-        (own plan (N, n_u), copies by block index, predicted x_1..x_N)."""
-        n = agent.horizon
-        u_lin = lin_inputs + self.prediction.through_moves(lin_states)
-        plan = self.qp.solve(agent.x_hat, x_ref=agent.x_s, c=np.tile(agent.d_hat, n),
-                             u_lin=u_lin.ravel()).inputs
-        copies = {k: plan[:, b.columns] for k, b in enumerate(self.blocks)}
-        states = self.prediction.states(agent.x_hat, plan, np.tile(agent.d_hat, (n, 1)))
-        return plan[:, : self.nu], copies, states
-
-
-def shift_all(value: Any) -> Any:
-    """`shift` applied to every array in nested dicts and lists (the copying schemes' state)."""
-    if isinstance(value, dict):
-        return {k: shift_all(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [shift_all(v) for v in value]
-    return shift(value)
 
 
 class CopyingAgent(DistributedAgent):
-    """An agent of a scheme with interconnection copies (serial, ADMM): its `CopyingQp`, and the
-    warm start of its iteration state (`carried`: the attributes shifted from sample to sample,
-    set up by `first_sample`)."""
-
-    carried: ClassVar[tuple[str, ...]] = ()
+    """An agent of a scheme with interconnection copies (serial, ADMM): its `CopyingQp`, whose
+    iterations its group's engine runs."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel,
                  terminal_weight: Optional[FloatArray], weights: tuple[float, float, float]) -> None:
@@ -839,16 +800,14 @@ class CopyingAgent(DistributedAgent):
     def problems(self) -> list[MpcProblem]:
         return [self.local.qp]
 
-    def start(self) -> None:
-        first = self.plan is None
-        self.plan = self.own_start()
-        if first:
-            self.states = np.tile(self.x_s, (self.horizon, 1))
-            self.first_sample()
-        else:
-            self.states = shift(self.states)
-            for name in self.carried:
-                setattr(self, name, shift_all(getattr(self, name)))
-
-    def first_sample(self) -> None:
-        """Sets up the `carried` state at the first sample (or after a reset)."""
+    def copying_spec(self) -> CopyingAgentSpec:
+        """What the group's engine needs of this agent (its QP, copies, couplings)."""
+        index = self.channel.index
+        _, sources = self.plan_layouts(self.horizon)
+        return CopyingAgentSpec(
+            index[self.name], self.local.qp, len(self.view.inputs), self.cost.r,
+            [CopyBlockSpec(index[b.owner], b.kind == "states", b.columns.start, b.matrix.shape[1])
+             for b in self.local.blocks],
+            [(index[j], p) for j, p in self.cost.terminal.items()],
+            [(index[j], lk.through_inputs, lk.through_states) for j, lk in self.view.out_links.items()],
+            sources)

@@ -35,53 +35,16 @@ from __future__ import annotations
 
 from typing import Optional
 
-import numpy as np
-
 from .._validate import FloatArray, positive_float
+from ..batched import CopyingAgentSpec, PlanLayoutSpec, SerialGroup
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
-from .distributed import CopyingAgent, CopyingQp, DistributedAgent, DistributedController, LocalView
-
-
-class CopyExchange:
-    """The iterate messages of the copying schemes: to each peer, what it uses of this agent's
-    plan, this agent's copies of that peer's variables, and the terminal deviation."""
-
-    def __init__(self, agent: DistributedAgent, local: CopyingQp) -> None:
-        self.agent, self.local = agent, local
-        view = agent.view
-        # What each out-neighbour copies of this agent: the (kind, matrix) blocks of its copy.
-        self.copied_by = {k: [kind for kind, used in (("inputs", link.through_inputs),
-                                                      ("states", link.through_states)) if used]
-                          for k, link in view.out_links.items()}
-        self.own_input_copiers = sum("inputs" in kinds for kinds in self.copied_by.values())
-        self.own_state_copiers = sum("states" in kinds for kinds in self.copied_by.values())
-
-    def payload(self, receiver: str, plan: FloatArray, trajectory: FloatArray, end: FloatArray,
-                copies: dict[int, FloatArray]) -> FloatArray:
-        codec = self.agent.codec_to(receiver, self.agent.horizon)
-        mine = [copies[k] for k, b in enumerate(self.local.blocks) if b.owner == receiver]
-        return np.concatenate([codec.pack(plan, trajectory, end), *(c.ravel() for c in mine)])
-
-    def read(self, sender: str, payload: FloatArray) -> list[FloatArray]:
-        """Stores the sender's plan in the book; returns its copies of this agent's variables,
-        in the order of `copied_by[sender]`."""
-        a = self.agent
-        codec = a.codec_from(sender, a.horizon)
-        plan, _ = codec.unpack(payload[: codec.size], lambda moves: moves)
-        a.book[sender] = plan
-        rest = payload[codec.size:]
-        widths = {"inputs": len(a.view.inputs), "states": len(a.view.states)}
-        out, at = [], 0
-        for kind in self.copied_by.get(sender, []):
-            size = a.horizon * widths[kind]
-            out.append(rest[at: at + size].reshape(a.horizon, widths[kind]))
-            at += size
-        return out
+from .distributed import CopyingAgent, DistributedController, LocalView
 
 
 class SerialAgent(CopyingAgent):
-    carried = ("copies", "multipliers", "their_copies", "their_multipliers")
+    """Agent i: its estimator, targets and peers' plans here; its augmented-Lagrangian QP,
+    copies and multipliers in the group's engine (`batched.SerialGroup`)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
                  terminal_weight: Optional[FloatArray]) -> None:
@@ -90,96 +53,52 @@ class SerialAgent(CopyingAgent):
         c = 0.5 * penalty
         super().__init__(view, tuning, channel, terminal_weight,
                          (c, c * sum("inputs" in k for k in kinds), c * sum("states" in k for k in kinds)))
-        self.penalty = penalty
-        self.exchange = CopyExchange(self, self.local)
-        self.copies: dict[int, FloatArray] = {}
-        self.multipliers: dict[int, FloatArray] = {}
-        self.their_copies: dict[str, list[FloatArray]] = {}
-        self.their_multipliers: dict[str, list[FloatArray]] = {}
 
-    def first_sample(self) -> None:
-        n = self.horizon
-        for k, b in enumerate(self.local.blocks):
-            self.copies[k] = self.peer_value(b.owner, b.kind).copy()
-            self.multipliers[k] = np.zeros((n, b.matrix.shape[1]))
-        for j, kinds in self.exchange.copied_by.items():
-            self.their_copies[j] = [self.own_value(kind).copy() for kind in kinds]
-            self.their_multipliers[j] = [np.zeros_like(c) for c in self.their_copies[j]]
-
-    def solve(self) -> None:
-        """The augmented-Lagrangian QP over (U_i, ṽ_i), then sends the iterate to the peers."""
-        c, n = self.penalty, self.horizon
-        nu, nx = len(self.view.inputs), len(self.view.states)
-        lin = np.zeros((n, self.local.width))
-        lin[:, :nu] = -2.0 * (self.u_s @ self.cost.r)
-        lin_x = np.zeros((n, nx))
-        for j, kinds in self.exchange.copied_by.items():
-            for kind, copy, mult in zip(kinds, self.their_copies[j], self.their_multipliers[j]):
-                if kind == "inputs":
-                    lin[:, :nu] += -c * copy - mult
-                else:  # on x_1..x_N−1; the own-state penalty built into Q is centred on x_s
-                    lin_x[:-1] += -c * copy[1:] - mult[1:] + c * self.x_s
-        for k, b in enumerate(self.local.blocks):
-            lin[:, b.columns] = -c * self.peer_value(b.owner, b.kind) + self.multipliers[k]
-        lin_x[-1] += self.cost.cross_gradient(self.ends())
-        self.plan, self.copies, self.states = self.local.solve(self, lin, lin_x)
-        trajectory, end = self.state_trajectory(self.states), self.states[-1] - self.x_s
-        for j in self.view.peers:
-            payload = self.exchange.payload(j, self.plan, trajectory, end, self.copies)
-            if payload.size:
-                self.channel.send(self.name, j, "iterate", payload)
-
-    def receive(self) -> None:
-        for j, payload in self.channel.collect(self.name, "iterate").items():
-            copies = self.exchange.read(j, payload)
-            if j in self.exchange.copied_by:
-                self.their_copies[j] = copies
-
-    def update_multipliers(self) -> float:
-        """λ_ij += c (ṽ_ij − Z_j) and the mirror update of the out-neighbours' λ_ki (they sent
-        their copies, so no message is needed); returns this agent's largest mismatch."""
-        mismatch = 0.0
-        for k, b in enumerate(self.local.blocks):
-            gap = self.copies[k] - self.peer_value(b.owner, b.kind)
-            self.multipliers[k] = self.multipliers[k] + self.penalty * gap
-            mismatch = max(mismatch, float(np.abs(gap).max()))
-        for j, kinds in self.exchange.copied_by.items():
-            self.their_multipliers[j] = [
-                mult + self.penalty * (copy - self.own_value(kind))
-                for kind, copy, mult in zip(kinds, self.their_copies[j], self.their_multipliers[j])
-            ]
-        return mismatch
+    def engine_spec(self) -> tuple[CopyingAgentSpec, list[PlanLayoutSpec]]:
+        """Its spec, and its iterate messages' layouts to every peer (the copies of that
+        peer's variables follow in each)."""
+        index, n = self.channel.index, self.horizon
+        peers = [PlanLayoutSpec(index[j], c.input_width, c.state_width, c.end_width)
+                 for j in self.view.peers for c in [self.codec_to(j, n)]]
+        return self.copying_spec(), peers
 
 
 class SerialDmpc(DistributedController):
     name = "serial"
     iterative = True
+    group: SerialGroup
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.01, threads: bool = False) -> None:
-        super().__init__(design, tuning, threads, terminal="coupled")
+        """`threads=True` solves the agents of a stage in parallel (Rust threads, one per
+        core)."""
+        super().__init__(design, tuning, False, terminal="coupled")
+        self.parallel = bool(threads)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         penalty = positive_float("penalty", penalty)
         self.agents = [SerialAgent(v, tuning, self.channel, penalty, self.terminal_weight)
                        for v in self.views]
+        self.group = SerialGroup(penalty, [a.engine_spec() for a in self.agents])
         part = design.partition
         assert part is not None
         terminal_edges = [(v.name, j) for v in self.views for j in v.terminal]
-        by_name = {a.name: a for a in self.agents}
-        self.stages = [[by_name[n] for n in colour] for colour in part.graph.colouring(terminal_edges)]
+        self.stages = [set(colour) for colour in part.graph.colouring(terminal_edges)]
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
-        self.phase(lambda a: a.start())
+        (working,) = self.batch(self.start_group)
+        channel, group = self.channel, self.group
+        stages = [[w and a.name in stage for w, a in zip(working, self.agents)] for stage in self.stages]
         s = 0
         while s < self.max_iterations:
-            lost = self.channel.lost_in_sample
-            for stage in self.stages:
-                self.phase(lambda a: (a.receive(), a.solve()), stage)
-            self.phase(lambda a: a.receive())
-            mismatches = self.phase(lambda a: a.update_multipliers())
+            lost = channel.lost_in_sample
+            for stage in stages:
+                channel.send_bulk("iterate", group.solve(stage, self.parallel))
+                group.deliver(channel.receive_bulk("iterate"))
+            mismatches = group.update_multipliers(working)
             s += 1
             if self.lost_since(lost) or max(mismatches, default=0.0) < self.tolerance:
                 break
         self.iterations.append(s)
+        self.batch(self.finish_group)
         return self.apply()

@@ -5,9 +5,11 @@
 
 pub mod admm;
 mod bulk;
+pub mod copying;
 mod group;
 pub mod peers;
 pub mod sensitivity;
+pub mod serial;
 
 pub use bulk::Bulk;
 pub use group::{Group, Member};

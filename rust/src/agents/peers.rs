@@ -94,6 +94,25 @@ impl Book {
         Ok(tail)
     }
 
+    /// Reads source k's plan from the head of a payload (N input rows); returns the rest.
+    pub fn read_prefix<'p>(
+        &mut self,
+        k: usize,
+        payload: &'p [f64],
+        input_rows: usize,
+    ) -> Result<&'p [f64]> {
+        let size = self.layouts[k].size(input_rows, self.horizon, 0);
+        if payload.len() < size {
+            return Err(HdmpcError::dimension(
+                "payload",
+                format!("at least ({size},) from agent {}", self.layouts[k].peer),
+                format!("({},)", payload.len()),
+            ));
+        }
+        let extra = payload.len() - size;
+        self.read(k, payload, input_rows, extra)
+    }
+
     /// Every source's plan at the start of a sample (full N-row layouts).
     pub fn load(&mut self, payloads: &[&[f64]]) -> Result<()> {
         if payloads.len() != self.layouts.len() {

@@ -2,9 +2,11 @@
 
 use super::convert::{matrix, py_rows, values, IntoPyResult, Mat};
 use super::qp::MpcQp;
-use crate::agents::admm::{AdmmAgentSpec, AdmmGroup as Admm, CopiedBy, CopyBlock};
+use crate::agents::admm::{AdmmAgentSpec, AdmmGroup as Admm};
+use crate::agents::copying::{CopiedBy, CopyBlock, CopyingSpec};
 use crate::agents::peers::PlanLayout;
 use crate::agents::sensitivity::{InLink, SensitivityAgentSpec, SensitivityGroup as Sensitivity};
+use crate::agents::serial::{SerialAgentSpec, SerialGroup as Serial};
 use crate::agents::Bulk;
 use crate::error::HdmpcError;
 use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2};
@@ -62,6 +64,44 @@ fn layout((peer, inputs, states, end): (usize, usize, usize, usize)) -> PlanLayo
 
 fn layouts(v: Vec<(usize, usize, usize, usize)>) -> Vec<PlanLayout> {
     v.into_iter().map(layout).collect()
+}
+
+type Blocks = Vec<(usize, bool, usize, usize)>;
+type Terminal<'py> = Vec<(usize, PyReadonlyArray2<'py, f64>)>;
+type Layouts = Vec<(usize, usize, usize, usize)>;
+
+/// A copying agent's spec from its binding arguments: `blocks` = (owner, states?, first
+/// column, width), `terminal` = (peer, P_ij), `copied_by` = (agent, inputs?, states?).
+fn copying_spec(
+    index: usize,
+    r: &PyReadonlyArray2<'_, f64>,
+    blocks: Blocks,
+    terminal: &Terminal<'_>,
+    copied_by: Vec<(usize, bool, bool)>,
+    sources: Layouts,
+) -> CopyingSpec {
+    CopyingSpec {
+        index,
+        r: matrix(r),
+        blocks: blocks
+            .into_iter()
+            .map(|(owner, states, start, width)| CopyBlock {
+                owner,
+                states,
+                columns: start..start + width,
+            })
+            .collect(),
+        terminal: terminal.iter().map(|(j, p)| (*j, matrix(p))).collect(),
+        copied_by: copied_by
+            .into_iter()
+            .map(|(agent, inputs, states)| CopiedBy {
+                agent,
+                inputs,
+                states,
+            })
+            .collect(),
+        sources: layouts(sources),
+    }
 }
 
 fn out_of_group(k: usize) -> PyErr {
@@ -166,29 +206,10 @@ group_class!(AdmmGroup, {
         sources: Vec<(usize, usize, usize, usize)>,
     ) -> PyResult<()> {
         let spec = AdmmAgentSpec {
-            index,
-            r: matrix(&r),
+            copying: copying_spec(index, &r, blocks, &terminal, copied_by, sources),
             owns_inputs,
             owns_states,
-            blocks: blocks
-                .into_iter()
-                .map(|(owner, states, start, width)| CopyBlock {
-                    owner,
-                    states,
-                    columns: start..start + width,
-                })
-                .collect(),
-            terminal: terminal.iter().map(|(j, p)| (*j, matrix(p))).collect(),
-            copied_by: copied_by
-                .into_iter()
-                .map(|(agent, inputs, states)| CopiedBy {
-                    agent,
-                    inputs,
-                    states,
-                })
-                .collect(),
             audience: layouts(audience),
-            sources: layouts(sources),
         };
         self.inner
             .add(spec, &qp.spec, qp.form, &qp.options, nu, self.penalty)
@@ -347,7 +368,80 @@ group_class!(SensitivityGroup, {
     }
 });
 
+/// The serial agents of one group (`hdmpc.controllers.serial`): their augmented-Lagrangian
+/// local QPs, copies and multipliers; one stage of the sweep per call.
+#[pyclass(module = "hdmpc._core")]
+pub struct SerialGroup {
+    inner: Serial,
+    penalty: f64,
+}
+
+group_class!(SerialGroup, {
+    #[new]
+    fn new(penalty: f64) -> Self {
+        Self {
+            inner: Serial::default(),
+            penalty,
+        }
+    }
+
+    /// Adds agent `index` (its Channel index): as `AdmmGroup.add_agent`, with `peers` the
+    /// (peer, input width, state width, terminal width) layouts of its iterate messages.
+    #[allow(clippy::too_many_arguments)]
+    fn add_agent(
+        &mut self,
+        index: usize,
+        qp: PyRef<'_, MpcQp>,
+        nu: usize,
+        r: PyReadonlyArray2<'_, f64>,
+        blocks: Blocks,
+        terminal: Terminal<'_>,
+        copied_by: Vec<(usize, bool, bool)>,
+        peers: Layouts,
+        sources: Layouts,
+    ) -> PyResult<()> {
+        let spec = SerialAgentSpec {
+            copying: copying_spec(index, &r, blocks, &terminal, copied_by, sources),
+            peers: layouts(peers),
+        };
+        self.inner
+            .add(spec, &qp.spec, qp.form, &qp.options, nu, self.penalty)
+            .py()
+    }
+
+    /// Hands each agent the iterates sent to it (read when it next solves or updates).
+    fn deliver(
+        &mut self,
+        senders: PyReadonlyArray1<'_, i64>,
+        receivers: PyReadonlyArray1<'_, i64>,
+        offsets: PyReadonlyArray1<'_, i64>,
+        data: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<()> {
+        let iterates = bulk_in(senders, receivers, offsets, data)?;
+        self.inner.deliver(&iterates);
+        Ok(())
+    }
+
+    /// One stage of the sweep for the agents in `mask`: their iterates.
+    fn solve<'py>(
+        &mut self,
+        py: Python<'py>,
+        mask: Vec<bool>,
+        parallel: bool,
+    ) -> PyResult<BulkArrays<'py>> {
+        let inner = &mut self.inner;
+        let out = py.detach(|| inner.solve(&mask, parallel)).py()?;
+        Ok(bulk_out(py, &out))
+    }
+
+    /// The end of a sweep for the agents in `mask`: each one's largest mismatch.
+    fn update_multipliers(&mut self, mask: Vec<bool>) -> PyResult<Vec<f64>> {
+        self.inner.update_multipliers(&mask).py()
+    }
+});
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<AdmmGroup>()?;
-    m.add_class::<SensitivityGroup>()
+    m.add_class::<SensitivityGroup>()?;
+    m.add_class::<SerialGroup>()
 }
