@@ -68,7 +68,9 @@ class CopyingAgentSpec:
 
 
 def _bulk(arrays: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], FloatArray]) -> Bulk:
-    return Bulk(*arrays)
+    """An engine's messages: their layout built and their data checked finite in Rust, their
+    indices the channel's (the agents were added with them)."""
+    return Bulk(*arrays, checked=True)
 
 
 def _layouts(specs: Sequence[PlanLayoutSpec]) -> list[tuple[int, int, int, int]]:

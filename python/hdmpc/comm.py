@@ -43,6 +43,9 @@ class Bulk:
     receivers: IntArray
     offsets: IntArray
     data: FloatArray
+    checked: bool = field(default=False, compare=False)
+    """Set by the Rust engines (`batched`), which built the layout, checked the data finite and
+    took the indices from this channel's `index`: the channel then skips its own checks."""
 
     @classmethod
     def empty(cls) -> Bulk:
@@ -65,7 +68,7 @@ class Bulk:
         data = np.concatenate([self.data[a: a + n] for a, n in zip(starts, sizes)]) if len(sizes) \
             else np.zeros(0)
         return Bulk(self.senders[keep], self.receivers[keep],
-                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), data)
+                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), data, self.checked)
 
     @staticmethod
     def join(parts: Sequence[Bulk]) -> Bulk:
@@ -77,7 +80,7 @@ class Bulk:
         sizes = np.concatenate([p.sizes for p in parts])
         return Bulk(np.concatenate([p.senders for p in parts]), np.concatenate([p.receivers for p in parts]),
                     np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-                    np.concatenate([p.data for p in parts]))
+                    np.concatenate([p.data for p in parts]), all(p.checked for p in parts))
 
 
 @dataclass(frozen=True)
@@ -189,7 +192,7 @@ class Channel:
     def send_bulk(self, topic: str, bulk: Bulk) -> None:
         """Sends every message of `bulk` on `topic`, counted and exposed to faults one by one
         exactly as `send` would (the same draws, in the bulk's order)."""
-        sizes = self._check_bulk(topic, bulk)
+        sizes = np.diff(bulk.offsets) if bulk.checked else self._check_bulk(topic, bulk)
         with self._lock:
             everyone = len(self.names)
             self._floats += np.bincount(bulk.senders, weights=sizes, minlength=everyone).astype(np.int64)

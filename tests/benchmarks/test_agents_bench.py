@@ -101,7 +101,9 @@ def test_bench_ring_sample(benchmark, name, agents):
 
 
 @pytest.mark.parametrize("threads", [False, True])
-def test_bench_ring_threads(benchmark, threads):
-    """ADMM at M = 1000 with the agents' parts of each phase in a 2-thread pool or in turn."""
-    step = _ring_stepper("admm", 1000, threads)
-    benchmark.pedantic(step, rounds=3, iterations=1, warmup_rounds=1)
+@pytest.mark.parametrize("name", ["admm", "serial", "sd-dmpc-kf"])
+def test_bench_ring_threads(benchmark, name, threads):
+    """M = 1000 with the agents' local QPs of each step on Rust's thread pool (one thread per
+    core) or in turn."""
+    step = _ring_stepper(name, 1000, threads)
+    benchmark.pedantic(step, rounds=5, iterations=1, warmup_rounds=1)

@@ -424,6 +424,15 @@ class DistributedAgent:
         """The absolute input applied last (held by the actuators while the agent is down)."""
         self.plan: Optional[FloatArray] = None
         self.book: dict[str, PeerPlan] = {}
+        nx, nu = len(view.states), len(view.inputs)
+        self._own_target = (nx, nu)
+        self._peer_target_rows: dict[str, tuple[slice, slice]] = {}
+        at = nx + nu
+        for name, p in view.peers.items():
+            self._peer_target_rows[name] = (slice(at, at + p.nx), slice(at + p.nx, at + p.nx + p.nu))
+            at += p.nx + p.nu
+        self._targets = np.zeros(at)
+        """The target layer's last message: own (x_s, u_s), then each peer's."""
 
     # -- one sample: estimate, report, targets ------------------------------------------------
 
@@ -437,19 +446,16 @@ class DistributedAgent:
         """x_s, u_s of this agent and of its peers, from the target layer's message among
         those `received` (if it was lost: the last ones received, or the operating point
         before any)."""
-        nx, nu = len(self.view.states), len(self.view.inputs)
         payload = received.get(TARGET_LAYER)
-        if payload is None:
-            payload = getattr(self, "_targets", None)
-            if payload is None:
-                payload = np.zeros(nx + nu + sum(p.nx + p.nu for p in self.view.peers.values()))
-        self._targets = payload
-        self.x_s, self.u_s = payload[:nx], payload[nx: nx + nu]
-        at = nx + nu
-        self.peer_targets: dict[str, tuple[FloatArray, FloatArray]] = {}
-        for name, p in self.view.peers.items():
-            self.peer_targets[name] = (payload[at: at + p.nx], payload[at + p.nx: at + p.nx + p.nu])
-            at += p.nx + p.nu
+        if payload is not None:
+            self._targets = payload
+        nx, nu = self._own_target
+        self.x_s, self.u_s = self._targets[:nx], self._targets[nx: nx + nu]
+
+    @property
+    def peer_targets(self) -> dict[str, tuple[FloatArray, FloatArray]]:
+        """(x_s, u_s) of each peer, as the target layer last sent them."""
+        return {name: (self._targets[x], self._targets[u]) for name, (x, u) in self._peer_target_rows.items()}
 
     def start_book(self) -> None:
         """Peers' plans for this sample: last sample's shifted, or their steady targets."""
@@ -458,7 +464,8 @@ class DistributedAgent:
             if name in self.book:
                 self.book[name] = self.book[name].shifted()
                 continue
-            x_s, u_s = self.peer_targets[name]
+            rows_x, rows_u = self._peer_target_rows[name]
+            x_s, u_s = self._targets[rows_x], self._targets[rows_u]
             link = p.into_me
             self.book[name] = PeerPlan(
                 np.tile(np.clip(u_s, *p.u_bounds), (n, 1)) if link is not None and link.through_inputs

@@ -21,3 +21,53 @@ pub(crate) fn shift_rows(values: &mut [f64], width: usize) {
         values.copy_within(width.., 0);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::peers::{Book, PlanLayout};
+    use super::*;
+
+    #[test]
+    fn a_shifted_plan_repeats_its_last_row() {
+        let mut plan = vec![1.0, 10.0, 2.0, 20.0, 3.0, 30.0];
+        shift_rows(&mut plan, 2);
+        assert_eq!(plan, vec![2.0, 20.0, 3.0, 30.0, 3.0, 30.0]);
+    }
+
+    #[test]
+    fn bulks_that_do_not_describe_their_data_are_refused() {
+        assert!(Bulk::from_parts(vec![0], vec![1], vec![0, 2], vec![1.0, 2.0]).is_ok());
+        for (offsets, data) in [
+            (vec![0, 3], vec![1.0, 2.0]),
+            (vec![1, 2], vec![1.0, 2.0]),
+            (vec![0], vec![]),
+        ] {
+            assert!(Bulk::from_parts(vec![0], vec![1], offsets, data).is_err());
+        }
+        assert!(Bulk::from_parts(vec![0, 1], vec![1, 0], vec![0, 2, 1], vec![0.0; 2]).is_err());
+    }
+
+    #[test]
+    fn a_book_holds_the_last_free_move_over_the_horizon_and_returns_the_tail() {
+        let layout = PlanLayout {
+            peer: 3,
+            inputs: 1,
+            states: 1,
+            end: 1,
+        };
+        let mut book = Book::new(vec![layout], 4);
+        // Two free moves, four states, the terminal deviation, then one scheme float.
+        let payload = [0.5, 0.7, 1.0, 2.0, 3.0, 4.0, -0.1, 9.0];
+        let tail = book.read(0, &payload, 2, 1).unwrap().to_vec();
+        assert_eq!(tail, vec![9.0]);
+        assert_eq!(book.plans[0].inputs, vec![0.5, 0.7, 0.7, 0.7]);
+        assert_eq!(book.plans[0].states, vec![1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(book.plans[0].end, vec![-0.1]);
+        assert!(book.read(0, &payload[..7], 2, 1).is_err());
+        assert!(book.source(2, "plan").is_err());
+        assert_eq!(
+            book.payloads(),
+            vec![vec![0.5, 0.7, 0.7, 0.7, 1.0, 2.0, 3.0, 4.0, -0.1]]
+        );
+    }
+}

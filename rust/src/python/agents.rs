@@ -43,16 +43,23 @@ fn bulk_in(
     .py()
 }
 
-fn bulk_out<'py>(py: Python<'py>, b: &Bulk) -> BulkArrays<'py> {
+/// An engine's messages for the Channel; refused if a payload is not finite (the Channel
+/// trusts what an engine hands it).
+fn bulk_out<'py>(py: Python<'py>, b: &Bulk) -> PyResult<BulkArrays<'py>> {
+    if let Some(k) = (0..b.len()).find(|&k| b.message(k).2.iter().any(|v| !v.is_finite())) {
+        let (s, r, _) = b.message(k);
+        return Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "payload: agent {s} → agent {r} holds NaN or inf (an engine's message)"
+        )));
+    }
     let ints = |v: &[usize]| PyArray1::from_iter(py, v.iter().map(|&x| x as i64));
-    (
+    Ok((
         ints(&b.senders),
         ints(&b.receivers),
         ints(&b.offsets),
         PyArray1::from_slice(py, &b.data),
-    )
+    ))
 }
-
 fn layout((peer, inputs, states, end): (usize, usize, usize, usize)) -> PlanLayout {
     PlanLayout {
         peer,
@@ -226,7 +233,7 @@ group_class!(AdmmGroup, {
     ) -> PyResult<BulkArrays<'py>> {
         let inner = &mut self.inner;
         let out = py.detach(|| inner.solve(&active, parallel)).py()?;
-        Ok(bulk_out(py, &out))
+        bulk_out(py, &out)
     }
 
     /// Step b: (r², s², entries) per working agent, and the consensus values they send.
@@ -243,7 +250,7 @@ group_class!(AdmmGroup, {
         let copies = bulk_in(senders, receivers, offsets, data)?;
         let (residuals, out) = self.inner.average(&active, &copies).py()?;
         let flat: Vec<f64> = residuals.iter().flatten().copied().collect();
-        Ok((py_rows(py, &flat, 3)?, bulk_out(py, &out)))
+        Ok((py_rows(py, &flat, 3)?, bulk_out(py, &out)?))
     }
 
     /// Step c, from the consensus values that arrived.
@@ -318,7 +325,7 @@ group_class!(SensitivityGroup, {
 
     /// The plans of the agents in `mask`, without a step (the start of the sample).
     fn announce<'py>(&self, py: Python<'py>, mask: Vec<bool>) -> PyResult<BulkArrays<'py>> {
-        Ok(bulk_out(py, &self.inner.announce(&mask).py()?))
+        bulk_out(py, &self.inner.announce(&mask).py()?)
     }
 
     /// Step 3a for the agents in `mask`.
@@ -327,7 +334,7 @@ group_class!(SensitivityGroup, {
         py: Python<'py>,
         mask: Vec<bool>,
     ) -> PyResult<BulkArrays<'py>> {
-        Ok(bulk_out(py, &self.inner.sensitivities(&mask).py()?))
+        bulk_out(py, &self.inner.sensitivities(&mask).py()?)
     }
 
     /// Step 3b–c for the agents in `mask` (every agent keeps the sensitivities it received):
@@ -349,7 +356,7 @@ group_class!(SensitivityGroup, {
         let (steps, out) = py
             .detach(|| inner.improve(&mask, &received, damping, parallel))
             .py()?;
-        Ok((steps, bulk_out(py, &out)))
+        Ok((steps, bulk_out(py, &out)?))
     }
 
     /// The agents in `mask` take their peers' newest plans: the largest step each heard.
@@ -431,7 +438,7 @@ group_class!(SerialGroup, {
     ) -> PyResult<BulkArrays<'py>> {
         let inner = &mut self.inner;
         let out = py.detach(|| inner.solve(&mask, parallel)).py()?;
-        Ok(bulk_out(py, &out))
+        bulk_out(py, &out)
     }
 
     /// The end of a sweep for the agents in `mask`: each one's largest mismatch.
