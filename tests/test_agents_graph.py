@@ -15,7 +15,8 @@ from hdmpc.controllers import CONTROLLERS, MpcTuning, PlantDesign
 # set-point (input bounds active at the optimum), where ω = 0.1 reaches it in 2779 rounds.
 ITERATIVE = {
     "sd-dmpc-kf": {"max_iterations": 4000, "tolerance": 1e-12, "damping": 0.1},
-    "serial": {"max_iterations": 2000, "tolerance": 1e-12},  # c = 0.01: 1475 rounds on one draw
+    # c = 0.01 converges slowly on some draws: 1475 sweeps on one, 7174 on seed 1043 (3 agents).
+    "serial": {"max_iterations": 10000, "tolerance": 1e-12},
     "admm": {"max_iterations": 800, "tolerance": 1e-11},
 }
 CLOSED_LOOP = {**ITERATIVE, "sd-dmpc-kf": {"max_iterations": 3000, "tolerance": 1e-10, "damping": 0.1}}
