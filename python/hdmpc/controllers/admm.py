@@ -80,15 +80,13 @@ class Admm(DistributedController):
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
-        (active,) = self.batch(self.start_group)
-        channel, group = self.channel, self.group
+        self.batch(self.start_group)
         p = 0
         while p < self.max_iterations:
-            lost = channel.lost_in_sample
-            channel.send_bulk("copies", group.solve(active, self.parallel))
-            residuals, consensus = group.average(active, channel.receive_bulk("copies"))
-            channel.send_bulk("consensus", consensus)
-            group.update_duals(active, channel.receive_bulk("consensus"))
+            lost = self.channel.lost_in_sample
+            self.batch(self.solve)
+            residuals = self.per_agent(self.average)
+            self.batch(self.update_duals)
             p += 1
             eps2 = self.tolerance ** 2
             if self.lost_since(lost) or all(r <= e * eps2 and s <= e * eps2 for r, s, e in residuals):
@@ -96,3 +94,21 @@ class Admm(DistributedController):
         self.iterations.append(p)
         self.batch(self.finish_group)
         return self.apply()
+
+    def solve(self, agents: list[AdmmAgent]) -> None:
+        """Step a for a group's working agents: their QPs, their copies to the owners."""
+        self.channel.send_bulk("copies", self.group.solve(self.mask(agents), self.parallel))
+
+    def average(self, mask: list[bool]) -> list[tuple[float, float, float]]:
+        """Step b: (r², s², entries) of every agent ((0, 0, 0) outside `mask`); the consensus
+        values to the agents that copy them."""
+        residuals, consensus = self.group.average(mask, self.channel.receive_bulk("copies"))
+        self.channel.send_bulk("consensus", consensus)
+        out = [(0.0, 0.0, 0.0)] * len(mask)
+        for k, row in zip((k for k, on in enumerate(mask) if on), residuals.tolist()):
+            out[k] = tuple(row)
+        return out
+
+    def update_duals(self, agents: list[AdmmAgent]) -> None:
+        """Step c for a group's working agents."""
+        self.group.update_duals(self.mask(agents), self.channel.receive_bulk("consensus"))

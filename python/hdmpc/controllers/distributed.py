@@ -657,9 +657,22 @@ class DistributedController(Controller):
         names = {a.name for a in agents}
         return [a.name in names for a in self.agents]
 
-    def start_group(self, agents: list[DistributedAgent]) -> list[bool]:
+    def per_agent(self, work: Callable[[list[bool]], Sequence[T]]) -> list[T]:
+        """An engine's step as a round: `work(mask)` runs on the mask of the group's working
+        agents and returns a value for every agent of the partition (meaningful for the masked
+        ones); each agent's value is taken from the group that ran it."""
+        parts = self.batch(lambda agents: list(work(self.mask(agents))))
+        if len(parts) == 1:
+            return parts[0]
+        return [parts[self.home(a.name)][k] for k, a in enumerate(self.agents)]
+
+    def home(self, name: str) -> int:
+        """The group (process) whose engine runs agent `name`: 0 in one process."""
+        return 0
+
+    def start_group(self, agents: list[DistributedAgent]) -> None:
         """Step 2 for an engine's agents: their sample, their peers' plans, the carried state
-        shifted (or set up afresh); returns their mask."""
+        shifted (or set up afresh)."""
         assert self.group is not None
         place = {a.name: k for k, a in enumerate(self.agents)}
         for a in agents:
@@ -667,7 +680,6 @@ class DistributedController(Controller):
             if fresh:
                 self.group.reset(k)
             self.group.start(k, fresh, a.x_hat, a.d_hat, a.x_s, a.u_s, a.books())
-        return self.mask(agents)
 
     def finish_group(self, agents: list[DistributedAgent]) -> None:
         """Every working agent takes its plan and book back from the engine."""

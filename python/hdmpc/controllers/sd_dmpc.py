@@ -51,6 +51,7 @@ active the fixed point is the centralized optimum only up to that price.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Optional
 
 from .._validate import FloatArray, positive_float
@@ -110,19 +111,17 @@ class SensitivityDrivenDmpc(DistributedController):
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
-        (working,) = self.batch(self.start_group)
-        channel, group = self.channel, self.group
-        channel.send_bulk("plan", group.announce(working))
-        group.receive_plans(working, channel.receive_bulk("plan"), with_step=False)
+        self.batch(self.start_group)
+        self.batch(self.announce)
+        self.per_agent(partial(self.receive_plans, with_step=False))
+        working = [not self.channel.down(a.name) for a in self.agents]
         active = working
         p = 0
         while any(active) and p < self.max_iterations:
-            lost = channel.lost_in_sample
-            channel.send_bulk("sensitivity", group.sensitivities(active))
-            sensitivities = channel.receive_bulk("sensitivity")
-            steps, plans = group.improve(active, sensitivities, self.damping, self.parallel)
-            channel.send_bulk("plan", plans)
-            received = group.receive_plans(working, channel.receive_bulk("plan"), with_step=True)
+            lost = self.channel.lost_in_sample
+            self.batch(partial(self.send_sensitivities, active=active))
+            steps = self.per_agent(partial(self.improve, active=active))
+            received = self.per_agent(partial(self.receive_plans, with_step=True))
             active = [w and max(r, s if moved else 0.0) >= self.tolerance
                       for w, moved, r, s in zip(working, active, received, steps)]
             p += 1
@@ -131,6 +130,27 @@ class SensitivityDrivenDmpc(DistributedController):
         self.iterations.append(p)
         self.batch(self.finish_group)
         return self.apply()
+
+    def announce(self, agents: list[SensitivityAgent]) -> None:
+        """Step 2's message: each working agent's shifted plan to the peers that use it."""
+        self.channel.send_bulk("plan", self.group.announce(self.mask(agents)))
+
+    def receive_plans(self, mask: list[bool], with_step: bool) -> list[float]:
+        """The agents in `mask` take their peers' newest plans: the largest step each heard."""
+        return self.group.receive_plans(mask, self.channel.receive_bulk("plan"), with_step)
+
+    def send_sensitivities(self, agents: list[SensitivityAgent], active: list[bool]) -> None:
+        """Step 3a for the group's agents still iterating."""
+        mask = [m and a for m, a in zip(self.mask(agents), active)]
+        self.channel.send_bulk("sensitivity", self.group.sensitivities(mask))
+
+    def improve(self, mask: list[bool], active: list[bool]) -> list[float]:
+        """Step 3b–c for the group's agents still iterating: every agent's last step."""
+        moving = [m and a for m, a in zip(mask, active)]
+        steps, plans = self.group.improve(moving, self.channel.receive_bulk("sensitivity"), self.damping,
+                                          self.parallel)
+        self.channel.send_bulk("plan", plans)
+        return steps
 
 
 class SensitivityDrivenDmpcKf(SensitivityDrivenDmpc):

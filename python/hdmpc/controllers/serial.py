@@ -33,6 +33,7 @@ paper's are not public.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Optional
 
 from .._validate import FloatArray, positive_float
@@ -86,19 +87,26 @@ class SerialDmpc(DistributedController):
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
-        (working,) = self.batch(self.start_group)
-        channel, group = self.channel, self.group
-        stages = [[w and a.name in stage for w, a in zip(working, self.agents)] for stage in self.stages]
+        self.batch(self.start_group)
         s = 0
         while s < self.max_iterations:
-            lost = channel.lost_in_sample
-            for stage in stages:
-                channel.send_bulk("iterate", group.solve(stage, self.parallel))
-                group.deliver(channel.receive_bulk("iterate"))
-            mismatches = group.update_multipliers(working)
+            lost = self.channel.lost_in_sample
+            for stage in self.stages:
+                self.batch(partial(self.solve_stage, stage=stage))
+                self.batch(self.deliver)
+            mismatches = self.per_agent(self.group.update_multipliers)
             s += 1
             if self.lost_since(lost) or max(mismatches, default=0.0) < self.tolerance:
                 break
         self.iterations.append(s)
         self.batch(self.finish_group)
         return self.apply()
+
+    def solve_stage(self, agents: list[SerialAgent], stage: set[str]) -> None:
+        """A stage of the sweep: the group's working agents of one colour solve and send."""
+        mask = [m and a.name in stage for m, a in zip(self.mask(agents), self.agents)]
+        self.channel.send_bulk("iterate", self.group.solve(mask, self.parallel))
+
+    def deliver(self, agents: list[SerialAgent]) -> None:
+        """The stage's iterates into the group's mailboxes (read at the agents' next step)."""
+        self.group.deliver(self.channel.receive_bulk("iterate"))
