@@ -277,7 +277,7 @@ class Channel:
 
     def down(self, agent: str) -> bool:
         """Whether `agent` is in an outage at the current sample."""
-        return self.faults.down(agent, self._samples * self.ts_s)
+        return bool(self.faults.outages) and self.faults.down(agent, self._samples * self.ts_s)
 
     @property
     def lost_in_sample(self) -> int:
