@@ -248,10 +248,10 @@ class AdmmGroup(_Group):
     ) -> None: ...
     def solve(self, active: list[bool], parallel: bool) -> _Bulk: ...
     def average(
-        self, active: list[bool], senders: _I, receivers: _I, offsets: _I, data: _F
+        self, active: list[bool], bulk: _Bulk
     ) -> tuple[_F, _Bulk]: ...
     def update_duals(
-        self, active: list[bool], senders: _I, receivers: _I, offsets: _I, data: _F
+        self, active: list[bool], bulk: _Bulk
     ) -> None: ...
 
 @final
@@ -274,15 +274,12 @@ class SensitivityGroup(_Group):
     def improve(
         self,
         mask: list[bool],
-        senders: _I,
-        receivers: _I,
-        offsets: _I,
-        data: _F,
+        bulk: _Bulk,
         damping: float,
         parallel: bool,
     ) -> tuple[list[float], _Bulk]: ...
     def receive_plans(
-        self, mask: list[bool], senders: _I, receivers: _I, offsets: _I, data: _F, with_step: bool
+        self, mask: list[bool], bulk: _Bulk, with_step: bool
     ) -> list[float]: ...
 
 @final
@@ -300,7 +297,7 @@ class SerialGroup(_Group):
         peers: list[tuple[int, int, int, int]],
         sources: list[tuple[int, int, int, int]],
     ) -> None: ...
-    def deliver(self, senders: _I, receivers: _I, offsets: _I, data: _F) -> None: ...
+    def deliver(self, bulk: _Bulk) -> None: ...
     def solve(self, mask: list[bool], parallel: bool) -> _Bulk: ...
     def update_multipliers(self, mask: list[bool]) -> list[float]: ...
 

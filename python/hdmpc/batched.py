@@ -150,15 +150,13 @@ class AdmmGroup(_Group):
     def average(self, active: Sequence[bool], copies: Bulk) -> tuple[FloatArray, Bulk]:
         """Step b: (r², s², entries) per working agent, and their consensus values."""
         assert isinstance(self._core, _core.AdmmGroup)
-        residuals, out = self._core.average(list(active), copies.senders, copies.receivers, copies.offsets,
-                                            copies.data)
+        residuals, out = self._core.average(list(active), copies.arrays())
         return residuals, _bulk(out)
 
     def update_duals(self, active: Sequence[bool], consensus: Bulk) -> None:
         """Step c, from the consensus values that arrived."""
         assert isinstance(self._core, _core.AdmmGroup)
-        self._core.update_duals(list(active), consensus.senders, consensus.receivers, consensus.offsets,
-                                consensus.data)
+        self._core.update_duals(list(active), consensus.arrays())
 
 
 @dataclass(frozen=True)
@@ -214,15 +212,12 @@ class SensitivityGroup(_Group):
                 ) -> tuple[list[float], Bulk]:
         """Step 3b–c for the agents in `mask` (every agent keeps the sensitivities it
         received): every agent's last step (∞-norm), and the plans sent."""
-        b = sensitivities
-        steps, out = self._sd.improve(list(mask), b.senders, b.receivers, b.offsets, b.data, damping,
-                                      parallel)
+        steps, out = self._sd.improve(list(mask), sensitivities.arrays(), damping, parallel)
         return steps, _bulk(out)
 
     def receive_plans(self, mask: Sequence[bool], plans: Bulk, with_step: bool) -> list[float]:
         """The agents in `mask` take their peers' newest plans: the largest step each heard."""
-        return self._sd.receive_plans(list(mask), plans.senders, plans.receivers, plans.offsets, plans.data,
-                                      with_step)
+        return self._sd.receive_plans(list(mask), plans.arrays(), with_step)
 
 
 class SerialGroup(_Group):
@@ -243,7 +238,7 @@ class SerialGroup(_Group):
 
     def deliver(self, iterates: Bulk) -> None:
         """Hands each agent the iterates sent to it (read when it next solves or updates)."""
-        self._serial.deliver(iterates.senders, iterates.receivers, iterates.offsets, iterates.data)
+        self._serial.deliver(iterates.arrays())
 
     def solve(self, mask: Sequence[bool], parallel: bool = False) -> Bulk:
         """One stage of the sweep: the agents in `mask` (no two coupled) read what was

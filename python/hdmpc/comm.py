@@ -55,6 +55,10 @@ class Bulk:
     def __len__(self) -> int:
         return len(self.senders)
 
+    def arrays(self) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+        """(senders, receivers, offsets, data): what an engine reads."""
+        return self.senders, self.receivers, self.offsets, self.data
+
     @property
     def sizes(self) -> IntArray:
         return np.diff(self.offsets)

@@ -6,9 +6,9 @@
 //! The local QP (`copying`) has ρ/2‖·‖² on the copies and on the agent's own copied variables
 //! built in; the multipliers and consensus values enter each solve as linear terms.
 
-use super::copying::{CopyingCore, CopyingSpec};
-use super::group::{Group, Member};
-use super::peers::{Book, Counters, PlanLayout, Sample};
+use super::copying::{CopyingCore, CopyingScheme, CopyingSpec};
+use super::group::Group;
+use super::peers::PlanLayout;
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
 use crate::qp::{Form, MpcSpec, QpSolver, SolverOptions};
@@ -40,38 +40,6 @@ pub struct AdmmAgent {
 }
 
 impl AdmmAgent {
-    fn start(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        let fresh = self.core.begin(fresh, books)?;
-        let c = &self.core;
-        if fresh {
-            self.z_inputs = if self.owns_inputs {
-                c.plan.clone()
-            } else {
-                Vec::new()
-            };
-            self.z_states = if self.owns_states {
-                c.trajectory()
-            } else {
-                Vec::new()
-            };
-            self.y_inputs = vec![0.0; self.z_inputs.len()];
-            self.y_states = vec![0.0; self.z_states.len()];
-            for y in &mut self.y_copies {
-                y.iter_mut().for_each(|v| *v = 0.0);
-            }
-        } else {
-            let (nx, nu) = (c.nx, c.nu);
-            shift_rows(&mut self.z_inputs, nu);
-            shift_rows(&mut self.y_inputs, nu);
-            shift_rows(&mut self.z_states, nx);
-            shift_rows(&mut self.y_states, nx);
-            for (y, b) in self.y_copies.iter_mut().zip(&c.spec.blocks) {
-                shift_rows(y, b.columns.len());
-            }
-        }
-        Ok(())
-    }
-
     /// Step a: the local QP with y_iᵀZ_i − ρ z_iᵀZ_i and, per copy, y_ijᵀṽ_ij − ρ z_jᵀṽ_ij.
     fn solve(&mut self) -> Result<()> {
         let (rho, c) = (self.rho, &self.core);
@@ -230,33 +198,43 @@ fn consensus(rho: f64, own: &[f64], copies: &[&[f64]], z: &mut [f64], out: &mut 
     z.copy_from_slice(&mean);
 }
 
-impl Member for AdmmAgent {
-    fn index(&self) -> usize {
-        self.core.spec.index
+impl CopyingScheme for AdmmAgent {
+    fn core(&self) -> &CopyingCore {
+        &self.core
     }
 
-    fn sample_mut(&mut self) -> &mut Sample {
-        &mut self.core.sample
+    fn core_mut(&mut self) -> &mut CopyingCore {
+        &mut self.core
     }
 
-    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        self.start(fresh, books)
-    }
-
-    fn plan(&self) -> &[f64] {
-        &self.core.plan
-    }
-
-    fn book(&self) -> &Book {
-        &self.core.book
-    }
-
-    fn restart(&mut self) {
-        self.core.restart();
-    }
-
-    fn counters(&self) -> &Counters {
-        &self.core.counters
+    fn carry(&mut self, fresh: bool) {
+        let c = &self.core;
+        if fresh {
+            self.z_inputs = if self.owns_inputs {
+                c.plan.clone()
+            } else {
+                Vec::new()
+            };
+            self.z_states = if self.owns_states {
+                c.trajectory()
+            } else {
+                Vec::new()
+            };
+            self.y_inputs = vec![0.0; self.z_inputs.len()];
+            self.y_states = vec![0.0; self.z_states.len()];
+            for y in &mut self.y_copies {
+                y.iter_mut().for_each(|v| *v = 0.0);
+            }
+        } else {
+            let (nx, nu) = (c.nx, c.nu);
+            shift_rows(&mut self.z_inputs, nu);
+            shift_rows(&mut self.y_inputs, nu);
+            shift_rows(&mut self.z_states, nx);
+            shift_rows(&mut self.y_states, nx);
+            for (y, b) in self.y_copies.iter_mut().zip(&c.spec.blocks) {
+                shift_rows(y, b.columns.len());
+            }
+        }
     }
 }
 
@@ -311,7 +289,7 @@ impl Group<AdmmAgent> {
                 }
             }
             for o in owners {
-                out.push(a.index(), o, a.core.copies_of(o));
+                out.push(a.core.spec.index, o, a.core.copies_of(o));
             }
         })
     }
@@ -331,7 +309,7 @@ impl Group<AdmmAgent> {
             .collect::<Result<Vec<_>>>()?;
         let out = self.gather(mask, |a, out| {
             for layout in &a.audience {
-                out.push(a.index(), layout.peer, a.consensus_for(layout));
+                out.push(a.core.spec.index, layout.peer, a.consensus_for(layout));
             }
         })?;
         Ok((residuals, out))

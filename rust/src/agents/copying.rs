@@ -5,6 +5,7 @@
 //! (multipliers, the values copied, the stage references, the terminal cross terms) is passed
 //! per solve. Buffers are row-major (N, width): row k is stage k.
 
+use super::group::Member;
 use super::peers::{Book, Counters, PlanLayout, Sample};
 use super::shift_rows;
 use crate::error::{HdmpcError, Result};
@@ -258,5 +259,46 @@ impl CopyingCore {
         self.full = sol.inputs;
         self.states = sol.states;
         Ok(())
+    }
+}
+
+/// A scheme whose agents decide copies (serial, ADMM): its agent is a `CopyingCore` and the
+/// iteration state it carries from sample to sample.
+pub trait CopyingScheme: Send {
+    fn core(&self) -> &CopyingCore;
+    fn core_mut(&mut self) -> &mut CopyingCore;
+    /// Sets the carried state up (`fresh`, from the core's plan and book) or shifts it.
+    fn carry(&mut self, fresh: bool);
+}
+
+impl<T: CopyingScheme> Member for T {
+    fn index(&self) -> usize {
+        self.core().spec.index
+    }
+
+    fn sample_mut(&mut self) -> &mut Sample {
+        &mut self.core_mut().sample
+    }
+
+    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
+        let fresh = self.core_mut().begin(fresh, books)?;
+        self.carry(fresh);
+        Ok(())
+    }
+
+    fn plan(&self) -> &[f64] {
+        &self.core().plan
+    }
+
+    fn book(&self) -> &Book {
+        &self.core().book
+    }
+
+    fn restart(&mut self) {
+        self.core_mut().restart();
+    }
+
+    fn counters(&self) -> &Counters {
+        &self.core().counters
     }
 }

@@ -3,9 +3,9 @@
 //! augmented-Lagrangian local QPs (`copying`), the iterate messages and the multiplier updates.
 //! The colouring, the sweep order and the stopping test stay in Python.
 
-use super::copying::{CopyingCore, CopyingSpec};
-use super::group::{Group, Member};
-use super::peers::{Book, Counters, PlanLayout, Sample};
+use super::copying::{CopyingCore, CopyingScheme, CopyingSpec};
+use super::group::Group;
+use super::peers::PlanLayout;
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
 use crate::qp::{Form, MpcSpec, QpSolver, SolverOptions};
@@ -42,56 +42,6 @@ pub struct SerialAgent {
 }
 
 impl SerialAgent {
-    fn start(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        let fresh = self.core.begin(fresh, books)?;
-        let c = &self.core;
-        let (nx, nu) = (c.nx, c.nu);
-        if fresh {
-            self.copies = (0..c.spec.blocks.len())
-                .map(|b| c.peer_value(b).to_vec())
-                .collect();
-            self.multipliers = self.copies.iter().map(|v| vec![0.0; v.len()]).collect();
-            self.theirs = c
-                .spec
-                .copied_by
-                .iter()
-                .map(|by| {
-                    let inputs = if by.inputs {
-                        c.own_value(false)
-                    } else {
-                        Vec::new()
-                    };
-                    let states = if by.states {
-                        c.own_value(true)
-                    } else {
-                        Vec::new()
-                    };
-                    TheirCopy {
-                        inputs_multiplier: vec![0.0; inputs.len()],
-                        states_multiplier: vec![0.0; states.len()],
-                        inputs,
-                        states,
-                    }
-                })
-                .collect();
-        } else {
-            for (v, b) in self.copies.iter_mut().zip(&c.spec.blocks) {
-                shift_rows(v, b.columns.len());
-            }
-            for (v, b) in self.multipliers.iter_mut().zip(&c.spec.blocks) {
-                shift_rows(v, b.columns.len());
-            }
-            for t in &mut self.theirs {
-                shift_rows(&mut t.inputs, nu);
-                shift_rows(&mut t.inputs_multiplier, nu);
-                shift_rows(&mut t.states, nx);
-                shift_rows(&mut t.states_multiplier, nx);
-            }
-        }
-        self.pending.clear();
-        Ok(())
-    }
-
     /// Reads the iterates delivered since the last read: the senders' plans into the book,
     /// their copies of this agent's variables.
     fn read(&mut self) -> Result<()> {
@@ -230,33 +180,61 @@ impl SerialAgent {
     }
 }
 
-impl Member for SerialAgent {
-    fn index(&self) -> usize {
-        self.core.spec.index
+impl CopyingScheme for SerialAgent {
+    fn core(&self) -> &CopyingCore {
+        &self.core
     }
 
-    fn sample_mut(&mut self) -> &mut Sample {
-        &mut self.core.sample
+    fn core_mut(&mut self) -> &mut CopyingCore {
+        &mut self.core
     }
 
-    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        self.start(fresh, books)
-    }
-
-    fn plan(&self) -> &[f64] {
-        &self.core.plan
-    }
-
-    fn book(&self) -> &Book {
-        &self.core.book
-    }
-
-    fn restart(&mut self) {
-        self.core.restart();
-    }
-
-    fn counters(&self) -> &Counters {
-        &self.core.counters
+    fn carry(&mut self, fresh: bool) {
+        let c = &self.core;
+        let (nx, nu) = (c.nx, c.nu);
+        if fresh {
+            self.copies = (0..c.spec.blocks.len())
+                .map(|b| c.peer_value(b).to_vec())
+                .collect();
+            self.multipliers = self.copies.iter().map(|v| vec![0.0; v.len()]).collect();
+            self.theirs = c
+                .spec
+                .copied_by
+                .iter()
+                .map(|by| {
+                    let inputs = if by.inputs {
+                        c.own_value(false)
+                    } else {
+                        Vec::new()
+                    };
+                    let states = if by.states {
+                        c.own_value(true)
+                    } else {
+                        Vec::new()
+                    };
+                    TheirCopy {
+                        inputs_multiplier: vec![0.0; inputs.len()],
+                        states_multiplier: vec![0.0; states.len()],
+                        inputs,
+                        states,
+                    }
+                })
+                .collect();
+        } else {
+            for (v, b) in self.copies.iter_mut().zip(&c.spec.blocks) {
+                shift_rows(v, b.columns.len());
+            }
+            for (v, b) in self.multipliers.iter_mut().zip(&c.spec.blocks) {
+                shift_rows(v, b.columns.len());
+            }
+            for t in &mut self.theirs {
+                shift_rows(&mut t.inputs, nu);
+                shift_rows(&mut t.inputs_multiplier, nu);
+                shift_rows(&mut t.states, nx);
+                shift_rows(&mut t.states_multiplier, nx);
+            }
+        }
+        self.pending.clear();
     }
 }
 

@@ -28,19 +28,25 @@ fn indices(arg: &'static str, a: &PyReadonlyArray1<'_, i64>) -> PyResult<Vec<usi
         .map_err(|_| super::convert::to_py_err(HdmpcError::invalid(arg, "indices ≥ 0")))
 }
 
-fn bulk_in(
-    senders: PyReadonlyArray1<'_, i64>,
-    receivers: PyReadonlyArray1<'_, i64>,
-    offsets: PyReadonlyArray1<'_, i64>,
-    data: PyReadonlyArray1<'_, f64>,
-) -> PyResult<Bulk> {
-    Bulk::from_parts(
-        indices("senders", &senders)?,
-        indices("receivers", &receivers)?,
-        indices("offsets", &offsets)?,
-        values(&data),
-    )
-    .py()
+/// Messages handed back by the Channel: (senders, receivers, offsets, data).
+#[derive(FromPyObject)]
+struct BulkIn<'py>(
+    PyReadonlyArray1<'py, i64>,
+    PyReadonlyArray1<'py, i64>,
+    PyReadonlyArray1<'py, i64>,
+    PyReadonlyArray1<'py, f64>,
+);
+
+impl BulkIn<'_> {
+    fn bulk(&self) -> PyResult<Bulk> {
+        Bulk::from_parts(
+            indices("senders", &self.0)?,
+            indices("receivers", &self.1)?,
+            indices("offsets", &self.2)?,
+            values(&self.3),
+        )
+        .py()
+    }
 }
 
 /// An engine's messages for the Channel; refused if a payload is not finite (the Channel
@@ -242,27 +248,17 @@ group_class!(AdmmGroup, {
         &mut self,
         py: Python<'py>,
         active: Vec<bool>,
-        senders: PyReadonlyArray1<'_, i64>,
-        receivers: PyReadonlyArray1<'_, i64>,
-        offsets: PyReadonlyArray1<'_, i64>,
-        data: PyReadonlyArray1<'_, f64>,
+        bulk: BulkIn<'_>,
     ) -> PyResult<(Mat<'py>, BulkArrays<'py>)> {
-        let copies = bulk_in(senders, receivers, offsets, data)?;
+        let copies = bulk.bulk()?;
         let (residuals, out) = self.inner.average(&active, &copies).py()?;
         let flat: Vec<f64> = residuals.iter().flatten().copied().collect();
         Ok((py_rows(py, &flat, 3)?, bulk_out(py, &out)?))
     }
 
     /// Step c, from the consensus values that arrived.
-    fn update_duals(
-        &mut self,
-        active: Vec<bool>,
-        senders: PyReadonlyArray1<'_, i64>,
-        receivers: PyReadonlyArray1<'_, i64>,
-        offsets: PyReadonlyArray1<'_, i64>,
-        data: PyReadonlyArray1<'_, f64>,
-    ) -> PyResult<()> {
-        let consensus = bulk_in(senders, receivers, offsets, data)?;
+    fn update_duals(&mut self, active: Vec<bool>, bulk: BulkIn<'_>) -> PyResult<()> {
+        let consensus = bulk.bulk()?;
         self.inner.update_duals(&active, &consensus).py()
     }
 });
@@ -344,14 +340,11 @@ group_class!(SensitivityGroup, {
         &mut self,
         py: Python<'py>,
         mask: Vec<bool>,
-        senders: PyReadonlyArray1<'_, i64>,
-        receivers: PyReadonlyArray1<'_, i64>,
-        offsets: PyReadonlyArray1<'_, i64>,
-        data: PyReadonlyArray1<'_, f64>,
+        bulk: BulkIn<'_>,
         damping: f64,
         parallel: bool,
     ) -> PyResult<(Vec<f64>, BulkArrays<'py>)> {
-        let received = bulk_in(senders, receivers, offsets, data)?;
+        let received = bulk.bulk()?;
         let inner = &mut self.inner;
         let (steps, out) = py
             .detach(|| inner.improve(&mask, &received, damping, parallel))
@@ -364,13 +357,10 @@ group_class!(SensitivityGroup, {
     fn receive_plans(
         &mut self,
         mask: Vec<bool>,
-        senders: PyReadonlyArray1<'_, i64>,
-        receivers: PyReadonlyArray1<'_, i64>,
-        offsets: PyReadonlyArray1<'_, i64>,
-        data: PyReadonlyArray1<'_, f64>,
+        bulk: BulkIn<'_>,
         with_step: bool,
     ) -> PyResult<Vec<f64>> {
-        let plans = bulk_in(senders, receivers, offsets, data)?;
+        let plans = bulk.bulk()?;
         self.inner.receive_plans(&mask, &plans, with_step).py()
     }
 });
@@ -417,14 +407,8 @@ group_class!(SerialGroup, {
     }
 
     /// Hands each agent the iterates sent to it (read when it next solves or updates).
-    fn deliver(
-        &mut self,
-        senders: PyReadonlyArray1<'_, i64>,
-        receivers: PyReadonlyArray1<'_, i64>,
-        offsets: PyReadonlyArray1<'_, i64>,
-        data: PyReadonlyArray1<'_, f64>,
-    ) -> PyResult<()> {
-        let iterates = bulk_in(senders, receivers, offsets, data)?;
+    fn deliver(&mut self, bulk: BulkIn<'_>) -> PyResult<()> {
+        let iterates = bulk.bulk()?;
         self.inner.deliver(&iterates);
         Ok(())
     }
