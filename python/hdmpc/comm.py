@@ -184,7 +184,7 @@ class Channel:
             self._floats[self.index[sender]] += msg.floats
             self._messages[self.index[sender]] += 1
             if self._arrives(sender, receiver, topic):
-                self._inbox[receiver].append(msg)
+                self._post(msg)
 
     def send_bulk(self, topic: str, bulk: Bulk) -> None:
         """Sends every message of `bulk` on `topic`, counted and exposed to faults one by one
@@ -202,7 +202,16 @@ class Channel:
                                  for s, r in zip(bulk.senders, bulk.receivers)], dtype=bool)
                 arrived = bulk.select(keep)
             if len(arrived):
-                self._bulk[topic].append(arrived)
+                self._post_bulk(topic, arrived)
+
+    def _post(self, msg: Message) -> None:
+        """Puts a message that arrives into its receiver's mailbox (under the lock; a channel
+        between processes routes it instead, `transport.ShardChannel`)."""
+        self._inbox[msg.receiver].append(msg)
+
+    def _post_bulk(self, topic: str, bulk: Bulk) -> None:
+        """Keeps the messages of a bulk that arrive for `receive_bulk` (under the lock)."""
+        self._bulk[topic].append(bulk)
 
     def _check_bulk(self, topic: str, bulk: Bulk) -> None:
         n = len(bulk)
@@ -287,10 +296,25 @@ class Channel:
     def samples(self) -> int:
         return self._samples
 
+    @property
+    def floats_total(self) -> int:
+        """Floats the agents sent over the closed samples (services' apart)."""
+        return self._total_floats
+
+    @property
+    def transmissions_total(self) -> int:
+        """Messages the agents sent over the closed samples."""
+        return self._total_messages
+
     def mean_floats_per_agent(self) -> float:
         """Floats sent per agent per sample, averaged over the run."""
-        return self._total_floats / max(1, self._samples * len(self.agents))
+        return per_agent_sample(self._total_floats, self._samples, len(self.agents))
 
     def mean_transmissions_per_agent(self) -> float:
         """Messages sent per agent per sample, averaged over the run."""
-        return self._total_messages / max(1, self._samples * len(self.agents))
+        return per_agent_sample(self._total_messages, self._samples, len(self.agents))
+
+
+def per_agent_sample(total: int, samples: int, agents: int) -> float:
+    """A run's total as a mean per agent per sample (0 before any sample)."""
+    return total / max(1, samples * agents)

@@ -218,6 +218,34 @@ def _probe(address: str) -> None:
         raise EngineError(f"no Ray cluster reachable at {address} ({reason})") from None
 
 
+def ray_session(address: Optional[str], cpus: Optional[int]) -> tuple[Any, bool]:
+    """Ray, initialised, and whether this call started it. A session already open in this
+    process is used as it is; otherwise `address` is joined (probed first, `_probe`) or, without
+    one, a local instance of `cpus` CPUs (default the machine's) is started. EngineError when
+    Ray is not installed or the cluster is unreachable."""
+    try:
+        import ray
+    except ImportError:
+        raise EngineError(RAY_INSTALL_HINT) from None
+    if ray.is_initialized():
+        return ray, False
+    if address:
+        _probe(address)
+    # "local": a new instance even where `ray start` left one running on this machine.
+    options: dict[str, Any] = {"address": address} if address else {"address": "local", "num_cpus": cpus}
+    try:
+        ray.init(**options, ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
+    except ConnectionError as exc:
+        detail = " ".join(str(exc).split())
+        raise EngineError(f"no Ray cluster reachable at {address} ({detail})") from None
+    return ray, True
+
+
+def ray_address(ray: Any) -> Optional[str]:
+    """The open session's cluster (GCS) address, or None."""
+    return str(ray.get_runtime_context().gcs_address) if ray.is_initialized() else None
+
+
 class RayEngine(Engine):
     """Ray tasks, one CPU each, at most `workers` in flight. Without `address`, starts a local
     Ray instance (`workers` CPUs, default the machine's) and shuts it down on `close`; with it,
@@ -228,28 +256,13 @@ class RayEngine(Engine):
 
     def __init__(self, address: Optional[str] = None, workers: Optional[int] = None,
                  run_timeout_s: float = RUN_TIMEOUT_S) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise EngineError(RAY_INSTALL_HINT) from None
         if workers is not None:
             positive_int("workers", workers)
         if not run_timeout_s > 0:
             raise ValueError(f"run_timeout_s: expected a time > 0 s, got {run_timeout_s}")
+        ray, self._started = ray_session(address, workers)
         self._ray = ray
         self.run_timeout_s = float(run_timeout_s)
-        self._started = not ray.is_initialized()
-        if self._started and address:
-            _probe(address)
-        if self._started:
-            # "local": a new instance even where `ray start` left one running on this machine.
-            options: dict[str, Any] = {"address": address} if address else {"address": "local",
-                                                                              "num_cpus": workers}
-            try:
-                ray.init(**options, ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
-            except ConnectionError as exc:
-                detail = " ".join(str(exc).split())
-                raise EngineError(f"no Ray cluster reachable at {address} ({detail})") from None
         super().__init__(workers or max(1, int(ray.cluster_resources().get("CPU", 1))))
         # Ray's remote functions: a worker kept for many runs, or one that exits after its run.
         self._shared: Any = ray.remote(num_cpus=1, max_retries=1)(_call)
@@ -260,9 +273,7 @@ class RayEngine(Engine):
             self._ray.shutdown()
 
     def _address(self) -> Optional[str]:
-        if not self._ray.is_initialized():
-            return None
-        return str(self._ray.get_runtime_context().gcs_address)
+        return ray_address(self._ray)
 
     def _run(self, fn: Callable[..., R], tasks: Sequence[tuple[Any, ...]], labels: list[str],
              finish: Callable[[int, int, R], None], fresh_process: bool) -> None:

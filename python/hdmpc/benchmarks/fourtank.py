@@ -23,6 +23,7 @@ from .._validate import FloatArray, as_vector, positive_float, positive_int
 from ..comm import Faults, Outage
 from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
 from ..engines import Engine, LocalPool
+from ..transport import RayAgents
 from ..metrics import change_times, mean_std, performance_index, settling_times, transient_index
 from ..plants import FourTank, FourTankParams, fourtank_partition
 
@@ -235,6 +236,7 @@ def run_controller(
     plant_params: Optional[FourTankParams] = None,
     noise_m: Optional[FloatArray] = None,
     faults: Optional[Faults] = None,
+    transport: Optional[RayAgents] = None,
 ) -> RunResult:
     """Runs one controller on the nonlinear plant through the whole schedule (defaults: the
     benchmark's experiment, plant and tuning; without a tuning, N is the controller's
@@ -243,7 +245,8 @@ def run_controller(
     The controller is designed from `params`; the simulated plant is `plant_params` (default:
     the same, a nominal run). `noise_m` (n_samples, 4), in m, is added to the levels the
     controller measures; the logs keep the true levels. `faults`: message loss and agent
-    outages on the controller's channel (`comm.Faults`)."""
+    outages on the controller's channel (`comm.Faults`). `transport`: where the agents run
+    (`transport.RayAgents`; default this process)."""
     if name not in CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     cls = CONTROLLERS[name]
@@ -255,10 +258,20 @@ def run_controller(
         noise_m = np.asarray(noise_m, dtype=float)
         if noise_m.shape != (experiment.n_samples, 4) or not np.isfinite(noise_m).all():
             raise ValueError(f"noise_m: expected finite values of shape ({experiment.n_samples}, 4)")
-    plant = FourTank(plant_params)
     design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
     options = {"max_iterations": max_iterations} if cls.iterative and max_iterations else {}
-    controller: Controller = cls(design, tuning, **options)
+    controller = cls(design, tuning, **options) if transport is None else \
+        transport.build(cls, design, tuning, **options)
+    try:
+        return _run(name, controller, experiment, params, plant_params, tuning, progress, noise_m, faults)
+    finally:
+        controller.close()
+
+
+def _run(name: str, controller: Controller, experiment: FourTankExperiment, params: FourTankParams,
+         plant_params: FourTankParams, tuning: MpcTuning, progress: Optional[Progress],
+         noise_m: Optional[FloatArray], faults: Optional[Faults]) -> RunResult:
+    plant = FourTank(plant_params)
     if faults is not None:
         controller.set_faults(faults)
     t = experiment.times()

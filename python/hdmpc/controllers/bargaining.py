@@ -352,9 +352,9 @@ class BargainingGame(DistributedController):
         decides for itself; without faults they decide alike), and lost offers."""
         m = len(self.agents)
         out = super().events()
-        out.update(cooperated=sum(a.cooperated for a in self.agents) // m,
-                   disagreed=sum(a.disagreed for a in self.agents) // m)
-        missing = sum(a.offers_missing for a in self.agents)
+        counts = self.each_agent(lambda a: (a.cooperated, a.disagreed, a.offers_missing))
+        out.update(cooperated=sum(c[0] for c in counts) // m, disagreed=sum(c[1] for c in counts) // m)
+        missing = sum(c[2] for c in counts)
         if missing:
             out["fallbacks_without_agreement"] = missing
         return out

@@ -15,7 +15,7 @@ from typing import ClassVar, Optional, Protocol
 import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
-from ..comm import Channel, Faults
+from ..comm import Channel, Faults, per_agent_sample
 from ..models import LinearModel, PartitionedModel, dare, structured_terminal
 from ..mpc import Form, MpcProblem, SolveCounters, SolverKind
 
@@ -247,27 +247,71 @@ class Accounted(Protocol):
     def solver_name(self) -> str: ...
 
 
+@dataclass(frozen=True)
+class Tally:
+    """What a run's QPs and channel counted, as totals: the parts of a `ControllerReport` that
+    add up over the processes hosting a controller's agents (`transport`)."""
+
+    solves: int
+    iterations: int
+    solver_time_s: float
+    fallbacks: int
+    soft_violations: int
+    qp_variables: int
+    qp_constraints: int
+    solvers: frozenset[str]
+    floats: int
+    """Floats the agents sent over the run."""
+    transmissions: int
+    messages_sent: int
+    messages_lost: int
+    outage_samples: int
+    channel_samples: int
+    """Samples the channel closed (what the per-agent means divide by)."""
+
+    @classmethod
+    def of(cls, problems: Sequence[Accounted], channel: Channel) -> Tally:
+        return cls(
+            solves=sum(p.counters.solves for p in problems),
+            iterations=sum(p.counters.iterations for p in problems),
+            solver_time_s=sum(p.counters.solver_time_s for p in problems),
+            fallbacks=sum(p.counters.fallbacks for p in problems),
+            soft_violations=sum(p.counters.soft_violations for p in problems),
+            qp_variables=max((p.n_variables for p in problems), default=0),
+            qp_constraints=max((p.n_constraints for p in problems), default=0),
+            solvers=frozenset(p.solver_name for p in problems),
+            floats=channel.floats_total,
+            transmissions=channel.transmissions_total,
+            messages_sent=channel.messages_sent,
+            messages_lost=channel.messages_lost,
+            outage_samples=channel.outage_samples,
+            channel_samples=channel.samples,
+        )
+
+    def report(self, samples: int, agents: int, events: dict[str, int]) -> ControllerReport:
+        return ControllerReport(
+            samples=samples,
+            qps_per_step=self.solves / max(1, samples),
+            qp_variables=self.qp_variables,
+            qp_constraints=self.qp_constraints,
+            solver_time_s=self.solver_time_s,
+            solver_iterations_per_qp=self.iterations / max(1, self.solves),
+            fallbacks=self.fallbacks,
+            soft_violations=self.soft_violations,
+            floats=per_agent_sample(self.floats, self.channel_samples, agents),
+            transmissions=per_agent_sample(self.transmissions, self.channel_samples, agents),
+            solvers=sorted(self.solvers),
+            events=events,
+            messages_sent=self.messages_sent,
+            messages_lost=self.messages_lost,
+            outage_samples=self.outage_samples,
+        )
+
+
 def account(problems: Sequence[Accounted], samples: int, channel: Channel,
             events: dict[str, int]) -> ControllerReport:
     """The computation (from the QPs' counters) and communication (from the channel) of a run."""
-    solves = sum(p.counters.solves for p in problems)
-    return ControllerReport(
-        samples=samples,
-        qps_per_step=solves / max(1, samples),
-        qp_variables=max(p.n_variables for p in problems),
-        qp_constraints=max(p.n_constraints for p in problems),
-        solver_time_s=sum(p.counters.solver_time_s for p in problems),
-        solver_iterations_per_qp=sum(p.counters.iterations for p in problems) / max(1, solves),
-        fallbacks=sum(p.counters.fallbacks for p in problems),
-        soft_violations=sum(p.counters.soft_violations for p in problems),
-        floats=channel.mean_floats_per_agent(),
-        transmissions=channel.mean_transmissions_per_agent(),
-        solvers=sorted({p.solver_name for p in problems}),
-        events=events,
-        messages_sent=channel.messages_sent,
-        messages_lost=channel.messages_lost,
-        outage_samples=channel.outage_samples,
-    )
+    return Tally.of(problems, channel).report(samples, len(channel.agents), events)
 
 
 class Controller(ABC):
@@ -316,6 +360,9 @@ class Controller(ABC):
         self.channel.end_sample()
         self.samples += 1
         return u
+
+    def close(self) -> None:
+        """Releases what the controller started (threads, actors); nothing by default."""
 
     def set_faults(self, faults: Faults) -> None:
         """Message loss and agent outages on this controller's channel (`comm.Faults`); a

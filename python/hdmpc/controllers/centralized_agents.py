@@ -35,6 +35,8 @@ CENTRAL = "central"
 class CentralizedOverAgents(DistributedController):
     name = "centralized"
     services: ClassVar[tuple[str, ...]] = (CENTRAL,)
+    placeable: ClassVar[bool] = False
+    """One QP over the whole plant, fed from every agent's attributes: nothing to spread."""
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
         super().__init__(design, tuning, terminal="blocks")

@@ -343,10 +343,10 @@ class CooperativeGame(DistributedController):
 
     def events(self) -> dict[str, int]:
         out = super().events()
-        fallbacks = sum(a.fallbacks for a in self.agents)
+        fallbacks = sum(self.each_agent(lambda a: a.fallbacks))
         if fallbacks:
             out["fallbacks_without_agreement"] = fallbacks
-        resyncs = sum(a.resyncs for a in self.agents)
+        resyncs = sum(self.each_agent(lambda a: a.resyncs))
         if resyncs:
             out["plans_resynced"] = resyncs
         return out

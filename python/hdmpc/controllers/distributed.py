@@ -29,7 +29,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Optional, TypeVar, Union
+from typing import Any, ClassVar, Optional, TypeVar, Union, cast
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from ..comm import Channel
 from ..estimators import OffsetFreeEstimator
 from ..models import AdmissibleTarget, LinearModel, Link
 from ..mpc import ConicProgram, MpcProblem, SparseMatrix
+from ..transport import SERVICE_SHARD, Shard
 from .base import Controller, MpcTuning, PlantDesign
 
 T = TypeVar("T")
@@ -574,16 +575,37 @@ def local_terminal_weight(view: LocalView, tuning: MpcTuning) -> FloatArray:
                          f"LQR terminal weight ({exc})") from None
 
 
+class RemoteAgent:
+    """An agent hosted by another process (`transport`): of it, this process knows its name and
+    view; reading anything else of it here is a mistake, and fails."""
+
+    def __init__(self, name: str, view: LocalView) -> None:
+        self.name, self.view = name, view
+
+
+def _agent_of(item: Any) -> Any:
+    """The agent of a phase's item (an agent, or a tuple whose first element is the agent)."""
+    return item[0] if isinstance(item, tuple) else item
+
+
 class DistributedController(Controller):
     """M agents over a partition; iterative schemes count their iterations.
 
     `threads=True` runs the agents' parts of every phase in a thread pool (the agents still share
-    nothing but the channel; the QP solves release the GIL, so they overlap)."""
+    nothing but the channel; the QP solves release the GIL, so they overlap).
+
+    In several processes (`transport`, after `host`): every process builds the controller and
+    runs `compute`, but each round (`phase`, `batch`, `serve`, `each_agent`) runs only the
+    process's own agents, and its results reach every process at the round's barrier. A
+    scheme's `compute` must therefore reach its agents through these rounds only, and a message
+    sent in a round is read in a later one (as with threads)."""
 
     agents: list[DistributedAgent]
     blocks_moves: ClassVar[bool] = False
     """Whether the scheme accepts a control horizon shorter than N."""
     offset_free: ClassVar[bool] = True
+    placeable: ClassVar[bool] = True
+    """Whether its agents can be hosted by several processes (`transport.RayAgents`)."""
 
     services: ClassVar[tuple[str, ...]] = ()
     """Channel participants besides the agents and the target layer."""
@@ -611,6 +633,33 @@ class DistributedController(Controller):
         self.early_stops = 0
         self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), os.cpu_count() or 1)) if threads \
             else None
+        self.shard: Optional[Shard] = None
+
+    def host(self, shard: Shard) -> None:
+        """Keeps the agents of `shard` in this process and routes the channel to the other
+        shards' processes (`transport.ShardChannel`); the other agents become `RemoteAgent`s."""
+        if self._pool is not None:
+            raise ValueError("threads: a controller whose agents are in several processes runs "
+                             "without threads")
+        channel = shard.channel_like(self.channel)
+        channel.set_faults(self.channel.faults)
+        agents: list[Any] = []
+        for a in self.agents:
+            if a.name in shard.hosted:
+                a.channel = channel
+                agents.append(a)
+            else:
+                agents.append(RemoteAgent(a.name, a.view))
+        self.agents = cast(list[DistributedAgent], agents)
+        self.targets.channel = channel
+        self.channel = channel
+        self.shard = shard
+
+    def hosted(self) -> list[DistributedAgent]:
+        """The agents this process runs (all of them in one process)."""
+        if self.shard is None:
+            return self.agents
+        return [a for a in self.agents if a.name in self.shard.hosted]
 
     def close(self) -> None:
         """Stops the worker threads of a threaded controller (a no-op otherwise)."""
@@ -627,7 +676,10 @@ class DistributedController(Controller):
         barrier. Agents in an outage take no part (an item may be an agent or a tuple whose
         first element is the agent)."""
         group = [item for item in (self.agents if agents is None else agents)
-                 if not self.channel.down((item[0] if isinstance(item, tuple) else item).name)]
+                 if not self.channel.down(_agent_of(item).name)]
+        if self.shard is not None:
+            homes = self.shard.homes
+            return self.shard.round(lambda p: work(group[p]), [homes[_agent_of(item).name] for item in group])
         if self._pool is None or len(group) < 2:
             return [work(a) for a in group]
         return list(self._pool.map(work, group))
@@ -635,19 +687,39 @@ class DistributedController(Controller):
     def batch(self, work: Callable[[list[Any]], T]) -> list[T]:
         """One communication round done for a group of agents at once (a Rust engine's phase):
         `work` gets the working agents (not in an outage) of each group, in the partition's
-        order, and returns the group's result. In one process there is one group, all agents."""
-        return [work([a for a in self.agents if not self.channel.down(a.name)])]
+        order, and returns the group's result. In one process there is one group, all agents;
+        in several, a group per process (its shard), the results in the shards' order."""
+        working = [a for a in self.hosted() if not self.channel.down(a.name)]
+        if self.shard is None:
+            return [work(working)]
+        return self.shard.round(lambda _: work(working), range(self.shard.count))
+
+    def serve(self, work: Callable[[], None]) -> None:
+        """A round of the channel's services (the target layer): `work` runs in the process that
+        hosts them, then the barrier."""
+        if self.shard is None:
+            work()
+        else:
+            self.shard.round(lambda _: work(), [SERVICE_SHARD])
+
+    def each_agent(self, value: Callable[[DistributedAgent], T]) -> list[T]:
+        """`value(a)` of every agent, outage or not, in the partition's order, no messages sent:
+        what the controller reads of its agents outside the phases (inputs held, counters)."""
+        if self.shard is None:
+            return [value(a) for a in self.agents]
+        homes = self.shard.homes
+        return self.shard.round(lambda p: value(self.agents[p]), [homes[a.name] for a in self.agents])
 
     def begin_sample(self, y: FloatArray, setpoint: FloatArray) -> None:
         """Estimates, reports to the target layer, targets, and the peers' plans shifted. An
         agent back from an outage starts afresh (estimator restarted, plans from the targets)."""
-        for a in self.agents:
+        for a in self.hosted():
             down = self.channel.down(a.name)
             if a.was_down and not down:
                 a.reset()
             a.was_down = down
         self.phase(lambda a: a.measure(y[a.view.outputs]))
-        self.targets.publish(setpoint)
+        self.serve(lambda: self.targets.publish(setpoint))
         self.phase(lambda a: (a.receive_targets(), a.start_book()))
 
     @staticmethod
@@ -655,10 +727,10 @@ class DistributedController(Controller):
         return positive_int("max_iterations", max_iterations), positive_float("tolerance", tolerance)
 
     def problems(self) -> Sequence[Any]:
-        return [p for a in self.agents for p in a.problems()]
+        return [p for a in self.hosted() for p in a.problems()]
 
     def reset(self) -> None:
-        for a in self.agents:
+        for a in self.hosted():
             a.reset()
         self.iterations = []
         self.early_stops = 0
@@ -672,8 +744,8 @@ class DistributedController(Controller):
         """The plant input: each agent's last applied input (an agent in an outage holds its
         actuators there)."""
         u = np.empty(self.design.model.nu)
-        for a in self.agents:
-            u[a.view.inputs] = a.last_input
+        for a, last in zip(self.agents, self.each_agent(lambda a: a.last_input)):
+            u[a.view.inputs] = last
         return u
 
     def lost_since(self, count: int) -> bool:

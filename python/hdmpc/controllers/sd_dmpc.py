@@ -179,12 +179,11 @@ class SensitivityDrivenDmpc(DistributedController):
         while active and p < self.max_iterations:
             lost = self.channel.lost_in_sample
             self.phase(lambda a: a.send_sensitivities(), active)
-            self.phase(lambda a: a.improve(self.damping), active)
+            steps = self.phase(lambda a: a.improve(self.damping), active)
             working = [a for a in self.agents if not self.channel.down(a.name)]
+            moved = dict(zip((a.name for a in active if not self.channel.down(a.name)), steps))
             received = self.phase(lambda a: a.receive_plans(with_step=True), working)
-            moved = {id(a) for a in active}
-            active = [a for a, r in zip(working, received)
-                      if max(r, a.step if id(a) in moved else 0.0) >= self.tolerance]
+            active = [a for a, r in zip(working, received) if max(r, moved.get(a.name, 0.0)) >= self.tolerance]
             p += 1
             if self.lost_since(lost):
                 break
