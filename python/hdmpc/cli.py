@@ -14,7 +14,10 @@
 Any of --noise, --mismatch, --seed, --seeds makes `hdmpc fourtank` a Monte-Carlo run (one run per
 controller and seed; --jobs processes, default the number of cores). Sweeps (Monte-Carlo
 runs, `hdmpc faults`, `hdmpc scale`) run on the local pool or, with --backend ray, as Ray tasks
-(`engines`): --workers runs at once, --ray-address joins an existing cluster.
+(`engines`): --workers runs at once, --ray-address joins an existing cluster. The rule for
+--backend ray --workers W: a command with two or more runs to sweep puts the runs on W Ray
+workers; one that runs its closed loops one at a time (`hdmpc fourtank` without a Monte-Carlo
+switch, or a sweep of a single run) puts each loop's agents on W Ray actors (`transport`).
 `hdmpc trucks` runs the spec's four trucks (section 3.5), or with --trucks M the platoon of M
 trucks (`plants.TrucksParams.platoon`), and exits with status 1 when a check of the run fails.
 Bad arguments print one line naming what is allowed and exit with status 2.
@@ -33,7 +36,8 @@ from typing import TYPE_CHECKING, Any, NoReturn, Optional
 
 from .comm import Faults, Outage
 from .controllers import CONTROLLERS
-from .engines import Engine, EngineError, LocalPool, RayEngine
+from .engines import BackendInfo, Engine, EngineError, LocalPool, RayEngine
+from .transport import RayAgents
 
 if TYPE_CHECKING:
     from .benchmarks.fourtank import MonteCarlo, RunIndices
@@ -166,17 +170,48 @@ def _engine(args: argparse.Namespace, local_default: int) -> Engine:
         _usage_error(f"--backend ray: {exc}")
 
 
+def _agents_on_ray(args: argparse.Namespace, runs: int) -> bool:
+    """Whether --backend ray puts the agents of the command's closed loop(s) on actors: it runs
+    one loop at a time (`runs` = 1 run to sweep, or 0: not a sweep), rather than runs to sweep."""
+    return args.backend == "ray" and runs <= 1
+
+
+def _ray_agents(args: argparse.Namespace, agents: int) -> RayAgents:
+    """The actors for the agents: --workers of them (default 2, at most `agents`), checked
+    before Ray starts."""
+    workers = _workers(args) or min(2, agents)
+    if workers > agents:
+        _usage_error(f"--workers: expected at most {agents} (each Ray actor hosts one agent or more), "
+                     f"got {workers}")
+    try:
+        return RayAgents(workers, args.ray_address)
+    except EngineError as exc:
+        _usage_error(f"--backend ray: {exc}")
+
+
 def _where(engine: Engine) -> str:
     if engine.name == "ray":
         return f"as Ray tasks, {engine.workers} at a time"
     return f"in {engine.workers} process(es)"
 
 
-def _write_results(out: str, doc: dict[str, object], engine: Engine) -> None:
-    """`out/results.json`, with the engine that ran the sweep as "backend"."""
-    doc["backend"] = engine.info().to_json_dict()
+def _agents_where(agents: RayAgents, names: Sequence[str], hosts: Callable[[str], bool]) -> str:
+    """Where the agents run, and which controllers have none to place."""
+    local = [n for n in names if not hosts(n)]
+    rest = f" ({', '.join(local)} in this process: no agents on a channel)" if local else ""
+    return f"with each run's agents on {agents.workers} Ray actors{rest}"
+
+
+def _write_results(out: str, doc: dict[str, object], backend: BackendInfo) -> None:
+    """`out/results.json`, with what ran the runs as "backend"."""
+    doc["backend"] = backend.to_json_dict()
     with open(os.path.join(out, "results.json"), "w") as fh:
         json.dump(doc, fh, indent=2)
+
+
+def _in_this_process() -> BackendInfo:
+    """The back-end of closed loops run one at a time here, agents and all."""
+    return BackendInfo("inprocess", 1, [os.getpid()], None, "agents")
 
 
 def _outages(texts: Sequence[str], names: Optional[Sequence[str]] = None) -> tuple[Outage, ...]:
@@ -279,6 +314,7 @@ def _progress(name: str, done: int, total: int) -> None:
 def fourtank(args: argparse.Namespace) -> int:
     from .benchmarks.fourtank import fourtank_design, run_benchmark
     from .benchmarks.properties import measure_properties, properties_markdown, properties_table
+    from .plants import FOURTANK_AGENTS
 
     names = _controllers(args.controllers)
     horizon = _count("--horizon", args.horizon, MAX_HORIZON)
@@ -287,22 +323,34 @@ def fourtank(args: argparse.Namespace) -> int:
     loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
     faults = Faults(loss, _outages(args.agent_outage))
     _workers(args)
-    if montecarlo is None and args.backend != "inprocess":
-        _usage_error("--backend: expected with a Monte-Carlo run (--seed, --seeds, --noise or --mismatch)")
+    runs = 0 if montecarlo is None else len(names) * len(montecarlo.seeds)
+    agents = _ray_agents(args, len(FOURTANK_AGENTS)) if _agents_on_ray(args, runs) else None
     out = _writable_folder(args.out)
     if montecarlo is not None:
+        if agents is not None:
+            with agents:
+                return _fourtank_montecarlo(names, montecarlo, horizon, iterations, LocalPool(1), out,
+                                            args.no_plots, agents)
         with _engine(args, os.cpu_count() or 1) as engine:
             return _fourtank_montecarlo(names, montecarlo, horizon, iterations, engine, out, args.no_plots)
     n_text = "each controller's N" if horizon is None else f"N = {horizon}"
-    print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
-    result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
-                           faults=faults)
+    where = "" if agents is None else \
+        ", " + _agents_where(agents, names, lambda n: agents.hosts(CONTROLLERS[n]))
+    print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}{where}, results in {out}", file=sys.stderr)
+    if agents is None:
+        result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
+                               faults=faults)
+        backend = _in_this_process()
+    else:
+        with agents:
+            result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
+                                   faults=faults, transport=agents)
+            backend = agents.info()
     design = fourtank_design(result.params, result.experiment.ts_s, result.experiment.linearize_at)
     properties = [measure_properties(run, design) for run in result.runs.values()]
-    with open(os.path.join(out, "results.json"), "w") as fh:
-        doc = result.to_json_dict()
-        doc["table_2_1"] = {p.name: p.to_json_dict() for p in properties}
-        json.dump(doc, fh, indent=2)
+    doc = result.to_json_dict()
+    doc["table_2_1"] = {p.name: p.to_json_dict() for p in properties}
+    _write_results(out, doc, backend)
     with open(os.path.join(out, "properties.md"), "w") as fh:
         fh.write(properties_markdown(properties))
     for name, run in result.runs.items():
@@ -321,23 +369,27 @@ def fourtank(args: argparse.Namespace) -> int:
 
 def _fourtank_montecarlo(
     names: list[str], montecarlo: MonteCarlo, horizon: Optional[int], iterations: Optional[int],
-    engine: Engine, out: str, no_plots: bool,
+    engine: Engine, out: str, no_plots: bool, agents: Optional[RayAgents] = None,
 ) -> int:
+    """The Monte-Carlo runs on `engine`, or in this process with their agents on `agents`."""
     from tqdm import tqdm
 
     from .benchmarks.fourtank import run_montecarlo
 
     total = len(names) * len(montecarlo.seeds)
+    where = _where(engine) if agents is None else \
+        _agents_where(agents, names, lambda n: agents.hosts(CONTROLLERS[n]))
     print(f"hdmpc fourtank: Monte-Carlo, {len(names)} controller(s) × {len(montecarlo.seeds)} seed(s) "
-          f"{_where(engine)}, results in {out}", file=sys.stderr)
+          f"{where}, results in {out}", file=sys.stderr)
     with tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
         def done(run: RunIndices) -> None:
             bar.set_postfix_str(f"{run.name} seed {run.seed}")
             bar.update(1)
 
         result = run_montecarlo(names, montecarlo, horizon=horizon, max_iterations=iterations,
-                                on_done=done, engine=engine)
-    _write_results(out, result.to_json_dict(), engine)
+                                on_done=done, engine=None if agents is not None else engine,
+                                transport=agents)
+    _write_results(out, result.to_json_dict(), engine.info() if agents is None else agents.info())
     if not no_plots:
         from .plots import plot_montecarlo
 
@@ -351,6 +403,7 @@ def faults_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from .benchmarks.faults import run_fault_sweep
+    from .plants import FOURTANK_AGENTS
 
     names = _controllers(args.controllers)
     rates = [_loss("--loss", t.strip()) for t in args.loss.split(",") if t.strip()]
@@ -358,13 +411,18 @@ def faults_sweep(args: argparse.Namespace) -> int:
         _usage_error("--loss: expected one or more probabilities in [0, 1]")
     seeds = _count("--seeds", args.seeds, MAX_SEEDS) or 3
     outages = _outages(args.agent_outage)
+    runs = len(names) * len(rates) * seeds
+    agents = _ray_agents(args, len(FOURTANK_AGENTS)) if _agents_on_ray(args, runs) else None
     out = _writable_folder(args.out)
-    with _engine(args, os.cpu_count() or 1) as engine:
+    with agents or _engine(args, os.cpu_count() or 1) as runner:
+        where = _where(runner) if agents is None else \
+            _agents_where(agents, names, lambda n: agents.hosts(CONTROLLERS[n]))
         print(f"hdmpc faults: {len(names)} controller(s) × {len(rates)} loss rate(s) × {seeds} seed(s) "
-              f"{_where(engine)}, results in {out}", file=sys.stderr)
-        with tqdm(total=len(names) * len(rates) * seeds, desc="runs", unit="run", file=sys.stderr) as bar:
-            sweep = run_fault_sweep(names, rates, seeds, outages, engine, on_done=lambda _: bar.update(1))
-        _write_results(out, sweep.to_json_dict(), engine)
+              f"{where}, results in {out}", file=sys.stderr)
+        with tqdm(total=runs, desc="runs", unit="run", file=sys.stderr) as bar:
+            sweep = run_fault_sweep(names, rates, seeds, outages, None if agents else runner,
+                                    on_done=lambda _: bar.update(1), transport=agents)
+        _write_results(out, sweep.to_json_dict(), runner.info())
     if not args.no_plots:
         from .plots import plot_faults
 
@@ -381,7 +439,7 @@ def scale(args: argparse.Namespace) -> int:
     """`hdmpc scale`: every scheme on rings of each size, one fresh process per run."""
     from tqdm import tqdm
 
-    from .benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, run_scale
+    from .benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, run_scale, skip_reason
 
     units = [_count("--units", t.strip(), MAX_UNITS) for t in args.units.split(",") if t.strip()]
     if not units:
@@ -405,14 +463,19 @@ def scale(args: argparse.Namespace) -> int:
         max_iterations=_count("--max-iterations", args.max_iterations, MAX_ITERATIONS) or 10,
         faults=Faults(loss, outages, seed),
     )
+    sizes = [u for u in units if u is not None]
+    runs = sum(skip_reason(n, m) is None for m in sizes for n in names)
+    agents = _ray_agents(args, smallest) if _agents_on_ray(args, runs) else None
     out = _writable_folder(args.out)
-    with _engine(args, 1) as engine:
+    with agents or _engine(args, 1) as runner:
+        where = _where(runner) if agents is None else \
+            _agents_where(agents, names, lambda n: agents.hosts(SCALE_CONTROLLERS[n]))
         print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "
-              f"{experiment.samples} samples each {_where(engine)}, results in {out}", file=sys.stderr)
+              f"{experiment.samples} samples each {where}, results in {out}", file=sys.stderr)
         with tqdm(total=len(units) * len(names), desc="runs", unit="run", file=sys.stderr) as bar:
-            result = run_scale([u for u in units if u is not None], names, experiment,
-                               on_done=lambda: bar.update(1), engine=engine)
-        _write_results(out, result.to_json_dict(), engine)
+            result = run_scale(sizes, names, experiment, on_done=lambda: bar.update(1),
+                               engine=None if agents else runner, transport=agents)
+        _write_results(out, result.to_json_dict(), runner.info())
     if not args.no_plots:
         from .plots import plot_scale
 

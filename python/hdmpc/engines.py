@@ -84,10 +84,13 @@ class BackendInfo:
     """Process ids that executed runs (on a cluster, each on its own node)."""
     address: Optional[str]
     """Ray's cluster (GCS) address; None for the local pool."""
+    hosts: str = "runs"
+    """What the workers executed: a sweep's "runs", or the "agents" of each closed loop
+    (`transport.RayAgents`; in-process, the one process hosts them all)."""
 
     def to_json_dict(self) -> dict[str, object]:
         return {"name": self.name, "workers": self.workers, "worker_pids": self.worker_pids,
-                "address": self.address}
+                "address": self.address, "hosts": self.hosts}
 
 
 def _call(fn: Callable[..., R], task: tuple[Any, ...]) -> tuple[int, R]:

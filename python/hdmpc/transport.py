@@ -44,9 +44,8 @@ import numpy as np
 
 from ._validate import FloatArray, positive_float, positive_int
 from .comm import Bulk, Channel, Faults, Message
-from .engines import BackendInfo, EngineError, ray_address, ray_session
-
 from .controllers.base import Controller, ControllerReport, MpcTuning, PlantDesign, Tally
+from .engines import BackendInfo, EngineError, ray_address, ray_session
 
 if TYPE_CHECKING:
     from .controllers.distributed import DistributedController
@@ -174,7 +173,7 @@ class ShardChannel(Channel):
         self._remote_lost = 0
 
 
-class PeerSilent(RuntimeError):
+class PeerSilentError(RuntimeError):
     """A shard's peer sent nothing within the timeout at a barrier."""
 
     def __init__(self, shards: Sequence[int], round_: int, timeout_s: float) -> None:
@@ -182,7 +181,7 @@ class PeerSilent(RuntimeError):
         self.shards = list(shards)
 
 
-class Aborted(RuntimeError):
+class AbortedError(RuntimeError):
     """The driver stopped the run (another shard failed)."""
 
 
@@ -210,14 +209,14 @@ class Mailbox:
         with self._ready:
             while True:
                 if self._aborted is not None:
-                    raise Aborted(self._aborted)
+                    raise AbortedError(self._aborted)
                 got = self._packets[round_]
                 missing = [k for k in senders if k not in got]
                 if not missing:
                     return self._packets.pop(round_)
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise PeerSilent(missing, round_, timeout_s)
+                    raise PeerSilentError(missing, round_, timeout_s)
                 self._ready.wait(left)
 
 
@@ -386,7 +385,7 @@ class RayAgents:
 
     def info(self) -> BackendInfo:
         """The back-end, and every actor process that hosted agents so far."""
-        return BackendInfo(self.name, self.workers, sorted(self._pids), ray_address(self._ray))
+        return BackendInfo(self.name, self.workers, sorted(self._pids), ray_address(self._ray), "agents")
 
 
 class ShardedController(Controller):
@@ -402,7 +401,8 @@ class ShardedController(Controller):
         self.shards = shard_names(names, workers)
         cpus = int(ray.cluster_resources().get("CPU", 0))
         if cpus < workers:
-            raise EngineError(f"workers: {workers} actors of one CPU each, but the Ray cluster has {cpus} CPUs")
+            raise EngineError(f"workers: {workers} actors of one CPU each, but the Ray cluster has "
+                              f"{cpus} CPUs")
         # The driver's channel carries nothing: it checks fault models before they are sent.
         super().__init__(design, tuning, agents=names)
         self.name = cls.name  # type: ignore[misc]  # the hosted scheme's, per instance
@@ -432,7 +432,8 @@ class ShardedController(Controller):
         while pending:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise self._fail(f"{what}: no answer within {self.timeout_s:g} s", [index[r] for r in pending])
+                silent = [index[r] for r in pending]
+                raise self._fail(f"{what}: no answer within {self.timeout_s:g} s", silent)
             ready, pending = ray.wait(pending, num_returns=1, timeout=min(POLL_S, left))
             for ref in ready:
                 k = index[ref]
@@ -441,8 +442,9 @@ class ShardedController(Controller):
                 except ray.exceptions.RayActorError:
                     raise self._fail(f"{what}: their Ray worker died", [k]) from None
                 except ray.exceptions.RayTaskError as exc:
-                    if isinstance(exc.cause, PeerSilent):
-                        raise self._fail(f"{what}: silent for {self.timeout_s:g} s", exc.cause.shards) from None
+                    if isinstance(exc.cause, PeerSilentError):
+                        what = f"{what}: silent for {self.timeout_s:g} s"
+                        raise self._fail(what, exc.cause.shards) from None
                     self._fail(f"{what}: {type(exc.cause).__name__} in shard {k}", [])
                     raise  # the scheme's own exception (a RayTaskError is also one of its class)
         return results

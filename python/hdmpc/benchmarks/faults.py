@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from ..comm import Outage
 from ..engines import Engine, LocalPool
 from ..metrics import mean_std
+from ..transport import RayAgents
 from .fourtank import MonteCarlo, MonteCarloResult, RunDone, run_montecarlo
 
 
@@ -57,11 +58,13 @@ class FaultSweep:
 
 def run_fault_sweep(names: Sequence[str], rates: Sequence[float], seeds: int,
                     outages: tuple[Outage, ...] = (), engine: Engine | None = None,
-                    on_done: RunDone | None = None) -> FaultSweep:
+                    on_done: RunDone | None = None, transport: RayAgents | None = None) -> FaultSweep:
     """Each controller at each loss rate with seeds 0..`seeds`−1, run by `engine` (default: in
-    this process)."""
-    engine = engine or LocalPool(1)
+    this process), or in this process with each run's agents placed by `transport`."""
+    if transport is None:
+        engine = engine or LocalPool(1)
     results = [run_montecarlo(names, MonteCarlo(seeds=tuple(range(seeds)), message_loss=float(p),
-                                                outages=outages), engine=engine, on_done=on_done)
+                                                outages=outages), engine=engine, on_done=on_done,
+                              transport=transport)
                for p in rates]
     return FaultSweep([float(p) for p in rates], results)

@@ -23,9 +23,9 @@ from .._validate import FloatArray, as_vector, positive_float, positive_int
 from ..comm import Faults, Outage
 from ..controllers import CONTROLLERS, Controller, ControllerReport, MpcTuning, PlantDesign
 from ..engines import Engine, LocalPool
-from ..transport import RayAgents
 from ..metrics import change_times, mean_std, performance_index, settling_times, transient_index
 from ..plants import FourTank, FourTankParams, fourtank_partition
+from ..transport import RayAgents
 
 PUBLISHED_TABLE_2_2 = {
     # name: (J, J_t, t_s [s], N, floats, transmissions) — real-plant experiments (spec Table 2.2)
@@ -359,14 +359,17 @@ def run_benchmark(
     progress: Optional[Progress] = None,
     max_iterations: Optional[int] = None,
     faults: Optional[Faults] = None,
+    transport: Optional[RayAgents] = None,
 ) -> BenchmarkResult:
-    """Runs `names` in turn; `horizon` overrides every controller's default N."""
+    """Runs `names` in turn; `horizon` overrides every controller's default N; `transport`
+    places each run's agents (`run_controller`)."""
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
     runs = {
         n: run_controller(
             n, experiment, params,
             CONTROLLERS[n].default_tuning(horizon), progress, max_iterations, faults=faults,
+            transport=transport,
         )
         for n in names
     }
@@ -440,12 +443,13 @@ class RunIndices:
 
 def run_once(
     name: str, seed: int, mc: MonteCarlo, experiment: FourTankExperiment, params: FourTankParams,
-    horizon: Optional[int], max_iterations: Optional[int],
+    horizon: Optional[int], max_iterations: Optional[int], transport: Optional[RayAgents] = None,
 ) -> RunIndices:
-    """One controller on the plant and noise of `seed` (a task of the sweep's engine)."""
+    """One controller on the plant and noise of `seed` (a task of the sweep's engine), its
+    agents placed by `transport` (`run_controller`)."""
     plant_params, noise = mc.draw(seed, params, experiment.n_samples)
     run = run_controller(name, experiment, params, CONTROLLERS[name].default_tuning(horizon),
-                         None, max_iterations, plant_params, noise, mc.faults(seed))
+                         None, max_iterations, plant_params, noise, mc.faults(seed), transport)
     r = run.report
     return RunIndices(name, seed, run.J, run.J_t, run.t_s, run.max_level_violation_m(), run.spills(),
                       r.fallbacks, r.messages_sent, r.messages_lost, r.outage_samples)
@@ -513,12 +517,16 @@ def run_montecarlo(
     jobs: int = 1,
     on_done: Optional[RunDone] = None,
     engine: Optional[Engine] = None,
+    transport: Optional[RayAgents] = None,
 ) -> MonteCarloResult:
     """Every controller on every seed's plant and noise, run by `engine` (default: the local
-    pool of `jobs` processes; `jobs` is for that default only). The result does not depend on
-    the engine, its workers or the order the runs finish in."""
+    pool of `jobs` processes; `jobs` is for that default only), or, with a `transport`, in this
+    process one after another, each run's agents placed by it. The result does not depend on
+    the engine, the transport, their workers or the order the runs finish in."""
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
+    if transport is not None and (engine is not None or jobs != 1):
+        raise ValueError("transport: its runs execute in this process, one at a time; no engine or jobs")
     if engine is None:
         engine = LocalPool(jobs)
     elif jobs != 1:
@@ -526,7 +534,8 @@ def run_montecarlo(
     pairs = [(n, s) for n in names for s in montecarlo.seeds]
     loss = f", message loss {montecarlo.message_loss:g}" if montecarlo.message_loss else ""
     done = engine.map_runs(
-        run_once, [(n, s, montecarlo, experiment, params, horizon, max_iterations) for n, s in pairs],
+        run_once, [(n, s, montecarlo, experiment, params, horizon, max_iterations, transport)
+                   for n, s in pairs],
         labels=[f"{n} seed {s}{loss}" for n, s in pairs], on_done=on_done,
     )
     runs = {n: [r for r in done if r.name == n] for n in names}

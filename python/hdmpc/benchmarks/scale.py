@@ -32,6 +32,7 @@ from ..controllers.centralized_agents import CentralizedOverAgents
 from ..engines import Engine, LocalPool
 from ..metrics import INPUT_WEIGHT
 from ..plants import TankRing
+from ..transport import RayAgents
 from .fourtank import FourTankExperiment
 
 SCALE_CONTROLLERS: dict[str, type[Controller]] = {
@@ -136,8 +137,9 @@ class Skipped:
     reason: str
 
 
-def run_ring(name: str, experiment: RingExperiment) -> ScaleRun:
-    """Runs scheme `name` on the ring of `experiment.units` units."""
+def run_ring(name: str, experiment: RingExperiment, transport: Optional[RayAgents] = None) -> ScaleRun:
+    """Runs scheme `name` on the ring of `experiment.units` units, its agents in this process
+    or placed by `transport` (`transport.RayAgents`)."""
     if name not in SCALE_CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(SCALE_CONTROLLERS)}, got {name!r}")
     m = experiment.units
@@ -146,8 +148,18 @@ def run_ring(name: str, experiment: RingExperiment) -> ScaleRun:
     cls = SCALE_CONTROLLERS[name]
     start = time.perf_counter()
     options = {"max_iterations": experiment.max_iterations} if cls.iterative else {}
-    controller = cls(design, experiment.tuning(), **options)
+    controller = cls(design, experiment.tuning(), **options) if transport is None else \
+        transport.build(cls, design, experiment.tuning(), **options)
     setup = time.perf_counter() - start
+    try:
+        return _run_ring(name, controller, ring, experiment, setup)
+    finally:
+        controller.close()
+
+
+def _run_ring(name: str, controller: Controller, ring: TankRing, experiment: RingExperiment,
+              setup: float) -> ScaleRun:
+    m = experiment.units
     controller.set_faults(experiment.faults)
     s = experiment.setpoints()
     steady = {tuple(sp): ring.steady_state(sp)[1] for sp in np.unique(s, axis=0)}
@@ -210,10 +222,15 @@ class ScaleResult:
 
 
 def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperiment,
-              on_done: Optional[Callable[[], None]] = None, engine: Optional[Engine] = None) -> ScaleResult:
+              on_done: Optional[Callable[[], None]] = None, engine: Optional[Engine] = None,
+              transport: Optional[RayAgents] = None) -> ScaleResult:
     """Every scheme of `names` on rings of each size in `units`, each run in a fresh process of
     `engine` (default: the local pool, one run at a time, so that timings do not share the
-    cores). `on_done()` after each run, skipped ones included."""
+    cores), or, with a `transport`, in this process one after another, each run's agents placed
+    by it (its `peak_rss_mb` is then this process's). `on_done()` after each run, skipped ones
+    included."""
+    if transport is not None and engine is not None:
+        raise ValueError("transport: its runs execute in this process, one at a time; no engine")
     engine = engine or LocalPool(1)
     skipped, tasks = [], []
     for m in units:
@@ -226,8 +243,15 @@ def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperi
     if on_done is not None:
         for _ in skipped:
             on_done()
-    runs = engine.map_runs(run_ring, tasks, labels=[f"{name} M = {e.units}" for name, e in tasks],
-                           on_done=None if on_done is None else lambda _: on_done(), fresh_process=True)
+    if transport is None:
+        runs = engine.map_runs(run_ring, tasks, labels=[f"{name} M = {e.units}" for name, e in tasks],
+                               on_done=None if on_done is None else lambda _: on_done(), fresh_process=True)
+    else:
+        runs = []
+        for name, e in tasks:
+            runs.append(run_ring(name, e, transport))
+            if on_done is not None:
+                on_done()
     info = {k: v for k, v in asdict(experiment).items() if k != "units"}
     info["faults"] = {"message_loss": experiment.faults.message_loss, "seed": experiment.faults.seed,
                       "outages": [asdict(o) for o in experiment.faults.outages]}

@@ -361,7 +361,7 @@ class Controller(ABC):
         self.samples += 1
         return u
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (a hook: most controllers start nothing)
         """Releases what the controller started (threads, actors); nothing by default."""
 
     def set_faults(self, faults: Faults) -> None:

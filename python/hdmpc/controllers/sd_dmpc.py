@@ -183,7 +183,8 @@ class SensitivityDrivenDmpc(DistributedController):
             working = [a for a in self.agents if not self.channel.down(a.name)]
             moved = dict(zip((a.name for a in active if not self.channel.down(a.name)), steps))
             received = self.phase(lambda a: a.receive_plans(with_step=True), working)
-            active = [a for a, r in zip(working, received) if max(r, moved.get(a.name, 0.0)) >= self.tolerance]
+            active = [a for a, r in zip(working, received)
+                      if max(r, moved.get(a.name, 0.0)) >= self.tolerance]
             p += 1
             if self.lost_since(lost):
                 break
