@@ -43,7 +43,11 @@ def test_labels_must_match_the_tasks():
         (["scale", "--workers", "x"], "--workers: expected an integer ≥ 1"),
         (["fourtank", "--seeds", "2", "--jobs", "2", "--workers", "2"], "not allowed with argument"),
         (["fourtank", "--seeds", "2", "--ray-address", "h:1"], "--ray-address: expected with --backend ray"),
-        (["fourtank", "--backend", "ray"], "--backend: expected with a Monte-Carlo run"),
+        (["fourtank", "--backend", "ray", "--workers", "3"], "--workers: expected at most 2 (each Ray actor"),
+        (["faults", "--loss", "0.1", "--seeds", "1", "--controllers", "admm", "--backend", "ray", "--workers",
+          "3"], "--workers: expected at most 2"),
+        (["scale", "--units", "3", "--controllers", "serial", "--backend", "ray", "--workers", "4"],
+         "--workers: expected at most 3"),
         (["faults", "--backend", "spark"], "invalid choice"),
     ],
 )
@@ -54,7 +58,8 @@ def test_bad_engine_options_exit_2_with_one_line(argv, message, tmp_path, capsys
     assert caught.value.code == 2 and message in err and err.count("\n") == 1
 
 
-@pytest.mark.parametrize("command", [["fourtank", "--seeds", "2"], ["faults"], ["scale"]])
+@pytest.mark.parametrize("command", [["fourtank", "--seeds", "2"], ["fourtank"], ["faults"], ["scale"],
+                                     ["scale", "--units", "3", "--controllers", "admm"]])
 def test_backend_ray_without_ray_says_how_to_install_it(command, monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     with pytest.raises(SystemExit) as caught:

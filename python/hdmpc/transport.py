@@ -21,10 +21,11 @@ mismatches, residuals, steps; the messages lost in the sample) reaches every act
 barrier, so every actor takes the same branch: the driver only starts samples, applies the
 inputs to the plant and gathers the counts (`ShardedController`).
 
-Failures (`AgentsLostError`). No wait is unbounded: an actor waits at most `timeout_s` for its
-peers at a barrier, the driver at most `timeout_s` for a call (a sample, a report, the start).
-An actor whose process dies, or that stays silent past the timeout, ends the run with an error
-naming its agents; the other actors are told to stop. The agents are not turned into an outage:
+Failures (`AgentsLostError`). No wait is unbounded: an actor waits at most `round_timeout_s`
+for its peers at a barrier, the driver at most `call_timeout_s` for a call (a sample, a report,
+the start). An actor whose process dies (Ray reports it within about a second), or that stays
+silent at a barrier past its peers' timeout, ends the run with an error naming its agents; the
+other actors are told to stop. The agents are not turned into an outage:
 the interrupted sample's state is spread over the surviving processes half-way through its
 rounds, and resuming would need every actor to checkpoint its agents each sample.
 """
@@ -52,9 +53,12 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 
-TIMEOUT_S = 600.0
-"""Default longest wait, s: an actor for its peers at one barrier, the driver for one call
-(the M = 1000 ring's slowest round takes seconds)."""
+ROUND_TIMEOUT_S = 600.0
+"""Default longest wait of an actor for its peers at one barrier, s (the M = 1000 ring's slowest
+round takes seconds)."""
+CALL_TIMEOUT_S = 3600.0
+"""Default longest wait of the driver for one call on the actors (a sample, a report, the
+start), s."""
 POLL_S = 1.0
 """Longest single wait of the driver on Ray, s: it notices a dead actor at least this often."""
 SERVICE_SHARD = 0
@@ -174,11 +178,14 @@ class ShardChannel(Channel):
 
 
 class PeerSilentError(RuntimeError):
-    """A shard's peer sent nothing within the timeout at a barrier."""
+    """A shard's peers sent nothing within the timeout at a barrier; `shards` names them."""
 
-    def __init__(self, shards: Sequence[int], round_: int, timeout_s: float) -> None:
-        super().__init__(f"round {round_}: no packet from shard(s) {list(shards)} within {timeout_s:g} s")
+    def __init__(self, message: str, shards: Sequence[int]) -> None:
+        super().__init__(message, list(shards))  # both in args: Ray pickles it back to the driver
         self.shards = list(shards)
+
+    def __str__(self) -> str:
+        return str(self.args[0])
 
 
 class AbortedError(RuntimeError):
@@ -216,7 +223,8 @@ class Mailbox:
                     return self._packets.pop(round_)
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise PeerSilentError(missing, round_, timeout_s)
+                    raise PeerSilentError(f"round {round_}: no packet from shard(s) {missing} within "
+                                          f"{timeout_s:g} s", missing)
                 self._ready.wait(left)
 
 
@@ -229,7 +237,7 @@ class Shard:
     shards (`round`: each runs its own items, then all exchange at the barrier)."""
 
     def __init__(self, index: int, shards: Sequence[Sequence[str]], mailbox: Mailbox,
-                 timeout_s: float = TIMEOUT_S) -> None:
+                 timeout_s: float = ROUND_TIMEOUT_S) -> None:
         self.index, self.count = index, len(shards)
         self.names = list(shards[index])
         self.hosted = frozenset(self.names)
@@ -341,13 +349,16 @@ class RayAgents:
     agents run on `workers` actors (one CPU each), one closed loop at a time. Without `address`
     a local Ray instance of `workers` CPUs is started and shut down on `close`; with it, that
     cluster is joined and left running (a session already open in this process is used as it
-    is). `timeout_s` bounds every wait (`transport` module doc)."""
+    is). `round_timeout_s` bounds an actor's wait at a barrier, `call_timeout_s` the driver's
+    for a sample (`transport` module doc)."""
 
     name = "ray"
 
-    def __init__(self, workers: int, address: Optional[str] = None, timeout_s: float = TIMEOUT_S) -> None:
+    def __init__(self, workers: int, address: Optional[str] = None, round_timeout_s: float = ROUND_TIMEOUT_S,
+                 call_timeout_s: float = CALL_TIMEOUT_S) -> None:
         self.workers = positive_int("workers", workers)
-        self.timeout_s = positive_float("timeout_s", timeout_s)
+        self.timeouts = (positive_float("round_timeout_s", round_timeout_s),
+                         positive_float("call_timeout_s", call_timeout_s))
         self._ray, self._started = ray_session(address, workers)
         self._pids: set[int] = set()
 
@@ -379,7 +390,7 @@ class RayAgents:
             return cls(design, tuning, **options)
         if options.get("threads"):
             raise ValueError("threads: the agents run in Ray actors; threads=True is for one process")
-        controller = ShardedController(self._ray, cls, design, tuning, options, self.workers, self.timeout_s)
+        controller = ShardedController(self._ray, cls, design, tuning, options, self.workers, *self.timeouts)
         self._pids.update(controller.pids)
         return controller
 
@@ -394,7 +405,8 @@ class ShardedController(Controller):
     the counts. Once a call has failed the controller is spent (`close` it)."""
 
     def __init__(self, ray: Any, cls: type[DistributedController], design: PlantDesign,
-                 tuning: MpcTuning, options: dict[str, Any], workers: int, timeout_s: float) -> None:
+                 tuning: MpcTuning, options: dict[str, Any], workers: int, round_timeout_s: float,
+                 call_timeout_s: float) -> None:
         if design.partition is None:
             raise ValueError(f"design.partition: {cls.name} needs a partition into agents")
         names = [s.name for s in design.partition.subsystems]
@@ -406,13 +418,13 @@ class ShardedController(Controller):
         # The driver's channel carries nothing: it checks fault models before they are sent.
         super().__init__(design, tuning, agents=names)
         self.name = cls.name  # type: ignore[misc]  # the hosted scheme's, per instance
-        self._ray, self.timeout_s = ray, timeout_s
+        self._ray, self.round_timeout_s, self.call_timeout_s = ray, round_timeout_s, call_timeout_s
         self._spent: Optional[str] = None
         host = ray.remote(num_cpus=1, max_concurrency=2, max_restarts=0)(ShardHost)
         self.actors = [host.remote() for _ in self.shards]
         try:
             self.pids: list[int] = self._call("start", [
-                a.build.remote(k, self.shards, cls, design, tuning, options, timeout_s)
+                a.build.remote(k, self.shards, cls, design, tuning, options, round_timeout_s)
                 for k, a in enumerate(self.actors)])
             self._call("start", [a.connect.remote(self.actors) for a in self.actors])
         except BaseException:
@@ -428,22 +440,22 @@ class ShardedController(Controller):
         index = {ref: k for k, ref in enumerate(refs)}
         results: list[Any] = [None] * len(refs)
         pending = list(refs)
-        deadline = time.monotonic() + self.timeout_s
+        deadline = time.monotonic() + self.call_timeout_s
         while pending:
             left = deadline - time.monotonic()
             if left <= 0:
                 silent = [index[r] for r in pending]
-                raise self._fail(f"{what}: no answer within {self.timeout_s:g} s", silent)
+                raise self._fail(f"{what}: no answer within {self.call_timeout_s:g} s", silent)
             ready, pending = ray.wait(pending, num_returns=1, timeout=min(POLL_S, left))
             for ref in ready:
                 k = index[ref]
                 try:
-                    results[k] = ray.get(ref, timeout=self.timeout_s)
+                    results[k] = ray.get(ref, timeout=self.call_timeout_s)
                 except ray.exceptions.RayActorError:
                     raise self._fail(f"{what}: their Ray worker died", [k]) from None
                 except ray.exceptions.RayTaskError as exc:
                     if isinstance(exc.cause, PeerSilentError):
-                        what = f"{what}: silent for {self.timeout_s:g} s"
+                        what = f"{what}: silent at a barrier for {self.round_timeout_s:g} s"
                         raise self._fail(what, exc.cause.shards) from None
                     self._fail(f"{what}: {type(exc.cause).__name__} in shard {k}", [])
                     raise  # the scheme's own exception (a RayTaskError is also one of its class)
