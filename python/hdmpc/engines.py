@@ -26,7 +26,7 @@ Failures (both engines; `LostRunsError` names the runs):
   `fresh_process=True` each run has its own process and exactly that run is named). No re-run.
 
 The agents of a distributed controller are not tasks of this seam: they talk through
-`comm.Channel` within one run.
+`comm.Channel` within one run, in one process or on Ray actors (`transport.RayAgents`).
 """
 
 from __future__ import annotations
