@@ -225,6 +225,21 @@ def test_a_killed_actor_ends_the_run_naming_its_agents(actors):
         controller.close()
 
 
+def test_an_actor_killed_inside_a_sample_is_named_too(actors):
+    ring, controller = _ring_controller(actors)
+    try:
+        _step(controller, ring, 1)
+        killer = threading.Timer(0.3, os.kill, (controller.pids[0], signal.SIGKILL))
+        killer.start()  # while samples run: shard 1 is left waiting at a barrier, then stopped
+        with pytest.raises(AgentsLostError, match=r"agents agent1, agent2, agent3 lost \(sample \d+: their "
+                                                  r"Ray worker died\)") as caught:
+            _step(controller, ring, 500)
+        killer.join()
+        assert caught.value.agents == ["agent1", "agent2", "agent3"]
+    finally:
+        controller.close()
+
+
 def test_a_silent_actor_is_named_after_the_round_timeout(session):
     with RayAgents(2, round_timeout_s=2.0) as agents:
         ring, controller = _ring_controller(agents)

@@ -31,8 +31,8 @@ import math
 import os
 import sys
 import tempfile
-from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, NoReturn, Optional
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, NoReturn, Optional, Union
 
 from .comm import Faults, Outage
 from .controllers import CONTROLLERS
@@ -170,15 +170,16 @@ def _engine(args: argparse.Namespace, local_default: int) -> Engine:
         _usage_error(f"--backend ray: {exc}")
 
 
-def _agents_on_ray(args: argparse.Namespace, runs: int) -> bool:
-    """Whether --backend ray puts the agents of the command's closed loop(s) on actors: it runs
-    one loop at a time (`runs` = 1 run to sweep, or 0: not a sweep), rather than runs to sweep."""
-    return args.backend == "ray" and runs <= 1
+Runner = Union[Engine, RayAgents]
+"""What executes a command's runs: an engine for a sweep's runs, or actors for each run's agents."""
 
 
-def _ray_agents(args: argparse.Namespace, agents: int) -> RayAgents:
-    """The actors for the agents: --workers of them (default 2, at most `agents`), checked
-    before Ray starts."""
+def _runner(args: argparse.Namespace, runs: int, agents: int, local_default: int) -> Runner:
+    """The --backend rule: with ray, a command with two or more `runs` to sweep puts them on Ray
+    tasks (`_engine`); one that runs its closed loops one at a time (`runs` ≤ 1; 0: not a
+    sweep) puts each loop's agents on --workers actors (default 2, at most `agents`)."""
+    if args.backend != "ray" or runs >= 2:
+        return _engine(args, local_default)
     workers = _workers(args) or min(2, agents)
     if workers > agents:
         _usage_error(f"--workers: expected at most {agents} (each Ray actor hosts one agent or more), "
@@ -189,17 +190,16 @@ def _ray_agents(args: argparse.Namespace, agents: int) -> RayAgents:
         _usage_error(f"--backend ray: {exc}")
 
 
-def _where(engine: Engine) -> str:
-    if engine.name == "ray":
-        return f"as Ray tasks, {engine.workers} at a time"
-    return f"in {engine.workers} process(es)"
-
-
-def _agents_where(agents: RayAgents, names: Sequence[str], hosts: Callable[[str], bool]) -> str:
-    """Where the agents run, and which controllers have none to place."""
-    local = [n for n in names if not hosts(n)]
-    rest = f" ({', '.join(local)} in this process: no agents on a channel)" if local else ""
-    return f"with each run's agents on {agents.workers} Ray actors{rest}"
+def _where(runner: Runner, names: Sequence[str] = (),
+           classes: Optional[Mapping[str, type[Any]]] = None) -> str:
+    """Where the runs, or the agents of `names` (classes by name), execute."""
+    if isinstance(runner, RayAgents):
+        local = [n for n in names if not runner.hosts((classes or CONTROLLERS)[n])]
+        rest = f" ({', '.join(local)} in this process: no agents on a channel)" if local else ""
+        return f"with each run's agents on {runner.workers} Ray actors{rest}"
+    if runner.name == "ray":
+        return f"as Ray tasks, {runner.workers} at a time"
+    return f"in {runner.workers} process(es)"
 
 
 def _write_results(out: str, doc: dict[str, object], backend: BackendInfo) -> None:
@@ -324,25 +324,21 @@ def fourtank(args: argparse.Namespace) -> int:
     faults = Faults(loss, _outages(args.agent_outage))
     _workers(args)
     runs = 0 if montecarlo is None else len(names) * len(montecarlo.seeds)
-    agents = _ray_agents(args, len(FOURTANK_AGENTS)) if _agents_on_ray(args, runs) else None
     out = _writable_folder(args.out)
     if montecarlo is not None:
-        if agents is not None:
-            with agents:
-                return _fourtank_montecarlo(names, montecarlo, horizon, iterations, LocalPool(1), out,
-                                            args.no_plots, agents)
-        with _engine(args, os.cpu_count() or 1) as engine:
-            return _fourtank_montecarlo(names, montecarlo, horizon, iterations, engine, out, args.no_plots)
+        with _runner(args, runs, len(FOURTANK_AGENTS), os.cpu_count() or 1) as runner:
+            return _fourtank_montecarlo(names, montecarlo, horizon, iterations, runner, out, args.no_plots)
     n_text = "each controller's N" if horizon is None else f"N = {horizon}"
-    where = "" if agents is None else \
-        ", " + _agents_where(agents, names, lambda n: agents.hosts(CONTROLLERS[n]))
-    print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}{where}, results in {out}", file=sys.stderr)
-    if agents is None:
+    if args.backend == "inprocess":
+        print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
         result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
                                faults=faults)
         backend = _in_this_process()
     else:
-        with agents:
+        with _runner(args, runs, len(FOURTANK_AGENTS), 1) as agents:
+            assert isinstance(agents, RayAgents)
+            print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, {_where(agents, names)}, results "
+                  f"in {out}", file=sys.stderr)
             result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
                                    faults=faults, transport=agents)
             backend = agents.info()
@@ -369,27 +365,24 @@ def fourtank(args: argparse.Namespace) -> int:
 
 def _fourtank_montecarlo(
     names: list[str], montecarlo: MonteCarlo, horizon: Optional[int], iterations: Optional[int],
-    engine: Engine, out: str, no_plots: bool, agents: Optional[RayAgents] = None,
+    runner: Runner, out: str, no_plots: bool,
 ) -> int:
-    """The Monte-Carlo runs on `engine`, or in this process with their agents on `agents`."""
     from tqdm import tqdm
 
     from .benchmarks.fourtank import run_montecarlo
 
     total = len(names) * len(montecarlo.seeds)
-    where = _where(engine) if agents is None else \
-        _agents_where(agents, names, lambda n: agents.hosts(CONTROLLERS[n]))
     print(f"hdmpc fourtank: Monte-Carlo, {len(names)} controller(s) × {len(montecarlo.seeds)} seed(s) "
-          f"{where}, results in {out}", file=sys.stderr)
+          f"{_where(runner, names)}, results in {out}", file=sys.stderr)
     with tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
         def done(run: RunIndices) -> None:
             bar.set_postfix_str(f"{run.name} seed {run.seed}")
             bar.update(1)
 
+        agents = runner if isinstance(runner, RayAgents) else None
         result = run_montecarlo(names, montecarlo, horizon=horizon, max_iterations=iterations,
-                                on_done=done, engine=None if agents is not None else engine,
-                                transport=agents)
-    _write_results(out, result.to_json_dict(), engine.info() if agents is None else agents.info())
+                                on_done=done, engine=None if agents else runner, transport=agents)
+    _write_results(out, result.to_json_dict(), runner.info())
     if not no_plots:
         from .plots import plot_montecarlo
 
@@ -412,13 +405,11 @@ def faults_sweep(args: argparse.Namespace) -> int:
     seeds = _count("--seeds", args.seeds, MAX_SEEDS) or 3
     outages = _outages(args.agent_outage)
     runs = len(names) * len(rates) * seeds
-    agents = _ray_agents(args, len(FOURTANK_AGENTS)) if _agents_on_ray(args, runs) else None
     out = _writable_folder(args.out)
-    with agents or _engine(args, os.cpu_count() or 1) as runner:
-        where = _where(runner) if agents is None else \
-            _agents_where(agents, names, lambda n: agents.hosts(CONTROLLERS[n]))
+    with _runner(args, runs, len(FOURTANK_AGENTS), os.cpu_count() or 1) as runner:
         print(f"hdmpc faults: {len(names)} controller(s) × {len(rates)} loss rate(s) × {seeds} seed(s) "
-              f"{where}, results in {out}", file=sys.stderr)
+              f"{_where(runner, names)}, results in {out}", file=sys.stderr)
+        agents = runner if isinstance(runner, RayAgents) else None
         with tqdm(total=runs, desc="runs", unit="run", file=sys.stderr) as bar:
             sweep = run_fault_sweep(names, rates, seeds, outages, None if agents else runner,
                                     on_done=lambda _: bar.update(1), transport=agents)
@@ -465,13 +456,12 @@ def scale(args: argparse.Namespace) -> int:
     )
     sizes = [u for u in units if u is not None]
     runs = sum(skip_reason(n, m) is None for m in sizes for n in names)
-    agents = _ray_agents(args, smallest) if _agents_on_ray(args, runs) else None
     out = _writable_folder(args.out)
-    with agents or _engine(args, 1) as runner:
-        where = _where(runner) if agents is None else \
-            _agents_where(agents, names, lambda n: agents.hosts(SCALE_CONTROLLERS[n]))
+    with _runner(args, runs, smallest, 1) as runner:
         print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "
-              f"{experiment.samples} samples each {where}, results in {out}", file=sys.stderr)
+              f"{experiment.samples} samples each {_where(runner, names, SCALE_CONTROLLERS)}, results in "
+              f"{out}", file=sys.stderr)
+        agents = runner if isinstance(runner, RayAgents) else None
         with tqdm(total=len(units) * len(names), desc="runs", unit="run", file=sys.stderr) as bar:
             result = run_scale(sizes, names, experiment, on_done=lambda: bar.update(1),
                                engine=None if agents else runner, transport=agents)

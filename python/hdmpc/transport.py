@@ -25,9 +25,9 @@ Failures (`AgentsLostError`). No wait is unbounded: an actor waits at most `roun
 for its peers at a barrier, the driver at most `call_timeout_s` for a call (a sample, a report,
 the start). An actor whose process dies (Ray reports it within about a second), or that stays
 silent at a barrier past its peers' timeout, ends the run with an error naming its agents; the
-other actors are told to stop. The agents are not turned into an outage:
-the interrupted sample's state is spread over the surviving processes half-way through its
-rounds, and resuming would need every actor to checkpoint its agents each sample.
+other actors are told to stop. The lost agents are not turned into an outage: the interrupted
+sample is half done in the surviving processes, and resuming would need every actor to
+checkpoint its agents each sample and roll the sample back.
 """
 
 from __future__ import annotations
@@ -110,9 +110,10 @@ class ShardChannel(Channel):
     controller's, as of the last barrier."""
 
     def __init__(self, agents: Sequence[str], services: Sequence[str], ts_s: float,
-                 homes: dict[str, int], index: int) -> None:
+                 homes: dict[str, int]) -> None:
+        """`homes`: every participant's shard."""
         super().__init__(agents, services, ts_s=ts_s)
-        self.homes, self.shard_index = homes, index
+        self.homes = homes
         self._home_of = np.array([homes[n] for n in self.names], dtype=np.int64)
         self._pending: list[tuple[Key, Message]] = []
         self._pending_bulk: list[tuple[Key, str, Bulk]] = []
@@ -239,8 +240,7 @@ class Shard:
     def __init__(self, index: int, shards: Sequence[Sequence[str]], mailbox: Mailbox,
                  timeout_s: float = ROUND_TIMEOUT_S) -> None:
         self.index, self.count = index, len(shards)
-        self.names = list(shards[index])
-        self.hosted = frozenset(self.names)
+        self.hosted = frozenset(shards[index])
         self.homes = {name: k for k, names in enumerate(shards) for name in names}
         self.mailbox, self.timeout_s = mailbox, timeout_s
         self.peers: dict[int, Send] = {}
@@ -253,7 +253,7 @@ class Shard:
     def channel_like(self, channel: Channel) -> ShardChannel:
         """This shard's channel between the participants of `channel` (services in shard 0)."""
         homes = {**{s: SERVICE_SHARD for s in channel.services}, **self.homes}
-        self.channel = ShardChannel(channel.agents, channel.services, channel.ts_s, homes, self.index)
+        self.channel = ShardChannel(channel.agents, channel.services, channel.ts_s, homes)
         return self.channel
 
     def round(self, run: Callable[[int], T], owners: Sequence[int]) -> list[T]:
