@@ -381,7 +381,8 @@ def _fourtank_montecarlo(
 
         agents = runner if isinstance(runner, RayAgents) else None
         result = run_montecarlo(names, montecarlo, horizon=horizon, max_iterations=iterations,
-                                on_done=done, engine=None if agents else runner, transport=agents)
+                                on_done=done, engine=runner if isinstance(runner, Engine) else None,
+                                transport=agents)
     _write_results(out, result.to_json_dict(), runner.info())
     if not no_plots:
         from .plots import plot_montecarlo
@@ -411,8 +412,9 @@ def faults_sweep(args: argparse.Namespace) -> int:
               f"{_where(runner, names)}, results in {out}", file=sys.stderr)
         agents = runner if isinstance(runner, RayAgents) else None
         with tqdm(total=runs, desc="runs", unit="run", file=sys.stderr) as bar:
-            sweep = run_fault_sweep(names, rates, seeds, outages, None if agents else runner,
-                                    on_done=lambda _: bar.update(1), transport=agents)
+            engine = runner if isinstance(runner, Engine) else None
+            sweep = run_fault_sweep(names, rates, seeds, outages, engine, on_done=lambda _: bar.update(1),
+                                    transport=agents)
         _write_results(out, sweep.to_json_dict(), runner.info())
     if not args.no_plots:
         from .plots import plot_faults
@@ -464,7 +466,7 @@ def scale(args: argparse.Namespace) -> int:
         agents = runner if isinstance(runner, RayAgents) else None
         with tqdm(total=len(units) * len(names), desc="runs", unit="run", file=sys.stderr) as bar:
             result = run_scale(sizes, names, experiment, on_done=lambda: bar.update(1),
-                               engine=None if agents else runner, transport=agents)
+                               engine=runner if isinstance(runner, Engine) else None, transport=agents)
         _write_results(out, result.to_json_dict(), runner.info())
     if not args.no_plots:
         from .plots import plot_scale

@@ -39,7 +39,7 @@ from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Optional, TypeVar
+from typing import TYPE_CHECKING, Any, Optional, TypeGuard, TypeVar
 
 import numpy as np
 
@@ -374,7 +374,7 @@ class RayAgents:
             self._ray.shutdown()
 
     @staticmethod
-    def hosts(cls: type[Controller]) -> bool:
+    def hosts(cls: type[Controller]) -> TypeGuard[type[DistributedController]]:
         """Whether `build` places the agents of `cls` on actors: the distributed schemes, whose
         agents talk through the channel only (not the centralized baseline over agents, nor
         controllers without agents on a channel)."""
