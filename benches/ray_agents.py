@@ -2,7 +2,7 @@
 against the same loop in one process, measured in one session, alternating the two back-ends
 (benches/README.md, "Agents on Ray actors").
 
-    PYTHONPATH=python python benches/ray_agents.py [--repeats R] [--skip-1000]
+    PYTHONPATH=python python benches/ray_agents.py [--repeats R] [--skip-1000] [--only TEXT]
 
 Times exclude building the controller and starting the actors: the four-tank rows from
 `run_controller`'s loop (the plant's step included, 0.3 µs), the ring from `run_ring`'s (the
@@ -34,10 +34,47 @@ def ring(name: str, units: int, samples: int, horizon: int, agents: RayAgents | 
     return run.per_sample_s, run.J
 
 
+def empty_round_ms(rounds: int = 500) -> list[float]:
+    """The cost of one barrier between two actors with nothing to run or send (ms), as each
+    actor sees it."""
+    import ray
+
+    from hdmpc.comm import Channel
+    from hdmpc.transport import Mailbox, Shard
+
+    @ray.remote(num_cpus=1, max_concurrency=2)
+    class Host:
+        def __init__(self, k: int) -> None:
+            self.mailbox = Mailbox()
+            self.shard = Shard(k, [["a"], ["b"]], self.mailbox, 60.0)
+            self.shard.channel_like(Channel(["a", "b"]))
+
+        def connect(self, hosts: list) -> None:
+            self.shard.connect({k: (lambda r, i, p, h=h: h.deliver.remote(r, i, p))
+                                for k, h in enumerate(hosts)})
+
+        def deliver(self, r: int, i: int, packet: object) -> None:
+            self.mailbox.deliver(r, i, packet)
+
+        def rounds(self, n: int) -> float:
+            start = time.perf_counter()
+            for _ in range(n):
+                self.shard.round(lambda p: None, [0, 1])
+            return (time.perf_counter() - start) / n
+
+    hosts = [Host.remote(k) for k in range(2)]
+    ray.get([h.connect.remote(hosts) for h in hosts], timeout=60)
+    out = [1e3 * t for t in ray.get([h.rounds.remote(rounds) for h in hosts], timeout=600)]
+    for h in hosts:
+        ray.kill(h)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--skip-1000", action="store_true")
+    parser.add_argument("--only", default="", help="run the cases whose label contains TEXT")
     args = parser.parse_args()
     cases: list[tuple[str, object]] = [
         ("four-tank serial (N = 5)", lambda a: fourtank("serial", a)),
@@ -47,12 +84,17 @@ def main() -> None:
     ]
     if not args.skip_1000:
         cases.append(("ring M = 1000 admm (N = 10)", lambda a: ring("admm", 1000, 4, 10, a)))
+        cases.append(("ring M = 1000 serial (N = 10)", lambda a: ring("serial", 1000, 4, 10, a)))
     for n in (10, 30, 60, 100):
         cases.append((f"ring M = 2 serial (N = {n})", lambda a, n=n: ring("serial", 2, 24, n, a)))
     for n in (30, 100):
         cases.append((f"ring M = 10 serial (N = {n})", lambda a, n=n: ring("serial", 10, 12, n, a)))
+    cases = [(label, run) for label, run in cases if args.only in label]
     print(f"load average at start: {os.getloadavg()}", flush=True)
     with RayAgents(2) as agents:
+        for _ in range(3):
+            print(f"empty round, ms (each actor): {[round(t, 2) for t in empty_round_ms()]}; "
+                  f"load {os.getloadavg()[0]:.1f}", flush=True)
         print("| case | in-process ms/sample | Ray W = 2 ms/sample | Ray / in-process |", flush=True)
         print("|---|---|---|---|", flush=True)
         for label, run in cases:

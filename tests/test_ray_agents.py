@@ -255,10 +255,12 @@ def test_a_silent_actor_is_named_after_the_round_timeout(session):
             controller.close()
 
 
-def test_an_error_in_the_actors_keeps_its_class(actors):
+@pytest.mark.parametrize(("options", "message"), [({"penalty": -1.0}, "penalty"),
+                                                  ({"threads": True}, "threads: a controller whose agents")])
+def test_an_error_in_the_actors_keeps_its_class(actors, options, message):
     ring = TankRing(4)
-    with pytest.raises(ValueError, match="penalty"):
-        actors.build(SerialDmpc, ring_design(ring, 5.0), RingExperiment(units=4).tuning(), penalty=-1.0)
+    with pytest.raises(ValueError, match=message):
+        actors.build(SerialDmpc, ring_design(ring, 5.0), RingExperiment(units=4).tuning(), **options)
 
 
 def test_cli_scale_of_one_run_places_its_agents_and_records_them(session, tmp_path, run_cli):

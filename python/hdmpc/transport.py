@@ -388,8 +388,6 @@ class RayAgents:
         that has none to place is built in this process."""
         if not self.hosts(cls):
             return cls(design, tuning, **options)
-        if options.get("threads"):
-            raise ValueError("threads: the agents run in Ray actors; threads=True is for one process")
         controller = ShardedController(self._ray, cls, design, tuning, options, self.workers, *self.timeouts)
         self._pids.update(controller.pids)
         return controller
