@@ -12,7 +12,13 @@ import numpy as np
 import pytest
 
 from hdmpc import FourTankParams
-from hdmpc.benchmarks.fourtank import FourTankExperiment, fourtank_design, run_controller
+from hdmpc.benchmarks.fourtank import (
+    FourTankExperiment,
+    MonteCarlo,
+    fourtank_design,
+    run_controller,
+    run_montecarlo,
+)
 from hdmpc.benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, ring_design, run_ring
 from hdmpc.comm import Bulk, Channel, Faults, Outage
 from hdmpc.controllers import CONTROLLERS, SerialDmpc
@@ -141,6 +147,14 @@ def test_four_tank_rows_are_the_same_on_two_actors(actors, name):
           ("floats", "transmissions", "qps_per_step", "solver_iterations_per_qp"))
     assert remote.report.events == local.report.events
     np.testing.assert_array_equal(remote.q, local.q)  # the inputs, sample by sample
+
+
+def test_a_montecarlo_run_with_its_agents_on_actors_is_the_local_one(actors):
+    mc = MonteCarlo(noise_m=0.005, mismatch=0.05, seeds=(4,), message_loss=0.1)
+    local = run_montecarlo(["serial"], mc, SHORT, max_iterations=20).row("serial")
+    remote = run_montecarlo(["serial"], mc, SHORT, max_iterations=20, transport=actors).row("serial")
+    assert remote["J_runs"] == pytest.approx(local["J_runs"], rel=1e-9, abs=0.0)
+    assert remote["messages_lost"] == local["messages_lost"] > 0
 
 
 def _ring_inputs(controller, ring, experiment):
