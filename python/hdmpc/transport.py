@@ -509,6 +509,11 @@ class ShardedController(Controller):
         self.actors = []
         self._spent = self._spent or "closed"
 
+    def __del__(self) -> None:
+        # The actors hold handles to each other, so Ray would keep them alive after this object.
+        if getattr(self, "actors", None) and self._ray.is_initialized():
+            self.close()
+
 
 def merge_tallies(parts: Sequence[Tally]) -> Tally:
     """The shards' counts as one process's: sums, largest QP sizes, every solver; the outage
