@@ -224,6 +224,30 @@ def _step(controller, ring, samples):
         h = ring.step(h, controller.step(h, np.full(ring.units, 0.65)), 5.0)
 
 
+def test_reset_and_faults_reach_every_actor(actors):
+    ring = TankRing(4)
+    design, tuning = ring_design(ring, 5.0), RingExperiment(units=4).tuning()
+
+    def inputs(controller):
+        with pytest.raises(ValueError, match="agent_outage: expected agents from"):
+            controller.set_faults(Faults(outages=(Outage("agent9", 0.0, 5.0),)))
+        controller.set_faults(Faults(0.2, (Outage("agent3", 5.0, 15.0),), seed=1))
+        h, out = np.array(ring.params.h0_m), []
+        for k in range(6):
+            if k == 3:
+                controller.reset()  # estimates and plans forgotten; the channel's count goes on
+            out.append(controller.step(h, np.full(4, 0.5)))
+            h = ring.step(h, out[-1], 5.0)
+        return np.array(out)
+
+    local = inputs(SerialDmpc(design, tuning, max_iterations=5))
+    controller = actors.build(SerialDmpc, design, tuning, max_iterations=5)
+    try:
+        np.testing.assert_array_equal(inputs(controller), local)
+    finally:
+        controller.close()
+
+
 def test_a_killed_actor_ends_the_run_naming_its_agents(actors):
     ring, controller = _ring_controller(actors)
     try:
