@@ -63,6 +63,7 @@ class AdmmAgent(CopyingAgent):
 class Admm(DistributedController):
     name = "admm"
     iterative = True
+    has_engine = True
     group: AdmmGroup
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
@@ -70,8 +71,7 @@ class Admm(DistributedController):
         """`penalty`: ρ, per (unit of the coupling variables)²; `tolerance`: ε of the residual
         test, in the coupling variables' units (the four-tank: m³/h); `threads`: the agents'
         local QPs solved in parallel (Rust threads, one per core)."""
-        super().__init__(design, tuning, False, terminal="coupled")
-        self.parallel = bool(threads)
+        super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.penalty = positive_float("penalty", penalty)
         self.agents = [AdmmAgent(v, tuning, self.channel, self.penalty, self.terminal_weight)
@@ -97,7 +97,7 @@ class Admm(DistributedController):
 
     def solve(self, agents: list[AdmmAgent]) -> None:
         """Step a for a group's working agents: their QPs, their copies to the owners."""
-        self.channel.send_bulk("copies", self.group.solve(self.mask(agents), self.parallel))
+        self.channel.send_bulk("copies", self.group.solve(self.mask(agents), self.threads))
 
     def average(self, mask: list[bool]) -> list[tuple[float, float, float]]:
         """Step b: (r², s², entries) of every agent ((0, 0, 0) outside `mask`); the consensus

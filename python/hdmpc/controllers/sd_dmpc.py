@@ -92,6 +92,7 @@ class SensitivityDrivenDmpc(DistributedController):
     default_horizon = 100
     default_control_horizon = 3
     iterative = True
+    has_engine = True
     offset_free = False
     group: SensitivityGroup
 
@@ -99,8 +100,7 @@ class SensitivityDrivenDmpc(DistributedController):
                  tolerance: float = 1e-6, damping: float = 0.25, threads: bool = False) -> None:
         """`threads=True` solves the agents' QPs of every iteration in parallel (Rust threads,
         one per core)."""
-        super().__init__(design, tuning, False, terminal="coupled")
-        self.parallel = bool(threads)
+        super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.damping = positive_float("damping", damping)
         if self.damping > 1:
@@ -148,7 +148,7 @@ class SensitivityDrivenDmpc(DistributedController):
         """Step 3b–c for the group's agents still iterating: every agent's last step."""
         moving = [m and a for m, a in zip(mask, active)]
         steps, plans = self.group.improve(moving, self.channel.receive_bulk("sensitivity"), self.damping,
-                                          self.parallel)
+                                          self.threads)
         self.channel.send_bulk("plan", plans)
         return steps
 

@@ -67,14 +67,14 @@ class SerialAgent(CopyingAgent):
 class SerialDmpc(DistributedController):
     name = "serial"
     iterative = True
+    has_engine = True
     group: SerialGroup
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.01, threads: bool = False) -> None:
         """`threads=True` solves the agents of a stage in parallel (Rust threads, one per
         core)."""
-        super().__init__(design, tuning, False, terminal="coupled")
-        self.parallel = bool(threads)
+        super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         penalty = positive_float("penalty", penalty)
         self.agents = [SerialAgent(v, tuning, self.channel, penalty, self.terminal_weight)
@@ -105,7 +105,7 @@ class SerialDmpc(DistributedController):
     def solve_stage(self, agents: list[SerialAgent], stage: set[str]) -> None:
         """A stage of the sweep: the group's working agents of one colour solve and send."""
         mask = [m and a.name in stage for m, a in zip(self.mask(agents), self.agents)]
-        self.channel.send_bulk("iterate", self.group.solve(mask, self.parallel))
+        self.channel.send_bulk("iterate", self.group.solve(mask, self.threads))
 
     def deliver(self, agents: list[SerialAgent]) -> None:
         """The stage's iterates into the group's mailboxes (read at the agents' next step)."""
