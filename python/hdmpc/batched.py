@@ -77,7 +77,7 @@ def _layouts(specs: Sequence[PlanLayoutSpec]) -> list[tuple[int, int, int, int]]
     return [(s.peer, s.inputs, s.states, s.end) for s in specs]
 
 
-class _Group:
+class EngineGroup:
     """What every group has: agents addressed by their place k in the group; `active` masks
     the ones taking part in a step (an agent in an outage takes no part)."""
 
@@ -88,6 +88,11 @@ class _Group:
 
     def __len__(self) -> int:
         return len(self._qps)
+
+    @property
+    def problems(self) -> list[MpcProblem]:
+        """The agents' local QPs as they were specified (the engine solves copies of them)."""
+        return list(self._qps)
 
     def start(self, k: int, fresh: bool, x_hat: FloatArray, d_hat: FloatArray, x_s: FloatArray,
               u_s: FloatArray, books: Sequence[FloatArray]) -> None:
@@ -127,7 +132,7 @@ class _Group:
         return "/".join(sorted({q.solver_name for q in self._qps}))
 
 
-class AdmmGroup(_Group):
+class AdmmGroup(EngineGroup):
     """The ADMM agents of one group (`controllers.admm`): steps a–c of its algorithm box for
     every working agent per call. `agents`: (spec, owns inputs?, owns states?, the audience's
     layouts) each."""
@@ -179,7 +184,7 @@ class SensitivityAgentSpec:
     sources: Sequence[PlanLayoutSpec]
 
 
-class SensitivityGroup(_Group):
+class SensitivityGroup(EngineGroup):
     """The sensitivity-driven agents of one group (`controllers.sd_dmpc`): steps 2 and 3a–c of
     its algorithm box for every agent in a mask per call."""
 
@@ -220,7 +225,7 @@ class SensitivityGroup(_Group):
         return self._sd.receive_plans(list(mask), plans.arrays(), with_step)
 
 
-class SerialGroup(_Group):
+class SerialGroup(EngineGroup):
     """The serial agents of one group (`controllers.serial`): one stage of its sweep per call.
     `agents`: (spec, the iterate messages' layouts to every peer) each."""
 

@@ -23,6 +23,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..batched import EngineGroup
 from ..controllers import CONTROLLERS, CentralizedRegulation, Controller, PlantDesign
 from ..metrics import input_activity
 from ..mpc import MpcProblem
@@ -95,8 +96,16 @@ def _optimisation(controller: Controller) -> str:
     the bargaining game's conic one."""
     if isinstance(controller, CentralizedRegulation):
         return "QP"
-    kinds = {"QP" if isinstance(p, MpcProblem) else "conic" for p in controller.problems()}
+    kinds = {"QP" if isinstance(p, MpcProblem) else "conic" for p in _programs(controller)}
     return " + ".join(sorted(kinds))
+
+
+def _programs(controller: Controller) -> list[object]:
+    """What the controller's agents solve: its problems, an engine's agents' QPs in its place."""
+    out: list[object] = []
+    for p in controller.problems():
+        out.extend(p.problems if isinstance(p, EngineGroup) else [p])
+    return out
 
 
 def measure_properties(run: RunResult, design: PlantDesign) -> Properties:
@@ -108,7 +117,7 @@ def measure_properties(run: RunResult, design: PlantDesign) -> Properties:
     h, s = np.array(GAP_STATE_M), np.array(GAP_SETPOINT_M)
     u = controller.step(h, s)
     reference = CentralizedRegulation(design, tuning).step(h, s)
-    states = [p.model.nx for p in controller.problems() if isinstance(p, MpcProblem)]
+    states = [p.model.nx for p in _programs(controller) if isinstance(p, MpcProblem)]
     return Properties(
         name=run.name,
         model_states=max(states) if states else design.model.nx,
