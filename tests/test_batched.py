@@ -72,3 +72,12 @@ def test_parallel_local_solves_give_the_sequential_plans():
         ctrl = CONTROLLERS["admm"](design, MpcTuning(horizon=6), threads=threads)
         runs.append([ctrl.step(y, s) for _ in range(3)])
     np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
+
+
+def test_an_engine_owns_its_agents_qps_and_their_facades_say_so():
+    ctrl = CONTROLLERS["serial"](random_design(5, 3), MpcTuning(horizon=5))
+    qp = ctrl.agents[0].local.qp
+    assert qp.n_variables > 0 and qp.solver_name  # the description stays
+    with pytest.raises(ValueError, match="handed to an agent engine"):
+        qp.solve(np.zeros(qp.model.nx))
+    ctrl.reset()  # nothing to forget in the façade: no error

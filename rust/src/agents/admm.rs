@@ -11,7 +11,7 @@ use super::group::Group;
 use super::peers::PlanLayout;
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
-use crate::qp::{Form, MpcSpec, QpSolver, SolverOptions};
+use crate::qp::{MpcSpec, QpSolver};
 
 /// What an ADMM agent is besides its local QP.
 #[derive(Clone, Debug)]
@@ -248,15 +248,13 @@ impl Group<AdmmAgent> {
         &mut self,
         spec: AdmmAgentSpec,
         model: &MpcSpec,
-        form: Form,
-        options: &SolverOptions,
+        solver: QpSolver,
         nu: usize,
         rho: f64,
     ) -> Result<()> {
         if !(rho.is_finite() && rho > 0.0) {
             return Err(HdmpcError::invalid("penalty", "a finite ρ > 0"));
         }
-        let solver = QpSolver::build(model, form, options)?;
         let core = CopyingCore::new(spec.copying, model, solver, nu)?;
         let y_copies = core
             .spec

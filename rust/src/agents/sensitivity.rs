@@ -9,7 +9,7 @@ use super::group::{Group, Member};
 use super::peers::{Book, Counters, PlanLayout, Sample};
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
-use crate::qp::{Form, MpcParams, MpcSpec, QpSolver, SolverOptions};
+use crate::qp::{MpcParams, MpcSpec, QpSolver};
 use nalgebra::{DMatrix, DVector};
 use std::collections::HashMap;
 
@@ -402,10 +402,8 @@ impl Group<SensitivityAgent> {
         &mut self,
         spec: SensitivityAgentSpec,
         model: &MpcSpec,
-        form: Form,
-        options: &SolverOptions,
+        solver: QpSolver,
     ) -> Result<()> {
-        let solver = QpSolver::build(model, form, options)?;
         self.insert(SensitivityAgent::new(spec, model, solver)?)
     }
 

@@ -8,7 +8,7 @@ use super::group::Group;
 use super::peers::PlanLayout;
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
-use crate::qp::{Form, MpcSpec, QpSolver, SolverOptions};
+use crate::qp::{MpcSpec, QpSolver};
 use std::collections::BTreeMap;
 
 /// An out-neighbour's copy of this agent's inputs and/or states, and the multipliers of the
@@ -248,15 +248,13 @@ impl Group<SerialAgent> {
         &mut self,
         spec: SerialAgentSpec,
         model: &MpcSpec,
-        form: Form,
-        options: &SolverOptions,
+        solver: QpSolver,
         nu: usize,
         penalty: f64,
     ) -> Result<()> {
         if !(penalty.is_finite() && penalty > 0.0) {
             return Err(HdmpcError::invalid("penalty", "a finite c > 0"));
         }
-        let solver = QpSolver::build(model, form, options)?;
         self.insert(SerialAgent {
             core: CopyingCore::new(spec.copying, model, solver, nu)?,
             peers: spec.peers,

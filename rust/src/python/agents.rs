@@ -207,7 +207,7 @@ group_class!(AdmmGroup, {
     fn add_agent(
         &mut self,
         index: usize,
-        qp: PyRef<'_, MpcQp>,
+        mut qp: PyRefMut<'_, MpcQp>,
         nu: usize,
         r: PyReadonlyArray2<'_, f64>,
         owns_inputs: bool,
@@ -224,8 +224,9 @@ group_class!(AdmmGroup, {
             owns_states,
             audience: layouts(audience),
         };
+        let solver = qp.take_solver()?;
         self.inner
-            .add(spec, &qp.spec, qp.form, &qp.options, nu, self.penalty)
+            .add(spec, &qp.spec, solver, nu, self.penalty)
             .py()
     }
 
@@ -286,7 +287,7 @@ group_class!(SensitivityGroup, {
     fn add_agent(
         &mut self,
         index: usize,
-        qp: PyRef<'_, MpcQp>,
+        mut qp: PyRefMut<'_, MpcQp>,
         q: PyReadonlyArray2<'_, f64>,
         p: PyReadonlyArray2<'_, f64>,
         terminal: Vec<(usize, PyReadonlyArray2<'_, f64>)>,
@@ -316,7 +317,8 @@ group_class!(SensitivityGroup, {
             audience: layouts(audience),
             sources: layouts(sources),
         };
-        self.inner.add(spec, &qp.spec, qp.form, &qp.options).py()
+        let solver = qp.take_solver()?;
+        self.inner.add(spec, &qp.spec, solver).py()
     }
 
     /// The plans of the agents in `mask`, without a step (the start of the sample).
@@ -388,7 +390,7 @@ group_class!(SerialGroup, {
     fn add_agent(
         &mut self,
         index: usize,
-        qp: PyRef<'_, MpcQp>,
+        mut qp: PyRefMut<'_, MpcQp>,
         nu: usize,
         r: PyReadonlyArray2<'_, f64>,
         blocks: Blocks,
@@ -401,8 +403,9 @@ group_class!(SerialGroup, {
             copying: copying_spec(index, &r, blocks, &terminal, copied_by, sources),
             peers: layouts(peers),
         };
+        let solver = qp.take_solver()?;
         self.inner
-            .add(spec, &qp.spec, qp.form, &qp.options, nu, self.penalty)
+            .add(spec, &qp.spec, solver, nu, self.penalty)
             .py()
     }
 

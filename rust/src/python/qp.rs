@@ -52,11 +52,40 @@ fn parse_terminal(terminal: &str) -> PyResult<Terminal> {
 /// A linear MPC problem stacked once into a Clarabel QP and re-solved with new parameters.
 #[pyclass(module = "hdmpc._core")]
 pub struct MpcQp {
-    solver: QpSolver,
+    /// None once handed to an agent engine (`take_solver`), which then solves it.
+    solver: Option<QpSolver>,
+    summary: QpSummary,
     // Kept so that composite controllers (the Rust regulator) can be built from a validated QP.
     pub spec: MpcSpec,
     pub form: Form,
     pub options: SolverOptions,
+}
+
+/// What a stacked QP is, kept for introspection after its solver has been handed over.
+struct QpSummary {
+    n_variables: usize,
+    n_constraints: usize,
+    horizon: usize,
+    nx: usize,
+    nu: usize,
+    backend: &'static str,
+}
+
+impl MpcQp {
+    fn solver_mut(&mut self) -> PyResult<&mut QpSolver> {
+        self.solver.as_mut().ok_or_else(|| {
+            pyo3::exceptions::PyValueError::new_err(
+                "qp: its solver was handed to an agent engine (hdmpc.batched), which solves it",
+            )
+        })
+    }
+
+    /// Hands the solver to an agent engine: the engine solves this QP from now on, and this
+    /// object keeps only its description (no second copy of the stacked QP in memory).
+    pub fn take_solver(&mut self) -> PyResult<QpSolver> {
+        self.solver_mut()?;
+        Ok(self.solver.take().expect("checked above"))
+    }
 }
 
 #[pymethods]
@@ -159,9 +188,19 @@ impl MpcQp {
             warm_start,
         };
         let solver = QpSolver::build(&spec, form, &options).py()?;
+        let qp = solver.qp();
+        let summary = QpSummary {
+            n_variables: qp.n_variables(),
+            n_constraints: qp.n_constraints(),
+            horizon: qp.horizon,
+            nx: qp.nx,
+            nu: qp.nu,
+            backend: solver.backend_name(),
+        };
         Ok(Self {
-            form: solver.qp().form,
-            solver,
+            form: qp.form,
+            solver: Some(solver),
+            summary,
             spec,
             options,
         })
@@ -192,14 +231,10 @@ impl MpcQp {
         };
         // Without the GIL while solving: agents of a distributed scheme may solve in parallel
         // threads (the data are copied out of the arrays above).
-        let solver = &mut self.solver;
+        let (nx, nu) = (self.summary.nx, self.summary.nu);
+        let solver = self.solver_mut()?;
         let inner = py.detach(|| solver.solve(&params)).py()?;
-        let qp = self.solver.qp();
-        Ok(MpcSolution {
-            inner,
-            nx: qp.nx,
-            nu: qp.nu,
-        })
+        Ok(MpcSolution { inner, nx, nu })
     }
 
     /// The QP a solve from x0 (the other parameters zero) hands its engine, dense:
@@ -215,9 +250,10 @@ impl MpcQp {
             x0: values(&x0),
             ..Default::default()
         };
-        let (q, b) = self.solver.data(&params).py()?;
+        let solver = self.solver_mut()?;
+        let (q, b) = solver.data(&params).py()?;
         let (q, b) = (py_vector(py, q), py_vector(py, b));
-        let qp = self.solver.qp();
+        let qp = solver.qp();
         let upper = csc_to_dense(&qp.hessian_upper);
         let hessian =
             &upper + upper.transpose() - nalgebra::DMatrix::from_diagonal(&upper.diagonal());
@@ -230,35 +266,37 @@ impl MpcQp {
         ))
     }
 
-    /// Forget the previous plan used by the fallback.
+    /// Forget the previous plan used by the fallback (after a hand-over, the engine's).
     fn reset(&mut self) {
-        self.solver.reset();
+        if let Some(solver) = self.solver.as_mut() {
+            solver.reset();
+        }
     }
 
     #[getter]
     fn n_variables(&self) -> usize {
-        self.solver.qp().n_variables()
+        self.summary.n_variables
     }
 
     #[getter]
     fn n_constraints(&self) -> usize {
-        self.solver.qp().n_constraints()
+        self.summary.n_constraints
     }
 
     #[getter]
     fn horizon(&self) -> usize {
-        self.solver.qp().horizon
+        self.summary.horizon
     }
 
     /// The algorithm in use: "clarabel", "active-set" or "riccati" (what "auto" chose).
     #[getter]
     fn solver(&self) -> &'static str {
-        self.solver.backend_name()
+        self.summary.backend
     }
 
     #[getter(form)]
     fn form_name(&self) -> &'static str {
-        match self.solver.qp().form {
+        match self.form {
             Form::Sparse => "sparse",
             Form::Condensed => "condensed",
         }
