@@ -97,7 +97,16 @@ pub struct ActiveSetQp {
     n_eq_active: usize,
     /// The factors hold the converged active set of the last solve, with every equality in.
     factors_reusable: bool,
-    /// Pricing skips rows that cannot be violated: row i's slack is at least
+    /// The inequalities by how pricing evaluates them: simple bounds (row, variable, nᵢ's one
+    /// entry) in O(1), the rest by their envelopes unless `stages` prices them.
+    bounds: Vec<(usize, usize, f64)>,
+    general: Vec<usize>,
+    /// 1/‖nᵢ‖ (∞ for a zero row), and FEAS_TOL·‖nᵢ‖ and FEAS_TOL·|βᵢ| of `tolerance`, so that
+    /// pricing a row is a few loads and no division.
+    inv_norm: Vec<f64>,
+    tol_norm: Vec<f64>,
+    tol_beta: Vec<f64>,
+    /// Pricing skips general rows that cannot be violated: row i's slack is at least
     /// floor_at[i] − ‖nᵢ‖·drift (Cauchy–Schwarz), drift = Σ t‖z‖ over the steps since x was
     /// last computed from scratch, and floor_at[i] is refreshed whenever row i is priced.
     floor_at: Vec<f64>,
@@ -105,6 +114,70 @@ pub struct ActiveSetQp {
     floors_valid: bool,
     /// ‖z‖ of the last direction.
     z_norm: f64,
+    /// Rows priced through the model recursion instead of their envelopes (`price_by_stages`).
+    stages: Option<StagePricing>,
+}
+
+/// Rows of a condensed MPC that bound one predicted state: aᵢᵀx = σᵢ·(x_{k+1})ⱼ + cᵢ·s with
+/// x_{k+1} = A x_k + B u_k, x_0 = 0 (the free response sits in bᵢ). A row at stage k has
+/// O(k) nonzeros, so pricing them row by row costs O(N²) per pass, where one run of the
+/// recursion costs O(N·n_x·(n_x + n_u)) for all of them.
+#[derive(Clone, Debug)]
+pub struct StageRows {
+    /// A (n_x × n_x) and B (n_x × n_u) of the recursion.
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    /// The caller's variable of input j at stage k, at k·n_u + j (k = 0..N−1; blocked stages
+    /// name the move they repeat).
+    pub inputs: Vec<usize>,
+    /// The slack variable, if the rows have one.
+    pub slack: Option<usize>,
+    /// (row of A_in, k·n_x + j for (x_{k+1})ⱼ, σ).
+    pub rows: Vec<(usize, usize, f64)>,
+}
+
+struct StagePricing {
+    nx: usize,
+    nu: usize,
+    /// Row-major A and B.
+    a: Vec<f64>,
+    b: Vec<f64>,
+    /// Internal variable of each input, as `StageRows::inputs`.
+    inputs: Vec<usize>,
+    slack: Option<usize>,
+    /// (constraint row, state, σ, slack coefficient), the last two negated as the normals are.
+    rows: Vec<(usize, usize, f64, f64)>,
+    /// Scratch: the input part of x_1..x_N.
+    states: Vec<f64>,
+}
+
+impl StagePricing {
+    /// The input part of x_1..x_K into `states` (K·n_x).
+    fn run(&mut self, x: &[f64], stages: usize) {
+        let (nx, nu) = (self.nx, self.nu);
+        for k in 0..stages {
+            let (done, next) = self.states.split_at_mut(k * nx);
+            let u = &self.inputs[k * nu..(k + 1) * nu];
+            for (i, out) in next[..nx].iter_mut().enumerate() {
+                let bu: f64 = self.b[i * nu..(i + 1) * nu]
+                    .iter()
+                    .zip(u)
+                    .map(|(bij, &col)| bij * x[col])
+                    .sum();
+                // n_x is a handful: a plain sum beats `dot`'s set-up.
+                *out = if k == 0 {
+                    bu
+                } else {
+                    let before = &done[(k - 1) * nx..];
+                    bu + self.a[i * nx..(i + 1) * nx]
+                        .iter()
+                        .zip(before)
+                        .map(|(a, y)| a * y)
+                        .sum::<f64>()
+                };
+            }
+        }
+    }
 }
 
 /// Result of one solve.
@@ -208,9 +281,19 @@ impl ActiveSetQp {
             normals.start.push(normals.values.len());
             row_norm.push(internal.iter().map(|v| v * v).sum::<f64>().sqrt());
         }
+        let m_eq = a_eq.nrows();
+        let (mut bounds, mut general) = (Vec::new(), Vec::new());
+        for i in m_eq..m {
+            match normals.row(i) {
+                (first, [v]) => bounds.push((i, first, *v)),
+                _ => general.push(i),
+            }
+        }
+        let inv_norm = row_norm.iter().map(|v| 1.0 / v).collect();
+        let tol_norm = row_norm.iter().map(|v| FEAS_TOL * v).collect();
         Ok(Self {
             n,
-            m_eq: a_eq.nrows(),
+            m_eq,
             m_in: a_in.nrows(),
             max_iter,
             perm,
@@ -235,7 +318,101 @@ impl ActiveSetQp {
             drift: 0.0,
             floors_valid: false,
             z_norm: 0.0,
+            stages: None,
+            bounds,
+            general,
+            inv_norm,
+            tol_norm,
+            tol_beta: vec![0.0; m],
         })
+    }
+
+    /// Prices `rows.rows` by the model recursion from now on. Each row is checked against its
+    /// stored coefficients first, and one that the recursion does not reproduce (to 1e-12 of
+    /// its largest coefficient) stays priced by its envelope: the description can only change
+    /// the cost of pricing, never the problem.
+    pub fn price_by_stages(&mut self, rows: &StageRows) -> Result<()> {
+        let n = self.n;
+        let (nx, nu) = (rows.a.nrows(), rows.b.ncols());
+        if rows.a.ncols() != nx || rows.b.nrows() != nx || nx == 0 || nu == 0 {
+            return Err(HdmpcError::dimension(
+                "stage rows",
+                "A (n_x, n_x) and B (n_x, n_u)",
+                format!("{:?} and {:?}", rows.a.shape(), rows.b.shape()),
+            ));
+        }
+        let stages = rows.inputs.len() / nu;
+        let mut internal = vec![0; n];
+        for (k, &v) in self.perm.iter().enumerate() {
+            internal[v] = k;
+        }
+        let out_of_range = rows.inputs.len() != stages * nu
+            || rows.inputs.iter().chain(&rows.slack).any(|&v| v >= n)
+            || rows
+                .rows
+                .iter()
+                .any(|&(r, state, _)| r >= self.m_in || state >= stages * nx);
+        if out_of_range {
+            return Err(HdmpcError::invalid(
+                "stage rows",
+                "inputs, slack, rows and states within the problem",
+            ));
+        }
+        let inputs: Vec<usize> = rows.inputs.iter().map(|&v| internal[v]).collect();
+        let slack = rows.slack.map(|v| internal[v]);
+        // The rows of x_1..x_N's input part in internal variables, by the recursion itself.
+        let mut gamma = DMatrix::<f64>::zeros(stages * nx, n);
+        for k in 0..stages {
+            for i in 0..nx {
+                for c in 0..n {
+                    let mut v = 0.0;
+                    if k > 0 {
+                        for l in 0..nx {
+                            v += rows.a[(i, l)] * gamma[((k - 1) * nx + l, c)];
+                        }
+                    }
+                    gamma[(k * nx + i, c)] = v;
+                }
+                for j in 0..nu {
+                    gamma[(k * nx + i, inputs[k * nu + j])] += rows.b[(i, j)];
+                }
+            }
+        }
+        let mut pricing = StagePricing {
+            nx,
+            nu,
+            a: rows.a.transpose().as_slice().to_vec(),
+            b: rows.b.transpose().as_slice().to_vec(),
+            inputs,
+            slack,
+            rows: Vec::with_capacity(rows.rows.len()),
+            states: vec![0.0; stages * nx],
+        };
+        let mut dense = vec![0.0; n];
+        for &(r, state, sign) in &rows.rows {
+            let i = self.m_eq + r;
+            let (first, values) = self.normals.row(i);
+            dense.fill(0.0);
+            dense[first..first + values.len()].copy_from_slice(values);
+            let coef = slack.map_or(0.0, |s| dense[s]);
+            let scale = dense.iter().fold(0.0, |acc: f64, v| acc.max(v.abs()));
+            let matches = (0..n).all(|c| {
+                let expected =
+                    -sign * gamma[(state, c)] + if Some(c) == slack { coef } else { 0.0 };
+                (dense[c] - expected).abs() <= 1e-12 * scale
+            });
+            if matches {
+                pricing.rows.push((i, state, -sign, coef));
+            }
+        }
+        if let Some(st) = &self.stages {
+            self.general.extend(st.rows.iter().map(|r| r.0));
+        }
+        self.general
+            .retain(|i| !pricing.rows.iter().any(|r| r.0 == *i));
+        self.general.sort_unstable();
+        self.stages = Some(pricing);
+        Ok(())
     }
 
     pub fn n_variables(&self) -> usize {
@@ -281,8 +458,14 @@ impl ActiveSetQp {
                 format!("row indices below {} (got {row})", self.m_in),
             ));
         }
-        for (beta, b) in self.beta.iter_mut().zip(b_eq.iter().chain(b_in)) {
+        for ((beta, tol), b) in self
+            .beta
+            .iter_mut()
+            .zip(&mut self.tol_beta)
+            .zip(b_eq.iter().chain(b_in))
+        {
             *beta = -b;
+            *tol = FEAS_TOL * b.abs();
         }
         for (gk, &k) in self.g.iter_mut().zip(&self.perm) {
             *gk = g[k];
@@ -520,31 +703,45 @@ impl ActiveSetQp {
     /// does not depend on how the rows are scaled.
     fn most_violated(&mut self) -> Option<usize> {
         let x_scale = self.x_scale();
-        let mut best = None;
+        let mut best = usize::MAX;
         let mut worst = 0.0;
-        for i in self.m_eq..self.m_eq + self.m_in {
-            if self.is_active[i]
-                || (self.floors_valid && self.floor_at[i] >= self.row_norm[i] * self.drift)
-            {
-                continue;
-            }
-            let slack = self.slack(i);
-            self.floor_at[i] = slack + self.row_norm[i] * self.drift;
-            if slack < -self.tolerance(i, x_scale) {
-                // A zero row with bᵢ < 0 goes first: it proves infeasibility at once.
-                let score = if self.row_norm[i] > 0.0 {
-                    -slack / self.row_norm[i]
-                } else {
-                    f64::INFINITY
-                };
-                if score > worst {
-                    worst = score;
-                    best = Some(i);
+        // A macro, not a closure: the closure was not inlined, and pricing is mostly this.
+        // Ties go to the lowest row, as a scan in row order would have it.
+        macro_rules! consider {
+            ($i:expr, $slack:expr) => {{
+                let (i, v): (usize, f64) = ($i, -$slack);
+                if v > self.tol_norm[i] * x_scale + self.tol_beta[i] && !self.is_active[i] {
+                    // A zero row with bᵢ < 0 scores ∞: it proves infeasibility at once.
+                    let score = v * self.inv_norm[i];
+                    if score > worst || (score == worst && i < best) {
+                        worst = score;
+                        best = i;
+                    }
                 }
+            }};
+        }
+        for &(i, col, coef) in &self.bounds {
+            consider!(i, coef * self.x[col] - self.beta[i]);
+        }
+        if let Some(st) = self.stages.as_mut() {
+            st.run(&self.x, st.states.len() / st.nx);
+            let s = st.slack.map_or(0.0, |c| self.x[c]);
+            for &(i, state, sign, coef) in &st.rows {
+                consider!(i, sign * st.states[state] + coef * s - self.beta[i]);
             }
         }
+        let drift = self.drift;
+        for &i in &self.general {
+            if self.floors_valid && self.floor_at[i] >= self.row_norm[i] * drift {
+                continue;
+            }
+            let (first, values) = self.normals.row(i);
+            let slack = dot(values, &self.x[first..first + values.len()]) - self.beta[i];
+            self.floor_at[i] = slack + self.row_norm[i] * drift;
+            consider!(i, slack);
+        }
         self.floors_valid = true;
-        best
+        (best != usize::MAX).then_some(best)
     }
 
     /// x ← x + t·z, and the pricing floors' drift with it.
@@ -960,6 +1157,103 @@ pub(crate) mod tests {
             .solve(&[0.0, 0.0], &[], &[1.0, 1.0, 1.0], &[3])
             .unwrap_err();
         assert!(err.to_string().starts_with("warm"), "{err}");
+    }
+
+    /// A condensed MPC by hand (x_{k+1} = a x_k + u_k, x_0 = 0, N = 6, the bounds |x_k| ≤ 1
+    /// softened by s ≥ 0, |u_k| ≤ 2) with the variables shuffled: priced by the recursion, by a
+    /// wrong recursion (every row must then fall back to its envelope) and row by row, the same
+    /// solves give the same solutions.
+    fn stage_problem() -> (DMatrix<f64>, DMatrix<f64>, StageRows) {
+        let n_stages = 6;
+        let n = n_stages + 1;
+        // Caller's variable of u_k and of s.
+        let col = |k: usize| (3 * k + 2) % n_stages;
+        let slack = n_stages;
+        let mut a_in = DMatrix::zeros(0, n);
+        let mut rows = Vec::new();
+        let mut gamma = vec![0.0; n];
+        for k in 0..n_stages {
+            gamma.iter_mut().for_each(|g| *g *= 0.9);
+            gamma[col(k)] += 1.0;
+            for sign in [1.0, -1.0] {
+                let r = a_in.nrows();
+                a_in = a_in.insert_row(r, 0.0);
+                for (c, g) in gamma.iter().enumerate() {
+                    a_in[(r, c)] = sign * g;
+                }
+                a_in[(r, slack)] = -1.0;
+                rows.push((r, k, sign));
+            }
+        }
+        for k in 0..n_stages {
+            for sign in [1.0, -1.0] {
+                let r = a_in.nrows();
+                a_in = a_in.insert_row(r, 0.0);
+                a_in[(r, col(k))] = sign;
+            }
+        }
+        let r = a_in.nrows();
+        a_in = a_in.insert_row(r, 0.0);
+        a_in[(r, slack)] = -1.0;
+        let mut h = DMatrix::identity(n, n) * 0.1;
+        h[(slack, slack)] = 100.0;
+        let stages = StageRows {
+            a: DMatrix::from_element(1, 1, 0.9),
+            b: DMatrix::from_element(1, 1, 1.0),
+            inputs: (0..n_stages).map(col).collect(),
+            slack: Some(slack),
+            rows,
+        };
+        (h, a_in, stages)
+    }
+
+    #[test]
+    fn stage_pricing_changes_no_solution() {
+        let (h, a_in, stages) = stage_problem();
+        let mut plain = ActiveSetQp::new(h.clone(), none(7), a_in.clone(), 100).unwrap();
+        let mut priced = ActiveSetQp::new(h.clone(), none(7), a_in.clone(), 100).unwrap();
+        priced.price_by_stages(&stages).unwrap();
+        assert_eq!(priced.stages.as_ref().unwrap().rows.len(), 12);
+        let mut wrong = ActiveSetQp::new(h.clone(), none(7), a_in.clone(), 100).unwrap();
+        let mut bad = stages.clone();
+        bad.a[(0, 0)] = 0.5;
+        wrong.price_by_stages(&bad).unwrap();
+        // Stage 0's rows do not involve A, so only they pass the check.
+        assert_eq!(wrong.stages.as_ref().unwrap().rows.len(), 2);
+        let pb = Problem {
+            h,
+            a_eq: none(7),
+            a_in,
+        };
+        let mut rng = Lcg(11);
+        let mut active = 0;
+        for _ in 0..50 {
+            // The free response moves the state bounds: b = 1 ∓ s_k.
+            let free = rng.vector(6);
+            let mut b_in = Vec::new();
+            for f in &free {
+                b_in.extend([1.0 - 1.5 * f, 1.0 + 1.5 * f]);
+            }
+            b_in.extend([2.0; 12]);
+            b_in.push(0.0);
+            let g: Vec<f64> = rng.vector(7).iter().map(|v| 3.0 * v).collect();
+            let reference = plain.solve(&g, &[], &b_in, &[]).unwrap();
+            assert_kkt(&plain, &pb, &g, &[], &b_in, &reference);
+            active += reference.active.len();
+            for qp in [&mut priced, &mut wrong] {
+                let sol = qp.solve(&g, &[], &b_in, &[]).unwrap();
+                assert_kkt(qp, &pb, &g, &[], &b_in, &sol);
+                assert_eq!(sol.active, reference.active);
+                let dx = sol
+                    .x
+                    .iter()
+                    .zip(&reference.x)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                assert!(dx < 1e-12, "{dx}");
+            }
+        }
+        assert!(active > 50, "only {active} active rows");
     }
 
     #[test]

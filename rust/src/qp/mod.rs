@@ -17,7 +17,8 @@ mod solver;
 pub use conic::{Cone, ConicProgram, ConicSolution};
 pub use csc::{csc_from_dense, csc_from_triplets, csc_matvec_add, csc_to_dense};
 pub use problem::{
-    Form, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TerminalSet, TrackingSpec,
+    Form, FreeGradient, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TerminalSet,
+    TrackingSpec,
 };
 pub use solver::{
     Backend, MpcSolution, QpSolver, QpStatus, SolverOptions, AUTO_RICCATI_MAX_STATES,

@@ -1,8 +1,8 @@
 //! The MPC problem description and its stacking into a parametric QP (sparse or condensed).
 
 use super::csc::{
-    csc_from_dense, csc_matvec_add, ensure_blockwise, matmul, select_rows, sum, transpose, vstack,
-    widen, Triplets,
+    csc_from_dense, csc_matvec_add, ensure_blockwise, entries, matmul, select_rows, sum, transpose,
+    vstack, widen, Triplets,
 };
 use crate::error::{ensure_finite, HdmpcError, Result};
 use crate::linalg::{ensure_shape, ensure_square, ensure_symmetric_psd};
@@ -338,6 +338,27 @@ pub struct ParametricQp {
     /// The state-bound rows among the inequalities (their multipliers price the states).
     pub state_rows: Vec<StateRow>,
     pub row_shift: RowShift,
+    /// Condensed form only: q's share of the free response, which `f` leaves out.
+    pub free_gradient: Option<FreeGradient>,
+}
+
+/// q += G_w s + Γᵀ G_x s for the free response s, with Γ (x_1..x_N's input part, the state
+/// map's block on the moves) applied by the adjoint of x_{k+1} = A x_k + B u_k: O(N·n_x²)
+/// where F's dense block on s costs O(N²·n_x·n_u).
+#[derive(Clone, Debug)]
+pub struct FreeGradient {
+    pub g_w: CscMatrix<f64>,
+    pub g_x: CscMatrix<f64>,
+    pub b: CscMatrix<f64>,
+}
+
+/// y += Mᵀ x.
+fn csc_matvec_t_add(m: &CscMatrix<f64>, x: &[f64], y: &mut [f64]) {
+    for (j, yj) in y.iter_mut().enumerate() {
+        for k in m.colptr[j]..m.colptr[j + 1] {
+            *yj += m.nzval[k] * x[m.rowval[k]];
+        }
+    }
 }
 
 /// Where each inequality row goes when the plan moves on by one sample: the warm start of the
@@ -450,6 +471,9 @@ struct Stacked {
     inequality: Block,
     state_rows: Vec<StateRow>,
     row_shift: RowShift,
+    /// Condensed only: the Hessian's columns on the predicted states, split into the rows of
+    /// the kept variables (G_w) and of the states (G_x), for `FreeGradient`.
+    free_gradient: Option<(CscMatrix<f64>, CscMatrix<f64>)>,
 }
 
 /// An inequality row bounding one predicted state: sign · x ≤ limit + ε.
@@ -704,6 +728,7 @@ impl Stacked {
             inequality: inequality.finish(nz, np),
             state_rows,
             row_shift,
+            free_gradient: None,
         }
     }
 
@@ -752,6 +777,21 @@ impl Stacked {
         let state_w = select_rows(&t, old.x.clone());
         let state_p = select_rows(&tp, old.x.clone());
         let t_transposed = transpose(&t);
+        // q's columns on s are Tᵀ H[:, x] (H the Hessian's residual part before the
+        // substitution): kept apart, as H[w, x] s + Γᵀ (H[x, x] s), they cost O(N·n_x²) per
+        // solve, where the product Tᵀ H[:, x] is dense (N_c·n_u × N·n_x).
+        let rz = &self.residual.z;
+        let rz_x = transpose(&select_rows(&transpose(rz), old.x.clone()));
+        let h_x = matmul(&transpose(&matmul(&self.weight, rz)), &rz_x);
+        let (mut g_w, mut g_x) = (Triplets::default(), Triplets::default());
+        for (i, j, v) in entries(&h_x) {
+            if old.x.contains(&i) {
+                g_x.push(i - old.x.start, j, 2.0 * v);
+            } else {
+                g_w.push(shift(i), j, 2.0 * v);
+            }
+        }
+        let free_gradient = Some((g_w.into_csc(nw, n * nx), g_x.into_csc(n * nx, n * nx)));
         let mut lin_z = vec![0.0; nw];
         csc_matvec_add(&t_transposed, &self.lin_z, &mut lin_z);
         let vars = VarLayout {
@@ -775,6 +815,7 @@ impl Stacked {
             inequality: self.inequality.substitute(&t, &tp, -1.0),
             state_rows: self.state_rows,
             row_shift: self.row_shift,
+            free_gradient,
         };
         (condensed, state_w, state_p)
     }
@@ -798,7 +839,20 @@ impl Stacked {
             (&matmul(&wr_transposed, rz), 2.0),
             (&slack_curvature.into_csc(nz, nz), 1.0),
         ]);
-        let f = sum(&[(&matmul(&wr_transposed, rp), 2.0), (&self.lin_p, 1.0)]);
+        let mut f = sum(&[(&matmul(&wr_transposed, rp), 2.0), (&self.lin_p, 1.0)]);
+        let free_gradient = self.free_gradient.map(|(g_w, g_x)| {
+            let fr = self.params.free_response.clone();
+            let mut kept = Triplets::default();
+            for (i, j, v) in entries(&f).filter(|(_, j, _)| !fr.contains(j)) {
+                kept.push(i, j, v);
+            }
+            f = kept.into_csc(f.m, f.n);
+            FreeGradient {
+                g_w,
+                g_x,
+                b: model.b.clone(),
+            }
+        });
         let k = matmul(&transpose(rp), &matmul(&self.weight, rp));
         let parts = [&self.dynamics, &self.equality, &self.inequality];
         let n_eq = self.dynamics.rhs.len() + self.equality.rhs.len();
@@ -830,6 +884,7 @@ impl Stacked {
             state_p,
             state_rows: self.state_rows,
             row_shift: self.row_shift,
+            free_gradient,
         }
     }
 }
@@ -923,8 +978,51 @@ impl ParametricQp {
     pub fn fill_data(&self, p: &[f64], q: &mut [f64], b: &mut [f64]) {
         q.copy_from_slice(&self.q0);
         csc_matvec_add(&self.f, p, q);
+        if let Some(free) = &self.free_gradient {
+            let (nx, nu) = (self.nx, self.nu);
+            let s = &p[self.params.free_response.clone()];
+            csc_matvec_add(&free.g_w, s, q);
+            let mut y = vec![0.0; s.len()];
+            csc_matvec_add(&free.g_x, s, &mut y);
+            // λ_k = y_k + Aᵀλ_{k+1}; the move of stage k collects Bᵀλ_k.
+            let mut lambda = vec![0.0; nx];
+            let mut next = vec![0.0; nx];
+            for k in (0..self.horizon).rev() {
+                next.copy_from_slice(&y[k * nx..(k + 1) * nx]);
+                csc_matvec_t_add(&self.a_model, &lambda, &mut next);
+                std::mem::swap(&mut lambda, &mut next);
+                let at = self.vars.u.start + k.min(self.control_horizon - 1) * nu;
+                csc_matvec_t_add(&free.b, &lambda, &mut q[at..at + nu]);
+            }
+        }
         b.copy_from_slice(&self.b0);
         csc_matvec_add(&self.e, p, b);
+    }
+
+    /// x_1..x_N (N·n_x) of the plan `z` at the packed parameters `p`: in the condensed form
+    /// by the recursion from the free response, O(N·n_x²) where the state map is dense.
+    pub fn predicted_states(&self, z: &[f64], p: &[f64], states: &mut [f64]) {
+        let Some(free) = &self.free_gradient else {
+            states.fill(0.0);
+            csc_matvec_add(&self.state_z, z, states);
+            csc_matvec_add(&self.state_p, p, states);
+            return;
+        };
+        let (nx, nu) = (self.nx, self.nu);
+        // The input part first, x_{k+1} = A x_k + B u_k from x_0 = 0; then the free response.
+        for k in 0..self.horizon {
+            let (done, rest) = states.split_at_mut(k * nx);
+            let next = &mut rest[..nx];
+            next.fill(0.0);
+            if k > 0 {
+                csc_matvec_add(&self.a_model, &done[(k - 1) * nx..], next);
+            }
+            let at = self.vars.u.start + k.min(self.control_horizon - 1) * nu;
+            csc_matvec_add(&free.b, &z[at..at + nu], next);
+        }
+        for (x, s) in states.iter_mut().zip(&p[self.params.free_response.clone()]) {
+            *x += s;
+        }
     }
 
     /// Number of constraint rows (equalities and inequalities).
@@ -1243,6 +1341,11 @@ mod assembly_tests {
                 assert!(
                     crate::qp::max_abs_diff(&states, &want) < 1e-12,
                     "{case:?} {form:?}: states"
+                );
+                qp.predicted_states(&z, &p, &mut states);
+                assert!(
+                    crate::qp::max_abs_diff(&states, &want) < 1e-12,
+                    "{case:?} {form:?}: predicted states"
                 );
             }
         }

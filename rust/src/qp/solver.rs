@@ -1,7 +1,7 @@
 //! A Clarabel solver that lives as long as its controller: built once, updated in place.
 
-use super::active_set::ActiveSetQp;
-use super::csc::{csc_matvec_add, csc_to_dense};
+use super::active_set::{ActiveSetQp, StageRows};
+use super::csc::{csc_matvec_add, csc_to_dense, entries};
 use super::problem::{Form, MpcParams, MpcSpec, ParametricQp, RowShift};
 use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
@@ -47,6 +47,39 @@ fn auto_sparse_backend(qp: &ParametricQp) -> Backend {
     } else {
         Backend::Clarabel
     }
+}
+
+/// The condensed form's state-bound rows as the active set's recursion sees them: x_1's input
+/// part is B u_0, so B is read off the state map's first block row.
+fn stage_rows(qp: &ParametricQp) -> Option<StageRows> {
+    let (nx, nu) = (qp.nx, qp.nu);
+    if qp.form != Form::Condensed || qp.state_rows.is_empty() || nu == 0 || qp.horizon == 0 {
+        return None;
+    }
+    let u0 = qp.vars.u.start;
+    let mut b = DMatrix::zeros(nx, nu);
+    for (i, j, v) in entries(&qp.state_z) {
+        if i < nx && (u0..u0 + nu).contains(&j) {
+            b[(i, j - u0)] += v;
+        }
+    }
+    let inputs = (0..qp.horizon)
+        .flat_map(|k| {
+            let at = u0 + k.min(qp.control_horizon - 1) * nu;
+            at..at + nu
+        })
+        .collect();
+    Some(StageRows {
+        a: csc_to_dense(&qp.a_model),
+        b,
+        inputs,
+        slack: qp.vars.slack,
+        rows: qp
+            .state_rows
+            .iter()
+            .map(|r| (r.row, r.state, r.sign))
+            .collect(),
+    })
 }
 
 /// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
@@ -250,7 +283,7 @@ impl Engine {
                 let a_in = a.rows(qp.n_eq, qp.n_ineq).into_owned();
                 // The dual method adds or drops one row per iteration: allow every row twice.
                 let cap = (2 * (qp.n_eq + qp.n_ineq)).max(options.max_iter as usize) as u32;
-                let solver = ActiveSetQp::new(hessian.clone(), a_eq, a_in, cap).map_err(|e| match e {
+                let mut solver = ActiveSetQp::new(hessian.clone(), a_eq, a_in, cap).map_err(|e| match e {
                     HdmpcError::InvalidValue { .. } => HdmpcError::invalid(
                         "solver",
                         "'clarabel' for this problem: the active-set solver needs a positive definite \
@@ -258,6 +291,9 @@ impl Engine {
                     ),
                     other => other,
                 })?;
+                if let Some(rows) = stage_rows(qp) {
+                    solver.price_by_stages(&rows)?;
+                }
                 Ok(Self::ActiveSet(Box::new(DenseEngine {
                     solver,
                     hessian,
@@ -470,8 +506,7 @@ impl QpSolver {
         csc_matvec_add(&qp.k, &self.p, &mut constant);
         let constant: f64 = constant.iter().zip(&self.p).map(|(a, b)| a * b).sum();
         let mut states = vec![0.0; qp.state_z.m];
-        csc_matvec_add(&qp.state_z, z, &mut states);
-        csc_matvec_add(&qp.state_p, &self.p, &mut states);
+        qp.predicted_states(z, &self.p, &mut states);
         let mut solution = MpcSolution {
             status: sol.status,
             iterations: sol.iterations,
