@@ -1,29 +1,28 @@
-//! Dense dual active-set QP solver (Goldfarb & Idnani, "A numerically stable dual method for
-//! solving strictly convex quadratic programs", Math. Programming 27, 1983) for the small,
-//! strictly convex QPs of MPC:
+//! Dense dual active-set QP solver for the small, strictly convex QPs of MPC:
 //!
 //! ```text
 //! minimise ½ xᵀHx + gᵀx   subject to   A_eq x = b_eq,   A_in x ≤ b_in
 //! ```
 //!
-//! The dual method starts from a dual feasible point (the unconstrained minimiser, or the
-//! minimiser on a warm working set whose multipliers are non-negative) and adds violated
-//! constraints one at a time while keeping the multipliers non-negative. So no phase-one problem
-//! is needed, infeasibility shows up as a dual step without bound, and H is factorised once for
-//! the life of the solver. The active set lives in J = L⁻ᵀQ and an upper-triangular R with
-//! JᵀN = [R; 0] (H = LLᵀ, N the active normals); Givens rotations update both on every add or
-//! drop (no refactorisation), so an iteration costs O(n²) plus the pricing of the rows.
+//! The method is DAQP's (Arnström, Bemporad & Axehill, "A dual active-set solver for embedded
+//! quadratic programming using recursive LDLᵀ updates", IEEE TAC 67(8), 2022): with x = T u and
+//! TᵀHT = I the QP becomes a least-distance problem in u, min ½‖u + v‖² s.t. M u ≤ b, v = Tᵀg,
+//! M = A T, and its dual, min ½λᵀMMᵀλ + (b + Mv)ᵀλ over λ ≥ 0 (free on the equalities), is
+//! solved by a primal active-set method. Each iteration solves M_W M_Wᵀ λ* = −(b + Mv)_W on the
+//! working set W by an LDLᵀ factor that is updated, not refactorised, when a row enters (one
+//! forward solve) or leaves (a rank-one update of the trailing block: Gill, Golub, Murray &
+//! Saunders, "Methods for modifying matrix factorizations", Math. Comp. 28, 1974). Every
+//! iterate is dual feasible (as in Goldfarb & Idnani, Math. Programming 27, 1983), so no
+//! phase one is needed and a violated row whose normal depends on the working set's with no
+//! multiplier to block the dual step proves infeasibility. An iteration costs O(|W|·n) plus
+//! x = T u (n²/2) and the pricing, where orthogonal factor updates cost O(n²) per rotation sweep.
 //!
-//! Rows are stored by their envelope (first to last nonzero), after the variables are ordered
-//! by how many general rows touch them: the condensed MPC rows (stage k touches the slack and
-//! u_0..u_{k−1}) then become prefixes. A row with one nonzero is a simple bound (the input box,
-//! the slack's sign): pricing it costs O(1) and its direction Jᵀnₚ is one row of J, O(n), the
-//! economy DAQP (Arnström, Bemporad & Axehill, "A dual active-set solver for embedded quadratic
-//! programming using recursive LDLᵀ updates", IEEE TAC 67(8), 2022) draws from handling bounds
-//! apart from general rows.
-//!
-//! Internally every row reads nᵢᵀx ≥ βᵢ with nᵢ = −aᵢ, βᵢ = −bᵢ, the orientation of the paper, so
-//! Hx + g = Σ uᵢnᵢ with u ≥ 0 on the inequalities.
+//! T is lower triangular (H = ΛᵀΛ, the Cholesky factor of H with its index order reversed, T =
+//! Λ⁻¹), and the variables are ordered by how many general rows touch them: the condensed MPC
+//! rows (stage k touches the slack and u_0..u_{k−1}) are then prefixes, and so are their rows
+//! of M = A T. A row with one nonzero is a simple bound (the input box, the slack's sign):
+//! pricing it costs O(1); the state-bound rows of a condensed MPC can be priced through the
+//! model recursion (`price_by_stages`).
 
 use crate::error::{ensure_finite, HdmpcError, Result};
 use nalgebra::{Cholesky, DMatrix};
@@ -33,16 +32,17 @@ use std::cmp::Reverse;
 /// aᵢᵀx − bᵢ for n ≤ ~100, so a row just added never looks violated again, yet far below any
 /// violation that matters to a controller.
 const FEAS_TOL: f64 = 1e-10;
-/// A normal whose component outside the span of the active normals (in the H⁻¹ metric) is below
-/// this fraction of its length is treated as dependent: adding it would put a near-zero pivot on
-/// the diagonal of R and blow up the multipliers.
-const DEP_TOL: f64 = 1e-10;
+/// A row whose normal keeps less than this fraction of ‖mᵢ‖² outside the span of the working
+/// set's (the pivot of its LDLᵀ row) is treated as dependent: a smaller pivot would blow up the
+/// multipliers. The pivot is a difference of squares, so its rounding is ~1e-16·‖mᵢ‖².
+const DEP_TOL: f64 = 1e-12;
 /// Relative asymmetry tolerated in H; Cholesky reads one triangle only, so a larger asymmetry
 /// would silently solve a different problem.
 const SYM_TOL: f64 = 1e-10;
 
 /// Each row's nonzero envelope, stored contiguously: pricing streams through memory and skips
 /// the zeros outside the envelope.
+#[derive(Default)]
 struct Envelope {
     first: Vec<usize>,
     start: Vec<usize>,
@@ -50,6 +50,15 @@ struct Envelope {
 }
 
 impl Envelope {
+    fn push(&mut self, first: usize, values: &[f64]) {
+        if self.start.is_empty() {
+            self.start.push(0);
+        }
+        self.first.push(first);
+        self.values.extend_from_slice(values);
+        self.start.push(self.values.len());
+    }
+
     /// The first column of row i's envelope and its values.
     #[inline]
     fn row(&self, i: usize) -> (usize, &[f64]) {
@@ -60,7 +69,7 @@ impl Envelope {
     }
 }
 
-/// Goldfarb–Idnani solver for one fixed (H, A_eq, A_in); g, b_eq and b_in change per solve.
+/// The dual active-set solver for one fixed (H, A_eq, A_in); g, b_eq and b_in change per solve.
 pub struct ActiveSetQp {
     n: usize,
     m_eq: usize,
@@ -68,35 +77,14 @@ pub struct ActiveSetQp {
     max_iter: u32,
     /// Internal variable k is the caller's variable perm[k].
     perm: Vec<usize>,
-    /// L⁻ᵀ for H = LLᵀ (internal order): the J of the empty active set.
-    l_inv_t: DMatrix<f64>,
-    /// Normals nᵢ in internal order, equalities first.
+    /// T, lower triangular with TᵀHT = I (internal order).
+    t: DMatrix<f64>,
+    /// Normals nᵢ = −aᵢ in internal order, equalities first, for pricing in x.
     normals: Envelope,
+    /// The rows mᵢ = Tᵀaᵢ of M (prefixes: they start at 0) and ‖mᵢ‖².
+    m_rows: Envelope,
+    m_sq: Vec<f64>,
     row_norm: Vec<f64>,
-    /// βᵢ and g of the current solve, g in internal order.
-    beta: Vec<f64>,
-    g: Vec<f64>,
-    j: DMatrix<f64>,
-    /// Only the leading q×q upper triangle is meaningful, q = active.len().
-    r: DMatrix<f64>,
-    x: Vec<f64>,
-    /// Jᵀnₚ for the constraint being added; its tail d₂ holds the coordinates of nₚ in the null
-    /// space basis J₂ of the active set.
-    d: Vec<f64>,
-    /// Primal step direction J₂d₂.
-    z: Vec<f64>,
-    /// R⁻¹d₁: the active multipliers fall by t·step_u for a dual step of length t.
-    step_u: Vec<f64>,
-    /// Multipliers of the active constraints, in the order of `active`.
-    u: Vec<f64>,
-    active: Vec<usize>,
-    is_active: Vec<bool>,
-    /// Scratch: the rows of the warm set being entered.
-    in_warm: Vec<bool>,
-    /// Active equalities (the leading entries of `active`).
-    n_eq_active: usize,
-    /// The factors hold the converged active set of the last solve, with every equality in.
-    factors_reusable: bool,
     /// The inequalities by how pricing evaluates them: simple bounds (row, variable, nᵢ's one
     /// entry) in O(1), the rest by their envelopes unless `stages` prices them.
     bounds: Vec<(usize, usize, f64)>,
@@ -106,14 +94,37 @@ pub struct ActiveSetQp {
     inv_norm: Vec<f64>,
     tol_norm: Vec<f64>,
     tol_beta: Vec<f64>,
+    /// βᵢ = −bᵢ and g of the current solve, g in internal order, and v = Tᵀg.
+    beta: Vec<f64>,
+    g: Vec<f64>,
+    v: Vec<f64>,
+    /// The primal point in u and in x.
+    w: Vec<f64>,
+    x: Vec<f64>,
+    /// Scratch: x before the last `primal`.
+    x_prev: Vec<f64>,
+    /// The working set (equalities first) with its multipliers λ (`u`, in the order of
+    /// `active`) and (b + Mv)ᵢ.
+    active: Vec<usize>,
+    u: Vec<f64>,
+    d: Vec<f64>,
+    is_active: Vec<bool>,
+    /// Working-set equalities (the leading entries of `active`).
+    n_eq_active: usize,
+    /// Equalities left out as dependent: they must hold at the solution.
+    skipped_eq: Vec<usize>,
+    /// M_W M_Wᵀ = L D Lᵀ: L unit lower triangular, row-major with stride n.
+    l: Vec<f64>,
+    diag: Vec<f64>,
+    /// Scratch: λ* and the pivot row's solve L y = M_W mⱼ.
+    lam: Vec<f64>,
+    y: Vec<f64>,
     /// Pricing skips general rows that cannot be violated: row i's slack is at least
-    /// floor_at[i] − ‖nᵢ‖·drift (Cauchy–Schwarz), drift = Σ t‖z‖ over the steps since x was
-    /// last computed from scratch, and floor_at[i] is refreshed whenever row i is priced.
+    /// floor_at[i] − ‖nᵢ‖·drift (Cauchy–Schwarz), drift = Σ‖Δx‖ since the start of the attempt,
+    /// and floor_at[i] is refreshed whenever row i is priced.
     floor_at: Vec<f64>,
     drift: f64,
     floors_valid: bool,
-    /// ‖z‖ of the last direction.
-    z_norm: f64,
     /// Rows priced through the model recursion instead of their envelopes (`price_by_stages`).
     stages: Option<StagePricing>,
 }
@@ -248,38 +259,47 @@ impl ActiveSetQp {
             .map(|row| row.iter().copied().collect())
             .collect();
         let perm = prefix_order(&rows, n);
-        let h = DMatrix::from_fn(n, n, |i, k| h[(perm[i], perm[k])]);
-        let max_diag = h.diagonal().max();
-        let l = Cholesky::new(h).ok_or_else(not_spd)?.unpack();
+        // The Cholesky factor of H with the index order reversed, read back in the internal
+        // order: H = ΛᵀΛ with Λ lower triangular, so T = Λ⁻¹ is lower triangular and keeps the
+        // prefix rows of A prefixes in M = A T.
+        let rev = |i: usize| perm[n - 1 - i];
+        let reversed = DMatrix::from_fn(n, n, |i, k| h[(rev(i), rev(k))]);
+        let max_diag = reversed.diagonal().max();
+        let l = Cholesky::new(reversed).ok_or_else(not_spd)?.unpack();
         // Cholesky succeeds on matrices that are singular to working precision; a pivot that small
-        // would make L⁻¹ and every step meaningless.
+        // would make T and every step meaningless.
         let min_pivot = l.diagonal().min();
         if min_pivot * min_pivot <= n as f64 * f64::EPSILON * max_diag {
             return Err(not_spd());
         }
-        let l_inv_t = l
+        let l_inv = l
             .solve_lower_triangular(&DMatrix::identity(n, n))
-            .ok_or_else(not_spd)?
-            .transpose();
+            .ok_or_else(not_spd)?;
+        let t = DMatrix::from_fn(n, n, |i, k| l_inv[(n - 1 - k, n - 1 - i)]);
 
         let m = rows.len();
-        let mut normals = Envelope {
-            first: Vec::with_capacity(m),
-            start: vec![0],
-            values: Vec::new(),
-        };
-        let mut row_norm = Vec::with_capacity(m);
+        let mut normals = Envelope::default();
+        let mut m_rows = Envelope::default();
+        let (mut row_norm, mut m_sq) = (Vec::with_capacity(m), Vec::with_capacity(m));
         for row in &rows {
-            let internal: Vec<f64> = perm.iter().map(|&k| -row[k]).collect();
+            let internal: Vec<f64> = perm.iter().map(|&k| row[k]).collect();
             let first = internal.iter().position(|v| *v != 0.0).unwrap_or(0);
             let end = internal
                 .iter()
                 .rposition(|v| *v != 0.0)
                 .map_or(first, |e| e + 1);
-            normals.first.push(first);
-            normals.values.extend_from_slice(&internal[first..end]);
-            normals.start.push(normals.values.len());
+            let negated: Vec<f64> = internal[first..end].iter().map(|v| -v).collect();
+            normals.push(first, &negated);
             row_norm.push(internal.iter().map(|v| v * v).sum::<f64>().sqrt());
+            // (Tᵀa)_c = Σ_{r ≥ c} T[r, c] a_r: zero beyond the row's last nonzero.
+            let mi: Vec<f64> = (0..end)
+                .map(|c| {
+                    let from = c.max(first);
+                    dot(&t.column(c).as_slice()[from..end], &internal[from..end])
+                })
+                .collect();
+            m_sq.push(dot(&mi, &mi));
+            m_rows.push(0, &mi);
         }
         let m_eq = a_eq.nrows();
         let (mut bounds, mut general) = (Vec::new(), Vec::new());
@@ -297,33 +317,36 @@ impl ActiveSetQp {
             m_in: a_in.nrows(),
             max_iter,
             perm,
-            l_inv_t,
+            t,
             normals,
+            m_rows,
+            m_sq,
             row_norm,
-            beta: vec![0.0; m],
-            g: vec![0.0; n],
-            j: DMatrix::zeros(n, n),
-            r: DMatrix::zeros(n, n),
-            x: vec![0.0; n],
-            d: vec![0.0; n],
-            z: vec![0.0; n],
-            step_u: vec![0.0; n],
-            u: Vec::with_capacity(n),
-            active: Vec::with_capacity(n),
-            is_active: vec![false; m],
-            in_warm: vec![false; m],
-            n_eq_active: 0,
-            factors_reusable: false,
-            floor_at: vec![0.0; m],
-            drift: 0.0,
-            floors_valid: false,
-            z_norm: 0.0,
-            stages: None,
             bounds,
             general,
             inv_norm,
             tol_norm,
             tol_beta: vec![0.0; m],
+            beta: vec![0.0; m],
+            g: vec![0.0; n],
+            v: vec![0.0; n],
+            w: vec![0.0; n],
+            x: vec![0.0; n],
+            x_prev: vec![0.0; n],
+            active: Vec::with_capacity(n),
+            u: Vec::with_capacity(n),
+            d: Vec::with_capacity(n),
+            is_active: vec![false; m],
+            n_eq_active: 0,
+            skipped_eq: Vec::new(),
+            l: vec![0.0; n * n],
+            diag: Vec::with_capacity(n),
+            lam: vec![0.0; n],
+            y: vec![0.0; n],
+            floor_at: vec![0.0; m],
+            drift: 0.0,
+            floors_valid: false,
+            stages: None,
         })
     }
 
@@ -425,12 +448,13 @@ impl ActiveSetQp {
     }
 
     /// Solves with new vectors, starting from the working set `warm` (rows of A_in, e.g. the
-    /// previous solve's active set; empty for a cold start). Rows of `warm` that are dependent on
-    /// the ones before or whose multipliers come out negative are left out, so any set is
-    /// acceptable. If the warm attempt ends infeasible or at the iteration cap, the solve starts
-    /// again cold (`cold_restart`): the verdict never rests on the warm set. Never panics on
-    /// finite input; returns converged = false on failure (infeasible, or the iteration cap hit
-    /// with x the last dual-feasible iterate).
+    /// previous solve's active set; empty for a cold start) with zero multipliers, which is dual
+    /// feasible for any set: rows of `warm` that are dependent on the ones before are left out,
+    /// and rows that do not belong leave on the first dual steps. If the warm attempt ends
+    /// infeasible or at the iteration cap, the solve starts again cold (`cold_restart`): the
+    /// verdict never rests on the warm set. Never panics on finite input; returns converged =
+    /// false on failure (infeasible, or the iteration cap hit with x the last dual-feasible
+    /// iterate).
     pub fn solve(
         &mut self,
         g: &[f64],
@@ -470,6 +494,11 @@ impl ActiveSetQp {
         for (gk, &k) in self.g.iter_mut().zip(&self.perm) {
             *gk = g[k];
         }
+        let n = self.n;
+        let ts = self.t.as_slice();
+        for (c, vc) in self.v.iter_mut().enumerate() {
+            *vc = dot(&ts[c * n + c..(c + 1) * n], &self.g[c..]);
+        }
 
         let mut iterations = 0;
         let mut outcome = self.run(warm, &mut iterations);
@@ -478,8 +507,6 @@ impl ActiveSetQp {
             outcome = self.run(&[], &mut iterations);
         }
         let converged = outcome == Outcome::Optimal && self.x.iter().all(|v| v.is_finite());
-        // Factors that produced a non-finite x are not worth editing.
-        self.factors_reusable &= converged;
         let mut active: Vec<usize> = self
             .active
             .iter()
@@ -508,174 +535,292 @@ impl ActiveSetQp {
         })
     }
 
-    /// One attempt; `iterations` counts on. A warm attempt after a converged solve keeps that
-    /// solve's factors and edits them into the warm set's (rows dropped, then rows added);
-    /// otherwise it starts from the empty active set.
+    /// One attempt from the equalities and the warm rows, all with λ = 0; `iterations` counts
+    /// on.
     fn run(&mut self, warm: &[usize], iterations: &mut u32) -> Outcome {
-        let keep_factors = !warm.is_empty() && self.factors_reusable;
-        self.factors_reusable = false;
-        if !keep_factors {
-            if let Err(outcome) = self.start_cold(iterations) {
-                return outcome;
-            }
+        for &i in &self.active {
+            self.is_active[i] = false;
         }
-        let n_eq_active = self.n_eq_active;
-        if !warm.is_empty() {
-            self.enter_warm_set(warm, n_eq_active, iterations);
-        }
-        let outcome = self.price_and_step(n_eq_active, iterations);
-        // A dependent equality was skipped against its b_eq of this solve: the next one must
-        // check it again, from cold.
-        self.factors_reusable = outcome == Outcome::Optimal && n_eq_active == self.m_eq;
-        outcome
-    }
-
-    /// The unconstrained minimiser, then the equalities with full steps of either sign; their
-    /// multipliers are free, so they never block a dual step and are never dropped.
-    fn start_cold(&mut self, iterations: &mut u32) -> std::result::Result<(), Outcome> {
-        self.j.copy_from(&self.l_inv_t);
-        self.u.clear();
         self.active.clear();
-        self.is_active.fill(false);
-        self.minimise_on_active_set();
+        self.u.clear();
+        self.d.clear();
+        self.diag.clear();
+        self.skipped_eq.clear();
+        self.floors_valid = false;
+        self.drift = 0.0;
         for e in 0..self.m_eq {
-            let x_scale = self.x_scale();
-            let slack = self.slack(e);
-            match self.directions(e) {
-                // A dependent equality is either implied by the earlier ones or contradicts them.
-                None if slack.abs() <= self.tolerance(e, x_scale) => continue,
-                None => return Err(Outcome::Infeasible),
-                Some(d2sq) => {
-                    if *iterations >= self.max_iter {
-                        return Err(Outcome::IterationLimit);
-                    }
-                    let t = -slack / d2sq;
-                    self.dual_step(t, self.active.len());
-                    self.step_x(t);
-                    self.add(e, t);
-                    *iterations += 1;
-                }
+            // A dependent equality is implied by the earlier ones or contradicts them: the
+            // solution tells which.
+            if !self.append(e, 0.0) {
+                self.skipped_eq.push(e);
             }
         }
         self.n_eq_active = self.active.len();
-        Ok(())
-    }
-
-    /// Goldfarb and Idnani's iteration from a dual feasible (x, active set): add the most
-    /// violated row, dropping the rows whose multipliers reach zero on the way.
-    fn price_and_step(&mut self, n_eq_active: usize, iterations: &mut u32) -> Outcome {
-        loop {
-            let Some(p) = self.most_violated() else {
-                return Outcome::Optimal;
-            };
-            let mut u_p = 0.0;
-            loop {
-                if *iterations >= self.max_iter {
-                    return Outcome::IterationLimit;
-                }
-                let full = self
-                    .directions(p)
-                    .map(|d2sq| (-self.slack(p) / d2sq).max(0.0));
-                let q = self.active.len();
-                let blocking = (n_eq_active..q)
-                    .filter(|&pos| self.step_u[pos] > 0.0)
-                    .map(|pos| (self.u[pos] / self.step_u[pos], pos))
-                    .min_by(|a, b| a.0.total_cmp(&b.0));
-                let (t, drop) = match (full, blocking) {
-                    // nₚ is a non-negative combination of the active normals (Farkas): no x
-                    // satisfies them and nₚᵀx ≥ βₚ together.
-                    (None, None) => return Outcome::Infeasible,
-                    (None, Some((t1, pos))) => (t1, Some(pos)),
-                    (Some(t2), Some((t1, pos))) if t1 < t2 => (t1, Some(pos)),
-                    (Some(t2), _) => (t2, None),
-                };
-                self.dual_step(t, n_eq_active);
-                u_p += t;
-                if full.is_some() {
-                    self.step_x(t);
-                }
-                *iterations += 1;
-                match drop {
-                    Some(pos) => self.remove(pos),
-                    None => {
-                        self.add(p, u_p);
-                        break;
-                    }
-                }
+        for &row in warm {
+            let i = self.m_eq + row;
+            if !self.is_active[i] {
+                self.append(i, 0.0);
             }
         }
-    }
-
-    /// Edits the factors into those of the warm rows by the same rotations as an add or a drop,
-    /// without dual steps, then drops the rows with negative multipliers (all at once, until
-    /// none is left) so that the minimiser on the remaining working set is dual feasible: the
-    /// starting point Goldfarb and Idnani's method needs, reached without one dual step per row.
-    fn enter_warm_set(&mut self, warm: &[usize], n_eq_active: usize, iterations: &mut u32) {
-        self.in_warm.fill(false);
-        for &row in warm {
-            self.in_warm[self.m_eq + row] = true;
-        }
-        // Drops first: they shrink the factors that the adds then rotate.
-        for pos in (n_eq_active..self.active.len()).rev() {
-            if !self.in_warm[self.active[pos]] {
+        loop {
+            if *iterations >= self.max_iter {
+                // x of the last dual-feasible λ.
+                self.primal();
+                return Outcome::IterationLimit;
+            }
+            if let Some(pos) = self.step_towards_subspace_minimum() {
                 self.remove(pos);
                 *iterations += 1;
+                continue;
             }
-        }
-        for &row in warm {
-            let p = self.m_eq + row;
-            if !self.is_active[p] && self.directions(p).is_some() {
-                self.add(p, 0.0);
+            self.primal();
+            let Some(j) = self.most_violated() else {
+                self.refine();
+                let x_scale = self.x_scale();
+                let holds = self
+                    .skipped_eq
+                    .iter()
+                    .all(|&e| self.slack(e).abs() <= self.tolerance(e, x_scale));
+                return if holds {
+                    Outcome::Optimal
+                } else {
+                    Outcome::Infeasible
+                };
+            };
+            *iterations += 1;
+            let mut lambda_j = 0.0;
+            // mⱼ depends on the working set's rows: move along the dual direction that keeps
+            // M_Wᵀλ + λⱼmⱼ fixed (the dual cost falls at the rate of row j's violation) until a
+            // multiplier reaches zero; none does when no x satisfies the rows together.
+            while !self.append(j, lambda_j) {
+                let Some((t, pos)) = self.singular_step() else {
+                    return Outcome::Infeasible;
+                };
+                lambda_j += t;
+                self.remove(pos);
                 *iterations += 1;
-            }
-        }
-        loop {
-            self.minimise_on_active_set();
-            let before = self.active.len();
-            for pos in (n_eq_active..before).rev() {
-                if self.u[pos] < 0.0 {
-                    self.remove(pos);
-                    *iterations += 1;
+                if *iterations >= self.max_iter {
+                    self.primal();
+                    return Outcome::IterationLimit;
                 }
-            }
-            if self.active.len() == before {
-                break;
             }
         }
     }
 
-    /// x and u of the active set held as equalities, from the factors: with w = R⁻ᵀβ_A,
-    /// x = J₁w − J₂J₂ᵀg and Ru = w + J₁ᵀg (from JᵀN_A = [R; 0] and H⁻¹ = JJᵀ).
-    fn minimise_on_active_set(&mut self) {
-        self.floors_valid = false;
-        self.drift = 0.0;
-        let (n, q) = (self.n, self.active.len());
-        let js = self.j.as_slice();
-        let rs = self.r.as_slice();
-        // d = Jᵀg, step_u = w: both are scratch here.
-        for (dk, col) in self.d.iter_mut().zip(js.chunks_exact(n)) {
-            *dk = dot(col, &self.g);
+    /// λ* = the working set's subspace minimiser of the dual, M_W M_Wᵀ λ* = −d_W. If it is
+    /// dual feasible, λ ← λ*; else λ moves towards it until an inequality multiplier reaches
+    /// zero, and that row's position is returned.
+    fn step_towards_subspace_minimum(&mut self) -> Option<usize> {
+        let q = self.active.len();
+        for (l, d) in self.lam.iter_mut().zip(&self.d) {
+            *l = -d;
         }
-        for c in 0..q {
-            let col = &rs[c * n..c * n + c + 1];
-            let w = self.beta[self.active[c]] - dot(&col[..c], &self.step_u[..c]);
-            self.step_u[c] = w / col[c];
-        }
-        self.x.fill(0.0);
-        for (k, col) in js.chunks_exact(n).enumerate() {
-            let coef = if k < q { self.step_u[k] } else { -self.d[k] };
-            axpy(coef, col, &mut self.x);
-        }
-        self.u.clear();
-        self.u
-            .extend(self.step_u[..q].iter().zip(&self.d).map(|(w, jg)| w + jg));
-        for c in (0..q).rev() {
-            let col = &rs[c * n..c * n + c + 1];
-            self.u[c] /= col[c];
-            let v = self.u[c];
-            for (s, &rij) in self.u[..c].iter_mut().zip(&col[..c]) {
-                *s -= rij * v;
+        self.ldl_solve();
+        let lam = &self.lam[..q];
+        let mut block = None;
+        let mut alpha = 1.0;
+        for (pos, (&l, &u)) in lam.iter().zip(&self.u).enumerate().skip(self.n_eq_active) {
+            if l < 0.0 {
+                let a = u / (u - l);
+                if a < alpha {
+                    alpha = a;
+                    block = Some(pos);
+                }
             }
+        }
+        match block {
+            None => self.u.copy_from_slice(lam),
+            Some(pos) => {
+                for (pos_u, (u, l)) in self.u.iter_mut().zip(lam.iter()).enumerate() {
+                    *u += alpha * (l - *u);
+                    if pos_u >= self.n_eq_active && *u < 0.0 {
+                        *u = 0.0;
+                    }
+                }
+                self.u[pos] = 0.0;
+            }
+        }
+        block
+    }
+
+    /// lam[..q] ← (L D Lᵀ)⁻¹ lam[..q].
+    fn ldl_solve(&mut self) {
+        let (n, q) = (self.n, self.active.len());
+        let lam = &mut self.lam[..q];
+        for r in 0..q {
+            lam[r] -= dot(&self.l[r * n..r * n + r], &lam[..r]);
+        }
+        for (v, dk) in lam.iter_mut().zip(&self.diag) {
+            *v /= dk;
+        }
+        self.back_substitute();
+    }
+
+    /// lam[..q] ← L⁻ᵀ lam[..q].
+    fn back_substitute(&mut self) {
+        let (n, q) = (self.n, self.active.len());
+        for r in (0..q).rev() {
+            let (head, rest) = self.lam.split_at_mut(r);
+            let v = rest[0];
+            for (lc, lrc) in head.iter_mut().zip(&self.l[r * n..r * n + r]) {
+                *lc -= lrc * v;
+            }
+        }
+    }
+
+    /// The working-set rows hold only as well as M_W M_Wᵀ (condition κ(M_W)²) lets the λ solve
+    /// put them: seen 2e-8 off on the steady-state target QP. Each round corrects λ by
+    /// (M_W M_Wᵀ)⁻¹ρ, ρ = A_W x − b_W computed in x, until ρ is within the rows' tolerance.
+    fn refine(&mut self) {
+        for _ in 0..3 {
+            let x_scale = self.x_scale();
+            let mut off = false;
+            for k in 0..self.active.len() {
+                let i = self.active[k];
+                let slack = self.slack(i);
+                off |= slack.abs() > self.tolerance(i, x_scale);
+                self.lam[k] = -slack;
+            }
+            if !off {
+                return;
+            }
+            self.ldl_solve();
+            for (pos, (u, du)) in self.u.iter_mut().zip(&self.lam).enumerate() {
+                *u += du;
+                if pos >= self.n_eq_active && *u < 0.0 {
+                    *u = 0.0;
+                }
+            }
+            self.primal();
+        }
+    }
+
+    /// After `append` found row j dependent (y = L⁻¹M_W mⱼ in `self.y`): the direction
+    /// p_W = −(M_W M_Wᵀ)⁻¹M_W mⱼ for λ_W per unit of λⱼ, the step to the first inequality
+    /// multiplier that reaches zero, and λ_W moved by it. None when no multiplier blocks.
+    fn singular_step(&mut self) -> Option<(f64, usize)> {
+        let q = self.active.len();
+        for ((pk, yk), dk) in self.lam.iter_mut().zip(&self.y).zip(&self.diag) {
+            *pk = -yk / dk;
+        }
+        self.back_substitute();
+        let p = &self.lam[..q];
+        let mut best: Option<(f64, usize)> = None;
+        for (pos, (&pk, &u)) in p.iter().zip(&self.u).enumerate().skip(self.n_eq_active) {
+            if pk < 0.0 {
+                let t = u / -pk;
+                if best.map_or(true, |(bt, _)| t < bt) {
+                    best = Some((t, pos));
+                }
+            }
+        }
+        let (t, pos) = best?;
+        for (pos_u, (u, pk)) in self.u.iter_mut().zip(p.iter()).enumerate() {
+            *u += t * pk;
+            if pos_u >= self.n_eq_active && *u < 0.0 {
+                *u = 0.0;
+            }
+        }
+        self.u[pos] = 0.0;
+        Some((t, pos))
+    }
+
+    /// Appends row j with multiplier λⱼ to the working set: a new row of L from L y = M_W mⱼ and
+    /// the pivot ‖mⱼ‖² − Σ yₖ²/Dₖ. Returns false, leaving the working set as it was and y in
+    /// `self.y`, when the pivot shows mⱼ dependent on the working set's rows.
+    fn append(&mut self, j: usize, lambda_j: f64) -> bool {
+        let (n, q) = (self.n, self.active.len());
+        let (_, mj) = self.m_rows.row(j);
+        for k in 0..q {
+            let (_, mk) = self.m_rows.row(self.active[k]);
+            let len = mk.len().min(mj.len());
+            let row = &self.l[k * n..k * n + k];
+            self.y[k] = dot(&mk[..len], &mj[..len]) - dot(row, &self.y[..k]);
+        }
+        let pivot = self.m_sq[j]
+            - self.y[..q]
+                .iter()
+                .zip(&self.diag)
+                .map(|(y, dk)| y * y / dk)
+                .sum::<f64>();
+        if q == n || pivot <= DEP_TOL * self.m_sq[j] || self.m_sq[j] == 0.0 {
+            return false;
+        }
+        for k in 0..q {
+            self.l[q * n + k] = self.y[k] / self.diag[k];
+        }
+        self.diag.push(pivot);
+        let vj = dot(mj, &self.v[..mj.len()]);
+        self.d.push(-self.beta[j] + vj);
+        self.u.push(lambda_j);
+        self.active.push(j);
+        self.is_active[j] = true;
+        true
+    }
+
+    /// Removes the working-set row at `pos`: deleting row and column `pos` of L D Lᵀ leaves
+    /// L₂₂D₂₂L₂₂ᵀ + D_pos·l lᵀ for the trailing block (l the deleted column below the diagonal),
+    /// restored to LDLᵀ form by a rank-one update (Gill et al. 1974, method C1).
+    fn remove(&mut self, pos: usize) {
+        let (n, q) = (self.n, self.active.len());
+        let tail = q - pos - 1;
+        let w = &mut self.y[..tail];
+        for (k, wk) in w.iter_mut().enumerate() {
+            *wk = self.l[(pos + 1 + k) * n + pos];
+        }
+        for r in pos + 1..q {
+            self.l.copy_within(r * n..r * n + pos, (r - 1) * n);
+            self.l
+                .copy_within(r * n + pos + 1..r * n + r, (r - 1) * n + pos);
+        }
+        let mut alpha = self.diag.remove(pos);
+        for k in 0..tail {
+            let c = pos + k;
+            let p = w[k];
+            let dk = self.diag[c] + alpha * p * p;
+            let beta = p * alpha / dk;
+            alpha *= self.diag[c] / dk;
+            self.diag[c] = dk;
+            for (kk, wk) in w.iter_mut().enumerate().skip(k + 1) {
+                let entry = &mut self.l[(pos + kk) * n + c];
+                *wk -= p * *entry;
+                *entry += beta * *wk;
+            }
+        }
+        let dropped = self.active.remove(pos);
+        self.u.remove(pos);
+        self.d.remove(pos);
+        self.is_active[dropped] = false;
+    }
+
+    /// u = −v − M_Wᵀλ and x = T u, and the drift of x for the pricing floors.
+    fn primal(&mut self) {
+        let n = self.n;
+        for (w, v) in self.w.iter_mut().zip(&self.v) {
+            *w = -v;
+        }
+        for (&i, &lambda) in self.active.iter().zip(&self.u) {
+            if lambda != 0.0 {
+                let (_, mi) = self.m_rows.row(i);
+                axpy(-lambda, mi, &mut self.w[..mi.len()]);
+            }
+        }
+        std::mem::swap(&mut self.x, &mut self.x_prev);
+        self.x.fill(0.0);
+        let ts = self.t.as_slice();
+        for (c, &wc) in self.w.iter().enumerate() {
+            if wc != 0.0 {
+                axpy(wc, &ts[c * n + c..(c + 1) * n], &mut self.x[c..]);
+            }
+        }
+        if !self.general.is_empty() {
+            let step: f64 = self
+                .x_prev
+                .iter()
+                .zip(&self.x)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum();
+            self.drift += step.sqrt();
         }
     }
 
@@ -688,15 +833,9 @@ impl ActiveSetQp {
     }
 
     /// nᵢᵀx − βᵢ = bᵢ − aᵢᵀx: negative when row i is violated.
-    #[inline]
     fn slack(&self, i: usize) -> f64 {
         let (first, values) = self.normals.row(i);
-        // A simple bound skips the dot product's set-up: pricing is mostly such rows.
-        let product = match values {
-            [v] => v * self.x[first],
-            _ => dot(values, &self.x[first..first + values.len()]),
-        };
-        product - self.beta[i]
+        dot(values, &self.x[first..first + values.len()]) - self.beta[i]
     }
 
     /// The inactive inequality with the largest violation per unit row norm, so that the choice
@@ -743,102 +882,6 @@ impl ActiveSetQp {
         self.floors_valid = true;
         (best != usize::MAX).then_some(best)
     }
-
-    /// x ← x + t·z, and the pricing floors' drift with it.
-    fn step_x(&mut self, t: f64) {
-        axpy(t, &self.z, &mut self.x);
-        self.drift += t.abs() * self.z_norm;
-    }
-
-    /// Fills d = Jᵀnₚ and step_u = R⁻¹d₁ and, when nₚ is independent of the active normals, the
-    /// primal direction z = J₂d₂; returns ‖d₂‖² = zᵀnₚ in that case.
-    fn directions(&mut self, p: usize) -> Option<f64> {
-        let (n, q) = (self.n, self.active.len());
-        let (first, np) = self.normals.row(p);
-        let js = self.j.as_slice();
-        for (dk, col) in self.d.iter_mut().zip(js.chunks_exact(n)) {
-            *dk = dot(&col[first..first + np.len()], np);
-        }
-
-        let rs = self.r.as_slice();
-        self.step_u[..q].copy_from_slice(&self.d[..q]);
-        for c in (0..q).rev() {
-            let col = &rs[c * n..c * n + c + 1];
-            self.step_u[c] /= col[c];
-            let v = self.step_u[c];
-            for (s, &rij) in self.step_u[..c].iter_mut().zip(&col[..c]) {
-                *s -= rij * v;
-            }
-        }
-
-        let d2sq: f64 = self.d[q..].iter().map(|v| v * v).sum();
-        let d1sq: f64 = self.d[..q].iter().map(|v| v * v).sum();
-        if d2sq <= DEP_TOL * DEP_TOL * (d1sq + d2sq) {
-            return None;
-        }
-        self.z.fill(0.0);
-        for (&dk, col) in self.d[q..].iter().zip(js[q * n..].chunks_exact(n)) {
-            axpy(dk, col, &mut self.z);
-        }
-        self.z_norm = dot(&self.z, &self.z).sqrt();
-        Some(d2sq)
-    }
-
-    /// Moves the active multipliers by −t·step_u; the inequality ones are clamped at zero so that
-    /// rounding never hands the ratio test a negative step.
-    fn dual_step(&mut self, t: f64, n_eq_active: usize) {
-        for (pos, (u, s)) in self.u.iter_mut().zip(&self.step_u).enumerate() {
-            *u -= t * s;
-            if pos >= n_eq_active && *u < 0.0 {
-                *u = 0.0;
-            }
-        }
-    }
-
-    /// Appends constraint p, whose d = Jᵀnₚ was just computed: rotations fold d₂ into its first
-    /// entry, which becomes the new diagonal of R.
-    fn add(&mut self, p: usize, u_p: f64) {
-        let (n, q) = (self.n, self.active.len());
-        for i in (q + 1..n).rev() {
-            if let Some((c, s, h)) = givens(self.d[i - 1], self.d[i]) {
-                self.d[i - 1] = h;
-                self.d[i] = 0.0;
-                rotate_columns(self.j.as_mut_slice(), n, i - 1, c, s);
-            }
-        }
-        self.r.as_mut_slice()[q * n..q * n + q + 1].copy_from_slice(&self.d[..=q]);
-        self.u.push(u_p);
-        self.active.push(p);
-        self.is_active[p] = true;
-    }
-
-    /// Removes the active constraint at position `pos`: deleting its column leaves R upper
-    /// Hessenberg from there on, and rotations of adjacent rows (mirrored on J's columns) restore
-    /// the triangle.
-    fn remove(&mut self, pos: usize) {
-        let (n, q) = (self.n, self.active.len());
-        let rs = self.r.as_mut_slice();
-        for c in pos..q - 1 {
-            rs.copy_within((c + 1) * n..(c + 1) * n + c + 2, c * n);
-        }
-        for c in pos..q - 1 {
-            if let Some((cos, sin, h)) = givens(rs[c * n + c], rs[c * n + c + 1]) {
-                rs[c * n + c] = h;
-                rs[c * n + c + 1] = 0.0;
-                for cc in c + 1..q - 1 {
-                    let (a, b) = (rs[cc * n + c], rs[cc * n + c + 1]);
-                    rs[cc * n + c] = cos * a + sin * b;
-                    rs[cc * n + c + 1] = -sin * a + cos * b;
-                }
-                rotate_columns(self.j.as_mut_slice(), n, c, cos, sin);
-            }
-        }
-        let dropped = self.active.remove(pos);
-        self.u.remove(pos);
-        self.is_active[dropped] = false;
-        // It leaves with zero slack: x is still on it.
-        self.floor_at[dropped] = self.row_norm[dropped] * self.drift;
-    }
 }
 
 /// The variables ordered by how many general rows (two or more nonzeros) touch them, most
@@ -857,33 +900,6 @@ fn prefix_order(rows: &[Vec<f64>], n: usize) -> Vec<usize> {
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by_key(|&k| Reverse(touched[k]));
     order
-}
-
-/// (cos, sin, r) with [cos sin; −sin cos]·(a, b) = (r, 0); None when b is already zero. The
-/// pair is scaled to unit size first: for subnormal a and b (warm-started factors meet entries
-/// near 1e-316) their hypot loses bits, and cos² + sin² fell 2e-9 short of 1, which rotated J
-/// out of H⁻¹ = JJᵀ within a few dozen solves.
-fn givens(a: f64, b: f64) -> Option<(f64, f64, f64)> {
-    if b == 0.0 {
-        return None;
-    }
-    let scale = a.abs().max(b.abs());
-    let (a1, b1) = (a / scale, b / scale);
-    // One of a1, b1 is ±1, so the plain root neither overflows nor underflows (libm's hypot
-    // was 5 % of a solve).
-    let h = (a1 * a1 + b1 * b1).sqrt();
-    Some((a1 / h, b1 / h, h * scale))
-}
-
-/// Applies the rotation to columns k and k + 1 of the column-major n×n matrix in `m`, so that
-/// (Jᵀv)ₖ, (Jᵀv)ₖ₊₁ transform exactly as the rotated vector does.
-fn rotate_columns(m: &mut [f64], n: usize, k: usize, cos: f64, sin: f64) {
-    let (left, right) = m.split_at_mut((k + 1) * n);
-    for (a, b) in left[k * n..].iter_mut().zip(&mut right[..n]) {
-        let (va, vb) = (*a, *b);
-        *a = cos * va + sin * vb;
-        *b = -sin * va + cos * vb;
-    }
 }
 
 /// Four running sums: one sum is a serial chain of dependent adds that the compiler may not
@@ -1254,18 +1270,6 @@ pub(crate) mod tests {
             }
         }
         assert!(active > 50, "only {active} active rows");
-    }
-
-    #[test]
-    fn rotations_of_subnormal_pairs_stay_orthogonal() {
-        // The pair a warm-started four-tank solve met at N = 100.
-        let (c, s, h) = givens(-5.8269182e-316, 3.7625026e-317).unwrap();
-        assert!(
-            (c * c + s * s - 1.0).abs() <= 4.0 * f64::EPSILON,
-            "{}",
-            c * c + s * s - 1.0
-        );
-        assert!((h - 5.8390530e-316).abs() <= 1e-7 * h);
     }
 
     #[test]

@@ -982,17 +982,17 @@ impl ParametricQp {
             let (nx, nu) = (self.nx, self.nu);
             let s = &p[self.params.free_response.clone()];
             csc_matvec_add(&free.g_w, s, q);
+            // y = G_x s, then in place λ_k = y_k + Aᵀλ_{k+1}; the move of stage k collects Bᵀλ_k.
             let mut y = vec![0.0; s.len()];
             csc_matvec_add(&free.g_x, s, &mut y);
-            // λ_k = y_k + Aᵀλ_{k+1}; the move of stage k collects Bᵀλ_k.
-            let mut lambda = vec![0.0; nx];
-            let mut next = vec![0.0; nx];
             for k in (0..self.horizon).rev() {
-                next.copy_from_slice(&y[k * nx..(k + 1) * nx]);
-                csc_matvec_t_add(&self.a_model, &lambda, &mut next);
-                std::mem::swap(&mut lambda, &mut next);
+                let (now, later) = y.split_at_mut((k + 1) * nx);
+                let lambda = &mut now[k * nx..];
+                if k + 1 < self.horizon {
+                    csc_matvec_t_add(&self.a_model, &later[..nx], lambda);
+                }
                 let at = self.vars.u.start + k.min(self.control_horizon - 1) * nu;
-                csc_matvec_t_add(&free.b, &lambda, &mut q[at..at + nu]);
+                csc_matvec_t_add(&free.b, lambda, &mut q[at..at + nu]);
             }
         }
         b.copy_from_slice(&self.b0);

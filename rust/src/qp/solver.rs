@@ -1,15 +1,16 @@
 //! A Clarabel solver that lives as long as its controller: built once, updated in place.
 
 use super::active_set::{ActiveSetQp, StageRows};
-use super::csc::{csc_matvec_add, csc_to_dense, entries};
+use super::csc::{csc_to_dense, entries};
 use super::problem::{Form, MpcParams, MpcSpec, ParametricQp, RowShift};
 use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
+use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
     SolverStatus, SupportedConeT, ZeroConeT,
 };
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 use std::time::Instant;
 
 /// Which algorithm solves the QP.
@@ -377,9 +378,18 @@ impl Engine {
                 } else {
                     last_active.clear();
                 }
-                let z = DVector::from_column_slice(&sol.x);
+                let z = &sol.x;
                 let linear: f64 = z.iter().zip(q).map(|(a, b)| a * b).sum();
-                let objective = 0.5 * z.dot(&(&*hessian * &z)) + linear;
+                // ½zᵀHz from the upper triangle, without a temporary H z.
+                let n = z.len();
+                let hs = hessian.as_slice();
+                let quadratic: f64 = (0..n)
+                    .map(|c| {
+                        let col = &hs[c * n..c * n + c];
+                        z[c] * (0.5 * hs[c * n + c] * z[c] + dot(col, &z[..c]))
+                    })
+                    .sum();
+                let objective = quadratic + linear;
                 let status = match (sol.converged, sol.infeasible) {
                     (true, _) => QpStatus::Solved,
                     (false, true) => QpStatus::Infeasible,
@@ -502,9 +512,7 @@ impl QpSolver {
         let sol = self.engine.solve(&self.q, &self.b, qp.n_eq, new_sample)?;
         let solve_time_s = start.elapsed().as_secs_f64();
         let z = &sol.z;
-        let mut constant = vec![0.0; self.p.len()];
-        csc_matvec_add(&qp.k, &self.p, &mut constant);
-        let constant: f64 = constant.iter().zip(&self.p).map(|(a, b)| a * b).sum();
+        let constant = quadratic_form(&qp.k, &self.p);
         let mut states = vec![0.0; qp.state_z.m];
         qp.predicted_states(z, &self.p, &mut states);
         let mut solution = MpcSolution {
@@ -522,7 +530,14 @@ impl QpSolver {
             cold_restart: sol.cold_restart,
         };
         if sol.status.is_usable() {
-            self.last = Some((solution.inputs.clone(), solution.states.clone()));
+            // Into the buffers of the last plan: a solve allocates only what it returns.
+            match &mut self.last {
+                Some((inputs, states)) => {
+                    inputs.clone_from(&solution.inputs);
+                    states.clone_from(&solution.states);
+                }
+                None => self.last = Some((solution.inputs.clone(), solution.states.clone())),
+            }
         } else {
             self.fall_back(&mut solution);
         }
@@ -542,6 +557,23 @@ impl QpSolver {
         solution.state_multipliers.iter_mut().for_each(|v| *v = 0.0);
         solution.fallback = true;
     }
+}
+
+/// pᵀKp without a temporary K p.
+fn quadratic_form(k: &CscMatrix<f64>, p: &[f64]) -> f64 {
+    (0..k.n)
+        .filter(|&j| p[j] != 0.0)
+        .map(|j| {
+            let kp: f64 = (k.colptr[j]..k.colptr[j + 1])
+                .map(|e| k.nzval[e] * p[k.rowval[e]])
+                .sum();
+            kp * p[j]
+        })
+        .sum()
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// The trajectory one sample later: drop the first block, repeat the last one.
