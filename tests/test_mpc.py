@@ -163,8 +163,10 @@ def test_riccati_refuses_what_it_cannot_solve():
     with pytest.raises(ValueError, match="terminal equality"):
         MpcProblem(model, 3, np.eye(2), np.eye(1), *bounds, form="sparse", solver="riccati",
                    terminal="equality")
-    auto = MpcProblem(model, 351, np.eye(2), np.eye(1), *bounds, form="condensed", solver="auto")
-    assert (auto.solver_name, auto.form) == ("riccati", "sparse")  # 352 variables: past the active set
+    two = LinearModel(model.a, np.hstack([model.b, 0.5 * model.b]), np.eye(2), 1.0)
+    auto = MpcProblem(two, 600, np.eye(2), np.eye(2), bounds[0], ([-1.0] * 2, [1.0] * 2), form="condensed",
+                      solver="auto")
+    assert (auto.solver_name, auto.form) == ("riccati", "sparse")  # 1201 variables: past the active set
 
 
 def test_auto_solver_picks_the_form_too_and_falls_back_to_clarabel():
@@ -188,9 +190,10 @@ def test_auto_leaves_riccati_to_small_state_dimensions():
     """Past 20 states the Riccati method's dense stage factorisations lose to Clarabel's sparse
     one (benches/README.md): a long horizon (no active set) takes Clarabel in the sparse form."""
     for nx, engine in ((20, "riccati"), (21, "clarabel")):
-        model = LinearModel(0.9 * np.eye(nx), np.linspace(0.1, 0.2, nx)[:, None], np.eye(nx), 1.0)
-        prob = MpcProblem(model, 351, np.eye(nx), np.eye(1), ([-1.0] * nx, [1.0] * nx), ([-1.0], [1.0]),
-                          p=np.eye(nx), form="condensed", solver="auto")
+        b = np.linspace(0.1, 0.2, nx)[:, None]
+        model = LinearModel(0.9 * np.eye(nx), np.hstack([b, b[::-1]]), np.eye(nx), 1.0)
+        prob = MpcProblem(model, 600, np.eye(nx), np.eye(2), ([-1.0] * nx, [1.0] * nx),
+                          ([-1.0] * 2, [1.0] * 2), p=np.eye(nx), form="condensed", solver="auto")
         assert (prob.solver_name, prob.form) == (engine, "sparse")
 
 

@@ -418,12 +418,12 @@ mod backend_tests {
             backend: Backend::Auto,
             ..Default::default()
         };
-        // 36 inputs over 10 steps: 361 condensed variables, just past the active set's range.
+        // 111 inputs over 10 steps: 1111 condensed variables, just past the active set's range.
         let mut wide = super::tests::spec(10);
-        wide.b = DMatrix::from_fn(2, 36, |i, k| 0.1 / (1.0 + (i + k) as f64));
-        wide.r = DMatrix::identity(36, 36) * 0.1;
-        wide.u_min = DVector::from_element(36, -1.0);
-        wide.u_max = DVector::from_element(36, 1.0);
+        wide.b = DMatrix::from_fn(2, 111, |i, k| 0.1 / (1.0 + (i + k) as f64));
+        wide.r = DMatrix::identity(111, 111) * 0.1;
+        wide.u_min = DVector::from_element(111, -1.0);
+        wide.u_max = DVector::from_element(111, 1.0);
         for (spec, form, backend) in [
             (super::tests::spec(10), Form::Condensed, "active-set"),
             (wide, Form::Sparse, "riccati"),

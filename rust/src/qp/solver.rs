@@ -31,9 +31,15 @@ pub enum Backend {
 }
 
 /// Between the measured points of the crossover of the warm-started active set (condensed)
-/// and the Riccati method (sparse), benches/README.md: the active set is 1.4–6× faster up to
-/// 201 variables, 1.05–1.09× at 301 (four-tank N = 150, agent N = 300), 1.15× slower at 401.
-pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 350;
+/// and the Riccati method (sparse), benches/README.md (2026-12-17): the active set is ahead up
+/// to 1001 variables (four-tank N = 500, 1.3–1.7×; the agent's N = 1000 level), behind at 1201
+/// (four-tank N = 600, 1.5×). Applies where the Riccati method is the alternative.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 1100;
+
+/// Where the alternative is Clarabel (more than AUTO_RICCATI_MAX_STATES states), the range the
+/// 2026-12-16 table measured (the tank ring's condensed QP at M = 32, 320 variables); beyond
+/// it the condensed form of a wide model is not measured against Clarabel's sparse one.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES_MANY_STATES: usize = 350;
 
 /// The Riccati method factorises dense n_x × n_x stage blocks, O(N·n_x³) per iteration, where
 /// Clarabel's sparse LDLᵀ follows the model's sparsity. On the tank ring (benches/README.md,
@@ -423,8 +429,8 @@ pub struct QpSolver {
 impl QpSolver {
     /// Stacks `spec` and builds the solver. With `Backend::Auto` the form is part of the choice
     /// (the measured table of benches/README.md): the condensed form with the active set where
-    /// its Hessian is positive definite and it has ≤ AUTO_ACTIVE_SET_MAX_VARIABLES variables,
-    /// else the sparse form with the Riccati method where the problem has its structure and at
+    /// its Hessian is positive definite and it has ≤ AUTO_ACTIVE_SET_MAX_VARIABLES variables
+    /// (AUTO_ACTIVE_SET_MAX_VARIABLES_MANY_STATES beyond AUTO_RICCATI_MAX_STATES states), else the sparse form with the Riccati method where the problem has its structure and at
     /// most AUTO_RICCATI_MAX_STATES states, else `form` with the rest of `Engine::new`'s order
     /// (Clarabel). So asking for a form never costs the 10–100×
     /// of Clarabel where another engine applies; `qp().form` tells the form in use.
@@ -439,7 +445,12 @@ impl QpSolver {
         let sparse = ParametricQp::build(spec, Form::Sparse)?;
         // The condensed form drops the predicted states; it is stacked only if it is to be used
         // (its rows are dense in the moves: O(N²) memory).
-        if sparse.n_variables() - sparse.vars.x.len() <= AUTO_ACTIVE_SET_MAX_VARIABLES {
+        let limit = if sparse.nx <= AUTO_RICCATI_MAX_STATES {
+            AUTO_ACTIVE_SET_MAX_VARIABLES
+        } else {
+            AUTO_ACTIVE_SET_MAX_VARIABLES_MANY_STATES
+        };
+        if sparse.n_variables() - sparse.vars.x.len() <= limit {
             let condensed = ParametricQp::build(spec, Form::Condensed)?;
             if let Ok(solver) = Self::new(condensed, &backend(Backend::ActiveSet)) {
                 return Ok(solver);
