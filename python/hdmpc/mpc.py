@@ -81,17 +81,17 @@ class MpcProblem:
     `control_horizon` N_c < N frees only u_0..u_{N_c−1} and holds u_k = u_{N_c−1} for k ≥ N_c
     (move blocking); plans and `u_lin` keep all N steps.
 
-    `solver`: "clarabel" (interior point, any problem), "active-set" (dense Goldfarb–Idnani, needs
-    a positive definite Hessian: use with `form="condensed"`), "riccati" (structured interior
-    point whose cost grows linearly with N: `form="sparse"`, no tracking, no terminal equality),
-    or "auto": form and solver by the measured table of benches/README.md, whatever `form` asks
-    (the condensed form with the active set where its Hessian is positive definite and it has
-    ≤ 350 variables, else the sparse form with Riccati where that applies and n_x ≤ 20, else
-    Clarabel in the form asked for). The sparse form is assembled from the non-zeros of A, B,
-    Q, R and P: its memory grows with theirs, not with (N·n_x)². `solver_name` and `form` tell
-    what is used. `warm_start`: the active-set solver starts from the last active set (shifted
-    by one stage when x0 moved); off, from the unconstrained minimiser every time (same
-    solutions: tested).
+    `solver`: "clarabel" (interior point, any problem), "active-set" (dense dual active set,
+    DAQP's method: needs a positive definite Hessian, use with `form="condensed"`), "riccati"
+    (structured interior point whose cost grows linearly with N: `form="sparse"`, no tracking, no
+    terminal equality), or "auto": form and solver by the measured table of benches/README.md,
+    whatever `form` asks (the condensed form with the active set where its Hessian is positive
+    definite and it has ≤ 1100 variables (≤ 350 beyond 20 states), else the sparse form with
+    Riccati where that applies and n_x ≤ 20, else Clarabel in the form asked for). The sparse form
+    is assembled from the non-zeros of A, B, Q, R and P: its memory grows with theirs, not with
+    (N·n_x)². `solver_name` and `form` tell what is used. `warm_start`: the active-set solver
+    starts from the last active set (shifted by one stage when x0 moved); off, from the
+    unconstrained minimiser every time (same solutions: tested).
     """
 
     def __init__(

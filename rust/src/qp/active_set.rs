@@ -568,9 +568,9 @@ impl ActiveSetQp {
                 self.primal();
                 return Outcome::IterationLimit;
             }
-            if let Some(pos) = self.step_towards_subspace_minimum() {
-                self.remove(pos);
-                *iterations += 1;
+            let dropped = self.step_towards_subspace_minimum();
+            if dropped > 0 {
+                *iterations += dropped;
                 continue;
             }
             self.primal();
@@ -609,8 +609,10 @@ impl ActiveSetQp {
 
     /// λ* = the working set's subspace minimiser of the dual, M_W M_Wᵀ λ* = −d_W. If it is
     /// dual feasible, λ ← λ*; else λ moves towards it until an inequality multiplier reaches
-    /// zero, and that row's position is returned.
-    fn step_towards_subspace_minimum(&mut self) -> Option<usize> {
+    /// zero, and that row leaves the working set. A step of zero (rows at λ = 0 with λ* < 0,
+    /// as a warm set starts) takes every such row out at once: λ does not move, so each is a
+    /// blocking row of the same step. Returns the number of rows removed.
+    fn step_towards_subspace_minimum(&mut self) -> u32 {
         let q = self.active.len();
         for (l, d) in self.lam.iter_mut().zip(&self.d) {
             *l = -d;
@@ -628,19 +630,29 @@ impl ActiveSetQp {
                 }
             }
         }
-        match block {
-            None => self.u.copy_from_slice(lam),
-            Some(pos) => {
-                for (pos_u, (u, l)) in self.u.iter_mut().zip(lam.iter()).enumerate() {
-                    *u += alpha * (l - *u);
-                    if pos_u >= self.n_eq_active && *u < 0.0 {
-                        *u = 0.0;
-                    }
+        let Some(pos) = block else {
+            self.u.copy_from_slice(lam);
+            return 0;
+        };
+        if alpha == 0.0 {
+            let mut removed = 0;
+            for pos in (self.n_eq_active..q).rev() {
+                if self.lam[pos] < 0.0 && self.u[pos] == 0.0 {
+                    self.remove(pos);
+                    removed += 1;
                 }
-                self.u[pos] = 0.0;
+            }
+            return removed;
+        }
+        for (pos_u, (u, l)) in self.u.iter_mut().zip(lam.iter()).enumerate() {
+            *u += alpha * (l - *u);
+            if pos_u >= self.n_eq_active && *u < 0.0 {
+                *u = 0.0;
             }
         }
-        block
+        self.u[pos] = 0.0;
+        self.remove(pos);
+        1
     }
 
     /// lam[..q] ← (L D Lᵀ)⁻¹ lam[..q].

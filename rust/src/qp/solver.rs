@@ -18,7 +18,7 @@ use std::time::Instant;
 pub enum Backend {
     /// Clarabel's interior-point method: any convex QP, sparse or condensed.
     Clarabel,
-    /// The dense Goldfarb–Idnani dual active-set method of `active_set`: needs a positive
+    /// The dense dual active-set method of `active_set` (DAQP's): needs a positive
     /// definite Hessian, fastest on the small condensed QPs of MPC.
     ActiveSet,
     /// The structured interior-point method of `riccati`: sparse form only (no terminal
