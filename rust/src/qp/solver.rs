@@ -30,10 +30,12 @@ pub enum Backend {
     Auto,
 }
 
-/// Between the measured points of the crossover of the warm-started active set (condensed)
-/// and the Riccati method (sparse), benches/README.md (2026-12-17): the active set is ahead up
-/// to 1001 variables (four-tank N = 500, 1.3–1.7×; the agent's N = 1000 level), behind at 1201
-/// (four-tank N = 600, 1.5×). Applies where the Riccati method is the alternative.
+/// The warm-started active set (condensed) against the Riccati method (sparse), measured in
+/// benches/README.md (2026-12-17): 1.8–5× faster up to 801 variables, 1.1–1.5× at 1001
+/// (four-tank N = 500, agent N = 1000), 1.2× at 1201 (N = 600), level at 1601 (N = 800). The condensed form's set-up
+/// grows as N² (1201 variables: seconds and ~400 MB, against 0.1 s for the sparse form), so the
+/// limit sits where the Riccati method is within 1.25× of it. Applies where the Riccati method
+/// is the alternative.
 pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 1100;
 
 /// Where the alternative is Clarabel (more than AUTO_RICCATI_MAX_STATES states), the range the
