@@ -171,6 +171,44 @@ fn qp_auto_table(c: &mut Criterion) {
     group.finish();
 }
 
+/// The agent's QP (N = 10) in a closed loop of its nominal model, x ← A x + B u_0, restarted
+/// from the next of the 64 states every 20 samples: consecutive solves are close, as in a
+/// controller, where `qp_auto_table` hands it unrelated states (its warm start a rough guess).
+/// The time includes the model step.
+fn qp_agent_closed_loop(c: &mut Criterion) {
+    let mut group = c.benchmark_group("qp_agent_closed_loop");
+    let spec = agent_spec(10);
+    let starts = states(64);
+    for (warm_start, id) in [(true, "active_set_warm"), (false, "active_set_cold")] {
+        let qp = ParametricQp::build(&spec, Form::Condensed).unwrap();
+        let options = SolverOptions {
+            backend: Backend::ActiveSet,
+            warm_start,
+            ..Default::default()
+        };
+        let mut solver = QpSolver::new(qp, &options).unwrap();
+        let (mut x, mut step, mut start) = (DVector::from_column_slice(&starts[0][..2]), 0, 0);
+        group.bench_function(BenchmarkId::new(id, 10), |bench| {
+            bench.iter(|| {
+                if step == 20 {
+                    start = (start + 1) % starts.len();
+                    x = DVector::from_column_slice(&starts[start][..2]);
+                    step = 0;
+                }
+                let params = MpcParams {
+                    x0: x.as_slice().to_vec(),
+                    ..Default::default()
+                };
+                let sol = solver.solve(black_box(&params)).unwrap();
+                x = &spec.a * &x + &spec.b * sol.inputs[0];
+                step += 1;
+                sol.iterations
+            })
+        });
+    }
+    group.finish();
+}
+
 fn bench_solver(
     group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
     id: &str,
@@ -287,6 +325,6 @@ fn closed_loop(c: &mut Criterion) {
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(2));
-    targets = plant_step, qp_solve, qp_long_horizon, qp_auto_table, qp_build, qp_build_ring, closed_loop
+    targets = plant_step, qp_solve, qp_long_horizon, qp_auto_table, qp_agent_closed_loop, qp_build, qp_build_ring, closed_loop
 }
 criterion_main!(benches);

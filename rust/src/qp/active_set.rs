@@ -195,8 +195,8 @@ impl StagePricing {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ActiveSetSolution {
     pub x: Vec<f64>,
-    /// Constraint additions (equalities included) plus drops, of both attempts when the warm one
-    /// was abandoned.
+    /// Rows added and dropped plus singular dual steps, of both attempts when the warm one was
+    /// abandoned (the equalities and the warm rows enter the working set uncounted).
     pub iterations: u32,
     /// False if infeasible or the iteration cap was hit.
     pub converged: bool,
