@@ -1,15 +1,16 @@
 //! A Clarabel solver that lives as long as its controller: built once, updated in place.
 
-use super::active_set::ActiveSetQp;
-use super::csc::{csc_matvec_add, csc_to_dense};
+use super::active_set::{ActiveSetQp, StageRows};
+use super::csc::{csc_to_dense, entries};
 use super::problem::{Form, MpcParams, MpcSpec, ParametricQp, RowShift};
 use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
+use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
     SolverStatus, SupportedConeT, ZeroConeT,
 };
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 use std::time::Instant;
 
 /// Which algorithm solves the QP.
@@ -17,7 +18,7 @@ use std::time::Instant;
 pub enum Backend {
     /// Clarabel's interior-point method: any convex QP, sparse or condensed.
     Clarabel,
-    /// The dense Goldfarb–Idnani dual active-set method of `active_set`: needs a positive
+    /// The dense dual active-set method of `active_set` (DAQP's): needs a positive
     /// definite Hessian, fastest on the small condensed QPs of MPC.
     ActiveSet,
     /// The structured interior-point method of `riccati`: sparse form only (no terminal
@@ -29,10 +30,18 @@ pub enum Backend {
     Auto,
 }
 
-/// Between the measured points of the crossover of the warm-started active set (condensed)
-/// and the Riccati method (sparse), benches/README.md: the active set is 1.4–6× faster up to
-/// 201 variables, 1.05–1.09× at 301 (four-tank N = 150, agent N = 300), 1.15× slower at 401.
-pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 350;
+/// The warm-started active set (condensed) against the Riccati method (sparse), measured in
+/// benches/README.md (2026-12-17): 1.8–5× faster up to 801 variables, 1.1–1.5× at 1001
+/// (four-tank N = 500, agent N = 1000), 1.2× at 1201 (N = 600), level at 1601 (N = 800). The condensed form's set-up
+/// grows as N² (1201 variables: seconds and ~400 MB, against 0.1 s for the sparse form), so the
+/// limit sits where the Riccati method is within 1.25× of it. Applies where the Riccati method
+/// is the alternative.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES: usize = 1100;
+
+/// Where the alternative is Clarabel (more than AUTO_RICCATI_MAX_STATES states), the range the
+/// 2026-12-16 table measured (the tank ring's condensed QP at M = 32, 320 variables); beyond
+/// it the condensed form of a wide model is not measured against Clarabel's sparse one.
+pub const AUTO_ACTIVE_SET_MAX_VARIABLES_MANY_STATES: usize = 350;
 
 /// The Riccati method factorises dense n_x × n_x stage blocks, O(N·n_x³) per iteration, where
 /// Clarabel's sparse LDLᵀ follows the model's sparsity. On the tank ring (benches/README.md,
@@ -47,6 +56,39 @@ fn auto_sparse_backend(qp: &ParametricQp) -> Backend {
     } else {
         Backend::Clarabel
     }
+}
+
+/// The condensed form's state-bound rows as the active set's recursion sees them: x_1's input
+/// part is B u_0, so B is read off the state map's first block row.
+fn stage_rows(qp: &ParametricQp) -> Option<StageRows> {
+    let (nx, nu) = (qp.nx, qp.nu);
+    if qp.form != Form::Condensed || qp.state_rows.is_empty() || nu == 0 || qp.horizon == 0 {
+        return None;
+    }
+    let u0 = qp.vars.u.start;
+    let mut b = DMatrix::zeros(nx, nu);
+    for (i, j, v) in entries(&qp.state_z) {
+        if i < nx && (u0..u0 + nu).contains(&j) {
+            b[(i, j - u0)] += v;
+        }
+    }
+    let inputs = (0..qp.horizon)
+        .flat_map(|k| {
+            let at = u0 + k.min(qp.control_horizon - 1) * nu;
+            at..at + nu
+        })
+        .collect();
+    Some(StageRows {
+        a: csc_to_dense(&qp.a_model),
+        b,
+        inputs,
+        slack: qp.vars.slack,
+        rows: qp
+            .state_rows
+            .iter()
+            .map(|r| (r.row, r.state, r.sign))
+            .collect(),
+    })
 }
 
 /// Solver settings hdmpc exposes; the rest keep Clarabel's defaults.
@@ -250,7 +292,7 @@ impl Engine {
                 let a_in = a.rows(qp.n_eq, qp.n_ineq).into_owned();
                 // The dual method adds or drops one row per iteration: allow every row twice.
                 let cap = (2 * (qp.n_eq + qp.n_ineq)).max(options.max_iter as usize) as u32;
-                let solver = ActiveSetQp::new(hessian.clone(), a_eq, a_in, cap).map_err(|e| match e {
+                let mut solver = ActiveSetQp::new(hessian.clone(), a_eq, a_in, cap).map_err(|e| match e {
                     HdmpcError::InvalidValue { .. } => HdmpcError::invalid(
                         "solver",
                         "'clarabel' for this problem: the active-set solver needs a positive definite \
@@ -258,6 +300,9 @@ impl Engine {
                     ),
                     other => other,
                 })?;
+                if let Some(rows) = stage_rows(qp) {
+                    solver.price_by_stages(&rows)?;
+                }
                 Ok(Self::ActiveSet(Box::new(DenseEngine {
                     solver,
                     hessian,
@@ -341,9 +386,18 @@ impl Engine {
                 } else {
                     last_active.clear();
                 }
-                let z = DVector::from_column_slice(&sol.x);
+                let z = &sol.x;
                 let linear: f64 = z.iter().zip(q).map(|(a, b)| a * b).sum();
-                let objective = 0.5 * z.dot(&(&*hessian * &z)) + linear;
+                // ½zᵀHz from the upper triangle, without a temporary H z.
+                let n = z.len();
+                let hs = hessian.as_slice();
+                let quadratic: f64 = (0..n)
+                    .map(|c| {
+                        let col = &hs[c * n..c * n + c];
+                        z[c] * (0.5 * hs[c * n + c] * z[c] + dot(col, &z[..c]))
+                    })
+                    .sum();
+                let objective = quadratic + linear;
                 let status = match (sol.converged, sol.infeasible) {
                     (true, _) => QpStatus::Solved,
                     (false, true) => QpStatus::Infeasible,
@@ -377,8 +431,8 @@ pub struct QpSolver {
 impl QpSolver {
     /// Stacks `spec` and builds the solver. With `Backend::Auto` the form is part of the choice
     /// (the measured table of benches/README.md): the condensed form with the active set where
-    /// its Hessian is positive definite and it has ≤ AUTO_ACTIVE_SET_MAX_VARIABLES variables,
-    /// else the sparse form with the Riccati method where the problem has its structure and at
+    /// its Hessian is positive definite and it has ≤ AUTO_ACTIVE_SET_MAX_VARIABLES variables
+    /// (AUTO_ACTIVE_SET_MAX_VARIABLES_MANY_STATES beyond AUTO_RICCATI_MAX_STATES states), else the sparse form with the Riccati method where the problem has its structure and at
     /// most AUTO_RICCATI_MAX_STATES states, else `form` with the rest of `Engine::new`'s order
     /// (Clarabel). So asking for a form never costs the 10–100×
     /// of Clarabel where another engine applies; `qp().form` tells the form in use.
@@ -393,7 +447,12 @@ impl QpSolver {
         let sparse = ParametricQp::build(spec, Form::Sparse)?;
         // The condensed form drops the predicted states; it is stacked only if it is to be used
         // (its rows are dense in the moves: O(N²) memory).
-        if sparse.n_variables() - sparse.vars.x.len() <= AUTO_ACTIVE_SET_MAX_VARIABLES {
+        let limit = if sparse.nx <= AUTO_RICCATI_MAX_STATES {
+            AUTO_ACTIVE_SET_MAX_VARIABLES
+        } else {
+            AUTO_ACTIVE_SET_MAX_VARIABLES_MANY_STATES
+        };
+        if sparse.n_variables() - sparse.vars.x.len() <= limit {
             let condensed = ParametricQp::build(spec, Form::Condensed)?;
             if let Ok(solver) = Self::new(condensed, &backend(Backend::ActiveSet)) {
                 return Ok(solver);
@@ -466,12 +525,9 @@ impl QpSolver {
         let sol = self.engine.solve(&self.q, &self.b, qp.n_eq, new_sample)?;
         let solve_time_s = start.elapsed().as_secs_f64();
         let z = &sol.z;
-        let mut constant = vec![0.0; self.p.len()];
-        csc_matvec_add(&qp.k, &self.p, &mut constant);
-        let constant: f64 = constant.iter().zip(&self.p).map(|(a, b)| a * b).sum();
+        let constant = quadratic_form(&qp.k, &self.p);
         let mut states = vec![0.0; qp.state_z.m];
-        csc_matvec_add(&qp.state_z, z, &mut states);
-        csc_matvec_add(&qp.state_p, &self.p, &mut states);
+        qp.predicted_states(z, &self.p, &mut states);
         let mut solution = MpcSolution {
             status: sol.status,
             iterations: sol.iterations,
@@ -487,7 +543,14 @@ impl QpSolver {
             cold_restart: sol.cold_restart,
         };
         if sol.status.is_usable() {
-            self.last = Some((solution.inputs.clone(), solution.states.clone()));
+            // Into the buffers of the last plan: a solve allocates only what it returns.
+            match &mut self.last {
+                Some((inputs, states)) => {
+                    inputs.clone_from(&solution.inputs);
+                    states.clone_from(&solution.states);
+                }
+                None => self.last = Some((solution.inputs.clone(), solution.states.clone())),
+            }
         } else {
             self.fall_back(&mut solution);
         }
@@ -507,6 +570,23 @@ impl QpSolver {
         solution.state_multipliers.iter_mut().for_each(|v| *v = 0.0);
         solution.fallback = true;
     }
+}
+
+/// pᵀKp without a temporary K p.
+fn quadratic_form(k: &CscMatrix<f64>, p: &[f64]) -> f64 {
+    (0..k.n)
+        .filter(|&j| p[j] != 0.0)
+        .map(|j| {
+            let kp: f64 = (k.colptr[j]..k.colptr[j + 1])
+                .map(|e| k.nzval[e] * p[k.rowval[e]])
+                .sum();
+            kp * p[j]
+        })
+        .sum()
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// The trajectory one sample later: drop the first block, repeat the last one.
