@@ -211,7 +211,14 @@ class GameAgent(DistributedAgent):
             self.doubted.add(second if self.name == first else first)
             index = 0
         else:
-            total = self.own_table + sum(tables.values())
+            # Summed in the partition's order, so that both deciders of the edge add the same
+            # numbers in the same order and break near-ties alike (the tables of two agents at
+            # an input bound can differ in the last bit only; summed in different orders, the
+            # two players once took different picks, 4e-16 apart).
+            names = sorted([*tables, self.name], key=self.channel.index.__getitem__)
+            total = np.zeros_like(self.own_table)
+            for name in names:
+                total = total + (self.own_table if name == self.name else tables[name])
             self.last_table = total.reshape(shape)
             index = int(np.argmin(total))
         self._take(first, second, index)
