@@ -23,6 +23,9 @@ pub(crate) fn shift_rows(values: &mut [f64], width: usize) {
 }
 
 #[cfg(test)]
+mod engine_tests;
+
+#[cfg(test)]
 mod tests {
     use super::peers::{Book, PlanLayout};
     use super::*;
