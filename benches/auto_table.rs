@@ -1,12 +1,12 @@
 //! The auto table's long horizons (benches/README.md, session of 2026-12-17), where criterion's
 //! sampling would take minutes per point: the four-tank regulation QP ("c") or one agent's QP
-//! ("a", benches/core.rs's `agent_spec`) at horizon N, condensed with the active set or sparse
+//! ("a", `sim::benchmark::fourtank_agent_spec`) at horizon N, condensed with the active set or sparse
 //! with the Riccati method, solved for the 64 states of benches/core.rs in turn for `seconds`.
 //! Prints µs per update + solve, the engine's share (`solve_time_s`) and the mean iterations.
 //! `cargo bench --bench auto_table -- c600 [seconds] [riccati]`.
 
-use hdmpc::qp::{Backend, Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions};
-use hdmpc::sim::benchmark::fourtank_regulation_spec;
+use hdmpc::qp::{Backend, Form, MpcParams, ParametricQp, QpSolver, SolverOptions};
+use hdmpc::sim::benchmark::{fourtank_agent_spec, fourtank_regulation_spec};
 use std::time::Instant;
 
 fn states(count: usize) -> Vec<Vec<f64>> {
@@ -25,26 +25,6 @@ fn states(count: usize) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// benches/core.rs's agent: tanks 1 and 3 driven by pump a.
-fn agent_spec(horizon: usize) -> MpcSpec {
-    let full = fourtank_regulation_spec(horizon).unwrap();
-    let pick =
-        |m: &nalgebra::DMatrix<f64>, cols: &[usize]| m.select_rows(&[0, 2]).select_columns(cols);
-    let pick_v = |v: &nalgebra::DVector<f64>, idx: &[usize]| v.select_rows(idx);
-    MpcSpec {
-        a: pick(&full.a, &[0, 2]),
-        b: pick(&full.b, &[0]),
-        q: pick(&full.q, &[0, 2]),
-        r: full.r.select_rows(&[0]).select_columns(&[0]),
-        p: pick(&full.p, &[0, 2]),
-        x_min: pick_v(&full.x_min, &[0, 2]),
-        x_max: pick_v(&full.x_max, &[0, 2]),
-        u_min: pick_v(&full.u_min, &[0]),
-        u_max: pick_v(&full.u_max, &[0]),
-        ..full
-    }
-}
-
 fn main() {
     // `cargo bench` passes "--bench"; the case is the first other argument.
     let args: Vec<String> = std::env::args()
@@ -60,7 +40,7 @@ fn main() {
     let horizon: usize = case[1..].parse().unwrap();
     let (spec, nx) = match &case[..1] {
         "c" => (fourtank_regulation_spec(horizon).unwrap(), 4),
-        "a" => (agent_spec(horizon), 2),
+        "a" => (fourtank_agent_spec(horizon).unwrap(), 2),
         _ => panic!("case: c<N> or a<N>"),
     };
     let (form, backend) = if riccati {

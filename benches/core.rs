@@ -8,7 +8,9 @@ use hdmpc::plant::{FourTank, FourTankParams};
 use hdmpc::qp::{
     Backend, Form, MpcParams, MpcSpec, ParametricQp, QpSolver, SolverOptions, Terminal,
 };
-use hdmpc::sim::benchmark::{fourtank_regulation_spec, fourtank_regulator, H0_M};
+use hdmpc::sim::benchmark::{
+    fourtank_agent_spec, fourtank_regulation_spec, fourtank_regulator, H0_M,
+};
 use hdmpc::sim::simulate_fourtank;
 use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
@@ -82,27 +84,6 @@ fn qp_solve(c: &mut Criterion) {
     group.finish();
 }
 
-/// One agent's share of the regulation problem, the shape of the sensitivity-driven agents' QPs:
-/// tanks 1 and 3 driven by pump a (the coupling enters their QPs as known affine terms).
-fn agent_spec(horizon: usize) -> MpcSpec {
-    let full = fourtank_regulation_spec(horizon).unwrap();
-    let pick =
-        |m: &nalgebra::DMatrix<f64>, cols: &[usize]| m.select_rows(&[0, 2]).select_columns(cols);
-    let pick_v = |v: &nalgebra::DVector<f64>, idx: &[usize]| v.select_rows(idx);
-    MpcSpec {
-        a: pick(&full.a, &[0, 2]),
-        b: pick(&full.b, &[0]),
-        q: pick(&full.q, &[0, 2]),
-        r: full.r.select_rows(&[0]).select_columns(&[0]),
-        p: pick(&full.p, &[0, 2]),
-        x_min: pick_v(&full.x_min, &[0, 2]),
-        x_max: pick_v(&full.x_max, &[0, 2]),
-        u_min: pick_v(&full.u_min, &[0]),
-        u_max: pick_v(&full.u_max, &[0]),
-        ..full
-    }
-}
-
 /// The horizon of the sensitivity-driven rows (N = 100): where the Riccati method is meant to win.
 fn qp_long_horizon(c: &mut Criterion) {
     let mut group = c.benchmark_group("qp_update_solve_long");
@@ -121,7 +102,7 @@ fn qp_long_horizon(c: &mut Criterion) {
             let qp =
                 ParametricQp::build(&fourtank_regulation_spec(horizon).unwrap(), form).unwrap();
             bench_solver(&mut group, id, horizon, qp, options.clone(), &xs, 4);
-            let qp = ParametricQp::build(&agent_spec(horizon), form).unwrap();
+            let qp = ParametricQp::build(&fourtank_agent_spec(horizon).unwrap(), form).unwrap();
             let agent_id = format!("agent_{id}");
             bench_solver(&mut group, &agent_id, horizon, qp, options, &xs, 2);
         }
@@ -156,7 +137,7 @@ fn qp_auto_table(c: &mut Criterion) {
                 let qp = ParametricQp::build(&spec, form).unwrap();
                 bench_solver(&mut group, id, horizon, qp, options.clone(), &xs, 4);
             }
-            let qp = ParametricQp::build(&agent_spec(horizon), form).unwrap();
+            let qp = ParametricQp::build(&fourtank_agent_spec(horizon).unwrap(), form).unwrap();
             bench_solver(
                 &mut group,
                 &format!("agent_{id}"),
@@ -177,7 +158,7 @@ fn qp_auto_table(c: &mut Criterion) {
 /// The time includes the model step.
 fn qp_agent_closed_loop(c: &mut Criterion) {
     let mut group = c.benchmark_group("qp_agent_closed_loop");
-    let spec = agent_spec(10);
+    let spec = fourtank_agent_spec(10).unwrap();
     let starts = states(64);
     for (warm_start, id) in [(true, "active_set_warm"), (false, "active_set_cold")] {
         let qp = ParametricQp::build(&spec, Form::Condensed).unwrap();

@@ -46,6 +46,26 @@ pub fn fourtank_regulation_spec(horizon: usize) -> Result<MpcSpec> {
     })
 }
 
+/// One agent's share of the regulation problem, the shape of the sensitivity-driven agents'
+/// QPs: tanks 1 and 3 driven by pump a (the coupling enters their QPs as known affine terms).
+pub fn fourtank_agent_spec(horizon: usize) -> Result<MpcSpec> {
+    let full = fourtank_regulation_spec(horizon)?;
+    let pick = |m: &DMatrix<f64>, cols: &[usize]| m.select_rows(&[0, 2]).select_columns(cols);
+    let pick_v = |v: &DVector<f64>, idx: &[usize]| v.select_rows(idx);
+    Ok(MpcSpec {
+        a: pick(&full.a, &[0, 2]),
+        b: pick(&full.b, &[0]),
+        q: pick(&full.q, &[0, 2]),
+        r: full.r.select_rows(&[0]).select_columns(&[0]),
+        p: pick(&full.p, &[0, 2]),
+        x_min: pick_v(&full.x_min, &[0, 2]),
+        x_max: pick_v(&full.x_max, &[0, 2]),
+        u_min: pick_v(&full.u_min, &[0]),
+        u_max: pick_v(&full.u_max, &[0]),
+        ..full
+    })
+}
+
 /// The offset-free regulator of the benchmark (estimator variances 1e-8 / 1e-6 / 1e-6 m²).
 pub fn fourtank_regulator(
     horizon: usize,
