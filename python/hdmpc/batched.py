@@ -43,6 +43,34 @@ class PlanLayoutSpec:
 
 
 @dataclass(frozen=True)
+class SourceSpec:
+    """A peer whose plan an agent's engine keeps: the layout of its messages, where its steady
+    target sits in the target layer's message to the agent (x_s, then u_s: first entry and
+    length) and its input limits (deviations): a fresh book holds that target, clipped."""
+
+    layout: PlanLayoutSpec
+    x_s: tuple[int, int]
+    u_s: tuple[int, int]
+    u_min: FloatArray
+    u_max: FloatArray
+
+
+@dataclass(frozen=True)
+class Peers:
+    """What an engine keeps of an agent's peers: its sources, and the (source, its states?)
+    whose first rows the agent's estimator takes as applied, in its model's order."""
+
+    sources: Sequence[SourceSpec]
+    known: Sequence[tuple[int, bool]]
+
+    def arguments(self) -> tuple[list[tuple[int, int, int, int, int, int, int, int, FloatArray, FloatArray]],
+                                 list[tuple[int, bool]]]:
+        return ([(s.layout.peer, s.layout.inputs, s.layout.states, s.layout.end, *s.x_s, *s.u_s,
+                  np.asarray(s.u_min, dtype=np.float64), np.asarray(s.u_max, dtype=np.float64))
+                 for s in self.sources], list(self.known))
+
+
+@dataclass(frozen=True)
 class CopyingAgentSpec:
     """What a group of a copying scheme (serial, ADMM) needs of an agent; indices are Channel
     participant indices."""
@@ -58,7 +86,7 @@ class CopyingAgentSpec:
     """(peer, P_ij) terminal cross blocks."""
     copied_by: Sequence[tuple[int, bool, bool]]
     """(out-neighbour, copies my inputs?, copies my states?)."""
-    sources: Sequence[PlanLayoutSpec]
+    peers: Peers
 
     def arguments(self) -> tuple[int, _core.MpcQp, int, FloatArray, list[tuple[int, bool, int, int]],
                                  list[tuple[int, FloatArray]], list[tuple[int, bool, bool]]]:
@@ -95,18 +123,20 @@ class EngineGroup:
         return list(self._qps)
 
     def start(self, k: int, fresh: bool, x_hat: FloatArray, d_hat: FloatArray, x_s: FloatArray,
-              u_s: FloatArray, books: Sequence[FloatArray]) -> None:
-        """Agent k's sample: its estimates, targets (deviations from the operating point) and
-        peers' plans (one payload per source, in its layout). `fresh`: it has no plan yet."""
-        self._core.start(k, fresh, x_hat, d_hat, x_s, u_s, [np.asarray(b, dtype=np.float64) for b in books])
+              u_s: FloatArray, targets: FloatArray) -> None:
+        """Agent k's sample: its estimates and targets (deviations from the operating point),
+        and the target layer's whole message to it (its peers' targets, where a fresh book
+        starts). The engine keeps the book of peers' plans from sample to sample, shifted.
+        `fresh`: the agent has no plan yet."""
+        self._core.start(k, fresh, x_hat, d_hat, x_s, u_s, np.asarray(targets, dtype=np.float64))
 
     def plan(self, k: int) -> FloatArray:
         """Agent k's plan of own inputs (N, n_u)."""
         return self._core.plan(k, self._nu[k])
 
-    def books(self, k: int) -> list[FloatArray]:
-        """Agent k's peers' plans as it last heard them (one payload per source)."""
-        return self._core.books(k)
+    def known(self, k: int) -> FloatArray:
+        """The first rows of agent k's peers' plans that its estimator takes as applied."""
+        return self._core.known(k)
 
     def reset(self, k: int) -> None:
         """Agent k restarts: no plan, no fallback plan."""
@@ -144,7 +174,7 @@ class AdmmGroup(EngineGroup):
         for a, owns_inputs, owns_states, audience in agents:
             index, qp, nu, r, blocks, terminal, copied_by = a.arguments()
             core.add_agent(index, qp, nu, r, owns_inputs, owns_states, blocks, terminal, copied_by,
-                           _layouts(audience), _layouts(a.sources))
+                           _layouts(audience), *a.peers.arguments())
 
     def solve(self, active: Sequence[bool], parallel: bool = False) -> Bulk:
         """Step a: the working agents' local QPs (`parallel`: on Rust threads, one per core);
@@ -181,7 +211,7 @@ class SensitivityAgentSpec:
     out_links: Sequence[tuple[int, bool, bool]]
     """(out-neighbour, its sensitivity holds input moves?, states x_1..x_N−1?)."""
     audience: Sequence[PlanLayoutSpec]
-    sources: Sequence[PlanLayoutSpec]
+    peers: Peers
 
 
 class SensitivityGroup(EngineGroup):
@@ -198,7 +228,7 @@ class SensitivityGroup(EngineGroup):
         for a in agents:
             core.add_agent(a.index, a.qp.core, f64(a.q), f64(a.p), [(j, f64(p)) for j, p in a.terminal],
                            [(j, f64(b), f64(m)) for j, b, m in a.in_links], list(a.out_links),
-                           _layouts(a.audience), _layouts(a.sources))
+                           _layouts(a.audience), *a.peers.arguments())
 
     @property
     def _sd(self) -> _core.SensitivityGroup:
@@ -234,7 +264,7 @@ class SerialGroup(EngineGroup):
         super().__init__([a.qp for a, _ in agents], [a.nu for a, _ in agents])
         self._core = core = _core.SerialGroup(penalty)
         for a, peers in agents:
-            core.add_agent(*a.arguments(), _layouts(peers), _layouts(a.sources))
+            core.add_agent(*a.arguments(), _layouts(peers), *a.peers.arguments())
 
     @property
     def _serial(self) -> _core.SerialGroup:

@@ -43,8 +43,8 @@ from .distributed import CopyingAgent, DistributedController, LocalView
 
 
 class AdmmAgent(CopyingAgent):
-    """Agent i: its estimator, targets and peers' plans here; its QP, multipliers, consensus
-    values and copies in the group's engine (`batched.AdmmGroup`)."""
+    """Agent i: its estimator and targets here; its QP, multipliers, consensus values, copies
+    and book of the peers' plans in the group's engine (`batched.AdmmGroup`)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
                  terminal_weight: Optional[FloatArray]) -> None:
@@ -56,7 +56,7 @@ class AdmmAgent(CopyingAgent):
         super().__init__(view, tuning, channel, terminal_weight, (half, *own_weights))
 
     def engine_spec(self) -> tuple[CopyingAgentSpec, bool, bool, list[PlanLayoutSpec]]:
-        audience, _ = self.plan_layouts(self.horizon)
+        audience = self.audience_layouts(self.horizon)
         return self.copying_spec(), "inputs" in self.owned, "states" in self.owned, audience
 
 

@@ -38,9 +38,11 @@ from ..batched import (
     AdmmGroup,
     CopyBlockSpec,
     CopyingAgentSpec,
+    Peers,
     PlanLayoutSpec,
     SensitivityGroup,
     SerialGroup,
+    SourceSpec,
 )
 from ..comm import Bulk, Channel
 from ..estimators import OffsetFreeEstimator
@@ -524,45 +526,21 @@ class DistributedAgent:
     def applied(self, u_own: FloatArray) -> FloatArray:
         """Tells the estimator what was applied (own input, in-neighbours' inputs, their state
         estimates); returns the own absolute input."""
-        known = [u_own] + [self.book[j].inputs[0] for j in self._known_u] + \
-                [self.book[j].states[0] for j in self._known_x]
-        self.estimator.predict(np.concatenate(known))
+        self.estimator.predict(np.concatenate([u_own, self.peer_rows()]))
         self.last_input = self.view.local.u_op + u_own
         return self.last_input
+
+    def peer_rows(self) -> FloatArray:
+        """The in-neighbours' inputs and state estimates of this sample, as the book has them
+        (what the estimator's model takes besides the own input)."""
+        rows = [self.book[j].inputs[0] for j in self._known_u] + \
+               [self.book[j].states[0] for j in self._known_x]
+        return np.concatenate(rows) if rows else np.zeros(0)
 
     def apply(self) -> FloatArray:
         """Applies u_i(0) of the plan (`applied`)."""
         assert self.plan is not None
         return self.applied(self.plan[0])
-
-    # -- an engine's agent (`batched`) --------------------------------------------------------
-
-    def plan_layouts(self, moves: int) -> tuple[list[PlanLayoutSpec], list[PlanLayoutSpec]]:
-        """The plan messages' layouts to the audience and from the sources (inputs as `moves`
-        rows), with Channel indices."""
-        index = self.channel.index
-
-        def layout(peer: str, codec: PlanCodec) -> PlanLayoutSpec:
-            return PlanLayoutSpec(index[peer], codec.input_width, codec.state_width, codec.end_width)
-
-        return ([layout(j, self.codec_to(j, moves)) for j in self.audience()],
-                [layout(j, self.codec_from(j, moves)) for j in self.sources()])
-
-    def books(self) -> list[FloatArray]:
-        """The peers' plans of this sample, in the engine's source layouts (N input rows)."""
-        n = self.horizon
-        out = []
-        for j in self.sources():
-            plan = self.book[j]
-            out.append(self.codec_from(j, n).pack(plan.inputs, plan.states, plan.end))
-        return out
-
-    def take_back(self, plan: FloatArray, books: list[FloatArray]) -> None:
-        """The engine's plan and book at the end of the sample."""
-        self.plan = plan
-        n = self.horizon
-        for j, payload in zip(self.sources(), books):
-            self.book[j], _ = self.codec_from(j, n).unpack(payload, lambda moves: moves)
 
     def problems(self) -> list[Any]:
         """The agent's QPs (and conic programs); every scheme's agent lists its own."""
@@ -575,6 +553,51 @@ class DistributedAgent:
         self.book = {}
         for p in self.problems():
             p.reset()
+
+
+class EngineAgent(DistributedAgent):
+    """An agent whose group's engine (`batched`) runs its iterations and keeps its book of the
+    peers' plans from sample to sample; this object keeps the estimator, the targets and what
+    the estimator is told was applied."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._peer_rows = np.zeros(0)
+
+    def start_book(self) -> None:
+        """Nothing: the engine shifts its own book (or starts it from the targets)."""
+
+    def audience_layouts(self, moves: int) -> list[PlanLayoutSpec]:
+        """The plan messages' layouts to the audience (inputs as `moves` rows)."""
+        index = self.channel.index
+        return [PlanLayoutSpec(index[j], c.input_width, c.state_width, c.end_width)
+                for j in self.audience() for c in [self.codec_to(j, moves)]]
+
+    def engine_peers(self) -> Peers:
+        """The sources the engine keeps (their layouts, targets and input limits) and the
+        rows the estimator takes from them."""
+        index, n = self.channel.index, self.horizon
+        sources = self.sources()
+        specs = []
+        for j in sources:
+            c, (x, u), lo_hi = self.codec_from(j, n), self._peer_target_rows[j], self.view.peers[j].u_bounds
+            specs.append(SourceSpec(PlanLayoutSpec(index[j], c.input_width, c.state_width, c.end_width),
+                                    (x.start, x.stop - x.start), (u.start, u.stop - u.start), *lo_hi))
+        known = [(sources.index(j), False) for j in self._known_u] + \
+                [(sources.index(j), True) for j in self._known_x]
+        return Peers(specs, known)
+
+    @property
+    def target_message(self) -> FloatArray:
+        """The target layer's last message: own (x_s, u_s), then each peer's."""
+        return self._targets
+
+    def take_back(self, plan: FloatArray, peer_rows: FloatArray) -> None:
+        """The engine's plan and the peers' rows the estimator takes, at the end of a sample."""
+        self.plan, self._peer_rows = plan, peer_rows
+
+    def peer_rows(self) -> FloatArray:
+        return self._peer_rows
 
 
 def local_terminal_weight(view: LocalView, tuning: MpcTuning) -> FloatArray:
@@ -747,7 +770,7 @@ class DistributedController(Controller):
         """The group (process) whose engine runs agent `name`: 0 in one process."""
         return 0 if self.shard is None else self.shard.homes[name]
 
-    def start_group(self, agents: list[DistributedAgent]) -> None:
+    def start_group(self, agents: list[EngineAgent]) -> None:
         """Step 2 for an engine's agents: their sample, their peers' plans, the carried state
         shifted (or set up afresh)."""
         assert self.group is not None
@@ -756,15 +779,15 @@ class DistributedController(Controller):
             k, fresh = place[a.name], a.plan is None
             if fresh:
                 self.group.reset(k)
-            self.group.start(k, fresh, a.x_hat, a.d_hat, a.x_s, a.u_s, a.books())
+            self.group.start(k, fresh, a.x_hat, a.d_hat, a.x_s, a.u_s, a.target_message)
 
-    def finish_group(self, agents: list[DistributedAgent]) -> None:
+    def finish_group(self, agents: list[EngineAgent]) -> None:
         """Every working agent takes its plan and book back from the engine."""
         assert self.group is not None
         place = {a.name: k for k, a in enumerate(self.agents)}
         for a in agents:
             k = place[a.name]
-            a.take_back(self.group.plan(k), self.group.books(k))
+            a.take_back(self.group.plan(k), self.group.known(k))
 
     def begin_sample(self, y: FloatArray, setpoint: FloatArray) -> None:
         """Estimates, reports to the target layer, targets, and the peers' plans shifted. An
@@ -884,7 +907,7 @@ class CopyingQp:
                              soft_penalty=tuning.soft_penalty)
 
 
-class CopyingAgent(DistributedAgent):
+class CopyingAgent(EngineAgent):
     """An agent of a scheme with interconnection copies (serial, ADMM): its `CopyingQp`, whose
     iterations its group's engine runs."""
 
@@ -899,11 +922,10 @@ class CopyingAgent(DistributedAgent):
     def copying_spec(self) -> CopyingAgentSpec:
         """What the group's engine needs of this agent (its QP, copies, couplings)."""
         index = self.channel.index
-        _, sources = self.plan_layouts(self.horizon)
         return CopyingAgentSpec(
             index[self.name], self.local.qp, len(self.view.inputs), self.cost.r,
             [CopyBlockSpec(index[b.owner], b.kind == "states", b.columns.start, b.matrix.shape[1])
              for b in self.local.blocks],
             [(index[j], p) for j, p in self.cost.terminal.items()],
             [(index[j], lk.through_inputs, lk.through_states) for j, lk in self.view.out_links.items()],
-            sources)
+            self.engine_peers())

@@ -59,12 +59,12 @@ from ..batched import SensitivityAgentSpec, SensitivityGroup
 from ..comm import Channel
 from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import DistributedAgent, DistributedController, LocalView
+from .distributed import DistributedController, EngineAgent, LocalView
 
 
-class SensitivityAgent(DistributedAgent):
-    """Agent i: its estimator, targets and peers' plans here; its QP, prediction and
-    sensitivities in the group's engine (`batched.SensitivityGroup`)."""
+class SensitivityAgent(EngineAgent):
+    """Agent i: its estimator and targets here; its QP, prediction, sensitivities and book of
+    the peers' plans in the group's engine (`batched.SensitivityGroup`)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, offset_free: bool,
                  terminal_weight: Optional[FloatArray]) -> None:
@@ -76,14 +76,13 @@ class SensitivityAgent(DistributedAgent):
 
     def engine_spec(self) -> SensitivityAgentSpec:
         index = self.channel.index
-        audience, sources = self.plan_layouts(self.qp.control_horizon)
         return SensitivityAgentSpec(
             index[self.name], self.qp, self.cost.q, self.cost.p,
             [(index[j], p) for j, p in self.cost.terminal.items()],
             [(index[j], lk.b if lk.through_inputs else None, lk.a if lk.through_states else None)
              for j, lk in self.view.in_links.items()],
             [(index[j], lk.through_inputs, lk.through_states) for j, lk in self.view.out_links.items()],
-            audience, sources)
+            self.audience_layouts(self.qp.control_horizon), self.engine_peers())
 
 
 class SensitivityDrivenDmpc(DistributedController):

@@ -44,8 +44,8 @@ from .distributed import CopyingAgent, DistributedController, LocalView
 
 
 class SerialAgent(CopyingAgent):
-    """Agent i: its estimator, targets and peers' plans here; its augmented-Lagrangian QP,
-    copies and multipliers in the group's engine (`batched.SerialGroup`)."""
+    """Agent i: its estimator and targets here; its augmented-Lagrangian QP, copies,
+    multipliers and book of the peers' plans in the group's engine (`batched.SerialGroup`)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
                  terminal_weight: Optional[FloatArray]) -> None:

@@ -6,7 +6,7 @@
 //! per solve. Buffers are row-major (N, width): row k is stage k.
 
 use super::group::Member;
-use super::peers::{Book, Counters, PlanLayout, Sample};
+use super::peers::{Book, Counters, Sample, Source};
 use super::shift_rows;
 use crate::error::{HdmpcError, Result};
 use crate::qp::{MpcParams, MpcSpec, QpSolver};
@@ -41,7 +41,9 @@ pub struct CopyingSpec {
     pub terminal: Vec<(usize, DMatrix<f64>)>,
     pub copied_by: Vec<CopiedBy>,
     /// The peers whose plans this agent keeps (in-neighbours and terminal peers).
-    pub sources: Vec<PlanLayout>,
+    pub sources: Vec<Source>,
+    /// (source, its states?) whose first rows the agent's estimator takes as applied.
+    pub known: Vec<(usize, bool)>,
 }
 
 /// The local QP, the last plan and what the agent heard of its peers.
@@ -90,7 +92,7 @@ impl CopyingCore {
                 format!("copy columns within {nu}..{width}"),
             ));
         }
-        let book = Book::new(spec.sources.clone(), horizon);
+        let book = Book::new(spec.sources.clone(), spec.known.clone(), horizon)?;
         let block_source = spec
             .blocks
             .iter()
@@ -124,13 +126,14 @@ impl CopyingCore {
         })
     }
 
-    /// The sample's peers' plans, and the own plan shifted (or the steady target held, inside
-    /// the input limits, with x_s as the predicted states). Returns whether it started afresh
-    /// (the scheme then sets up its carried state; else it shifts it).
-    pub fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<bool> {
-        self.book.load(books)?;
+    /// The sample's book (`Book::begin` from the target message `targets`), and the own plan
+    /// shifted (or the steady target held, inside the input limits, with x_s as the predicted
+    /// states). Returns whether it started afresh (the scheme then sets up its carried state;
+    /// else it shifts it).
+    pub fn begin(&mut self, fresh: bool, targets: &[f64]) -> Result<bool> {
         let (n, nx, nu) = (self.horizon, self.nx, self.nu);
         let fresh = fresh || !self.started;
+        self.book.begin(fresh, targets)?;
         if fresh {
             let u_s = &self.sample.u_s;
             self.plan = (0..n * nu)
@@ -280,8 +283,8 @@ impl<T: CopyingScheme> Member for T {
         &mut self.core_mut().sample
     }
 
-    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        let fresh = self.core_mut().begin(fresh, books)?;
+    fn begin(&mut self, fresh: bool, targets: &[f64]) -> Result<()> {
+        let fresh = self.core_mut().begin(fresh, targets)?;
         self.carry(fresh);
         Ok(())
     }

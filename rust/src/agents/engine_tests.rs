@@ -4,7 +4,7 @@
 
 use super::admm::{AdmmAgentSpec, AdmmGroup};
 use super::copying::{CopiedBy, CopyBlock, CopyingSpec};
-use super::peers::PlanLayout;
+use super::peers::{PlanLayout, Source};
 use super::sensitivity::{InLink, SensitivityAgentSpec, SensitivityGroup};
 use super::serial::{SerialAgentSpec, SerialGroup};
 use crate::qp::{Backend, Form, MpcParams, MpcSpec, QpSolver, SolverOptions, Terminal};
@@ -69,9 +69,21 @@ fn copying(me: usize, other: usize, own: f64, copy: f64) -> (CopyingSpec, MpcSpe
             inputs: true,
             states: false,
         }],
-        sources: vec![inputs_of(other)],
+        sources: vec![source(other)],
+        known: vec![(0, false)],
     };
     (agent, local)
+}
+
+/// The other agent as a source: its inputs; its target (x_s, u_s) second in the target message.
+fn source(peer: usize) -> Source {
+    Source {
+        layout: inputs_of(peer),
+        x_s: 2..3,
+        u_s: 3..4,
+        u_min: vec![-1.0],
+        u_max: vec![1.0],
+    }
 }
 
 fn inputs_of(peer: usize) -> PlanLayout {
@@ -115,7 +127,8 @@ fn assert_reaches_centralized(plans: [&[f64]; 2]) {
     }
 }
 
-const ZEROS: [f64; N] = [0.0; N];
+/// The target message of each agent: its own (x_s, u_s), then the other's, all zero.
+const TARGETS: [f64; 4] = [0.0; 4];
 
 #[test]
 fn admm_reaches_the_centralized_plan() {
@@ -133,7 +146,7 @@ fn admm_reaches_the_centralized_plan() {
     }
     for (k, x) in X0.iter().enumerate() {
         group
-            .start(k, true, &[*x], &[0.0], &[0.0], &[0.0], &[&ZEROS])
+            .start(k, true, &[*x], &[0.0], &[0.0], &[0.0], &TARGETS)
             .unwrap();
     }
     let mask = [true, true];
@@ -159,7 +172,7 @@ fn serial_reaches_the_centralized_plan() {
     }
     for (k, x) in X0.iter().enumerate() {
         group
-            .start(k, true, &[*x], &[0.0], &[0.0], &[0.0], &[&ZEROS])
+            .start(k, true, &[*x], &[0.0], &[0.0], &[0.0], &TARGETS)
             .unwrap();
     }
     for _ in 0..2000 {
@@ -192,13 +205,14 @@ fn the_sensitivity_scheme_reaches_the_centralized_plan() {
             }],
             out_links: vec![(other, true, false)],
             audience: vec![inputs_of(other)],
-            sources: vec![inputs_of(other)],
+            sources: vec![source(other)],
+            known: vec![(0, false)],
         };
         group.add(agent, &local, solver(&local)).unwrap();
     }
     for (k, x) in X0.iter().enumerate() {
         group
-            .start(k, true, &[*x], &[0.0], &[0.0], &[0.0], &[&ZEROS])
+            .start(k, true, &[*x], &[0.0], &[0.0], &[0.0], &TARGETS)
             .unwrap();
     }
     let mask = [true, true];

@@ -9,9 +9,9 @@ pub trait Member: Send {
     /// The agent's Channel participant index.
     fn index(&self) -> usize;
     fn sample_mut(&mut self) -> &mut Sample;
-    /// Step 2 of every scheme: the peers' plans of the sample, the own plan shifted (or, when
-    /// `fresh`, set up from the targets).
-    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()>;
+    /// Step 2 of every scheme: the peers' plans of the sample and the own plan, shifted (or,
+    /// when `fresh`, set up from the target layer's message `targets`).
+    fn begin(&mut self, fresh: bool, targets: &[f64]) -> Result<()>;
     /// The plan of own inputs, (N, n_u) row-major.
     fn plan(&self) -> &[f64];
     fn book(&self) -> &Book;
@@ -64,8 +64,9 @@ impl<A: Member> Group<A> {
             .ok_or_else(|| HdmpcError::invalid("k", format!("an agent of the group, < {n}")))
     }
 
-    /// Agent k's sample: estimates, targets (deviations from the operating point) and its
-    /// peers' plans (one payload per source in its layout). `fresh`: it has no plan yet.
+    /// Agent k's sample: estimates and targets (deviations from the operating point), and the
+    /// target layer's whole message to it (its peers' targets: where a fresh book starts).
+    /// `fresh`: it has no plan yet.
     #[allow(clippy::too_many_arguments)]
     pub fn start(
         &mut self,
@@ -75,11 +76,11 @@ impl<A: Member> Group<A> {
         d_hat: &[f64],
         x_s: &[f64],
         u_s: &[f64],
-        books: &[&[f64]],
+        targets: &[f64],
     ) -> Result<()> {
         let a = self.agent(k)?;
         a.sample_mut().set(x_hat, d_hat, x_s, u_s)?;
-        a.begin(fresh, books)
+        a.begin(fresh, targets)
     }
 
     pub fn check(&self, mask: &[bool]) -> Result<()> {
@@ -143,8 +144,9 @@ impl<A: Member> Group<A> {
         self.agents.get(k).map(Member::plan)
     }
 
-    pub fn books(&self, k: usize) -> Option<Vec<Vec<f64>>> {
-        self.agents.get(k).map(|a| a.book().payloads())
+    /// Agent k's peers' first rows its estimator takes as applied (`Book::known_rows`).
+    pub fn known(&self, k: usize) -> Option<Vec<f64>> {
+        self.agents.get(k).map(|a| a.book().known_rows())
     }
 
     pub fn reset(&mut self, k: usize) -> Result<()> {

@@ -27,7 +27,7 @@ mod engine_tests;
 
 #[cfg(test)]
 mod tests {
-    use super::peers::{Book, PlanLayout};
+    use super::peers::{Book, PlanLayout, Source};
     use super::*;
 
     #[test]
@@ -58,7 +58,14 @@ mod tests {
             states: 1,
             end: 1,
         };
-        let mut book = Book::new(vec![layout], 4);
+        let source = Source {
+            layout,
+            x_s: 2..3,
+            u_s: 3..4,
+            u_min: vec![-1.0],
+            u_max: vec![0.6],
+        };
+        let mut book = Book::new(vec![source], vec![(0, false), (0, true)], 4).unwrap();
         // Two free moves, four states, the terminal deviation, then one scheme float.
         let payload = [0.5, 0.7, 1.0, 2.0, 3.0, 4.0, -0.1, 9.0];
         let tail = book.read(0, &payload, 2, 1).unwrap().to_vec();
@@ -68,9 +75,16 @@ mod tests {
         assert_eq!(book.plans[0].end, vec![-0.1]);
         assert!(book.read(0, &payload[..7], 2, 1).is_err());
         assert!(book.source(2, "plan").is_err());
-        assert_eq!(
-            book.payloads(),
-            vec![vec![0.5, 0.7, 0.7, 0.7, 1.0, 2.0, 3.0, 4.0, -0.1]]
-        );
+        assert_eq!(book.known_rows(), vec![0.5, 1.0]);
+        book.begin(false, &[]).unwrap();
+        assert_eq!(book.plans[0].inputs, vec![0.7, 0.7, 0.7, 0.7]);
+        assert_eq!(book.plans[0].states, vec![2.0, 3.0, 4.0, 4.0]);
+        assert_eq!(book.plans[0].end, vec![-0.1]);
+        // Fresh: the peer's target (x_s 5, u_s 0.9) held, its input clipped to 0.6.
+        book.begin(true, &[0.0, 0.0, 5.0, 0.9]).unwrap();
+        assert_eq!(book.plans[0].inputs, vec![0.6; 4]);
+        assert_eq!(book.plans[0].states, vec![5.0; 4]);
+        assert_eq!(book.plans[0].end, vec![0.0]);
+        assert!(book.begin(true, &[0.0, 0.0, 5.0]).is_err());
     }
 }

@@ -1,7 +1,9 @@
 //! What every agent of an engine keeps of a sample and of its peers, whatever the scheme.
 
+use super::shift_rows;
 use crate::error::{HdmpcError, Result};
 use crate::qp::MpcSolution;
+use std::ops::Range;
 
 /// The layout of a plan message between an agent and `peer`: widths of the inputs, the states
 /// x_0..x_N−1 (N rows) and the terminal deviation x_N − x_s; 0 where absent.
@@ -29,22 +31,53 @@ pub struct PeerPlan {
     pub end: Vec<f64>,
 }
 
-/// The peers' plans of one agent, one per source layout.
+/// A peer whose plan an agent keeps: its messages' layout, and where its steady target sits in
+/// the target layer's message to the agent (the plan a fresh book starts from).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Source {
+    pub layout: PlanLayout,
+    /// The peer's x_s and u_s among the target message's entries.
+    pub x_s: Range<usize>,
+    pub u_s: Range<usize>,
+    /// The peer's input limits (deviations): its held target is clipped to them.
+    pub u_min: Vec<f64>,
+    pub u_max: Vec<f64>,
+}
+
+/// The peers' plans of one agent, one per source, kept from sample to sample.
 #[derive(Clone, Debug)]
 pub struct Book {
     pub layouts: Vec<PlanLayout>,
     pub plans: Vec<PeerPlan>,
+    sources: Vec<Source>,
+    /// (source, its states?) whose first row the agent's estimator is told was applied.
+    known: Vec<(usize, bool)>,
     horizon: usize,
 }
 
 impl Book {
-    pub fn new(layouts: Vec<PlanLayout>, horizon: usize) -> Self {
-        let plans = vec![PeerPlan::default(); layouts.len()];
-        Self {
-            layouts,
-            plans,
-            horizon,
+    pub fn new(sources: Vec<Source>, known: Vec<(usize, bool)>, horizon: usize) -> Result<Self> {
+        if let Some(&(k, _)) = known.iter().find(|(k, _)| *k >= sources.len()) {
+            return Err(HdmpcError::invalid(
+                "known",
+                format!("sources below {}, got {k}", sources.len()),
+            ));
         }
+        for s in &sources {
+            if s.u_min.len() != s.u_s.len() || s.u_max.len() != s.u_s.len() {
+                return Err(HdmpcError::invalid(
+                    "sources",
+                    format!("input limits of {} entries", s.u_s.len()),
+                ));
+            }
+        }
+        Ok(Self {
+            layouts: sources.iter().map(|s| s.layout).collect(),
+            plans: vec![PeerPlan::default(); sources.len()],
+            sources,
+            known,
+            horizon,
+        })
     }
 
     /// Where `peer` is among the sources.
@@ -113,27 +146,58 @@ impl Book {
         self.read(k, payload, input_rows, extra)
     }
 
-    /// Every source's plan at the start of a sample (full N-row layouts).
-    pub fn load(&mut self, payloads: &[&[f64]]) -> Result<()> {
-        if payloads.len() != self.layouts.len() {
-            return Err(HdmpcError::dimension(
-                "books",
-                format!("{} peer plans", self.layouts.len()),
-                format!("{}", payloads.len()),
-            ));
-        }
-        for (k, p) in payloads.iter().enumerate() {
-            self.read(k, p, self.horizon, 0)?;
+    /// The book of a sample: last sample's plans shifted or, `fresh`, each peer's steady target
+    /// held (its inputs inside their limits) with a zero terminal deviation, read from
+    /// `targets`, the target layer's message to this agent.
+    pub fn begin(&mut self, fresh: bool, targets: &[f64]) -> Result<()> {
+        let n = self.horizon;
+        for ((plan, s), l) in self.plans.iter_mut().zip(&self.sources).zip(&self.layouts) {
+            if !fresh {
+                shift_rows(&mut plan.inputs, l.inputs);
+                shift_rows(&mut plan.states, l.states);
+                continue;
+            }
+            let (Some(x_s), Some(u_s)) = (targets.get(s.x_s.clone()), targets.get(s.u_s.clone()))
+            else {
+                return Err(HdmpcError::dimension(
+                    "targets",
+                    format!("at least {} entries", s.x_s.end.max(s.u_s.end)),
+                    format!("{}", targets.len()),
+                ));
+            };
+            let held: Vec<f64> = u_s
+                .iter()
+                .zip(s.u_min.iter().zip(&s.u_max))
+                .map(|(u, (lo, hi))| u.clamp(*lo, *hi))
+                .collect();
+            plan.inputs = if l.inputs > 0 {
+                held.repeat(n)
+            } else {
+                Vec::new()
+            };
+            plan.states = if l.states > 0 {
+                x_s.repeat(n)
+            } else {
+                Vec::new()
+            };
+            plan.end = vec![0.0; l.end];
         }
         Ok(())
     }
 
-    /// Every source's plan in the full N-row layout (what `load` reads).
-    pub fn payloads(&self) -> Vec<Vec<f64>> {
-        self.plans
-            .iter()
-            .map(|b| [b.inputs.as_slice(), &b.states, &b.end].concat())
-            .collect()
+    /// The first rows of the peers' plans the agent's estimator is told were applied, in the
+    /// order its model takes them.
+    pub fn known_rows(&self) -> Vec<f64> {
+        let mut out = Vec::new();
+        for &(k, states) in &self.known {
+            let (plan, l) = (&self.plans[k], self.layouts[k]);
+            if states {
+                out.extend_from_slice(&plan.states[..l.states]);
+            } else {
+                out.extend_from_slice(&plan.inputs[..l.inputs]);
+            }
+        }
+        out
     }
 }
 

@@ -6,7 +6,7 @@
 //! carry those N_c rows, and the input sensitivities are on the N_c free moves.
 
 use super::group::{Group, Member};
-use super::peers::{Book, Counters, PlanLayout, Sample};
+use super::peers::{Book, Counters, PlanLayout, Sample, Source};
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
 use crate::qp::{MpcParams, MpcSpec, QpSolver};
@@ -34,7 +34,9 @@ pub struct SensitivityAgentSpec {
     /// (out-neighbour, its sensitivity holds input moves?, states x_1..x_N−1?).
     pub out_links: Vec<(usize, bool, bool)>,
     pub audience: Vec<PlanLayout>,
-    pub sources: Vec<PlanLayout>,
+    pub sources: Vec<Source>,
+    /// (source, its states?) whose first rows the agent's estimator takes as applied.
+    pub known: Vec<(usize, bool)>,
 }
 
 pub struct SensitivityAgent {
@@ -84,7 +86,7 @@ impl SensitivityAgent {
         if spec.q.shape() != (nx, nx) || spec.p.shape() != (nx, nx) {
             return Err(HdmpcError::invalid("q", format!("({nx}, {nx}) q and p")));
         }
-        let book = Book::new(spec.sources.clone(), horizon);
+        let book = Book::new(spec.sources.clone(), spec.known.clone(), horizon)?;
         let terminal_source = spec
             .terminal
             .iter()
@@ -121,10 +123,11 @@ impl SensitivityAgent {
         })
     }
 
-    fn start(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        self.book.load(books)?;
+    fn start(&mut self, fresh: bool, targets: &[f64]) -> Result<()> {
         let (n, nu) = (self.horizon, self.nu);
-        if fresh || !self.started {
+        let fresh = fresh || !self.started;
+        self.book.begin(fresh, targets)?;
+        if fresh {
             let u_s = &self.sample.u_s;
             self.plan = (0..n * nu)
                 .map(|k| u_s[k % nu].clamp(self.u_min[k % nu], self.u_max[k % nu]))
@@ -371,8 +374,8 @@ impl Member for SensitivityAgent {
         &mut self.sample
     }
 
-    fn begin(&mut self, fresh: bool, books: &[&[f64]]) -> Result<()> {
-        self.start(fresh, books)
+    fn begin(&mut self, fresh: bool, targets: &[f64]) -> Result<()> {
+        self.start(fresh, targets)
     }
 
     fn plan(&self) -> &[f64] {

@@ -1,10 +1,10 @@
 //! Bindings of the agents' engines (`crate::agents`).
 
-use super::convert::{matrix, py_rows, values, IntoPyResult, Mat};
+use super::convert::{matrix, py_rows, values, IntoPyResult, Mat, Vec1};
 use super::qp::MpcQp;
 use crate::agents::admm::{AdmmAgentSpec, AdmmGroup as Admm};
 use crate::agents::copying::{CopiedBy, CopyBlock, CopyingSpec};
-use crate::agents::peers::PlanLayout;
+use crate::agents::peers::{PlanLayout, Source};
 use crate::agents::sensitivity::{InLink, SensitivityAgentSpec, SensitivityGroup as Sensitivity};
 use crate::agents::serial::{SerialAgentSpec, SerialGroup as Serial};
 use crate::agents::Bulk;
@@ -82,6 +82,34 @@ fn layouts(v: Vec<(usize, usize, usize, usize)>) -> Vec<PlanLayout> {
 type Blocks = Vec<(usize, bool, usize, usize)>;
 type Terminal<'py> = Vec<(usize, PyReadonlyArray2<'py, f64>)>;
 type Layouts = Vec<(usize, usize, usize, usize)>;
+/// A source: its layout (peer, input, state, terminal widths), its target's place in the
+/// target message (x_s first, length, u_s first, length) and its input limits.
+type SourceArg<'py> = (
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    PyReadonlyArray1<'py, f64>,
+    PyReadonlyArray1<'py, f64>,
+);
+
+fn sources_of(v: Vec<SourceArg<'_>>) -> Vec<Source> {
+    v.into_iter()
+        .map(
+            |(peer, inputs, states, end, x_at, x_len, u_at, u_len, u_min, u_max)| Source {
+                layout: layout((peer, inputs, states, end)),
+                x_s: x_at..x_at + x_len,
+                u_s: u_at..u_at + u_len,
+                u_min: values(&u_min),
+                u_max: values(&u_max),
+            },
+        )
+        .collect()
+}
 
 /// A copying agent's spec from its binding arguments: `blocks` = (owner, states?, first
 /// column, width), `terminal` = (peer, P_ij), `copied_by` = (agent, inputs?, states?).
@@ -91,7 +119,8 @@ fn copying_spec(
     blocks: Blocks,
     terminal: &Terminal<'_>,
     copied_by: Vec<(usize, bool, bool)>,
-    sources: Layouts,
+    sources: Vec<SourceArg<'_>>,
+    known: Vec<(usize, bool)>,
 ) -> CopyingSpec {
     CopyingSpec {
         index,
@@ -113,7 +142,8 @@ fn copying_spec(
                 states,
             })
             .collect(),
-        sources: layouts(sources),
+        sources: sources_of(sources),
+        known,
     }
 }
 
@@ -133,7 +163,8 @@ macro_rules! group_class {
                 self.inner.len()
             }
 
-            /// Agent k's sample (k: its place in the group): estimates, targets, peers' plans.
+            /// Agent k's sample (k: its place in the group): estimates, targets, and the target
+            /// layer's whole message to it (where a fresh book starts).
             #[allow(clippy::too_many_arguments)]
             fn start(
                 &mut self,
@@ -143,12 +174,10 @@ macro_rules! group_class {
                 d_hat: PyReadonlyArray1<'_, f64>,
                 x_s: PyReadonlyArray1<'_, f64>,
                 u_s: PyReadonlyArray1<'_, f64>,
-                books: Vec<PyReadonlyArray1<'_, f64>>,
+                targets: PyReadonlyArray1<'_, f64>,
             ) -> PyResult<()> {
-                let books: Vec<Vec<f64>> = books.iter().map(values).collect();
-                let refs: Vec<&[f64]> = books.iter().map(Vec::as_slice).collect();
                 self.inner
-                    .start(k, fresh, &values(&x_hat), &values(&d_hat), &values(&x_s), &values(&u_s), &refs)
+                    .start(k, fresh, &values(&x_hat), &values(&d_hat), &values(&x_s), &values(&u_s), &values(&targets))
                     .py()
             }
 
@@ -158,10 +187,10 @@ macro_rules! group_class {
                 py_rows(py, plan, nu)
             }
 
-            /// Agent k's peers' plans as it last heard them, one payload per source.
-            fn books<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
-                let books = self.inner.books(k).ok_or_else(|| out_of_group(k))?;
-                Ok(books.iter().map(|b| PyArray1::from_slice(py, b)).collect())
+            /// The first rows of agent k's peers' plans its estimator takes as applied.
+            fn known<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Vec1<'py>> {
+                let known = self.inner.known(k).ok_or_else(|| out_of_group(k))?;
+                Ok(PyArray1::from_slice(py, &known))
             }
 
             /// Agent k restarts: no plan, no fallback plan.
@@ -216,10 +245,11 @@ group_class!(AdmmGroup, {
         terminal: Vec<(usize, PyReadonlyArray2<'_, f64>)>,
         copied_by: Vec<(usize, bool, bool)>,
         audience: Vec<(usize, usize, usize, usize)>,
-        sources: Vec<(usize, usize, usize, usize)>,
+        sources: Vec<SourceArg<'_>>,
+        known: Vec<(usize, bool)>,
     ) -> PyResult<()> {
         let spec = AdmmAgentSpec {
-            copying: copying_spec(index, &r, blocks, &terminal, copied_by, sources),
+            copying: copying_spec(index, &r, blocks, &terminal, copied_by, sources, known),
             owns_inputs,
             owns_states,
             audience: layouts(audience),
@@ -298,7 +328,8 @@ group_class!(SensitivityGroup, {
         )>,
         out_links: Vec<(usize, bool, bool)>,
         audience: Vec<(usize, usize, usize, usize)>,
-        sources: Vec<(usize, usize, usize, usize)>,
+        sources: Vec<SourceArg<'_>>,
+        known: Vec<(usize, bool)>,
     ) -> PyResult<()> {
         let spec = SensitivityAgentSpec {
             index,
@@ -315,7 +346,8 @@ group_class!(SensitivityGroup, {
                 .collect(),
             out_links,
             audience: layouts(audience),
-            sources: layouts(sources),
+            sources: sources_of(sources),
+            known,
         };
         let solver = qp.take_solver()?;
         self.inner.add(spec, &qp.spec, solver).py()
@@ -397,10 +429,11 @@ group_class!(SerialGroup, {
         terminal: Terminal<'_>,
         copied_by: Vec<(usize, bool, bool)>,
         peers: Layouts,
-        sources: Layouts,
+        sources: Vec<SourceArg<'_>>,
+        known: Vec<(usize, bool)>,
     ) -> PyResult<()> {
         let spec = SerialAgentSpec {
-            copying: copying_spec(index, &r, blocks, &terminal, copied_by, sources),
+            copying: copying_spec(index, &r, blocks, &terminal, copied_by, sources, known),
             peers: layouts(peers),
         };
         let solver = qp.take_solver()?;
