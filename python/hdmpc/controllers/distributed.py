@@ -673,6 +673,7 @@ class DistributedController(Controller):
         self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), os.cpu_count() or 1)) \
             if threads and not self.has_engine else None
         self.shard: Optional[Shard] = None
+        self._working: Optional[tuple[tuple[int, int, int], list[Any], list[bool]]] = None
 
     def host(self, shard: Shard) -> None:
         """Keeps the agents of `shard` in this process and routes the channel to the other
@@ -728,10 +729,20 @@ class DistributedController(Controller):
         `work` gets the working agents (not in an outage) of each group, in the partition's
         order, and returns the group's result. In one process there is one group, all agents;
         in several, a group per process (its shard), the results in the shards' order."""
-        working = [a for a in self.hosted() if not self.channel.down(a.name)]
+        working = self.working()
         if self.shard is None:
             return [work(working)]
         return self.shard.round(lambda _: work(working), range(self.shard.count))
+
+    def working(self) -> list[Any]:
+        """This process's agents not in an outage at the current sample; found once per sample
+        (a sample runs tens of rounds, and at M = 1000 each search cost ~0.2 ms)."""
+        key = (self.channel.samples, id(self.channel), id(self.channel.faults))
+        if self._working is None or self._working[0] != key:
+            agents = [a for a in self.hosted() if not self.channel.down(a.name)]
+            names = {a.name for a in agents}
+            self._working = (key, agents, [a.name in names for a in self.agents])
+        return self._working[1]
 
     def serve(self, work: Callable[[], None]) -> None:
         """A round of the channel's services (the target layer): `work` runs in the process that
@@ -754,6 +765,8 @@ class DistributedController(Controller):
 
     def mask(self, agents: Iterable[Any]) -> list[bool]:
         """The engine's mask of `agents`, in the partition's order."""
+        if self._working is not None and agents is self._working[1]:
+            return self._working[2]
         names = {a.name for a in agents}
         return [a.name in names for a in self.agents]
 
