@@ -1,91 +1,31 @@
-"""Output-feedback distributed predictive control (DPC) of a partitioned LTI system, spec chapter 3.
-
-Off-line, `DpcDesign.build` computes every gain, weight and set of the chapter; on-line,
-`DpcController` runs one `DpcAgent` per subsystem. Agents share nothing but the messages of the
-algorithm, which cross a counting `Channel`.
-
-The algorithm, for every subsystem i at every sample t (spec section 3.3):
-
-    given the estimate x̄_t^[i] and the reference pieces x̃_[t:t+N−1]^[j], j ∈ N_i ∪ {i}:
-    1. solve the i-DPC problem (3.10)–(3.15) for x̂_{t/t} and û_[t:t+N−1]/t;
-    2. apply u_t^[i] = û_{t/t} + K_i (x̄_t − x̂_{t/t})                         (3.16);
-    3. append x̃_{t+N}^[i] = x̂_{t+N/t} to the own reference                    (3.17);
-    4. send x̃_{t+N}^[i] and x̄_t^[i] to every subsystem that has i as a neighbour;
-    5. with y_t^[i] and the neighbours' x̄_t^[j], update the observer              (3.3).
-
-At t = 0 every subsystem also sends its initial reference x̃_[0:N−1]^[i] to the same receivers.
-Step 4 sends the estimate as well as the reference piece because the observer (3.3) uses the
-neighbours' estimates x̄_t^[j].
-
-Sign conventions are the spec's: A_ii + B_i K_i and A + L C are Schur, and the observer (3.3)
-corrects with −L_i (y − C_i x̄).
-
-Design choices. The chapter leaves these to its reference [5]; they follow the route of
-shared/notes/sets-and-dpc.md §6.3–6.4, and each is a field of `DpcTuning` or an argument of
-`DpcDesign.build`:
-
-- K_i, L_i: pole placement on (A_ii, B_i) and (A_iiᵀ, C_iᵀ) at `controller_poles` and
-  `observer_poles` (spec section 3.5: 0.5 and 0.6), or gains passed in (`gains`).
-- Σ_i = s_i S_i (Assumption 1). S_i is the λ-contractive set of A_ii + L_i C_i inside the user's
-  bound `sigma_bounds[i]` (the maximal positively invariant set of (A_ii + L_i C_i)/λ, λ =
-  `contraction`). s ∈ (0, 1]^M maximises Σ s_i in one LP that makes Π Σ_i invariant for the
-  coupled error σ⁺ = (A + L C) σ (notes §6.4).
-- 𝓔_i = μ_i 𝓔_i⁰ for the user's shapes `deviation_shapes` (Assumption 4). μ ∈ (0, 1]^M maximises
-  Σ μ_i in the LP of notes §6.3 step 4: along every facet of 𝓔_i⁰ the support of the minimal RPI
-  set of (3.7), summed to `support_terms` powers, is at most θ μ_i d_l (θ = `theta`), and K_i Z_i
-  (Z_i ⊕ Σ_i) takes at most `tube_share` of U_i (of X_i).
-- W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i as written below (3.4), a thin term A_ij 𝓔_j bounded by
-  its support (`THIN_IMAGE`); Z_i the ε-outer approximation (ε = `mrpi_eps`) of the minimal RPI
-  set of (3.7).
-- E_i = 𝓔_i ⊖ Z_i, the largest E_i with E_i ⊕ Z_i ⊆ 𝓔_i; it must contain the origin in its
-  interior.
-- X̂_i = X_i ⊖ (Z_i ⊕ Σ_i) and Û_i = U_i ⊖ K_i Z_i, the tightenings below (3.12).
-- X̂_i^F = f_i T_i (Assumption 3 (iii)–(iv)). T_i is the λ-contractive set of A_ii + B_i K_i inside
-  X̂_i ∩ {x : K_i x ∈ Û_i}, and f ∈ (0, 1]^M comes from the LP that makes Π X̂_i^F invariant for
-  x̂⁺ = (A + B K) x̂.
-- l_i = ‖x̂‖²_{Q_i} + ‖û‖²_{R_i} and V_i^F = ‖x̂‖²_{P_i} (3.15). P_i = γ P_i⁰, where P_i⁰ solves
-  the local Lyapunov equation F_iiᵀ P F_ii − P = −(Q_i + K_iᵀ R_i K_i), and γ is the least scale
-  for which (3.18) holds for the coupled F = A + B K with κ = `kappa`.
-- Scale. The three LPs, the Schur checks and γ are solved per batch of whole coupled groups
-  of subsystems (`BATCH_SUBSYSTEMS`): the same optimum as one LP over all subsystems, since
-  groups share no variable. Every other step is per subsystem and its neighbours, and the
-  couplings are read from the model's nonzero pattern, so the design's cost grows linearly
-  with M for bounded groups.
-- Initial reference: the caller's, or by default x̃_k = (A + B K)^k x̄_0 (notes §6.5).
-- Not supported: the regional (coupled) state constraints (3.13), i.e. n_c = 0.
-- Input coupling. The chapter assumes B = diag(B_i) (section 3.2), but a ZOH of coupled
-  continuous dynamics (the trucks) is not exactly block diagonal. A partition with B_ij ≠ 0 is
-  accepted: the observer (3.3) does not model those terms, so they enter only the estimation
-  error, σ⁺ = (A + L C) σ + B_off u with u ∈ U, and Σ is made robustly invariant for that
-  bounded term (U must then be bounded). With B block diagonal this is Assumption 1 as written.
-
-An infeasible i-DPC problem never stops the loop. The agent applies the shifted previous plan
-(the candidate of the feasibility proof, section 3.6.2), or the auxiliary law scaled into U_i
-when it has no plan, and counts the event.
-"""
+"""DPC's off-line design (spec chapter 3, the design choices of the package docstring): the
+gains, weights and sets of every subsystem, `DpcDesign.build`."""
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
-from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
-from ..comm import Channel
-from ..models import PartitionedModel, connected_groups, coupled_blocks, dlyap, spectral_radius
-from ..mpc import ConicProgram, SolveCounters
-from ..sets import Polytope, max_positively_invariant, mrpi_outer
-from .base import ControllerReport, account
+from ..._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from ...models import PartitionedModel, connected_groups, coupled_blocks, dlyap, spectral_radius
+from ...mpc import ConicProgram
+from ...sets import Polytope, max_positively_invariant, mrpi_outer
 
 MIN_SCALING = 1e-6
 """Lower bound of the LP scalings: keeps every designed set a neighbourhood of the origin."""
+
+
 SUPPORT_TAIL = 1e-12
 """The minimal-RPI support sums of the 𝓔 LP stop at the first power F^k with entries below this."""
+
+
 INTERIOR_MARGIN = 1e-9
 """A set holds the origin in its interior when every facet offset exceeds this."""
+
+
 THIN_IMAGE = 1e-6
 """A term A_ij 𝓔_j of W_i (3.4) thinner than this (σ_min(A_ij) times the radius of the ball
 about the origin inside 𝓔_j, in the state's units) is not added by an exact Minkowski sum, whose
@@ -94,6 +34,8 @@ apart by ~1e-4 with σ_min ~2e-8), but bounded: the facets of the rest of W_i mo
 term's support. That outer bound of W_i keeps Z_i robustly invariant for (3.7). Ten times the
 set toolbox's tolerance (sets.DEFAULT_TOL); the spec's four trucks have no thin term (σ_min ≥
 1.3e-5)."""
+
+
 BATCH_SUBSYSTEMS = 64
 """The set-scaling LPs, the Schur checks of Assumptions 1 and 3 (i) and γ of (3.18) are computed
 on batches of whole coupled groups of subsystems (connected components of A_ij ≠ 0), at most this
@@ -662,268 +604,3 @@ class _Builder:
             inv = np.linalg.inv(chol)
             gamma = max(gamma, (1.0 + t.kappa) * float(np.linalg.eigvalsh(inv @ ql_all @ inv.T).max()))
         return [gamma * p for p in p0], gamma
-
-
-class _Qp:
-    """The i-DPC problem (3.10)–(3.15) as one Clarabel program built once, whose right-hand side
-    is updated every sample. Variables (x̂_t..x̂_{t+N}, û_t..û_{t+N−1}); rows: nominal model (3.5)
-    with the neighbours' references as known input, x̄_t − x̂_t ∈ Z_i (3.8), x̂_k − x̃_k ∈ E_i (3.9),
-    x̂_k ∈ X̂_i (3.11), û_k ∈ Û_i (3.12), x̂_{t+N} ∈ X̂_i^F (3.14)."""
-
-    def __init__(self, loc: LocalDesign, horizon: int) -> None:
-        n, m, N = loc.nx, loc.nu, horizon
-        self.n, self.m, self.N = n, m, N
-        nz = (N + 1) * n + N * m
-        weights = [loc.q] * N + [loc.p] + [loc.r] * N
-        hess = np.zeros((nz, nz))
-        pos = 0
-        for w in weights:
-            hess[pos:pos + len(w), pos:pos + len(w)] = 2.0 * w
-            pos += len(w)
-        dyn = np.zeros((N * n, nz))
-        for k in range(N):
-            r = slice(k * n, (k + 1) * n)
-            dyn[r, self.x(k + 1)] = np.eye(n)
-            dyn[r, self.x(k)] = -loc.a
-            dyn[r, self.u(k)] = -loc.b
-        # the order matters: solve() rewrites the Z and E right-hand sides by position
-        blocks = [self._rows(-loc.z.A, loc.z.b, [0], self.x),
-                  self._rows(loc.e.A, loc.e.b, list(range(N)), self.x)]
-        if loc.x_hat is not None:
-            blocks.append(self._rows(loc.x_hat.A, loc.x_hat.b, list(range(N)), self.x))
-        if loc.u_hat is not None:
-            blocks.append(self._rows(loc.u_hat.A, loc.u_hat.b, list(range(N)), self.u))
-        blocks.append(self._rows(loc.terminal.A, loc.terminal.b, [N], self.x))
-        a = np.vstack([dyn] + [blk[0] for blk in blocks])
-        self.b = np.concatenate([np.zeros(N * n)] + [blk[1] for blk in blocks])
-        self.n_dyn, self.n_z = N * n, len(loc.z.b)
-        cones = [("zero", self.n_dyn), ("nonneg", len(self.b) - self.n_dyn)]
-        self.program = ConicProgram(hess, np.zeros(nz), a, self.b, cones)
-        self.loc = loc
-        self.counters = SolveCounters()
-        self.n_variables, self.n_constraints = nz, len(self.b)
-        self.solver_name = "clarabel"
-
-    def x(self, k: int) -> slice:
-        return slice(k * self.n, (k + 1) * self.n)
-
-    def u(self, k: int) -> slice:
-        start = (self.N + 1) * self.n + k * self.m
-        return slice(start, start + self.m)
-
-    def _rows(self, h: FloatArray, g: FloatArray, steps: Sequence[int], var: Callable[[int], slice]
-              ) -> tuple[FloatArray, FloatArray]:
-        nz = (self.N + 1) * self.n + self.N * self.m
-        rows, rhs = [], []
-        for k in steps:
-            block = np.zeros((len(g), nz))
-            block[:, var(k)] = h
-            rows.append(block)
-            rhs.append(g)
-        return np.vstack(rows), np.concatenate(rhs)
-
-    def solve(self, xbar: FloatArray, own_ref: FloatArray, coupling: FloatArray
-              ) -> Optional[tuple[FloatArray, FloatArray]]:
-        """(x̂_[t:t+N], û_[t:t+N−1]) or None if the problem is infeasible or unsolved.
-        own_ref: x̃_[t:t+N−1] (N × n); coupling: Σ_j A_ij x̃_k^[j] (N × n)."""
-        loc, n, N = self.loc, self.n, self.N
-        b = self.b.copy()
-        b[: self.n_dyn] = coupling.ravel()
-        z0 = self.n_dyn
-        b[z0:z0 + self.n_z] = loc.z.b - loc.z.A @ xbar
-        e0, ne = z0 + self.n_z, len(loc.e.b)
-        b[e0:e0 + N * ne] = (loc.e.b + own_ref @ loc.e.A.T).ravel()
-        self.program.update(b=b)
-        sol = self.program.solve()
-        c = self.counters
-        c.solves += 1
-        c.iterations += sol.iterations
-        c.solver_time_s += sol.solve_time_s
-        if not sol.solved:
-            c.fallbacks += 1
-            return None
-        return sol.x[: (N + 1) * n].reshape(N + 1, n), sol.x[(N + 1) * n:].reshape(N, self.m)
-
-
-class DpcAgent:
-    """Subsystem i's controller: its observer, its reference and its neighbours' references (the
-    pieces received), its i-DPC problem, and its last plan."""
-
-    def __init__(self, loc: LocalDesign, horizon: int, channel: Channel) -> None:
-        self.loc, self.N, self.channel = loc, horizon, channel
-        self.qp = _Qp(loc, horizon)
-        self.events = {"infeasible": 0, "shifted_plan": 0, "auxiliary_law": 0}
-        self.xbar = np.zeros(loc.nx)
-        self.reference: deque[FloatArray] = deque()
-        self.neighbour_refs: dict[str, deque[FloatArray]] = {}
-        self.plan: Optional[tuple[FloatArray, FloatArray]] = None
-        self.u = np.zeros(loc.nu)
-
-    @property
-    def name(self) -> str:
-        return self.loc.name
-
-    def start(self, xbar0: FloatArray, reference: FloatArray) -> None:
-        """x̄_0 and x̃_[0:N−1]; the reference goes to the receivers (its first transmission)."""
-        self.xbar = xbar0.copy()
-        self.reference = deque(reference)
-        self.plan = None
-        for other in self.loc.receivers:
-            self.channel.send(self.name, other, "initial-reference", reference)
-
-    def receive_initial_references(self) -> None:
-        msgs = {m.sender: m for m in self.channel.receive(self.name, "initial-reference")}
-        self.neighbour_refs = {
-            j: deque(msgs[j].payload.reshape(self.N, -1)) for j in self.loc.couplings
-        }
-
-    def _coupling(self) -> FloatArray:
-        """Σ_j A_ij x̃_k^[j], k = t..t+N−1: the known input of the nominal model (3.5)."""
-        out = np.zeros((self.N, self.loc.nx))
-        for j, a_ij in self.loc.couplings.items():
-            out += np.array(self.neighbour_refs[j]) @ a_ij.T
-        return out
-
-    def plan_and_send(self) -> FloatArray:
-        """Steps 1–4 of the algorithm box; returns u_t^[i]."""
-        loc = self.loc
-        coupling = self._coupling()
-        plan = self.qp.solve(self.xbar, np.array(self.reference), coupling)
-        solved = plan is not None
-        if plan is None:
-            self.events["infeasible"] += 1
-            plan = self._fallback_plan(coupling)
-        self.plan = plan
-        x_hat, u_hat = plan
-        self.u = u_hat[0] + loc.k_aux @ (self.xbar - x_hat[0])  # (3.16)
-        if not solved:
-            self.u = self._scaled_into_u(self.u)  # a plan not re-optimised may leave U_i
-        new_ref = x_hat[self.N]  # (3.17)
-        self.reference.append(new_ref)
-        for other in loc.receivers:
-            self.channel.send(self.name, other, "reference", new_ref)
-            self.channel.send(self.name, other, "estimate", self.xbar)
-        return self.u
-
-    def _fallback_plan(self, coupling: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """The shifted previous plan with û_{t+N−1} = K x̂_{t+N−1} appended (section 3.6.2), or,
-        without a plan, the auxiliary law from x̂ = x̄ (û = K x̄, applied scaled into U_i)."""
-        loc = self.loc
-        if self.plan is not None:
-            self.events["shifted_plan"] += 1
-            x_prev, u_prev = self.plan
-            x_last = x_prev[-1]
-            u_last = loc.k_aux @ x_last
-            x_next = loc.a @ x_last + loc.b @ u_last + coupling[-1]
-            return np.vstack([x_prev[1:], x_next]), np.vstack([u_prev[1:], u_last])
-        self.events["auxiliary_law"] += 1
-        x, xs, us = self.xbar.copy(), [], []
-        for k in range(self.N):
-            xs.append(x)
-            us.append(loc.k_aux @ x)
-            x = loc.a @ x + loc.b @ us[-1] + coupling[k]
-        return np.vstack([*xs, x]), np.vstack(us)
-
-    def _scaled_into_u(self, u: FloatArray) -> FloatArray:
-        """The largest α u, α ∈ [0, 1], inside U_i (which holds the origin): last resort only."""
-        s = self.loc.u_set
-        if s is None:
-            return u
-        ratios = s.A @ u
-        pos = ratios > 0
-        return u * min(1.0, float((s.b[pos] / ratios[pos]).min())) if pos.any() else u
-
-    def update(self, y: FloatArray) -> None:
-        """Step 5: receive the neighbours' pieces, shift the references, observer (3.3)."""
-        loc = self.loc
-        refs = {m.sender: m.payload for m in self.channel.receive(self.name, "reference")}
-        estimates = {m.sender: m.payload for m in self.channel.receive(self.name, "estimate")}
-        x_next = loc.a @ self.xbar + loc.b @ self.u - loc.l_obs @ (y - loc.c @ self.xbar)
-        for j, a_ij in loc.couplings.items():
-            x_next += a_ij @ estimates[j]
-            self.neighbour_refs[j].popleft()
-            self.neighbour_refs[j].append(refs[j])
-        self.reference.popleft()
-        self.xbar = x_next
-
-
-@dataclass
-class DpcSnapshot:
-    """Collective vectors of one sample, in the model's state and input order."""
-
-    xbar: FloatArray
-    """x̄_t, the observers' estimates."""
-    x_hat: FloatArray
-    """x̂_{t/t}."""
-    u_hat: FloatArray
-    """û_{t/t}."""
-    x_ref: FloatArray
-    """x̃_t."""
-    u: FloatArray
-    """u_t (3.16)."""
-
-
-class DpcController:
-    """The on-line DPC loop over all subsystems of a `DpcDesign`."""
-
-    def __init__(self, design: DpcDesign) -> None:
-        if not isinstance(design, DpcDesign):
-            raise TypeError(f"design: expected a DpcDesign, got {type(design).__name__}")
-        self.design = design
-        self.channel = Channel(design.names)
-        self.agents = [DpcAgent(loc, design.tuning.horizon, self.channel) for loc in design.locals]
-        self.samples = 0
-        self._started = False
-        self.last: Optional[DpcSnapshot] = None
-        """The sample last stepped."""
-
-    def start(self, xbar0: object, reference: Optional[object] = None) -> None:
-        """Observer initial state x̄_0 (n,) and the initial reference x̃_[0:N−1] (N × n; default
-        `DpcDesign.auxiliary_reference`). The references' transmission counts in sample 0."""
-        n, N = self.design.partition.model.nx, self.design.tuning.horizon
-        x0 = as_vector("xbar0", xbar0, n)
-        ref = self.design.auxiliary_reference(x0) if reference is None else \
-            as_matrix("reference", reference, N, n)
-        for agent, sub in zip(self.agents, self.design.partition.subsystems):
-            agent.start(x0[list(sub.states)], ref[:, list(sub.states)])
-        for agent in self.agents:
-            agent.receive_initial_references()
-        self._started = True
-
-    def step(self, y: object) -> FloatArray:
-        """One sample: every agent plans and sends, then every agent receives and updates its
-        observer with its own measurement y_t^[i]. Returns u_t (m,)."""
-        if not self._started:
-            raise ValueError("start: call start(xbar0, reference) before the first step")
-        model = self.design.partition.model
-        y_ = as_vector("y", y, model.ny)
-        u = np.zeros(model.nu)
-        for agent, sub in zip(self.agents, self.design.partition.subsystems):
-            u[list(sub.inputs)] = agent.plan_and_send()
-        self.last = self._snapshot()
-        for agent, sub in zip(self.agents, self.design.partition.subsystems):
-            agent.update(y_[list(sub.outputs)])
-        self.channel.end_sample()
-        self.samples += 1
-        return u
-
-    def _snapshot(self) -> DpcSnapshot:
-        """x̄_t, x̂_{t/t}, û_{t/t}, x̃_t and u_t, between planning and the observer update."""
-        model = self.design.partition.model
-        out = {k: np.zeros(model.nx) for k in ("xbar", "x_hat", "x_ref")}
-        u_hat, u = np.zeros(model.nu), np.zeros(model.nu)
-        for agent, sub in zip(self.agents, self.design.partition.subsystems):
-            xs, us = list(sub.states), list(sub.inputs)
-            out["xbar"][xs] = agent.xbar
-            assert agent.plan is not None  # set by plan_and_send
-            out["x_hat"][xs] = agent.plan[0][0]
-            u_hat[us] = agent.plan[1][0]
-            out["x_ref"][xs] = agent.reference[0]
-            u[us] = agent.u
-        return DpcSnapshot(out["xbar"], out["x_hat"], u_hat, out["x_ref"], u)
-
-    def events(self) -> dict[str, int]:
-        return {k: sum(a.events[k] for a in self.agents) for k in self.agents[0].events}
-
-    def report(self) -> ControllerReport:
-        return account([a.qp for a in self.agents], self.samples, self.channel, self.events())

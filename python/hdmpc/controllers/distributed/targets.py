@@ -1,0 +1,117 @@
+"""The layer above the agents (the hierarchical layer of HD-MPC): the plant's steady-state
+targets from the agents' disturbance reports, sent to each agent with its peers' rows."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Union
+
+import numpy as np
+
+from ..._validate import FloatArray
+from ...comm import Bulk, Channel
+from ...models import AdmissibleTarget
+from ...mpc import ConicProgram, SparseMatrix
+from ..base import PlantDesign
+from .views import LocalView
+
+TARGET_LAYER = "targets"
+"""The channel name of the target layer."""
+
+
+UNREACHABLE_TOL = 1e-6
+"""A QP target further than this from the set-point (in the tracked outputs' units, m for the
+tanks) counts as unreachable."""
+
+
+DENSE_TARGET_MAX_STATES = 64
+"""Plants up to this many states get their targets from `models.AdmissibleTarget` (dense: the
+least-squares map, then its active-set QP where that leaves the limits); larger ones from one
+sparse QP per sample (`SteadyTargetQp`), where the dense map (a pseudo-inverse) would cost O(n³)
+to build and O(n²) per sample."""
+
+
+class SteadyTargetQp:
+    """The admissible steady-state target of `models.AdmissibleTarget` (Muske & Badgwell 2002,
+    eq. 13: min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²), ε = 1e-8, s.t. the steady state of the model
+    with the additive term c, and the limits) as one Clarabel QP, built once from the plant's
+    non-zeros and re-solved per sample with new r and c: 26 ms in Clarabel at 3000 unknowns (the
+    tank ring of 1000 units) against seconds for the dense route."""
+
+    EPSILON = 1e-8
+
+    def __init__(self, design: PlantDesign) -> None:
+        m = design.model
+        nx, nu = m.nx, m.nu
+        n = nx + nu
+        h = design.tracked
+        (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
+        lo, hi = np.concatenate([x_lo, u_lo]), np.concatenate([x_hi, u_hi])
+        upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
+        tracked = SparseMatrix.from_dense(2.0 * h.T @ h)
+        hessian = SparseMatrix(np.concatenate([tracked.rows, np.arange(n)]),
+                               np.concatenate([tracked.cols, np.arange(n)]),
+                               np.concatenate([tracked.values, np.full(n, 2.0 * self.EPSILON)]), (n, n))
+        bounds = [SparseMatrix(np.arange(len(idx)), idx, np.full(len(idx), sign), (len(idx), n))
+                  for idx, sign in ((upper, 1.0), (lower, -1.0))]
+        steady = SparseMatrix.from_dense(np.hstack([np.eye(nx) - m.a, -m.b]))
+        self._limits = np.concatenate([hi[upper], -lo[lower]])
+        self._h, self.nx, self._no_input_term = h, nx, np.zeros(nu)
+        self._qp = ConicProgram(hessian, np.zeros(n), SparseMatrix.stack([steady, *bounds]),
+                                np.concatenate([np.zeros(nx), self._limits]),
+                                [("zero", nx), ("nonneg", len(upper) + len(lower))])
+
+    def target(self, r: FloatArray, c: FloatArray) -> tuple[FloatArray, FloatArray, bool]:
+        """(x_s, u_s) and whether the set-point was unreachable: its closest admissible steady
+        state misses it by more than `UNREACHABLE_TOL`, or there is none (then the operating
+        point)."""
+        self._qp.update(q=np.concatenate([-2.0 * self._h.T @ r, self._no_input_term]),
+                        b=np.concatenate([c, self._limits]))
+        sol = self._qp.solve()
+        if not sol.solved:
+            return np.zeros(self.nx), np.zeros_like(self._no_input_term), True
+        x_s = sol.x[: self.nx]
+        return x_s, sol.x[self.nx:], bool(np.abs(self._h @ x_s - r).max() > UNREACHABLE_TOL)
+
+
+class TargetLayer:
+    """The layer above the agents: steady-state targets (x_s, u_s) of the whole plant for the
+    set-points, from the disturbance estimates the agents report (the least-squares target of
+    `models.steady_state_target`, the closest admissible one where that leaves the limits; for
+    large plants both at once, `SteadyTargetQp`). It sends each agent its own rows and its
+    peers'; what it sends is counted apart from the agents' messages (`Channel.service_floats`)."""
+
+    def __init__(self, design: PlantDesign, views: Sequence[LocalView], channel: Channel,
+                 reports_disturbance: bool) -> None:
+        self.design, self.views, self.channel = design, views, channel
+        self.reports_disturbance = reports_disturbance
+        self.disturbance = np.zeros(design.model.nx)
+        """The last d̂ each agent reported (a lost report leaves its last one)."""
+        self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = (
+            AdmissibleTarget(design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
+            if design.model.nx <= DENSE_TARGET_MAX_STATES else SteadyTargetQp(design))
+        self.unreachable = 0
+        """Samples whose set-point had no admissible steady state (the closest one was used)."""
+        nx = design.model.nx
+        rows = [np.concatenate([v.states, nx + np.asarray(v.inputs, dtype=np.int64)]
+                               + [np.concatenate([p.states, nx + np.asarray(p.inputs, dtype=np.int64)])
+                                  for p in v.peers.values()]).astype(np.int64) for v in views]
+        self._rows = np.concatenate(rows)
+        """Each agent's message: its rows of (x_s, u_s), then its peers', in the views' order."""
+        self._bulk = Bulk(np.full(len(views), channel.index[TARGET_LAYER], dtype=np.int64),
+                          np.array([channel.index[v.name] for v in views], dtype=np.int64),
+                          np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64),
+                          np.zeros(0))
+
+    def publish(self, setpoint: FloatArray) -> None:
+        g = self.design
+        d = self.disturbance
+        if self.reports_disturbance:
+            received = self.channel.collect(TARGET_LAYER, "disturbance")
+            for v in self.views:
+                if v.name in received:
+                    d[v.states] = received[v.name]
+        x_s, u_s, unreachable = self.calculation.target(setpoint - g.tracked @ g.x_op, d)
+        self.unreachable += unreachable
+        self.channel.send_bulk("targets", replace(self._bulk, data=np.concatenate([x_s, u_s])[self._rows]))
