@@ -1,19 +1,20 @@
-"""Linear models: discretisation, LQR, steady-state targets, and partitioned LTI systems.
+"""Models: linear ones (discretisation, LQR, steady-state targets, partitioned LTI systems) and
+nonlinear ones (`NonlinearModel`, a user's f(x, u), linearised where a linear scheme needs it).
 
 Matrices are numpy arrays; the numerics run in the Rust core.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
-from . import _core
-from ._validate import FloatArray, as_matrix, as_vector, positive_float
+from . import _core, integrate
+from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 
 
 def expm(a: object) -> FloatArray:
@@ -115,6 +116,117 @@ class LinearModel:
             raise ValueError(f"ts_s: model is already discrete (ts_s = {self.ts_s} s)")
         ad, bd = discretize_zoh(self.a, self.b, ts_s)
         return LinearModel(ad, bd, self.c, ts_s)
+
+
+EQUILIBRIUM_TOL = 1e-8
+"""Largest |f(x_op, u_op)| (state units per s; per sample for a discrete f) of an operating point
+accepted as an equilibrium by `NonlinearModel.check_equilibrium`."""
+
+
+@dataclass(frozen=True, eq=False)
+class NonlinearModel:
+    """ẋ = f(x, u) (`continuous`, the default) or x⁺ = f(x, u), y = C x, sampled every `ts_s` s.
+
+    `f(x, u)` takes and returns numpy vectors in absolute units (x of length `nx`, u of `nu`).
+    `c` is the linear output map (default: every state measured, C = I). `jacobian(x, u)`, when
+    given, returns (∂f/∂x, ∂f/∂u); otherwise hdmpc takes central differences of f with a relative
+    step ε^(1/3) ≈ 6e-6 (`integrate.FD_STEP`), accurate to about 1e-10 relative to f's scale for
+    smooth f. A continuous model is integrated over one sample by `substeps` classical RK4 steps
+    (our default 10: the user knows the plant's time constants, hdmpc does not), and its
+    sensitivities are those of that integrator. A wrong shape, a NaN or inf, or an exception in
+    `f` or `jacobian` is a ValueError naming the function."""
+
+    f: Callable[[FloatArray, FloatArray], Any]
+    nx: int
+    nu: int
+    ts_s: float
+    c: Optional[object] = None
+    jacobian: Optional[Callable[[FloatArray, FloatArray], Any]] = None
+    continuous: bool = True
+    substeps: int = 10
+
+    def __post_init__(self) -> None:
+        if not callable(self.f):
+            raise TypeError(f"f: expected a callable f(x, u), got {type(self.f).__name__}")
+        integrate.optional_callable("jacobian", self.jacobian)
+        object.__setattr__(self, "nx", positive_int("nx", self.nx))
+        object.__setattr__(self, "nu", positive_int("nu", self.nu))
+        object.__setattr__(self, "ts_s", positive_float("ts_s", self.ts_s))
+        object.__setattr__(self, "substeps", positive_int("substeps", self.substeps))
+        c = np.eye(self.nx) if self.c is None else as_matrix("c", self.c, cols=self.nx)
+        object.__setattr__(self, "c", c)
+
+    @property
+    def output_map(self) -> FloatArray:
+        """C (n_y × n_x)."""
+        return np.asarray(self.c)
+
+    @property
+    def ny(self) -> int:
+        return int(self.output_map.shape[0])
+
+    def derivative(self, x: object, u: object) -> FloatArray:
+        """f(x, u), checked: ẋ for a continuous model, x⁺ for a discrete one."""
+        return integrate.checked_vector("f", self.f, *self._point(x, u), self.nx)
+
+    def jacobians(self, x: object, u: object) -> tuple[FloatArray, FloatArray]:
+        """(∂f/∂x, ∂f/∂u) at (x, u): the user's `jacobian`, or central differences of f."""
+        xv, uv = self._point(x, u)
+        if self.jacobian is not None:
+            return integrate.checked_jacobians(self.jacobian, xv, uv, self.nx)
+        return integrate.central_differences(self._f, xv, uv, self.nx)
+
+    def step(self, x: object, u: object) -> FloatArray:
+        """The state one sample (ts_s s) later, u held."""
+        xv, uv = self._point(x, u)
+        if not self.continuous:
+            return self._f(xv, uv)
+        return integrate.rk4(self._f, xv, uv, self.ts_s, self.substeps)
+
+    def step_sensitivities(self, x: object, u: object) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(x⁺, ∂x⁺/∂x, ∂x⁺/∂u) of `step`: the discrete model linearised along a trajectory."""
+        xv, uv = self._point(x, u)
+        if not self.continuous:
+            return (self._f(xv, uv), *self.jacobians(xv, uv))
+        return integrate.rk4_sensitivities(self._f, self.jacobians, xv, uv, self.ts_s, self.substeps)
+
+    def shoot(self, x: object, u: object) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """`step_sensitivities` from each of K nodes (x: K × n_x, u: K × n_u): the next states
+        (K × n_x) and the sensitivities (K × n_x × n_x, K × n_x × n_u) of a shooting method's
+        intervals. Native models (`plants.TankRing.nonlinear_model`) take all nodes in one call."""
+        xs = as_matrix("x", x, cols=self.nx)
+        us = as_matrix("u", u, rows=xs.shape[0], cols=self.nu)
+        parts = [self.step_sensitivities(xk, uk) for xk, uk in zip(xs, us)]
+        return (np.array([p[0] for p in parts]), np.array([p[1] for p in parts]),
+                np.array([p[2] for p in parts]))
+
+    def residual(self, x: object, u: object) -> FloatArray:
+        """How far (x, u) is from an equilibrium: f(x, u) (continuous) or f(x, u) − x (discrete)."""
+        xv, uv = self._point(x, u)
+        return self._f(xv, uv) - (0.0 if self.continuous else xv)
+
+    def check_equilibrium(self, x_op: object, u_op: object, tol: float = EQUILIBRIUM_TOL) -> None:
+        """ValueError naming the residual unless (x_op, u_op) is an equilibrium to `tol`."""
+        res = self.residual(x_op, u_op)
+        worst = int(np.argmax(np.abs(res)))
+        if abs(res[worst]) > tol:
+            what = "f(x_op, u_op)" if self.continuous else "f(x_op, u_op) − x_op"
+            raise ValueError(f"x_op, u_op: not an equilibrium of the model: {what} = {res.tolist()} "
+                             f"(state {worst}: {res[worst]:.3g}, tolerance {tol:g})")
+
+    def linearize(self, x_op: object, u_op: object) -> LinearModel:
+        """The discrete model in deviations from (x_op, u_op): the ZOH of the Jacobians for a
+        continuous f (exact for the linearisation), the Jacobians of a discrete one."""
+        fx, fu = self.jacobians(x_op, u_op)
+        if self.continuous:
+            fx, fu = discretize_zoh(fx, fu, self.ts_s)
+        return LinearModel(fx, fu, self.output_map, self.ts_s)
+
+    def _f(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        return integrate.checked_vector("f", self.f, x, u, self.nx)
+
+    def _point(self, x: object, u: object) -> tuple[FloatArray, FloatArray]:
+        return as_vector("x", x, self.nx), as_vector("u", u, self.nu)
 
 
 @dataclass(frozen=True)

@@ -8,14 +8,15 @@ flows in m³/h, time in s.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
 from . import _core
-from ._validate import FloatArray, as_vector, positive_float, positive_int
-from .models import LinearModel, PartitionedModel, Subsystem, connected_groups, discretize_zoh
+from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from .models import LinearModel, NonlinearModel, PartitionedModel, Subsystem, connected_groups, discretize_zoh
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,10 @@ class FourTank:
         """Steady levels (m) for constant flows q_m3h (m³/h): each tank's outflow equals its
         inflow, a_i √(2 g h_i) = inflow_i."""
         return self.ring.equilibrium(as_vector("q_m3h", q_m3h, 2))
+
+    def nonlinear_model(self, ts_s: float) -> TankRingModel:
+        """Eq. (2.1) as a native `NonlinearModel` sampled every ts_s s (`TankRing.nonlinear_model`)."""
+        return self.ring.nonlinear_model(ts_s)
 
     def linear_model(self, ts_s: float, h0_m: object = None) -> LinearModel:
         """ZOH model of the Jacobians at h0_m (default: the benchmark operating point h⁰), in
@@ -214,6 +219,11 @@ class TankRing:
         outlets = np.concatenate([p.outlet_lower_m2, p.outlet_upper_m2])
         return np.concatenate([lower, upper]) ** 2 / (2.0 * p.gravity_m_s2 * outlets**2)
 
+    def nonlinear_model(self, ts_s: float) -> TankRingModel:
+        """The ring's ODE as a native `NonlinearModel` sampled every ts_s s: f, its Jacobians,
+        one sample and a horizon's shooting intervals each one Rust call (`TankRingModel`)."""
+        return TankRingModel(self._core, positive_float("ts_s", ts_s))
+
     def linear_model(self, ts_s: float, h0_m: object = None) -> LinearModel:
         """ZOH model of the Jacobians at h0_m (default: the operating point `params.h0_m`) in
         deviation variables (m, m³/h), all levels measured (C = I). Each unit's tanks depend on
@@ -247,6 +257,30 @@ class TankRing:
         m = self.units
         return PartitionedModel(model, tuple(
             Subsystem(f"agent{i + 1}", states=(i, m + i), inputs=(i,), outputs=(i, m + i)) for i in range(m)))
+
+
+class TankRingModel(NonlinearModel):
+    """The tank ring's ODE (levels m, flows m³/h, time s) as a `NonlinearModel` computed in
+    Rust. `step` and `shoot` integrate by RK4 with the plant's substeps (⌈ts / max_substep_s⌉)
+    but without the pump limits and the rims (the plant's clamps, which have no derivative): the
+    prediction model of an optimiser that keeps its inputs inside the limits itself."""
+
+    def __init__(self, core: _core.TankRing, ts_s: float) -> None:
+        m = core.units
+        super().__init__(core.derivative, 2 * m, m, ts_s, jacobian=lambda h, q: core.linearize(h),
+                         substeps=max(1, math.ceil(ts_s / core.max_substep_s)))
+        object.__setattr__(self, "_core", core)
+
+    def step(self, x: object, u: object) -> FloatArray:
+        return self.shoot(as_vector("x", x, self.nx)[None, :], as_vector("u", u, self.nu)[None, :])[0][0]
+
+    def step_sensitivities(self, x: object, u: object) -> tuple[FloatArray, FloatArray, FloatArray]:
+        nxt, a, b = self.shoot(as_vector("x", x, self.nx)[None, :], as_vector("u", u, self.nu)[None, :])
+        return nxt[0], a[0], b[0]
+
+    def shoot(self, x: object, u: object) -> tuple[FloatArray, FloatArray, FloatArray]:
+        xs = as_matrix("x", x, cols=self.nx)
+        return self._core.shoot(xs, as_matrix("u", u, rows=xs.shape[0], cols=self.nu), self.ts_s)
 
 
 FOURTANK_AGENTS = (

@@ -11,9 +11,9 @@ import numpy as np
 
 from ._validate import FloatArray, as_array, as_vector, positive_int
 from .controllers.base import Controller, ControllerReport
-from .models import LinearModel, steady_state_target
+from .models import LinearModel, NonlinearModel, steady_state_target
 
-Plant = Union[LinearModel, Callable[[FloatArray, FloatArray], FloatArray]]
+Plant = Union[LinearModel, NonlinearModel, Callable[[FloatArray, FloatArray], FloatArray]]
 
 
 @dataclass(frozen=True)
@@ -36,8 +36,11 @@ def simulate(controller: Controller, plant: Plant, x0: object, setpoints: object
              steps: int) -> SimulationResult:
     """Runs `controller` on `plant` for `steps` samples from the state `x0` (absolute).
 
-    `plant`: a discrete `LinearModel` in absolute variables (simulated exactly, y = C x), or any
-    callable `(x, u) -> x_next`, measured through the controller's model (y = C x).
+    `plant`: a discrete `LinearModel` in absolute variables (simulated exactly, y = C x), a
+    `NonlinearModel` (one `step` per sample, y = its C x), or any callable `(x, u) -> x_next`,
+    measured through the controller's model (y = C x). The cost's steady states are those of the
+    design's linear model (exact at the operating point, approximate elsewhere for a nonlinear
+    plant).
     `setpoints`: one vector of the tracked outputs (n_t,) held throughout, or one per sample
     (steps, n_t). The controller's input is applied as returned (every controller keeps it in its
     limits)."""
@@ -81,6 +84,11 @@ def _plant_step(plant: Plant, nx: int, nu: int
             raise ValueError(f"plant: expected {nx} states and {nu} inputs (the controller's), "
                              f"got {plant.nx} and {plant.nu}")
         return (lambda x, u: plant.a @ x + plant.b @ u), plant.c
+    if isinstance(plant, NonlinearModel):
+        if (plant.nx, plant.nu) != (nx, nu):
+            raise ValueError(f"plant: expected {nx} states and {nu} inputs (the controller's), "
+                             f"got {plant.nx} and {plant.nu}")
+        return plant.step, plant.output_map
     if not callable(plant):
         raise TypeError(f"plant: expected a LinearModel or a callable (x, u) -> x_next, got "
                         f"{type(plant).__name__}")
@@ -97,13 +105,16 @@ def _plant_step(plant: Plant, nx: int, nu: int
 def compare(design: object, plant: Plant, x0: object, setpoints: object, steps: int,
             tuning: object, names: Optional[Sequence[str]] = None,
             max_iterations: Optional[int] = None) -> list[dict[str, object]]:
-    """Runs each controller of `names` (default: all of `CONTROLLERS`) on the same closed loop
+    """Runs each controller of `names` (default: all of `CONTROLLERS` that apply: the nonlinear
+    ones only on a design with a nonlinear model) on the same closed loop
     and returns one row per controller: its cost, the cost's gap to `centralized-regulation`
     (%), floats and messages per agent per sample, iterations per sample and wall time (s).
     `max_iterations` applies to the iterative schemes (their own default otherwise)."""
     from .controllers import CONTROLLERS  # the registry imports this module's users
 
-    chosen = list(CONTROLLERS) if names is None else list(names)
+    applicable = [n for n, cls in CONTROLLERS.items()
+                  if not (cls.needs_nonlinear_model and getattr(design, "nonlinear", None) is None)]
+    chosen = applicable if names is None else list(names)
     if "centralized-regulation" not in chosen:
         chosen.insert(0, "centralized-regulation")
     rows = []

@@ -125,7 +125,8 @@ def admissible_setpoints(
 
 def fourtank_design(params: FourTankParams, ts_s: float, linearize_at: str = "h0") -> PlantDesign:
     """Linear model (ZOH, all levels measured) at h⁰ or at the equilibrium of q⁰, limits,
-    tracked h1, h2, two-agent partition."""
+    tracked h1, h2, two-agent partition; the nonlinear model eq. (2.1) (native, `nonlinear`)
+    for the nonlinear rows."""
     plant = FourTank(params)
     h_lin = np.array(params.h0_m) if linearize_at == "h0" else plant.equilibrium(params.q0_m3h)
     model = plant.linear_model(ts_s, h_lin)
@@ -139,6 +140,7 @@ def fourtank_design(params: FourTankParams, ts_s: float, linearize_at: str = "h0
         u_max=np.array(params.q_max_m3h),
         tracked=np.eye(2, 4),
         partition=fourtank_partition(model),
+        nonlinear=plant.nonlinear_model(ts_s),
     )
 
 

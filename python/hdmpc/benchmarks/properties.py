@@ -25,6 +25,7 @@ import numpy as np
 
 from ..batched import EngineGroup
 from ..controllers import CONTROLLERS, CentralizedRegulation, Controller, PlantDesign
+from ..controllers.centralized_nmpc import ShootingQp
 from ..metrics import input_activity
 from ..mpc import MpcProblem
 from .fourtank import RunResult
@@ -92,11 +93,11 @@ class Properties:
 
 
 def _optimisation(controller: Controller) -> str:
-    """"QP" for `MpcProblem`s and the Rust regulator's QP; any other program an agent solves is
-    the bargaining game's conic one."""
+    """"QP" for `MpcProblem`s, the Rust regulator's QP and the nonlinear MPC's shooting QP (one per
+    real-time iteration); any other program an agent solves is the bargaining game's conic one."""
     if isinstance(controller, CentralizedRegulation):
         return "QP"
-    kinds = {"QP" if isinstance(p, MpcProblem) else "conic" for p in _programs(controller)}
+    kinds = {"QP" if isinstance(p, (MpcProblem, ShootingQp)) else "conic" for p in _programs(controller)}
     return " + ".join(sorted(kinds))
 
 

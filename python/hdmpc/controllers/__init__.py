@@ -5,6 +5,7 @@ from __future__ import annotations
 from .admm import Admm
 from .bargaining import BargainingGame
 from .base import Controller, ControllerReport, MpcTuning, PlantDesign
+from .centralized_nmpc import CentralizedNmpc
 from .centralized_regulation import CentralizedRegulation
 from .centralized_tracking import CentralizedTracking
 from .cooperative_game import CooperativeGame
@@ -25,15 +26,18 @@ CONTROLLERS: dict[str, type[Controller]] = {
         BargainingGame,
         SerialDmpc,
         Admm,
+        CentralizedNmpc,
     )
 }
-"""Controller classes by CLI name, in the order of Table 2.2. DPC (chapter 3, `hdmpc trucks`) is
+"""Controller classes by CLI name, in the order of Table 2.2 (then ADMM and the nonlinear MPC,
+which the spec does not have). DPC (chapter 3, `hdmpc trucks`) is
 not among them: it is designed from sets and an output-feedback partition, not a `PlantDesign`."""
 
 __all__ = [
     "CONTROLLERS",
     "Admm",
     "BargainingGame",
+    "CentralizedNmpc",
     "CentralizedRegulation",
     "CentralizedTracking",
     "Controller",

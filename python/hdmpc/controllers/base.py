@@ -16,7 +16,7 @@ import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel, Faults, per_agent_sample
-from ..models import LinearModel, PartitionedModel, dare, structured_terminal
+from ..models import LinearModel, NonlinearModel, PartitionedModel, dare, structured_terminal
 from ..mpc import Form, MpcProblem, SolveCounters, SolverKind
 
 
@@ -27,6 +27,11 @@ class PlantDesign:
     `model` is discrete and in deviation variables x − x_op, u − u_op, y − C x_op. Bounds are
     absolute (the four-tank: levels in m, flows in m³/h). `tracked` (n_t × n_x) selects the
     outputs that follow set-points (the four-tank: h1, h2).
+
+    `model` may also be a `NonlinearModel` in absolute units: (x_op, u_op) must then be an
+    equilibrium of it (ValueError naming the residual otherwise), `model` becomes its
+    linearisation there (`NonlinearModel.linearize`), on which every linear scheme runs, and the
+    nonlinear model is kept in `nonlinear` for the nonlinear schemes.
     """
 
     model: LinearModel
@@ -38,14 +43,26 @@ class PlantDesign:
     u_max: FloatArray
     tracked: FloatArray
     partition: Optional[PartitionedModel] = None
+    nonlinear: Optional[NonlinearModel] = None
+    """The nonlinear model `model` linearises (None: the design was given a linear one)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.model, NonlinearModel):
+            self._linearise(self.model)
         nx, nu = self.model.nx, self.model.nu
         for name, n in (("x_op", nx), ("u_op", nu)):
             object.__setattr__(self, name, as_vector(name, getattr(self, name), n))
         for name, n in (("x_min", nx), ("x_max", nx), ("u_min", nu), ("u_max", nu)):
             object.__setattr__(self, name, as_vector(name, getattr(self, name), n, allow_inf=True))
         object.__setattr__(self, "tracked", as_matrix("tracked", self.tracked, cols=nx))
+
+    def _linearise(self, model: NonlinearModel) -> None:
+        if self.nonlinear is not None:
+            raise ValueError("nonlinear: give a NonlinearModel as `model`, not both")
+        x_op, u_op = as_vector("x_op", self.x_op, model.nx), as_vector("u_op", self.u_op, model.nu)
+        model.check_equilibrium(x_op, u_op)
+        object.__setattr__(self, "nonlinear", model)
+        object.__setattr__(self, "model", model.linearize(x_op, u_op))
 
     @property
     def y_op(self) -> FloatArray:
@@ -324,6 +341,8 @@ class Controller(ABC):
     """Free input moves N_c when the caller does not set them (None: all N)."""
     iterative: ClassVar[bool] = False
     """Whether the constructor takes `max_iterations` (the iterative distributed schemes)."""
+    needs_nonlinear_model: ClassVar[bool] = False
+    """Whether the controller needs the design's `nonlinear` model (the nonlinear MPCs)."""
 
     @classmethod
     def default_tuning(cls, horizon: Optional[int] = None) -> MpcTuning:

@@ -5,6 +5,7 @@
 //! m³/h (the ODE divides by 3600 to work in m³/s).
 
 use super::integrate::{dopri45, rk4};
+use super::sensitivity::rk4_sensitivities;
 use crate::error::{ensure_finite, HdmpcError, Result};
 use nalgebra::DMatrix;
 use std::cell::RefCell;
@@ -318,6 +319,84 @@ impl TankRing {
         Ok((0..m).map(|i| alpha[i] + beta[i] * t).collect())
     }
 
+    /// The prediction model of a shooting method from each of `nodes` nodes: one sample of
+    /// `dt` s by RK4 with `step`'s substeps, but with neither pump limits nor rims (an optimiser
+    /// keeps its inputs inside the limits itself, and the clamps have no derivative), and the
+    /// integrator's sensitivities. `h` holds the nodes' levels (nodes × 2M, m), `q` their flows
+    /// (nodes × M, m³/h); returns the next levels (nodes × 2M) and, per node, ∂h⁺/∂h (2M × 2M)
+    /// and ∂h⁺/∂q (2M × M, m per m³/h), row-major, one node after another.
+    pub fn shoot(&self, h: &[f64], q: &[f64], dt: f64) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>)> {
+        let m = self.units();
+        let nodes = h.len() / (2 * m).max(1);
+        if h.len() != nodes * 2 * m || q.len() != nodes * m || nodes == 0 {
+            return Err(HdmpcError::dimension(
+                "h, q",
+                format!("nodes × {} levels and nodes × {m} flows", 2 * m),
+                format!("{} and {}", h.len(), q.len()),
+            ));
+        }
+        ensure_finite("h", h.iter())?;
+        ensure_finite("q", q.iter())?;
+        if !(dt.is_finite() && dt > 0.0 && dt <= MAX_STEP_S) {
+            return Err(HdmpcError::invalid(
+                "dt",
+                format!("a step in (0, {MAX_STEP_S}] s"),
+            ));
+        }
+        let b = self.input_jacobian();
+        let (mut next, mut a_all, mut b_all) = (Vec::new(), Vec::new(), Vec::new());
+        for node in 0..nodes {
+            let qn = &q[node * m..(node + 1) * m];
+            let (x, sx, su) = rk4_sensitivities(
+                |x, dx| self.derivative_into(x, qn, dx),
+                |x, a| self.state_jacobian_into(x, a),
+                &b,
+                &h[node * 2 * m..(node + 1) * 2 * m],
+                dt,
+                self.substeps(dt),
+            );
+            next.extend(x);
+            a_all.extend(sx.transpose().iter());
+            b_all.extend(su.transpose().iter());
+        }
+        Ok((next, a_all, b_all))
+    }
+
+    /// ∂f/∂h (1/s) of `derivative_into` at h: a level clamped there (outside [0, height]) has no
+    /// slope, and one inside drains with slope a √(g / (2h)) / S.
+    fn state_jacobian_into(&self, h: &[f64], a: &mut DMatrix<f64>) {
+        let p = &self.params;
+        let m = self.units();
+        let slope = |tank: usize, outlet: f64| {
+            let level = h[tank];
+            if level <= 0.0 || level > p.height_m[tank] {
+                0.0
+            } else {
+                outlet / p.area_m2 * (p.gravity_m_s2 / (2.0 * level)).sqrt()
+            }
+        };
+        a.fill(0.0);
+        for i in 0..m {
+            let upper = slope(m + i, p.outlet_upper_m2[i]);
+            a[(i, i)] = -slope(i, p.outlet_lower_m2[i]);
+            a[(m + i, m + i)] = -upper;
+            a[(i, m + i)] = upper;
+        }
+    }
+
+    /// ∂f/∂q (m/s per m³/h): constant, the pumps enter linearly.
+    fn input_jacobian(&self) -> DMatrix<f64> {
+        let p = &self.params;
+        let m = self.units();
+        let s = SECONDS_PER_HOUR * p.area_m2;
+        let mut b = DMatrix::zeros(2 * m, m);
+        for i in 0..m {
+            b[(i, i)] = p.gamma[i] / s;
+            b[(m + (i + 1) % m, i)] += (1.0 - p.gamma[i]) / s;
+        }
+        b
+    }
+
     /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 > 0 m.
     pub fn linearize(&self, h0: &[f64]) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
         let m = self.units();
@@ -328,22 +407,9 @@ impl TankRing {
                 "levels > 0 m (the outflow is not differentiable at 0 m)",
             ));
         }
-        let p = &self.params;
-        let slope =
-            |tank: usize, a: f64| a / p.area_m2 * (p.gravity_m_s2 / (2.0 * h0[tank])).sqrt();
         let mut a = DMatrix::zeros(2 * m, 2 * m);
-        let mut b = DMatrix::zeros(2 * m, m);
-        let s = SECONDS_PER_HOUR * p.area_m2;
-        for i in 0..m {
-            let upper = slope(m + i, p.outlet_upper_m2[i]);
-            a[(i, i)] = -slope(i, p.outlet_lower_m2[i]);
-            a[(m + i, m + i)] = -upper;
-            a[(i, m + i)] = upper;
-            b[(i, i)] = p.gamma[i] / s;
-            let next = (i + 1) % m;
-            b[(m + next, i)] += (1.0 - p.gamma[i]) / s;
-        }
-        Ok((a, b))
+        self.state_jacobian_into(h0, &mut a);
+        Ok((a, self.input_jacobian()))
     }
 }
 
@@ -428,6 +494,51 @@ mod tests {
                 assert!(((fp[i] - f0[i]) / 1e-3 - b[(i, j)]).abs() < 1e-12);
             }
         }
+    }
+
+    #[test]
+    fn shoot_is_the_step_inside_the_limits_and_its_sensitivities_are_its_derivatives() {
+        let plant = ring(3, [0.3, 0.4]);
+        let h0 = [0.6, 0.7, 0.8, 0.5, 0.4, 0.9];
+        let q0 = [1.0, 2.0, 1.5];
+        let (next, a, b) = plant.shoot(&h0, &q0, 5.0).unwrap();
+        let (stepped, _) = plant.step_spilling(&h0, &q0, 5.0).unwrap();
+        for i in 0..6 {
+            assert!((next[i] - stepped[i]).abs() < 1e-15);
+        }
+        let (eps_h, eps_q) = (1e-6, 1e-4);
+        for j in 0..6 {
+            let (mut up, mut down) = (h0, h0);
+            up[j] += eps_h;
+            down[j] -= eps_h;
+            let (fu, fd) = (
+                plant.shoot(&up, &q0, 5.0).unwrap().0,
+                plant.shoot(&down, &q0, 5.0).unwrap().0,
+            );
+            for i in 0..6 {
+                assert!(((fu[i] - fd[i]) / (2.0 * eps_h) - a[i * 6 + j]).abs() < 1e-8);
+            }
+        }
+        for j in 0..3 {
+            let (mut up, mut down) = (q0, q0);
+            up[j] += eps_q;
+            down[j] -= eps_q;
+            let (fu, fd) = (
+                plant.shoot(&h0, &up, 5.0).unwrap().0,
+                plant.shoot(&h0, &down, 5.0).unwrap().0,
+            );
+            for i in 0..6 {
+                assert!(((fu[i] - fd[i]) / (2.0 * eps_q) - b[i * 3 + j]).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn shoot_refuses_ragged_nodes() {
+        let plant = ring(2, [0.3, 0.4]);
+        assert!(plant.shoot(&[0.5; 7], &[1.0; 4], 5.0).is_err());
+        assert!(plant.shoot(&[0.5; 8], &[1.0; 3], 5.0).is_err());
+        assert!(plant.shoot(&[0.5; 8], &[f64::NAN; 4], 5.0).is_err());
     }
 
     #[test]

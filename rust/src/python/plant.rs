@@ -1,6 +1,8 @@
 use super::convert::{py_matrix, py_vector, values, IntoPyResult, Mat, Vec1};
 use crate::plant::{TankRing as CoreTankRing, TankRingParams};
-use numpy::PyReadonlyArray1;
+use numpy::{
+    PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 
 /// The tank ring of M units (levels in m in the order L_1..L_M, U_1..U_M; flows in m³/h; s).
@@ -113,6 +115,39 @@ impl TankRing {
     ) -> PyResult<(Vec1<'py>, Vec1<'py>)> {
         let (h, q) = self.inner.steady_state(&values(&lower)).py()?;
         Ok((py_vector(py, &h), py_vector(py, &q)))
+    }
+
+    /// One sample of the prediction model from each node (`h`: nodes × 2M levels, m; `q`:
+    /// nodes × M flows, m³/h) with its sensitivities: (next levels, ∂h⁺/∂h, ∂h⁺/∂q), each
+    /// stacked per node (nodes × 2M, nodes × 2M × 2M, nodes × 2M × M).
+    fn shoot<'py>(
+        &self,
+        py: Python<'py>,
+        h: PyReadonlyArray2<'py, f64>,
+        q: PyReadonlyArray2<'py, f64>,
+        dt: f64,
+    ) -> PyResult<(
+        Mat<'py>,
+        Bound<'py, PyArray3<f64>>,
+        Bound<'py, PyArray3<f64>>,
+    )> {
+        let (nodes, n, m) = (h.shape()[0], h.shape()[1], q.shape()[1]);
+        if q.shape()[0] != nodes {
+            return Err(super::convert::to_py_err(crate::HdmpcError::dimension(
+                "q",
+                format!("{nodes} rows (one per node of h)"),
+                q.shape()[0].to_string(),
+            )));
+        }
+        // Logical (row-major) order whatever the arrays' strides.
+        let flat =
+            |a: &PyReadonlyArray2<'py, f64>| a.as_array().iter().copied().collect::<Vec<f64>>();
+        let (hv, qv) = (flat(&h), flat(&q));
+        let (next, a, b) = py.detach(|| self.inner.shoot(&hv, &qv, dt)).py()?;
+        let next = PyArray1::from_vec(py, next).reshape([nodes, n])?;
+        let a = PyArray1::from_vec(py, a).reshape([nodes, n, n])?;
+        let b = PyArray1::from_vec(py, b).reshape([nodes, n, m])?;
+        Ok((next, a, b))
     }
 
     /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 (m).
