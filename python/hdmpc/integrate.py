@@ -64,7 +64,7 @@ def checked_jacobians(jacobian: Jacobian, x: FloatArray, u: FloatArray, n_out: i
             raise ValueError(f"jacobian: {label}: expected an array of numbers") from exc
         if arr.shape != (n_out, cols):
             raise ValueError(f"jacobian: {label}: expected shape ({n_out}, {cols}), got {arr.shape}")
-        if not np.isfinite(arr).all():
+        if not np.isfinite(arr.sum()):  # as in `checked_vector`
             raise ValueError(f"jacobian: {label}: NaN or inf at x = {x.tolist()}, u = {u.tolist()}")
         parts.append(arr)
     return parts[0], parts[1]

@@ -171,10 +171,7 @@ class NonlinearModel:
 
     def jacobians(self, x: object, u: object) -> tuple[FloatArray, FloatArray]:
         """(∂f/∂x, ∂f/∂u) at (x, u): the user's `jacobian`, or central differences of f."""
-        xv, uv = self._point(x, u)
-        if self.jacobian is not None:
-            return integrate.checked_jacobians(self.jacobian, xv, uv, self.nx)
-        return integrate.central_differences(self._f, xv, uv, self.nx)
+        return self._jacobians(*self._point(x, u))
 
     def step(self, x: object, u: object) -> FloatArray:
         """The state one sample (ts_s s) later, u held."""
@@ -187,8 +184,8 @@ class NonlinearModel:
         """(x⁺, ∂x⁺/∂x, ∂x⁺/∂u) of `step`: the discrete model linearised along a trajectory."""
         xv, uv = self._point(x, u)
         if not self.continuous:
-            return (self._f(xv, uv), *self.jacobians(xv, uv))
-        return integrate.rk4_sensitivities(self._f, self.jacobians, xv, uv, self.ts_s, self.substeps)
+            return (self._f(xv, uv), *self._jacobians(xv, uv))
+        return integrate.rk4_sensitivities(self._f, self._jacobians, xv, uv, self.ts_s, self.substeps)
 
     def shoot(self, x: object, u: object) -> tuple[FloatArray, FloatArray, FloatArray]:
         """`step_sensitivities` from each of K nodes (x: K × n_x, u: K × n_u): the next states
@@ -224,6 +221,11 @@ class NonlinearModel:
 
     def _f(self, x: FloatArray, u: FloatArray) -> FloatArray:
         return integrate.checked_vector("f", self.f, x, u, self.nx)
+
+    def _jacobians(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        if self.jacobian is not None:
+            return integrate.checked_jacobians(self.jacobian, x, u, self.nx)
+        return integrate.central_differences(self._f, x, u, self.nx)
 
     def _point(self, x: object, u: object) -> tuple[FloatArray, FloatArray]:
         return as_vector("x", x, self.nx), as_vector("u", u, self.nu)
