@@ -45,3 +45,39 @@ def random_design(seed: int, agents: int, state_coupling: bool = True, input_cou
     return PlantDesign(model=model, x_op=np.zeros(nx), u_op=np.zeros(nu), x_min=np.full(nx, -x_lim),
                        x_max=np.full(nx, x_lim), u_min=np.full(nu, -1.0), u_max=np.full(nu, 1.0),
                        tracked=tracked, partition=PartitionedModel(model, subs))
+
+
+def measured_design(seed: int, agents: int, integrating: bool = False, strength: float = 0.05) -> PlantDesign:
+    """`random_design` with each agent measuring a random non-empty subset of its states (its
+    tracked first state with probability 3/4) and, with `integrating`, the first agent's first
+    state an integrator (its row of A: 1 on the diagonal, 0 elsewhere; its other states' block
+    rescaled to spectral radius ≤ 0.9), so that the output disturbance model fails there and the
+    input one may not."""
+    base = random_design(seed, agents, strength=strength)
+    rng = np.random.default_rng(seed + 1_000_003)
+    a = base.model.a.copy()
+    part = base.partition
+    assert part is not None
+    if integrating:
+        first, *rest = part.subsystems[0].states
+        a[first, :] = 0.0
+        a[first, first] = 1.0
+        # The rest of the block keeps its modes inside the unit circle (the weights see only x_0).
+        if rest:
+            block = a[np.ix_(rest, rest)]
+            a[np.ix_(rest, rest)] = 0.9 * block / max(0.9, np.abs(np.linalg.eigvals(block)).max())
+    rows, subs = [], []
+    for sub in part.subsystems:
+        states = list(sub.states)
+        keep = [states[0]] if rng.random() < 0.75 else []
+        keep += [s for s in states[1:] if rng.random() < 0.5]
+        if not keep:
+            keep = [states[int(rng.integers(len(states)))]]
+        outputs = tuple(range(len(rows), len(rows) + len(keep)))
+        rows.extend(keep)
+        subs.append(Subsystem(sub.name, sub.states, sub.inputs, outputs))
+    c = np.eye(base.model.nx)[rows]
+    model = LinearModel(a, base.model.b, c, 1.0)
+    return PlantDesign(model=model, x_op=base.x_op, u_op=base.u_op, x_min=base.x_min, x_max=base.x_max,
+                       u_min=base.u_min, u_max=base.u_max, tracked=base.tracked,
+                       partition=PartitionedModel(model, tuple(subs)))

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from hdmpc import FourTankParams
 from hdmpc.benchmarks.fourtank import fourtank_design, run_controller
@@ -30,8 +32,8 @@ def test_rga_pairs_off_diagonal_when_non_minimum_phase_and_diagonal_otherwise():
 
 def test_controller_uses_the_pairing_it_is_given():
     d = design()
-    assert Decentralized(d, MpcTuning()).pairing == {"agent1": (1,), "agent2": (0,)}
-    assert Decentralized(d, MpcTuning(), pairing="partition").pairing == {"agent1": (0,), "agent2": (1,)}
+    assert Decentralized(d, MpcTuning()).pairing == {"agent1": (0,), "agent2": (1,)}  # the partition's
+    assert Decentralized(d, MpcTuning(), pairing="rga").pairing == {"agent1": (1,), "agent2": (0,)}
     explicit = Decentralized(d, MpcTuning(), pairing={"agent1": [0], "agent2": [1]})
     assert explicit.pairing == {"agent1": (0,), "agent2": (1,)}
     # agent1's local input matrix is qb's column on (h1, h3): qb fills h3 only, within ZOH.
@@ -49,6 +51,8 @@ def test_controller_uses_the_pairing_it_is_given():
         ({"agent1": [1], "agent2": [True]}, ValueError, "agent 'agent2': input True"),
         ({"agent1": 1, "agent2": [0]}, TypeError, "agent 'agent1': expected a sequence"),
         ("diagonal", TypeError, "expected 'rga', 'partition' or a mapping"),
+        # qb (input 1) fills tanks 2 and 3, qa (0) tanks 1 and 4: agent1 owns (h1, h3).
+        ({"agent1": [0, 1], "agent2": []}, ValueError, "agent 'agent2' drives no input"),
     ],
 )
 def test_bad_pairings_name_the_agent_and_the_fault(pairing, error, message):
@@ -71,7 +75,8 @@ def test_rga_paired_loop_settles_first_within_the_limits():
     assert dec.t_s <= reg.t_s
     assert dec.J > reg.J
     assert dec.report.fallbacks == 0
-    assert dec.summary()["design"] == {"pairing": {"agent1": [1], "agent2": [0]}, "pairing_rule": "rga"}
+    assert dec.summary()["design"] == {"pairing": {"agent1": [1], "agent2": [0]}, "pairing_rule": "rga",
+                                       "disturbance": {"agent1": "none", "agent2": "none"}}
 
 
 def test_diagonal_pairing_overfills_tank_3():
@@ -91,3 +96,48 @@ def test_diagonal_pairing_overfills_tank_3():
         top, lost = max(top, h[2]), lost + spilled
     assert top == plant.params.height_m[2] > plant.params.h_max_m[2]
     assert lost[2] > 0.01  # m³, i.e. more than 17 cm of the tank's 0.06 m² cross-section
+
+
+def _two_agents(a, b):
+    from hdmpc import LinearModel, PartitionedModel, Subsystem
+    from hdmpc.controllers import PlantDesign
+
+    model = LinearModel(np.asarray(a, float), np.asarray(b, float), np.eye(2), 1.0)
+    subs = (Subsystem("agent1", (0,), (0,), (0,)), Subsystem("agent2", (1,), (1,), (1,)))
+    part = PartitionedModel(model, subs)
+    return PlantDesign(model=model, x_op=np.zeros(2), u_op=np.zeros(2), x_min=np.full(2, -np.inf),
+                       x_max=np.full(2, np.inf), u_min=np.full(2, -1.0), u_max=np.full(2, 1.0),
+                       tracked=np.eye(2), partition=part)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), agents=st.integers(1, 5))
+def test_the_default_pairing_is_the_partitions_on_random_plants(seed, agents):
+    from partitioned_plants import random_design
+
+    d = random_design(seed, agents)
+    ctrl = Decentralized(d, MpcTuning(horizon=4))
+    assert ctrl.pairing_used == "partition"
+    assert ctrl.pairing == {s.name: tuple(s.inputs) for s in d.partition.subsystems}
+
+
+def test_the_rga_refuses_a_near_integrating_plant_and_an_ill_conditioned_one():
+    # The issue's chain: the last agent's mode at 1.0005.
+    with pytest.raises(ValueError, match=r"pairing: the RGA needs a steady-state gain, and A has an "
+                                         r"eigenvalue within 0.0005 of 1"):
+        Decentralized(_two_agents([[0.8, 0.0], [0.1, 1.0005]], np.eye(2)), MpcTuning(), pairing="rga")
+    with pytest.raises(ValueError, match=r"I − A is ill-conditioned \(condition number 4"):
+        Decentralized(_two_agents([[0.5, 1e7], [0.0, 0.5]], np.eye(2)), MpcTuning(), pairing="rga")
+    # The partition's pairing still runs on both.
+    Decentralized(_two_agents([[0.8, 0.0], [0.1, 1.0005]], np.eye(2)), MpcTuning())
+
+
+def test_no_pairing_hands_an_agent_an_input_that_does_not_act_on_its_states():
+    # u1 reaches x0 only through x1; λ11 = −1.67 makes the RGA pick agent1 ← u1.
+    d = _two_agents([[0.5, 0.4], [0.0, 0.5]], [[-0.3, 0.0], [1.0, 1.0]])
+    assert relative_gain_array(steady_state_gain(d))[0, 0] == pytest.approx(-5 / 3)
+    with pytest.raises(ValueError, match=r"pairing: the RGA gives agent 'agent1' input 1, which does not "
+                                         r"act on its own states \[0\]"):
+        Decentralized(d, MpcTuning(), pairing="rga")
+    with pytest.raises(ValueError, match="the explicit pairing gives agent 'agent1' input 1"):
+        Decentralized(d, MpcTuning(), pairing={"agent1": [1], "agent2": [0]})

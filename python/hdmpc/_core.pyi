@@ -78,10 +78,11 @@ class KalmanFilter:
         a: _F,
         b: _F,
         c: _F,
+        b_d: _F,
+        c_d: _F,
         state_noise: float,
         disturbance_noise: float,
         measurement_noise: float,
-        disturbance: bool = True,
     ) -> KalmanFilter: ...
     @property
     def n_states(self) -> int: ...
@@ -187,6 +188,9 @@ class OffsetFreeRegulator:
         tracked: _F,
         x_op: _F,
         u_op: _F,
+        b_d: _F,
+        c_d: _F,
+        tracked_d: _F,
         state_noise: float,
         disturbance_noise: float,
         measurement_noise: float,

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Union
+
 import numpy as np
 
 from . import _core
 from ._validate import FloatArray, as_matrix, as_vector, positive_float
+from .disturbance import DisturbanceModel, no_disturbance
 from .models import LinearModel
 
 
@@ -46,14 +49,13 @@ class KalmanFilter:
 
 
 class OffsetFreeEstimator:
-    """Estimates x and a constant disturbance d of x⁺ = A x + B u + d, y = C x.
+    """Estimates x and a constant disturbance d of x⁺ = A x + B u + B_d d, y = C x + C_d d.
 
-    The disturbance enters every state equation (B_d = I, C_d = 0; Maeder & Morari, CDC 2007,
-    with n_d = n_x). With all states measured, the estimate absorbs any steady plant–model
-    mismatch, which the target calculation then compensates. With `disturbance=False` the
-    filter estimates x only and d̂ is always 0 (no offset removal). Variances in model units
-    (the four-tank: m²): `state_noise` on x, `disturbance_noise` on d per sample,
-    `measurement_noise` on y.
+    `disturbance`: a `disturbance.DisturbanceModel` (`disturbance.choose_disturbance` picks one
+    that fits the plant), or True for a disturbance on every state equation (B_d = I, C_d = 0;
+    Maeder & Morari, CDC 2007, with n_d = n_x; needs every state measured), or False for none
+    (x only, no offset removal). Variances in model units (the four-tank: m²): `state_noise` on
+    x, `disturbance_noise` on d per sample, `measurement_noise` on y.
     """
 
     def __init__(
@@ -62,20 +64,28 @@ class OffsetFreeEstimator:
         state_noise: float = 1e-8,
         disturbance_noise: float = 1e-6,
         measurement_noise: float = 1e-6,
-        disturbance: bool = True,
+        disturbance: Union[bool, DisturbanceModel] = True,
     ) -> None:
+        if isinstance(disturbance, bool):
+            disturbance = (DisturbanceModel("state", np.eye(model.nx), np.zeros((model.ny, model.nx)),
+                                            np.zeros((0, model.nx)))
+                           if disturbance else no_disturbance(model, 0))
+        self.disturbance = disturbance
         self._filter = _core.KalmanFilter.offset_free(
             model.a,
             model.b,
             model.c,
+            as_matrix("disturbance.b_d", disturbance.b_d, rows=model.nx),
+            as_matrix("disturbance.c_d", disturbance.c_d, model.ny, disturbance.nd),
             positive_float("state_noise", state_noise),
             positive_float("disturbance_noise", disturbance_noise),
             positive_float("measurement_noise", measurement_noise),
-            disturbance,
         )
         self.nx = model.nx
-        self.nd = self._filter.n_states - model.nx
+        self.nd = disturbance.nd
         self._zero_d = np.zeros(self.nx)
+        self.d_hat = np.zeros(self.nd)
+        """The last disturbance estimate (n_d)."""
 
     def reset(self, x0: object) -> None:
         """Sets the prior state estimate x0 (disturbance 0)."""
@@ -87,9 +97,17 @@ class OffsetFreeEstimator:
         self._filter.restart()
 
     def correct(self, y: object) -> tuple[FloatArray, FloatArray]:
-        """Measurement update: returns (x̂, d̂); d̂ is zeros without a disturbance model."""
+        """Measurement update: returns (x̂, B_d d̂), the state and the disturbance's additive term
+        of the model (zeros without a disturbance model); d̂ itself is `d_hat`."""
         est = self._filter.correct(np.asarray(y, dtype=np.float64))
-        return est[: self.nx], (est[self.nx :] if self.nd else self._zero_d)
+        if not self.nd:
+            return est, self._zero_d
+        self.d_hat = est[self.nx :]
+        return est[: self.nx], self.disturbance.state_term(self.d_hat)
+
+    def tracked_offset(self) -> FloatArray:
+        """T C_d d̂: what the last disturbance estimate adds to the tracked outputs."""
+        return self.disturbance.tracked_term(self.d_hat)
 
     def predict(self, u: object) -> None:
         self._filter.predict(np.asarray(u, dtype=np.float64))

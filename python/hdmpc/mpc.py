@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from . import _core
 from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from .disturbance import DisturbanceModel
 from .models import LinearModel, dare
 from .plants import FourTank
 
@@ -356,18 +357,25 @@ class ConicProgram:
 
 
 class OffsetFreeRegulator:
-    """The offset-free regulation MPC as one Rust object: steady-state Kalman filter with a
-    disturbance on every state, target calculation (least squares, the closest admissible steady
-    state where that leaves the limits), and `problem`'s QP. `step` is one sample, absolute y and
-    set-points in, absolute u out; `simulate_fourtank` keeps a whole four-tank run in Rust.
+    """The offset-free regulation MPC as one Rust object: steady-state Kalman filter on the model
+    augmented with `disturbance` (`disturbance.choose_disturbance`), target calculation (least
+    squares, the closest admissible steady state where that leaves the limits), and `problem`'s
+    QP. `step` is one sample, absolute y and set-points in, absolute u out; `simulate_fourtank`
+    keeps a whole four-tank run in Rust.
     Variances (state, disturbance, measurement) in the model's units squared."""
 
     def __init__(self, problem: MpcProblem, c: object, tracked: object, x_op: object, u_op: object,
-                 noise: tuple[float, float, float]) -> None:
+                 disturbance: DisturbanceModel, noise: tuple[float, float, float]) -> None:
         nx = problem.model.nx
+        c_ = as_matrix("c", c, cols=nx)
+        tracked_ = as_matrix("tracked", tracked, cols=nx)
+        nd = disturbance.nd
         self._core = _core.OffsetFreeRegulator(
-            problem._qp, as_matrix("c", c, cols=nx), as_matrix("tracked", tracked, cols=nx),
+            problem._qp, c_, tracked_,
             as_vector("x_op", x_op, nx), as_vector("u_op", u_op, problem.model.nu),
+            as_matrix("disturbance.b_d", disturbance.b_d, nx, nd),
+            as_matrix("disturbance.c_d", disturbance.c_d, c_.shape[0], nd),
+            as_matrix("disturbance.tracked_d", disturbance.tracked_d, tracked_.shape[0], nd),
             *(positive_float(name, v) for name, v in zip(("state_noise", "disturbance_noise",
                                                           "measurement_noise"), noise)),
         )

@@ -46,6 +46,14 @@ PUBLISHED_JSON = {
 }
 
 
+ROW_OPTIONS: dict[str, dict[str, object]] = {
+    "decentralized": {"pairing": "rga"},
+}
+"""Constructor options a row of Table 2.2 asks for beyond the defaults: the decentralized row
+pairs by the relative gain array, since pairing is the spec's question there (README, "Pairing
+per row")."""
+
+
 def published_text(name: str) -> str:
     """The spec's J / J_t / t_s of a row, or "-" for a row the spec does not have."""
     pub = PUBLISHED_TABLE_2_2.get(name)
@@ -260,6 +268,7 @@ def run_controller(
             raise ValueError(f"noise_m: expected finite values of shape ({experiment.n_samples}, 4)")
     design = fourtank_design(params, experiment.ts_s, experiment.linearize_at)
     options = {"max_iterations": max_iterations} if cls.iterative and max_iterations else {}
+    options.update(ROW_OPTIONS.get(name, {}))
     controller = cls(design, tuning, **options) if transport is None else \
         transport.build(cls, design, tuning, **options)
     try:

@@ -27,7 +27,7 @@ from ..batched import EngineGroup
 from ..controllers import CONTROLLERS, CentralizedRegulation, Controller, PlantDesign
 from ..metrics import input_activity
 from ..mpc import MpcProblem
-from .fourtank import RunResult
+from .fourtank import ROW_OPTIONS, RunResult
 
 PUBLISHED_TABLE_2_1 = {
     # name: (model, optimality, constraints, stability, optimisation) — spec Table 2.1; the spec
@@ -112,7 +112,8 @@ def measure_properties(run: RunResult, design: PlantDesign) -> Properties:
     """Table 2.1's row for `run` (a nominal benchmark run of one controller on `design`)."""
     cls = CONTROLLERS[run.name]
     tuning = cls.default_tuning(run.horizon)
-    options = {"max_iterations": GAP_ITERATIONS} if cls.iterative else {}
+    options: dict[str, object] = {"max_iterations": GAP_ITERATIONS} if cls.iterative else {}
+    options.update(ROW_OPTIONS.get(run.name, {}))
     controller = cls(design, tuning, **options)
     h, s = np.array(GAP_STATE_M), np.array(GAP_SETPOINT_M)
     u = controller.step(h, s)

@@ -15,21 +15,20 @@ from .base import MpcTuning, PlantDesign
 
 
 class _EstimatingAgent:
-    def __init__(self, design: PlantDesign, tuning: MpcTuning, offset_free: bool) -> None:
+    """`agent`: the agent's name in error messages (None: the centralized controller)."""
+
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, offset_free: bool,
+                 agent: Optional[str] = None) -> None:
         self.design = design
         self.estimator = OffsetFreeEstimator(
-            design.model,
-            tuning.state_noise,
-            tuning.disturbance_noise,
-            tuning.measurement_noise,
-            disturbance=offset_free,
+            design.model, *tuning.noise, disturbance=tuning.disturbance_model(design, offset_free, agent),
         )
         self.plan: Plan | None = None
         self._y_op = design.y_op
         self._r_op = design.tracked @ design.x_op
 
     def estimate(self, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(x̂, d̂) from the measurement (the first one starts the filter)."""
+        """(x̂, B_d d̂) from the measurement (the first one starts the filter)."""
         return self.estimator.correct(y - self._y_op)
 
     def apply(self, plan: Plan) -> FloatArray:
@@ -48,7 +47,8 @@ class _EstimatingAgent:
 class TrackingAgent(_EstimatingAgent):
     """MPC for tracking (Limon, Alvarado, Alamo, Camacho, Automatica 44(9), 2008):
 
-    1. x̂ (and d̂ when offset-free) ← estimator(y)
+    1. x̂ (and d̂ when offset-free) ← estimator(y); the model's additive term is B_d d̂ and the
+       set-points are shifted by what d̂ adds to the tracked outputs (`hdmpc.disturbance`)
     2. plan, (x_s, u_s) ← argmin MPC with the artificial steady state (x_s, u_s) as decision
        variables, the terminal ingredient `terminal` (x_N = x_s by default, or only the cost)
        and, if given, `terminal_set` (rows on (x_N, x_s, u_s), the paper's invariant set for
@@ -59,9 +59,9 @@ class TrackingAgent(_EstimatingAgent):
 
     def __init__(
         self, design: PlantDesign, tuning: MpcTuning, offset_free: bool, terminal: TerminalKind = "equality",
-        terminal_set: Optional[tuple[FloatArray, FloatArray]] = None,
+        terminal_set: Optional[tuple[FloatArray, FloatArray]] = None, agent: Optional[str] = None,
     ) -> None:
-        super().__init__(design, tuning, offset_free)
+        super().__init__(design, tuning, offset_free, agent)
         p = tuning.terminal_weight(design)
         h = design.tracked
         self.problem: MpcProblem = tuning.problem(
@@ -70,6 +70,7 @@ class TrackingAgent(_EstimatingAgent):
         )
 
     def step(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
-        x_hat, d_hat = self.estimate(y)
-        plan = self.problem.solve(x_hat, c=d_hat, y_target=setpoint - self._r_op, c_ss=d_hat)
+        x_hat, c = self.estimate(y)
+        target = setpoint - self._r_op - self.estimator.tracked_offset()
+        plan = self.problem.solve(x_hat, c=c, y_target=target, c_ss=c)
         return self.apply(plan)

@@ -16,6 +16,7 @@ import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel, Faults, per_agent_sample
+from ..disturbance import DISTURBANCE_CHOICES, DisturbanceChoice, DisturbanceModel, choose_disturbance
 from ..models import LinearModel, PartitionedModel, dare, structured_terminal
 from ..mpc import Form, MpcProblem, SolveCounters, SolverKind
 
@@ -146,6 +147,10 @@ class MpcTuning:
     """Estimator: random-walk variance of the disturbance, m² per sample."""
     measurement_noise: float = 1e-6
     """Estimator: measurement noise variance, m²."""
+    disturbance: DisturbanceChoice = "auto"
+    """Offset-free estimators' disturbance model: "auto" (the first of "state", "output", "input"
+    that is detectable and removes offsets in the tracked outputs), one of those, or an explicit
+    pair (B_d, C_d); see `hdmpc.disturbance`."""
 
     def __post_init__(self) -> None:
         if self.form not in ("auto", "condensed", "sparse"):
@@ -156,6 +161,28 @@ class MpcTuning:
         positive_int("horizon", self.horizon)
         positive_float("r_scale", self.r_scale)
         positive_float("offset_weight", self.offset_weight)
+        for name in ("state_noise", "disturbance_noise", "measurement_noise"):
+            positive_float(name, getattr(self, name))
+        d = self.disturbance
+        if isinstance(d, str) and d not in DISTURBANCE_CHOICES:
+            raise ValueError(f"disturbance: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
+                             f"(B_d, C_d), got {d!r}")
+        if not isinstance(d, (str, tuple)) or (isinstance(d, tuple) and len(d) != 2):
+            raise TypeError(f"disturbance: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
+                            f"(B_d, C_d), got {type(d).__name__}")
+
+    @property
+    def noise(self) -> tuple[float, float, float]:
+        """The estimators' variances (state, disturbance, measurement), model units squared."""
+        return (self.state_noise, self.disturbance_noise, self.measurement_noise)
+
+    def disturbance_model(self, design: PlantDesign, offset_free: bool = True,
+                          agent: Optional[str] = None) -> DisturbanceModel:
+        """The estimator's disturbance model for `design` (an agent's, named `agent` in errors,
+        or the whole plant's): `disturbance.choose_disturbance` with this tuning's weights."""
+        q, r = self.weights(design)
+        return choose_disturbance(design.model, design.tracked, self.disturbance, agent, offset_free,
+                                  q, r, self.noise)
 
     def weights(self, design: PlantDesign) -> tuple[FloatArray, FloatArray]:
         nx, nu = design.model.nx, design.model.nu

@@ -2,9 +2,11 @@
 
 Per sample (Maeder & Morari, CDC 2007):
 
-1. (x̂, d̂) ← steady-state Kalman filter on x⁺ = A x + B u + d, d⁺ = d, y = C x
-2. (x_s, u_s) ← x_s = A x_s + B u_s + d̂,  H x_s = s      (square here; least squares otherwise)
-3. plan ← argmin Σ ‖x_k − x_s‖²_Q + ‖u_k − u_s‖²_R + ‖x_N − x_s‖²_P  s.t. x⁺ = A x + B u + d̂,
+1. (x̂, d̂) ← steady-state Kalman filter on x⁺ = A x + B u + B_d d, d⁺ = d, y = C x + C_d d
+   (the tuning's disturbance model, `hdmpc.disturbance`; the four-tank's: B_d = I, C_d = 0)
+2. (x_s, u_s) ← x_s = A x_s + B u_s + B_d d̂,  H x_s = s − T C_d d̂   (square here; least
+   squares otherwise)
+3. plan ← argmin Σ ‖x_k − x_s‖²_Q + ‖u_k − u_s‖²_R + ‖x_N − x_s‖²_P  s.t. x⁺ = A x + B u + B_d d̂,
    pump limits, softened level limits
 4. apply u_0 (the shifted previous plan if the QP fails, counted)
 
@@ -29,9 +31,10 @@ class CentralizedRegulation(Controller):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
         super().__init__(design, tuning, agents=("central",))
+        self.disturbance = tuning.disturbance_model(design)
         self.core = OffsetFreeRegulator(
             tuning.problem(design), design.model.c, design.tracked, design.x_op, design.u_op,
-            (tuning.state_noise, tuning.disturbance_noise, tuning.measurement_noise),
+            self.disturbance, tuning.noise,
         )
 
     def problems(self) -> Sequence[Accounted]:
@@ -42,6 +45,9 @@ class CentralizedRegulation(Controller):
 
     def reset(self) -> None:
         self.core.reset()
+
+    def design_summary(self) -> dict[str, object]:
+        return {"disturbance": self.disturbance.summary()}
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         return self.core.step(y, setpoint)

@@ -13,7 +13,8 @@ makes the set finitely determined (the θ part of the dynamics is the identity).
 rows read G_e (x_N − x_s) + G_θ u_s ≤ g, so they hold for any steady state (x_s, u_s) of the
 QP's steady-state equation: e⁺ = (A − B K) e holds whatever d̂ the equation carries.
 
-Offset removal: the same disturbance estimator as the regulation MPC. d̂ moves the model and the
+Offset removal: the same disturbance estimator as the regulation MPC (the tuning's disturbance
+model, `hdmpc.disturbance`). d̂ moves the model and the
 steady state every sample, so recursive feasibility is not guaranteed as in the paper; a failed
 solve is caught by the counted fallback.
 
@@ -167,4 +168,5 @@ class CentralizedTracking(Controller):
     def design_summary(self) -> dict[str, object]:
         t = self.terminal_set
         return {"terminal_set": {"rows": t.rows, "lambda": t.lam, "iterations": t.iterations,
-                                 "offline_s": t.seconds}}
+                                 "offline_s": t.seconds},
+                "disturbance": self.agent.estimator.disturbance.summary()}

@@ -4,11 +4,18 @@ Each agent runs the MPC for tracking on its own subsystem model, ignoring the co
 the other agents' inputs, with its own measurement and set-point. The agents never use the
 channel.
 
-Pairing: which inputs each agent drives is a design choice, not the partition's. By default it is
-chosen by the relative gain array (Bristol 1966) of the plant's steady-state gain from the inputs
-to the tracked outputs, G = H (I − A)⁻¹ B: each tracked output is paired with one input so that
-every paired relative gain is positive and their sum of distances to 1 is least, and an agent
-drives the inputs paired with its tracked outputs. On the four-tank the diagonal pairing
+Pairing: which inputs each agent drives. By default the partition's, as the user declared them.
+`pairing="rga"` chooses by the relative gain array (Bristol 1966) of the plant's steady-state
+gain from the inputs to the tracked outputs, G = H (I − A)⁻¹ B: each tracked output is paired
+with one input so that every paired relative gain is positive and their sum of distances to 1 is
+least, and an agent drives the inputs paired with its tracked outputs. The RGA needs a
+well-defined G: it refuses a plant with an eigenvalue of A within `RGA_MIN_DISTANCE` of 1 (an
+integrator, or a mode too slow for G to mean anything; for unstable plants G says little about
+the closed loop either) or an I − A whose condition number exceeds `RGA_MAX_CONDITION`. Any
+pairing (the RGA's or explicit) that hands an agent an input without effect on the agent's own
+states is refused: the agent's model could not move it. The four-tank row asks for the RGA
+(pairing is the spec's question there, `benchmarks.fourtank.ROW_OPTIONS`). On the four-tank the
+diagonal pairing
 (h1 with qa) has λ11 = γaγb/(γa + γb − 1) = −0.40 (Johansson, IEEE TCST 8(3), 2000): the RGA
 pairs agent 1 (h1, h3) with qb and agent 2 (h2, h4) with qb's partner qa (λ12 = 1.40). Each
 agent's model is then (A_ii, B_i,paired): with qb, agent 1 sees its pump fill h3, which drains
@@ -39,6 +46,13 @@ Pairing = Mapping[str, Sequence[int]]
 MAX_RGA_SIZE = 8
 """Largest square gain whose pairings are enumerated (8! = 40320 permutations)."""
 
+RGA_MIN_DISTANCE = 1e-3
+"""Smallest |1 − λ| over the eigenvalues λ of A for which the steady-state gain is used: a mode
+with time constant beyond ~1000 samples (the four-tank's slowest: |1 − λ| = 0.020)."""
+RGA_MAX_CONDITION = 1e6
+"""Largest condition number of I − A for which the steady-state gain is used (the four-tank's:
+2.5)."""
+
 
 def relative_gain_array(gain: object) -> FloatArray:
     """Λ = G ∘ (G⁻¹)ᵀ (element-wise) of a square, non-singular steady-state gain G."""
@@ -52,9 +66,35 @@ def relative_gain_array(gain: object) -> FloatArray:
 
 def steady_state_gain(design: PlantDesign) -> FloatArray:
     """G = H (I − A)⁻¹ B: tracked outputs per unit input at steady state (the four-tank: m per
-    m³/h)."""
+    m³/h). Raises ValueError where G is ill-defined (see the module doc)."""
     a, b = design.model.a, design.model.b
-    return design.tracked @ np.linalg.solve(np.eye(design.model.nx) - a, b)
+    eye = np.eye(design.model.nx)
+    closest = float(np.abs(1.0 - np.linalg.eigvals(a)).min())
+    if closest < RGA_MIN_DISTANCE:
+        raise ValueError(
+            f"pairing: the RGA needs a steady-state gain, and A has an eigenvalue within {closest:.3g} "
+            f"of 1 (< {RGA_MIN_DISTANCE}: an integrating or near-integrating mode); use the "
+            f"partition's pairing (default) or an explicit one")
+    cond = float(np.linalg.cond(eye - a))
+    if cond > RGA_MAX_CONDITION:
+        raise ValueError(
+            f"pairing: the RGA needs a steady-state gain, and I − A is ill-conditioned (condition "
+            f"number {cond:.3g} > {RGA_MAX_CONDITION:g}); use the partition's pairing (default) or "
+            f"an explicit one")
+    return design.tracked @ np.linalg.solve(eye - a, b)
+
+
+def check_inputs_act(design: PlantDesign, pairing: Mapping[str, Sequence[int]], rule: str) -> None:
+    """Raises ValueError when `pairing` gives an agent an input that moves none of its states."""
+    part = design.partition
+    assert part is not None
+    for name, inputs in pairing.items():
+        states = list(part.subsystem(name).states)
+        for i in inputs:
+            if not np.any(design.model.b[states, i]):
+                raise ValueError(
+                    f"pairing: {rule} gives agent {name!r} input {i}, which does not act on its own "
+                    f"states {states} (B[states, {i}] = 0); pass another pairing")
 
 
 def rga_pairing(design: PlantDesign) -> dict[str, tuple[int, ...]]:
@@ -83,6 +123,7 @@ def rga_pairing(design: PlantDesign) -> dict[str, tuple[int, ...]]:
         if not outs:
             raise ValueError(f"pairing: agent {sub.name!r} tracks no output; pass an explicit pairing")
         pairing[sub.name] = tuple(sorted(best[i] for i in outs))
+    check_inputs_act(design, pairing, "the RGA")
     return pairing
 
 
@@ -117,22 +158,22 @@ def check_pairing(design: PlantDesign, pairing: object) -> dict[str, tuple[int, 
     missing = [i for i in range(nu) if i not in owner]
     if missing:
         raise ValueError(f"pairing: input {missing[0]} is driven by no agent")
+    check_inputs_act(design, out, "the explicit pairing")
     return out
 
 
 class Decentralized(Controller):
-    """`pairing`: "auto" (default: the RGA's where it applies, i.e. a square gain of at most
-    `MAX_RGA_SIZE` inputs with a pairing of positive relative gains and every agent tracking an
-    output; the partition's otherwise, e.g. for agents with more inputs than tracked outputs),
-    "rga" (`rga_pairing`, an error where it does not apply), "partition" (each agent drives the
-    inputs of its subsystem in the partition) or an explicit mapping agent → input indices.
-    `pairing_used` says which was taken."""
+    """`pairing`: "partition" (default: each agent drives the inputs of its subsystem, as the
+    partition declares them), "rga" (`rga_pairing`, a ValueError where it does not apply) or an
+    explicit mapping agent → input indices. `pairing_used` says which was taken. `offset_free`:
+    each agent estimates a disturbance model of its own (`MpcTuning.disturbance`), which needs
+    its tracked outputs measured; without it the agents estimate their states only."""
 
     name = "decentralized"
 
     def __init__(
         self, design: PlantDesign, tuning: MpcTuning, offset_free: bool = False,
-        pairing: Union[str, Pairing] = "auto",
+        pairing: Union[str, Pairing] = "partition",
     ) -> None:
         part = design.partition
         if part is None:
@@ -141,19 +182,14 @@ class Decentralized(Controller):
         super().__init__(design, tuning, agents=names)
         own = {s.name: tuple(s.inputs) for s in part.subsystems}
         self.pairing_used = pairing if isinstance(pairing, str) else "explicit"
-        if pairing == "auto":
-            try:
-                self.pairing, self.pairing_used = rga_pairing(design), "rga"
-            except ValueError:
-                self.pairing, self.pairing_used = own, "partition"
-        elif pairing == "rga":
+        if pairing == "rga":
             self.pairing = rga_pairing(design)
         elif pairing == "partition":
             self.pairing = own
         else:
             self.pairing = check_pairing(design, pairing)
         self.agents = {
-            n: TrackingAgent(design.local(n, self.pairing[n]), tuning, offset_free, terminal="free")
+            n: TrackingAgent(design.local(n, self.pairing[n]), tuning, offset_free, terminal="free", agent=n)
             for n in names
         }
         self._outputs = {n: list(part.subsystem(n).outputs) for n in names}
@@ -168,7 +204,8 @@ class Decentralized(Controller):
             a.reset()
 
     def design_summary(self) -> dict[str, object]:
-        return {"pairing": {n: list(u) for n, u in self.pairing.items()}, "pairing_rule": self.pairing_used}
+        return {"pairing": {n: list(u) for n, u in self.pairing.items()}, "pairing_rule": self.pairing_used,
+                "disturbance": {n: a.estimator.disturbance.kind for n, a in self.agents.items()}}
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         u = np.empty(self.design.model.nu)

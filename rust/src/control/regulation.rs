@@ -2,8 +2,9 @@
 //!
 //! 1. (x̂, d̂) ← steady-state Kalman filter on the disturbance-augmented model (started at
 //!    x̂ = C⁺ (y − y_op), d̂ = 0 on the first sample)
-//! 2. (x_s, u_s) ← [I − A, −B; H, 0]⁺ [d̂; s − H x_op]   (pseudo-inverse computed once)
-//! 3. plan ← MPC QP with x0 = x̂, references (x_s, u_s), affine term c = d̂
+//! 2. (x_s, u_s) ← [I − A, −B; H, 0]⁺ [B_d d̂; s − H x_op − T C_d d̂]   (pseudo-inverse computed
+//!    once; T C_d d̂ is what the disturbance adds to the tracked outputs)
+//! 3. plan ← MPC QP with x0 = x̂, references (x_s, u_s), affine term c = B_d d̂
 //! 4. apply u_0 (the QP layer substitutes the shifted previous plan if the solve failed);
 //!    tell the filter u_0
 
@@ -22,6 +23,11 @@ pub struct RegulatorDesign {
     pub tracked: DMatrix<f64>,
     pub x_op: DVector<f64>,
     pub u_op: DVector<f64>,
+    /// The disturbance model x⁺ = … + B_d d, y = C x + C_d d (n_x × n_d, n_y × n_d).
+    pub b_d: DMatrix<f64>,
+    pub c_d: DMatrix<f64>,
+    /// What d adds to the tracked outputs (n_r × n_d): T C_d with H = T C.
+    pub tracked_d: DMatrix<f64>,
     /// Variances (state, disturbance, measurement) of the estimator.
     pub noise: [f64; 3],
     pub form: Form,
@@ -45,6 +51,8 @@ pub struct OffsetFreeRegulator {
     y_op: DVector<f64>,
     r_op: DVector<f64>,
     u_op: DVector<f64>,
+    b_d: DMatrix<f64>,
+    tracked_d: DMatrix<f64>,
     target: AdmissibleTarget,
     kalman: SteadyStateKalman,
     solver: QpSolver,
@@ -70,8 +78,17 @@ impl OffsetFreeRegulator {
         ensure_finite("c", design.c.iter())?;
         ensure_vector("x_op", design.x_op.as_slice(), nx)?;
         ensure_vector("u_op", design.u_op.as_slice(), nu)?;
-        let kalman =
-            SteadyStateKalman::offset_free(&spec.a, &spec.b, &design.c, design.noise, true)?;
+        let nd = design.b_d.ncols();
+        ensure_shape("tracked_d", &design.tracked_d, nr, nd)?;
+        ensure_finite("tracked_d", design.tracked_d.iter())?;
+        let kalman = SteadyStateKalman::offset_free(
+            &spec.a,
+            &spec.b,
+            &design.c,
+            &design.b_d,
+            &design.c_d,
+            design.noise,
+        )?;
         let bounds = [
             spec.x_min.clone(),
             spec.x_max.clone(),
@@ -83,6 +100,8 @@ impl OffsetFreeRegulator {
             y_op: &design.c * &design.x_op,
             r_op: &design.tracked * &design.x_op,
             u_op: design.u_op,
+            b_d: design.b_d,
+            tracked_d: design.tracked_d,
             a: spec.a.clone(),
             b: spec.b.clone(),
             target: AdmissibleTarget::new(&spec.a, &spec.b, &design.tracked, &bounds)?,
@@ -121,12 +140,15 @@ impl OffsetFreeRegulator {
         let y_dev: Vec<f64> = y.iter().zip(self.y_op.iter()).map(|(a, b)| a - b).collect();
         let estimate = self.kalman.correct(&y_dev)?.to_vec();
         let (x_hat, d_hat) = estimate.split_at(nx);
+        let d_hat = DVector::from_column_slice(d_hat);
+        let c = &self.b_d * &d_hat;
+        let shift = &self.tracked_d * &d_hat;
         let r: Vec<f64> = setpoint
             .iter()
-            .zip(self.r_op.iter())
-            .map(|(s, r0)| s - r0)
+            .zip(self.r_op.iter().zip(shift.iter()))
+            .map(|(s, (r0, dz))| s - r0 - dz)
             .collect();
-        let (target, outside) = self.target.target(d_hat, &r)?;
+        let (target, outside) = self.target.target(c.as_slice(), &r)?;
         self.stats.targets_outside_bounds += u64::from(outside);
         let p = &mut self.params;
         p.x0.clear();
@@ -136,7 +158,7 @@ impl OffsetFreeRegulator {
         p.u_ref.clear();
         p.u_ref.extend(target.rows(nx, nu).iter());
         p.c.clear();
-        p.c.extend_from_slice(d_hat);
+        p.c.extend_from_slice(c.as_slice());
         let sol = self.solver.solve(&self.params)?;
         self.stats.solves += 1;
         self.stats.iterations += u64::from(sol.iterations);

@@ -58,16 +58,18 @@ impl SteadyStateKalman {
         })
     }
 
-    /// Filter for x⁺ = A x + B u + d, d⁺ = d, y = C x: a disturbance on every state equation
-    /// (B_d = I, C_d = 0; Maeder & Morari, CDC 2007, with n_d = n_x), or none when
-    /// `disturbance` is false. Variances: `state_noise` on x, `disturbance_noise` on d (random
-    /// walk per sample), `measurement_noise` on y.
+    /// Filter for x⁺ = A x + B u + B_d d, d⁺ = d, y = C x + C_d d (n_d = columns of B_d; none
+    /// for n_d = 0). The model is the caller's choice (`hdmpc.disturbance` picks one that is
+    /// detectable, Pannocchia & Rawlings, AIChE J. 49(2), 2003); the four-tank's is B_d = I,
+    /// C_d = 0 (Maeder & Morari, CDC 2007, with n_d = n_x). Variances: `state_noise` on x,
+    /// `disturbance_noise` on d (random walk per sample), `measurement_noise` on y.
     pub fn offset_free(
         a: &DMatrix<f64>,
         b: &DMatrix<f64>,
         c: &DMatrix<f64>,
+        b_d: &DMatrix<f64>,
+        c_d: &DMatrix<f64>,
         noise: [f64; 3],
-        disturbance: bool,
     ) -> Result<Self> {
         ensure_square("a", a)?;
         let [state_noise, disturbance_noise, measurement_noise] = noise;
@@ -81,19 +83,22 @@ impl SteadyStateKalman {
             }
         }
         let nx = a.nrows();
-        let nd = if disturbance { nx } else { 0 };
+        let nd = b_d.ncols();
         let (nu, ny) = (b.ncols(), c.nrows());
         ensure_shape("b", b, nx, nu)?;
         ensure_shape("c", c, ny, nx)?;
+        ensure_shape("b_d", b_d, nx, nd)?;
+        ensure_shape("c_d", c_d, ny, nd)?;
+        ensure_finite("b_d", b_d.iter())?;
+        ensure_finite("c_d", c_d.iter())?;
         let mut aa = DMatrix::identity(nx + nd, nx + nd);
         aa.view_mut((0, 0), (nx, nx)).copy_from(a);
-        for i in 0..nd {
-            aa[(i, nx + i)] = 1.0;
-        }
+        aa.view_mut((0, nx), (nx, nd)).copy_from(b_d);
         let mut ba = DMatrix::zeros(nx + nd, nu);
         ba.view_mut((0, 0), (nx, nu)).copy_from(b);
         let mut ca = DMatrix::zeros(ny, nx + nd);
         ca.view_mut((0, 0), (ny, nx)).copy_from(c);
+        ca.view_mut((0, nx), (ny, nd)).copy_from(c_d);
         let w = DMatrix::from_diagonal(&DVector::from_iterator(
             nx + nd,
             (0..nx + nd).map(|i| {
@@ -201,6 +206,28 @@ mod tests {
         }
         let est = kf.correct(&[x]).unwrap();
         assert!((est[1] - d).abs() < 1e-6, "{est:?}");
+    }
+
+    #[test]
+    fn an_output_disturbance_model_recovers_a_measurement_offset() {
+        // Two states, the second unmeasured; y = x1 + d with d = 0.3 (B_d = 0, C_d = 1).
+        let a = DMatrix::from_row_slice(2, 2, &[0.8, 0.1, 0.0, 0.5]);
+        let b = DMatrix::from_row_slice(2, 1, &[1.0, 0.5]);
+        let c = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+        let (b_d, c_d) = (DMatrix::zeros(2, 1), DMatrix::from_element(1, 1, 1.0));
+        let mut kf =
+            SteadyStateKalman::offset_free(&a, &b, &c, &b_d, &c_d, [1e-6, 1e-4, 1e-4]).unwrap();
+        assert_eq!(kf.n_states(), 3);
+        let mut x = DVector::from_row_slice(&[0.2, -0.1]);
+        for k in 0..400 {
+            let u = [0.1 * (k % 7) as f64];
+            kf.correct(&[x[0] + 0.3]).unwrap();
+            kf.predict(&u).unwrap();
+            x = &a * &x + &b * u[0];
+        }
+        let est = kf.correct(&[x[0] + 0.3]).unwrap();
+        assert!((est[2] - 0.3).abs() < 1e-6, "{est:?}");
+        assert!((est[1] - x[1]).abs() < 1e-6, "{est:?}");
     }
 
     #[test]

@@ -7,8 +7,9 @@ use crate::sim::simulate_fourtank;
 use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-/// Offset-free regulation MPC whose whole sample runs in Rust: Kalman filter on the
-/// disturbance-augmented model, steady-state target, QP (the one described by `qp`).
+/// Offset-free regulation MPC whose whole sample runs in Rust: Kalman filter on the model
+/// augmented with the disturbance model (B_d, C_d; `tracked_d` = what d adds to the tracked
+/// outputs), steady-state target, QP (the one described by `qp`).
 #[pyclass(module = "hdmpc._core")]
 pub struct OffsetFreeRegulator {
     inner: CoreRegulator,
@@ -17,7 +18,7 @@ pub struct OffsetFreeRegulator {
 #[pymethods]
 impl OffsetFreeRegulator {
     #[new]
-    #[pyo3(signature = (qp, c, tracked, x_op, u_op, state_noise, disturbance_noise, measurement_noise))]
+    #[pyo3(signature = (qp, c, tracked, x_op, u_op, b_d, c_d, tracked_d, state_noise, disturbance_noise, measurement_noise))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         qp: PyRef<'_, MpcQp>,
@@ -25,6 +26,9 @@ impl OffsetFreeRegulator {
         tracked: PyReadonlyArray2<'_, f64>,
         x_op: PyReadonlyArray1<'_, f64>,
         u_op: PyReadonlyArray1<'_, f64>,
+        b_d: PyReadonlyArray2<'_, f64>,
+        c_d: PyReadonlyArray2<'_, f64>,
+        tracked_d: PyReadonlyArray2<'_, f64>,
         state_noise: f64,
         disturbance_noise: f64,
         measurement_noise: f64,
@@ -35,6 +39,9 @@ impl OffsetFreeRegulator {
             tracked: matrix(&tracked),
             x_op: vector(&x_op),
             u_op: vector(&u_op),
+            b_d: matrix(&b_d),
+            c_d: matrix(&c_d),
+            tracked_d: matrix(&tracked_d),
             noise: [state_noise, disturbance_noise, measurement_noise],
             form: qp.form,
             options: qp.options.clone(),

@@ -25,26 +25,28 @@ impl KalmanFilter {
         Ok(Self { inner })
     }
 
-    /// Filter for x⁺ = A x + B u + d, d⁺ = d, y = C x (a disturbance on every state), or for
-    /// x alone when `disturbance` is false; the arguments are the three noise variances.
+    /// Filter for x⁺ = A x + B u + B_d d, d⁺ = d, y = C x + C_d d (for x alone when B_d has no
+    /// columns); the last arguments are the three noise variances.
     #[staticmethod]
-    #[pyo3(signature = (a, b, c, state_noise, disturbance_noise, measurement_noise, disturbance=true))]
+    #[allow(clippy::too_many_arguments)]
     fn offset_free(
         a: PyReadonlyArray2<'_, f64>,
         b: PyReadonlyArray2<'_, f64>,
         c: PyReadonlyArray2<'_, f64>,
+        b_d: PyReadonlyArray2<'_, f64>,
+        c_d: PyReadonlyArray2<'_, f64>,
         state_noise: f64,
         disturbance_noise: f64,
         measurement_noise: f64,
-        disturbance: bool,
     ) -> PyResult<Self> {
         let noise = [state_noise, disturbance_noise, measurement_noise];
         let inner = SteadyStateKalman::offset_free(
             &matrix(&a),
             &matrix(&b),
             &matrix(&c),
+            &matrix(&b_d),
+            &matrix(&c_d),
             noise,
-            disturbance,
         )
         .py()?;
         Ok(Self { inner })

@@ -78,6 +78,10 @@ pub fn fourtank_regulator(
         tracked: DMatrix::identity(2, 4),
         x_op: DVector::from_row_slice(&H0_M),
         u_op: DVector::from_row_slice(&Q0_M3H),
+        // Every level measured: a disturbance on every state (B_d = I, C_d = 0).
+        b_d: DMatrix::identity(4, 4),
+        c_d: DMatrix::zeros(4, 4),
+        tracked_d: DMatrix::zeros(2, 4),
         noise: [1e-8, 1e-6, 1e-6],
         form,
         options,

@@ -1,0 +1,232 @@
+"""Disturbance models that fit the plant (issue 18): the choice, its errors, partial measurements
+on the centralized and decentralized controllers."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from partitioned_plants import measured_design
+
+from hdmpc import FourTankParams, LinearModel
+from hdmpc.benchmarks.fourtank import fourtank_design
+from hdmpc.controllers import (
+    CentralizedRegulation,
+    CentralizedTracking,
+    Decentralized,
+    MpcTuning,
+    PlantDesign,
+)
+from hdmpc.disturbance import choose_disturbance
+from hdmpc.estimators import OffsetFreeEstimator
+
+
+def _design(a, b, c, tracked, u_lim=1.0) -> PlantDesign:
+    model = LinearModel(np.atleast_2d(a), np.atleast_2d(b), np.atleast_2d(c), 1.0)
+    nx, nu = model.nx, model.nu
+    return PlantDesign(model=model, x_op=np.zeros(nx), u_op=np.zeros(nu), x_min=np.full(nx, -np.inf),
+                       x_max=np.full(nx, np.inf), u_min=np.full(nu, -u_lim), u_max=np.full(nu, u_lim),
+                       tracked=np.atleast_2d(tracked))
+
+
+def test_the_fourtank_keeps_a_disturbance_on_every_state():
+    d = fourtank_design(FourTankParams(), 5.0)
+    model = MpcTuning().disturbance_model(d)
+    assert model.kind == "state" and model.nd == 4
+    np.testing.assert_array_equal(model.b_d, np.eye(4))
+    assert not model.c_d.any() and not model.tracked_d.any()
+
+
+def test_a_stable_plant_measured_in_part_gets_output_disturbances():
+    # Two tanks in series, only the lower one measured and tracked.
+    d = _design([[0.9, 0.0], [0.1, 0.8]], [[0.5], [0.0]], [[0.0, 1.0]], [[0.0, 1.0]])
+    model = MpcTuning().disturbance_model(d)
+    assert model.kind == "output" and model.nd == 1
+    np.testing.assert_array_equal(model.tracked_d, [[1.0]])
+
+
+def test_an_integrator_measured_by_position_gets_input_disturbances():
+    # A mass: position measured and tracked, force input; A has a double eigenvalue at 1.
+    d = _design([[1.0, 1.0], [0.0, 1.0]], [[0.5], [1.0]], [[1.0, 0.0]], [[1.0, 0.0]])
+    model = MpcTuning().disturbance_model(d)
+    assert model.kind == "input"
+    with pytest.raises(ValueError, match=r"centralized: the disturbance model fails \('output': rank"):
+        MpcTuning(disturbance="output").disturbance_model(d)
+
+
+def test_the_errors_name_the_agent_the_condition_and_the_choices():
+    # The second state integrates and is not measured: (A, C) is not detectable.
+    d = _design([[0.5, 0.0], [0.0, 1.0]], [[1.0], [1.0]], [[1.0, 0.0]], [[1.0, 0.0]])
+    with pytest.raises(ValueError, match=r"agent 'area2': \(A, C\) is not detectable: the mode λ = 1"):
+        choose_disturbance(d.model, d.tracked, agent="area2")
+    # Tracking an unmeasured state: no model makes it offset-free.
+    d = _design([[0.5, 0.0], [0.1, 0.6]], [[1.0], [0.0]], [[1.0, 0.0]], [[0.0, 1.0]])
+    with pytest.raises(ValueError, match="centralized: tracked output 0 is not a combination of the"):
+        CentralizedRegulation(d, MpcTuning())
+    # An integrator and two stable states, two measured, one input: 'state' has too many
+    # disturbances, 'output' cannot see the integrator's, 'input' (n_d = 1 < n_y = 2) leaves an
+    # offset (measured by hand: −0.082 for a disturbance of 0.05 on the second state).
+    d = _design(np.diag([1.0, 0.5, 0.6]), [[1.0], [1.0], [1.0]], np.eye(2, 3), [[1.0, 0.0, 0.0]])
+    with pytest.raises(ValueError) as err:
+        CentralizedRegulation(d, MpcTuning(disturbance="auto"))
+    text = str(err.value)
+    assert text.startswith("centralized: no disturbance model passes ('state'")
+    assert "'output': rank" in text and "'input': n_d = 1 < n_y = 2 and a steady innovation" in text
+    assert "choices: 'auto', 'state'" in text
+
+
+def test_an_explicit_pair_is_checked_and_used():
+    d = _design([[0.9, 0.0], [0.1, 0.8]], [[0.5], [0.0]], [[0.0, 1.0]], [[0.0, 1.0]])
+    model = MpcTuning(disturbance=([[0.0], [1.0]], [[0.0]])).disturbance_model(d)
+    assert model.kind == "explicit"
+    with pytest.raises(ValueError, match=r"disturbance\[1\] \(C_d\): expected shape"):
+        MpcTuning(disturbance=([[0.0], [1.0]], [[0.0, 1.0]])).disturbance_model(d)
+    with pytest.raises(ValueError, match="n_d = 2 > n_y = 1"):
+        MpcTuning(disturbance=(np.eye(2), np.zeros((1, 2)))).disturbance_model(d)
+    with pytest.raises(ValueError, match="disturbance: expected one of auto, state, output, input"):
+        MpcTuning(disturbance="states")
+    with pytest.raises(TypeError, match="disturbance: expected one of"):
+        MpcTuning(disturbance=[1.0])  # type: ignore[arg-type]
+
+
+def test_the_estimator_with_an_output_model_recovers_a_sensor_offset():
+    model = LinearModel([[0.9, 0.0], [0.1, 0.8]], [[0.5], [0.0]], [[0.0, 1.0]], 1.0)
+    dist = choose_disturbance(model, [[0.0, 1.0]], "output")
+    est = OffsetFreeEstimator(model, disturbance=dist)
+    x = np.array([0.3, -0.2])
+    for k in range(400):
+        est.correct(model.c @ x + 0.05)
+        u = np.array([0.2 * np.sin(k / 9)])
+        est.predict(u)
+        x = model.a @ x + model.b @ u
+    x_hat, c = est.correct(model.c @ x + 0.05)
+    assert est.d_hat == pytest.approx([0.05], abs=1e-6)
+    np.testing.assert_array_equal(c, [0.0, 0.0])  # B_d = 0
+    assert est.tracked_offset() == pytest.approx([0.05], abs=1e-6)
+    np.testing.assert_allclose(x_hat, x, atol=1e-5)
+
+
+# -- hypothesis: random partitioned plants with random measured subsets --------------------------
+
+def _pbh_detectable(a: np.ndarray, c: np.ndarray) -> bool:
+    """The oracle: PBH on every mode with |λ| ≥ 1 (independent of hdmpc.disturbance)."""
+    n = a.shape[0]
+    for lam in np.linalg.eigvals(a):
+        if abs(lam) >= 1 - 1e-9:
+            s = np.linalg.svd(np.vstack([lam * np.eye(n) - a, c]), compute_uv=False)
+            if s[-1] <= 1e-7 * max(1.0, s[0]):
+                return False
+    return True
+
+
+def _square_model_fits(model: LinearModel, tracked: np.ndarray) -> bool:
+    """Whether some n_d = n_y choice of the three is detectable (augmented PBH) with the tracked
+    outputs measured: then Lemma 1.10 makes it offset-free, and the choice must not be refused."""
+    nx, ny, nu = model.nx, model.ny, model.nu
+    t = tracked @ np.linalg.pinv(model.c)
+    if np.abs(t @ model.c - tracked).max() > 1e-9:
+        return False
+    pairs = [(np.zeros((nx, ny)), np.eye(ny))]
+    if nx == ny:
+        pairs.append((np.eye(nx), np.zeros((ny, nx))))
+    if nu == ny:
+        pairs.append((model.b, np.zeros((ny, nu))))
+    for b_d, c_d in pairs:
+        nd = b_d.shape[1]
+        aa = np.block([[model.a, b_d], [np.zeros((nd, nx)), np.eye(nd)]])
+        if _pbh_detectable(aa, np.hstack([model.c, c_d])):
+            return True
+    return False
+
+
+def _closed_loop(controller, design: PlantDesign, delta: np.ndarray, r: np.ndarray, steps: int) -> np.ndarray:
+    """Tracked outputs after `steps` samples on the plant with a constant input disturbance δ."""
+    m = design.model
+    x = np.zeros(m.nx)
+    for _ in range(steps):
+        u = controller.step(m.c @ x, r)
+        x = m.a @ x + m.b @ (u + delta)
+    return design.tracked @ x
+
+
+def _reachable(design: PlantDesign, delta: np.ndarray, r: np.ndarray) -> bool:
+    """Whether the plant has a steady state with H x = r under δ, its inputs well inside the box."""
+    m = design.model
+    nx, nu = m.nx, m.nu
+    lhs = np.block([[np.eye(nx) - m.a, -m.b], [design.tracked, np.zeros((len(r), nu))]])
+    z = np.linalg.lstsq(lhs, np.concatenate([m.b @ delta, r]), rcond=None)[0]
+    ok = np.abs(lhs @ z - np.concatenate([m.b @ delta, r])).max() < 1e-9
+    return bool(ok and np.abs(z[nx:]).max() < 0.8 and np.abs(z[:nx]).max() < 50)
+
+
+def _builds_or_names(build, model: LinearModel, tracked: np.ndarray, who: str):
+    """The controller, or None after checking that the refusal names `who` and is justified."""
+    try:
+        return build()
+    except ValueError as exc:
+        assert str(exc).startswith(who), exc
+        assert any(w in str(exc) for w in ("detectable", "disturbance model", "tracked output")), exc
+        assert not _square_model_fits(model, tracked), f"refused a plant with a fitting model: {exc}"
+        return None
+
+
+PLANTS = st.tuples(st.integers(0, 10_000), st.integers(1, 3), st.booleans())
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(PLANTS)
+def test_centralized_regulation_builds_or_names_the_reason_and_removes_offsets(draw):
+    seed, agents, integrating = draw
+    design = measured_design(seed, agents, integrating)
+    rng = np.random.default_rng(seed)
+    delta = rng.uniform(-0.05, 0.05, design.model.nu)
+    r = rng.uniform(-0.1, 0.1, design.tracked.shape[0])
+    ctrl = _builds_or_names(lambda: CentralizedRegulation(design, MpcTuning(horizon=8)), design.model,
+                            design.tracked, "centralized")
+    if ctrl is None:
+        return
+    assume(_reachable(design, delta, r))
+    np.testing.assert_allclose(_closed_loop(ctrl, design, delta, r, 400), r, atol=1e-4)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(PLANTS, st.booleans())
+def test_decentralized_agents_build_or_name_the_reason_and_remove_offsets(draw, offset_free):
+    seed, agents, integrating = draw
+    design = measured_design(seed, agents, integrating, strength=0.02)
+    part = design.partition
+    built = None
+    try:
+        built = Decentralized(design, MpcTuning(horizon=8), offset_free=offset_free)
+    except ValueError as exc:
+        name = str(exc).split(":")[0]
+        assert name.startswith("agent '"), exc
+        local = design.local(name.split("'")[1])
+        if offset_free:
+            assert not _square_model_fits(local.model, local.tracked), exc
+        else:
+            assert not _pbh_detectable(local.model.a, local.model.c), exc
+    locals_ = [design.local(s.name).model for s in part.subsystems]
+    trackeds = [design.local(s.name).tracked for s in part.subsystems]
+    if offset_free and all(_square_model_fits(m, t) for m, t in zip(locals_, trackeds)):
+        assert built is not None
+    if not offset_free and all(_pbh_detectable(m.a, m.c) for m in locals_):
+        assert built is not None
+    if built is None or not offset_free:
+        return
+    rng = np.random.default_rng(seed)
+    delta = rng.uniform(-0.05, 0.05, design.model.nu)
+    r = rng.uniform(-0.1, 0.1, design.tracked.shape[0])
+    assume(_reachable(design, delta, r))
+    y = _closed_loop(built, design, delta, r, 600)
+    np.testing.assert_allclose(y, r, atol=1e-4)
+
+
+def test_the_tracking_mpc_removes_an_offset_measuring_part_of_the_state():
+    # Three stable states, the first and last measured, the last tracked; an input disturbance.
+    a = [[0.8, 0.1, 0.0], [0.0, 0.7, 0.2], [0.1, 0.0, 0.9]]
+    b = [[0.5, 0.0], [0.2, 0.4], [0.0, 0.3]]
+    d = _design(a, b, [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], [[0.0, 0.0, 1.0]])
+    ctrl = CentralizedTracking(d, MpcTuning(horizon=8))
+    assert ctrl.design_summary()["disturbance"] == {"kind": "output", "n_d": 2}
+    y = _closed_loop(ctrl, d, np.array([0.05, -0.03]), np.array([0.2]), 300)
+    np.testing.assert_allclose(y, [0.2], atol=1e-5)
