@@ -140,6 +140,7 @@ def test_cli_draws_figures(tmp_path, run_cli):
         (["fourtank", "--noise", "x"], "--noise: expected a standard deviation ≥ 0 m"),
         (["fourtank", "--mismatch", "1"], "--mismatch: expected a fraction F with 0 ≤ F < 1"),
         (["fourtank", "--mismatch", "nan"], "--mismatch: expected a fraction F with 0 ≤ F < 1"),
+        (["fourtank", "--estimator-noise", "0"], "--estimator-noise: expected a standard deviation > 0 m"),
         (["fourtank", "--seeds", "0"], "--seeds: expected an integer ≥ 1"),
         (["fourtank", "--seed", "-1"], "--seed: expected an integer ≥ 0"),
         (["fourtank", "--seed", "1", "--seeds", "2"], "not allowed with argument"),

@@ -81,15 +81,60 @@ def test_cli_montecarlo_writes_stats_and_the_box_plot(tmp_path, run_cli):
     docs = [json.loads((tmp_path / d / "results.json").read_text()) for d in ("a", "b")]
     assert docs[0]["controllers"] == docs[1]["controllers"]
     assert docs[0]["montecarlo"] == {"noise_m": 0.005, "mismatch": 0.05, "seeds": [0, 1],
-                                     "message_loss": 0.0, "outages": []}
+                                     "message_loss": 0.0, "outages": [], "estimator_noise_m": None}
     assert not (tmp_path / "b" / "montecarlo.png").exists()
 
 
-def test_cli_one_seed(tmp_path, run_cli):
+def test_cli_one_seed_keeps_the_outputs_of_a_run(tmp_path, run_cli):
     proc = run_cli("fourtank", "--controllers", "decentralized", "--seed", "3", "--jobs", "1",
                    "--out", str(tmp_path), "--no-plots")
     assert proc.returncode == 0, proc.stderr
-    row = json.loads((tmp_path / "results.json").read_text())["controllers"]["decentralized"]
-    assert row["seeds"] == [3] and row["J_std"] == 0.0
-    # No noise and no mismatch: the nominal run.
-    assert row["J_runs"] == [run_controller("decentralized").J]
+    doc = json.loads((tmp_path / "results.json").read_text())
+    row = doc["controllers"]["decentralized"]
+    assert row["seed"] == 3 and doc["seed"] == 3 and doc["montecarlo"]["seeds"] == [3]
+    # No noise and no mismatch: the nominal run, with its CSV and full row.
+    assert row["J"] == run_controller("decentralized").J
+    assert (tmp_path / "decentralized.csv").exists() and "floats" in row and "design" in row
+    assert "seed 3" in proc.stdout
+
+
+def test_cli_one_noisy_seed_is_that_seeds_run_with_its_outputs(tmp_path, run_cli):
+    proc = run_cli("fourtank", "--controllers", "centralized-regulation", "--noise", "0.005", "--mismatch",
+                   "0.05", "--seed", "1", "--out", str(tmp_path), "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "results.json").read_text())
+    row = doc["controllers"]["centralized-regulation"]
+    mc = MonteCarlo(noise_m=0.005, mismatch=0.05, seeds=(1,))
+    expected = run_montecarlo(["centralized-regulation"], mc).row("centralized-regulation")
+    assert row["seed"] == 1 and row["J"] == expected["J_runs"][0] and row["t_s"] == expected["t_s_runs"][0]
+    assert doc["simulated_plant"]["gamma"] != doc["plant"]["gamma"]
+    csv = np.loadtxt(tmp_path / "centralized-regulation.csv", delimiter=",", skiprows=1)
+    assert csv.shape == (2400, 9)
+
+
+OFFSET_FREE_CENTRALIZED = ("centralized-tracking", "centralized-regulation")
+
+
+def test_estimators_tuned_to_the_declared_noise_keep_the_nominal_quality():
+    """σ = 5 mm, 5 % mismatch: the estimators assume V = σ² (W_d scaled, `MpcTuning.for_sensor_noise`),
+    and the offset-free centralized rows stay within 1.3× their nominal J and settle (issue 18)."""
+    mc = MonteCarlo(noise_m=0.005, mismatch=0.05, seeds=(0, 1, 2))
+    result = run_montecarlo(OFFSET_FREE_CENTRALIZED, mc)
+    for name in OFFSET_FREE_CENTRALIZED:
+        nominal = run_controller(name).J
+        row = result.row(name)
+        assert max(row["J_runs"]) <= 1.3 * nominal, (name, row["J_runs"], nominal)
+        assert max(row["t_s_runs"]) <= 4000.0, (name, row["t_s_runs"])
+
+
+def test_the_estimators_keep_the_nominal_tuning_without_noise_and_take_an_override():
+    from hdmpc.controllers import MpcTuning
+
+    base = MpcTuning()
+    assert MonteCarlo(mismatch=0.05).tuning(base) == base
+    noisy = MonteCarlo(noise_m=0.005).tuning(base)
+    assert noisy.measurement_noise == pytest.approx(2.5e-5) and noisy.disturbance_noise == pytest.approx(4e-8)
+    own = MonteCarlo(noise_m=0.005, estimator_noise_m=0.001).tuning(base)
+    assert own.measurement_noise == pytest.approx(1e-6) and own.disturbance_noise == pytest.approx(1e-6)
+    with pytest.raises(ValueError, match="estimator_noise_m"):
+        MonteCarlo(estimator_noise_m=0.0)

@@ -1,7 +1,8 @@
 """The `hdmpc` command line.
 
     hdmpc fourtank [--controllers NAME[,NAME...]] [--out DIR] [--horizon N] [--max-iterations K]
-                   [--no-plots] [--noise SIGMA] [--mismatch F] [--seed S | --seeds K] [--jobs J]
+                   [--no-plots] [--noise SIGMA] [--mismatch F] [--estimator-noise SIGMA]
+                   [--seed S | --seeds K] [--jobs J]
     hdmpc fourtank ... [--message-loss P] [--agent-outage NAME:T0:T1]...
     hdmpc fourtank ... [--backend inprocess|ray] [--workers W] [--ray-address ADDRESS]
     hdmpc faults [--loss P[,P...]] [--controllers ...] [--seeds K] [--agent-outage NAME:T0:T1]...
@@ -11,8 +12,9 @@
                 [--backend ...] [--workers W] [--ray-address ADDRESS]
     hdmpc trucks [--trucks M] [--samples S] [--out DIR] [--no-plots]
 
-Any of --noise, --mismatch, --seed, --seeds makes `hdmpc fourtank` a Monte-Carlo run (one run per
-controller and seed; --jobs processes, default the number of cores). Sweeps (Monte-Carlo
+--seeds K makes `hdmpc fourtank` a Monte-Carlo run (one run per controller and seed; --jobs
+processes, default the number of cores); --noise, --mismatch, --estimator-noise or --seed without
+it is one run per controller with seed S (default 0) that keeps every output of a nominal run. Sweeps (Monte-Carlo
 runs, `hdmpc faults`, `hdmpc scale`) run on the local pool or, with --backend ray, as Ray tasks
 (`engines`): --workers runs at once, --ray-address joins an existing cluster. The rule for
 --backend ray --workers W: a command with two or more runs to sweep puts the runs on W Ray
@@ -75,12 +77,19 @@ def _parser() -> argparse.ArgumentParser:
                     help="iteration limit of the iterative distributed schemes (default: theirs)")
     ft.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     mc = ft.add_argument_group("Monte-Carlo runs (any of these switches the mode on)")
-    mc.add_argument("--noise", default=None, help="σ of white Gaussian noise on the measured levels, m")
+    mc.add_argument("--noise", default=None, help="σ of white Gaussian noise on the measured levels, m "
+                                                  "(the estimators then assume it: V = σ²)")
+    mc.add_argument("--estimator-noise", default=None, metavar="SIGMA",
+                    help="σ the estimators assume, m (default: --noise's; V = σ², disturbance "
+                         "variance 1e-12 m⁴ / V)")
     mc.add_argument("--mismatch", default=None,
                     help="each a_i and γ of the simulated plant scaled by U[1 − F, 1 + F], 0 ≤ F < 1")
     seeds = mc.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", default=None, help="one run per controller with seed S ≥ 0")
-    seeds.add_argument("--seeds", default=None, help="K runs per controller, seeds 0..K−1")
+    seeds.add_argument("--seed", default=None,
+                       help="one run per controller with seed S ≥ 0 (default 0), with every output of "
+                            "a nominal run")
+    seeds.add_argument("--seeds", default=None, help="K runs per controller, seeds 0..K−1: the "
+                                                     "Monte-Carlo table")
     _engine_options(mc, "the Monte-Carlo runs", "the number of cores", jobs=True)
     faults = ft.add_argument_group("faults in the agents' channel")
     _fault_options(faults)
@@ -278,9 +287,11 @@ def _montecarlo(args: argparse.Namespace) -> Optional[MonteCarlo]:
     """The Monte-Carlo set-up the arguments ask for, or None for the nominal run."""
     from .benchmarks.fourtank import MonteCarlo
 
-    if all(getattr(args, k) is None for k in ("noise", "mismatch", "seed", "seeds")):
+    if all(getattr(args, k) is None for k in ("noise", "mismatch", "seed", "seeds", "estimator_noise")):
         return None
     noise = _number("--noise", args.noise, "a standard deviation ≥ 0 m", lambda v: v >= 0)
+    estimator = None if args.estimator_noise is None else _number(
+        "--estimator-noise", args.estimator_noise, "a standard deviation > 0 m", lambda v: v > 0)
     mismatch = _number("--mismatch", args.mismatch, "a fraction F with 0 ≤ F < 1", lambda v: 0 <= v < 1)
     if args.seed is not None:
         seeds: tuple[int, ...] = (_seed(args.seed),)
@@ -288,7 +299,7 @@ def _montecarlo(args: argparse.Namespace) -> Optional[MonteCarlo]:
         k = _count("--seeds", args.seeds, MAX_SEEDS) or 1
         seeds = tuple(range(k))
     loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
-    return MonteCarlo(noise, mismatch, seeds, loss, _outages(args.agent_outage))
+    return MonteCarlo(noise, mismatch, seeds, loss, _outages(args.agent_outage), estimator)
 
 
 def _writable_folder(path: str) -> str:
@@ -323,16 +334,20 @@ def fourtank(args: argparse.Namespace) -> int:
     loss = _loss("--message-loss", args.message_loss) if args.message_loss is not None else 0.0
     faults = Faults(loss, _outages(args.agent_outage))
     _workers(args)
-    runs = 0 if montecarlo is None else len(names) * len(montecarlo.seeds)
+    sweep = montecarlo is not None and args.seeds is not None
+    runs = len(names) * len(montecarlo.seeds) if montecarlo is not None and sweep else 0
     out = _writable_folder(args.out)
-    if montecarlo is not None:
+    if montecarlo is not None and sweep:
         with _runner(args, runs, len(FOURTANK_AGENTS), os.cpu_count() or 1) as runner:
             return _fourtank_montecarlo(names, montecarlo, horizon, iterations, runner, out, args.no_plots)
+    seeded = None if montecarlo is None else (montecarlo, montecarlo.seeds[0])
     n_text = "each controller's N" if horizon is None else f"N = {horizon}"
+    if seeded is not None:
+        n_text += f", seed {seeded[1]}"
     if args.backend == "inprocess":
         print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, results in {out}", file=sys.stderr)
         result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
-                               faults=faults)
+                               faults=faults, seeded=seeded)
         backend = _in_this_process()
     else:
         with _runner(args, runs, len(FOURTANK_AGENTS), 1) as agents:
@@ -340,7 +355,7 @@ def fourtank(args: argparse.Namespace) -> int:
             print(f"hdmpc fourtank: {len(names)} controller(s), {n_text}, {_where(agents, names)}, results "
                   f"in {out}", file=sys.stderr)
             result = run_benchmark(names, horizon=horizon, progress=_progress, max_iterations=iterations,
-                                   faults=faults, transport=agents)
+                                   faults=faults, transport=agents, seeded=seeded)
             backend = agents.info()
     design = fourtank_design(result.params, result.experiment.ts_s, result.experiment.linearize_at)
     properties = [measure_properties(run, design) for run in result.runs.values()]

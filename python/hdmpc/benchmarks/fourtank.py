@@ -334,14 +334,25 @@ class BenchmarkResult:
     runs: dict[str, RunResult]
     experiment: FourTankExperiment
     params: FourTankParams
+    seeded: Optional[tuple[MonteCarlo, int]] = None
+    """A single seeded run's set-up and seed (None: the nominal run)."""
 
     def to_json_dict(self) -> dict[str, object]:
-        return {
-            "controllers": {name: run.summary() for name, run in self.runs.items()},
+        doc: dict[str, object] = {
+            "controllers": {name: {**run.summary(), **self._seed()} for name, run in self.runs.items()},
             "experiment": asdict(self.experiment),
             "plant": asdict(self.params),
             "published": PUBLISHED_JSON,
         }
+        if self.seeded is not None:
+            mc, seed = self.seeded
+            doc["montecarlo"] = {**asdict(mc), "seeds": [seed]}
+            doc["seed"] = seed
+            doc["simulated_plant"] = asdict(mc.draw(seed, self.params, self.experiment.n_samples)[0])
+        return doc
+
+    def _seed(self) -> dict[str, object]:
+        return {} if self.seeded is None else {"seed": self.seeded[1]}
 
     def table(self) -> str:
         """Table 2.2 with our simulated indices beside the published (real-plant) ones."""
@@ -355,8 +366,13 @@ class BenchmarkResult:
                 f"{r.floats:>8.1f}{r.transmissions:>7.1f}{r.qps_per_step:>9.2f}{r.qp_variables:>6}"
                 f"{run.wall_s:>10.3f}{r.solver_time_s:>11.3f}   {published_text(name)}"
             )
-        lines.append("Ours: nominal simulation of eq. (2.1). "
-                     "Published: real-plant experiments (spec Table 2.2).")
+        if self.seeded is None:
+            ours = "Ours: nominal simulation of eq. (2.1). "
+        else:
+            mc, seed = self.seeded
+            ours = (f"Ours: simulation of eq. (2.1), seed {seed}: noise σ = {mc.noise_m} m, a_i and γ "
+                    f"scaled by U[1 − {mc.mismatch}, 1 + {mc.mismatch}], message loss {mc.message_loss:g}. ")
+        lines.append(ours + "Published: real-plant experiments (spec Table 2.2).")
         return "\n".join(lines)
 
 
@@ -369,20 +385,25 @@ def run_benchmark(
     max_iterations: Optional[int] = None,
     faults: Optional[Faults] = None,
     transport: Optional[RayAgents] = None,
+    seeded: Optional[tuple[MonteCarlo, int]] = None,
 ) -> BenchmarkResult:
     """Runs `names` in turn; `horizon` overrides every controller's default N; `transport`
-    places each run's agents (`run_controller`)."""
+    places each run's agents (`run_controller`). `seeded` = (set-up, seed): one run of the
+    Monte-Carlo set-up's seed, with its plant, noise, faults and estimator tuning (`faults` is
+    then the set-up's), keeping every output of a nominal run."""
     experiment = experiment or FourTankExperiment()
     params = params or FourTankParams()
-    runs = {
-        n: run_controller(
-            n, experiment, params,
-            CONTROLLERS[n].default_tuning(horizon), progress, max_iterations, faults=faults,
-            transport=transport,
-        )
-        for n in names
-    }
-    return BenchmarkResult(runs, experiment, params)
+    plant, noise = (None, None) if seeded is None else seeded[0].draw(seeded[1], params, experiment.n_samples)
+    if seeded is not None:
+        faults = seeded[0].faults(seeded[1])
+    runs = {}
+    for n in names:
+        tuning = CONTROLLERS[n].default_tuning(horizon)
+        if seeded is not None:
+            tuning = seeded[0].tuning(tuning)
+        runs[n] = run_controller(n, experiment, params, tuning, progress, max_iterations, plant, noise,
+                                 faults, transport)
+    return BenchmarkResult(runs, experiment, params, seeded)
 
 
 MISMATCH_FACTORS = 6
@@ -403,6 +424,15 @@ class MonteCarlo:
     message_loss: float = 0.0
     """Each message lost with this probability (`comm.Faults`; the run's seed seeds it)."""
     outages: tuple[Outage, ...] = ()
+    estimator_noise_m: Optional[float] = None
+    """σ (m) the controllers' estimators assume; None: `noise_m` (and the nominal tuning's 1 mm
+    without noise). See `MpcTuning.for_sensor_noise`."""
+
+    def tuning(self, base: MpcTuning) -> MpcTuning:
+        """The controllers' tuning for these runs: the estimators set for the declared noise
+        (`estimator_noise_m`, else `noise_m`); `base` unchanged when neither is given."""
+        sigma = self.estimator_noise_m if self.estimator_noise_m is not None else self.noise_m
+        return base.for_sensor_noise(sigma) if sigma > 0 else base
 
     def faults(self, seed: int) -> Faults:
         return Faults(self.message_loss, self.outages, seed)
@@ -414,6 +444,9 @@ class MonteCarlo:
             raise ValueError(f"mismatch: expected a fraction in [0, 1), got {self.mismatch}")
         if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
             raise ValueError(f"seeds: expected one or more integers ≥ 0, got {self.seeds}")
+        sigma = self.estimator_noise_m
+        if sigma is not None and not (np.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"estimator_noise_m: expected a standard deviation > 0 m, got {sigma}")
 
     def draw(
         self, seed: int, params: FourTankParams, n_samples: int
@@ -457,7 +490,7 @@ def run_once(
     """One controller on the plant and noise of `seed` (a task of the sweep's engine), its
     agents placed by `transport` (`run_controller`)."""
     plant_params, noise = mc.draw(seed, params, experiment.n_samples)
-    run = run_controller(name, experiment, params, CONTROLLERS[name].default_tuning(horizon),
+    run = run_controller(name, experiment, params, mc.tuning(CONTROLLERS[name].default_tuning(horizon)),
                          None, max_iterations, plant_params, noise, mc.faults(seed), transport)
     r = run.report
     return RunIndices(name, seed, run.J, run.J_t, run.t_s, run.max_level_violation_m(), run.spills(),

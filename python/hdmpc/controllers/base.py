@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import ClassVar, Optional, Protocol
 
@@ -170,6 +170,19 @@ class MpcTuning:
         if not isinstance(d, (str, tuple)) or (isinstance(d, tuple) and len(d) != 2):
             raise TypeError(f"disturbance: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
                             f"(B_d, C_d), got {type(d).__name__}")
+
+    def for_sensor_noise(self, sigma: float) -> MpcTuning:
+        """This tuning with the estimators set for white sensor noise of standard deviation
+        `sigma` (model units, the four-tank: m): V = σ², and the disturbance variance scaled by
+        the inverse, W_d = W_d · V_this / σ², which keeps √(W_d V), the steady variance of the
+        disturbance estimate's noise for a random walk seen through white noise, at this
+        tuning's level (the defaults: 1e-6 m², 1e-6 m²; σ = 5 mm gives V = 2.5e-5 m²,
+        W_d = 4e-8 m²). Measured on the four-tank (σ = 5 mm, 5 % mismatch, 10 seeds, the
+        regulation MPC): J 38.66 with W_d = V, 23.55 with W_d kept at 1e-6, 21.13 with this
+        rule, 20.94 at 1e-8 (nominal 20.45)."""
+        v = positive_float("sigma", sigma) ** 2
+        return replace(self, measurement_noise=v,
+                       disturbance_noise=self.disturbance_noise * self.measurement_noise / v)
 
     @property
     def noise(self) -> tuple[float, float, float]:
