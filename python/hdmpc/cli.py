@@ -14,9 +14,10 @@
 
 --seeds K makes `hdmpc fourtank` a Monte-Carlo run (one run per controller and seed; --jobs
 processes, default the number of cores); --noise, --mismatch, --estimator-noise or --seed without
-it is one run per controller with seed S (default 0) that keeps every output of a nominal run. Sweeps (Monte-Carlo
-runs, `hdmpc faults`, `hdmpc scale`) run on the local pool or, with --backend ray, as Ray tasks
-(`engines`): --workers runs at once, --ray-address joins an existing cluster. The rule for
+it is one run per controller with seed S (default 0) that keeps every output of a nominal run.
+Sweeps (Monte-Carlo runs, `hdmpc faults`, `hdmpc scale`) run on the local pool or, with
+--backend ray, as Ray tasks (`engines`): --workers runs at once, --ray-address joins an existing
+cluster. The rule for
 --backend ray --workers W: a command with two or more runs to sweep puts the runs on W Ray
 workers; one that runs its closed loops one at a time (`hdmpc fourtank` without a Monte-Carlo
 switch, or a sweep of a single run) puts each loop's agents on W Ray actors (`transport`).
