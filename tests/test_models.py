@@ -118,3 +118,47 @@ def test_partition_of_three_subsystems_and_bad_partitions():
         PartitionedModel(model, (subs[0], subs[1]))
     with pytest.raises(ValueError, match="subsystem"):
         part.a_block("nope", "s1")
+
+
+class _StateSpace:
+    """What python-control's StateSpace offers that from_statespace reads."""
+
+    def __init__(self, a, b, c, d, dt):
+        self.A, self.B, self.C, self.D = (np.asarray(m, float) for m in (a, b, c, d))
+        self.dt = dt
+
+
+def test_from_statespace_takes_a_discrete_system_and_discretises_a_continuous_one():
+    from hdmpc import LinearModel
+
+    sys = _StateSpace([[0.9, 0.1], [0.0, 0.8]], [[0.0], [1.0]], [[1.0, 0.0]], [[0.0]], 2.0)
+    m = LinearModel.from_statespace(sys)
+    assert m.ts_s == 2.0 and m.nx == 2 and m.nu == 1 and m.ny == 1
+    np.testing.assert_array_equal(m.a, sys.A)
+    assert LinearModel.from_statespace(sys, ts_s=2.0).ts_s == 2.0
+    cont = _StateSpace([[-1.0]], [[1.0]], [[1.0]], [[0.0]], 0)
+    d = LinearModel.from_statespace(cont, ts_s=0.5)
+    assert d.ts_s == 0.5
+    np.testing.assert_allclose(d.a, [[np.exp(-0.5)]], rtol=1e-12)
+    np.testing.assert_allclose(d.b, [[1 - np.exp(-0.5)]], rtol=1e-12)
+    unspecified = _StateSpace([[0.5]], [[1.0]], [[1.0]], [[0.0]], True)
+    assert LinearModel.from_statespace(unspecified, ts_s=1.0).ts_s == 1.0
+
+
+@pytest.mark.parametrize(
+    ("sys", "ts", "error", "message"),
+    [
+        (_StateSpace([[-1]], [[1]], [[1]], [[0]], 0), None, ValueError, "sys.dt: a continuous-time"),
+        (_StateSpace([[-1]], [[1]], [[1]], [[0]], None), None, ValueError, "needs ts_s"),
+        (_StateSpace([[0.5]], [[1]], [[1]], [[0]], True), None, ValueError, "sampling time unspecified"),
+        (_StateSpace([[0.5]], [[1]], [[1]], [[0]], 1.0), 2.0, ValueError, "ts_s: expected the discrete"),
+        (_StateSpace([[0.5]], [[1]], [[1]], [[0.3]], 1.0), None, ValueError, "sys.D: expected zeros"),
+        (_StateSpace([[0.5]], [[1, 2]], [[1]], [[0]], 1.0), None, ValueError, "sys.D: expected shape"),
+        (object(), None, TypeError, "lacks A, B, C, D, dt"),
+    ],
+)
+def test_from_statespace_refuses_what_it_cannot_take_by_name(sys, ts, error, message):
+    from hdmpc import LinearModel
+
+    with pytest.raises(error, match=message):
+        LinearModel.from_statespace(sys, ts_s=ts)

@@ -109,6 +109,41 @@ class LinearModel:
     def ny(self) -> int:
         return int(self.c.shape[0])
 
+    @classmethod
+    def from_statespace(cls, sys: object, ts_s: Optional[float] = None) -> LinearModel:
+        """The model of any object with attributes A, B, C, D and dt (a python-control
+        `StateSpace`, say; python-control is not imported). A discrete `sys` (dt > 0) is taken
+        as it is; `ts_s`, if given, must equal dt. A continuous one (dt = 0 or None) is
+        discretised with a zero-order hold at `ts_s` (s), and refused without it: the
+        controllers need a discrete model. dt = True (discrete, sampling time unspecified) takes
+        `ts_s`. D must be zero: the controllers' outputs have no direct feedthrough (y = C x)."""
+        missing = [k for k in ("A", "B", "C", "D", "dt") if not hasattr(sys, k)]
+        if missing:
+            raise TypeError(f"sys: expected an object with attributes A, B, C, D and dt (e.g. a "
+                            f"python-control StateSpace), {type(sys).__name__} lacks {', '.join(missing)}")
+        a = as_matrix("sys.A", sys.A)
+        b = as_matrix("sys.B", sys.B, rows=a.shape[0])
+        c = as_matrix("sys.C", sys.C, cols=a.shape[0])
+        d = as_matrix("sys.D", sys.D, c.shape[0], b.shape[1])
+        if d.any():
+            raise ValueError("sys.D: expected zeros (the controllers' models have no direct "
+                             "feedthrough, y = C x); move the feedthrough into the states")
+        dt = sys.dt
+        ts = None if ts_s is None else positive_float("ts_s", ts_s)
+        if dt is None or (not isinstance(dt, bool) and dt == 0):
+            if ts is None:
+                raise ValueError("sys.dt: a continuous-time system (dt = 0 or None) needs ts_s, the "
+                                 "sampling time in s of its zero-order-hold discretisation")
+            return cls(a, b, c).discretize(ts)
+        if dt is True:
+            if ts is None:
+                raise ValueError("sys.dt: True (discrete, sampling time unspecified) needs ts_s in s")
+            return cls(a, b, c, ts)
+        dt_s = positive_float("sys.dt", dt)
+        if ts is not None and not np.isclose(ts, dt_s, rtol=1e-12, atol=0.0):
+            raise ValueError(f"ts_s: expected the discrete system's own dt = {dt_s} s, got {ts} s")
+        return cls(a, b, c, dt_s)
+
     def discretize(self, ts_s: float) -> LinearModel:
         """Zero-order-hold discretisation of a continuous model."""
         if self.ts_s != 0.0:
