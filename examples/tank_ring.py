@@ -10,6 +10,6 @@ from hdmpc.benchmarks.scale import RingExperiment, ScaleResult, run_ring
 
 if __name__ == "__main__":
     experiment = RingExperiment(units=6, samples=60)
-    names = ("centralized", "decentralized", "sd-dmpc-kf", "serial", "admm", "cooperative-game")
+    names = ("centralized-regulation", "decentralized", "sd-dmpc-kf", "serial", "admm", "cooperative-game")
     result = ScaleResult([run_ring(name, experiment) for name in names], [], {})
     print(result.table())

@@ -83,11 +83,11 @@ def test_a_montecarlo_sweep_on_ray_is_the_local_one(session):
 def test_scale_runs_each_ring_in_a_fresh_ray_worker(session):
     experiment = RingExperiment(samples=8)
     with RayEngine(workers=1) as engine:
-        result = run_scale([2, 3], ["centralized"], experiment, engine=engine)
+        result = run_scale([2, 3], ["centralized-regulation"], experiment, engine=engine)
         pids = engine.info().worker_pids
     assert len(pids) == 2  # one worker process per run (max_calls=1), as the local pool's spawn
     for run in result.runs:
-        local = run_ring("centralized", replace(experiment, units=run.units))
+        local = run_ring("centralized-regulation", replace(experiment, units=run.units))
         assert abs(run.J - local.J) <= 1e-9 * abs(local.J)
 
 

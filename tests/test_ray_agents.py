@@ -203,7 +203,7 @@ def test_controllers_without_agents_on_a_channel_stay_in_this_process(actors):
     for name in ("decentralized", "centralized-regulation"):
         controller = actors.build(CONTROLLERS[name], design, CONTROLLERS[name].default_tuning())
         assert type(controller) is CONTROLLERS[name]
-    assert not actors.hosts(SCALE_CONTROLLERS["centralized"])
+    assert not actors.hosts(SCALE_CONTROLLERS["centralized-regulation"])
 
 
 def test_more_workers_than_agents_is_refused(session):

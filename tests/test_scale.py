@@ -93,7 +93,7 @@ def test_the_sparse_target_qp_is_the_least_squares_target_when_it_is_admissible(
 @pytest.mark.parametrize("scheme", ["sd-dmpc-kf", "serial", "admm"])
 def test_iterative_schemes_reach_the_centralized_j_within_one_percent_with_many_iterations(scheme):
     experiment = RingExperiment(units=4, samples=40, max_iterations=300)
-    baseline = run_ring("centralized", experiment)
+    baseline = run_ring("centralized-regulation", experiment)
     run = run_ring(scheme, experiment)
     assert pytest.approx(baseline.J, rel=0.01) == run.J
     assert run.iterations > 1.0  # they iterated: the optimum is not reached by the first guess
@@ -101,7 +101,7 @@ def test_iterative_schemes_reach_the_centralized_j_within_one_percent_with_many_
 
 def test_every_scale_scheme_runs_a_short_ring_within_the_limits():
     experiment = RingExperiment(units=3, samples=12)
-    for name in ("centralized", "decentralized", "sd-dmpc", "cooperative-game", "bargaining-game"):
+    for name in ("centralized-regulation", "decentralized", "sd-dmpc", "cooperative-game", "bargaining-game"):
         run = run_ring(name, experiment)
         assert np.isfinite(run.J) and run.per_sample_s > 0.0
         assert run.max_level_violation_m < 0.01
@@ -114,13 +114,13 @@ def test_an_exponential_scheme_is_skipped_at_scale_with_a_reason():
 
 def test_scale_command_writes_results_and_refuses_bad_arguments(tmp_path, capsys):
     out = tmp_path / "scale"
-    code = main(["scale", "--units", "2,3", "--controllers", "centralized,admm", "--samples", "8",
+    code = main(["scale", "--units", "2,3", "--controllers", "centralized-regulation,admm", "--samples", "8",
                  "--out", str(out)])
     assert code == 0
     assert (out / "scale.png").stat().st_size > 10_000  # the three panels were drawn
     runs = json.loads((out / "results.json").read_text())["runs"]
-    assert [(r["units"], r["controller"]) for r in runs] == [(2, "centralized"), (2, "admm"),
-                                                             (3, "centralized"), (3, "admm")]
+    assert [(r["units"], r["controller"]) for r in runs] == [(2, "centralized-regulation"), (2, "admm"),
+                                                             (3, "centralized-regulation"), (3, "admm")]
     keys = {"units", "controller", "J", "per_sample_s", "solver_s", "floats", "transmissions", "iterations",
             "max_level_violation_m", "setup_s", "peak_rss_mb"}
     assert keys <= set(runs[0])
@@ -146,3 +146,14 @@ def test_scale_runs_under_faults_and_counts_them(tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["scale", "--units", "4,8", "--agent-outage", "agent6:0:10", "--out", str(out)])
     assert exc.value.code == 2  # agent6 is not in the ring of 4
+
+
+def test_the_scale_baseline_has_the_fourtank_name_and_keeps_its_old_one_as_an_alias():
+    from hdmpc.benchmarks.scale import SCALE_CONTROLLERS, scheme_name
+    from hdmpc.controllers import CONTROLLERS
+
+    assert next(iter(SCALE_CONTROLLERS)) == "centralized-regulation" in CONTROLLERS
+    assert set(SCALE_CONTROLLERS) <= set(CONTROLLERS)  # one name per scheme on every command
+    assert scheme_name("centralized") == "centralized-regulation" and scheme_name("admm") == "admm"
+    experiment = RingExperiment(units=2, samples=4, horizon=3)
+    assert run_ring("centralized", experiment).controller == "centralized-regulation"

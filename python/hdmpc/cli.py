@@ -448,13 +448,13 @@ def scale(args: argparse.Namespace) -> int:
     """`hdmpc scale`: every scheme on rings of each size, one fresh process per run."""
     from tqdm import tqdm
 
-    from .benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, run_scale, skip_reason
+    from .benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, run_scale, scheme_name, skip_reason
 
     units = [_count("--units", t.strip(), MAX_UNITS) for t in args.units.split(",") if t.strip()]
     if not units:
         _usage_error("--units: expected one or more ring sizes ≥ 1")
     names = list(SCALE_CONTROLLERS) if args.controllers is None else \
-        [n.strip() for n in args.controllers.split(",") if n.strip()]
+        [scheme_name(n.strip()) for n in args.controllers.split(",") if n.strip()]
     unknown = [n for n in names if n not in SCALE_CONTROLLERS]
     if unknown or not names:
         _usage_error(f"unknown controller {', '.join(unknown) or '(none given)'}; "

@@ -27,7 +27,7 @@ import matplotlib.pyplot as plt
 
 from .benchmarks.faults import FaultSweep
 from .benchmarks.fourtank import FourTankExperiment, MonteCarloResult, RunResult, admissible_setpoints
-from .benchmarks.scale import ScaleResult
+from .benchmarks.scale import BASELINE, ScaleResult
 from .benchmarks.trucks import TrucksResult
 from .controllers.dpc import DpcDesign
 from .plants import FourTankParams
@@ -175,7 +175,7 @@ def plot_scale(result: ScaleResult, path: str) -> str:
         axes[0].plot(m, [1e3 * r.per_sample_s for r in runs], **style)
         gaps = [(r.units, result.gap_percent(r)) for r in runs]
         shown = [(u, g) for u, g in gaps if g is not None]
-        if name != "centralized" and shown:
+        if name != BASELINE and shown:
             axes[1].plot(*zip(*shown), **style)
         if any(r.floats > 0 for r in runs):
             axes[2].plot(m, [r.floats for r in runs], **style)

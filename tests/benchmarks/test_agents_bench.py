@@ -91,7 +91,7 @@ def _ring_stepper(name, agents, threads=False):
 
 
 @pytest.mark.parametrize("agents", [10, 100, 1000])
-@pytest.mark.parametrize("name", ["centralized", "admm", "serial", "sd-dmpc-kf"])
+@pytest.mark.parametrize("name", ["centralized-regulation", "admm", "serial", "sd-dmpc-kf"])
 def test_bench_ring_sample(benchmark, name, agents):
     """Issue 9's targets: per-sample time on the tank ring against M (N = 10, 10 iterations),
     the centralized MPC over the same estimators and terminal weight as the baseline."""

@@ -35,12 +35,23 @@ from ..plants import TankRing
 from ..transport import RayAgents
 from .fourtank import FourTankExperiment
 
+BASELINE = "centralized-regulation"
+"""The baseline's name: the regulation MPC, one QP over the whole plant (`CentralizedOverAgents`)."""
+
 SCALE_CONTROLLERS: dict[str, type[Controller]] = {
-    "centralized": CentralizedOverAgents,
+    BASELINE: CentralizedOverAgents,
     **{name: CONTROLLERS[name] for name in ("decentralized", "sd-dmpc", "sd-dmpc-kf", "serial", "admm",
                                             "cooperative-game", "bargaining-game")},
 }
-"""The schemes `hdmpc scale` runs, the baseline first."""
+"""The schemes `hdmpc scale` runs, the baseline first, by the names `hdmpc fourtank` gives them."""
+
+SCALE_ALIASES = {"centralized": BASELINE}
+"""Earlier names still accepted (the baseline was "centralized" before issue 18)."""
+
+
+def scheme_name(name: str) -> str:
+    """The scheme's one name (an alias of `SCALE_ALIASES` resolved)."""
+    return SCALE_ALIASES.get(name, name)
 
 LIMITS: dict[str, tuple[int, str]] = {
     "bargaining-game": (4, "each agent predicts the whole plant, so a sample costs ~M³ "
@@ -140,6 +151,7 @@ class Skipped:
 def run_ring(name: str, experiment: RingExperiment, transport: Optional[RayAgents] = None) -> ScaleRun:
     """Runs scheme `name` on the ring of `experiment.units` units, its agents in this process
     or placed by `transport` (`transport.RayAgents`)."""
+    name = scheme_name(name)
     if name not in SCALE_CONTROLLERS:
         raise ValueError(f"name: expected one of {', '.join(SCALE_CONTROLLERS)}, got {name!r}")
     m = experiment.units
@@ -203,7 +215,7 @@ class ScaleResult:
 
     def gap_percent(self, run: ScaleRun) -> Optional[float]:
         """J gap to the centralized MPC on the same ring, % (None without that baseline)."""
-        base = [r for r in self.runs if r.units == run.units and r.controller == "centralized"]
+        base = [r for r in self.runs if r.units == run.units and r.controller == BASELINE]
         return None if not base else 100.0 * (run.J - base[0].J) / abs(base[0].J)
 
     def table(self) -> str:
@@ -232,6 +244,7 @@ def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperi
     if transport is not None and engine is not None:
         raise ValueError("transport: its runs execute in this process, one at a time; no engine")
     engine = engine or LocalPool(1)
+    names = [scheme_name(n) for n in names]
     skipped, tasks = [], []
     for m in units:
         for name in names:
@@ -255,4 +268,4 @@ def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperi
     info = {k: v for k, v in asdict(experiment).items() if k != "units"}
     info["faults"] = {"message_loss": experiment.faults.message_loss, "seed": experiment.faults.seed,
                       "outages": [asdict(o) for o in experiment.faults.outages]}
-    return ScaleResult(runs, skipped, {**info, "terminal": "structured", "baseline": "centralized"})
+    return ScaleResult(runs, skipped, {**info, "terminal": "structured", "baseline": BASELINE})

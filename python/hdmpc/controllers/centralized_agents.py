@@ -33,7 +33,8 @@ CENTRAL = "central"
 
 
 class CentralizedOverAgents(DistributedController):
-    name = "centralized"
+    name = "centralized-regulation"
+    """The regulation MPC's name on every command (`hdmpc scale` runs this form of it)."""
     services: ClassVar[tuple[str, ...]] = (CENTRAL,)
     placeable: ClassVar[bool] = False
     """One QP over the whole plant, fed from every agent's attributes: nothing to spread."""
