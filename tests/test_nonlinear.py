@@ -1,6 +1,8 @@
 """Nonlinear models (`models.NonlinearModel`, the native tank ring) and the real-time-iteration
 nonlinear MPC (`centralized-nmpc`)."""
 
+import pickle
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -175,6 +177,14 @@ def test_the_native_shooting_is_the_python_rk4_of_eq_2_1(h, q):
     h, q = np.array(h), np.array(q)
     for ours, theirs in zip(native.step_sensitivities(h, q), python.step_sensitivities(h, q)):
         assert np.abs(ours - theirs).max() < 1e-12
+
+
+def test_the_native_model_pickles_with_its_parameters():
+    # Designs travel to Ray actors by pickle; the Rust ring inside is rebuilt from the parameters.
+    native = FourTank(P).nonlinear_model(5.0)
+    copy = pickle.loads(pickle.dumps(native))
+    h, q = np.array([0.6, 0.7, 0.5, 0.8]), np.array([1.5, 2.5])
+    assert copy.ts_s == native.ts_s and np.array_equal(copy.step(h, q), native.step(h, q))
 
 
 def test_native_shooting_refuses_ragged_nodes():

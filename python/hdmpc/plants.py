@@ -184,6 +184,10 @@ class TankRing:
             positive_float("max_substep_s", self.max_substep_s),
         )
 
+    def __reduce__(self) -> tuple[type, tuple[int, Optional[TankRingParams], float]]:
+        # The Rust ring does not pickle; it is rebuilt from the parameters.
+        return TankRing, (self.units, self.params, self.max_substep_s)
+
     @property
     def nx(self) -> int:
         return 2 * self.units
@@ -222,7 +226,7 @@ class TankRing:
     def nonlinear_model(self, ts_s: float) -> TankRingModel:
         """The ring's ODE as a native `NonlinearModel` sampled every ts_s s: f, its Jacobians,
         one sample and a horizon's shooting intervals each one Rust call (`TankRingModel`)."""
-        return TankRingModel(self._core, positive_float("ts_s", ts_s))
+        return TankRingModel(self, positive_float("ts_s", ts_s))
 
     def linear_model(self, ts_s: float, h0_m: object = None) -> LinearModel:
         """ZOH model of the Jacobians at h0_m (default: the operating point `params.h0_m`) in
@@ -265,11 +269,17 @@ class TankRingModel(NonlinearModel):
     but without the pump limits and the rims (the plant's clamps, which have no derivative): the
     prediction model of an optimiser that keeps its inputs inside the limits itself."""
 
-    def __init__(self, core: _core.TankRing, ts_s: float) -> None:
+    def __init__(self, ring: TankRing, ts_s: float) -> None:
+        core = ring.core
         m = core.units
         super().__init__(core.derivative, 2 * m, m, ts_s, jacobian=lambda h, q: core.linearize(h),
                          substeps=max(1, math.ceil(ts_s / core.max_substep_s)))
+        object.__setattr__(self, "_ring", ring)
         object.__setattr__(self, "_core", core)
+
+    def __reduce__(self) -> tuple[type, tuple[TankRing, float]]:
+        # The Rust ring does not pickle; its parameters do (designs travel to Ray actors).
+        return TankRingModel, (self._ring, self.ts_s)
 
     def step(self, x: object, u: object) -> FloatArray:
         return self.shoot(as_vector("x", x, self.nx)[None, :], as_vector("u", u, self.nu)[None, :])[0][0]

@@ -5,6 +5,9 @@ use numpy::{
 };
 use pyo3::prelude::*;
 
+/// Matrices stacked along a first axis (one per shooting node).
+type Stack<'py> = Bound<'py, PyArray3<f64>>;
+
 /// The tank ring of M units (levels in m in the order L_1..L_M, U_1..U_M; flows in m³/h; s).
 #[pyclass(module = "hdmpc._core", frozen)]
 pub struct TankRing {
@@ -126,11 +129,7 @@ impl TankRing {
         h: PyReadonlyArray2<'py, f64>,
         q: PyReadonlyArray2<'py, f64>,
         dt: f64,
-    ) -> PyResult<(
-        Mat<'py>,
-        Bound<'py, PyArray3<f64>>,
-        Bound<'py, PyArray3<f64>>,
-    )> {
+    ) -> PyResult<(Mat<'py>, Stack<'py>, Stack<'py>)> {
         let (nodes, n, m) = (h.shape()[0], h.shape()[1], q.shape()[1]);
         if q.shape()[0] != nodes {
             return Err(super::convert::to_py_err(crate::HdmpcError::dimension(
