@@ -142,6 +142,15 @@ class EngineGroup:
         """Agent k restarts: no plan, no fallback plan."""
         self._core.reset(k)
 
+    def save(self, active: Sequence[bool]) -> None:
+        """The working agents keep what the next round changes (plan, book, the scheme's
+        carried state)."""
+        self._core.save(list(active))
+
+    def restore(self, active: Sequence[bool]) -> None:
+        """The working agents go back to their last `save` (a void round)."""
+        self._core.restore(list(active))
+
     # -- what `controllers.base.account` reads ----------------------------------------------
 
     @property
@@ -253,6 +262,17 @@ class SensitivityGroup(EngineGroup):
     def receive_plans(self, mask: Sequence[bool], plans: Bulk, with_step: bool) -> list[float]:
         """The agents in `mask` take their peers' newest plans: the largest step each heard."""
         return self._sd.receive_plans(list(mask), plans.arrays(), with_step)
+
+    @property
+    def damping_reductions(self) -> int:
+        """Steps whose damping an agent halved because its step overshot (`controllers.sd_dmpc`,
+        "Convergence"), over the group's agents."""
+        return self._sd.damping_reductions()
+
+    @property
+    def dampings(self) -> list[float]:
+        """Each agent's damping ω_i in use (0 before its first step)."""
+        return self._sd.dampings()
 
 
 class SerialGroup(EngineGroup):

@@ -39,7 +39,8 @@ from .._validate import FloatArray, positive_float
 from ..batched import AdmmGroup, CopyingAgentSpec, PlanLayoutSpec
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
-from .distributed import CopyingAgent, DistributedController, LocalView
+from .distributed import CopyingAgent, LocalView
+from .rounds import EngineRounds
 
 
 class AdmmAgent(CopyingAgent):
@@ -60,7 +61,7 @@ class AdmmAgent(CopyingAgent):
         return self.copying_spec(), "inputs" in self.owned, "states" in self.owned, audience
 
 
-class Admm(DistributedController):
+class Admm(EngineRounds):
     name = "admm"
     iterative = True
     has_engine = True
@@ -83,11 +84,13 @@ class Admm(DistributedController):
         self.batch(self.start_group)
         p = 0
         while p < self.max_iterations:
-            lost = self.channel.lost_in_sample
+            lost = self.begin_round()
             self.batch(self.solve)
             residuals = self.per_agent(self.average)
             self.batch(self.update_duals)
             p += 1
+            if self.void_round(lost):
+                continue
             eps2 = self.tolerance ** 2
             if self.lost_since(lost) or all(r <= e * eps2 and s <= e * eps2 for r, s, e in residuals):
                 break

@@ -59,7 +59,8 @@ from ..batched import SensitivityAgentSpec, SensitivityGroup
 from ..comm import Channel
 from ..mpc import MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import DistributedController, EngineAgent, LocalView
+from .distributed import EngineAgent, LocalView
+from .rounds import EngineRounds
 
 
 class SensitivityAgent(EngineAgent):
@@ -85,7 +86,7 @@ class SensitivityAgent(EngineAgent):
             self.audience_layouts(self.qp.control_horizon), self.engine_peers())
 
 
-class SensitivityDrivenDmpc(DistributedController):
+class SensitivityDrivenDmpc(EngineRounds):
     name = "sd-dmpc"
     blocks_moves = True
     default_horizon = 100
@@ -107,6 +108,9 @@ class SensitivityDrivenDmpc(DistributedController):
         self.agents = [SensitivityAgent(v, tuning, self.channel, self.offset_free, self.terminal_weight)
                        for v in self.views]
         self.group = SensitivityGroup([a.engine_spec() for a in self.agents])
+        self.unconverged = 0
+        """Samples whose rounds ended with an agent still active (its step or a step it heard
+        ≥ `tolerance`): at the round limit, or at a loss during an outage."""
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
@@ -117,18 +121,33 @@ class SensitivityDrivenDmpc(DistributedController):
         active = working
         p = 0
         while any(active) and p < self.max_iterations:
-            lost = self.channel.lost_in_sample
+            lost = self.begin_round()
             self.batch(partial(self.send_sensitivities, active=active))
             steps = self.per_agent(partial(self.improve, active=active))
             received = self.per_agent(partial(self.receive_plans, with_step=True))
+            p += 1
+            if self.void_round(lost):
+                continue
             active = [w and max(r, s if moved else 0.0) >= self.tolerance
                       for w, moved, r, s in zip(working, active, received, steps)]
-            p += 1
             if self.lost_since(lost):
                 break
+        self.unconverged += any(active)
         self.iterations.append(p)
         self.batch(self.finish_group)
         return self.apply()
+
+    def reset(self) -> None:
+        super().reset()
+        self.unconverged = 0
+
+    def events(self) -> dict[str, int]:
+        out = super().events()
+        reductions = self.group.damping_reductions
+        for key, value in (("samples_unconverged", self.unconverged), ("damping_reductions", reductions)):
+            if value:
+                out[key] = value
+        return out
 
     def announce(self, agents: list[SensitivityAgent]) -> None:
         """Step 2's message: each working agent's shifted plan to the peers that use it."""

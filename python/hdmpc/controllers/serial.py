@@ -40,7 +40,8 @@ from .._validate import FloatArray, positive_float
 from ..batched import CopyingAgentSpec, PlanLayoutSpec, SerialGroup
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
-from .distributed import CopyingAgent, DistributedController, LocalView
+from .distributed import CopyingAgent, LocalView
+from .rounds import EngineRounds
 
 
 class SerialAgent(CopyingAgent):
@@ -64,7 +65,7 @@ class SerialAgent(CopyingAgent):
         return self.copying_spec(), peers
 
 
-class SerialDmpc(DistributedController):
+class SerialDmpc(EngineRounds):
     name = "serial"
     iterative = True
     has_engine = True
@@ -90,12 +91,14 @@ class SerialDmpc(DistributedController):
         self.batch(self.start_group)
         s = 0
         while s < self.max_iterations:
-            lost = self.channel.lost_in_sample
+            lost = self.begin_round()
             for stage in self.stages:
                 self.batch(partial(self.solve_stage, stage=stage))
                 self.batch(self.deliver)
             mismatches = self.per_agent(self.group.update_multipliers)
             s += 1
+            if self.void_round(lost):
+                continue
             if self.lost_since(lost) or max(mismatches, default=0.0) < self.tolerance:
                 break
         self.iterations.append(s)

@@ -6,7 +6,7 @@
 //! The local QP (`copying`) has ρ/2‖·‖² on the copies and on the agent's own copied variables
 //! built in; the multipliers and consensus values enter each solve as linear terms.
 
-use super::copying::{CopyingCore, CopyingScheme, CopyingSpec};
+use super::copying::{CopyingCore, CopyingScheme, CopyingSpec, CoreCheckpoint};
 use super::group::Group;
 use super::peers::PlanLayout;
 use super::{shift_rows, Bulk};
@@ -24,19 +24,27 @@ pub struct AdmmAgentSpec {
     pub audience: Vec<PlanLayout>,
 }
 
-/// One agent: its local QP, its consensus values z and scaled duals y (carried from sample to
-/// sample, shifted).
-pub struct AdmmAgent {
-    core: CopyingCore,
-    owns_inputs: bool,
-    owns_states: bool,
-    audience: Vec<PlanLayout>,
-    rho: f64,
+/// What an agent carries from round to round and sample to sample besides its core: its
+/// consensus values and scaled duals.
+#[derive(Clone, Debug, Default)]
+struct Carried {
     z_inputs: Vec<f64>,
     z_states: Vec<f64>,
     y_inputs: Vec<f64>,
     y_states: Vec<f64>,
     y_copies: Vec<Vec<f64>>,
+}
+
+/// One agent: its local QP, its consensus values z and scaled duals y (carried from sample to
+/// sample, shifted).
+pub struct AdmmAgent {
+    core: CopyingCore,
+    saved: (CoreCheckpoint, Carried),
+    owns_inputs: bool,
+    owns_states: bool,
+    audience: Vec<PlanLayout>,
+    rho: f64,
+    carried: Carried,
 }
 
 impl AdmmAgent {
@@ -48,7 +56,8 @@ impl AdmmAgent {
         if self.owns_inputs {
             for k in 0..n {
                 for i in 0..nu {
-                    lin[k * w + i] += self.y_inputs[k * nu + i] - rho * self.z_inputs[k * nu + i];
+                    lin[k * w + i] +=
+                        self.carried.y_inputs[k * nu + i] - rho * self.carried.z_inputs[k * nu + i];
                 }
             }
         }
@@ -57,13 +66,18 @@ impl AdmmAgent {
             for k in 0..n - 1 {
                 for i in 0..nx {
                     let at = (k + 1) * nx + i;
-                    lin_x[k * nx + i] +=
-                        self.y_states[at] - rho * self.z_states[at] + rho * c.sample.x_s[i];
+                    lin_x[k * nx + i] += self.carried.y_states[at]
+                        - rho * self.carried.z_states[at]
+                        + rho * c.sample.x_s[i];
                 }
             }
         }
         for (b, blk) in c.spec.blocks.iter().enumerate() {
-            let (value, y, bw) = (c.peer_value(b), &self.y_copies[b], blk.columns.len());
+            let (value, y, bw) = (
+                c.peer_value(b),
+                &self.carried.y_copies[b],
+                blk.columns.len(),
+            );
             for k in 0..n {
                 for j in 0..bw {
                     lin[k * w + blk.columns.start + j] = y[k * bw + j] - rho * value[k * bw + j];
@@ -107,14 +121,20 @@ impl AdmmAgent {
         }
         let mut out = [0.0; 3];
         if self.owns_inputs {
-            consensus(self.rho, &c.plan, &inputs, &mut self.z_inputs, &mut out);
+            consensus(
+                self.rho,
+                &c.plan,
+                &inputs,
+                &mut self.carried.z_inputs,
+                &mut out,
+            );
         }
         if self.owns_states {
             consensus(
                 self.rho,
                 &c.trajectory(),
                 &states,
-                &mut self.z_states,
+                &mut self.carried.z_states,
                 &mut out,
             );
         }
@@ -127,14 +147,14 @@ impl AdmmAgent {
         let mut out = Vec::with_capacity(layout.size(c.horizon, c.horizon, 0));
         if layout.inputs > 0 {
             out.extend(if self.owns_inputs {
-                self.z_inputs.clone()
+                self.carried.z_inputs.clone()
             } else {
                 c.plan.clone()
             });
         }
         if layout.states > 0 {
             out.extend(if self.owns_states {
-                self.z_states.clone()
+                self.carried.z_states.clone()
             } else {
                 c.trajectory()
             });
@@ -148,27 +168,41 @@ impl AdmmAgent {
     /// Step c, after the owners' consensus values arrived.
     fn update_duals(&mut self, received: &[(usize, &[f64])]) -> Result<()> {
         let horizon = self.core.horizon;
+        let mut heard = Vec::with_capacity(received.len());
         for &(sender, payload) in received {
             let source = self.core.book.source(sender, "consensus")?;
             self.core.book.read(source, payload, horizon, 0)?;
+            heard.push(sender);
         }
         let (rho, c) = (self.rho, &self.core);
         if self.owns_inputs {
-            for ((y, u), z) in self.y_inputs.iter_mut().zip(&c.plan).zip(&self.z_inputs) {
+            for ((y, u), z) in self
+                .carried
+                .y_inputs
+                .iter_mut()
+                .zip(&c.plan)
+                .zip(&self.carried.z_inputs)
+            {
                 *y += rho * (u - z);
             }
         }
         if self.owns_states {
             for ((y, x), z) in self
+                .carried
                 .y_states
                 .iter_mut()
                 .zip(&c.trajectory())
-                .zip(&self.z_states)
+                .zip(&self.carried.z_states)
             {
                 *y += rho * (x - z);
             }
         }
-        for (b, y) in self.y_copies.iter_mut().enumerate() {
+        // A copy's dual moves only with a consensus value of this round (an owner in an
+        // outage sends none): a stale z must not act as a fresh one.
+        for (b, y) in self.carried.y_copies.iter_mut().enumerate() {
+            if !heard.contains(&c.spec.blocks[b].owner) {
+                continue;
+            }
             for ((yk, copy), value) in y.iter_mut().zip(c.copy(b)).zip(c.peer_value(b)) {
                 *yk += rho * (copy - value);
             }
@@ -207,31 +241,40 @@ impl CopyingScheme for AdmmAgent {
         &mut self.core
     }
 
+    fn save(&mut self) {
+        self.saved = (self.core.checkpoint(), self.carried.clone());
+    }
+
+    fn restore(&mut self) {
+        self.core.rewind(&self.saved.0);
+        self.carried.clone_from(&self.saved.1);
+    }
+
     fn carry(&mut self, fresh: bool) {
         let c = &self.core;
         if fresh {
-            self.z_inputs = if self.owns_inputs {
+            self.carried.z_inputs = if self.owns_inputs {
                 c.plan.clone()
             } else {
                 Vec::new()
             };
-            self.z_states = if self.owns_states {
+            self.carried.z_states = if self.owns_states {
                 c.trajectory()
             } else {
                 Vec::new()
             };
-            self.y_inputs = vec![0.0; self.z_inputs.len()];
-            self.y_states = vec![0.0; self.z_states.len()];
-            for y in &mut self.y_copies {
+            self.carried.y_inputs = vec![0.0; self.carried.z_inputs.len()];
+            self.carried.y_states = vec![0.0; self.carried.z_states.len()];
+            for y in &mut self.carried.y_copies {
                 y.iter_mut().for_each(|v| *v = 0.0);
             }
         } else {
             let (nx, nu) = (c.nx, c.nu);
-            shift_rows(&mut self.z_inputs, nu);
-            shift_rows(&mut self.y_inputs, nu);
-            shift_rows(&mut self.z_states, nx);
-            shift_rows(&mut self.y_states, nx);
-            for (y, b) in self.y_copies.iter_mut().zip(&c.spec.blocks) {
+            shift_rows(&mut self.carried.z_inputs, nu);
+            shift_rows(&mut self.carried.y_inputs, nu);
+            shift_rows(&mut self.carried.z_states, nx);
+            shift_rows(&mut self.carried.y_states, nx);
+            for (y, b) in self.carried.y_copies.iter_mut().zip(&c.spec.blocks) {
                 shift_rows(y, b.columns.len());
             }
         }
@@ -264,15 +307,15 @@ impl Group<AdmmAgent> {
             .collect();
         self.insert(AdmmAgent {
             core,
+            saved: Default::default(),
             owns_inputs: spec.owns_inputs,
             owns_states: spec.owns_states,
             audience: spec.audience,
             rho,
-            z_inputs: Vec::new(),
-            z_states: Vec::new(),
-            y_inputs: Vec::new(),
-            y_states: Vec::new(),
-            y_copies,
+            carried: Carried {
+                y_copies,
+                ..Default::default()
+            },
         })
     }
 

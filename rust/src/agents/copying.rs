@@ -6,7 +6,7 @@
 //! per solve. Buffers are row-major (N, width): row k is stage k.
 
 use super::group::Member;
-use super::peers::{Book, Counters, Sample, Source};
+use super::peers::{Book, Counters, PeerPlan, Sample, Source};
 use super::shift_rows;
 use crate::error::{HdmpcError, Result};
 use crate::qp::{MpcParams, MpcSpec, QpSolver};
@@ -44,6 +44,15 @@ pub struct CopyingSpec {
     pub sources: Vec<Source>,
     /// (source, its states?) whose first rows the agent's estimator takes as applied.
     pub known: Vec<(usize, bool)>,
+}
+
+/// What a round changes of a `CopyingCore`: its last solve and its book.
+#[derive(Clone, Debug, Default)]
+pub struct CoreCheckpoint {
+    plan: Vec<f64>,
+    states: Vec<f64>,
+    full: Vec<f64>,
+    plans: Vec<PeerPlan>,
 }
 
 /// The local QP, the last plan and what the agent heard of its peers.
@@ -151,6 +160,22 @@ impl CopyingCore {
     pub fn restart(&mut self) {
         self.solver.reset();
         self.started = false;
+    }
+
+    pub fn checkpoint(&self) -> CoreCheckpoint {
+        CoreCheckpoint {
+            plan: self.plan.clone(),
+            states: self.states.clone(),
+            full: self.full.clone(),
+            plans: self.book.plans.clone(),
+        }
+    }
+
+    pub fn rewind(&mut self, to: &CoreCheckpoint) {
+        self.plan.clone_from(&to.plan);
+        self.states.clone_from(&to.states);
+        self.full.clone_from(&to.full);
+        self.book.plans.clone_from(&to.plans);
     }
 
     /// x_0..x_N−1 of the plan: what peers copy of this agent's states.
@@ -272,6 +297,10 @@ pub trait CopyingScheme: Send {
     fn core_mut(&mut self) -> &mut CopyingCore;
     /// Sets the carried state up (`fresh`, from the core's plan and book) or shifts it.
     fn carry(&mut self, fresh: bool);
+    /// Keeps the core's and the carried state (`Member::save`).
+    fn save(&mut self);
+    /// Goes back to the last `save`.
+    fn restore(&mut self);
 }
 
 impl<T: CopyingScheme> Member for T {
@@ -303,5 +332,13 @@ impl<T: CopyingScheme> Member for T {
 
     fn counters(&self) -> &Counters {
         &self.core().counters
+    }
+
+    fn save(&mut self) {
+        CopyingScheme::save(self);
+    }
+
+    fn restore(&mut self) {
+        CopyingScheme::restore(self);
     }
 }

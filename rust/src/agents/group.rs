@@ -18,6 +18,10 @@ pub trait Member: Send {
     /// No plan any more, and none for the solver's fallback.
     fn restart(&mut self);
     fn counters(&self) -> &Counters;
+    /// Keeps what a round changes (plan, book, the scheme's carried state), for `restore`.
+    fn save(&mut self);
+    /// Goes back to the last `save`: a round that lost a message is void.
+    fn restore(&mut self);
 }
 
 /// The agents one process hosts, addressed by their place k; `mask`s follow that order.
@@ -152,6 +156,22 @@ impl<A: Member> Group<A> {
     pub fn reset(&mut self, k: usize) -> Result<()> {
         self.agent(k)?.restart();
         Ok(())
+    }
+
+    /// The agents in `mask` keep what the next round changes (`Member::save`).
+    pub fn save(&mut self, mask: &[bool]) -> Result<()> {
+        self.each(mask, false, |a| {
+            a.save();
+            Ok(())
+        })
+    }
+
+    /// The agents in `mask` go back to their last `save` (a void round).
+    pub fn restore(&mut self, mask: &[bool]) -> Result<()> {
+        self.each(mask, false, |a| {
+            a.restore();
+            Ok(())
+        })
     }
 
     pub fn counters(&self) -> Counters {

@@ -6,7 +6,7 @@
 //! carry those N_c rows, and the input sensitivities are on the N_c free moves.
 
 use super::group::{Group, Member};
-use super::peers::{Book, Counters, PlanLayout, Sample, Source};
+use super::peers::{Book, Counters, PeerPlan, PlanLayout, Sample, Source};
 use super::{shift_rows, Bulk};
 use crate::error::{HdmpcError, Result};
 use crate::qp::{MpcParams, MpcSpec, QpSolver};
@@ -39,6 +39,40 @@ pub struct SensitivityAgentSpec {
     pub known: Vec<(usize, bool)>,
 }
 
+/// What a round changes of an agent (`Member::save`).
+#[derive(Clone, Debug, Default)]
+struct Round {
+    plan: Vec<f64>,
+    states: Vec<f64>,
+    c: Vec<f64>,
+    step: f64,
+    state_sensitivity: Vec<f64>,
+    received: HashMap<usize, Vec<f64>>,
+    plans: Vec<PeerPlan>,
+    direction: Vec<f64>,
+    overshoots: u32,
+}
+
+/// Rounds in a row that overshoot before an agent halves its damping.
+const OVERSHOOTS_TO_HALVE: u32 = 2;
+/// The smallest damping an agent halves to, as a fraction of the controller's: an agent whose
+/// plan sits on a bound sees its step reverse with its peers' oscillation however small its
+/// own damping (the draw of `tests/test_agents_graph.py`: 2⁻³¹ without it).
+const SMALLEST_DAMPING: f64 = 1.0 / 64.0;
+
+/// Whether the undamped step `now` reverses `before` and is at least 0.9 times as long (2-norm):
+/// along it the damped Jacobi map has an eigenvalue μ ≤ −0.9, so the damping of the step in
+/// between was too large; halving it moves μ to (1 + μ)/2 (module `hdmpc.controllers.sd_dmpc`,
+/// "Convergence").
+fn overshoots(before: &[f64], now: &[f64]) -> bool {
+    if before.is_empty() {
+        return false;
+    }
+    let dot: f64 = before.iter().zip(now).map(|(a, b)| a * b).sum();
+    let squared = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>();
+    dot < 0.0 && squared(now) >= 0.81 * squared(before)
+}
+
 pub struct SensitivityAgent {
     spec: SensitivityAgentSpec,
     solver: QpSolver,
@@ -65,6 +99,14 @@ pub struct SensitivityAgent {
     received: HashMap<usize, Vec<f64>>,
     book: Book,
     counters: Counters,
+    /// The agent's damping ω_i: the controller's, halved at each overshoot (0: not set yet).
+    damping: f64,
+    reductions: u64,
+    /// Rounds in a row whose step overshot (`overshoots`).
+    overshoots: u32,
+    /// The last undamped step U^new − U of this sample (empty before its first).
+    direction: Vec<f64>,
+    saved: Round,
 }
 
 fn rows_times(x: &[f64], m: &DMatrix<f64>, rows: usize) -> Vec<f64> {
@@ -120,6 +162,11 @@ impl SensitivityAgent {
             received: HashMap::new(),
             book,
             counters: Counters::default(),
+            damping: 0.0,
+            reductions: 0,
+            overshoots: 0,
+            direction: Vec::new(),
+            saved: Round::default(),
         })
     }
 
@@ -137,6 +184,8 @@ impl SensitivityAgent {
             shift_rows(&mut self.plan, nu);
         }
         self.received.clear();
+        self.direction.clear();
+        self.overshoots = 0;
         self.state_sensitivity.iter_mut().for_each(|v| *v = 0.0);
         self.c = self.coupling();
         self.predict();
@@ -262,7 +311,8 @@ impl SensitivityAgent {
         }
     }
 
-    /// Step 3b–c: the sensitivity-augmented local QP and the damped step; returns its ∞-norm.
+    /// Step 3b–c: the sensitivity-augmented local QP and the damped step (ω_i, at most
+    /// `damping`, halved when the step overshoots); keeps its ∞-norm.
     fn improve(&mut self, damping: f64) -> Result<()> {
         let (n, nx, nu, nc) = (self.horizon, self.nx, self.nu, self.moves);
         let mut on_inputs = vec![0.0; nc * nu];
@@ -313,9 +363,33 @@ impl SensitivityAgent {
         };
         let sol = self.solver.solve(&params)?;
         self.counters.record(&sol);
+        if self.damping == 0.0 || self.damping > damping {
+            self.damping = damping;
+        }
+        let direction: Vec<f64> = sol
+            .inputs
+            .iter()
+            .zip(&self.plan)
+            .map(|(new, u)| new - u)
+            .collect();
+        // Twice in a row: a single overshoot happens in a transient of a converging iteration
+        // (an active set changing: four-tank, ω = 0.25, 4 of 2400 samples); a persistent one is
+        // a mode the damping barely contracts, or not at all.
+        self.overshoots = if overshoots(&self.direction, &direction) {
+            self.overshoots + 1
+        } else {
+            0
+        };
+        if self.overshoots == OVERSHOOTS_TO_HALVE && self.damping > damping * SMALLEST_DAMPING {
+            self.damping *= 0.5;
+            self.reductions += 1;
+            self.overshoots = 0;
+        }
+        self.direction = direction;
+        let omega = self.damping;
         let mut step = 0.0_f64;
         for (u, new) in self.plan.iter_mut().zip(&sol.inputs) {
-            let updated = (1.0 - damping) * *u + damping * new;
+            let updated = (1.0 - omega) * *u + omega * new;
             step = step.max((updated - *u).abs());
             *u = updated;
         }
@@ -389,10 +463,38 @@ impl Member for SensitivityAgent {
     fn restart(&mut self) {
         self.solver.reset();
         self.started = false;
+        self.damping = 0.0;
     }
 
     fn counters(&self) -> &Counters {
         &self.counters
+    }
+
+    fn save(&mut self) {
+        self.saved = Round {
+            plan: self.plan.clone(),
+            states: self.states.clone(),
+            c: self.c.clone(),
+            step: self.step,
+            state_sensitivity: self.state_sensitivity.clone(),
+            received: self.received.clone(),
+            plans: self.book.plans.clone(),
+            direction: self.direction.clone(),
+            overshoots: self.overshoots,
+        };
+    }
+
+    fn restore(&mut self) {
+        let r = &self.saved;
+        self.plan.clone_from(&r.plan);
+        self.states.clone_from(&r.states);
+        self.c.clone_from(&r.c);
+        self.step = r.step;
+        self.state_sensitivity.clone_from(&r.state_sensitivity);
+        self.received.clone_from(&r.received);
+        self.book.plans.clone_from(&r.plans);
+        self.direction.clone_from(&r.direction);
+        self.overshoots = r.overshoots;
     }
 }
 
@@ -445,6 +547,16 @@ impl Group<SensitivityAgent> {
         self.each(mask, parallel, |a| a.improve(damping))?;
         let out = self.gather(mask, |a, out| a.announce(Some(a.step), out))?;
         Ok((self.agents.iter().map(|a| a.step).collect(), out))
+    }
+
+    /// Steps whose damping was halved (`SensitivityAgent::improve`), over the group's agents.
+    pub fn damping_reductions(&self) -> u64 {
+        self.agents.iter().map(|a| a.reductions).sum()
+    }
+
+    /// Each agent's damping ω_i in use (0 before its first step).
+    pub fn dampings(&self) -> Vec<f64> {
+        self.agents.iter().map(|a| a.damping).collect()
     }
 
     /// The agents in `mask` take their peers' newest plans; returns the largest step each

@@ -3,7 +3,7 @@
 //! augmented-Lagrangian local QPs (`copying`), the iterate messages and the multiplier updates.
 //! The colouring, the sweep order and the stopping test stay in Python.
 
-use super::copying::{CopyingCore, CopyingScheme, CopyingSpec};
+use super::copying::{CopyingCore, CopyingScheme, CopyingSpec, CoreCheckpoint};
 use super::group::Group;
 use super::peers::PlanLayout;
 use super::{shift_rows, Bulk};
@@ -30,13 +30,20 @@ pub struct SerialAgentSpec {
     pub peers: Vec<PlanLayout>,
 }
 
+/// What a serial agent carries from sweep to sweep and sample to sample besides its core.
+#[derive(Clone, Debug, Default)]
+struct Carried {
+    multipliers: Vec<Vec<f64>>,
+    copies: Vec<Vec<f64>>,
+    theirs: Vec<TheirCopy>,
+}
+
 pub struct SerialAgent {
     core: CopyingCore,
     peers: Vec<PlanLayout>,
     penalty: f64,
-    multipliers: Vec<Vec<f64>>,
-    copies: Vec<Vec<f64>>,
-    theirs: Vec<TheirCopy>,
+    carried: Carried,
+    saved: (CoreCheckpoint, Carried),
     /// Iterates delivered and not read yet, by sender (the newest wins).
     pending: BTreeMap<usize, Vec<f64>>,
 }
@@ -71,7 +78,7 @@ impl SerialAgent {
                 ));
             }
             let (u_part, x_part) = rest.split_at(if by.inputs { n * nu } else { 0 });
-            let their = &mut self.theirs[t];
+            let their = &mut self.carried.theirs[t];
             if by.inputs {
                 their.inputs = u_part.to_vec();
             }
@@ -88,7 +95,7 @@ impl SerialAgent {
         let (pen, c) = (self.penalty, &self.core);
         let (n, nx, nu, w) = (c.horizon, c.nx, c.nu, c.width);
         let (mut lin, mut lin_x) = c.base_terms();
-        for (by, t) in c.spec.copied_by.iter().zip(&self.theirs) {
+        for (by, t) in c.spec.copied_by.iter().zip(&self.carried.theirs) {
             if by.inputs {
                 for k in 0..n {
                     for i in 0..nu {
@@ -109,7 +116,11 @@ impl SerialAgent {
             }
         }
         for (b, blk) in c.spec.blocks.iter().enumerate() {
-            let (value, m, bw) = (c.peer_value(b), &self.multipliers[b], blk.columns.len());
+            let (value, m, bw) = (
+                c.peer_value(b),
+                &self.carried.multipliers[b],
+                blk.columns.len(),
+            );
             for k in 0..n {
                 for j in 0..bw {
                     lin[k * w + blk.columns.start + j] = -pen * value[k * bw + j] + m[k * bw + j];
@@ -117,7 +128,7 @@ impl SerialAgent {
             }
         }
         self.core.solve(lin, &lin_x)?;
-        self.copies = (0..self.core.spec.blocks.len())
+        self.carried.copies = (0..self.core.spec.blocks.len())
             .map(|b| self.core.copy(b))
             .collect();
         Ok(())
@@ -151,15 +162,19 @@ impl SerialAgent {
         self.read()?;
         let (pen, c) = (self.penalty, &self.core);
         let mut mismatch = 0.0_f64;
-        for (b, m) in self.multipliers.iter_mut().enumerate() {
-            for ((mk, copy), value) in m.iter_mut().zip(&self.copies[b]).zip(c.peer_value(b)) {
+        for (b, m) in self.carried.multipliers.iter_mut().enumerate() {
+            for ((mk, copy), value) in m
+                .iter_mut()
+                .zip(&self.carried.copies[b])
+                .zip(c.peer_value(b))
+            {
                 let gap = copy - value;
                 *mk += pen * gap;
                 mismatch = mismatch.max(gap.abs());
             }
         }
         let (plan, trajectory) = (c.own_value(false), c.own_value(true));
-        for (by, t) in c.spec.copied_by.iter().zip(&mut self.theirs) {
+        for (by, t) in c.spec.copied_by.iter().zip(&mut self.carried.theirs) {
             if by.inputs {
                 for ((m, copy), own) in t.inputs_multiplier.iter_mut().zip(&t.inputs).zip(&plan) {
                     *m += pen * (copy - own);
@@ -189,15 +204,31 @@ impl CopyingScheme for SerialAgent {
         &mut self.core
     }
 
+    fn save(&mut self) {
+        self.saved = (self.core.checkpoint(), self.carried.clone());
+    }
+
+    /// Iterates of the void sweep not read yet are dropped with it.
+    fn restore(&mut self) {
+        self.core.rewind(&self.saved.0);
+        self.carried.clone_from(&self.saved.1);
+        self.pending.clear();
+    }
+
     fn carry(&mut self, fresh: bool) {
         let c = &self.core;
         let (nx, nu) = (c.nx, c.nu);
         if fresh {
-            self.copies = (0..c.spec.blocks.len())
+            self.carried.copies = (0..c.spec.blocks.len())
                 .map(|b| c.peer_value(b).to_vec())
                 .collect();
-            self.multipliers = self.copies.iter().map(|v| vec![0.0; v.len()]).collect();
-            self.theirs = c
+            self.carried.multipliers = self
+                .carried
+                .copies
+                .iter()
+                .map(|v| vec![0.0; v.len()])
+                .collect();
+            self.carried.theirs = c
                 .spec
                 .copied_by
                 .iter()
@@ -221,13 +252,13 @@ impl CopyingScheme for SerialAgent {
                 })
                 .collect();
         } else {
-            for (v, b) in self.copies.iter_mut().zip(&c.spec.blocks) {
+            for (v, b) in self.carried.copies.iter_mut().zip(&c.spec.blocks) {
                 shift_rows(v, b.columns.len());
             }
-            for (v, b) in self.multipliers.iter_mut().zip(&c.spec.blocks) {
+            for (v, b) in self.carried.multipliers.iter_mut().zip(&c.spec.blocks) {
                 shift_rows(v, b.columns.len());
             }
-            for t in &mut self.theirs {
+            for t in &mut self.carried.theirs {
                 shift_rows(&mut t.inputs, nu);
                 shift_rows(&mut t.inputs_multiplier, nu);
                 shift_rows(&mut t.states, nx);
@@ -259,9 +290,8 @@ impl Group<SerialAgent> {
             core: CopyingCore::new(spec.copying, model, solver, nu)?,
             peers: spec.peers,
             penalty,
-            multipliers: Vec::new(),
-            copies: Vec::new(),
-            theirs: Vec::new(),
+            carried: Carried::default(),
+            saved: Default::default(),
             pending: BTreeMap::new(),
         })
     }

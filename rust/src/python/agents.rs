@@ -198,6 +198,16 @@ macro_rules! group_class {
                 self.inner.reset(k).py()
             }
 
+            /// The agents in `mask` keep what the next round changes.
+            fn save(&mut self, mask: Vec<bool>) -> PyResult<()> {
+                self.inner.save(&mask).py()
+            }
+
+            /// The agents in `mask` go back to their last `save` (a void round).
+            fn restore(&mut self, mask: Vec<bool>) -> PyResult<()> {
+                self.inner.restore(&mask).py()
+            }
+
             /// (solves, solver iterations, solver time in s, fallbacks, soft-bound
             /// violations) summed over the group's agents.
             fn counters(&self) -> (u64, u64, f64, u64, u64) {
@@ -384,6 +394,16 @@ group_class!(SensitivityGroup, {
             .detach(|| inner.improve(&mask, &received, damping, parallel))
             .py()?;
         Ok((steps, bulk_out(py, &out)?))
+    }
+
+    /// Steps whose damping an agent halved (its step overshot), over the group.
+    fn damping_reductions(&self) -> u64 {
+        self.inner.damping_reductions()
+    }
+
+    /// Each agent's damping in use (0 before its first step).
+    fn dampings(&self) -> Vec<f64> {
+        self.inner.dampings()
     }
 
     /// The agents in `mask` take their peers' newest plans: the largest step each heard.
