@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from hdmpc.benchmarks.fourtank import FourTankExperiment, fourtank_design
 from hdmpc.comm import Channel, Faults, Outage
 from hdmpc.controllers import CONTROLLERS
+from hdmpc.metrics import stage_cost
 from hdmpc.plants import FourTank
 
 DISTRIBUTED = ["cooperative-game", "sd-dmpc", "sd-dmpc-kf", "bargaining-game", "serial", "admm"]
@@ -68,18 +69,58 @@ def test_any_loss_pattern_and_outage_leaves_inputs_in_range(name, loss, seed, wi
     assert report.messages_lost <= report.messages_sent
 
 
-@pytest.mark.parametrize("name", DISTRIBUTED)
-def test_at_twenty_percent_loss_levels_stay_within_five_cm_of_their_limits(name):
+def _window_cost(inputs, levels, start):
+    """J (spec eq. 2.2) over the run's samples: levels h1, h2 against the set-points, flows
+    against their steady values."""
     plant = FourTank()
-    _, levels, ctrl = _run(name, Faults(message_loss=0.2, seed=1), 800, start=1400)
+    s = EXP.setpoints()[start: start + len(inputs)]
+    steady = {tuple(sp): plant.steady_state(*sp)[1] for sp in np.unique(s, axis=0)}
+    q_s = np.array([steady[tuple(sp)] for sp in s])
+    return float(stage_cost(levels[:, :2], s, inputs, q_s).sum())
+
+
+LOSSY_RUN = (1400, 800)
+"""Samples 1400–2199 of the benchmark: its last two set-point steps."""
+
+
+def _lossy_runs(name, p):
+    """The lossy run of each seed (0, 1): its inputs and levels, after checking the channel
+    lost about a fraction p and every iterative scheme voided rounds."""
+    start, samples = LOSSY_RUN
+    for seed in (0, 1):
+        inputs, levels, ctrl = _run(name, Faults(message_loss=p, seed=seed), samples, start=start)
+        r = ctrl.report()
+        n = r.messages_sent
+        assert abs(r.messages_lost / n - p) <= 3 * np.sqrt(p * (1 - p) / n)
+        if ctrl.iterative:
+            assert ctrl.events()["rounds_void_by_loss"] > 0
+        yield inputs, levels
+
+
+def _assert_within_five_cm(levels):
+    plant = FourTank()
     lo, hi = plant.state_bounds()
-    assert levels.min(axis=0).min() >= lo.min() - 0.05
+    assert levels.min() >= lo.min() - 0.05, levels.min(axis=0)
     assert (levels.max(axis=0) <= hi + 0.05).all(), levels.max(axis=0)
-    r = ctrl.report()
-    p, n = 0.2, r.messages_sent
-    assert abs(r.messages_lost / n - p) <= 3 * np.sqrt(p * (1 - p) / n)
-    if ctrl.iterative:
-        assert ctrl.events()["iterations_ended_by_loss"] > 0
+    assert (levels.max(axis=0) < plant.params.height_m).all(), levels.max(axis=0)  # no spill
+
+
+@pytest.mark.parametrize("name", DISTRIBUTED)
+def test_at_twenty_percent_loss_j_stays_within_one_and_a_half_times_the_fault_free_one(name):
+    start, samples = LOSSY_RUN
+    clean = _window_cost(*_run(name, Faults(), samples, start=start)[:2], start)
+    for inputs, levels in _lossy_runs(name, 0.2):
+        _assert_within_five_cm(levels)
+        assert _window_cost(inputs, levels, start) <= 1.5 * clean
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason="the cooperative game spills tank 4 at "
+                                            "40 % loss (its fallbacks, not its rounds; not fixed yet)"))
+    if n == "cooperative-game" else n for n in DISTRIBUTED])
+def test_at_forty_percent_loss_no_tank_spills_and_levels_stay_within_five_cm(name):
+    for _, levels in _lossy_runs(name, 0.4):
+        _assert_within_five_cm(levels)
 
 
 @dataclass(frozen=True)
