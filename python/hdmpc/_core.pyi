@@ -69,6 +69,7 @@ class TankRing:
     def step_reference(self, h: _F, q: _F, dt: float, tol: float) -> _F: ...
     def steady_state(self, lower: _F) -> tuple[_F, _F]: ...
     def linearize(self, h0: _F) -> tuple[_F, _F]: ...
+    def shoot(self, h: _F, q: _F, dt: float) -> tuple[_F, _F, _F]: ...
 
 @final
 class KalmanFilter:
@@ -78,10 +79,11 @@ class KalmanFilter:
         a: _F,
         b: _F,
         c: _F,
+        b_d: _F,
+        c_d: _F,
         state_noise: float,
         disturbance_noise: float,
         measurement_noise: float,
-        disturbance: bool = True,
     ) -> KalmanFilter: ...
     @property
     def n_states(self) -> int: ...
@@ -187,6 +189,9 @@ class OffsetFreeRegulator:
         tracked: _F,
         x_op: _F,
         u_op: _F,
+        b_d: _F,
+        c_d: _F,
+        tracked_d: _F,
         state_noise: float,
         disturbance_noise: float,
         measurement_noise: float,
