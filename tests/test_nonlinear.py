@@ -217,6 +217,24 @@ def test_nmpc_removes_a_constant_force_offset():
     assert ctrl.targets_outside_bounds == 0
 
 
+def test_nmpc_measuring_positions_only_removes_a_constant_force_offset():
+    # y = (p1, p2): the state disturbance model is not detectable; "auto" picks another
+    positions = NonlinearModel(springs, nx=4, nu=2, ts_s=0.2, c=np.eye(4)[:2], jacobian=springs_jacobian,
+                               substeps=4)
+    ctrl = CONTROLLERS["centralized-nmpc"](springs_design(positions), MpcTuning(horizon=10))
+    assert ctrl.disturbance.kind != "state"
+    setpoint, force, x = np.array([0.5, 0.4]), np.array([0.3, -0.2]), np.zeros(4)
+    for _ in range(500):  # the output disturbance's estimate settles more slowly than the state one's
+        x = positions.step(x, ctrl.step(positions.c @ x, setpoint) + force)
+    assert np.abs(x[:2] - setpoint).max() < 1e-5
+
+
+def test_nmpc_refuses_an_undetectable_disturbance_model_by_name():
+    positions = NonlinearModel(springs, nx=4, nu=2, ts_s=0.2, c=np.eye(4)[:2], jacobian=springs_jacobian)
+    with pytest.raises(ValueError, match="centralized: the disturbance model fails"):
+        CONTROLLERS["centralized-nmpc"](springs_design(positions), MpcTuning(disturbance="state"))
+
+
 def test_full_sqp_reaches_a_plan_that_closes_every_shooting_gap():
     design = springs_design(SPRINGS)
     ctrl = CONTROLLERS["centralized-nmpc"](design, MpcTuning(horizon=10), sqp_iterations=15)

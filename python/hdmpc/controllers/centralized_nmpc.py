@@ -4,16 +4,18 @@ Control Optim. 43(5), 2005), offset-free.
 The plant is the design's `NonlinearModel` F (one sample of ẋ = f(x, u) by RK4, or a discrete
 f), in deviations ξ = x − x_op, ν = u − u_op. Per sample:
 
-1. (ξ̂, d̂) ← ξ̂⁻ = F(ξ̂, ν) + d̂ predicted by the nonlinear model, corrected with the steady-state
-   Kalman gain of the offset-free model (d on every state, B_d = I, C_d = 0) linearised at the
+1. (ξ̂, d̂) ← ξ̂⁻ = F(ξ̂, ν) + B_d d̂ predicted by the nonlinear model, corrected from
+   y = C ξ + C_d d with the steady-state Kalman gain of the offset-free model linearised at the
    operating point: an extended estimator with a fixed gain (our choice over an EKF: no
    covariance to carry, and the disturbance integrates the innovations, so the estimate is
-   offset-free at any steady state the filter is stable at)
-2. (ξ_s, ν_s) ← ξ_s = F(ξ_s, ν_s) + d̂, H ξ_s = s: Newton steps, each the admissible target of the
-   model linearised at the last target (`models.AdmissibleTarget`)
+   offset-free at any steady state the filter is stable at). (B_d, C_d) is the plant's
+   disturbance model, `MpcTuning(disturbance=...)` as for the linear MPCs (`hdmpc.disturbance`;
+   the four-tank's is B_d = I, C_d = 0), so agents that measure some states only are served
+2. (ξ_s, ν_s) ← ξ_s = F(ξ_s, ν_s) + B_d d̂, H ξ_s = s − T C_d d̂: Newton steps, each the
+   admissible target of the model linearised at the last target (`models.AdmissibleTarget`)
 3. the shooting nodes (ξ̄_k, ν̄_k): last sample's plan shifted (the RTI's initialisation)
 4. one QP in (ν_0..ν_{N−1}, ξ_1..ξ_N): ξ_{k+1} = A_k ξ_k + B_k ν_k + c_k, with (A_k, B_k) the
-   sensitivities of F at the nodes and c_k = F(ξ̄_k, ν̄_k) + d̂ − A_k ξ̄_k − B_k ν̄_k (multiple
+   sensitivities of F at the nodes and c_k = F(ξ̄_k, ν̄_k) + B_d d̂ − A_k ξ̄_k − B_k ν̄_k (multiple
    shooting: the gaps are closed by the QP); the cost Σ ‖ξ_k − ξ_s‖²_Q + ‖ν_k − ν_s‖²_R +
    ‖ξ_N − ξ_s‖²_P is already quadratic, so its Gauss–Newton Hessian is exact. Input limits
    hard, state limits soft (exact penalty, as in the linear MPCs)
@@ -32,6 +34,7 @@ from typing import Optional
 import numpy as np
 
 from .._validate import FloatArray, positive_int
+from ..disturbance import DisturbanceModel
 from ..estimators import KalmanFilter
 from ..models import AdmissibleTarget, NonlinearModel
 from ..mpc import ConicProgram, SolveCounters, SparseMatrix
@@ -197,7 +200,8 @@ class CentralizedNmpc(Controller):
         self.qp = ShootingQp(m.nx, m.nu, tuning.horizon, q, r, tuning.terminal_weight(design),
                              x_bounds, u_bounds, tuning.soft_penalty)
         self._u_bounds = u_bounds
-        self._gain = self._estimator_gain(design, tuning)
+        self.disturbance = tuning.disturbance_model(design)
+        self._gain = self._estimator_gain(design, tuning, self.disturbance)
         self.targets_outside_bounds = 0
         self.reset()
 
@@ -209,26 +213,24 @@ class CentralizedNmpc(Controller):
         return design.nonlinear
 
     @staticmethod
-    def _estimator_gain(design: PlantDesign, tuning: MpcTuning) -> FloatArray:
-        """The filter gain of the offset-free model ξ⁺ = A ξ + B ν + d, d⁺ = d, y = C ξ at the
-        operating point (variances of `tuning`)."""
+    def _estimator_gain(design: PlantDesign, tuning: MpcTuning, dist: DisturbanceModel) -> FloatArray:
+        """The filter gain of the offset-free model ξ⁺ = A ξ + B ν + B_d d, d⁺ = d,
+        y = C ξ + C_d d at the operating point (variances of `tuning`); `dist` has passed the
+        detectability checks of `hdmpc.disturbance`."""
         m = design.model
-        nx = m.nx
-        a_aug = np.block([[m.a, np.eye(nx)], [np.zeros((nx, nx)), np.eye(nx)]])
-        c_aug = np.hstack([m.c, np.zeros((m.ny, nx))])
-        w = np.diag(np.concatenate([np.full(nx, tuning.state_noise), np.full(nx, tuning.disturbance_noise)]))
+        nx, nd = m.nx, dist.nd
+        a_aug = np.block([[m.a, dist.b_d], [np.zeros((nd, nx)), np.eye(nd)]])
+        c_aug = np.hstack([m.c, dist.c_d])
+        w = np.diag(np.concatenate([np.full(nx, tuning.state_noise), np.full(nd, tuning.disturbance_noise)]))
         v = tuning.measurement_noise * np.eye(m.ny)
-        try:
-            return KalmanFilter(a_aug, np.zeros((2 * nx, 1)), c_aug, w, v).gain
-        except ValueError as exc:
-            raise ValueError(f"design: centralized-nmpc's offset-free model (a disturbance on every "
-                             f"state) is not detectable from y = C x ({exc})") from None
+        return KalmanFilter(a_aug, np.zeros((nx + nd, 1)), c_aug, w, v).gain
 
     # -- the algorithm box ----------------------------------------------------------------------
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         xi_hat, d_hat = self._correct(y - self.design.y_op)
-        xi_s, nu_s = self._steady_target(setpoint - self.design.tracked @ self.design.x_op, d_hat)
+        r = setpoint - self.design.tracked @ self.design.x_op - self.disturbance.tracked_term(d_hat)
+        xi_s, nu_s = self._steady_target(r, d_hat)
         plan_u, plan_x = self._initial_nodes(xi_hat, nu_s)
         for _ in range(self.sqp_iterations):
             solved = self._sqp_step(xi_hat, d_hat, plan_u, plan_x, xi_s, nu_s)
@@ -244,12 +246,14 @@ class CentralizedNmpc(Controller):
         nx = self.design.model.nx
         if self._prior is None:
             xi = np.linalg.lstsq(self.design.model.c, dy, rcond=None)[0]
-            self._prior = np.concatenate([xi, np.zeros(nx)])
-        est = self._prior + self._gain @ (dy - self.design.model.c @ self._prior[:nx])
+            self._prior = np.concatenate([xi, np.zeros(self.disturbance.nd)])
+        xi_prior, d_prior = self._prior[:nx], self._prior[nx:]
+        innovation = dy - self.design.model.c @ xi_prior - self.disturbance.c_d @ d_prior
+        est = self._prior + self._gain @ innovation
         return est[:nx], est[nx:]
 
     def _predict(self, xi: FloatArray, d: FloatArray, nu: FloatArray) -> None:
-        self._prior = np.concatenate([self._shoot(xi, nu) + d, d])
+        self._prior = np.concatenate([self._shoot(xi, nu) + self.disturbance.state_term(d), d])
 
     def _shoot(self, xi: FloatArray, nu: FloatArray) -> FloatArray:
         g = self.design
@@ -262,7 +266,7 @@ class CentralizedNmpc(Controller):
         return nxt - g.x_op, a, b
 
     def _steady_target(self, r: FloatArray, d: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Newton on ξ_s = F(ξ_s, ν_s) + d, H ξ_s = r: each step the admissible target of the
+        """Newton on ξ_s = F(ξ_s, ν_s) + B_d d, H ξ_s = r: each step the admissible target of the
         model linearised at the last one."""
         xi_s, nu_s = self._last_target
         (x_lo, x_hi), (u_lo, u_hi) = self.design.deviation_bounds()
@@ -271,7 +275,7 @@ class CentralizedNmpc(Controller):
         for _ in range(TARGET_NEWTON_STEPS):
             nxt, a, b = (v[0] for v in self._sensitivities(xi_s[None, :], nu_s[None, :]))
             local = AdmissibleTarget(a, b, h, (x_lo - xi_s, x_hi - xi_s), (u_lo - nu_s, u_hi - nu_s))
-            dx, du, outside = local.target(r - h @ xi_s, nxt + d - xi_s)
+            dx, du, outside = local.target(r - h @ xi_s, nxt + self.disturbance.state_term(d) - xi_s)
             xi_s, nu_s = xi_s + dx, nu_s + du
             if max(np.abs(dx).max(), np.abs(du).max()) < TARGET_TOL:
                 break
@@ -300,7 +304,8 @@ class CentralizedNmpc(Controller):
                   xi_s: FloatArray, nu_s: FloatArray) -> Optional[tuple[FloatArray, FloatArray]]:
         nodes = np.vstack([xi0[None, :], plan_x[:-1]])
         nxt, a, b = self._sensitivities(nodes, plan_u)
-        c = nxt + d - np.einsum("kij,kj->ki", a, nodes) - np.einsum("kij,kj->ki", b, plan_u)
+        linear_part = np.einsum("kij,kj->ki", a, nodes) + np.einsum("kij,kj->ki", b, plan_u)
+        c = nxt + self.disturbance.state_term(d) - linear_part
         return self.qp.solve(xi0, a, b, c, xi_s, nu_s)
 
     # -- bookkeeping ----------------------------------------------------------------------------
