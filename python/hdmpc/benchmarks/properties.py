@@ -25,9 +25,10 @@ import numpy as np
 
 from ..batched import EngineGroup
 from ..controllers import CONTROLLERS, CentralizedRegulation, Controller, PlantDesign
+from ..controllers.centralized_nmpc import ShootingQp
 from ..metrics import input_activity
 from ..mpc import MpcProblem
-from .fourtank import RunResult
+from .fourtank import ROW_OPTIONS, RunResult
 
 PUBLISHED_TABLE_2_1 = {
     # name: (model, optimality, constraints, stability, optimisation) — spec Table 2.1; the spec
@@ -92,11 +93,11 @@ class Properties:
 
 
 def _optimisation(controller: Controller) -> str:
-    """"QP" for `MpcProblem`s and the Rust regulator's QP; any other program an agent solves is
-    the bargaining game's conic one."""
+    """"QP" for `MpcProblem`s, the Rust regulator's QP and the nonlinear MPC's shooting QP (one per
+    real-time iteration); any other program an agent solves is the bargaining game's conic one."""
     if isinstance(controller, CentralizedRegulation):
         return "QP"
-    kinds = {"QP" if isinstance(p, MpcProblem) else "conic" for p in _programs(controller)}
+    kinds = {"QP" if isinstance(p, (MpcProblem, ShootingQp)) else "conic" for p in _programs(controller)}
     return " + ".join(sorted(kinds))
 
 
@@ -112,7 +113,8 @@ def measure_properties(run: RunResult, design: PlantDesign) -> Properties:
     """Table 2.1's row for `run` (a nominal benchmark run of one controller on `design`)."""
     cls = CONTROLLERS[run.name]
     tuning = cls.default_tuning(run.horizon)
-    options = {"max_iterations": GAP_ITERATIONS} if cls.iterative else {}
+    options: dict[str, object] = {"max_iterations": GAP_ITERATIONS} if cls.iterative else {}
+    options.update(ROW_OPTIONS.get(run.name, {}))
     controller = cls(design, tuning, **options)
     h, s = np.array(GAP_STATE_M), np.array(GAP_SETPOINT_M)
     u = controller.step(h, s)
