@@ -40,13 +40,13 @@ def test_quickstart_block_runs(index: int, tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, f"block {index} failed:\n{done.stderr}"
     assert "Traceback" not in done.stderr
-    check_printed(done.stdout)
+    check_printed(code, done.stdout)
 
 
-def check_printed(stdout: str) -> None:
-    """What the quickstart prints is what its comments claim: the tracked outputs at the
-    set-point it asks for, messages counted, the next inputs inside the limits it sets."""
-    code = "\n".join(quickstart_blocks())
+def check_printed(code: str, stdout: str) -> None:
+    """What a quickstart block prints is what its comments claim: the tracked outputs at the
+    set-point it asks for, messages counted, the next inputs inside the limits it sets (each
+    block checked against its own code)."""
     end = re.search(r"tracked outputs at the end: \[([^\]]*)\]", stdout)
     if end:
         wanted = re.search(r"setpoints=\[([^\]]*)\]", code)
@@ -64,4 +64,4 @@ def check_printed(stdout: str) -> None:
         u = np.array(inputs.group(1).split(), dtype=float)
         assert np.all(u >= float(low.group(1))) and np.all(u <= float(high.group(1)))
     if "print(" in code:
-        assert end or counts or inputs, f"the quickstart printed nothing it claims:\n{stdout}"
+        assert end or counts or inputs, f"the quickstart block printed nothing it claims:\n{stdout}"
