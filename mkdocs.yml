@@ -1,5 +1,5 @@
 site_name: hdmpc
-site_description: Hierarchical and distributed model predictive control of large-scale linear systems (Rust core)
+site_description: Hierarchical and distributed model predictive control of large-scale linear and nonlinear systems (Rust core)
 docs_dir: docs
 site_dir: site
 strict: true
@@ -34,6 +34,7 @@ nav:
       - hdmpc.plants: api/plants.md
       - hdmpc.controllers: api/controllers.md
       - hdmpc.sets: api/sets.md
+      - hdmpc.disturbance: api/disturbance.md
       - hdmpc.comm: api/comm.md
       - hdmpc.transport: api/transport.md
       - hdmpc.simulate: api/simulate.md
