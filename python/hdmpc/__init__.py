@@ -1,4 +1,5 @@
-"""hdmpc: hierarchical and distributed model predictive control of large-scale linear systems.
+"""hdmpc: hierarchical and distributed model predictive control of large-scale linear and nonlinear
+systems.
 
 Numerics run in the Rust extension `hdmpc._core`; this package holds configuration, the
 controllers' logic, the benchmarks and result analysis.
