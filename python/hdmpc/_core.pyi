@@ -154,6 +154,9 @@ class MpcQp:
         solver: str = "clarabel",
         control_horizon: Optional[int] = None,
         warm_start: bool = True,
+        stage_gx: Optional[_F] = None,
+        stage_gu: Optional[_F] = None,
+        stage_g: Optional[_F] = None,
     ) -> MpcQp: ...
     def solve(
         self,

@@ -341,6 +341,49 @@ class PartitionedModel:
         return LinearModel(self.a_block(i, i), self.b_block(i, i), c, self.model.ts_s)
 
 
+@dataclass(frozen=True)
+class JointConstraint:
+    """Rows gx x_k + gu u_k ≤ limit over the whole plant's state and input vectors, in absolute
+    units (the plant's: m, m³/h), held at every predicted stage (inputs k = 0..N−1, states
+    k = 1..N; at k = N the input is the plan's last one, held), hence by every applied input.
+
+    `gx` (m, n_x) or None, `gu` (m, n_u) or None, `limit` (m,). Rows with states are soft like
+    the state bounds (the same exact penalty: no violation whenever a plan without one exists);
+    rows on the inputs alone are hard. A row that touches one agent's states and inputs only is
+    a local constraint of that agent (`PlantDesign.joint_rows`). Checked against the plant by
+    `PlantDesign` (errors name the constraint by its index in `joint`)."""
+
+    gx: Optional[FloatArray] = None
+    gu: Optional[FloatArray] = None
+    limit: Optional[FloatArray] = None
+
+    def rows(self, nx: int, nu: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(gx, gu, limit) as full (m, n_x), (m, n_u), (m,) arrays; ValueError on wrong shapes,
+        non-finite entries or an all-zero row."""
+        if self.limit is None:
+            raise ValueError("limit: expected a vector of m row limits, got None")
+        limit = np.array(self.limit, dtype=float, ndmin=1)
+        if limit.ndim != 1 or limit.size == 0:
+            raise ValueError(f"limit: expected shape (m,) with m ≥ 1, got {limit.shape}")
+        if self.gx is None and self.gu is None:
+            raise ValueError("gx, gu: expected at least one of them")
+        m = limit.size
+        out = []
+        for name, g, n in (("gx", self.gx, nx), ("gu", self.gu, nu)):
+            arr = np.zeros((m, n)) if g is None else np.array(g, dtype=float, ndmin=2)
+            if arr.shape != (m, n):
+                raise ValueError(f"{name}: expected shape ({m}, {n}), got {arr.shape}")
+            if not np.isfinite(arr).all():
+                raise ValueError(f"{name}: expected finite entries")
+            out.append(arr)
+        if not np.isfinite(limit).all():
+            raise ValueError("limit: expected finite entries")
+        zero = np.flatnonzero(~(out[0].any(axis=1) | out[1].any(axis=1)))
+        if zero.size:
+            raise ValueError(f"row {int(zero[0])} is all zeros (expected a nonzero entry in gx or gu)")
+        return out[0], out[1], limit
+
+
 class AdmissibleTarget:
     """The standard target calculation under limits: the steady state closest to the set-point,
 

@@ -92,6 +92,13 @@ class MpcProblem:
     (N·n_x)². `solver_name` and `form` tell what is used. `warm_start`: the active-set solver
     starts from the last active set (shifted by one stage when x0 moved); off, from the
     unconstrained minimiser every time (same solutions: tested).
+
+    `stage=(G_x, G_u, g)` adds the rows G_x x_k + G_u u_k ≤ g (model units) at every predicted
+    stage: rows without states at u_0..u_{N−1}, hard (an applied input outside them by a
+    solver's tolerance is projected back, and the plan of last resort satisfies them); rows with
+    states at x_1..x_N (u_N read as u_{N−1}), softened by the state bounds' slack; with tracking
+    also at (x_s, u_s). "riccati" refuses rows with two variables or more ("auto" then takes
+    the active set or Clarabel).
     """
 
     def __init__(
@@ -115,6 +122,7 @@ class MpcProblem:
         solver: SolverKind = "clarabel",
         control_horizon: Optional[int] = None,
         warm_start: bool = True,
+        stage: Optional[tuple[object, object, object]] = None,
     ) -> None:
         nx, nu = model.nx, model.nu
         q_ = as_matrix("q", q, nx, nx)
@@ -137,6 +145,11 @@ class MpcProblem:
             set_b = as_vector("terminal_set[1]", terminal_set[1], set_a.shape[0])
             if terminal != "free":
                 raise ValueError(f"terminal: expected 'free' with a terminal_set, got {terminal!r}")
+        stage_gx = stage_gu = stage_g = None
+        if stage is not None:
+            stage_g = as_vector("stage[2]", stage[2])
+            stage_gx = as_matrix("stage[0]", stage[0], stage_g.size, nx)
+            stage_gu = as_matrix("stage[1]", stage[1], stage_g.size, nu)
         self.model = model
         self.horizon = positive_int("horizon", horizon, maximum=1000)
         self.control_horizon = (self.horizon if control_horizon is None else
@@ -166,6 +179,9 @@ class MpcProblem:
             solver=solver,
             control_horizon=self.control_horizon,
             warm_start=bool(warm_start),
+            stage_gx=stage_gx,
+            stage_gu=stage_gu,
+            stage_g=stage_g,
         )
         self.counters = SolveCounters()
 

@@ -16,8 +16,35 @@ import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel, Faults, per_agent_sample
-from ..models import LinearModel, PartitionedModel, dare, structured_terminal
-from ..mpc import Form, MpcProblem, SolveCounters, SolverKind
+from ..models import JointConstraint, LinearModel, PartitionedModel, dare, structured_terminal
+from ..mpc import ConicProgram, Form, MpcProblem, SolveCounters, SolverKind
+
+
+@dataclass(frozen=True)
+class JointRows:
+    """The rows of a design's joint constraints, stacked: gx x + gu u ≤ limit (absolute units),
+    with the index of each row's constraint in `PlantDesign.joint` and whether it is hard (on
+    the inputs alone)."""
+
+    gx: FloatArray
+    gu: FloatArray
+    limit: FloatArray
+    constraint: np.ndarray
+    hard: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.limit.size)
+
+    def name(self, row: int) -> str:
+        """How errors name a stacked row: its constraint and its row in it."""
+        k = int(self.constraint[row])
+        return f"joint[{k}] row {row - int(np.flatnonzero(self.constraint == k)[0])}"
+
+
+def _least_over_box(gu: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """min over lo ≤ u ≤ hi of each row of gu u (−inf where an unbounded side lets it fall)."""
+    with np.errstate(invalid="ignore"):
+        return np.where(gu > 0, gu * lo, np.where(gu < 0, gu * hi, 0.0)).sum(axis=1)
 
 
 @dataclass(frozen=True)
@@ -38,6 +65,10 @@ class PlantDesign:
     u_max: FloatArray
     tracked: FloatArray
     partition: Optional[PartitionedModel] = None
+    joint: tuple[JointConstraint, ...] = ()
+    """Constraints gx x_k + gu u_k ≤ limit over the whole plant (`models.JointConstraint`)."""
+    joint_rows: JointRows = field(init=False, repr=False, compare=False)
+    """`joint`'s rows stacked and checked."""
 
     def __post_init__(self) -> None:
         nx, nu = self.model.nx, self.model.nu
@@ -46,6 +77,65 @@ class PlantDesign:
         for name, n in (("x_min", nx), ("x_max", nx), ("u_min", nu), ("u_max", nu)):
             object.__setattr__(self, name, as_vector(name, getattr(self, name), n, allow_inf=True))
         object.__setattr__(self, "tracked", as_matrix("tracked", self.tracked, cols=nx))
+        object.__setattr__(self, "joint", tuple(self.joint))
+        object.__setattr__(self, "joint_rows", self._stack_joint())
+
+    def _stack_joint(self) -> JointRows:
+        """The joint constraints' rows, checked: shapes, finite entries, no all-zero row, and
+        hard rows that inputs inside the limits satisfy, one by one and together."""
+        nx, nu = self.model.nx, self.model.nu
+        parts = []
+        for k, jc in enumerate(self.joint):
+            if not isinstance(jc, JointConstraint):
+                raise TypeError(f"joint[{k}]: expected a JointConstraint, got {type(jc).__name__}")
+            try:
+                parts.append(jc.rows(nx, nu))
+            except ValueError as exc:
+                raise ValueError(f"joint[{k}]: {exc}") from None
+        if not parts:
+            return JointRows(np.zeros((0, nx)), np.zeros((0, nu)), np.zeros(0), np.zeros(0, dtype=np.int64),
+                             np.zeros(0, dtype=bool))
+        rows = JointRows(np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts]),
+                         np.concatenate([p[2] for p in parts]),
+                         np.concatenate([np.full(len(p[2]), k) for k, p in enumerate(parts)]),
+                         np.concatenate([~p[0].any(axis=1) for p in parts]))
+        least = _least_over_box(rows.gu, self.u_min, self.u_max)
+        for r in np.flatnonzero(rows.hard & (least > rows.limit)):
+            raise ValueError(f"{rows.name(int(r))}: no input inside the limits u_min..u_max satisfies it "
+                             f"(gu u ≥ {least[r]:.6g} over the input box, limit {rows.limit[r]:.6g})")
+        if rows.hard.sum() > 1 and not _inputs_exist(rows.gu[rows.hard], rows.limit[rows.hard],
+                                                     self.u_min, self.u_max):
+            names = sorted({f"joint[{int(k)}]" for k in rows.constraint[rows.hard]})
+            raise ValueError(f"{', '.join(names)}: the rows on inputs alone admit no input inside the "
+                             f"limits u_min..u_max together")
+        return rows
+
+    def joint_deviation(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The joint rows in the model's deviation variables: gx dx + gu du ≤ limit − gx x_op −
+        gu u_op."""
+        r = self.joint_rows
+        return r.gx, r.gu, r.limit - r.gx @ self.x_op - r.gu @ self.u_op
+
+    @cached_property
+    def joint_agents(self) -> list[tuple[int, ...]]:
+        """For each joint row, the indices of the agents whose states or inputs it touches."""
+        if self.partition is None:
+            raise ValueError("partition: this design has no partition into agents")
+        owners = self.partition.owners
+        r = self.joint_rows
+        return [tuple(np.union1d(owners["states"][np.flatnonzero(r.gx[k])],
+                                 owners["inputs"][np.flatnonzero(r.gu[k])]).tolist()) for k in range(len(r))]
+
+    @property
+    def shared_rows(self) -> list[int]:
+        """The truly joint rows: those touching two agents or more."""
+        return [k for k, agents in enumerate(self.joint_agents) if len(agents) > 1]
+
+    def local_rows(self, agent: str) -> list[int]:
+        """The joint rows that touch `agent` alone: its local constraints."""
+        assert self.partition is not None
+        i = self.partition.subsystems.index(self.partition.subsystem(agent))
+        return [k for k, agents in enumerate(self.joint_agents) if agents == (i,)]
 
     @property
     def y_op(self) -> FloatArray:
@@ -76,7 +166,24 @@ class PlantDesign:
             u_min=self.u_min[us],
             u_max=self.u_max[us],
             tracked=self.tracked[np.ix_(rows, xs)],
+            joint=self._joint_within(xs, us),
         )
+
+    def _joint_within(self, xs: list[int], us: list[int]) -> tuple[JointConstraint, ...]:
+        """The joint rows whose states and inputs all lie in (xs, us), as one constraint on
+        those variables (none if no row does)."""
+        keep = self.rows_within(xs, us)
+        if not keep:
+            return ()
+        r = self.joint_rows
+        return (JointConstraint(r.gx[np.ix_(keep, xs)], r.gu[np.ix_(keep, us)], r.limit[keep]),)
+
+    def rows_within(self, xs: Sequence[int], us: Sequence[int]) -> list[int]:
+        """The joint rows whose states and inputs all lie in (xs, us)."""
+        r = self.joint_rows
+        outside_x = np.setdiff1d(np.arange(self.model.nx), xs)
+        outside_u = np.setdiff1d(np.arange(self.model.nu), us)
+        return np.flatnonzero(~(r.gx[:, outside_x].any(axis=1) | r.gu[:, outside_u].any(axis=1))).tolist()
 
     def tracked_rows(self, agent: str) -> list[int]:
         """Indices of the set-points that belong to `agent`."""
@@ -101,6 +208,16 @@ class PlantDesign:
             if len(agents) == 1:
                 out.setdefault(self.partition.subsystems[agents[0]].name, []).append(row)
         return out
+
+
+def _inputs_exist(gu: FloatArray, limit: FloatArray, lo: FloatArray, hi: FloatArray) -> bool:
+    """Whether some lo ≤ u ≤ hi satisfies gu u ≤ limit (an LP in Clarabel, zero objective)."""
+    nu = gu.shape[1]
+    up, down = np.isfinite(hi), np.isfinite(lo)
+    box = [(np.eye(nu)[up], hi[up]), (-np.eye(nu)[down], -lo[down])]
+    a = np.vstack([gu] + [m for m, _ in box])
+    b = np.concatenate([limit] + [v for _, v in box])
+    return ConicProgram(np.zeros((nu, nu)), np.zeros(nu), a, b, [("nonneg", len(b))]).solve().solved
 
 
 ACTIVE_SET_MAX_VARIABLES = 350
@@ -195,6 +312,8 @@ class MpcTuning:
         if "p" not in kwargs:  # not setdefault: it would solve a DARE the caller does not need
             kwargs["p"] = self.terminal_weight(design)
         x_bounds, u_bounds = design.deviation_bounds()
+        if design.joint and "stage" not in kwargs:
+            kwargs["stage"] = design.joint_deviation()
         return MpcProblem(
             design.model, self.horizon, q, r, x_bounds, u_bounds,
             form=self.form_for(design.model.nu), soft_penalty=self.soft_penalty,

@@ -8,10 +8,12 @@ Terminal ingredient: the paper's invariant set for tracking Ω_t^λ, a polytope 
 
 under the terminal law u = −K e + u_s (K the LQR gain of (A, B, Q, R), P its cost-to-go), with
 the constraints e + M_x θ ∈ X, −K e + θ ∈ U and the steady-state set contracted by λ:
-(M_x θ, θ) ∈ λ (X × U) (deviation coordinates, so about the operating point). The contraction
-makes the set finitely determined (the θ part of the dynamics is the identity). In the QP the
-rows read G_e (x_N − x_s) + G_θ u_s ≤ g, so they hold for any steady state (x_s, u_s) of the
-QP's steady-state equation: e⁺ = (A − B K) e holds whatever d̂ the equation carries.
+(M_x θ, θ) ∈ λ (X × U) (deviation coordinates, so about the operating point); the design's
+joint rows likewise, on (x, u) and λ-contracted on the steady state (hard in the set, as the
+bounds). The contraction makes the set finitely determined (the θ part of the dynamics is the
+identity). In the QP the rows read G_e (x_N − x_s) + G_θ u_s ≤ g, so they hold for any steady
+state (x_s, u_s) of the QP's steady-state equation: e⁺ = (A − B K) e holds whatever d̂ the
+equation carries.
 
 Offset removal: the same disturbance estimator as the regulation MPC. d̂ moves the model and the
 steady state every sample, so recursive feasibility is not guaranteed as in the paper; a failed
@@ -87,7 +89,7 @@ def tracking_invariant_set(
     a, b = design.model.a, design.model.b
     q, r = tuning.weights(design)
     (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
-    data = (a, b, q, r, x_lo, x_hi, u_lo, u_hi, [lam])
+    data = (a, b, q, r, x_lo, x_hi, u_lo, u_hi, [lam]) + (design.joint_deviation() if design.joint else ())
     digest = hashlib.sha256(__version__.encode())
     for m in data:
         digest.update(np.ascontiguousarray(m, dtype=float).tobytes())
@@ -135,6 +137,11 @@ def _compute(design: PlantDesign, tuning: MpcTuning, lam: float) -> TrackingSet:
             finite = np.isfinite(bound)
             rows.append(sign * g[finite])
             rhs.append(bound[finite])
+    if design.joint:
+        # The joint rows on (x, u) = (e + M_x θ, −K e + θ), and λ-contracted on the steady state.
+        gx, gu, limit = design.joint_deviation()
+        rows += [gx @ state + gu @ inputs, np.hstack([np.zeros((len(limit), nx)), gx @ m_x + gu])]
+        rhs += [limit, np.minimum(limit, lam * limit)]  # never looser than the row
     constraints = Polytope(np.vstack(rows), np.concatenate(rhs))
     # The result comes without redundant rows (the Rust routine prunes it once at the end).
     result = max_positively_invariant(a_ext, constraints, max_iterations=1000)

@@ -37,6 +37,7 @@ fn spec(b: DMatrix<f64>, r: DMatrix<f64>) -> MpcSpec {
         tracking: None,
         soft_linear: 1e4,
         soft_quadratic: 1e2,
+        stage: None,
     }
 }
 

@@ -7,8 +7,8 @@ use crate::qp::{
     csc_from_dense, csc_from_triplets, csc_to_dense, Backend, Cone, ConicProgram as CoreConic,
 };
 use crate::qp::{
-    Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, QpSolver, SolverOptions, Terminal,
-    TerminalSet, TrackingSpec,
+    Form, MpcParams, MpcSolution as CoreSolution, MpcSpec, QpSolver, SolverOptions,
+    StageConstraints, Terminal, TerminalSet, TrackingSpec,
 };
 use clarabel::algebra::CscMatrix;
 use numpy::{PyReadonlyArray1, PyReadonlyArray2};
@@ -91,7 +91,7 @@ impl MpcQp {
 #[pymethods]
 impl MpcQp {
     #[new]
-    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, terminal_set_a=None, terminal_set_b=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel", control_horizon=None, warm_start=true))]
+    #[pyo3(signature = (a, b, q, r, p, horizon, x_min, x_max, u_min, u_max, terminal="free", tracking_h=None, tracking_weight=None, terminal_set_a=None, terminal_set_b=None, soft_penalty=1e4, soft_quadratic=1e2, form="sparse", max_iter=100, tolerance=1e-8, equilibrate=true, iterative_refinement=true, solver="clarabel", control_horizon=None, warm_start=true, stage_gx=None, stage_gu=None, stage_g=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         a: PyReadonlyArray2<'_, f64>,
@@ -119,6 +119,9 @@ impl MpcQp {
         solver: &str,
         control_horizon: Option<i64>,
         warm_start: bool,
+        stage_gx: Option<PyReadonlyArray2<'_, f64>>,
+        stage_gu: Option<PyReadonlyArray2<'_, f64>>,
+        stage_g: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<Self> {
         let horizon = usize::try_from(horizon).map_err(|_| {
             super::convert::to_py_err(HdmpcError::invalid("horizon", "an integer ≥ 1"))
@@ -161,6 +164,20 @@ impl MpcQp {
                     )))
                 }
             };
+        let stage = match (stage_gx, stage_gu, stage_g) {
+            (Some(gx), Some(gu), Some(g)) => Some(StageConstraints {
+                gx: matrix(&gx),
+                gu: matrix(&gu),
+                g: vector(&g),
+            }),
+            (None, None, None) => None,
+            _ => {
+                return Err(super::convert::to_py_err(HdmpcError::invalid(
+                    "stage_g",
+                    "stage_gx, stage_gu and stage_g given together or not at all",
+                )))
+            }
+        };
         let spec = MpcSpec {
             a: matrix(&a),
             b: matrix(&b),
@@ -177,6 +194,7 @@ impl MpcQp {
             tracking,
             soft_linear: soft_penalty,
             soft_quadratic,
+            stage,
         };
         let form = parse_form(form)?;
         let options = SolverOptions {

@@ -17,8 +17,8 @@ mod solver;
 pub use conic::{Cone, ConicProgram, ConicSolution};
 pub use csc::{csc_from_dense, csc_from_triplets, csc_matvec_add, csc_to_dense};
 pub use problem::{
-    Form, FreeGradient, MpcParams, MpcSpec, ParamLayout, ParametricQp, Terminal, TerminalSet,
-    TrackingSpec,
+    Form, FreeGradient, MpcParams, MpcSpec, ParamLayout, ParametricQp, StageConstraints, Terminal,
+    TerminalSet, TrackingSpec,
 };
 pub use solver::{
     Backend, MpcSolution, QpSolver, QpStatus, SolverOptions, AUTO_RICCATI_MAX_STATES,
@@ -54,6 +54,7 @@ mod tests {
             tracking: None,
             soft_linear: 1e4,
             soft_quadratic: 1e2,
+            stage: None,
         }
     }
 
@@ -492,6 +493,7 @@ mod backend_tests {
             tracking: None,
             soft_linear: 1.0,
             soft_quadratic: 0.0,
+            stage: None,
         };
         spec.tracking = Some(TrackingSpec {
             h: DMatrix::zeros(1, 1),

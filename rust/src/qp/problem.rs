@@ -1,5 +1,6 @@
 //! The MPC problem description and its stacking into a parametric QP (sparse or condensed).
 
+use super::active_set::ActiveSetQp;
 use super::csc::{
     csc_from_dense, csc_matvec_add, ensure_blockwise, entries, matmul, select_rows, sum, transpose,
     vstack, widen, Triplets,
@@ -44,6 +45,52 @@ pub struct TerminalSet {
     pub b: DVector<f64>,
 }
 
+/// General stage rows G_x x_k + G_u u_k ≤ g (deviation units), held at every predicted stage:
+/// a row without states (G_x row zero) at the inputs k = 0..N−1, hard (blocked stages repeat the
+/// last move, so k < N_c suffices); a row with states at x_1..x_N, with u_N read as the held last
+/// input u_{N−1}, softened by the state bounds' slack ε (the same exact penalty). With tracking
+/// every row also holds at the artificial steady state (x_s, u_s).
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageConstraints {
+    pub gx: DMatrix<f64>,
+    pub gu: DMatrix<f64>,
+    pub g: DVector<f64>,
+}
+
+impl StageConstraints {
+    /// Whether row j involves a state (and so is soft).
+    pub fn has_states(&self, j: usize) -> bool {
+        self.gx.row(j).iter().any(|v| *v != 0.0)
+    }
+
+    /// The rows without states (hard) and with states (soft).
+    pub fn split(&self) -> (Vec<usize>, Vec<usize>) {
+        (0..self.g.len()).partition(|&j| !self.has_states(j))
+    }
+
+    fn any_soft(&self) -> bool {
+        (0..self.g.len()).any(|j| self.has_states(j))
+    }
+
+    fn validate(&self, nx: usize, nu: usize) -> Result<()> {
+        let m = self.g.len();
+        ensure_shape("stage.gx", &self.gx, m, nx)?;
+        ensure_shape("stage.gu", &self.gu, m, nu)?;
+        ensure_finite("stage.gx", self.gx.iter())?;
+        ensure_finite("stage.gu", self.gu.iter())?;
+        ensure_finite("stage.g", self.g.iter())?;
+        if let Some(j) =
+            (0..m).find(|&j| !self.has_states(j) && self.gu.row(j).iter().all(|v| *v == 0.0))
+        {
+            return Err(HdmpcError::invalid(
+                "stage",
+                format!("rows with a nonzero entry (row {j} is all zeros)"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Linear MPC with model x⁺ = A x + B u + c_k, cost
 /// Σ_{k<N} ‖x_k − x_ref‖²_Q + ‖u_k − u_ref‖²_R + ‖x_N − x_ref‖²_P + u_linᵀU + ρ ε + ρ₂ ε²,
 /// hard input bounds and state bounds softened by one slack ε ≥ 0 (an exact ℓ∞ penalty).
@@ -66,6 +113,8 @@ pub struct MpcSpec {
     pub tracking: Option<TrackingSpec>,
     pub soft_linear: f64,
     pub soft_quadratic: f64,
+    /// General rows on (x_k, u_k) beside the bounds (`StageConstraints`).
+    pub stage: Option<StageConstraints>,
 }
 
 /// The condensed form's state map has N·n_x × N_c·n_u entries: beyond this horizon memory, not
@@ -115,6 +164,15 @@ impl MpcSpec {
         self.b.ncols()
     }
 
+    /// Whether the QP has the slack ε: a finite state bound or a stage row with states.
+    pub fn soft(&self) -> bool {
+        self.x_min
+            .iter()
+            .chain(self.x_max.iter())
+            .any(|v| v.is_finite())
+            || self.stage.as_ref().is_some_and(StageConstraints::any_soft)
+    }
+
     pub fn validate(&self) -> Result<()> {
         ensure_square("a", &self.a)?;
         let (nx, nu) = (self.nx(), self.nu());
@@ -157,6 +215,9 @@ impl MpcSpec {
         }
         if !(self.soft_quadratic.is_finite() && self.soft_quadratic >= 0.0) {
             return Err(HdmpcError::invalid("soft_quadratic", "a finite weight ≥ 0"));
+        }
+        if let Some(st) = &self.stage {
+            st.validate(nx, nu)?;
         }
         if let Some(t) = &self.tracking {
             if t.h.ncols() != nx {
@@ -340,6 +401,100 @@ pub struct ParametricQp {
     pub row_shift: RowShift,
     /// Condensed form only: q's share of the free response, which `f` leaves out.
     pub free_gradient: Option<FreeGradient>,
+    /// The hard stage rows on the inputs, if any (`StageConstraints`).
+    pub input_rows: Option<InputRows>,
+}
+
+/// The hard stage rows G u ≤ g with the input box: what every applied input must satisfy, and
+/// the projection onto them that repairs a plan an interior-point solver left outside by its
+/// tolerance.
+#[derive(Clone, Debug)]
+pub struct InputRows {
+    /// [G; I; −I] on the finite bounds, and its right-hand side.
+    rows: DMatrix<f64>,
+    rhs: Vec<f64>,
+    /// The input nearest 0 that satisfies them: the plan of last resort.
+    hold: Vec<f64>,
+}
+
+impl InputRows {
+    fn new(spec: &MpcSpec) -> Result<Option<Self>> {
+        let Some(st) = &spec.stage else {
+            return Ok(None);
+        };
+        let (hard, _) = st.split();
+        if hard.is_empty() {
+            return Ok(None);
+        }
+        let nu = spec.nu();
+        let mut rows: Vec<Vec<f64>> = hard
+            .iter()
+            .map(|&j| st.gu.row(j).iter().copied().collect())
+            .collect();
+        let mut rhs: Vec<f64> = hard.iter().map(|&j| st.g[j]).collect();
+        for i in 0..nu {
+            for (sign, limit) in [(1.0, spec.u_max[i]), (-1.0, -spec.u_min[i])] {
+                if limit.is_finite() {
+                    let mut row = vec![0.0; nu];
+                    row[i] = sign;
+                    rows.push(row);
+                    rhs.push(limit);
+                }
+            }
+        }
+        let rows = DMatrix::from_fn(rows.len(), nu, |r, c| rows[r][c]);
+        let mut out = Self {
+            rows,
+            rhs,
+            hold: Vec::new(),
+        };
+        out.hold = out.project(&vec![0.0; nu]).ok_or_else(|| {
+            HdmpcError::invalid(
+                "stage",
+                "hard rows on the inputs that some input inside the input box satisfies (the rows \
+                 and the box admit no input together)",
+            )
+        })?;
+        Ok(Some(out))
+    }
+
+    /// The point of {G u ≤ g, u in the box} nearest `u`, or None when that set is empty.
+    fn project(&self, u: &[f64]) -> Option<Vec<f64>> {
+        let n = u.len();
+        let cap = 4 * (self.rhs.len() + n) as u32;
+        let mut qp = ActiveSetQp::new(
+            DMatrix::identity(n, n),
+            DMatrix::zeros(0, 0),
+            self.rows.clone(),
+            cap,
+        )
+        .ok()?;
+        let g: Vec<f64> = u.iter().map(|v| -v).collect();
+        let sol = qp.solve(&g, &[], &self.rhs, &[]).ok()?;
+        sol.converged.then_some(sol.x)
+    }
+
+    /// Largest violation of the rows by `u`.
+    fn violation(&self, u: &[f64]) -> f64 {
+        (0..self.rhs.len())
+            .map(|r| {
+                let lhs: f64 = self.rows.row(r).iter().zip(u).map(|(a, b)| a * b).sum();
+                lhs - self.rhs[r]
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// Each stage's input moved onto the rows where it leaves them.
+    fn repair(&self, inputs: &mut [f64]) {
+        let nu = self.rows.ncols();
+        for u in inputs.chunks_mut(nu) {
+            if self.violation(u) > 0.0 {
+                if let Some(v) = self.project(u) {
+                    u.copy_from_slice(&v);
+                }
+            }
+        }
+    }
 }
 
 /// q += G_w s + Γᵀ G_x s for the free response s, with Γ (x_1..x_N's input part, the state
@@ -513,11 +668,7 @@ impl Stacked {
         let (nx, nu, n) = (spec.nx(), spec.nu(), spec.horizon);
         let nt = spec.tracking.as_ref().map_or(0, |t| t.h.nrows());
         let tracking = spec.tracking.is_some();
-        let soft = spec
-            .x_min
-            .iter()
-            .chain(spec.x_max.iter())
-            .any(|v| v.is_finite());
+        let soft = spec.soft();
         let nc = spec.control_horizon;
         let u = 0..nc * nu;
         let x = u.end..u.end + n * nx;
@@ -676,6 +827,37 @@ impl Stacked {
                 }));
             }
         }
+        // One row of `StageConstraints` on (x at `xc`, u at `uc`); x is None for a hard row.
+        let stage_row =
+            |rows: &mut Rows, st: &StageConstraints, j: usize, xc: Option<usize>, uc| {
+                let r = rows.grow(1);
+                rows.z.push_dense(r, uc, &st.gu.rows(j, 1), 1.0);
+                if let Some(xc) = xc {
+                    rows.z.push_dense(r, xc, &st.gx.rows(j, 1), 1.0);
+                    rows.z
+                        .push(r, slack.expect("a row with states makes the QP soft"), -1.0);
+                }
+                rows.rhs[r] = st.g[j];
+                r
+            };
+        if let Some(st) = &spec.stage {
+            let (hard, soft_rows) = st.split();
+            // Kinds 2 (hard) and 3 (soft) for the warm start's shift, slot = the row's index.
+            for k in 0..nc {
+                for &j in &hard {
+                    let r = stage_row(&mut inequality, st, j, None, ucol(k));
+                    keys.resize(r + 1, None);
+                    keys[r] = Some((2, k, j));
+                }
+            }
+            for k in 1..=n {
+                for &j in &soft_rows {
+                    let r = stage_row(&mut inequality, st, j, Some(xcol(k)), ucol(k));
+                    keys.resize(r + 1, None);
+                    keys[r] = Some((3, k, j));
+                }
+            }
+        }
         if tracking {
             for i in 0..nx {
                 bound(
@@ -695,6 +877,12 @@ impl Stacked {
                     None,
                 );
             }
+            if let Some(st) = &spec.stage {
+                for j in 0..st.g.len() {
+                    let xc = st.has_states(j).then_some(vars.xs.start);
+                    stage_row(&mut inequality, st, j, xc, vars.us.start);
+                }
+            }
         }
         if let Some(set) = spec.tracking.as_ref().and_then(|t| t.terminal_set.as_ref()) {
             let m = set.a.nrows();
@@ -713,7 +901,7 @@ impl Stacked {
             inequality.z.push(r, s, -1.0);
         }
         keys.resize(inequality.rhs.len(), None);
-        let row_shift = RowShift::new(&keys, |kind| if kind == 0 { nc - 1 } else { n });
+        let row_shift = RowShift::new(&keys, |kind| if kind % 2 == 0 { nc - 1 } else { n });
 
         Self {
             vars,
@@ -885,6 +1073,7 @@ impl Stacked {
             state_rows: self.state_rows,
             row_shift: self.row_shift,
             free_gradient,
+            input_rows: None,
         }
     }
 }
@@ -895,7 +1084,8 @@ impl ParametricQp {
         spec.validate()?;
         let model = SparseModel::new(spec);
         let stacked = Stacked::build(spec, &model);
-        Ok(match form {
+        let input_rows = InputRows::new(spec)?;
+        let mut qp = match form {
             Form::Sparse => {
                 let x = stacked.vars.x.clone();
                 let mut select = Triplets::default();
@@ -908,7 +1098,9 @@ impl ParametricQp {
                 let (condensed, sw, sp) = stacked.condense(spec, &model);
                 condensed.into_qp(form, spec, model, sw, sp)
             }
-        })
+        };
+        qp.input_rows = input_rows;
+        Ok(qp)
     }
 
     /// Number of decision variables.
@@ -958,13 +1150,23 @@ impl ParametricQp {
     /// `expand_inputs` inside the input box: an interior-point plan may cross it by the solver's
     /// feasibility tolerance (1e-8 relative, seen on drawn problems), and an actuator limit
     /// admits no such excess. The states stay those of the solver's plan.
+    /// The hard stage rows likewise: a stage input outside them is projected onto them (the
+    /// exact projection, a QP in n_u variables, solved only where a row is violated).
     pub fn bounded_inputs(&self, z: &[f64]) -> Vec<f64> {
-        self.clamped_to_box(self.expand_inputs(z))
+        let mut inputs = self.clamped_to_box(self.expand_inputs(z));
+        if let Some(rows) = &self.input_rows {
+            rows.repair(&mut inputs);
+        }
+        inputs
     }
 
-    /// u_0..u_{N−1} all equal to the input nearest 0 inside the bounds: the plan of last resort.
+    /// u_0..u_{N−1} all equal to the input nearest 0 inside the bounds (and the hard stage
+    /// rows): the plan of last resort.
     pub fn hold_inputs(&self) -> Vec<f64> {
-        self.clamped_to_box(vec![0.0; self.horizon * self.nu])
+        match &self.input_rows {
+            Some(rows) => rows.hold.repeat(self.horizon),
+            None => self.clamped_to_box(vec![0.0; self.horizon * self.nu]),
+        }
     }
 
     fn clamped_to_box(&self, mut inputs: Vec<f64>) -> Vec<f64> {
@@ -1074,11 +1276,11 @@ mod assembly_tests {
         }
     }
 
-    /// (nx, nu, N, N_c, terminal, tracking, terminal set)
-    type Case = (usize, usize, usize, usize, Terminal, bool, bool);
+    /// (nx, nu, N, N_c, terminal, tracking, terminal set, stage rows)
+    type Case = (usize, usize, usize, usize, Terminal, bool, bool, bool);
 
     fn draw_spec(rng: &mut Lcg, case: Case) -> MpcSpec {
-        let (nx, nu, n, nc, terminal, tracking, set) = case;
+        let (nx, nu, n, nc, terminal, tracking, set, stage) = case;
         let bounds = |rng: &mut Lcg, n: usize| {
             let lo = DVector::from_fn(n, |i, _| {
                 if i % 3 == 2 {
@@ -1122,6 +1324,21 @@ mod assembly_tests {
             tracking,
             soft_linear: 10.0 + rng.uniform(),
             soft_quadratic: 2.0 + rng.uniform(),
+            // Rows 0 and 1 on the inputs alone (hard), row 2 with states (soft).
+            stage: stage.then(|| {
+                let mut gx = rng.sparse(3, nx);
+                gx.row_mut(0).fill(0.0);
+                gx.row_mut(1).fill(0.0);
+                gx[(2, 0)] = 1.0;
+                let mut gu = rng.sparse(3, nu);
+                gu[(0, 0)] = 1.0;
+                gu[(1, nu - 1)] = -1.0;
+                StageConstraints {
+                    gx,
+                    gu,
+                    g: rng.vector(3),
+                }
+            }),
         }
     }
 
@@ -1192,35 +1409,49 @@ mod assembly_tests {
             };
             out.extend((target - &pt.x[n]).iter());
         }
-        let mut bound = |v: f64, lo: f64, hi: f64, eps: f64| {
+        let bound = |out: &mut Vec<f64>, v: f64, lo: f64, hi: f64, eps: f64| {
             for (sign, limit) in [(1.0, hi), (-1.0, -lo)] {
                 if limit.is_finite() {
                     out.push(limit - sign * v + eps);
                 }
             }
         };
-        let soft = spec
-            .x_min
-            .iter()
-            .chain(spec.x_max.iter())
-            .any(|v| v.is_finite());
+        let soft = spec.soft();
         let eps = if soft { pt.eps } else { 0.0 };
         for m in &pt.moves {
             for i in 0..spec.nu() {
-                bound(m[i], spec.u_min[i], spec.u_max[i], 0.0);
+                bound(&mut out, m[i], spec.u_min[i], spec.u_max[i], 0.0);
             }
         }
         for x in &pt.x[1..] {
             for i in 0..nx {
-                bound(x[i], spec.x_min[i], spec.x_max[i], eps);
+                bound(&mut out, x[i], spec.x_min[i], spec.x_max[i], eps);
+            }
+        }
+        let stage_margin = |st: &StageConstraints, j: usize, x: &DVector<f64>, u: &DVector<f64>| {
+            let soft = st.has_states(j);
+            let lhs = (st.gu.row(j) * u)[0] + if soft { (st.gx.row(j) * x)[0] } else { 0.0 };
+            st.g[j] - lhs + if soft { eps } else { 0.0 }
+        };
+        if let Some(st) = &spec.stage {
+            let (hard, soft_rows) = st.split();
+            for m in &pt.moves {
+                out.extend(hard.iter().map(|&j| stage_margin(st, j, &pt.x[0], m)));
+            }
+            for k in 1..=spec.horizon {
+                let u = input(spec, pt, k);
+                out.extend(soft_rows.iter().map(|&j| stage_margin(st, j, &pt.x[k], &u)));
             }
         }
         if spec.tracking.is_some() {
             for i in 0..nx {
-                bound(pt.xs[i], spec.x_min[i], spec.x_max[i], eps);
+                bound(&mut out, pt.xs[i], spec.x_min[i], spec.x_max[i], eps);
             }
             for i in 0..spec.nu() {
-                bound(pt.us[i], spec.u_min[i], spec.u_max[i], 0.0);
+                bound(&mut out, pt.us[i], spec.u_min[i], spec.u_max[i], 0.0);
+            }
+            if let Some(st) = &spec.stage {
+                out.extend((0..st.g.len()).map(|j| stage_margin(st, j, &pt.xs, &pt.us)));
             }
         }
         if let Some(set) = spec.tracking.as_ref().and_then(|t| t.terminal_set.as_ref()) {
@@ -1353,13 +1584,16 @@ mod assembly_tests {
 
     #[test]
     fn stacked_data_equal_the_mpc_written_out() {
-        let cases: [Case; 6] = [
-            (3, 2, 4, 4, Terminal::Free, false, false),
-            (4, 2, 5, 2, Terminal::Free, false, false),
-            (3, 1, 4, 3, Terminal::Equality, false, false),
-            (3, 2, 5, 5, Terminal::Free, true, false),
-            (4, 2, 6, 3, Terminal::Free, true, true),
-            (2, 2, 3, 1, Terminal::Equality, true, false),
+        let cases: [Case; 9] = [
+            (3, 2, 4, 4, Terminal::Free, false, false, false),
+            (4, 2, 5, 2, Terminal::Free, false, false, false),
+            (3, 1, 4, 3, Terminal::Equality, false, false, false),
+            (3, 2, 5, 5, Terminal::Free, true, false, false),
+            (4, 2, 6, 3, Terminal::Free, true, true, false),
+            (2, 2, 3, 1, Terminal::Equality, true, false, false),
+            (3, 2, 4, 4, Terminal::Free, false, false, true),
+            (4, 2, 5, 2, Terminal::Free, false, false, true),
+            (4, 2, 6, 3, Terminal::Free, true, true, true),
         ];
         for (seed, case) in cases.into_iter().enumerate() {
             check(case, 17 + seed as u64);

@@ -1291,6 +1291,7 @@ mod tests {
             tracking: None,
             soft_linear: 50.0,
             soft_quadratic: 1.0,
+            stage: None,
         }
     }
 

@@ -43,6 +43,7 @@ pub fn fourtank_regulation_spec(horizon: usize) -> Result<MpcSpec> {
         tracking: None,
         soft_linear: 1e4,
         soft_quadratic: 1e2,
+        stage: None,
     })
 }
 
