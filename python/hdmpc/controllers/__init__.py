@@ -10,6 +10,7 @@ from .centralized_tracking import CentralizedTracking
 from .cooperative_game import CooperativeGame
 from .decentralized import Decentralized
 from .dpc import DpcController, DpcDesign, DpcTuning
+from .dual_decomposition import DualDecomposition
 from .sd_dmpc import SensitivityDrivenDmpc, SensitivityDrivenDmpcKf
 from .serial import SerialDmpc
 
@@ -25,6 +26,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
         BargainingGame,
         SerialDmpc,
         Admm,
+        DualDecomposition,
     )
 }
 """Controller classes by CLI name, in the order of Table 2.2. DPC (chapter 3, `hdmpc trucks`) is
@@ -43,6 +45,7 @@ __all__ = [
     "DpcController",
     "DpcDesign",
     "DpcTuning",
+    "DualDecomposition",
     "MpcTuning",
     "PlantDesign",
     "SensitivityDrivenDmpc",

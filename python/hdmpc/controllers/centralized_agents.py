@@ -27,6 +27,7 @@ import numpy as np
 from .._validate import FloatArray
 from .base import MpcTuning, PlantDesign
 from .distributed import DistributedAgent, DistributedController, PeerPlan
+from .distributed.views import JointPolicy
 
 CENTRAL = "central"
 """The channel name of the central solver."""
@@ -37,6 +38,8 @@ class CentralizedOverAgents(DistributedController):
     services: ClassVar[tuple[str, ...]] = (CENTRAL,)
     placeable: ClassVar[bool] = False
     """One QP over the whole plant, fed from every agent's attributes: nothing to spread."""
+    joint_policy: ClassVar[JointPolicy] = "all"
+    """Its one QP holds every joint row (`MpcTuning.problem`)."""
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning) -> None:
         super().__init__(design, tuning, terminal="blocks")

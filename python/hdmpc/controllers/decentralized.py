@@ -32,6 +32,7 @@ from .._validate import FloatArray, as_matrix
 from ..mpc import MpcProblem
 from .agents import TrackingAgent
 from .base import Controller, MpcTuning, PlantDesign
+from .distributed.views import refuse_joint
 
 Pairing = Mapping[str, Sequence[int]]
 """Agent name → indices of the inputs it drives (each input driven by exactly one agent)."""
@@ -152,6 +153,8 @@ class Decentralized(Controller):
             self.pairing = own
         else:
             self.pairing = check_pairing(design, pairing)
+        # A joint row inside one agent's states and paired inputs is held by its local QP.
+        refuse_joint(design, self.name, [(part.subsystem(n).states, self.pairing[n]) for n in names])
         self.agents = {
             n: TrackingAgent(design.local(n, self.pairing[n]), tuning, offset_free, terminal="free")
             for n in names

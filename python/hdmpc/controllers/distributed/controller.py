@@ -20,7 +20,7 @@ from ...shards import SERVICE_SHARD, Shard
 from ..base import Controller, MpcTuning, PlantDesign
 from .agents import DistributedAgent, EngineAgent, RemoteAgent
 from .targets import TARGET_LAYER, TargetLayer
-from .views import decompose
+from .views import JointPolicy, decompose
 
 T = TypeVar("T")
 
@@ -51,6 +51,8 @@ class DistributedController(Controller):
 
     services: ClassVar[tuple[str, ...]] = ()
     """Channel participants besides the agents and the target layer."""
+    joint_policy: ClassVar[JointPolicy] = "none"
+    """Which joint rows the scheme holds (`views.JointPolicy`); it refuses the others."""
     has_engine: ClassVar[bool] = False
     """Whether the agents' iterations run in a Rust engine (`batched`, the attribute `group`)."""
 
@@ -69,7 +71,7 @@ class DistributedController(Controller):
             terminal = "blocks"  # the structured weight is the agents' own blocks, checked together
         self.terminal_weight = None if terminal == "local" else tuning.terminal_weight(design)
         self.views = decompose(design, tuning, self.name,
-                               self.terminal_weight if terminal == "coupled" else None)
+                               self.terminal_weight if terminal == "coupled" else None, self.joint_policy)
         super().__init__(design, tuning, agents=[v.name for v in self.views],
                          services=(TARGET_LAYER, *self.services))
         self.targets = TargetLayer(design, self.views, self.channel, self.offset_free)

@@ -3,8 +3,9 @@ it is coupled to, and the checks the distributed schemes make on the partition."
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Optional
+from typing import Literal, Optional
 
 import numpy as np
 
@@ -64,15 +65,41 @@ class LocalView:
         return {n: p.terminal for n, p in self.peers.items() if p.terminal is not None}
 
 
+JointPolicy = Literal["none", "local", "all"]
+"""What a scheme does with `PlantDesign.joint`: "none" holds no joint row (it refuses any),
+"local" holds the rows of one agent in that agent's local QP (it refuses the shared ones),
+"all" holds every row."""
+
+
+def refuse_joint(design: PlantDesign, scheme: str,
+                 local: Optional[Sequence[tuple[Sequence[int], Sequence[int]]]] = None) -> None:
+    """No scheme ignores a joint row: ValueError naming the row and the scheme unless every row
+    of `design.joint` lies inside one of `local`, the (states, inputs) of an agent whose local QP
+    holds it (None: the scheme holds no joint row)."""
+    rows = design.joint_rows
+    held: set[int] = set()
+    for xs, us in local or ():
+        held.update(design.rows_within(xs, us))
+    missing = [r for r in range(len(rows)) if r not in held]
+    if missing:
+        what = "only rows inside one agent" if local is not None else "no joint rows"
+        raise ValueError(f"{rows.name(missing[0])}: {scheme} cannot hold joint constraints (it holds "
+                         f"{what}); centralized-regulation, centralized-tracking and dual-decomposition "
+                         f"hold them")
+
+
 def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
-              terminal_weight: Optional[FloatArray] = None) -> list[LocalView]:
+              terminal_weight: Optional[FloatArray] = None, joint: JointPolicy = "none") -> list[LocalView]:
     """Every agent's view of the design, after checking what the distributed schemes assume:
     a partition into agents that each have states and inputs, tracked outputs inside one agent,
-    a state weight without blocks between agents. `terminal_weight` (the centralized P) adds
-    its off-diagonal blocks as couplings."""
+    a state weight without blocks between agents, and joint rows the scheme holds (`joint`).
+    `terminal_weight` (the centralized P) adds its off-diagonal blocks as couplings."""
     part = design.partition
     if part is None:
         raise ValueError(f"design.partition: {scheme} needs a partition into agents")
+    if joint != "all":
+        refuse_joint(design, scheme, None if joint == "none" else
+                     [(sub.states, sub.inputs) for sub in part.subsystems])
     for sub in part.subsystems:
         if not sub.inputs:
             raise ValueError(f"design.partition: agent {sub.name!r} has no inputs ({scheme} needs them)")

@@ -1,0 +1,270 @@
+"""Dual decomposition with a coordinator: accelerated dual gradient steps on the prices of the
+joint rows (Giselsson, Doan, Keviczky, De Schutter & Rantzer, Automatica 49(3), 2013; the FISTA
+step of Beck & Teboulle, SIAM J. Imaging Sci. 2(1), 2009, on the dual), for M agents without
+dynamic coupling that share rows Σ_i G_i u_i,k ≤ g at every stage k (`PlantDesign.joint`).
+
+The dual of min Σ_i J_i(u_i) s.t. Σ_i G_i u_i,k ≤ g, u_i ∈ U_i is d(λ) = Σ_i min_{U_i} [J_i(u_i) +
+Σ_k λ_kᵀ G_i u_i,k] − Σ_k λ_kᵀ g, λ ≥ 0, with ∇d = Σ_i G_i u_i(λ) − g, Lipschitz with
+L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ) (R_i = I_N ⊗ G_i, H_i agent i's condensed Hessian). Per sample:
+
+1. every agent: (x̂_i, d̂_i) ← local estimator; d̂_i to the target layer; (x_s,i, u_s,i) back
+2. coordinator: λ⁰ ← last sample's prices shifted by one stage (0 at the start), λ⁻¹ = λ⁰
+3. for j = 0, 1, …, max_iterations − 1:
+   a. coordinator: v = λʲ + β_j (λʲ − λʲ⁻¹), β_j = max(0, (j − 1)/(j + 2)); to each agent the
+      prices of its rows
+   b. agent i: u_i = argmin J_i(u_i) + Σ_k v_kᵀ G_i u_i,k over its local QP (input box, its local
+      rows, softened state bounds); its contributions G_i u_i,k to the coordinator
+   c. coordinator: λʲ⁺¹ = max(0, v + (Σ_i G_i u_i − (g − ε)) / L); stop once the projected dual
+      gradient L‖λʲ⁺¹ − v‖∞ ≤ tolerance (then Σ_i G_i u_i ≤ g − ε + tolerance)
+4. primal recovery, where the last iterate's u_0 breaks a row (iterations cut short, or within
+   the tolerance of it): the coordinator sends θ ∈ [0, 1), the largest step from the hold input
+   h (the input nearest the operating point inside the box and all hard rows, fixed off-line)
+   towards the iterate that keeps every shared row; each agent applies h_i + θ (u_i,0 − h_i),
+   which keeps its box and local rows too (both ends satisfy them: convexity). Counted as
+   `primal_recoveries`.
+5. every agent applies its u_i,0
+
+Choices where the paper leaves them (or is not to hand, notes: next-stage-2.md §3): the step
+1/L from the condensed Hessians (computed once, off-line); tightening ε (option `tightening`,
+units of the rows, default 0: the recovery then guarantees the rows, and ε > 0 makes it rare);
+the stopping rule on the projected dual gradient. Plants with dynamic coupling are refused (the
+coupling equations are not dualised); shared rows with states are refused (prices on inputs).
+Per iteration the agents' local QPs are solved in a Python loop (M Rust solves, ~30 µs each
+here): fine for tens of agents, the cost grows linearly in M. Under message loss the recovery's
+guarantee needs every θ to arrive (an agent that misses one applies h_i).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import partial
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .._validate import FloatArray, positive_float
+from ..comm import Channel
+from ..mpc import ConicProgram, MpcProblem
+from .base import MpcTuning, PlantDesign
+from .distributed import DistributedAgent, DistributedController
+from .distributed.views import JointPolicy, LocalView
+
+COORDINATOR = "coordinator"
+"""The channel name of the price coordinator."""
+
+
+def condensed_hessian(a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray, p: FloatArray,
+                      horizon: int) -> FloatArray:
+    """H of ½ uᵀH u for Σ_{k<N} ‖x_k‖²_Q + ‖u_k‖²_R + ‖x_N‖²_P with x_0 = 0 (u stacked by stage):
+    2 (Γᵀ Q̄ Γ + I ⊗ R), Γ the prediction matrix of x_1..x_N."""
+    nx, nu = b.shape
+    gamma = np.zeros((horizon * nx, horizon * nu))
+    power = b
+    for lag in range(horizon):
+        for k in range(lag, horizon):
+            gamma[k * nx:(k + 1) * nx, (k - lag) * nu:(k - lag + 1) * nu] = power
+        power = a @ power
+    weights = np.kron(np.eye(horizon), q)
+    weights[-nx:, -nx:] = p
+    return 2.0 * (gamma.T @ weights @ gamma + np.kron(np.eye(horizon), r))
+
+
+class PricedAgent(DistributedAgent):
+    """Agent i: its local QP, priced on the shared rows it takes part in (`rows`, indices among
+    the shared rows, with its block G_i of them)."""
+
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, rows: list[int],
+                 block: FloatArray) -> None:
+        super().__init__(view, tuning, channel)
+        self.qp: MpcProblem = tuning.problem(view.local, p=self.cost.p)
+        self.rows, self.block = rows, block
+        self._prices = np.zeros((tuning.horizon, len(rows)))
+        """The last prices received (kept when a message is lost)."""
+
+    def problems(self) -> list[Any]:
+        return [self.qp]
+
+    def curvature(self) -> FloatArray:
+        """R_i H_i⁻¹ R_iᵀ on its rows (N·|rows| square), for the coordinator's L (off-line)."""
+        m = self.view.local.model
+        h = condensed_hessian(m.a, m.b, self.cost.q, self.cost.r, self.cost.p, self.horizon)
+        rows = np.kron(np.eye(self.horizon), self.block)
+        return rows @ np.linalg.solve(h, rows.T)
+
+    def respond(self, iteration: int) -> None:
+        """Step 3b: the local QP at the prices received (the last ones if a message was lost);
+        an agent in no shared row solves once per sample."""
+        if not self.rows and iteration > 0:
+            return
+        prices = self.channel.collect(self.name, "prices").get(COORDINATOR)
+        if prices is not None:
+            self._prices = prices.reshape(self.horizon, len(self.rows))
+        u_lin = self._prices @ self.block
+        plan = self.qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s,
+                             c=np.tile(self.d_hat, self.horizon), u_lin=u_lin.ravel())
+        self.plan = plan.inputs
+        if self.rows:
+            self.channel.send(self.name, COORDINATOR, "rows", plan.inputs @ self.block.T)
+
+    def apply_recovered(self, hold: FloatArray) -> None:
+        """Step 4–5: u_i,0, or h_i + θ (u_i,0 − h_i) when the coordinator sent θ."""
+        assert self.plan is not None
+        u0 = self.plan[0]
+        if self.rows:
+            theta = self.channel.collect(self.name, "recover").get(COORDINATOR)
+            if theta is not None:
+                u0 = hold + float(theta[0]) * (u0 - hold)
+        self.applied(u0)
+
+
+class PriceCoordinator:
+    """The layer above the agents that prices the shared rows: FISTA on the dual (step 1/L),
+    the warm start from the shifted prices, and the primal recovery."""
+
+    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], gu: FloatArray, limit: FloatArray,
+                 hold: FloatArray, lipschitz: float, tightening: float) -> None:
+        self.channel, self.agents = channel, agents
+        self.gu, self.limit, self.hold = gu, limit, hold
+        self.lipschitz, self.tightening = lipschitz, tightening
+        n, m = agents[0].horizon, len(limit)
+        self.prices = np.zeros((n, m))
+        self._previous = self.prices
+        self.point = self.prices
+        self.rows = np.zeros((n, m))
+        self.residual = np.inf
+        self.recoveries = 0
+        self._hold_rows = gu @ hold
+
+    def start(self) -> None:
+        """Step 2: the last sample's prices shifted by a stage."""
+        self.prices = np.vstack([self.prices[1:], self.prices[-1:]])
+        self._previous = self.prices
+        self.rows = np.zeros_like(self.prices)
+
+    def send_prices(self, iteration: int) -> None:
+        """Step 3a: the extrapolated prices v, each agent its rows."""
+        beta = max(0.0, (iteration - 1) / (iteration + 2))
+        self.point = self.prices + beta * (self.prices - self._previous)
+        for a in self.agents:
+            if a.rows:
+                self.channel.send(COORDINATOR, a.name, "prices", self.point[:, a.rows])
+
+    def update(self) -> None:
+        """Step 3c: the projected gradient step from v (a lost contribution: its last one)."""
+        for name, contribution in self.channel.collect(COORDINATOR, "rows").items():
+            self._contribution[name] = contribution.reshape(self.rows.shape[0], -1)
+        self.rows = np.zeros_like(self.prices)
+        for a in self.agents:
+            if a.rows:
+                self.rows[:, a.rows] += self._contribution[a.name]
+        gradient = self.rows - (self.limit - self.tightening)
+        new = np.maximum(0.0, self.point + gradient / self.lipschitz)
+        self.residual = float(np.abs(self.lipschitz * (new - self.point)).max())
+        self._previous, self.prices = self.prices, new
+
+    def begin(self) -> None:
+        self._contribution = {a.name: np.zeros((self.prices.shape[0], len(a.rows))) for a in self.agents}
+
+    def recover(self) -> None:
+        """Step 4: θ to every agent with shared rows where the iterate's u_0 breaks one."""
+        now, hold = self.rows[0], self._hold_rows
+        over = now > self.limit
+        if not over.any():
+            return
+        theta = float(np.clip(((self.limit - hold)[over] / (now - hold)[over]).min(), 0.0, 1.0))
+        self.recoveries += 1
+        for a in self.agents:
+            if a.rows:
+                self.channel.send(COORDINATOR, a.name, "recover", [theta])
+
+
+class DualDecomposition(DistributedController):
+    name = "dual-decomposition"
+    iterative = True
+    placeable: ClassVar[bool] = False
+    """The coordinator reads its agents' results between rounds: one process."""
+    services: ClassVar[tuple[str, ...]] = (COORDINATOR,)
+    joint_policy: ClassVar[JointPolicy] = "all"
+
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 200,
+                 tolerance: float = 1e-6, tightening: float = 0.0, threads: bool = False) -> None:
+        """`tolerance` on the projected dual gradient and `tightening` ε, both in the rows'
+        units; `max_iterations` per sample."""
+        part = design.partition
+        if part is not None and part.graph.links:
+            target, source = next(iter(part.graph.links))
+            raise ValueError(f"design.partition: {self.name} needs a plant without dynamic coupling "
+                             f"(agent {source!r} enters {target!r} through A_ij or B_ij); it prices "
+                             f"joint rows only")
+        super().__init__(design, tuning, threads)
+        self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
+        self.tightening = positive_float("tightening", tightening, allow_zero=True)
+        shared = design.shared_rows
+        rows = design.joint_rows
+        for r in shared:
+            if not rows.hard[r]:
+                raise ValueError(f"{rows.name(r)}: {self.name} prices joint rows on inputs only; this "
+                                 f"one has states")
+        _, gu, limit = design.joint_deviation()
+        gu, limit = gu[shared], limit[shared]
+        self.agents = []
+        for v in self.views:
+            mine = [k for k in range(len(shared)) if gu[k, v.inputs].any()]
+            self.agents.append(PricedAgent(v, tuning, self.channel, mine, gu[np.ix_(mine, v.inputs)]))
+        self.coordinator = PriceCoordinator(self.channel, self.agents, gu, limit, self._hold(design),
+                                            self._lipschitz(len(shared)), self.tightening)
+
+    def _lipschitz(self, m: int) -> float:
+        """L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ) from the agents' condensed Hessians (1 without rows)."""
+        n = self.tuning.horizon
+        total = np.zeros((n * m, n * m))
+        for a in self.agents:
+            if a.rows:
+                at = np.concatenate([k * m + np.asarray(a.rows) for k in range(n)])
+                total[np.ix_(at, at)] += a.curvature()
+        return float(np.linalg.eigvalsh(total).max()) if m else 1.0
+
+    @staticmethod
+    def _hold(design: PlantDesign) -> FloatArray:
+        """The input nearest the operating point inside the box and every hard row (deviation)."""
+        (_, _), (lo, hi) = design.deviation_bounds()
+        _, gu, limit = design.joint_deviation()
+        hard = design.joint_rows.hard
+        nu = design.model.nu
+        up, down = np.isfinite(hi), np.isfinite(lo)
+        a = np.vstack([gu[hard], np.eye(nu)[up], -np.eye(nu)[down]])
+        b = np.concatenate([limit[hard], hi[up], -lo[down]])
+        sol = ConicProgram(np.eye(nu), np.zeros(nu), a, b, [("nonneg", len(b))]).solve()
+        if not sol.solved:
+            raise ValueError("joint: no input inside the limits satisfies every hard row")
+        # Inside the box exactly: an interior-point point may sit outside by its tolerance.
+        return np.clip(sol.x, lo, hi)
+
+    def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
+        self.begin_sample(y, setpoint)
+        c = self.coordinator
+        self.serve(c.start)
+        self.serve(c.begin)
+        j = 0
+        while j < self.max_iterations:
+            lost = self.channel.lost_in_sample
+            self.serve(partial(c.send_prices, j))
+            self.phase(partial(PricedAgent.respond, iteration=j))
+            self.serve(c.update)
+            j += 1
+            if c.residual <= self.tolerance or self.lost_since(lost):
+                break
+        self.iterations.append(j)
+        self.serve(c.recover)
+        self.phase(lambda a: a.apply_recovered(c.hold[a.view.inputs]))
+        return self.held_inputs()
+
+    def reset(self) -> None:
+        super().reset()
+        self.coordinator.prices = np.zeros_like(self.coordinator.prices)
+
+    def events(self) -> dict[str, int]:
+        out = super().events()
+        if self.coordinator.recoveries:
+            out["primal_recoveries"] = self.coordinator.recoveries
+        return out
