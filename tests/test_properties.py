@@ -15,14 +15,14 @@ from hdmpc.benchmarks.properties import (
 from hdmpc.controllers import CONTROLLERS
 
 DESIGN = fourtank_design(FourTankParams(), 5.0)
+ROWS = [n for n, c in CONTROLLERS.items() if c.dynamic_coupling]
+"""The four-tank's rows: the schemes that run on a plant coupled through its dynamics."""
 
 
 @pytest.fixture(scope="module")
 def default_run():
     from hdmpc.benchmarks.fourtank import run_benchmark
-    from hdmpc.controllers import CONTROLLERS
-
-    return run_benchmark(list(CONTROLLERS)).runs
+    return run_benchmark(ROWS).runs
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def test_cli_prints_and_writes_table_2_1(tmp_path, run_cli):
     assert (tmp_path / "properties.md").read_text().startswith("# Table 2.1")
 
 
-@pytest.mark.parametrize("name", list(CONTROLLERS))
+@pytest.mark.parametrize("name", ROWS)
 def test_every_row_keeps_its_levels_and_comes_to_rest(default_run, name):
     """Issue 10's properties per row: levels within the limits ± 1 cm, no spill, mean |Δq| over
     the last 1000 s of every phase ≤ 0.02 m³/h."""

@@ -20,7 +20,7 @@ SETPOINT = st.floats(-10.0, 10.0)
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(levels=st.lists(st.tuples(LEVEL, LEVEL, LEVEL, LEVEL), min_size=3, max_size=3),
        setpoints=st.lists(st.tuples(SETPOINT, SETPOINT), min_size=3, max_size=3))
-@pytest.mark.parametrize("name", list(CONTROLLERS))
+@pytest.mark.parametrize("name", [n for n, c in CONTROLLERS.items() if c.dynamic_coupling])
 def test_every_controller_keeps_its_inputs_in_range(name, levels, setpoints):
     cls = CONTROLLERS[name]
     ctrl = cls(DESIGN, cls.default_tuning(5))

@@ -66,8 +66,10 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="hdmpc", description="Hierarchical and distributed MPC benchmarks.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     ft = sub.add_parser("fourtank", help="run the HD-MPC four-tank benchmark (spec chapter 2)")
-    ft.add_argument("--controllers", default=",".join(CONTROLLERS),
-                    help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: all)")
+    coupled = [n for n, c in CONTROLLERS.items() if c.dynamic_coupling]
+    ft.add_argument("--controllers", default=",".join(coupled),
+                    help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: all that run on "
+                         f"coupled plants)")
     ft.add_argument("--out", default="hdmpc-out", help="folder for results.json, CSV and PNG files")
     ft.add_argument("--horizon", default=None,
                     help="prediction horizon N in samples (default: each controller's, as in Table 2.2)")

@@ -97,13 +97,17 @@ def _plant_step(plant: Plant, nx: int, nu: int
 def compare(design: object, plant: Plant, x0: object, setpoints: object, steps: int,
             tuning: object, names: Optional[Sequence[str]] = None,
             max_iterations: Optional[int] = None) -> list[dict[str, object]]:
-    """Runs each controller of `names` (default: all of `CONTROLLERS`) on the same closed loop
+    """Runs each controller of `names` (default: all of `CONTROLLERS`, without those that need
+    agents uncoupled in their dynamics when the design's are coupled) on the same closed loop
     and returns one row per controller: its cost, the cost's gap to `centralized-regulation`
     (%), floats and messages per agent per sample, iterations per sample and wall time (s).
     `max_iterations` applies to the iterative schemes (their own default otherwise)."""
     from .controllers import CONTROLLERS  # the registry imports this module's users
 
-    chosen = list(CONTROLLERS) if names is None else list(names)
+    partition = getattr(design, "partition", None)
+    coupled = partition is not None and bool(partition.graph.links)
+    chosen = [n for n, c in CONTROLLERS.items() if c.dynamic_coupling or not coupled] if names is None \
+        else list(names)
     if "centralized-regulation" not in chosen:
         chosen.insert(0, "centralized-regulation")
     rows = []

@@ -443,6 +443,9 @@ class Controller(ABC):
     """Free input moves N_c when the caller does not set them (None: all N)."""
     iterative: ClassVar[bool] = False
     """Whether the constructor takes `max_iterations` (the iterative distributed schemes)."""
+    dynamic_coupling: ClassVar[bool] = True
+    """Whether it runs on plants whose agents are coupled through their dynamics (the
+    four-tank): the rows of `hdmpc fourtank` by default."""
 
     @classmethod
     def default_tuning(cls, horizon: Optional[int] = None) -> MpcTuning:

@@ -5,30 +5,38 @@ dynamic coupling that share rows Σ_i G_i u_i,k ≤ g at every stage k (`PlantDe
 
 The dual of min Σ_i J_i(u_i) s.t. Σ_i G_i u_i,k ≤ g, u_i ∈ U_i is d(λ) = Σ_i min_{U_i} [J_i(u_i) +
 Σ_k λ_kᵀ G_i u_i,k] − Σ_k λ_kᵀ g, λ ≥ 0, with ∇d = Σ_i G_i u_i(λ) − g, Lipschitz with
-L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ) (R_i = I_N ⊗ G_i, H_i agent i's condensed Hessian). Per sample:
+L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ) (R_i = I_N ⊗ G_i, H_i agent i's condensed Hessian; the local
+limits only make the dual flatter). Per sample:
 
 1. every agent: (x̂_i, d̂_i) ← local estimator; d̂_i to the target layer; (x_s,i, u_s,i) back
 2. coordinator: λ⁰ ← last sample's prices shifted by one stage (0 at the start), λ⁻¹ = λ⁰
 3. for j = 0, 1, …, max_iterations − 1:
-   a. coordinator: v = λʲ + β_j (λʲ − λʲ⁻¹), β_j = max(0, (j − 1)/(j + 2)); to each agent the
-      prices of its rows
+   a. coordinator: v = λʲ + β (λʲ − λʲ⁻¹), β = max(0, (p − 1)/(p + 2)), p the steps since the
+      last restart; to each agent the prices of its rows
    b. agent i: u_i = argmin J_i(u_i) + Σ_k v_kᵀ G_i u_i,k over its local QP (input box, its local
       rows, softened state bounds); its contributions G_i u_i,k to the coordinator
    c. coordinator: λʲ⁺¹ = max(0, v + (Σ_i G_i u_i − (g − ε)) / L); stop once the projected dual
-      gradient L‖λʲ⁺¹ − v‖∞ ≤ tolerance (then Σ_i G_i u_i ≤ g − ε + tolerance)
+      gradient L‖λʲ⁺¹ − v‖∞ ≤ tolerance (then Σ_i G_i u_i ≤ g − ε + tolerance); restart the
+      momentum (p ← 0) when the step turns against it, (λʲ⁺¹ − v)ᵀ(λʲ⁺¹ − λʲ) < 0
+      (O'Donoghue & Candès, Found. Comput. Math. 15(3), 2015: the dual of a QP is locally
+      quadratic on a fixed active set, where restarted FISTA converges linearly; on the tests'
+      plants it cut the iterations to 1e-11 about eightfold). Counted as `momentum_restarts`.
 4. primal recovery, where the last iterate's u_0 breaks a row (iterations cut short, or within
    the tolerance of it): the coordinator sends θ ∈ [0, 1), the largest step from the hold input
-   h (the input nearest the operating point inside the box and all hard rows, fixed off-line)
-   towards the iterate that keeps every shared row; each agent applies h_i + θ (u_i,0 − h_i),
-   which keeps its box and local rows too (both ends satisfy them: convexity). Counted as
-   `primal_recoveries`.
+   h towards the iterate that keeps every shared row; each agent applies h_i + θ (u_i,0 − h_i),
+   which keeps its box and local rows too (both ends satisfy them: convexity). h, fixed
+   off-line, lies inside the box and at least half the largest margin t* inside every hard row
+   (t* ≤ 1 input unit, the distance to the rows' planes), the nearest such input to the
+   operating point: a violation δ of the iterate then moves u_0 by O(δ / t*), not to h.
+   Counted as `primal_recoveries`.
 5. every agent applies its u_i,0
 
 Choices where the paper leaves them (or is not to hand, notes: next-stage-2.md §3): the step
-1/L from the condensed Hessians (computed once, off-line); tightening ε (option `tightening`,
-units of the rows, default 0: the recovery then guarantees the rows, and ε > 0 makes it rare);
-the stopping rule on the projected dual gradient. Plants with dynamic coupling are refused (the
-coupling equations are not dualised); shared rows with states are refused (prices on inputs).
+1/L from the condensed Hessians (computed once, off-line), the restart, the hold input h;
+tightening ε (option `tightening`, units of the rows, default 0: the recovery then guarantees
+the rows, and ε > 0 makes it rare); the stopping rule on the projected dual gradient. Plants
+with dynamic coupling are refused (the coupling equations are not dualised); shared rows with
+states are refused (prices on inputs).
 Per iteration the agents' local QPs are solved in a Python loop (M Rust solves, ~30 µs each
 here): fine for tens of agents, the cost grows linearly in M. Under message loss the recovery's
 guarantee needs every θ to arrive (an agent that misses one applies h_i).
@@ -118,8 +126,8 @@ class PricedAgent(DistributedAgent):
 
 
 class PriceCoordinator:
-    """The layer above the agents that prices the shared rows: FISTA on the dual (step 1/L),
-    the warm start from the shifted prices, and the primal recovery."""
+    """The layer above the agents that prices the shared rows: restarted FISTA on the dual
+    (step 1/L), the warm start from the shifted prices, and the primal recovery."""
 
     def __init__(self, channel: Channel, agents: Sequence[PricedAgent], gu: FloatArray, limit: FloatArray,
                  hold: FloatArray, lipschitz: float, tightening: float) -> None:
@@ -133,17 +141,22 @@ class PriceCoordinator:
         self.rows = np.zeros((n, m))
         self.residual = np.inf
         self.recoveries = 0
+        self.restarts = 0
+        self._momentum = 0
+        """Steps since the last restart (p of step 3a)."""
         self._hold_rows = gu @ hold
 
     def start(self) -> None:
         """Step 2: the last sample's prices shifted by a stage."""
         self.prices = np.vstack([self.prices[1:], self.prices[-1:]])
         self._previous = self.prices
+        self._momentum = 0
         self.rows = np.zeros_like(self.prices)
 
-    def send_prices(self, iteration: int) -> None:
+    def send_prices(self) -> None:
         """Step 3a: the extrapolated prices v, each agent its rows."""
-        beta = max(0.0, (iteration - 1) / (iteration + 2))
+        p = self._momentum
+        beta = max(0.0, (p - 1) / (p + 2))
         self.point = self.prices + beta * (self.prices - self._previous)
         for a in self.agents:
             if a.rows:
@@ -159,7 +172,13 @@ class PriceCoordinator:
                 self.rows[:, a.rows] += self._contribution[a.name]
         gradient = self.rows - (self.limit - self.tightening)
         new = np.maximum(0.0, self.point + gradient / self.lipschitz)
-        self.residual = float(np.abs(self.lipschitz * (new - self.point)).max())
+        ascent = new - self.point
+        self.residual = self.lipschitz * float(np.abs(ascent).max())
+        if float((ascent * (new - self.prices)).sum()) < 0.0:
+            self._momentum = 0
+            self.restarts += 1
+        else:
+            self._momentum += 1
         self._previous, self.prices = self.prices, new
 
     def begin(self) -> None:
@@ -185,6 +204,7 @@ class DualDecomposition(DistributedController):
     """The coordinator reads its agents' results between rounds: one process."""
     services: ClassVar[tuple[str, ...]] = (COORDINATOR,)
     joint_policy: ClassVar[JointPolicy] = "all"
+    dynamic_coupling: ClassVar[bool] = False
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 200,
                  tolerance: float = 1e-6, tightening: float = 0.0, threads: bool = False) -> None:
@@ -226,15 +246,31 @@ class DualDecomposition(DistributedController):
 
     @staticmethod
     def _hold(design: PlantDesign) -> FloatArray:
-        """The input nearest the operating point inside the box and every hard row (deviation)."""
+        """h of step 4 (deviation): the input nearest the operating point inside the box and at
+        least t*/2 inside every hard row, t* the largest such margin up to 1 (distance to the
+        row's plane, in input units)."""
         (_, _), (lo, hi) = design.deviation_bounds()
         _, gu, limit = design.joint_deviation()
         hard = design.joint_rows.hard
+        g, b = gu[hard], limit[hard]
+        norms = np.linalg.norm(g, axis=1)
         nu = design.model.nu
         up, down = np.isfinite(hi), np.isfinite(lo)
-        a = np.vstack([gu[hard], np.eye(nu)[up], -np.eye(nu)[down]])
-        b = np.concatenate([limit[hard], hi[up], -lo[down]])
-        sol = ConicProgram(np.eye(nu), np.zeros(nu), a, b, [("nonneg", len(b))]).solve()
+        box = np.vstack([np.eye(nu)[up], -np.eye(nu)[down]])
+        box_b = np.concatenate([hi[up], -lo[down]])
+        # The margin: max t over (h, t) with g h + t ‖g_r‖ ≤ b, h in the box, t ≤ 1.
+        a = np.block([[g, norms[:, None]], [box, np.zeros((len(box_b), 1))],
+                      [np.zeros((1, nu)), np.ones((1, 1))]])
+        rhs = np.concatenate([b, box_b, [1.0]])
+        cost = np.zeros(nu + 1)
+        cost[-1] = -1.0
+        margin = ConicProgram(np.zeros((nu + 1, nu + 1)), cost, a, rhs, [("nonneg", len(rhs))]).solve()
+        if not margin.solved:
+            raise ValueError("joint: no input inside the limits satisfies every hard row")
+        half = 0.5 * max(float(margin.x[-1]), 0.0)
+        a = np.vstack([g, box])
+        rhs = np.concatenate([b - half * norms, box_b])
+        sol = ConicProgram(np.eye(nu), np.zeros(nu), a, rhs, [("nonneg", len(rhs))]).solve()
         if not sol.solved:
             raise ValueError("joint: no input inside the limits satisfies every hard row")
         # Inside the box exactly: an interior-point point may sit outside by its tolerance.
@@ -248,7 +284,7 @@ class DualDecomposition(DistributedController):
         j = 0
         while j < self.max_iterations:
             lost = self.channel.lost_in_sample
-            self.serve(partial(c.send_prices, j))
+            self.serve(c.send_prices)
             self.phase(partial(PricedAgent.respond, iteration=j))
             self.serve(c.update)
             j += 1
@@ -265,6 +301,8 @@ class DualDecomposition(DistributedController):
 
     def events(self) -> dict[str, int]:
         out = super().events()
-        if self.coordinator.recoveries:
-            out["primal_recoveries"] = self.coordinator.recoveries
+        for key, count in (("primal_recoveries", self.coordinator.recoveries),
+                           ("momentum_restarts", self.coordinator.restarts)):
+            if count:
+                out[key] = count
         return out
