@@ -14,6 +14,7 @@ from partitioned_plants import random_design
 
 from hdmpc import simulate
 from hdmpc.controllers import CONTROLLERS, MpcTuning
+from hdmpc.controllers.admm import ExchangeAdmm
 from hdmpc.controllers.centralized_agents import CentralizedOverAgents
 from hdmpc.models import JointConstraint
 
@@ -132,17 +133,19 @@ def test_every_scheme_holds_the_rows_or_refuses_by_name(seed):
             run, _ = _run(name, design, seed)
         except ValueError as exc:
             assert "joint" in str(exc) and name in str(exc), (name, str(exc))
-            assert name not in ("centralized-regulation", "centralized-tracking", "dual-decomposition")
+            assert name not in ("centralized-regulation", "centralized-tracking", "dual-decomposition",
+                                "admm")
             continue
         assert _worst_hard_violation(design, run.u) <= 1e-9, name
 
 
+@pytest.mark.parametrize("name, tolerance", [("dual-decomposition", 1e-11), ("admm", 1e-9)])
 @settings(max_examples=4, deadline=None)
-@given(st.integers(0, 10_000))
-def test_dual_decomposition_reaches_the_centralized_plan(seed):
+@given(seed=st.integers(0, 10_000))
+def test_the_coordinated_schemes_reach_the_centralized_plan(name, tolerance, seed):
     design, gu = binding_design(seed)
     central, _ = _run("centralized", design, seed)
-    dual, controller = _run("dual-decomposition", design, seed, max_iterations=20_000, tolerance=1e-11)
+    dual, controller = _run(name, design, seed, max_iterations=20_000, tolerance=tolerance)
     limit = design.joint_rows.limit
     assert (central.u @ gu.T - limit).max() > -1e-7, "the rows bind on the centralized run"
     assert _worst_hard_violation(design, dual.u) <= 1e-9
@@ -151,9 +154,10 @@ def test_dual_decomposition_reaches_the_centralized_plan(seed):
     assert max(controller.iterations) > 1
 
 
-def test_dual_decomposition_recovers_a_feasible_input_when_cut_short():
+@pytest.mark.parametrize("name", ["dual-decomposition", "admm"])
+def test_the_coordinated_schemes_recover_a_feasible_input_when_cut_short(name):
     design, _ = binding_design(3)
-    run, controller = _run("dual-decomposition", design, 3, max_iterations=2)
+    run, controller = _run(name, design, 3, max_iterations=2)
     assert _worst_hard_violation(design, run.u) <= 1e-9
     assert controller.report().events.get("primal_recoveries", 0) > 0
     assert controller.channel.service_floats > 0
@@ -163,6 +167,17 @@ def test_dual_decomposition_refuses_dynamic_coupling():
     design = random_design(0, 3)
     with pytest.raises(ValueError, match="dual-decomposition needs a plant without dynamic coupling"):
         CONTROLLERS["dual-decomposition"](design, MpcTuning(horizon=HORIZON))
+
+
+def test_admm_takes_the_exchange_form_for_joint_rows_and_refuses_them_with_dynamic_coupling():
+    design, _ = binding_design(0)
+    assert isinstance(CONTROLLERS["admm"](design, MpcTuning(horizon=HORIZON)), ExchangeAdmm)
+    assert not isinstance(CONTROLLERS["admm"](replace(design, joint=()), MpcTuning(horizon=HORIZON)),
+                          ExchangeAdmm)
+    coupled = random_design(0, 3)
+    rows = JointConstraint(gu=np.ones((1, coupled.model.nu)), limit=[0.5])
+    with pytest.raises(ValueError, match=r"joint.*admm"):
+        CONTROLLERS["admm"](replace(coupled, joint=(rows,)), MpcTuning(horizon=HORIZON))
 
 
 def test_a_local_row_is_held_by_the_decentralized_mpc():

@@ -29,17 +29,45 @@ stationarity conditions of Σ_i J_i hold, so ADMM reaches the centralized optimu
 and the tolerance are ours (no benchmark publishes them); ρ = 0.05 (m³/h)⁻² was the fastest of
 0.01, 0.02, 0.05, 0.1, 0.2 on the four-tank (iterations per sample at the default tolerance,
 tests/benchmarks). Iterations per sample are in `iterations` and the report's events.
+
+Joint rows (`PlantDesign.joint`) shared by agents without dynamic coupling: the exchange
+(sharing) form of Boyd et al. §7.3 instead (`ExchangeAdmm`, which `Admm(...)` builds for such a
+design). With w_i = G_i u_i,k agent i's contributions to the shared rows Σ_i w_i ≤ g (per row r
+and stage k, n_r agents take part), per sample:
+
+1. as step 1 above; the coordinator shifts its w_i, w̄, z̄ and scaled duals y by a stage
+2. iterate p = 0, 1, …:
+   a. coordinator → agent i: the target c_i = w_i − w̄ + z̄ − y of its rows
+   b. agent i: u_i ← argmin J_i(u_i) + ρ/2 Σ_k ‖G_i u_i,k − c_i,k‖² over its local limits; w_i to
+      the coordinator
+   c. coordinator: w̄ = Σ_i w_i / n_r, z̄ = min(w̄ + y, g / n_r) (the projection on the shared row),
+      y ← y + w̄ − z̄; primal residual ‖Σ_i w_i − n_r z̄‖∞, dual residual the largest change of any
+      z_i = w_i − w̄ + z̄, both in the rows' units
+   d. stop when both are ≤ `tolerance`, or after `max_iterations`
+3. the primal recovery of `dual_decomposition` (θ towards its hold input, counted), then u_i,0
+
+At a fixed point Σ_i w_i ≤ g with the prices ρ y as multipliers: the centralized optimum. The
+penalty defaults to ρ = 100/L, L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ) the dual's Lipschitz constant (so
+in cost per row unit²): of 0.3/L, 1/L, 3/L, 10/L, 30/L and 100/L, the fewest iterations to 1e-9
+over five of the tests' plants (mean per sample 430, 270, 53, 54 and 1302; 10/L gave 58 to over
+3000, and ρ = 1/√(λ_min λ_max) of QP-optimal ADMM tunings did not predict the best one here).
 """
 
 from __future__ import annotations
 
-from typing import Optional
+from collections.abc import Sequence
+from functools import partial
+from typing import Any, ClassVar, Optional
+
+import numpy as np
 
 from .._validate import FloatArray, positive_float
 from ..batched import AdmmGroup, CopyingAgentSpec, PlanLayoutSpec
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
 from .distributed import CopyingAgent, DistributedController, LocalView
+from .distributed.views import JointPolicy
+from .dual_decomposition import COORDINATOR, PricedAgent, RowCoordinator, SharedRows, shift_stage
 
 
 class AdmmAgent(CopyingAgent):
@@ -65,6 +93,13 @@ class Admm(DistributedController):
     iterative = True
     has_engine = True
     group: AdmmGroup
+
+    def __new__(cls, design: PlantDesign, *args: Any, **kwargs: Any) -> Admm:
+        """The exchange form for a design whose agents have joint rows and no dynamic coupling."""
+        part = design.partition
+        if cls is Admm and design.joint and part is not None and not part.graph.links:
+            return super().__new__(ExchangeAdmm)
+        return super().__new__(cls)
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False) -> None:
@@ -112,3 +147,116 @@ class Admm(DistributedController):
     def update_duals(self, agents: list[AdmmAgent]) -> None:
         """Step c for a group's working agents."""
         self.group.update_duals(self.mask(agents), self.channel.receive_bulk("consensus"))
+
+
+class SharingAgent(PricedAgent):
+    """Agent i of the exchange form: its local QP plus ρ/2 Σ_k ‖G_i u_i,k − c_i,k‖² (step 2b)."""
+
+    message: ClassVar[str] = "targets"
+
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, rows: list[int],
+                 block: FloatArray, penalty: float) -> None:
+        super().__init__(view, tuning, channel, rows, block, r_extra=0.5 * penalty * block.T @ block)
+        self.penalty = penalty
+
+    def linear_term(self, targets: FloatArray) -> FloatArray:
+        """−ρ (c_k − G_i u_s)ᵀ G_i per stage: the QP weighs ‖u − u_s‖² with R + ρ/2 G_iᵀG_i, whose
+        cross term with u_s is undone here, so that the added cost is ρ/2 ‖G_i u − c‖²."""
+        return -self.penalty * (targets - self.u_s @ self.block.T) @ self.block
+
+
+class ExchangeCoordinator(RowCoordinator):
+    """The exchange form's coordinator: w̄, z̄ and the scaled duals y of the shared rows."""
+
+    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], limit: FloatArray,
+                 hold_rows: FloatArray) -> None:
+        super().__init__(channel, agents, limit, hold_rows)
+        self.count = np.zeros(len(limit))
+        """n_r, the agents in each shared row."""
+        for a in agents:
+            self.count[a.rows] += 1
+        self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self.mean, self.zbar, self.duals = (np.zeros_like(self.rows) for _ in range(3))
+        self.primal = self.dual = np.inf
+
+    def start(self) -> None:
+        """Step 1: w_i, z̄ and y shifted by a stage (w̄ from the shifted w_i)."""
+        super().start()
+        self.zbar, self.duals = shift_stage(self.zbar), shift_stage(self.duals)
+        self.mean = self.summed() / self.count
+
+    def _local(self, a: PricedAgent) -> FloatArray:
+        """z_i = w_i − w̄ + z̄ on agent a's rows."""
+        return self.contributions[a.name] - self.mean[:, a.rows] + self.zbar[:, a.rows]
+
+    def send_targets(self) -> None:
+        """Step 2a."""
+        for a in self.agents:
+            if a.rows:
+                self.channel.send(COORDINATOR, a.name, "targets", self._local(a) - self.duals[:, a.rows])
+
+    def update(self) -> None:
+        """Step 2c (a lost contribution: its last one)."""
+        before = {a.name: self._local(a) for a in self.agents if a.rows}
+        self.gather()
+        self.mean = self.rows / self.count
+        self.zbar = np.minimum(self.mean + self.duals, self.limit / self.count)
+        self.duals = self.duals + self.mean - self.zbar
+        self.primal = float(np.abs(self.rows - self.count * self.zbar).max(initial=0.0))
+        self.dual = max((float(np.abs(self._local(a) - before[a.name]).max(initial=0.0))
+                         for a in self.agents if a.rows), default=0.0)
+
+
+class ExchangeAdmm(Admm):
+    """`admm` on agents without dynamic coupling that share joint rows: the exchange form (the
+    module's second algorithm box)."""
+
+    has_engine = False
+    placeable: ClassVar[bool] = False
+    """The coordinator reads its agents' results between rounds: one process."""
+    services: ClassVar[tuple[str, ...]] = (COORDINATOR,)
+    joint_policy: ClassVar[JointPolicy] = "all"
+
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
+                 tolerance: float = 1e-4, penalty: Optional[float] = None, threads: bool = False) -> None:
+        """`penalty`: ρ, per (unit of the rows)² (default 100/L); `tolerance`: of both residuals,
+        in the rows' units."""
+        shared = SharedRows(design, self.name)
+        DistributedController.__init__(self, design, tuning, threads)
+        self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
+        self.penalty = 100.0 / shared.lipschitz(self.views, tuning) if penalty is None else \
+            positive_float("penalty", penalty)
+        self.agents = [SharingAgent(v, tuning, self.channel, *shared.of(v), self.penalty) for v in self.views]
+        self.hold = shared.hold
+        self.coordinator = ExchangeCoordinator(self.channel, self.agents, shared.limit, shared.hold_rows)
+
+    def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
+        self.begin_sample(y, setpoint)
+        c = self.coordinator
+        self.serve(c.start)
+        p = 0
+        while p < self.max_iterations:
+            lost = self.channel.lost_in_sample
+            self.serve(c.send_targets)
+            self.phase(partial(PricedAgent.respond, iteration=p))
+            self.serve(c.update)
+            p += 1
+            if (c.primal <= self.tolerance and c.dual <= self.tolerance) or self.lost_since(lost):
+                break
+        self.iterations.append(p)
+        self.serve(c.recover)
+        self.phase(lambda a: a.apply_recovered(self.hold[a.view.inputs]))
+        return self.held_inputs()
+
+    def reset(self) -> None:
+        super().reset()
+        self.coordinator.reset()
+
+    def events(self) -> dict[str, int]:
+        out = super().events()
+        if self.coordinator.recoveries:
+            out["primal_recoveries"] = self.coordinator.recoveries
+        return out

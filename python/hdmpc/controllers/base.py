@@ -307,8 +307,13 @@ class MpcTuning:
             p[np.ix_(xs, xs)] = dare(local.a, local.b, q[np.ix_(xs, xs)], r[np.ix_(us, us)])
         return p
 
-    def problem(self, design: PlantDesign, **kwargs: object) -> MpcProblem:
+    def problem(self, design: PlantDesign, r_extra: Optional[FloatArray] = None,
+                **kwargs: object) -> MpcProblem:
+        """The MPC QP of `design` with this tuning; `r_extra` (n_u, n_u) added to R: a scheme's
+        own quadratic term on the inputs at every stage (not in the terminal weight)."""
         q, r = self.weights(design)
+        if r_extra is not None:
+            r = r + as_matrix("r_extra", r_extra, design.model.nu, design.model.nu)
         if "p" not in kwargs:  # not setdefault: it would solve a DARE the caller does not need
             kwargs["p"] = self.terminal_weight(design)
         x_bounds, u_bounds = design.deviation_bounds()

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import partial
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Optional
 
 import numpy as np
 
@@ -54,11 +54,11 @@ from .._validate import FloatArray, positive_float
 from ..comm import Channel
 from ..mpc import ConicProgram, MpcProblem
 from .base import MpcTuning, PlantDesign
-from .distributed import DistributedAgent, DistributedController
+from .distributed import DistributedAgent, DistributedController, local_terminal_weight
 from .distributed.views import JointPolicy, LocalView
 
 COORDINATOR = "coordinator"
-"""The channel name of the price coordinator."""
+"""The channel name of the coordinator of the shared rows (here and in `admm`'s exchange form)."""
 
 
 def condensed_hessian(a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray, p: FloatArray,
@@ -79,40 +79,42 @@ def condensed_hessian(a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray
 
 class PricedAgent(DistributedAgent):
     """Agent i: its local QP, priced on the shared rows it takes part in (`rows`, indices among
-    the shared rows, with its block G_i of them)."""
+    the shared rows, with its block G_i of them). `r_extra`: added to its input weight R (a
+    scheme's own quadratic term on the inputs, per stage)."""
+
+    message: ClassVar[str] = "prices"
+    """What the coordinator sends each iteration: (N, |rows|) values that set the QP's linear
+    term (`linear_term`)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, rows: list[int],
-                 block: FloatArray) -> None:
+                 block: FloatArray, r_extra: Optional[FloatArray] = None) -> None:
         super().__init__(view, tuning, channel)
-        self.qp: MpcProblem = tuning.problem(view.local, p=self.cost.p)
+        self.qp: MpcProblem = tuning.problem(view.local, p=self.cost.p, r_extra=r_extra)
         self.rows, self.block = rows, block
-        self._prices = np.zeros((tuning.horizon, len(rows)))
-        """The last prices received (kept when a message is lost)."""
+        self._received = np.zeros((tuning.horizon, len(rows)))
+        """The coordinator's last message (kept when one is lost)."""
 
     def problems(self) -> list[Any]:
         return [self.qp]
-
-    def curvature(self) -> FloatArray:
-        """R_i H_i⁻¹ R_iᵀ on its rows (N·|rows| square), for the coordinator's L (off-line)."""
-        m = self.view.local.model
-        h = condensed_hessian(m.a, m.b, self.cost.q, self.cost.r, self.cost.p, self.horizon)
-        rows = np.kron(np.eye(self.horizon), self.block)
-        return rows @ np.linalg.solve(h, rows.T)
 
     def respond(self, iteration: int) -> None:
         """Step 3b: the local QP at the prices received (the last ones if a message was lost);
         an agent in no shared row solves once per sample."""
         if not self.rows and iteration > 0:
             return
-        prices = self.channel.collect(self.name, "prices").get(COORDINATOR)
-        if prices is not None:
-            self._prices = prices.reshape(self.horizon, len(self.rows))
-        u_lin = self._prices @ self.block
+        received = self.channel.collect(self.name, self.message).get(COORDINATOR)
+        if received is not None:
+            self._received = received.reshape(self.horizon, len(self.rows))
+        u_lin = self.linear_term(self._received)
         plan = self.qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s,
                              c=np.tile(self.d_hat, self.horizon), u_lin=u_lin.ravel())
         self.plan = plan.inputs
         if self.rows:
             self.channel.send(self.name, COORDINATOR, "rows", plan.inputs @ self.block.T)
+
+    def linear_term(self, prices: FloatArray) -> FloatArray:
+        """u_lin (N, n_u,i) of the local QP: the priced rows Σ_k λ_kᵀ G_i u_i,k."""
+        return prices @ self.block
 
     def apply_recovered(self, hold: FloatArray) -> None:
         """Step 4–5: u_i,0, or h_i + θ (u_i,0 − h_i) when the coordinator sent θ."""
@@ -125,33 +127,85 @@ class PricedAgent(DistributedAgent):
         self.applied(u0)
 
 
-class PriceCoordinator:
+def shift_stage(values: FloatArray) -> FloatArray:
+    """(N, ·) values of the last sample moved one stage earlier, the last stage repeated."""
+    return np.vstack([values[1:], values[-1:]])
+
+
+class RowCoordinator:
+    """What a coordinator of the shared rows keeps: the agents' contributions G_i u_i,k (the
+    last one of an agent whose message was lost), their stage sums `rows`, and the primal
+    recovery."""
+
+    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], limit: FloatArray,
+                 hold_rows: FloatArray) -> None:
+        self.channel, self.agents, self.limit = channel, agents, limit
+        n, m = agents[0].horizon, len(limit)
+        self.rows = np.zeros((n, m))
+        self.contributions = {a.name: np.zeros((n, len(a.rows))) for a in agents if a.rows}
+        self.recoveries = 0
+        self._hold_rows = hold_rows
+
+    def reset(self) -> None:
+        self.contributions = {name: np.zeros_like(w) for name, w in self.contributions.items()}
+
+    def start(self) -> None:
+        """A sample's start: the contributions shifted by a stage."""
+        self.contributions = {name: shift_stage(w) for name, w in self.contributions.items()}
+
+    def gather(self) -> None:
+        """The contributions received, and `rows`."""
+        for name, contribution in self.channel.collect(COORDINATOR, "rows").items():
+            self.contributions[name] = contribution.reshape(self.rows.shape[0], -1)
+        self.rows = self.summed()
+
+    def summed(self) -> FloatArray:
+        """Σ_i G_i u_i,k of the contributions kept, (N, m)."""
+        total = np.zeros_like(self.rows)
+        for a in self.agents:
+            if a.rows:
+                total[:, a.rows] += self.contributions[a.name]
+        return total
+
+    def recover(self) -> None:
+        """θ to every agent with shared rows where the last iterate's u_0 breaks one."""
+        now, hold = self.rows[0], self._hold_rows
+        over = now > self.limit
+        if not over.any():
+            return
+        theta = float(np.clip(((self.limit - hold)[over] / (now - hold)[over]).min(), 0.0, 1.0))
+        self.recoveries += 1
+        for a in self.agents:
+            if a.rows:
+                self.channel.send(COORDINATOR, a.name, "recover", [theta])
+
+
+class PriceCoordinator(RowCoordinator):
     """The layer above the agents that prices the shared rows: restarted FISTA on the dual
     (step 1/L), the warm start from the shifted prices, and the primal recovery."""
 
-    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], gu: FloatArray, limit: FloatArray,
-                 hold: FloatArray, lipschitz: float, tightening: float) -> None:
-        self.channel, self.agents = channel, agents
-        self.gu, self.limit, self.hold = gu, limit, hold
+    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], limit: FloatArray,
+                 hold_rows: FloatArray, lipschitz: float, tightening: float) -> None:
+        super().__init__(channel, agents, limit, hold_rows)
         self.lipschitz, self.tightening = lipschitz, tightening
-        n, m = agents[0].horizon, len(limit)
-        self.prices = np.zeros((n, m))
+        self.prices = np.zeros_like(self.rows)
         self._previous = self.prices
         self.point = self.prices
-        self.rows = np.zeros((n, m))
         self.residual = np.inf
-        self.recoveries = 0
         self.restarts = 0
         self._momentum = 0
         """Steps since the last restart (p of step 3a)."""
-        self._hold_rows = gu @ hold
+
+    def reset(self) -> None:
+        super().reset()
+        self.prices = np.zeros_like(self.prices)
 
     def start(self) -> None:
         """Step 2: the last sample's prices shifted by a stage."""
-        self.prices = np.vstack([self.prices[1:], self.prices[-1:]])
+        super().start()
+        self.prices = shift_stage(self.prices)
         self._previous = self.prices
         self._momentum = 0
-        self.rows = np.zeros_like(self.prices)
 
     def send_prices(self) -> None:
         """Step 3a: the extrapolated prices v, each agent its rows."""
@@ -164,12 +218,7 @@ class PriceCoordinator:
 
     def update(self) -> None:
         """Step 3c: the projected gradient step from v (a lost contribution: its last one)."""
-        for name, contribution in self.channel.collect(COORDINATOR, "rows").items():
-            self._contribution[name] = contribution.reshape(self.rows.shape[0], -1)
-        self.rows = np.zeros_like(self.prices)
-        for a in self.agents:
-            if a.rows:
-                self.rows[:, a.rows] += self._contribution[a.name]
+        self.gather()
         gradient = self.rows - (self.limit - self.tightening)
         new = np.maximum(0.0, self.point + gradient / self.lipschitz)
         ascent = new - self.point
@@ -180,21 +229,6 @@ class PriceCoordinator:
         else:
             self._momentum += 1
         self._previous, self.prices = self.prices, new
-
-    def begin(self) -> None:
-        self._contribution = {a.name: np.zeros((self.prices.shape[0], len(a.rows))) for a in self.agents}
-
-    def recover(self) -> None:
-        """Step 4: θ to every agent with shared rows where the iterate's u_0 breaks one."""
-        now, hold = self.rows[0], self._hold_rows
-        over = now > self.limit
-        if not over.any():
-            return
-        theta = float(np.clip(((self.limit - hold)[over] / (now - hold)[over]).min(), 0.0, 1.0))
-        self.recoveries += 1
-        for a in self.agents:
-            if a.rows:
-                self.channel.send(COORDINATOR, a.name, "recover", [theta])
 
 
 class DualDecomposition(DistributedController):
@@ -210,77 +244,19 @@ class DualDecomposition(DistributedController):
                  tolerance: float = 1e-6, tightening: float = 0.0, threads: bool = False) -> None:
         """`tolerance` on the projected dual gradient and `tightening` ε, both in the rows'
         units; `max_iterations` per sample."""
-        part = design.partition
-        if part is not None and part.graph.links:
-            target, source = next(iter(part.graph.links))
-            raise ValueError(f"design.partition: {self.name} needs a plant without dynamic coupling "
-                             f"(agent {source!r} enters {target!r} through A_ij or B_ij); it prices "
-                             f"joint rows only")
+        shared = SharedRows(design, self.name)
         super().__init__(design, tuning, threads)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.tightening = positive_float("tightening", tightening, allow_zero=True)
-        shared = design.shared_rows
-        rows = design.joint_rows
-        for r in shared:
-            if not rows.hard[r]:
-                raise ValueError(f"{rows.name(r)}: {self.name} prices joint rows on inputs only; this "
-                                 f"one has states")
-        _, gu, limit = design.joint_deviation()
-        gu, limit = gu[shared], limit[shared]
-        self.agents = []
-        for v in self.views:
-            mine = [k for k in range(len(shared)) if gu[k, v.inputs].any()]
-            self.agents.append(PricedAgent(v, tuning, self.channel, mine, gu[np.ix_(mine, v.inputs)]))
-        self.coordinator = PriceCoordinator(self.channel, self.agents, gu, limit, self._hold(design),
-                                            self._lipschitz(len(shared)), self.tightening)
-
-    def _lipschitz(self, m: int) -> float:
-        """L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ) from the agents' condensed Hessians (1 without rows)."""
-        n = self.tuning.horizon
-        total = np.zeros((n * m, n * m))
-        for a in self.agents:
-            if a.rows:
-                at = np.concatenate([k * m + np.asarray(a.rows) for k in range(n)])
-                total[np.ix_(at, at)] += a.curvature()
-        return float(np.linalg.eigvalsh(total).max()) if m else 1.0
-
-    @staticmethod
-    def _hold(design: PlantDesign) -> FloatArray:
-        """h of step 4 (deviation): the input nearest the operating point inside the box and at
-        least t*/2 inside every hard row, t* the largest such margin up to 1 (distance to the
-        row's plane, in input units)."""
-        (_, _), (lo, hi) = design.deviation_bounds()
-        _, gu, limit = design.joint_deviation()
-        hard = design.joint_rows.hard
-        g, b = gu[hard], limit[hard]
-        norms = np.linalg.norm(g, axis=1)
-        nu = design.model.nu
-        up, down = np.isfinite(hi), np.isfinite(lo)
-        box = np.vstack([np.eye(nu)[up], -np.eye(nu)[down]])
-        box_b = np.concatenate([hi[up], -lo[down]])
-        # The margin: max t over (h, t) with g h + t ‖g_r‖ ≤ b, h in the box, t ≤ 1.
-        a = np.block([[g, norms[:, None]], [box, np.zeros((len(box_b), 1))],
-                      [np.zeros((1, nu)), np.ones((1, 1))]])
-        rhs = np.concatenate([b, box_b, [1.0]])
-        cost = np.zeros(nu + 1)
-        cost[-1] = -1.0
-        margin = ConicProgram(np.zeros((nu + 1, nu + 1)), cost, a, rhs, [("nonneg", len(rhs))]).solve()
-        if not margin.solved:
-            raise ValueError("joint: no input inside the limits satisfies every hard row")
-        half = 0.5 * max(float(margin.x[-1]), 0.0)
-        a = np.vstack([g, box])
-        rhs = np.concatenate([b - half * norms, box_b])
-        sol = ConicProgram(np.eye(nu), np.zeros(nu), a, rhs, [("nonneg", len(rhs))]).solve()
-        if not sol.solved:
-            raise ValueError("joint: no input inside the limits satisfies every hard row")
-        # Inside the box exactly: an interior-point point may sit outside by its tolerance.
-        return np.clip(sol.x, lo, hi)
+        self.agents = [PricedAgent(v, tuning, self.channel, *shared.of(v)) for v in self.views]
+        self.hold = shared.hold
+        self.coordinator = PriceCoordinator(self.channel, self.agents, shared.limit, shared.hold_rows,
+                                            shared.lipschitz(self.views, tuning), self.tightening)
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
         c = self.coordinator
         self.serve(c.start)
-        self.serve(c.begin)
         j = 0
         while j < self.max_iterations:
             lost = self.channel.lost_in_sample
@@ -292,12 +268,12 @@ class DualDecomposition(DistributedController):
                 break
         self.iterations.append(j)
         self.serve(c.recover)
-        self.phase(lambda a: a.apply_recovered(c.hold[a.view.inputs]))
+        self.phase(lambda a: a.apply_recovered(self.hold[a.view.inputs]))
         return self.held_inputs()
 
     def reset(self) -> None:
         super().reset()
-        self.coordinator.prices = np.zeros_like(self.coordinator.prices)
+        self.coordinator.reset()
 
     def events(self) -> dict[str, int]:
         out = super().events()
@@ -306,3 +282,85 @@ class DualDecomposition(DistributedController):
             if count:
                 out[key] = count
         return out
+
+
+class SharedRows:
+    """A design's shared joint rows in deviation variables (gu (m, n_u), limit (m,)), checked
+    for a scheme that coordinates them (`scheme`): a plant without dynamic coupling, rows on
+    inputs only; the hold input h of the primal recovery."""
+
+    def __init__(self, design: PlantDesign, scheme: str) -> None:
+        part = design.partition
+        if part is not None and part.graph.links:
+            target, source = next(iter(part.graph.links))
+            raise ValueError(f"design.partition: {scheme} needs a plant without dynamic coupling "
+                             f"(agent {source!r} enters {target!r} through A_ij or B_ij) to hold joint "
+                             f"rows; it coordinates joint rows only")
+        shared = design.shared_rows
+        rows = design.joint_rows
+        for r in shared:
+            if not rows.hard[r]:
+                raise ValueError(f"{rows.name(r)}: {scheme} coordinates joint rows on inputs only; this "
+                                 f"one has states")
+        _, gu, limit = design.joint_deviation()
+        self.gu, self.limit = gu[shared], limit[shared]
+        self.hold = hold_input(design)
+        self.hold_rows = self.gu @ self.hold
+
+    def of(self, view: LocalView) -> tuple[list[int], FloatArray]:
+        """The rows agent `view` takes part in (indices among the shared rows) and its block."""
+        mine = [k for k in range(len(self.limit)) if self.gu[k, view.inputs].any()]
+        return mine, self.gu[np.ix_(mine, view.inputs)]
+
+    def curvature(self, views: Sequence[LocalView], tuning: MpcTuning) -> FloatArray:
+        """M = Σ_i R_i H_i⁻¹ R_iᵀ, (N·m)² stacked by stage, from the agents' condensed Hessians
+        H_i (their own Q, R and LQR P: no coupling): the dual's Hessian bound."""
+        n, m = tuning.horizon, len(self.limit)
+        total = np.zeros((n * m, n * m))
+        for v in views:
+            rows, block = self.of(v)
+            if not rows:
+                continue
+            q, r = tuning.weights(v.local)
+            model = v.local.model
+            h = condensed_hessian(model.a, model.b, q, r, local_terminal_weight(v, tuning), n)
+            stacked = np.kron(np.eye(n), block)
+            at = np.concatenate([k * m + np.asarray(rows) for k in range(n)])
+            total[np.ix_(at, at)] += stacked @ np.linalg.solve(h, stacked.T)
+        return total
+
+    def lipschitz(self, views: Sequence[LocalView], tuning: MpcTuning) -> float:
+        """L = λ_max(M) (1 without rows)."""
+        return float(np.linalg.eigvalsh(self.curvature(views, tuning)).max()) if len(self.limit) else 1.0
+
+
+def hold_input(design: PlantDesign) -> FloatArray:
+    """h of step 4 (deviation): the input nearest the operating point inside the box and at
+    least t*/2 inside every hard row, t* the largest such margin up to 1 (distance to the
+    row's plane, in input units)."""
+    (_, _), (lo, hi) = design.deviation_bounds()
+    _, gu, limit = design.joint_deviation()
+    hard = design.joint_rows.hard
+    g, b = gu[hard], limit[hard]
+    norms = np.linalg.norm(g, axis=1)
+    nu = design.model.nu
+    up, down = np.isfinite(hi), np.isfinite(lo)
+    box = np.vstack([np.eye(nu)[up], -np.eye(nu)[down]])
+    box_b = np.concatenate([hi[up], -lo[down]])
+    # The margin: max t over (h, t) with g h + t ‖g_r‖ ≤ b, h in the box, t ≤ 1.
+    a = np.block([[g, norms[:, None]], [box, np.zeros((len(box_b), 1))],
+                  [np.zeros((1, nu)), np.ones((1, 1))]])
+    rhs = np.concatenate([b, box_b, [1.0]])
+    cost = np.zeros(nu + 1)
+    cost[-1] = -1.0
+    margin = ConicProgram(np.zeros((nu + 1, nu + 1)), cost, a, rhs, [("nonneg", len(rhs))]).solve()
+    if not margin.solved:
+        raise ValueError("joint: no input inside the limits satisfies every hard row")
+    half = 0.5 * max(float(margin.x[-1]), 0.0)
+    a = np.vstack([g, box])
+    rhs = np.concatenate([b - half * norms, box_b])
+    sol = ConicProgram(np.eye(nu), np.zeros(nu), a, rhs, [("nonneg", len(rhs))]).solve()
+    if not sol.solved:
+        raise ValueError("joint: no input inside the limits satisfies every hard row")
+    # Inside the box exactly: an interior-point point may sit outside by its tolerance.
+    return np.clip(sol.x, lo, hi)

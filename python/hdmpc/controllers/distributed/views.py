@@ -84,8 +84,8 @@ def refuse_joint(design: PlantDesign, scheme: str,
     if missing:
         what = "only rows inside one agent" if local is not None else "no joint rows"
         raise ValueError(f"{rows.name(missing[0])}: {scheme} cannot hold joint constraints (it holds "
-                         f"{what}); centralized-regulation, centralized-tracking and dual-decomposition "
-                         f"hold them")
+                         f"{what}); centralized-regulation and centralized-tracking hold them, "
+                         f"dual-decomposition and admm on agents without dynamic coupling")
 
 
 def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
