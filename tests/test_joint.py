@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from partitioned_plants import random_design
 
@@ -17,6 +17,7 @@ from hdmpc.controllers import CONTROLLERS, MpcTuning
 from hdmpc.controllers.admm import ExchangeAdmm
 from hdmpc.controllers.centralized_agents import CentralizedOverAgents
 from hdmpc.models import JointConstraint
+from hdmpc.mpc import ConicProgram
 
 STEPS = 12
 HORIZON = 4
@@ -99,14 +100,36 @@ def _worst_hard_violation(design, u: np.ndarray) -> float:
     return float((u @ rows.gu[rows.hard].T - rows.limit[rows.hard]).max())
 
 
+def _a_plan_keeps(design, gx: np.ndarray, limit: float, x0: np.ndarray) -> bool:
+    """Whether inputs inside the box keep gx x_k ≤ limit and the state bounds at k = 1..N from
+    x0 on the nominal model (an LP in Clarabel)."""
+    a, b = design.model.a, design.model.b
+    nx, nu = b.shape
+    rows, rhs = [], []
+    reach = np.zeros((nx, HORIZON * nu))
+    free = x0
+    for k in range(HORIZON):
+        reach = a @ reach
+        reach[:, k * nu:(k + 1) * nu] = b
+        free = a @ free
+        rows += [gx @ reach, reach, -reach]
+        rhs += [limit - gx @ free, design.x_max - free, free - design.x_min]
+    rows += [np.eye(HORIZON * nu), -np.eye(HORIZON * nu)]
+    rhs += [np.full(HORIZON * nu, design.u_max[0]), np.full(HORIZON * nu, -design.u_min[0])]
+    m = np.vstack(rows)
+    return ConicProgram(np.zeros((m.shape[1],) * 2), np.zeros(m.shape[1]), m, np.concatenate(rhs),
+                        [("nonneg", m.shape[0])]).solve().solved
+
+
 @settings(max_examples=4, deadline=None)
 @given(st.integers(0, 10_000))
-def test_a_state_row_holds_on_the_plants_states_where_a_plan_can_keep_it(seed):
+@example(278)  # no plan keeps the row from sample 10 on
+def test_a_state_row_holds_on_the_plants_states_wherever_a_plan_can_keep_it(seed):
     """A soft row on the difference of two agents' tracked states, set-points pulling them apart,
-    limited to half the difference the unconstrained MPC reaches: from x_0 = 0 (u = 0 keeps
-    every row) the exact penalty leaves no violation on the true states. States bounded: the
-    tracking set of an unbounded state set cut by one state row is not always found (seed
-    3513: Gilbert–Tan's LP stops at its iteration limit)."""
+    limited to half the difference the unconstrained MPC reaches. The exact penalty leaves no
+    violation at x_{k+1} wherever some plan from x_k keeps the row over the horizon (the row's
+    set is not invariant: on seed 278 no plan keeps it from sample 10 on, and the penalty then
+    lets it go by 0.05–0.13)."""
     design = random_design(seed, 2, state_coupling=False, input_coupling=False, bounded_states=True)
     first, second = (sub.states[0] for sub in design.partition.subsystems)
     gx = np.zeros((1, design.model.nx))
@@ -118,14 +141,18 @@ def test_a_state_row_holds_on_the_plants_states_where_a_plan_can_keep_it(seed):
         reached = float((free.x @ gx.T).max())
         if reached < 1e-3:
             continue  # the set-points do not pull the states apart on this plant
-        joint = replace(design, joint=(JointConstraint(gx=gx, limit=[0.5 * reached]),))
+        limit = 0.5 * reached
+        joint = replace(design, joint=(JointConstraint(gx=gx, limit=[limit]),))
         run = simulate(CONTROLLERS[name](joint, MpcTuning(horizon=HORIZON)), joint.model,
                        np.zeros(joint.model.nx), setpoints, steps=STEPS)
-        assert float((run.x @ gx.T).max()) <= 0.5 * reached + 1e-7, name
+        kept = [k for k in range(STEPS) if _a_plan_keeps(design, gx, limit, run.x[k])]
+        assert 0 in kept  # from x_0 = 0, u = 0 keeps the row
+        assert float((run.x[np.array(kept) + 1] @ gx.T).max()) <= limit + 1e-7, name
 
 
 @settings(max_examples=4, deadline=None)
 @given(st.integers(0, 10_000))
+@example(1124)  # rows that exclude the operating point: the tracking set's centre moves
 def test_every_scheme_holds_the_rows_or_refuses_by_name(seed):
     design, _ = binding_design(seed)
     for name in CONTROLLERS:

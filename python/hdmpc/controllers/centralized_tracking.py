@@ -10,10 +10,11 @@ under the terminal law u = −K e + u_s (K the LQR gain of (A, B, Q, R), P its c
 the constraints e + M_x θ ∈ X, −K e + θ ∈ U and the steady-state set contracted by λ:
 (M_x θ, θ) ∈ λ (X × U) (deviation coordinates, so about the operating point); the design's
 joint rows likewise, on (x, u) and λ-contracted on the steady state (hard in the set, as the
-bounds). The contraction makes the set finitely determined (the θ part of the dynamics is the
-identity). In the QP the rows read G_e (x_N − x_s) + G_θ u_s ≤ g, so they hold for any steady
-state (x_s, u_s) of the QP's steady-state equation: e⁺ = (A − B K) e holds whatever d̂ the
-equation carries.
+bounds; where they exclude the operating point, the contraction is about the steady state with
+the largest margin instead). The contraction makes the set finitely determined (the θ part of
+the dynamics is the identity). In the QP the rows read G_e (x_N − x_s) + G_θ u_s ≤ g, so they
+hold for any steady state (x_s, u_s) of the QP's steady-state equation: e⁺ = (A − B K) e holds
+whatever d̂ the equation carries.
 
 Offset removal: the same disturbance estimator as the regulation MPC. d̂ moves the model and the
 steady state every sample, so recursive feasibility is not guaranteed as in the paper; a failed
@@ -38,7 +39,7 @@ import numpy as np
 from .. import __version__
 from .._validate import FloatArray
 from ..models import dlqr
-from ..mpc import MpcProblem
+from ..mpc import ConicProgram, MpcProblem
 from ..sets import Polytope, max_positively_invariant
 from .agents import TrackingAgent
 from .base import Controller, MpcTuning, PlantDesign
@@ -131,24 +132,59 @@ def _compute(design: PlantDesign, tuning: MpcTuning, lam: float) -> TrackingSet:
     inputs = np.hstack([-k, np.eye(nu)])
     steady = np.vstack([np.hstack([np.zeros((nx, nx)), m_x]), np.hstack([np.zeros((nu, nx)), np.eye(nu)])])
     rows, rhs = [], []
-    for g, lo, hi in ((state, x_lo, x_hi), (inputs, u_lo, u_hi),
-                      (steady, lam * np.concatenate([x_lo, u_lo]), lam * np.concatenate([x_hi, u_hi]))):
+    for g, lo, hi in ((state, x_lo, x_hi), (inputs, u_lo, u_hi)):
         for sign, bound in ((1.0, hi), (-1.0, -lo)):
             finite = np.isfinite(bound)
             rows.append(sign * g[finite])
             rhs.append(bound[finite])
+    # The steady-state set (M_x θ, θ) ∈ X × U and the joint rows on it, S θ ≤ s.
+    s_rows, s_rhs = [], []
+    for sign, bound in ((1.0, np.concatenate([x_hi, u_hi])), (-1.0, -np.concatenate([x_lo, u_lo]))):
+        finite = np.isfinite(bound)
+        s_rows.append(sign * steady[finite, nx:])
+        s_rhs.append(bound[finite])
     if design.joint:
-        # The joint rows on (x, u) = (e + M_x θ, −K e + θ), and λ-contracted on the steady state.
+        # The joint rows on (x, u) = (e + M_x θ, −K e + θ), and on the steady state.
         gx, gu, limit = design.joint_deviation()
-        rows += [gx @ state + gu @ inputs, np.hstack([np.zeros((len(limit), nx)), gx @ m_x + gu])]
-        rhs += [limit, np.minimum(limit, lam * limit)]  # never looser than the row
-    constraints = Polytope(np.vstack(rows), np.concatenate(rhs))
+        rows.append(gx @ state + gu @ inputs)
+        rhs.append(limit)
+        s_rows.append(gx @ m_x + gu)
+        s_rhs.append(limit)
+    s_mat, s_vec = np.vstack(s_rows), np.concatenate(s_rhs)
+    center = _steady_center(s_mat, s_vec)
+    rows.append(np.hstack([np.zeros((len(s_vec), nx)), s_mat]))
+    rhs.append(lam * s_vec + (1.0 - lam) * (s_mat @ center))
+    # (e, θ) = (0, θ_c) is an equilibrium strictly inside: O∞ is computed about it, where the
+    # routine wants the origin (no shift when θ_c = 0).
+    offset = np.concatenate([np.zeros(nx), center])
+    g_all = np.vstack(rows)
+    constraints = Polytope(g_all, np.concatenate(rhs) - g_all @ offset)
     # The result comes without redundant rows (the Rust routine prunes it once at the end).
     result = max_positively_invariant(a_ext, constraints, max_iterations=1000)
     omega = result.set
     g_e, g_theta = omega.A[:, :nx], omega.A[:, nx:]
-    return TrackingSet(np.hstack([g_e, -g_e, g_theta]), omega.b, lam, result.iterations,
+    return TrackingSet(np.hstack([g_e, -g_e, g_theta]), omega.b + omega.A @ offset, lam, result.iterations,
                        time.perf_counter() - start)
+
+
+def _steady_center(s_mat: FloatArray, s_vec: FloatArray) -> FloatArray:
+    """θ_c, the centre the steady-state set S θ ≤ s is contracted about (by λ, to λ s + (1 − λ)
+    S θ_c): the operating point θ = 0 where it lies strictly inside (the paper's λ (X × U)),
+    else the θ with the largest margin to every row (an LP; joint rows may exclude θ = 0, and a
+    contraction about a point outside would not tighten them)."""
+    n = s_mat.shape[1]
+    if (s_vec > 0.0).all():
+        return np.zeros(n)
+    norms = np.linalg.norm(s_mat, axis=1)
+    a = np.block([[s_mat, norms[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
+    cost = np.zeros(n + 1)
+    cost[-1] = -1.0
+    sol = ConicProgram(np.zeros((n + 1, n + 1)), cost, a, np.concatenate([s_vec, [1.0]]),
+                       [("nonneg", len(s_vec) + 1)]).solve()
+    if not sol.solved or sol.x[-1] <= 0.0:
+        raise ValueError("joint: no steady state lies strictly inside the limits and the joint rows "
+                         "(centralized-tracking's invariant set needs one)")
+    return sol.x[:n]
 
 
 class CentralizedTracking(Controller):
