@@ -146,3 +146,27 @@ def test_scale_runs_under_faults_and_counts_them(tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["scale", "--units", "4,8", "--agent-outage", "agent6:0:10", "--out", str(out)])
     assert exc.value.code == 2  # agent6 is not in the ring of 4
+
+
+def test_a_supply_limit_holds_on_the_ring_or_the_scheme_is_skipped_with_its_refusal(tmp_path):
+    """Σ_i q_i ≤ Q at 90 % of the largest total flow of the free run: the centralized MPC keeps
+    it at every sample; the schemes that cannot hold a joint row are skipped, saying why."""
+    free = run_ring("centralized", RingExperiment(units=3, samples=24))
+    q = 0.9 * free.max_supply_m3h
+    limited = run_ring("centralized", RingExperiment(units=3, samples=24, supply_limit_m3h=q))
+    assert limited.max_supply_m3h <= q + 1e-9
+    assert limited.max_level_violation_m < 0.01
+    reason = skip_reason("admm", 3, q)
+    assert reason is not None and "joint" in reason and "admm" in reason
+    out = tmp_path / "supply"
+    code = main(["scale", "--units", "3", "--controllers", "centralized,serial", "--samples", "24",
+                 "--supply-limit", str(q), "--out", str(out), "--no-plots"])
+    assert code == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["experiment"]["supply_limit_m3h"] == q
+    assert [r["controller"] for r in doc["runs"]] == ["centralized"]
+    assert doc["runs"][0]["max_supply_m3h"] <= q + 1e-9
+    assert [s["controller"] for s in doc["skipped"]] == ["serial"]
+    with pytest.raises(SystemExit) as exc:
+        main(["scale", "--supply-limit", "-1", "--out", str(out)])
+    assert exc.value.code == 2

@@ -107,6 +107,9 @@ def _parser() -> argparse.ArgumentParser:
     sc.add_argument("--max-iterations", default=None,
                     help="iteration limit of the iterative schemes (default 10)")
     sc.add_argument("--samples", default=None, help="samples of 5 s per run (default 240)")
+    sc.add_argument("--supply-limit", default=None, metavar="Q",
+                    help="a shared supply: Σ_i q_i ≤ Q m³/h over the pumps at every sample (schemes "
+                         "that cannot hold it are skipped with their reason)")
     sc.add_argument("--out", default="hdmpc-scale", help="folder for results.json and scale.png")
     sc.add_argument("--no-plots", action="store_true", help="skip scale.png")
     scale_faults = sc.add_argument_group("faults in the agents' channel")
@@ -452,14 +455,17 @@ def scale(args: argparse.Namespace) -> int:
     seed = 0 if args.seed is None else _seed(args.seed)
     smallest = min(u for u in units if u is not None)
     outages = _outages(args.agent_outage, [f"agent{k + 1}" for k in range(smallest)])
+    supply = None if args.supply_limit is None else \
+        _number("--supply-limit", args.supply_limit, "a total flow Q > 0 m³/h", lambda v: v > 0)
     experiment = RingExperiment(
         samples=samples,
+        supply_limit_m3h=supply,
         horizon=_count("--horizon", args.horizon, MAX_HORIZON) or 10,
         max_iterations=_count("--max-iterations", args.max_iterations, MAX_ITERATIONS) or 10,
         faults=Faults(loss, outages, seed),
     )
     sizes = [u for u in units if u is not None]
-    runs = sum(skip_reason(n, m) is None for m in sizes for n in names)
+    runs = sum(skip_reason(n, m, supply) is None for m in sizes for n in names)
     out = _writable_folder(args.out)
     with _runner(args, runs, smallest, 1) as runner:
         print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "

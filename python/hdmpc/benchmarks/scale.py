@@ -13,6 +13,11 @@ R = 0.01 I, the structured terminal weight (block-diagonal, checked decrease con
 The baseline is the centralized MPC over those estimators (`CentralizedOverAgents`), so that
 the "J gap" measures the price of distribution alone. Each run is a fresh process (local or a
 Ray worker, `engines`), so that the peak memory (`peak_rss_mb`) is that run's.
+
+A shared supply (`supply_limit_m3h` Q): the joint row Σ_i q_i ≤ Q m³/h on the pumps' absolute
+flows at every sample (`models.JointConstraint`, hard). A scheme that cannot hold it refuses it
+(it is probed on the ring of min(M, 2) units) and the run is skipped with its reason; every run
+reports its largest total flow `max_supply_m3h`, limited or not.
 """
 
 from __future__ import annotations
@@ -25,12 +30,13 @@ from typing import Optional
 
 import numpy as np
 
-from .._validate import FloatArray, positive_int
+from .._validate import FloatArray, positive_float, positive_int
 from ..comm import Faults
 from ..controllers import CONTROLLERS, Controller, MpcTuning, PlantDesign
 from ..controllers.centralized_agents import CentralizedOverAgents
 from ..engines import Engine, LocalPool
 from ..metrics import INPUT_WEIGHT
+from ..models import JointConstraint
 from ..plants import TankRing
 from ..transport import RayAgents
 from .fourtank import FourTankExperiment
@@ -61,9 +67,13 @@ class RingExperiment:
     """Iteration limit of the iterative schemes."""
     faults: Faults = field(default_factory=Faults)
     """Message loss and agent outages on the agents' channel (`comm.Faults`; none by default)."""
+    supply_limit_m3h: Optional[float] = None
+    """Q of the shared supply Σ_i q_i ≤ Q, m³/h (None: no such row)."""
 
     def __post_init__(self) -> None:
         positive_int("units", self.units)
+        if self.supply_limit_m3h is not None:
+            positive_float("supply_limit_m3h", self.supply_limit_m3h)
         positive_int("samples", self.samples, minimum=4)
         positive_int("horizon", self.horizon)
         positive_int("max_iterations", self.max_iterations)
@@ -89,16 +99,18 @@ class RingExperiment:
         return MpcTuning(horizon=self.horizon, terminal="structured")
 
 
-def ring_design(ring: TankRing, ts_s: float) -> PlantDesign:
+def ring_design(ring: TankRing, ts_s: float, supply_limit_m3h: Optional[float] = None) -> PlantDesign:
     """The ring's linear model at its operating point, limits, tracked lower tanks, one agent
-    per unit."""
+    per unit; with `supply_limit_m3h` Q the joint row Σ_i q_i ≤ Q (m³/h)."""
     assert ring.params is not None
     p = ring.params
     model = ring.linear_model(ts_s)
+    joint = () if supply_limit_m3h is None else \
+        (JointConstraint(gu=np.ones((1, ring.units)), limit=[supply_limit_m3h]),)
     return PlantDesign(model=model, x_op=np.array(p.h0_m), u_op=np.array(p.q0_m3h),
                        x_min=np.array(p.h_min_m), x_max=np.array(p.h_max_m), u_min=np.array(p.q_min_m3h),
                        u_max=np.array(p.q_max_m3h), tracked=np.eye(ring.units, 2 * ring.units),
-                       partition=ring.partition(model))
+                       partition=ring.partition(model), joint=joint)
 
 
 @dataclass(frozen=True)
@@ -128,6 +140,8 @@ class ScaleRun:
     messages_lost: int = 0
     outage_samples: int = 0
     events: dict[str, int] = field(default_factory=dict)
+    max_supply_m3h: float = 0.0
+    """The largest total pump flow Σ_i q_i over the samples, m³/h."""
 
 
 @dataclass(frozen=True)
@@ -144,7 +158,7 @@ def run_ring(name: str, experiment: RingExperiment, transport: Optional[RayAgent
         raise ValueError(f"name: expected one of {', '.join(SCALE_CONTROLLERS)}, got {name!r}")
     m = experiment.units
     ring = TankRing(m)
-    design = ring_design(ring, experiment.ts_s)
+    design = ring_design(ring, experiment.ts_s, experiment.supply_limit_m3h)
     cls = SCALE_CONTROLLERS[name]
     start = time.perf_counter()
     options = {"max_iterations": experiment.max_iterations} if cls.iterative else {}
@@ -166,11 +180,12 @@ def _run_ring(name: str, controller: Controller, ring: TankRing, experiment: Rin
     assert ring.params is not None
     h = np.array(ring.params.h0_m)
     lo, hi = ring.state_bounds()
-    cost, violation, busy = np.zeros(len(s)), 0.0, 0.0
+    cost, violation, busy, supply = np.zeros(len(s)), 0.0, 0.0, -np.inf
     for k, sp in enumerate(s):
         tick = time.perf_counter()
         u = controller.step(h, sp)
         busy += time.perf_counter() - tick
+        supply = max(supply, float(u.sum()))
         cost[k] = ((h[:m] - sp) ** 2).sum() + INPUT_WEIGHT * ((u - steady[tuple(sp)]) ** 2).sum()
         violation = max(violation, float(np.maximum(h - hi, lo - h).max()))
         h = ring.step(h, u, experiment.ts_s)
@@ -180,14 +195,27 @@ def _run_ring(name: str, controller: Controller, ring: TankRing, experiment: Rin
                     report.solver_time_s / len(s), report.floats, report.transmissions,
                     float(np.mean(iterations)) if iterations else 0.0, max(0.0, violation), setup,
                     resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, report.messages_sent,
-                    report.messages_lost, report.outage_samples, dict(report.events))
+                    report.messages_lost, report.outage_samples, dict(report.events), supply)
 
 
-def skip_reason(name: str, units: int) -> Optional[str]:
-    """Why scheme `name` does not run on `units` units (None: it runs)."""
+def skip_reason(name: str, units: int, supply_limit_m3h: Optional[float] = None) -> Optional[str]:
+    """Why scheme `name` does not run on `units` units (None: it runs): too large a ring, or a
+    supply limit it refuses (its ValueError, from building it on min(M, 2) units)."""
     limit = LIMITS.get(name)
     if limit is not None and units > limit[0]:
         return f"skipped above M = {limit[0]}: {limit[1]}"
+    if supply_limit_m3h is not None:
+        return _refuses_supply(name, min(units, 2), supply_limit_m3h)
+    return None
+
+
+def _refuses_supply(name: str, units: int, supply_limit_m3h: float) -> Optional[str]:
+    experiment = RingExperiment(units=units)
+    design = ring_design(TankRing(units), experiment.ts_s, supply_limit_m3h)
+    try:
+        SCALE_CONTROLLERS[name](design, experiment.tuning()).close()
+    except ValueError as exc:
+        return f"refuses the supply limit: {exc}"
     return None
 
 
@@ -235,7 +263,7 @@ def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperi
     skipped, tasks = [], []
     for m in units:
         for name in names:
-            reason = skip_reason(name, m)
+            reason = skip_reason(name, m, experiment.supply_limit_m3h)
             if reason is not None:
                 skipped.append(Skipped(m, name, reason))
             else:
