@@ -105,16 +105,15 @@ def _plant_step(plant: Plant, nx: int, nu: int
 def compare(design: object, plant: Plant, x0: object, setpoints: object, steps: int,
             tuning: object, names: Optional[Sequence[str]] = None,
             max_iterations: Optional[int] = None) -> list[dict[str, object]]:
-    """Runs each controller of `names` (default: all of `CONTROLLERS` that apply: the nonlinear
-    ones only on a design with a nonlinear model) on the same closed loop
+    """Runs each controller of `names` (default: all of `CONTROLLERS` that apply to the design,
+    `Controller.runs_on`: the nonlinear ones need a nonlinear model, some schemes agents uncoupled
+    in their dynamics) on the same closed loop
     and returns one row per controller: its cost, the cost's gap to `centralized-regulation`
     (%), floats and messages per agent per sample, iterations per sample and wall time (s).
     `max_iterations` applies to the iterative schemes (their own default otherwise)."""
     from .controllers import CONTROLLERS  # the registry imports this module's users
 
-    applicable = [n for n, cls in CONTROLLERS.items()
-                  if not (cls.needs_nonlinear_model and getattr(design, "nonlinear", None) is None)]
-    chosen = applicable if names is None else list(names)
+    chosen = [n for n, cls in CONTROLLERS.items() if cls.runs_on(design)] if names is None else list(names)
     if "centralized-regulation" not in chosen:
         chosen.insert(0, "centralized-regulation")
     rows = []

@@ -11,6 +11,7 @@ from .centralized_tracking import CentralizedTracking
 from .cooperative_game import CooperativeGame
 from .decentralized import Decentralized
 from .dpc import DpcController, DpcDesign, DpcTuning
+from .dual_decomposition import DualDecomposition
 from .sd_dmpc import SensitivityDrivenDmpc, SensitivityDrivenDmpcKf
 from .serial import SerialDmpc
 
@@ -27,6 +28,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
         SerialDmpc,
         Admm,
         CentralizedNmpc,
+        DualDecomposition,
     )
 }
 """Controller classes by CLI name, in the order of Table 2.2 (then ADMM and the nonlinear MPC,
@@ -47,6 +49,7 @@ __all__ = [
     "DpcController",
     "DpcDesign",
     "DpcTuning",
+    "DualDecomposition",
     "MpcTuning",
     "PlantDesign",
     "SensitivityDrivenDmpc",
