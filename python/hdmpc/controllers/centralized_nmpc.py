@@ -207,6 +207,10 @@ class CentralizedNmpc(Controller):
 
     @staticmethod
     def _nonlinear(design: PlantDesign) -> NonlinearModel:
+        if design.joint:
+            raise ValueError("joint: centralized-nmpc cannot hold joint constraints (its shooting QP has "
+                             "no rows for them yet); centralized-regulation and centralized-tracking "
+                             "hold them")
         if design.nonlinear is None:
             raise ValueError("design: centralized-nmpc needs a design built from a NonlinearModel "
                              "(PlantDesign(model=NonlinearModel(...), ...))")
