@@ -1,5 +1,5 @@
 """Disturbance models that fit the plant (issue 18): the choice, its errors, partial measurements
-on the centralized and decentralized controllers."""
+on the centralized, decentralized and distributed controllers."""
 
 import numpy as np
 import pytest
@@ -10,6 +10,7 @@ from partitioned_plants import measured_design
 from hdmpc import FourTankParams, LinearModel
 from hdmpc.benchmarks.fourtank import fourtank_design
 from hdmpc.controllers import (
+    CONTROLLERS,
     CentralizedRegulation,
     CentralizedTracking,
     Decentralized,
@@ -230,3 +231,42 @@ def test_the_tracking_mpc_removes_an_offset_measuring_part_of_the_state():
     assert ctrl.design_summary()["disturbance"] == {"kind": "output", "n_d": 2}
     y = _closed_loop(ctrl, d, np.array([0.05, -0.03]), np.array([0.2]), 300)
     np.testing.assert_allclose(y, [0.2], atol=1e-5)
+
+
+# -- the distributed schemes: per-agent disturbance models, partial measurements ----------------
+
+DISTRIBUTED = ("cooperative-game", "sd-dmpc", "sd-dmpc-kf", "bargaining-game", "serial", "admm")
+
+
+def _agent_fits(design: PlantDesign, name: str, offset_free: bool) -> bool:
+    """The oracle for one agent's own (A_ii, C_i) and tracked outputs."""
+    local = design.local(name)
+    if offset_free:
+        return _square_model_fits(local.model, local.tracked)
+    return _pbh_detectable(local.model.a, local.model.c)
+
+
+@pytest.mark.parametrize("scheme", DISTRIBUTED)
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(PLANTS)
+def test_distributed_agents_build_or_name_the_reason_and_remove_offsets(scheme, draw):
+    seed, agents, integrating = draw
+    design = measured_design(seed, agents, integrating, strength=0.02)
+    cls = CONTROLLERS[scheme]
+    built = None
+    try:
+        built = cls(design, MpcTuning(horizon=8))
+    except ValueError as exc:
+        text = str(exc)
+        assert text.startswith("agent '"), exc
+        assert "the test is on (A_ii, C_i); sd-dmpc is the distributed scheme without" in text, exc
+        assert not _agent_fits(design, text.split("'")[1], cls.offset_free), exc
+    if all(_agent_fits(design, s.name, cls.offset_free) for s in design.partition.subsystems):
+        assert built is not None
+    if built is None or not cls.offset_free:
+        return
+    rng = np.random.default_rng(seed)
+    delta = rng.uniform(-0.05, 0.05, design.model.nu)
+    r = rng.uniform(-0.1, 0.1, design.tracked.shape[0])
+    assume(_reachable(design, delta, r))
+    np.testing.assert_allclose(_closed_loop(built, design, delta, r, 300), r, atol=1e-6)

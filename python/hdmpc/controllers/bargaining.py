@@ -23,8 +23,8 @@ second-order cones of dimension n + 2 (each dense in U) and M exponential cones:
 as M·n, i.e. as M² for agents of a fixed size, and each of the M agents solves it, so a sample
 costs O(M³) or more; every agent also needs every other agent's cost (all-to-all messages, the
 "full model" of the spec's Table 2.1). J_i is written with the whole plant's prediction, so it
-is exact under state coupling too; the best reply of step 2 holds the others' states at what
-their shifted plans predict.
+is exact under state coupling too; the best reply of step 2 holds the others' states at their
+estimates x̂_j (`DistributedAgent.book_estimates`), which the estimator also takes as applied.
 
 The paper solves an NLP; the problem is convex (a sum of logarithms of concave functions), so
 the conic form finds its exact optimum. Choices of ours: the disagreement point (the best
@@ -190,9 +190,9 @@ class BargainingAgent(DistributedAgent):
     def offer(self) -> None:
         """Steps 2–3: the best reply and the cost as a quadratic form in the joint plan."""
         assert self.plan is not None
+        x0, d = self._whole_state()
         self.reply = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s,
                                        c=self.coupling().ravel()).inputs
-        x0, d = self._whole_state()
         e0 = self.phi @ x0[self._reach] + self.g_d @ d[self._reach] - np.tile(self.x_s, self.horizon)
         u_bar = np.tile(self.u_s, self.horizon)
         g = 2.0 * self._mt_w @ e0
@@ -212,11 +212,13 @@ class BargainingAgent(DistributedAgent):
 
     def _whole_state(self) -> tuple[FloatArray, FloatArray]:
         """The plant's x̂ and d̂ as far as this agent's cost needs them (its own, and everyone's
-        where states couple)."""
+        where states couple; the in-neighbours' x̂_j also go into the book, for the best reply
+        and the estimator)."""
         x0, d = np.zeros(self.nx_all), np.zeros(self.nx_all)
         x0[self.view.states], d[self.view.states] = self.x_hat, self.d_hat
         if self.state_coupled:
             received = self.channel.collect(self.name, "state")
+            self.book_estimates(received)
             for v in self.order:
                 if v.name in received:
                     k = len(v.states)

@@ -19,7 +19,9 @@ Per sample:
    d. i and j pick the pair with the least summed cost (the same pair: identical tables; ties to
       the first option in the order (current, selfish, wished)); U_i^c, U_j^c ← the pair, and
       the index of the pair goes to the edge's other affected agents
-4. apply u_i(0) of U_i^c
+4. an agent on no edge (alone, or coupled to nobody) plays alone: U_i^c ← the better, by J_i,
+   of U_i^c and its selfish plan
+5. apply u_i(0) of U_i^c
 
 Under message loss (`comm.Faults`): a player whose proposal is lost offers its current plan only;
 a decider that lacks a table (or gets one of another shape) falls back to the current pair, the
@@ -44,8 +46,9 @@ dry on two of the three seeds).
 The current pair is always an option, so every edge's choice lowers (or keeps) the summed cost of
 the agents it affects, and the others' costs do not change: the global cost of the chosen plans
 never exceeds that of the shifted plans. For two agents there is one edge and one round, the
-original game. Peers' state trajectories, where states couple, are held at the last plan they sent
-(the options move inputs).
+original game. Where states couple, each agent sends its x̂_i to the agents whose dynamics x_i
+enters, at the start of the sample; they hold x_j at x̂_j over the horizon (the options move
+inputs) and their estimators take it as applied (`DistributedAgent.book_estimates`).
 
 Terminal ingredient: J_i's terminal weight is the agent's block P_ii of the centralized LQR
 cost-to-go (no cross terms), for the selfish plan and for scoring the table; the wish is
@@ -125,6 +128,17 @@ class GameAgent(DistributedAgent):
 
     def start(self) -> None:
         self.plan = self.own_start()
+
+    def play_alone(self) -> None:
+        """The game of an agent on no edge (alone in the partition, or coupled to nobody): its
+        options are the current plan and the selfish one, scored by its own cost."""
+        assert self.plan is not None
+        c = self.coupling()
+        selfish = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel()).inputs
+        costs = [self.cost.value(self.x_hat, self.prediction.states(self.x_hat, plan, c), plan,
+                                 self.x_s, self.u_s, {}) for plan in (self.plan, selfish)]
+        if costs[1] < costs[0]:
+            self.plan = selfish
 
     def propose(self, partner: str, audience: list[str]) -> None:
         """The selfish plan against the peers' current plans and the wish for the partner."""
@@ -299,6 +313,15 @@ class CooperativeGame(DistributedController):
                        for v in self.views]
         self.by_name = {a.name: a for a in self.agents}
         self.rounds = self._edge_rounds()
+        on_edges = {p for edges in self.rounds for edge in edges for p in edge}
+        self.lonely = [a.name for a in self.agents if a.name not in on_edges]
+        """Agents on no edge, which play the game alone (`GameAgent.play_alone`): without it
+        they would hold their first plan (measured: an offset of 0.97 on a one-agent plant)."""
+        part = design.partition
+        assert part is not None
+        self.state_coupled = part.graph.state_coupled
+        """Whether agents send their state estimates to the agents whose dynamics their states
+        enter, each sample (the plans carry inputs only)."""
 
     def _affected(self, edge: tuple[str, str]) -> list[str]:
         names = set(edge)
@@ -329,6 +352,9 @@ class CooperativeGame(DistributedController):
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
         self.phase(lambda a: a.start())
+        if self.state_coupled:
+            self.phase(lambda a: a.share_estimate())
+            self.phase(lambda a: a.book_estimates(a.channel.collect(a.name, "estimate")))
         for edges in self.rounds:
             plays = [(e, self._affected(e)) for e in edges]
             for _, aff in plays:
@@ -342,6 +368,8 @@ class CooperativeGame(DistributedController):
                        [(self.by_name[p], e, aff) for e, aff in plays for p in e])
             self.phase(lambda job: job[0].observe(*job[1]),
                        [(self.by_name[k], e) for e, aff in plays for k in aff if k not in e])
+        if self.lonely:
+            self.phase(lambda a: a.play_alone(), [self.by_name[n] for n in self.lonely])
         # Before the inputs reach the estimators: the books of agents in doubt made to agree.
         self.phase(lambda a: a.request_plans())
         self.phase(lambda a: a.answer_plans())

@@ -14,6 +14,7 @@ from ...batched import (
     SourceSpec,
 )
 from ...comm import Channel
+from ...disturbance import DisturbanceModel
 from ...estimators import OffsetFreeEstimator
 from ...models import LinearModel
 from ..base import MpcTuning
@@ -39,10 +40,12 @@ class DistributedAgent:
         self._known_u = [j for j, link in links.items() if link.through_inputs]
         self._known_x = [j for j, link in links.items() if link.through_states]
         known = np.hstack([m.b] + [links[j].b for j in self._known_u] + [links[j].a for j in self._known_x])
-        self.estimator = OffsetFreeEstimator(LinearModel(m.a, known, m.c, m.ts_s), tuning.state_noise,
-                                             tuning.disturbance_noise, tuning.measurement_noise,
-                                             disturbance=offset_free)
+        self.estimator = OffsetFreeEstimator(LinearModel(m.a, known, m.c, m.ts_s), *tuning.noise,
+                                             disturbance=agent_disturbance(view, tuning, offset_free))
         self.offset_free = offset_free
+        self._reports_offset = offset_free and bool(self.estimator.disturbance.tracked_d.any())
+        """Whether d̂ moves this agent's tracked outputs (C_d ≠ 0 on them), so that the target
+        layer needs T_i C_d d̂ besides B_d d̂."""
         q, r = tuning.weights(view.local)
         if terminal_weight is None:
             p = local_terminal_weight(view, tuning)
@@ -71,9 +74,14 @@ class DistributedAgent:
     # -- one sample: estimate, report, targets ------------------------------------------------
 
     def measure(self, y_local: FloatArray) -> None:
-        """x̂_i, d̂_i from the local measurement; d̂_i goes to the target layer (if modelled)."""
+        """x̂_i and the disturbance's additive term `d_hat` = B_d d̂_i from the local measurement;
+        `d_hat` goes to the target layer (if modelled), followed by T_i C_d d̂_i, what d̂_i adds
+        to the agent's tracked outputs, where that is not zero by construction (C_d ≠ 0)."""
         self.x_hat, self.d_hat = self.estimator.correct(y_local - self._y_op)
-        if self.offset_free:
+        if self._reports_offset:
+            self.channel.send(self.name, TARGET_LAYER, "disturbance",
+                              np.concatenate([self.d_hat, self.estimator.tracked_offset()]))
+        elif self.offset_free:
             self.channel.send(self.name, TARGET_LAYER, "disturbance", self.d_hat)
 
     def receive_targets(self, received: dict[str, FloatArray]) -> None:
@@ -107,6 +115,26 @@ class DistributedAgent:
                 np.tile(x_s, (n, 1)) if link is not None and link.through_states else None,
                 np.zeros(p.nx) if p.terminal is not None else None,
             )
+
+    def share_estimate(self) -> None:
+        """x̂_i to the out-neighbours whose dynamics x_i enters (for the schemes whose plans
+        carry inputs only: `book_estimates`)."""
+        for j, link in self.view.out_links.items():
+            if link.through_states:
+                self.channel.send(self.name, j, "estimate", self.x_hat)
+
+    def book_estimates(self, received: dict[str, FloatArray]) -> None:
+        """The in-neighbours' state estimates of this sample (the first n_x,j entries of each
+        payload in `received`), where their states enter this agent's dynamics: its estimator
+        takes x̂_j as applied and its prediction holds x_j there over the horizon. Without it the
+        book would hold the peer's first steady target, shifted forever, and the estimator would
+        take the gap for a disturbance (measured: an offset of 6.4e-4 in a tracked output under
+        a constant input disturbance of ≤ 0.05 on a random 3-agent plant). A lost estimate
+        leaves the last one, shifted."""
+        for j in self._known_x:
+            x = received.get(j)
+            if x is not None:
+                self.book[j].states = np.tile(x[: self.view.peers[j].nx], (self.horizon, 1))
 
     def own_start(self) -> FloatArray:
         """This agent's plan for this sample: last sample's shifted, or its steady target held
@@ -229,6 +257,21 @@ class EngineAgent(DistributedAgent):
 
     def peer_rows(self) -> FloatArray:
         return self._peer_rows
+
+
+def agent_disturbance(view: LocalView, tuning: MpcTuning, offset_free: bool) -> DisturbanceModel:
+    """The disturbance model of agent `view.name`'s estimator (`MpcTuning.disturbance_model` on
+    its local design: (A_ii, B_ii, C_i) and its tracked outputs), or a ValueError naming the
+    agent, the condition and the choices. The agent estimates from its own outputs, its
+    in-neighbours' states and inputs entering as the channel reports them: the tests are on its
+    own pair (A_ii, C_i)."""
+    try:
+        return tuning.disturbance_model(view.local, offset_free, view.name)
+    except ValueError as exc:
+        raise ValueError(f"{exc} (a distributed agent's estimator sees its own outputs y_i = C_i x_i and "
+                         f"its in-neighbours' states and inputs through the channel: the test is on "
+                         f"(A_ii, C_i); sd-dmpc is the distributed scheme without a disturbance "
+                         f"model)") from None
 
 
 def local_terminal_weight(view: LocalView, tuning: MpcTuning) -> FloatArray:

@@ -79,15 +79,21 @@ class TargetLayer:
     """The layer above the agents: steady-state targets (x_s, u_s) of the whole plant for the
     set-points, from the disturbance estimates the agents report (the least-squares target of
     `models.steady_state_target`, the closest admissible one where that leaves the limits; for
-    large plants both at once, `SteadyTargetQp`). It sends each agent its own rows and its
-    peers'; what it sends is counted apart from the agents' messages (`Channel.service_floats`)."""
+    large plants both at once, `SteadyTargetQp`), the set-points shifted by what the agents'
+    disturbance estimates add to their tracked outputs (`hdmpc.disturbance`). It sends each
+    agent its own rows and its peers'; what it sends is counted apart from the agents' messages
+    (`Channel.service_floats`)."""
 
     def __init__(self, design: PlantDesign, views: Sequence[LocalView], channel: Channel,
                  reports_disturbance: bool) -> None:
         self.design, self.views, self.channel = design, views, channel
         self.reports_disturbance = reports_disturbance
         self.disturbance = np.zeros(design.model.nx)
-        """The last d̂ each agent reported (a lost report leaves its last one)."""
+        """The last B_d d̂ each agent reported, on its states (a lost report leaves its last one)."""
+        self.tracked_offset = np.zeros(design.tracked.shape[0])
+        """The last T_i C_d d̂ each agent reported, on its tracked rows: what its disturbance
+        estimate adds to its tracked outputs (zero for agents whose C_d is zero, which send none)."""
+        self._tracked_rows = {v.name: design.tracked_rows(v.name) for v in views}
         self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = (
             AdmissibleTarget(design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
             if design.model.nx <= DENSE_TARGET_MAX_STATES else SteadyTargetQp(design))
@@ -111,7 +117,11 @@ class TargetLayer:
             received = self.channel.collect(TARGET_LAYER, "disturbance")
             for v in self.views:
                 if v.name in received:
-                    d[v.states] = received[v.name]
-        x_s, u_s, unreachable = self.calculation.target(setpoint - g.tracked @ g.x_op, d)
+                    report, k = received[v.name], len(v.states)
+                    d[v.states] = report[:k]
+                    if report.size > k:
+                        self.tracked_offset[self._tracked_rows[v.name]] = report[k:]
+        r = setpoint - g.tracked @ g.x_op - self.tracked_offset
+        x_s, u_s, unreachable = self.calculation.target(r, d)
         self.unreachable += unreachable
         self.channel.send_bulk("targets", replace(self._bulk, data=np.concatenate([x_s, u_s])[self._rows]))

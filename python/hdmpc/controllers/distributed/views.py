@@ -67,8 +67,9 @@ class LocalView:
 def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
               terminal_weight: Optional[FloatArray] = None) -> list[LocalView]:
     """Every agent's view of the design, after checking what the distributed schemes assume:
-    a partition into agents that each have states and inputs, tracked outputs inside one agent,
-    a state weight without blocks between agents. `terminal_weight` (the centralized P) adds
+    a partition into agents that each have states, inputs and outputs of their own states only
+    (`_check_outputs`), tracked outputs inside one agent, a state weight without blocks between
+    agents. `terminal_weight` (the centralized P) adds
     its off-diagonal blocks as couplings."""
     part = design.partition
     if part is None:
@@ -77,6 +78,7 @@ def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
         if not sub.inputs:
             raise ValueError(f"design.partition: agent {sub.name!r} has no inputs ({scheme} needs them)")
     _check_tracked_rows(design)
+    _check_outputs(design)
     q, _ = tuning.weights(design)
     names = [sub.name for sub in part.subsystems]
     shared_cost = part.agent_pairs(q, "states", "states")
@@ -115,3 +117,28 @@ def _check_tracked_rows(design: PlantDesign) -> None:
             spanned = [part.subsystems[k].name for k in owners]
             raise ValueError(f"tracked: output {row} spans agents {spanned}; each tracked output must "
                              f"belong to one agent")
+
+
+def _check_outputs(design: PlantDesign) -> None:
+    """Each agent measures something (its `Subsystem.outputs`, any subset of its states), and
+    only its own states: its estimator sees y_i = C_ii x_i, its in-neighbours' states and inputs
+    as the channel reports them, and a C_ij x_j term would be an error it cannot tell from a
+    disturbance."""
+    part = design.partition
+    assert part is not None
+    c = design.model.c
+    owner = part.owners["states"]
+    for k, sub in enumerate(part.subsystems):
+        if not sub.outputs:
+            raise ValueError(f"design.partition: agent {sub.name!r} lists no outputs (Subsystem.outputs); a "
+                             f"distributed agent estimates from its own measurements: list the outputs "
+                             f"it measures")
+        rows, cols = np.nonzero(c[list(sub.outputs)])
+        foreign = owner[cols] != k
+        if foreign.any():
+            i = int(np.argmax(foreign))
+            other = part.subsystems[int(owner[cols[i]])].name
+            raise ValueError(f"design.partition: agent {sub.name!r} measures output {sub.outputs[rows[i]]}, "
+                             f"which reads state {int(cols[i])} of agent {other!r}; the distributed schemes "
+                             f"need each agent's outputs on its own states only (measure it in {other!r}, "
+                             f"or merge the two agents)")
