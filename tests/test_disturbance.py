@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from partitioned_plants import measured_design
+from partitioned_plants import measured_design, random_design
 
-from hdmpc import FourTankParams, LinearModel
+from hdmpc import FourTankParams, LinearModel, PartitionedModel, Subsystem
 from hdmpc.benchmarks.fourtank import fourtank_design
 from hdmpc.controllers import (
     CONTROLLERS,
@@ -246,10 +246,25 @@ def _agent_fits(design: PlantDesign, name: str, offset_free: bool) -> bool:
     return _pbh_detectable(local.model.a, local.model.c)
 
 
-@pytest.mark.parametrize("scheme", DISTRIBUTED)
+@pytest.mark.parametrize("scheme", [s for s in DISTRIBUTED if s != "bargaining-game"])
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(PLANTS)
 def test_distributed_agents_build_or_name_the_reason_and_remove_offsets(scheme, draw):
+    _distributed_builds_or_names_and_removes_offsets(scheme, draw)
+
+
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(PLANTS)
+def test_bargaining_agents_build_or_name_the_reason_and_remove_offsets(draw):
+    # Fewer draws: a sample is a conic program per agent (~20 ms here against ~1 ms).
+    _distributed_builds_or_names_and_removes_offsets("bargaining-game", draw)
+
+
+def _distributed_builds_or_names_and_removes_offsets(scheme: str, draw: tuple[int, int, bool]) -> None:
+    """Builds `scheme` on a random partitioned plant with random measured subsets: a refusal
+    names an agent whose own model fails the oracle, and where every agent passes it the
+    controller builds and brings the tracked outputs to their set-points under a constant input
+    disturbance (undisturbed without a disturbance model)."""
     seed, agents, integrating = draw
     design = measured_design(seed, agents, integrating, strength=0.02)
     cls = CONTROLLERS[scheme]
@@ -263,10 +278,110 @@ def test_distributed_agents_build_or_name_the_reason_and_remove_offsets(scheme, 
         assert not _agent_fits(design, text.split("'")[1], cls.offset_free), exc
     if all(_agent_fits(design, s.name, cls.offset_free) for s in design.partition.subsystems):
         assert built is not None
-    if built is None or not cls.offset_free:
+    if built is None:
         return
     rng = np.random.default_rng(seed)
-    delta = rng.uniform(-0.05, 0.05, design.model.nu)
+    # Without a disturbance model (sd-dmpc) the plant runs undisturbed: the estimates from the
+    # partial measurements still bring the tracked outputs to their set-points.
+    delta = rng.uniform(-0.05, 0.05, design.model.nu) * cls.offset_free
     r = rng.uniform(-0.1, 0.1, design.tracked.shape[0])
     assume(_reachable(design, delta, r))
     np.testing.assert_allclose(_closed_loop(built, design, delta, r, 300), r, atol=1e-6)
+
+
+def _two_agents(a, b, c, outputs, tracked) -> PlantDesign:
+    """Agents 'a' (state 0, input 0) and 'b' (states 1, 2, input 1) with the given outputs."""
+    model = LinearModel(np.array(a, float), np.array(b, float), np.array(c, float), 1.0)
+    subs = (Subsystem("a", (0,), (0,), outputs[0]), Subsystem("b", (1, 2), (1,), outputs[1]))
+    return PlantDesign(model=model, x_op=np.zeros(3), u_op=np.zeros(2), x_min=np.full(3, -np.inf),
+                       x_max=np.full(3, np.inf), u_min=np.full(2, -1.0), u_max=np.full(2, 1.0),
+                       tracked=np.array(tracked, float), partition=PartitionedModel(model, subs))
+
+
+A3 = [[0.8, 0.05, 0.0], [0.0, 0.9, 0.1], [0.05, 0.0, 0.7]]
+B3 = [[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]]
+
+
+@pytest.mark.parametrize("scheme", DISTRIBUTED)
+def test_distributed_errors_name_the_agent_the_condition_and_the_choices(scheme):
+    cls = CONTROLLERS[scheme]
+    # Agent b's state 1 integrates (a row of A without decay, driven by b's input) and b
+    # measures only state 2, which state 1 does not move: (A_bb, C_b) is not detectable.
+    a, b = np.array(A3), np.array(B3)
+    a[1], a[2, 1], b[1, 1] = [0.0, 1.0, 0.0], 0.0, 1.0
+    d = _two_agents(a, b, [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], ((0,), (1,)), [[1.0, 0, 0], [0, 0, 1.0]])
+    with pytest.raises(ValueError, match=r"^agent 'b': \(A, C\) is not detectable: the mode λ = 1") as err:
+        cls(d, MpcTuning(horizon=5))
+    assert "the test is on (A_ii, C_i); sd-dmpc is the distributed scheme without" in str(err.value)
+    # Detectable, but b tracks its unmeasured state 1: only the scheme without a disturbance
+    # model builds.
+    d = _two_agents(A3, B3, [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], ((0,), (1,)), [[1.0, 0, 0], [0, 1.0, 0]])
+    if not cls.offset_free:
+        cls(d, MpcTuning(horizon=5))
+        return
+    with pytest.raises(ValueError, match=r"^agent 'b': tracked output 0 is not a combination of the"):
+        cls(d, MpcTuning(horizon=5))
+
+
+def test_distributed_agents_measure_their_own_states_only():
+    c = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    tracked = [[1.0, 0, 0], [0, 0, 1.0]]
+    d = _two_agents(A3, B3, [[1.0, 0.5, 0.0], [0.0, 0.0, 1.0]], ((0,), (1,)), tracked)
+    with pytest.raises(ValueError, match="agent 'a' measures output 0, which reads state 1 of agent 'b'"):
+        CONTROLLERS["serial"](d, MpcTuning(horizon=5))
+    d = _two_agents(A3, B3, c, ((0,), ()), tracked)
+    with pytest.raises(ValueError, match=r"agent 'b' lists no outputs \(Subsystem.outputs\)"):
+        CONTROLLERS["admm"](d, MpcTuning(horizon=5))
+
+
+def test_distributed_agents_with_output_disturbances_report_them_to_the_target_layer():
+    # b measures state 2 of its two and tracks it: an output disturbance (C_d ≠ 0) whose
+    # estimate shifts b's set-point at the target layer; a's full measurement keeps B_d = I.
+    d = _two_agents(A3, B3, [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], ((0,), (1,)), [[1.0, 0, 0], [0, 0, 1.0]])
+    ctrl = CONTROLLERS["serial"](d, MpcTuning(horizon=8))
+    kinds = {a.name: a.estimator.disturbance.kind for a in ctrl.agents}
+    assert kinds == {"a": "state", "b": "output"}
+    delta, r = np.array([0.03, -0.04]), np.array([0.1, -0.2])
+    np.testing.assert_allclose(_closed_loop(ctrl, d, delta, r, 300), r, atol=1e-9)
+    assert ctrl.targets.tracked_offset[0] == 0.0 and abs(ctrl.targets.tracked_offset[1]) > 1e-3
+
+
+@pytest.mark.parametrize("scheme", ["cooperative-game", "bargaining-game"])
+@pytest.mark.parametrize("seed, agents", [(2, 3), (0, 1)])
+def test_the_games_remove_a_disturbance_where_states_couple_or_an_agent_plays_alone(scheme, seed, agents):
+    # Seed 2: agent 1's dynamics take agent 3's states; before the agents sent their estimates,
+    # the books held the first target and the game left an offset of 6.7e-5. One agent: the
+    # cooperative game had no edge to play and held its first plan.
+    design = random_design(seed, agents, strength=0.02)
+    rng = np.random.default_rng(seed)
+    delta = rng.uniform(-0.05, 0.05, design.model.nu)
+    r = rng.uniform(-0.1, 0.1, design.tracked.shape[0])
+    ctrl = CONTROLLERS[scheme](design, MpcTuning(horizon=8))
+    np.testing.assert_allclose(_closed_loop(ctrl, design, delta, r, 300), r, atol=1e-9)
+
+
+def test_the_fourtank_agents_keep_a_disturbance_on_every_state():
+    d = fourtank_design(FourTankParams(), 5.0)
+    for scheme in DISTRIBUTED:
+        cls = CONTROLLERS[scheme]
+        for agent in cls(d, cls.default_tuning()).agents:
+            dist = agent.estimator.disturbance
+            if cls.offset_free:
+                assert dist.kind == "state"
+                np.testing.assert_array_equal(dist.b_d, np.eye(2))
+            else:
+                assert dist.nd == 0
+
+
+def test_distributed_estimators_take_the_declared_sensor_noise():
+    d = fourtank_design(FourTankParams(), 5.0)
+    tuning = CONTROLLERS["serial"].default_tuning().for_sensor_noise(0.005)
+    agent = CONTROLLERS["serial"](d, tuning).agents[0]
+    assert tuning.measurement_noise == pytest.approx(2.5e-5)
+    m = agent.view.local.model  # the four-tank's agents couple through inputs only
+    known = np.hstack([m.b] + [link.b for link in agent.view.in_links.values()])
+    reference = OffsetFreeEstimator(LinearModel(m.a, known, m.c, m.ts_s), 1e-8, 4e-8, 2.5e-5,
+                                    agent.estimator.disturbance)
+    np.testing.assert_allclose(agent.estimator._filter.gain, reference._filter.gain, rtol=1e-12)
+    nominal = CONTROLLERS["serial"](d, CONTROLLERS["serial"].default_tuning()).agents[0]
+    assert np.abs(nominal.estimator._filter.gain - reference._filter.gain).max() > 1e-3
