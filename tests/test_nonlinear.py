@@ -1,6 +1,8 @@
 """Nonlinear models (`models.NonlinearModel`, the native tank ring) and the real-time-iteration
 nonlinear MPC (`centralized-nmpc`)."""
 
+import pickle
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -177,6 +179,14 @@ def test_the_native_shooting_is_the_python_rk4_of_eq_2_1(h, q):
         assert np.abs(ours - theirs).max() < 1e-12
 
 
+def test_the_native_model_pickles_with_its_parameters():
+    # Designs travel to Ray actors by pickle; the Rust ring inside is rebuilt from the parameters.
+    native = FourTank(P).nonlinear_model(5.0)
+    copy = pickle.loads(pickle.dumps(native))
+    h, q = np.array([0.6, 0.7, 0.5, 0.8]), np.array([1.5, 2.5])
+    assert copy.ts_s == native.ts_s and np.array_equal(copy.step(h, q), native.step(h, q))
+
+
 def test_native_shooting_refuses_ragged_nodes():
     native = FourTank(P).nonlinear_model(5.0)
     with pytest.raises(ValueError, match="u: expected shape"):
@@ -205,6 +215,24 @@ def test_nmpc_removes_a_constant_force_offset():
     x, _, _ = closed_loop(ctrl, SPRINGS, np.zeros(4), setpoint, 200, force=np.array([0.3, -0.2]))
     assert np.abs(x[:2] - setpoint).max() < 1e-5
     assert ctrl.targets_outside_bounds == 0
+
+
+def test_nmpc_measuring_positions_only_removes_a_constant_force_offset():
+    # y = (p1, p2): the state disturbance model is not detectable; "auto" picks another
+    positions = NonlinearModel(springs, nx=4, nu=2, ts_s=0.2, c=np.eye(4)[:2], jacobian=springs_jacobian,
+                               substeps=4)
+    ctrl = CONTROLLERS["centralized-nmpc"](springs_design(positions), MpcTuning(horizon=10))
+    assert ctrl.disturbance.kind != "state"
+    setpoint, force, x = np.array([0.5, 0.4]), np.array([0.3, -0.2]), np.zeros(4)
+    for _ in range(500):  # the output disturbance's estimate settles more slowly than the state one's
+        x = positions.step(x, ctrl.step(positions.c @ x, setpoint) + force)
+    assert np.abs(x[:2] - setpoint).max() < 1e-5
+
+
+def test_nmpc_refuses_an_undetectable_disturbance_model_by_name():
+    positions = NonlinearModel(springs, nx=4, nu=2, ts_s=0.2, c=np.eye(4)[:2], jacobian=springs_jacobian)
+    with pytest.raises(ValueError, match="centralized: the disturbance model fails"):
+        CONTROLLERS["centralized-nmpc"](springs_design(positions), MpcTuning(disturbance="state"))
 
 
 def test_full_sqp_reaches_a_plan_that_closes_every_shooting_gap():
