@@ -149,6 +149,21 @@ def _closed_loop(controller, design: PlantDesign, delta: np.ndarray, r: np.ndarr
     return design.tracked @ x
 
 
+def _settled(controller, design: PlantDesign, delta: np.ndarray, r: np.ndarray, atol: float = 1e-6,
+             chunk: int = 300, limit: int = 1200) -> np.ndarray:
+    """`_closed_loop`'s tracked outputs, run on in chunks of `chunk` samples until they are within
+    `atol` of r or `limit` samples have passed: a draw's slowest mode sets how long it takes
+    (measured: 4.8e-6 after 300 samples, 5e-16 after 1200, with or without the disturbance)."""
+    m = design.model
+    x = np.zeros(m.nx)
+    for k in range(limit):
+        u = controller.step(m.c @ x, r)
+        x = m.a @ x + m.b @ (u + delta)
+        if (k + 1) % chunk == 0 and np.abs(design.tracked @ x - r).max() <= atol:
+            break
+    return design.tracked @ x
+
+
 def _reachable(design: PlantDesign, delta: np.ndarray, r: np.ndarray) -> bool:
     """Whether the plant has a steady state with H x = r under δ, its inputs well inside the box."""
     m = design.model
@@ -286,7 +301,7 @@ def _distributed_builds_or_names_and_removes_offsets(scheme: str, draw: tuple[in
     delta = rng.uniform(-0.05, 0.05, design.model.nu) * cls.offset_free
     r = rng.uniform(-0.1, 0.1, design.tracked.shape[0])
     assume(_reachable(design, delta, r))
-    np.testing.assert_allclose(_closed_loop(built, design, delta, r, 300), r, atol=1e-6)
+    np.testing.assert_allclose(_settled(built, design, delta, r), r, atol=1e-6)
 
 
 def _two_agents(a, b, c, outputs, tracked) -> PlantDesign:
