@@ -354,8 +354,8 @@ def test_distributed_agents_with_output_disturbances_report_them_to_the_target_l
     # estimate shifts b's set-point at the target layer; a's full measurement keeps B_d = I.
     d = _two_agents(A3, B3, [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], ((0,), (1,)), [[1.0, 0, 0], [0, 0, 1.0]])
     ctrl = CONTROLLERS["serial"](d, MpcTuning(horizon=8))
-    kinds = {a.name: a.estimator.disturbance.kind for a in ctrl.agents}
-    assert kinds == {"a": "state", "b": "output"}
+    assert ctrl.design_summary()["disturbance"] == {"a": {"kind": "state", "n_d": 1},
+                                                    "b": {"kind": "output", "n_d": 1}}
     delta, r = np.array([0.03, -0.04]), np.array([0.1, -0.2])
     np.testing.assert_allclose(_closed_loop(ctrl, d, delta, r, 300), r, atol=1e-9)
     assert ctrl.targets.tracked_offset[0] == 0.0 and abs(ctrl.targets.tracked_offset[1]) > 1e-3

@@ -259,6 +259,11 @@ class DistributedController(Controller):
             return True
         return False
 
+    def design_summary(self) -> dict[str, object]:
+        """Each agent's disturbance model (`hdmpc.disturbance`: its kind and n_d)."""
+        kinds = self.each_agent(lambda a: a.estimator.disturbance.summary())
+        return {"disturbance": {a.name: k for a, k in zip(self.agents, kinds)}}
+
     def events(self) -> dict[str, int]:
         out = {"iterations_total": int(sum(self.iterations))} if self.iterative else {}
         if self.targets.unreachable:
