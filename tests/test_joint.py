@@ -153,6 +153,7 @@ def test_a_state_row_holds_on_the_plants_states_wherever_a_plan_can_keep_it(seed
 @settings(max_examples=4, deadline=None)
 @given(st.integers(0, 10_000))
 @example(1124)  # rows that exclude the operating point: the tracking set's centre moves
+@example(652)  # ... and the tracking set's computation fails on them (a known limitation)
 def test_every_scheme_holds_the_rows_or_refuses_by_name(seed):
     design, _ = binding_design(seed)
     for name in CONTROLLERS:
@@ -160,8 +161,9 @@ def test_every_scheme_holds_the_rows_or_refuses_by_name(seed):
             run, _ = _run(name, design, seed)
         except ValueError as exc:
             assert "joint" in str(exc) and name in str(exc), (name, str(exc))
-            assert name not in ("centralized-regulation", "centralized-tracking", "dual-decomposition",
-                                "admm")
+            assert name not in ("centralized-regulation", "dual-decomposition", "admm")
+            if name == "centralized-tracking":
+                assert "invariant set for tracking could not be computed" in str(exc)
             continue
         assert _worst_hard_violation(design, run.u) <= 1e-9, name
 

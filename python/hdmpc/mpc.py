@@ -40,6 +40,15 @@ class SolveCounters:
     fallbacks: int = 0
     soft_violations: int = 0
 
+    def record(self, iterations: int, solve_time_s: float, fallback: bool,
+               soft_violation: bool = False) -> None:
+        """Counts one solve."""
+        self.solves += 1
+        self.iterations += iterations
+        self.solver_time_s += solve_time_s
+        self.fallbacks += fallback
+        self.soft_violations += soft_violation
+
 
 @dataclass(frozen=True)
 class Plan:
@@ -240,12 +249,7 @@ class MpcProblem:
             _vec("y_target", y_target),
             _vec("c_ss", c_ss),
         )
-        n = self.counters
-        n.solves += 1
-        n.iterations += sol.iterations
-        n.solver_time_s += sol.solve_time_s
-        n.fallbacks += sol.fallback
-        n.soft_violations += sol.soft_violation
+        self.counters.record(sol.iterations, sol.solve_time_s, sol.fallback, sol.soft_violation)
         return Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s,
                     sol.fallback, sol.state_multipliers)
 

@@ -67,7 +67,7 @@ from ..comm import Channel
 from .base import MpcTuning, PlantDesign
 from .distributed import CopyingAgent, LocalView
 from .distributed.views import JointPolicy
-from .dual_decomposition import COORDINATOR, PricedAgent, RowCoordinator, SharedRows, shift_stage
+from .dual_decomposition import COORDINATOR, Coordinated, PricedAgent, RowCoordinator, SharedRows, shift_stage
 from .rounds import EngineRounds
 
 
@@ -213,7 +213,7 @@ class ExchangeCoordinator(RowCoordinator):
                          for a in self.agents if a.rows), default=0.0)
 
 
-class ExchangeAdmm(Admm):
+class ExchangeAdmm(Coordinated, Admm):
     """`admm` on agents without dynamic coupling that share joint rows: the exchange form (the
     module's second algorithm box)."""
 
@@ -250,16 +250,4 @@ class ExchangeAdmm(Admm):
             if (c.primal <= self.tolerance and c.dual <= self.tolerance) or self.lost_since(lost):
                 break
         self.iterations.append(p)
-        self.serve(c.recover)
-        self.phase(lambda a: a.apply_recovered(self.hold[a.view.inputs]))
-        return self.held_inputs()
-
-    def reset(self) -> None:
-        super().reset()
-        self.coordinator.reset()
-
-    def events(self) -> dict[str, int]:
-        out = super().events()
-        if self.coordinator.recoveries:
-            out["primal_recoveries"] = self.coordinator.recoveries
-        return out
+        return self.recovered_inputs()

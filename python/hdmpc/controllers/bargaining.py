@@ -115,11 +115,7 @@ class NashBargaining:
             self.b[first], self.b[last] = scale * (d - c) + 1.0, scale * (d - c) - 1.0
         self.program.update(a=self.a, b=self.b)
         sol = self.program.solve()
-        n = self.counters
-        n.solves += 1
-        n.iterations += sol.iterations
-        n.solver_time_s += sol.solve_time_s
-        n.fallbacks += not sol.solved
+        self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved)
         return (sol.x[: self.n] if sol.solved else None), sol.status, sol.solve_time_s
 
 

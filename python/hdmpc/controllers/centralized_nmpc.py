@@ -172,15 +172,10 @@ class ShootingQp:
                             a=SparseMatrix(self._a_rows, self._a_cols, self._values(a, b), self._shape),
                             b=np.concatenate([rhs.ravel(), self._bound_rhs]))
         sol = self.program.solve()
-        counters = self.counters
-        counters.solves += 1
-        counters.iterations += sol.iterations
-        counters.solver_time_s += sol.solve_time_s
+        leans_on_slack = sol.solved and self.n_s > 0 and sol.x[self.n_u + self.n_x:].max() > 1e-6
+        self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved, leans_on_slack)
         if not sol.solved:
-            counters.fallbacks += 1
             return None
-        if self.n_s and sol.x[self.n_u + self.n_x:].max() > 1e-6:
-            counters.soft_violations += 1
         return sol.x[: self.n_u].reshape(n, self.nu), sol.x[self.n_u: self.n_u + self.n_x].reshape(n, nx)
 
 

@@ -161,7 +161,14 @@ def _compute(design: PlantDesign, tuning: MpcTuning, lam: float) -> TrackingSet:
     g_all = np.vstack(rows)
     constraints = Polytope(g_all, np.concatenate(rhs) - g_all @ offset)
     # The result comes without redundant rows (the Rust routine prunes it once at the end).
-    result = max_positively_invariant(a_ext, constraints, max_iterations=1000)
+    try:
+        result = max_positively_invariant(a_ext, constraints, max_iterations=1000)
+    except ValueError as exc:
+        if not design.joint:
+            raise
+        raise ValueError(f"joint: centralized-tracking's invariant set for tracking could not be "
+                         f"computed with the joint rows ({exc}); centralized-regulation holds them "
+                         f"without one") from None
     omega = result.set
     g_e, g_theta = omega.A[:, :nx], omega.A[:, nx:]
     return TrackingSet(np.hstack([g_e, -g_e, g_theta]), omega.b + omega.A @ offset, lam, result.iterations,

@@ -149,6 +149,10 @@ class RowCoordinator:
     def reset(self) -> None:
         self.contributions = {name: np.zeros_like(w) for name, w in self.contributions.items()}
 
+    def events(self) -> dict[str, int]:
+        """What it counted (only non-zero counts)."""
+        return {"primal_recoveries": self.recoveries} if self.recoveries else {}
+
     def start(self) -> None:
         """A sample's start: the contributions shifted by a stage."""
         self.contributions = {name: shift_stage(w) for name, w in self.contributions.items()}
@@ -200,6 +204,12 @@ class PriceCoordinator(RowCoordinator):
         super().reset()
         self.prices = np.zeros_like(self.prices)
 
+    def events(self) -> dict[str, int]:
+        out = super().events()
+        if self.restarts:
+            out["momentum_restarts"] = self.restarts
+        return out
+
     def start(self) -> None:
         """Step 2: the last sample's prices shifted by a stage."""
         super().start()
@@ -231,7 +241,29 @@ class PriceCoordinator(RowCoordinator):
         self._previous, self.prices = self.prices, new
 
 
-class DualDecomposition(DistributedController):
+class Coordinated(DistributedController):
+    """A scheme whose coordinator (`coordinator`) holds the shared rows: the primal recovery at a
+    sample's end (step 4) towards the hold input `hold`, and the coordinator's counts."""
+
+    coordinator: RowCoordinator
+    hold: FloatArray
+
+    def recovered_inputs(self) -> FloatArray:
+        """Steps 4–5: θ from the coordinator where the last iterate breaks a row, then the
+        agents' inputs h_i + θ (u_i,0 − h_i)."""
+        self.serve(self.coordinator.recover)
+        self.phase(lambda a: a.apply_recovered(self.hold[a.view.inputs]))
+        return self.held_inputs()
+
+    def reset(self) -> None:
+        super().reset()
+        self.coordinator.reset()
+
+    def events(self) -> dict[str, int]:
+        return {**super().events(), **self.coordinator.events()}
+
+
+class DualDecomposition(Coordinated):
     name = "dual-decomposition"
     iterative = True
     placeable: ClassVar[bool] = False
@@ -267,21 +299,7 @@ class DualDecomposition(DistributedController):
             if c.residual <= self.tolerance or self.lost_since(lost):
                 break
         self.iterations.append(j)
-        self.serve(c.recover)
-        self.phase(lambda a: a.apply_recovered(self.hold[a.view.inputs]))
-        return self.held_inputs()
-
-    def reset(self) -> None:
-        super().reset()
-        self.coordinator.reset()
-
-    def events(self) -> dict[str, int]:
-        out = super().events()
-        for key, count in (("primal_recoveries", self.coordinator.recoveries),
-                           ("momentum_restarts", self.coordinator.restarts)):
-            if count:
-                out[key] = count
-        return out
+        return self.recovered_inputs()
 
 
 class SharedRows:

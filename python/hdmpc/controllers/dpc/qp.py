@@ -83,11 +83,7 @@ class DpcQp:
         b[e0:e0 + N * ne] = (loc.e.b + own_ref @ loc.e.A.T).ravel()
         self.program.update(b=b)
         sol = self.program.solve()
-        c = self.counters
-        c.solves += 1
-        c.iterations += sol.iterations
-        c.solver_time_s += sol.solve_time_s
+        self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved)
         if not sol.solved:
-            c.fallbacks += 1
             return None
         return sol.x[: (N + 1) * n].reshape(N + 1, n), sol.x[(N + 1) * n:].reshape(N, self.m)
