@@ -400,3 +400,26 @@ def test_distributed_estimators_take_the_declared_sensor_noise():
     np.testing.assert_allclose(agent.estimator._filter.gain, reference._filter.gain, rtol=1e-12)
     nominal = CONTROLLERS["serial"](d, CONTROLLERS["serial"].default_tuning()).agents[0]
     assert np.abs(nominal.estimator._filter.gain - reference._filter.gain).max() > 1e-3
+
+
+def test_agents_take_their_own_choices_from_a_mapping_by_name():
+    # b measures state 2 of its two; its explicit pair, sized for b (2 states, 1 output): an
+    # input disturbance on its state 2 equation. a takes "auto" (not named).
+    d = _two_agents(A3, B3, [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], ((0,), (1,)), [[1.0, 0, 0], [0, 0, 1.0]])
+    pair = (np.array([[0.0], [1.0]]), np.zeros((1, 1)))
+    ctrl = CONTROLLERS["serial"](d, MpcTuning(horizon=8, disturbance={"b": pair}))
+    assert ctrl.design_summary()["disturbance"] == {"a": {"kind": "state", "n_d": 1},
+                                                    "b": {"kind": "explicit", "n_d": 1}}
+    delta, r = np.array([0.03, -0.04]), np.array([0.1, -0.2])
+    np.testing.assert_allclose(_closed_loop(ctrl, d, delta, r, 300), r, atol=1e-9)
+
+
+def test_a_pair_sized_for_the_plant_is_refused_on_an_agent_by_name():
+    d = _two_agents(A3, B3, [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], ((0,), (1,)), [[1.0, 0, 0], [0, 0, 1.0]])
+    plant_pair = (np.eye(3)[:, :2], np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"^agent 'a' \(1 states, 1 outputs\): disturbance\[0\] \(B_d\)"):
+        CONTROLLERS["admm"](d, MpcTuning(horizon=5, disturbance=plant_pair))
+    with pytest.raises(ValueError, match="a mapping by agent is for the decentralized and distributed"):
+        CONTROLLERS["centralized-regulation"](d, MpcTuning(horizon=5, disturbance={"b": "output"}))
+    with pytest.raises(ValueError, match=r"disturbance\['b'\]: expected one of"):
+        MpcTuning(disturbance={"b": "outputs"})

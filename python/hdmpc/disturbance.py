@@ -35,7 +35,7 @@ set-points by what d̂ adds to the tracked outputs, T C_d d̂. State limits stay
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Optional, Union
 
@@ -46,6 +46,8 @@ from .models import LinearModel, dare, dlqr
 
 DisturbanceChoice = Union[str, tuple[object, object]]
 """"auto", "state", "output", "input" or an explicit pair (B_d, C_d)."""
+DisturbanceSetting = Union[DisturbanceChoice, Mapping[str, DisturbanceChoice]]
+"""A choice for every estimator, or one per agent by name (agents not named: "auto")."""
 
 DISTURBANCE_CHOICES = ("auto", "state", "output", "input")
 AUTO_ORDER = ("state", "output", "input")
@@ -212,6 +214,18 @@ def _offset_failure(model: LinearModel, b_d: FloatArray, c_d: FloatArray, t: Flo
             f"tracked outputs (gain {np.abs(offset).max():.3g}; Maeder, Borrelli & Morari 2009)")
 
 
+def choice_for(setting: DisturbanceSetting, agent: Optional[str]) -> DisturbanceChoice:
+    """The choice of one estimator: `setting` itself, or its entry for `agent` ("auto" where the
+    mapping does not name it). A mapping needs an agent: the centralized estimators take one
+    choice."""
+    if not isinstance(setting, Mapping):
+        return setting
+    if agent is None:
+        raise ValueError("disturbance: a mapping by agent is for the decentralized and distributed "
+                         "controllers; a centralized estimator takes one choice")
+    return setting.get(agent, "auto")
+
+
 def choose_disturbance(
     model: LinearModel, tracked: object, choice: DisturbanceChoice = "auto", agent: Optional[str] = None,
     offset_free: bool = True, q: Optional[object] = None, r: Optional[object] = None,
@@ -239,8 +253,12 @@ def choose_disturbance(
         if not (isinstance(choice, tuple) and len(choice) == 2):
             raise TypeError(f"disturbance: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
                             f"(B_d, C_d), got {type(choice).__name__}")
-        b_d = as_matrix("disturbance[0] (B_d)", choice[0], rows=model.nx)
-        c_d = as_matrix("disturbance[1] (C_d)", choice[1], model.ny, b_d.shape[1])
+        try:
+            b_d = as_matrix("disturbance[0] (B_d)", choice[0], rows=model.nx)
+            c_d = as_matrix("disturbance[1] (C_d)", choice[1], model.ny, b_d.shape[1])
+        except ValueError as exc:
+            # An agent's pair is sized for its own states and outputs, not the plant's.
+            raise ValueError(f"{_who(agent)} ({model.nx} states, {model.ny} outputs): {exc}") from None
         candidates = [("explicit", b_d, c_d)]
     failures = []
     for kind, b_d, c_d in candidates:

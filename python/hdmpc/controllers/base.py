@@ -7,7 +7,7 @@ an input u (absolute units). Internally models are in deviation from the operati
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import ClassVar, Optional, Protocol
@@ -16,7 +16,13 @@ import numpy as np
 
 from .._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
 from ..comm import Channel, Faults, per_agent_sample
-from ..disturbance import DISTURBANCE_CHOICES, DisturbanceChoice, DisturbanceModel, choose_disturbance
+from ..disturbance import (
+    DISTURBANCE_CHOICES,
+    DisturbanceModel,
+    DisturbanceSetting,
+    choice_for,
+    choose_disturbance,
+)
 from ..models import JointConstraint, LinearModel, NonlinearModel, PartitionedModel, dare, structured_terminal
 from ..mpc import ConicProgram, Form, MpcProblem, SolveCounters, SolverKind
 
@@ -246,6 +252,15 @@ with the Riccati method, `AUTO_ACTIVE_SET_MAX_VARIABLES`; benches/README.md)."""
 TERMINAL_WEIGHTS = ("global-lqr", "local-lqr", "structured")
 
 
+def _check_disturbance_choice(name: str, d: object) -> None:
+    if isinstance(d, str) and d not in DISTURBANCE_CHOICES:
+        raise ValueError(f"{name}: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
+                         f"(B_d, C_d), got {d!r}")
+    if not isinstance(d, (str, tuple)) or (isinstance(d, tuple) and len(d) != 2):
+        raise TypeError(f"{name}: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
+                        f"(B_d, C_d), got {type(d).__name__}")
+
+
 @dataclass(frozen=True)
 class MpcTuning:
     """Weights and solver choices. Defaults mirror the benchmark index J (notes: controllers.md):
@@ -281,10 +296,12 @@ class MpcTuning:
     """Estimator: random-walk variance of the disturbance, m² per sample."""
     measurement_noise: float = 1e-6
     """Estimator: measurement noise variance, m²."""
-    disturbance: DisturbanceChoice = "auto"
+    disturbance: DisturbanceSetting = "auto"
     """Offset-free estimators' disturbance model: "auto" (the first of "state", "output", "input"
     that is detectable and removes offsets in the tracked outputs), one of those, or an explicit
-    pair (B_d, C_d); see `hdmpc.disturbance`."""
+    pair (B_d, C_d); or, for the decentralized and distributed controllers, a mapping from agent
+    names to such choices (each pair sized for its agent's states and outputs; agents not named
+    take "auto"); see `hdmpc.disturbance`."""
 
     def __post_init__(self) -> None:
         if self.form not in ("auto", "condensed", "sparse"):
@@ -298,12 +315,11 @@ class MpcTuning:
         for name in ("state_noise", "disturbance_noise", "measurement_noise"):
             positive_float(name, getattr(self, name))
         d = self.disturbance
-        if isinstance(d, str) and d not in DISTURBANCE_CHOICES:
-            raise ValueError(f"disturbance: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
-                             f"(B_d, C_d), got {d!r}")
-        if not isinstance(d, (str, tuple)) or (isinstance(d, tuple) and len(d) != 2):
-            raise TypeError(f"disturbance: expected one of {', '.join(DISTURBANCE_CHOICES)} or a pair "
-                            f"(B_d, C_d), got {type(d).__name__}")
+        if isinstance(d, Mapping):
+            for agent, choice in d.items():
+                _check_disturbance_choice(f"disturbance[{agent!r}]", choice)
+        else:
+            _check_disturbance_choice("disturbance", d)
 
     def for_sensor_noise(self, sigma: float) -> MpcTuning:
         """This tuning with the estimators set for white sensor noise of standard deviation
@@ -328,8 +344,8 @@ class MpcTuning:
         """The estimator's disturbance model for `design` (an agent's, named `agent` in errors,
         or the whole plant's): `disturbance.choose_disturbance` with this tuning's weights."""
         q, r = self.weights(design)
-        return choose_disturbance(design.model, design.tracked, self.disturbance, agent, offset_free,
-                                  q, r, self.noise)
+        return choose_disturbance(design.model, design.tracked, choice_for(self.disturbance, agent), agent,
+                                  offset_free, q, r, self.noise)
 
     def weights(self, design: PlantDesign) -> tuple[FloatArray, FloatArray]:
         nx, nu = design.model.nx, design.model.nu
