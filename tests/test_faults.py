@@ -85,14 +85,14 @@ LOSSY_RUN = (1400, 800)
 
 def _lossy_runs(name, p):
     """The lossy run of each seed (0, 1): its inputs and levels, after checking the channel
-    lost about a fraction p and every iterative scheme voided rounds."""
+    lost about a fraction p and every iterative scheme (and the cooperative game) voided rounds."""
     start, samples = LOSSY_RUN
     for seed in (0, 1):
         inputs, levels, ctrl = _run(name, Faults(message_loss=p, seed=seed), samples, start=start)
         r = ctrl.report()
         n = r.messages_sent
         assert abs(r.messages_lost / n - p) <= 3 * np.sqrt(p * (1 - p) / n)
-        if ctrl.iterative:
+        if ctrl.iterative or name == "cooperative-game":
             assert ctrl.events()["rounds_void_by_loss"] > 0
         yield inputs, levels
 
@@ -114,10 +114,7 @@ def test_at_twenty_percent_loss_j_stays_within_one_and_a_half_times_the_fault_fr
         assert _window_cost(inputs, levels, start) <= 1.5 * clean
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason="the cooperative game spills tank 4 at "
-                                            "40 % loss (its fallbacks, not its rounds; not fixed yet)"))
-    if n == "cooperative-game" else n for n in DISTRIBUTED])
+@pytest.mark.parametrize("name", DISTRIBUTED)
 def test_at_forty_percent_loss_no_tank_spills_and_levels_stay_within_five_cm(name):
     for _, levels in _lossy_runs(name, 0.4):
         _assert_within_five_cm(levels)

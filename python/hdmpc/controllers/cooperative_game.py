@@ -23,7 +23,16 @@ Per sample:
    of U_i^c and its selfish plan
 5. apply u_i(0) of U_i^c
 
-Under message loss (`comm.Faults`): a player whose proposal is lost offers its current plan only;
+Under message loss (`comm.Faults`), while every agent is up, an edge round that loses a message is
+void: its agents go back to the round's start (plans, books, doubts) and play it again, at most
+`max_replays` times (default 8; counted as `rounds_void_by_loss`), so that a pair is agreed on
+complete tables far more often. Measured on the test's run (samples 1400–2199, seeds 0 and 1):
+at 40 % loss the fallbacks below fell from 1229 / 1280 to 401 / 377, J from a spill (tank 4 at
+its 1.4 m rim, both pumps at their maxima while the fallbacks held the shifted pair) to 1.03 /
+1.01× the fault-free one with no level more than 0.7 cm above its limit; the replays cost
+transmissions (12.6 per agent per sample at 40 %, 5.9 at 20 %, against 3 without loss). When the
+replays run out, or an agent is down:
+a player whose proposal is lost offers its current plan only;
 a decider that lacks a table (or gets one of another shape) falls back to the current pair, the
 option that needs no agreement (counted as `fallbacks_without_agreement`); an observer books each
 player's plan from that player's own choice. A decider's partner may still have taken the pair
@@ -84,6 +93,9 @@ from .base import MpcTuning, PlantDesign
 from .distributed import DistributedAgent, DistributedController, LocalView, Prediction, local_terminal_weight
 
 OPTION_SETS = ("3x3", "2x2")
+REPLAYS = 8
+"""Default `max_replays`: at 40 % loss a two-agent round (four messages) is clean with
+probability 0.6⁴ ≈ 0.13, so nine tries leave it unagreed with probability 0.87⁹ ≈ 0.29."""
 
 
 class GameAgent(DistributedAgent):
@@ -293,6 +305,19 @@ class GameAgent(DistributedAgent):
             self.doubted.discard(peer)
             self.resyncs += 1
 
+    # -- a round that lost a message is played again from its start ----------------------------
+
+    def save(self) -> None:
+        """What an edge's round changes: the plan, the booked plans of peers, the doubts, the
+        fallbacks counted (`restore`)."""
+        booked = {p: b.inputs for p, b in self.book.items()}
+        self._saved = (self.plan, booked, set(self.doubted), self.fallbacks, self.last_table)
+
+    def restore(self) -> None:
+        self.plan, booked, self.doubted, self.fallbacks, self.last_table = self._saved
+        for p, inputs in booked.items():
+            self.book[p].inputs = inputs
+
     def reset(self) -> None:
         super().reset()
         self.doubted.clear()
@@ -303,11 +328,17 @@ class CooperativeGame(DistributedController):
     blocks_moves = True
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, option_set: str = "3x3",
-                 threads: bool = False) -> None:
-        """`threads=True`: see `DistributedController`; the inputs are the same as in-process."""
+                 threads: bool = False, max_replays: int = REPLAYS) -> None:
+        """`threads=True`: see `DistributedController`; the inputs are the same as in-process.
+        `max_replays`: how often an edge's round that lost a message is played again in a
+        sample (module doc; 0: never)."""
         if option_set not in OPTION_SETS:
             raise ValueError(f"option_set: expected one of {', '.join(OPTION_SETS)}, got {option_set!r}")
+        if isinstance(max_replays, bool) or not isinstance(max_replays, int) or max_replays < 0:
+            raise ValueError(f"max_replays: expected an integer ≥ 0, got {max_replays!r}")
         super().__init__(design, tuning, threads, terminal="blocks")
+        self.max_replays = max_replays
+        self.void_rounds = 0
         sizes = {v.name: len(v.inputs) for v in self.views}
         self.agents = [GameAgent(v, tuning, self.channel, option_set == "3x3", sizes, self.terminal_weight)
                        for v in self.views]
@@ -360,14 +391,7 @@ class CooperativeGame(DistributedController):
             for _, aff in plays:
                 for k in aff:
                     self.by_name[k].affected_count = len(aff)
-            self.phase(lambda job: job[0].propose(job[1], [k for k in job[2] if k != job[0].name]),
-                       [(self.by_name[p], e[1 - s], aff) for e, aff in plays for s, p in enumerate(e)])
-            self.phase(lambda job: job[0].evaluate(*job[1], [p for p in job[1] if p != job[0].name]),
-                       [(self.by_name[k], e) for e, aff in plays for k in aff])
-            self.phase(lambda job: job[0].decide(*job[1], [k for k in job[2] if k not in job[1]]),
-                       [(self.by_name[p], e, aff) for e, aff in plays for p in e])
-            self.phase(lambda job: job[0].observe(*job[1]),
-                       [(self.by_name[k], e) for e, aff in plays for k in aff if k not in e])
+            self._play_round(plays)
         if self.lonely:
             self.phase(lambda a: a.play_alone(), [self.by_name[n] for n in self.lonely])
         # Before the inputs reach the estimators: the books of agents in doubt made to agree.
@@ -376,8 +400,39 @@ class CooperativeGame(DistributedController):
         self.phase(lambda a: a.settle_plans())
         return self.apply()
 
+    def _play_round(self, plays: list[tuple[tuple[str, str], list[str]]]) -> None:
+        """One round of edges (steps 3a–d); under message loss, while every agent is up, a round
+        that lost a message is void: its agents go back to its start and play it again, at most
+        `max_replays` times (counted as `rounds_void_by_loss`). Only with `Faults.message_loss` > 0,
+        as in `rounds.EngineRounds`: other fault models go to the fallbacks at once."""
+        affected = [self.by_name[k] for _, aff in plays for k in aff]
+        lossy = self.channel.faults.message_loss > 0.0
+        for attempt in range(self.max_replays + 1):
+            lost = self.channel.lost_in_sample
+            if lossy:
+                self.phase(lambda a: a.save(), affected)
+            self.phase(lambda job: job[0].propose(job[1], [k for k in job[2] if k != job[0].name]),
+                       [(self.by_name[p], e[1 - s], aff) for e, aff in plays for s, p in enumerate(e)])
+            self.phase(lambda job: job[0].evaluate(*job[1], [p for p in job[1] if p != job[0].name]),
+                       [(self.by_name[k], e) for e, aff in plays for k in aff])
+            self.phase(lambda job: job[0].decide(*job[1], [k for k in job[2] if k not in job[1]]),
+                       [(self.by_name[p], e, aff) for e, aff in plays for p in e])
+            self.phase(lambda job: job[0].observe(*job[1]),
+                       [(self.by_name[k], e) for e, aff in plays for k in aff if k not in e])
+            if (not lossy or self.channel.lost_in_sample == lost or attempt == self.max_replays
+                    or self.outage_now()):
+                return
+            self.phase(lambda a: a.restore(), affected)
+            self.void_rounds += 1
+
+    def reset(self) -> None:
+        super().reset()
+        self.void_rounds = 0
+
     def events(self) -> dict[str, int]:
         out = super().events()
+        if self.void_rounds:
+            out["rounds_void_by_loss"] = self.void_rounds
         fallbacks = sum(self.each_agent(lambda a: a.fallbacks))
         if fallbacks:
             out["fallbacks_without_agreement"] = fallbacks

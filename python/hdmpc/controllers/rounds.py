@@ -51,10 +51,6 @@ class EngineRounds(DistributedController):
         self.void_rounds += 1
         return True
 
-    def outage_now(self) -> bool:
-        """Whether some agent (in any process) is in an outage at the current sample."""
-        return bool(self.channel.faults.outages) and any(self.channel.down(a.name) for a in self.agents)
-
     def reset(self) -> None:
         super().reset()
         self.void_rounds = 0

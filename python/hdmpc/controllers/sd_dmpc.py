@@ -35,6 +35,19 @@ measured for `sd-dmpc-kf` at N = 100, N_c = 3: J 20.72 with 10 iterations and 20
 the centralized MPC's 20.682 with the same N and N_c; ω = 0.5 limit-cycles there (J 63.1, and
 still 59.6 after 200 iterations), ω = 0.1 converges too slowly (21.01 with 10).
 
+Convergence: on a face where the active constraints do not change, step 3 is the damped
+Jacobi iteration for the centralized QP, U⁺ = U + ω D⁻¹(b − H U) with H the centralized
+(condensed) Hessian and D its blocks by agent, whose error map I − ω D⁻¹H has the eigenvalues
+1 − ωλ, λ ∈ spec(D⁻¹H) ⊂ (0, ∞) for H ≻ 0. The rounds converge iff 0 < ω < 2 / λ_max(D⁻¹H),
+at the rate max(|1 − ωλ_min|, |1 − ωλ_max|): strong coupling (λ_max large) needs a small ω, and
+a small λ_min makes every ω slow. An agent detects the violated bound by its step: two steps in a
+row that reverse the last one at ≥ 0.9 of its length mean an eigenvalue 1 − ωλ ≤ −0.9, and
+it halves its own ω (down to 1/64 of the controller's; counted as `damping_reductions`).
+A sample whose rounds end at `max_iterations` with an agent still active is counted as
+`samples_unconverged`. The hypothesis draw of `tests/test_agents_graph.py` (seed 3176, 5
+agents) has λ_max(D⁻¹H) = 40.1, so ω < 0.0498 is needed, and λ_min = 0.025: its agents halve
+their damping, come within 1e-3 of the centralized plan, and report the sample unconverged.
+
 Control horizon: U_i holds N_c = 3 free moves over the N = 100 steps (u_k = u_{N_c−1} for
 k ≥ N_c) by default, and plans and input sensitivities travel as N_c values per input. The spec is
 silent on it; the choice is inferred from Table 2.2, which lists 33 floats in 10 transmissions

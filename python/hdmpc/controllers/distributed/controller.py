@@ -253,6 +253,10 @@ class DistributedController(Controller):
             u[a.view.inputs] = last
         return u
 
+    def outage_now(self) -> bool:
+        """Whether some agent (in any process) is in an outage at the current sample."""
+        return bool(self.channel.faults.outages) and any(self.channel.down(a.name) for a in self.agents)
+
     def lost_since(self, count: int) -> bool:
         """Whether a message was lost since the channel's `lost_in_sample` was `count`: an agent
         waited in vain, and ends the sample's iterations at the round's barrier (counted)."""
