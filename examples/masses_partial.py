@@ -73,7 +73,7 @@ if __name__ == "__main__":
           f"force of {SLOPE_FORCE_N} N on every mass; the agents' disturbance models: {kinds}")
     print(f"{'controller':<24}{'cost':>10}{'offset [mm]':>13}{'floats':>9}{'msgs':>7}{'wall [s]':>10}")
     for name, cls in CONTROLLERS.items():
-        if cls.needs_nonlinear_model:
+        if not cls.runs_on(design):  # the nonlinear MPC; dual decomposition (uncoupled agents only)
             continue
         start = time.perf_counter()
         controller = cls(design, tuning, **({"max_iterations": 50} if cls.iterative else {}))
