@@ -259,6 +259,7 @@ fn ring_spec(units: usize) -> MpcSpec {
         u_max: DVector::from_element(nu, 1.6),
         terminal: Terminal::Free,
         tracking: None,
+        stage: None,
         soft_linear: 1e4,
         soft_quadratic: 1e2,
     }

@@ -338,7 +338,6 @@ class CooperativeGame(DistributedController):
             raise ValueError(f"max_replays: expected an integer ≥ 0, got {max_replays!r}")
         super().__init__(design, tuning, threads, terminal="blocks")
         self.max_replays = max_replays
-        self.void_rounds = 0
         sizes = {v.name: len(v.inputs) for v in self.views}
         self.agents = [GameAgent(v, tuning, self.channel, option_set == "3x3", sizes, self.terminal_weight)
                        for v in self.views]
@@ -425,14 +424,8 @@ class CooperativeGame(DistributedController):
             self.phase(lambda a: a.restore(), affected)
             self.void_rounds += 1
 
-    def reset(self) -> None:
-        super().reset()
-        self.void_rounds = 0
-
     def events(self) -> dict[str, int]:
         out = super().events()
-        if self.void_rounds:
-            out["rounds_void_by_loss"] = self.void_rounds
         fallbacks = sum(self.each_agent(lambda a: a.fallbacks))
         if fallbacks:
             out["fallbacks_without_agreement"] = fallbacks

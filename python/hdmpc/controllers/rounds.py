@@ -19,7 +19,7 @@ Without loss nothing is saved or undone: the fault-free run is unchanged bit for
 
 from __future__ import annotations
 
-from typing import Any, Union
+from typing import Union
 
 from ..batched import AdmmGroup, SensitivityGroup, SerialGroup
 from .distributed import DistributedController
@@ -30,10 +30,6 @@ class EngineRounds(DistributedController):
     they lose a message (module doc). Counts the void rounds (`rounds_void_by_loss`)."""
 
     group: Union[AdmmGroup, SensitivityGroup, SerialGroup]
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.void_rounds = 0
 
     def begin_round(self) -> int:
         """Before a round: under message loss the working agents keep what it changes. Returns
@@ -50,13 +46,3 @@ class EngineRounds(DistributedController):
         self.batch(lambda agents: self.group.restore(self.mask(agents)))
         self.void_rounds += 1
         return True
-
-    def reset(self) -> None:
-        super().reset()
-        self.void_rounds = 0
-
-    def events(self) -> dict[str, int]:
-        out = super().events()
-        if self.void_rounds:
-            out["rounds_void_by_loss"] = self.void_rounds
-        return out

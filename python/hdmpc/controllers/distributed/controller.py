@@ -77,6 +77,8 @@ class DistributedController(Controller):
         self.targets = TargetLayer(design, self.views, self.channel, self.offset_free)
         self.iterations: list[int] = []
         self.early_stops = 0
+        self.void_rounds = 0
+        """Rounds voided by a lost message and played again (the schemes that do so)."""
         self.threads = bool(threads)
         """Whether the agents' parts of a round run in parallel: their local QPs on Rust threads
         for the schemes with an engine (`group`), the agents on a Python thread pool otherwise."""
@@ -239,6 +241,7 @@ class DistributedController(Controller):
             a.reset()
         self.iterations = []
         self.early_stops = 0
+        self.void_rounds = 0
 
     def apply(self) -> FloatArray:
         """Every working agent applies its u_i(0); returns the plant input (`held_inputs`)."""
@@ -276,4 +279,6 @@ class DistributedController(Controller):
             out["unreachable_setpoints"] = self.targets.unreachable
         if self.early_stops:
             out["iterations_ended_by_loss"] = self.early_stops
+        if self.void_rounds:
+            out["rounds_void_by_loss"] = self.void_rounds
         return out
