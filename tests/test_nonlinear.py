@@ -1,6 +1,7 @@
 """Nonlinear models (`models.NonlinearModel`, the native tank ring) and the real-time-iteration
 nonlinear MPC (`centralized-nmpc`)."""
 
+import json
 import pickle
 
 import numpy as np
@@ -265,3 +266,4 @@ def test_fourtank_nmpc_row_tracks_the_first_phases():
     assert abs(nmpc.h[-1, 0] - 0.30) < 1e-3 and abs(nmpc.h[-1, 1] - 0.30) < 1e-3
     # the same quality as the linear MPC's on the plant the linear model was made for
     assert nmpc.J < 1.1 * linear.J
+    json.dumps(nmpc.summary())  # results.json's row (the counters were numpy integers once)

@@ -42,12 +42,12 @@ class SolveCounters:
 
     def record(self, iterations: int, solve_time_s: float, fallback: bool,
                soft_violation: bool = False) -> None:
-        """Counts one solve."""
+        """Counts one solve (as Python numbers: results.json holds them)."""
         self.solves += 1
-        self.iterations += iterations
-        self.solver_time_s += solve_time_s
-        self.fallbacks += fallback
-        self.soft_violations += soft_violation
+        self.iterations += int(iterations)
+        self.solver_time_s += float(solve_time_s)
+        self.fallbacks += int(fallback)
+        self.soft_violations += int(soft_violation)
 
 
 @dataclass(frozen=True)
