@@ -153,7 +153,7 @@ def test_a_state_row_holds_on_the_plants_states_wherever_a_plan_can_keep_it(seed
 @settings(max_examples=4, deadline=None)
 @given(st.integers(0, 10_000))
 @example(1124)  # rows that exclude the operating point: the tracking set's centre moves
-@example(652)  # ... and the tracking set's computation fails on them (a known limitation)
+@example(652)  # ... and the tracking set's constraint set has a line in it (an LP breakdown, fixed)
 def test_every_scheme_holds_the_rows_or_refuses_by_name(seed):
     design, _ = binding_design(seed)
     for name in CONTROLLERS:
@@ -166,6 +166,14 @@ def test_every_scheme_holds_the_rows_or_refuses_by_name(seed):
                 assert "invariant set for tracking could not be computed" in str(exc)
             continue
         assert _worst_hard_violation(design, run.u) <= 1e-9, name
+
+
+def test_centralized_tracking_holds_rows_whose_constraint_set_has_a_line():
+    # Draw 652: an LP over the tracking set's unbounded (x, θ) set ran out of iterations
+    # instead of reporting unboundedness, and the tracking set could not be computed.
+    design, _ = binding_design(652)
+    run, _ = _run("centralized-tracking", design, 652)
+    assert _worst_hard_violation(design, run.u) <= 1e-9
 
 
 @pytest.mark.parametrize("name, tolerance", [("dual-decomposition", 1e-11), ("admm", 1e-9)])

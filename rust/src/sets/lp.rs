@@ -17,6 +17,9 @@ const RANK: f64 = 1e-10;
 /// nonnegative combination of the active rows, each of them tight, every row satisfied. Far
 /// below the solver's 1e-8, far above the ~1e-15 of a backward-stable solve.
 const KKT: f64 = 1e-11;
+/// Least cᵀd, relative to ‖c‖₁, over the box ‖d‖∞ ≤ 1 that makes a recession direction d a
+/// ray of unboundedness: far above the interior-point tolerance of the ray LP's value.
+const RAY: f64 = 1e-7;
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum Lp {
@@ -42,8 +45,44 @@ impl Lp {
 }
 
 /// Solves max cᵀx s.t. A x ≤ b. Only a solver breakdown (iteration limit, numerical failure)
-/// is an error.
+/// that `settle_breakdown` cannot decide is an error.
 pub fn maximize(c: &[f64], a: &DMatrix<f64>, b: &[f64]) -> Result<Lp> {
+    match interior_point(c, a, b) {
+        Err(HdmpcError::Solver(msg)) => settle_breakdown(c, a, b, msg),
+        outcome => outcome,
+    }
+}
+
+/// Unboundedness along a weak ray is where Clarabel's infeasibility detection stalls: on an
+/// unbounded set with a line in it (the tracking MPC's (x, θ) constraint set under joint
+/// rows, cᵀv ~ 4e-3 along an exact null direction v of A) it ran out of iterations instead of
+/// certifying dual infeasibility. The LP is unbounded exactly when it is feasible and some
+/// d with A d ≤ 0 has cᵀd > 0; both are LPs on which the solver does not stall (the first is
+/// bounded by a box on d, the second has c = 0). A breakdown on a bounded LP stays an error.
+fn settle_breakdown(c: &[f64], a: &DMatrix<f64>, b: &[f64], msg: String) -> Result<Lp> {
+    let (m, n) = a.shape();
+    // A d ≤ 0, then d ≤ 1 and −d ≤ 1 row by row.
+    let rays = DMatrix::from_fn(m + 2 * n, n, |i, j| match i.checked_sub(m) {
+        None => a[(i, j)],
+        Some(k) if k == j => 1.0,
+        Some(k) if k == j + n => -1.0,
+        Some(_) => 0.0,
+    });
+    let bounds: Vec<f64> = (0..m + 2 * n)
+        .map(|i| if i < m { 0.0 } else { 1.0 })
+        .collect();
+    let ray = interior_point(c, &rays, &bounds)?.value();
+    let scale: f64 = c.iter().map(|v| v.abs()).sum();
+    if ray <= RAY * scale {
+        return Err(HdmpcError::Solver(msg));
+    }
+    Ok(match interior_point(&vec![0.0; n], a, b)? {
+        Lp::Infeasible => Lp::Infeasible,
+        _ => Lp::Unbounded,
+    })
+}
+
+fn interior_point(c: &[f64], a: &DMatrix<f64>, b: &[f64]) -> Result<Lp> {
     let (m, n) = a.shape();
     if c.len() != n || b.len() != m {
         return Err(HdmpcError::dimension(
@@ -213,6 +252,20 @@ mod tests {
             maximize(&[1.0], &clash, &[-1.0, -1.0]).unwrap(),
             Lp::Infeasible
         );
+    }
+
+    #[test]
+    fn a_weak_ray_along_a_line_of_the_set_is_unbounded() {
+        // A slab |x₀ + x₁| ≤ 1 in 3-D (a plane of lines in it) and a direction with only a
+        // small component along the line x₀ = −x₁: unbounded.
+        let a = DMatrix::from_row_slice(2, 3, &[1.0, 1.0, 0.0, -1.0, -1.0, 0.0]);
+        let b = [1.0, 1.0];
+        let ray = settle_breakdown(&[1.0, 1.0 - 4e-3, 0.0], &a, &b, String::new());
+        assert_eq!(ray.unwrap(), Lp::Unbounded);
+        let bounded = settle_breakdown(&[1.0, 1.0, 0.0], &a, &b, "kept".into());
+        assert!(matches!(bounded, Err(HdmpcError::Solver(m)) if m == "kept"));
+        let empty = settle_breakdown(&[0.0, 1.0, 0.0], &a, &[-1.0, -1.0], String::new());
+        assert_eq!(empty.unwrap(), Lp::Infeasible);
     }
 
     #[test]
