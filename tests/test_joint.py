@@ -28,11 +28,11 @@ def _setpoints(design, seed: int) -> np.ndarray:
     return np.tile(rng.uniform(-2.0, 2.0, design.tracked.shape[0]), (STEPS, 1))
 
 
-def binding_design(seed: int, agents: int = 3):
-    """A plant without dynamic coupling and one or two random rows on the inputs of every agent,
-    each limited half way between its least value over the input box and the largest the
-    unconstrained centralized MPC's inputs reach on it: binding, and feasible."""
-    design = random_design(seed, agents, state_coupling=False, input_coupling=False)
+def binding_design(seed: int, agents: int = 3, coupled: bool = False):
+    """A plant (without dynamic coupling unless `coupled`) and one or two random rows on the
+    inputs of every agent, each limited half way between its least value over the input box and
+    the largest the unconstrained centralized MPC's inputs reach on it: binding, and feasible."""
+    design = random_design(seed, agents, state_coupling=coupled, input_coupling=coupled)
     rng = np.random.default_rng(seed + 1)
     gu = rng.uniform(0.2, 1.0, (int(rng.integers(1, 3)), design.model.nu)) * rng.choice([-1.0, 1.0],
                                                                                        design.model.nu)
@@ -176,11 +176,12 @@ def test_centralized_tracking_holds_rows_whose_constraint_set_has_a_line():
     assert _worst_hard_violation(design, run.u) <= 1e-9
 
 
-@pytest.mark.parametrize("name, tolerance", [("dual-decomposition", 1e-11), ("admm", 1e-9)])
+@pytest.mark.parametrize("name, tolerance, coupled", [("dual-decomposition", 1e-11, False),
+                                                      ("admm", 1e-9, False), ("admm", 1e-9, True)])
 @settings(max_examples=4, deadline=None)
 @given(seed=st.integers(0, 10_000))
-def test_the_coordinated_schemes_reach_the_centralized_plan(name, tolerance, seed):
-    design, gu = binding_design(seed)
+def test_the_coordinated_schemes_reach_the_centralized_plan(name, tolerance, coupled, seed):
+    design, gu = binding_design(seed, coupled=coupled)
     central, _ = _run("centralized", design, seed)
     dual, controller = _run(name, design, seed, max_iterations=20_000, tolerance=tolerance)
     limit = design.joint_rows.limit
@@ -206,15 +207,19 @@ def test_dual_decomposition_refuses_dynamic_coupling():
         CONTROLLERS["dual-decomposition"](design, MpcTuning(horizon=HORIZON))
 
 
-def test_admm_takes_the_exchange_form_for_joint_rows_and_refuses_them_with_dynamic_coupling():
-    design, _ = binding_design(0)
+@pytest.mark.parametrize("coupled", [False, True])
+def test_admm_takes_the_exchange_form_for_joint_rows(coupled):
+    design, _ = binding_design(0, coupled=coupled)
     assert isinstance(CONTROLLERS["admm"](design, MpcTuning(horizon=HORIZON)), ExchangeAdmm)
     assert not isinstance(CONTROLLERS["admm"](replace(design, joint=()), MpcTuning(horizon=HORIZON)),
                           ExchangeAdmm)
-    coupled = random_design(0, 3)
-    rows = JointConstraint(gu=np.ones((1, coupled.model.nu)), limit=[0.5])
-    with pytest.raises(ValueError, match=r"joint.*admm"):
-        CONTROLLERS["admm"](replace(coupled, joint=(rows,)), MpcTuning(horizon=HORIZON))
+
+
+def test_admm_refuses_joint_rows_with_states_by_name():
+    design = random_design(0, 3)
+    rows = JointConstraint(gx=np.ones((1, design.model.nx)), limit=[0.5])
+    with pytest.raises(ValueError, match=r"joint\[0\].*admm coordinates joint rows on inputs only"):
+        CONTROLLERS["admm"](replace(design, joint=(rows,)), MpcTuning(horizon=HORIZON))
 
 
 def test_a_local_row_is_held_by_the_decentralized_mpc():

@@ -160,23 +160,26 @@ def test_the_scale_baseline_has_the_fourtank_name_and_keeps_its_old_one_as_an_al
 
 
 def test_a_supply_limit_holds_on_the_ring_or_the_scheme_is_skipped_with_its_refusal(tmp_path):
-    """Σ_i q_i ≤ Q at 90 % of the largest total flow of the free run: the centralized MPC keeps
-    it at every sample; the schemes that cannot hold a joint row are skipped, saying why."""
+    """Σ_i q_i ≤ Q at 90 % of the largest total flow of the free run: the centralized MPC and
+    admm (consensus on the ring's coupling, the exchange form on the supply) keep it at every
+    sample; the schemes that cannot hold a joint row are skipped, saying why."""
     free = run_ring("centralized", RingExperiment(units=3, samples=24))
     q = 0.9 * free.max_supply_m3h
-    limited = run_ring("centralized", RingExperiment(units=3, samples=24, supply_limit_m3h=q))
-    assert limited.max_supply_m3h <= q + 1e-9
-    assert limited.max_level_violation_m < 0.01
-    reason = skip_reason("admm", 3, q)
-    assert reason is not None and "joint" in reason and "admm" in reason
+    for name in ("centralized", "admm"):
+        limited = run_ring(name, RingExperiment(units=3, samples=24, supply_limit_m3h=q))
+        assert limited.max_supply_m3h <= q + 1e-9, name
+        assert limited.max_level_violation_m < 0.01, name
+    assert skip_reason("admm", 3, q) is None
+    reason = skip_reason("serial", 3, q)
+    assert reason is not None and "joint" in reason and "serial" in reason
     out = tmp_path / "supply"
-    code = main(["scale", "--units", "3", "--controllers", "centralized-regulation,serial", "--samples", "24",
-                 "--supply-limit", str(q), "--out", str(out), "--no-plots"])
+    code = main(["scale", "--units", "3", "--controllers", "centralized-regulation,admm,serial", "--samples",
+                 "24", "--supply-limit", str(q), "--out", str(out), "--no-plots"])
     assert code == 0
     doc = json.loads((out / "results.json").read_text())
     assert doc["experiment"]["supply_limit_m3h"] == q
-    assert [r["controller"] for r in doc["runs"]] == ["centralized-regulation"]
-    assert doc["runs"][0]["max_supply_m3h"] <= q + 1e-9
+    assert [r["controller"] for r in doc["runs"]] == ["centralized-regulation", "admm"]
+    assert all(r["max_supply_m3h"] <= q + 1e-9 for r in doc["runs"])
     assert [s["controller"] for s in doc["skipped"]] == ["serial"]
     with pytest.raises(SystemExit) as exc:
         main(["scale", "--supply-limit", "-1", "--out", str(out)])

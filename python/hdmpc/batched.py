@@ -191,6 +191,12 @@ class AdmmGroup(EngineGroup):
         assert isinstance(self._core, _core.AdmmGroup)
         return _bulk(self._core.solve(list(active), parallel))
 
+    def set_input_terms(self, k: int, terms: FloatArray) -> None:
+        """Agent k's linear term (N, n_u) on its own inputs in its next solves (the exchange
+        form's, `controllers.admm`)."""
+        assert isinstance(self._core, _core.AdmmGroup)
+        self._core.set_input_terms(k, np.ascontiguousarray(terms, dtype=float))
+
     def average(self, active: Sequence[bool], copies: Bulk) -> tuple[FloatArray, Bulk]:
         """Step b: (r², s², entries) per working agent, and their consensus values."""
         assert isinstance(self._core, _core.AdmmGroup)

@@ -30,33 +30,35 @@ and the tolerance are ours (no benchmark publishes them); ρ = 0.05 (m³/h)⁻²
 0.01, 0.02, 0.05, 0.1, 0.2 on the four-tank (iterations per sample at the default tolerance,
 tests/benchmarks). Iterations per sample are in `iterations` and the report's events.
 
-Joint rows (`PlantDesign.joint`) shared by agents without dynamic coupling: the exchange
-(sharing) form of Boyd et al. §7.3 instead (`ExchangeAdmm`, which `Admm(...)` builds for such a
-design). With w_i = G_i u_i,k agent i's contributions to the shared rows Σ_i w_i ≤ g (per row r
-and stage k, n_r agents take part), per sample:
+Joint rows (`PlantDesign.joint`): the exchange (sharing) form of Boyd et al. §7.3 on top
+(`ExchangeAdmm`, which `Admm(...)` builds for such a design), with or without dynamic coupling:
+one ADMM whose second block holds the consensus values and the exchange variables z_i, so both
+are updated from the same iterate. With w_i = G_i u_i,k agent i's contributions to the shared
+rows Σ_i w_i ≤ g (per row r and stage k, n_r agents take part), per sample:
 
-1. as step 1 above; the coordinator shifts its w_i, w̄, z̄ and scaled duals y by a stage
+1. as steps 1–2 above; the coordinator shifts its w_i, w̄, z̄ and scaled duals y by a stage
 2. iterate p = 0, 1, …:
    a. coordinator → agent i: the target c_i = w_i − w̄ + z̄ − y of its rows
-   b. agent i: u_i ← argmin J_i(u_i) + ρ/2 Σ_k ‖G_i u_i,k − c_i,k‖² over its local limits; w_i to
-      the coordinator
-   c. coordinator: w̄ = Σ_i w_i / n_r, z̄ = min(w̄ + y, g / n_r) (the projection on the shared row),
+   b. agent i: step 3a with ρ_e/2 Σ_k ‖G_i u_i,k − c_i,k‖² added; w_i to the coordinator
+   c. steps 3b–3c (none without dynamic coupling)
+   d. coordinator: w̄ = Σ_i w_i / n_r, z̄ = min(w̄ + y, g / n_r) (the projection on the shared row),
       y ← y + w̄ − z̄; primal residual ‖Σ_i w_i − n_r z̄‖∞, dual residual the largest change of any
       z_i = w_i − w̄ + z̄, both in the rows' units
-   d. stop when both are ≤ `tolerance`, or after `max_iterations`
+   e. stop when these and step 3d's test are all within `tolerance`, or after `max_iterations`
 3. the primal recovery of `dual_decomposition` (θ towards its hold input, counted), then u_i,0
 
-At a fixed point Σ_i w_i ≤ g with the prices ρ y as multipliers: the centralized optimum. The
-penalty defaults to ρ = 100/L, L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ) the dual's Lipschitz constant (so
+At a fixed point Σ_i w_i ≤ g with the prices ρ_e y as multipliers and every copy at its owner's
+value: the centralized optimum. The penalty defaults to ρ_e = 100/L, L = λ_max(Σ_i R_i H_i⁻¹ R_iᵀ)
+from the agents' own condensed Hessians (the dual's Lipschitz constant without dynamic coupling,
 in cost per row unit²): of 0.3/L, 1/L, 3/L, 10/L, 30/L and 100/L, the fewest iterations to 1e-9
-over five of the tests' plants (mean per sample 430, 270, 53, 54 and 1302; 10/L gave 58 to over
-3000, and ρ = 1/√(λ_min λ_max) of QP-optimal ADMM tunings did not predict the best one here).
+over five of the tests' uncoupled plants (mean per sample 430, 270, 53, 54 and 1302; 10/L gave 58
+to over 3000, and ρ = 1/√(λ_min λ_max) of QP-optimal ADMM tunings did not predict the best one
+here). A lost message voids the round for the coordinator too (`rounds`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from functools import partial
 from typing import Any, ClassVar, Optional
 
 import numpy as np
@@ -67,7 +69,7 @@ from ..comm import Channel
 from .base import MpcTuning, PlantDesign
 from .distributed import CopyingAgent, LocalView
 from .distributed.views import JointPolicy
-from .dual_decomposition import COORDINATOR, Coordinated, PricedAgent, RowCoordinator, SharedRows, shift_stage
+from .dual_decomposition import COORDINATOR, Coordinated, RowCoordinator, RowsAgent, SharedRows, shift_stage
 from .rounds import EngineRounds
 
 
@@ -76,13 +78,13 @@ class AdmmAgent(CopyingAgent):
     and book of the peers' plans in the group's engine (`batched.AdmmGroup`)."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
-                 terminal_weight: Optional[FloatArray]) -> None:
+                 terminal_weight: Optional[FloatArray], r_extra: Optional[FloatArray] = None) -> None:
         links = view.out_links.values()
         self.owned = [k for k, used in (("inputs", any(lk.through_inputs for lk in links)),
                                         ("states", any(lk.through_states for lk in links))) if used]
         half = 0.5 * penalty
         own_weights = tuple(half if kind in self.owned else 0.0 for kind in ("inputs", "states"))
-        super().__init__(view, tuning, channel, terminal_weight, (half, *own_weights))
+        super().__init__(view, tuning, channel, terminal_weight, (half, *own_weights), r_extra)
 
     def engine_spec(self) -> tuple[CopyingAgentSpec, bool, bool, list[PlanLayoutSpec]]:
         audience = self.audience_layouts(self.horizon)
@@ -96,9 +98,8 @@ class Admm(EngineRounds):
     group: AdmmGroup
 
     def __new__(cls, design: PlantDesign, *args: Any, **kwargs: Any) -> Admm:
-        """The exchange form for a design whose agents have joint rows and no dynamic coupling."""
-        part = design.partition
-        if cls is Admm and design.joint and part is not None and not part.graph.links:
+        """The exchange form on top for a design with joint rows."""
+        if cls is Admm and design.joint:
             return super().__new__(ExchangeAdmm)
         return super().__new__(cls)
 
@@ -152,26 +153,33 @@ class Admm(EngineRounds):
         self.group.update_duals(self.mask(agents), self.channel.receive_bulk("consensus"))
 
 
-class SharingAgent(PricedAgent):
-    """Agent i of the exchange form: its local QP plus ρ/2 Σ_k ‖G_i u_i,k − c_i,k‖² (step 2b)."""
+class ExchangeAgent(RowsAgent, AdmmAgent):
+    """Agent i of the exchange form: its ADMM agent plus ρ_e/2 Σ_k ‖G_i u_i,k − c_i,k‖² on the
+    shared rows it takes part in (step 2b): ρ_e/2 G_iᵀG_i in its QP's input weight, the rest a
+    linear term set each round."""
 
-    message: ClassVar[str] = "targets"
+    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, penalty: float,
+                 terminal_weight: Optional[FloatArray], rows: list[int], block: FloatArray,
+                 row_penalty: float) -> None:
+        self.rows, self.block, self.row_penalty = rows, block, row_penalty
+        super().__init__(view, tuning, channel, penalty, terminal_weight,
+                         r_extra=0.5 * row_penalty * block.T @ block)
+        self._targets = np.zeros((tuning.horizon, len(rows)))
+        """The coordinator's last targets (kept when one is lost)."""
 
-    def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel, rows: list[int],
-                 block: FloatArray, penalty: float) -> None:
-        super().__init__(view, tuning, channel, rows, block, r_extra=0.5 * penalty * block.T @ block)
-        self.penalty = penalty
-
-    def linear_term(self, targets: FloatArray) -> FloatArray:
-        """−ρ (c_k − G_i u_s)ᵀ G_i per stage: the QP weighs ‖u − u_s‖² with R + ρ/2 G_iᵀG_i, whose
-        cross term with u_s is undone here, so that the added cost is ρ/2 ‖G_i u − c‖²."""
-        return -self.penalty * (targets - self.u_s @ self.block.T) @ self.block
+    def input_terms(self) -> FloatArray:
+        """−ρ_e c_i,kᵀ G_i per stage (N, n_u,i), from the targets received: with the weight in
+        the QP, the added cost is ρ_e/2 ‖G_i u − c‖² (the engine's inputs are deviations)."""
+        received = self.channel.collect(self.name, "targets").get(COORDINATOR)
+        if received is not None:
+            self._targets = received.reshape(self.horizon, len(self.rows))
+        return -self.row_penalty * self._targets @ self.block
 
 
 class ExchangeCoordinator(RowCoordinator):
     """The exchange form's coordinator: w̄, z̄ and the scaled duals y of the shared rows."""
 
-    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], limit: FloatArray,
+    def __init__(self, channel: Channel, agents: Sequence[RowsAgent], limit: FloatArray,
                  hold_rows: FloatArray) -> None:
         super().__init__(channel, agents, limit, hold_rows)
         self.count = np.zeros(len(limit))
@@ -179,10 +187,24 @@ class ExchangeCoordinator(RowCoordinator):
         for a in agents:
             self.count[a.rows] += 1
         self.reset()
+        self._saved = self._state()
 
     def reset(self) -> None:
         super().reset()
         self.mean, self.zbar, self.duals = (np.zeros_like(self.rows) for _ in range(3))
+        self.primal = self.dual = np.inf
+
+    def _state(self) -> tuple[Any, ...]:
+        return dict(self.contributions), self.rows, self.mean, self.zbar, self.duals
+
+    def save(self) -> None:
+        """Keeps what a round changes (its arrays are replaced, never written in place)."""
+        self._saved = self._state()
+
+    def restore(self) -> None:
+        """Back to the last `save` (a void round)."""
+        contributions, self.rows, self.mean, self.zbar, self.duals = self._saved
+        self.contributions = dict(contributions)
         self.primal = self.dual = np.inf
 
     def start(self) -> None:
@@ -191,7 +213,7 @@ class ExchangeCoordinator(RowCoordinator):
         self.zbar, self.duals = shift_stage(self.zbar), shift_stage(self.duals)
         self.mean = self.summed() / self.count
 
-    def _local(self, a: PricedAgent) -> FloatArray:
+    def _local(self, a: RowsAgent) -> FloatArray:
         """z_i = w_i − w̄ + z̄ on agent a's rows."""
         return self.contributions[a.name] - self.mean[:, a.rows] + self.zbar[:, a.rows]
 
@@ -202,7 +224,7 @@ class ExchangeCoordinator(RowCoordinator):
                 self.channel.send(COORDINATOR, a.name, "targets", self._local(a) - self.duals[:, a.rows])
 
     def update(self) -> None:
-        """Step 2c (a lost contribution: its last one)."""
+        """Step 2d (a lost contribution: its last one)."""
         before = {a.name: self._local(a) for a in self.agents if a.rows}
         self.gather()
         self.mean = self.rows / self.count
@@ -214,40 +236,81 @@ class ExchangeCoordinator(RowCoordinator):
 
 
 class ExchangeAdmm(Coordinated, Admm):
-    """`admm` on agents without dynamic coupling that share joint rows: the exchange form (the
-    module's second algorithm box)."""
+    """`admm` on a design with joint rows: the consensus of `Admm` and the exchange form on the
+    shared rows (the module's second algorithm box)."""
 
-    has_engine = False
     placeable: ClassVar[bool] = False
     """The coordinator reads its agents' results between rounds: one process."""
     services: ClassVar[tuple[str, ...]] = (COORDINATOR,)
     joint_policy: ClassVar[JointPolicy] = "all"
+    agents: list[ExchangeAgent]  # type: ignore[assignment]
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
-                 tolerance: float = 1e-4, penalty: Optional[float] = None, threads: bool = False) -> None:
-        """`penalty`: ρ, per (unit of the rows)² (default 100/L); `tolerance`: of both residuals,
-        in the rows' units."""
+                 tolerance: float = 1e-4, penalty: float = 0.05, row_penalty: Optional[float] = None,
+                 threads: bool = False) -> None:
+        """`penalty`: ρ of the consensus, per (unit of the coupling variables)²; `row_penalty`:
+        ρ_e of the exchange, per (unit of the rows)² (default 100/L); `tolerance`: of every
+        residual, in its variables' units."""
         shared = SharedRows(design, self.name)
-        EngineRounds.__init__(self, design, tuning, threads)  # not Admm's: no consensus engine
+        EngineRounds.__init__(self, design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
-        self.penalty = 100.0 / shared.lipschitz(self.views, tuning) if penalty is None else \
-            positive_float("penalty", penalty)
-        self.agents = [SharingAgent(v, tuning, self.channel, *shared.of(v), self.penalty) for v in self.views]
+        self.penalty = positive_float("penalty", penalty)
+        self.row_penalty = 100.0 / shared.lipschitz(self.views, tuning) if row_penalty is None else \
+            positive_float("row_penalty", row_penalty)
+        self.agents = [ExchangeAgent(v, tuning, self.channel, self.penalty, self.terminal_weight,
+                                     *shared.of(v), self.row_penalty) for v in self.views]
+        self.group = AdmmGroup(self.penalty, [a.engine_spec() for a in self.agents])
         self.hold = shared.hold
         self.coordinator = ExchangeCoordinator(self.channel, self.agents, shared.limit, shared.hold_rows)
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)
+        self.batch(self.start_group)
         c = self.coordinator
         self.serve(c.start)
         p = 0
         while p < self.max_iterations:
-            lost = self.channel.lost_in_sample
+            lost = self.begin_round()
             self.serve(c.send_targets)
-            self.phase(partial(PricedAgent.respond, iteration=p))
+            self.batch(self.take_targets)
+            self.batch(self.solve)
+            self.batch(self.send_contributions)
+            residuals = self.per_agent(self.average)
+            self.batch(self.update_duals)
             self.serve(c.update)
             p += 1
-            if (c.primal <= self.tolerance and c.dual <= self.tolerance) or self.lost_since(lost):
+            if self.void_round(lost):
+                continue
+            eps2 = self.tolerance ** 2
+            if self.lost_since(lost) or (all(r <= e * eps2 and s <= e * eps2 for r, s, e in residuals)
+                                         and c.primal <= self.tolerance and c.dual <= self.tolerance):
                 break
         self.iterations.append(p)
+        self.batch(self.finish_group)
         return self.recovered_inputs()
+
+    def begin_round(self) -> int:
+        if self.channel.faults.message_loss > 0.0:
+            self.coordinator.save()
+        return super().begin_round()
+
+    def void_round(self, lost: int) -> bool:
+        void = super().void_round(lost)
+        if void:
+            self.coordinator.restore()
+        return void
+
+    def take_targets(self, agents: list[ExchangeAgent]) -> None:
+        """Step 2b's linear terms into the engine."""
+        place = {a.name: k for k, a in enumerate(self.agents)}
+        for a in agents:
+            if a.rows:
+                self.group.set_input_terms(place[a.name], a.input_terms())
+
+    def send_contributions(self, agents: list[ExchangeAgent]) -> None:
+        """Step 2b's w_i = G_i u_i,k, from the engine's plans."""
+        place = {a.name: k for k, a in enumerate(self.agents)}
+        for a in agents:
+            if a.rows:
+                plan = self.group.plan(place[a.name])
+                self.channel.send(a.name, COORDINATOR, "rows", plan @ a.block.T)

@@ -77,7 +77,25 @@ def condensed_hessian(a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray
     return 2.0 * (gamma.T @ weights @ gamma + np.kron(np.eye(horizon), r))
 
 
-class PricedAgent(DistributedAgent):
+class RowsAgent(DistributedAgent):
+    """An agent in shared rows (`rows`, indices among the shared rows, with its block G_i of
+    them), whose input the coordinator's primal recovery may move."""
+
+    rows: list[int]
+    block: FloatArray
+
+    def apply_recovered(self, hold: FloatArray) -> None:
+        """Step 4–5: u_i,0, or h_i + θ (u_i,0 − h_i) when the coordinator sent θ."""
+        assert self.plan is not None
+        u0 = self.plan[0]
+        if self.rows:
+            theta = self.channel.collect(self.name, "recover").get(COORDINATOR)
+            if theta is not None:
+                u0 = hold + float(theta[0]) * (u0 - hold)
+        self.applied(u0)
+
+
+class PricedAgent(RowsAgent):
     """Agent i: its local QP, priced on the shared rows it takes part in (`rows`, indices among
     the shared rows, with its block G_i of them). `r_extra`: added to its input weight R (a
     scheme's own quadratic term on the inputs, per stage)."""
@@ -116,16 +134,6 @@ class PricedAgent(DistributedAgent):
         """u_lin (N, n_u,i) of the local QP: the priced rows Σ_k λ_kᵀ G_i u_i,k."""
         return prices @ self.block
 
-    def apply_recovered(self, hold: FloatArray) -> None:
-        """Step 4–5: u_i,0, or h_i + θ (u_i,0 − h_i) when the coordinator sent θ."""
-        assert self.plan is not None
-        u0 = self.plan[0]
-        if self.rows:
-            theta = self.channel.collect(self.name, "recover").get(COORDINATOR)
-            if theta is not None:
-                u0 = hold + float(theta[0]) * (u0 - hold)
-        self.applied(u0)
-
 
 def shift_stage(values: FloatArray) -> FloatArray:
     """(N, ·) values of the last sample moved one stage earlier, the last stage repeated."""
@@ -137,7 +145,7 @@ class RowCoordinator:
     last one of an agent whose message was lost), their stage sums `rows`, and the primal
     recovery."""
 
-    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], limit: FloatArray,
+    def __init__(self, channel: Channel, agents: Sequence[RowsAgent], limit: FloatArray,
                  hold_rows: FloatArray) -> None:
         self.channel, self.agents, self.limit = channel, agents, limit
         n, m = agents[0].horizon, len(limit)
@@ -188,7 +196,7 @@ class PriceCoordinator(RowCoordinator):
     """The layer above the agents that prices the shared rows: restarted FISTA on the dual
     (step 1/L), the warm start from the shifted prices, and the primal recovery."""
 
-    def __init__(self, channel: Channel, agents: Sequence[PricedAgent], limit: FloatArray,
+    def __init__(self, channel: Channel, agents: Sequence[RowsAgent], limit: FloatArray,
                  hold_rows: FloatArray, lipschitz: float, tightening: float) -> None:
         super().__init__(channel, agents, limit, hold_rows)
         self.lipschitz, self.tightening = lipschitz, tightening
@@ -276,6 +284,7 @@ class DualDecomposition(Coordinated):
                  tolerance: float = 1e-6, tightening: float = 0.0, threads: bool = False) -> None:
         """`tolerance` on the projected dual gradient and `tightening` ε, both in the rows'
         units; `max_iterations` per sample."""
+        refuse_dynamic_coupling(design, self.name)
         shared = SharedRows(design, self.name)
         super().__init__(design, tuning, threads)
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
@@ -302,18 +311,22 @@ class DualDecomposition(Coordinated):
         return self.recovered_inputs()
 
 
+def refuse_dynamic_coupling(design: PlantDesign, scheme: str) -> None:
+    """ValueError naming a coupling when `design`'s agents are coupled through their dynamics."""
+    part = design.partition
+    if part is not None and part.graph.links:
+        target, source = next(iter(part.graph.links))
+        raise ValueError(f"design.partition: {scheme} needs a plant without dynamic coupling "
+                         f"(agent {source!r} enters {target!r} through A_ij or B_ij) to hold joint "
+                         f"rows; it coordinates joint rows only (admm holds both)")
+
+
 class SharedRows:
     """A design's shared joint rows in deviation variables (gu (m, n_u), limit (m,)), checked
-    for a scheme that coordinates them (`scheme`): a plant without dynamic coupling, rows on
-    inputs only; the hold input h of the primal recovery."""
+    for a scheme that coordinates them (`scheme`): rows on inputs only; the hold input h of the
+    primal recovery."""
 
     def __init__(self, design: PlantDesign, scheme: str) -> None:
-        part = design.partition
-        if part is not None and part.graph.links:
-            target, source = next(iter(part.graph.links))
-            raise ValueError(f"design.partition: {scheme} needs a plant without dynamic coupling "
-                             f"(agent {source!r} enters {target!r} through A_ij or B_ij) to hold joint "
-                             f"rows; it coordinates joint rows only")
         shared = design.shared_rows
         rows = design.joint_rows
         for r in shared:
@@ -332,7 +345,8 @@ class SharedRows:
 
     def curvature(self, views: Sequence[LocalView], tuning: MpcTuning) -> FloatArray:
         """M = Σ_i R_i H_i⁻¹ R_iᵀ, (N·m)² stacked by stage, from the agents' condensed Hessians
-        H_i (their own Q, R and LQR P: no coupling): the dual's Hessian bound."""
+        H_i (their own A_ii, B_ii, Q, R and LQR P): the dual's Hessian bound without dynamic
+        coupling (with it, the scale of the exchange form's penalty)."""
         n, m = tuning.horizon, len(self.limit)
         total = np.zeros((n * m, n * m))
         for v in views:

@@ -45,6 +45,9 @@ pub struct AdmmAgent {
     audience: Vec<PlanLayout>,
     rho: f64,
     carried: Carried,
+    /// A linear term on its own inputs (N, n_u) set between rounds by a layer above the agents
+    /// (the exchange coordinator of the joint rows); empty: none.
+    input_terms: Vec<f64>,
 }
 
 impl AdmmAgent {
@@ -70,6 +73,11 @@ impl AdmmAgent {
                         - rho * self.carried.z_states[at]
                         + rho * c.sample.x_s[i];
                 }
+            }
+        }
+        for (k, term) in self.input_terms.chunks(nu).enumerate() {
+            for (i, t) in term.iter().enumerate() {
+                lin[k * w + i] += t;
             }
         }
         for (b, blk) in c.spec.blocks.iter().enumerate() {
@@ -316,7 +324,26 @@ impl Group<AdmmAgent> {
                 y_copies,
                 ..Default::default()
             },
+            input_terms: Vec::new(),
         })
+    }
+
+    /// Agent k's linear term on its own inputs for the next solves, (N, n_u) row by row.
+    pub fn set_input_terms(&mut self, k: usize, terms: &[f64]) -> Result<()> {
+        let a = self.agent(k)?;
+        let expected = a.core.horizon * a.core.nu;
+        if terms.len() != expected {
+            return Err(HdmpcError::dimension(
+                "terms",
+                format!("({expected},)"),
+                format!("({},)", terms.len()),
+            ));
+        }
+        if terms.iter().any(|t| !t.is_finite()) {
+            return Err(HdmpcError::NonFinite { arg: "terms" });
+        }
+        a.input_terms = terms.to_vec();
+        Ok(())
     }
 
     /// Step a for the agents in `mask`; the copies for their owners.

@@ -61,7 +61,7 @@ impl<A: Member> Group<A> {
         self.agents.is_empty()
     }
 
-    fn agent(&mut self, k: usize) -> Result<&mut A> {
+    pub(crate) fn agent(&mut self, k: usize) -> Result<&mut A> {
         let n = self.agents.len();
         self.agents
             .get_mut(k)

@@ -283,6 +283,13 @@ group_class!(AdmmGroup, {
         bulk_out(py, &out)
     }
 
+    /// Agent k's linear term on its own inputs, (N, n_u), added to its next solves' (a layer
+    /// above the agents sets it between rounds: the exchange form of the joint rows).
+    fn set_input_terms(&mut self, k: usize, terms: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        let terms: Vec<f64> = terms.as_array().iter().copied().collect();
+        self.inner.set_input_terms(k, &terms).py()
+    }
+
     /// Step b: (r², s², entries) per working agent, and the consensus values they send.
     #[allow(clippy::type_complexity)]
     fn average<'py>(

@@ -46,10 +46,12 @@ class CopyingQp:
     `copy_weight` and `own_input_weight` / `own_state_weight`, fixed by the scheme) are built into
     the QP once; every linear term (multipliers, the values copied, the stage references, the
     terminal cross terms) is passed per solve as a linear term on the inputs (by the engines of
-    `batched`, which solve it)."""
+    `batched`, which solve it). `r_extra` (n_u,i, n_u,i) adds a scheme's own quadratic term on
+    the own inputs at every stage. The agent's own joint rows (`view.local.joint`) hold on its
+    inputs and states, the copies' columns left out of them."""
 
     def __init__(self, agent: DistributedAgent, copy_weight: float, own_input_weight: float,
-                 own_state_weight: float) -> None:
+                 own_state_weight: float, r_extra: Optional[FloatArray] = None) -> None:
         view, tuning = agent.view, agent.tuning
         m = view.local.model
         self.blocks: list[CopyBlock] = []
@@ -68,16 +70,20 @@ class CopyingQp:
         self.nu, self.width = nu, at
         b_aug = np.hstack([m.b] + [b.matrix for b in self.blocks])
         r = np.zeros((at, at))
-        r[:nu, :nu] = agent.cost.r + own_input_weight * np.eye(nu)
+        r[:nu, :nu] = agent.cost.r + own_input_weight * np.eye(nu) + (0.0 if r_extra is None else r_extra)
         r[nu:, nu:] = copy_weight * np.eye(at - nu)
         self.own_state_weight = own_state_weight
         q = agent.cost.q + own_state_weight * np.eye(m.nx)
         (x_lo, x_hi), (u_lo, u_hi) = view.local.deviation_bounds()
         lower = np.concatenate([u_lo] + [b.lower for b in self.blocks])
         upper = np.concatenate([u_hi] + [b.upper for b in self.blocks])
+        stage = None
+        if view.local.joint:
+            gx, gu, limit = view.local.joint_deviation()
+            stage = (gx, np.hstack([gu, np.zeros((len(limit), at - nu))]), limit)
         self.qp = MpcProblem(LinearModel(m.a, b_aug, m.c, m.ts_s), tuning.horizon, q, r, (x_lo, x_hi),
                              (lower, upper), p=agent.cost.p, form=tuning.form_for(at), solver=tuning.solver,
-                             soft_penalty=tuning.soft_penalty)
+                             soft_penalty=tuning.soft_penalty, stage=stage)
 
 
 class CopyingAgent(EngineAgent):
@@ -85,9 +91,10 @@ class CopyingAgent(EngineAgent):
     iterations its group's engine runs."""
 
     def __init__(self, view: LocalView, tuning: MpcTuning, channel: Channel,
-                 terminal_weight: Optional[FloatArray], weights: tuple[float, float, float]) -> None:
+                 terminal_weight: Optional[FloatArray], weights: tuple[float, float, float],
+                 r_extra: Optional[FloatArray] = None) -> None:
         super().__init__(view, tuning, channel, terminal_weight=terminal_weight)
-        self.local = CopyingQp(self, *weights)
+        self.local = CopyingQp(self, *weights, r_extra=r_extra)
 
     def problems(self) -> list[MpcProblem]:
         return [self.local.qp]

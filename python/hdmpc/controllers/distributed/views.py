@@ -85,7 +85,7 @@ def refuse_joint(design: PlantDesign, scheme: str,
         what = "only rows inside one agent" if local is not None else "no joint rows"
         raise ValueError(f"{rows.name(missing[0])}: {scheme} cannot hold joint constraints (it holds "
                          f"{what}); centralized-regulation and centralized-tracking hold them, "
-                         f"dual-decomposition and admm on agents without dynamic coupling")
+                         f"dual-decomposition on agents without dynamic coupling, admm on any partition")
 
 
 def decompose(design: PlantDesign, tuning: MpcTuning, scheme: str,
