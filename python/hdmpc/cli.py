@@ -10,7 +10,7 @@
     hdmpc scale [--units M[,M...]] [--controllers ...] [--horizon N] [--max-iterations K] [--samples S]
                 [--out DIR] [--no-plots] [--message-loss P] [--agent-outage ...] [--seed S]
                 [--backend ...] [--workers W] [--ray-address ADDRESS]
-    hdmpc trucks [--trucks M] [--samples S] [--out DIR] [--no-plots]
+    hdmpc trucks [--trucks M] [--samples S] [--max-spread D] [--out DIR] [--no-plots]
 
 --seeds K makes `hdmpc fourtank` a Monte-Carlo run (one run per controller and seed; --jobs
 processes, default the number of cores); --noise, --mismatch, --estimator-noise or --seed without
@@ -22,7 +22,9 @@ cluster. The rule for
 workers; one that runs its closed loops one at a time (`hdmpc fourtank` without a Monte-Carlo
 switch, or a sweep of a single run) puts each loop's agents on W Ray actors (`transport`).
 `hdmpc trucks` runs the spec's four trucks (section 3.5), or with --trucks M the platoon of M
-trucks (`plants.TrucksParams.platoon`), and exits with status 1 when a check of the run fails.
+trucks (`plants.TrucksParams.platoon`), with --max-spread D under |p_i − p_{i+1}| ≤ D m (DPC's
+regional constraints, 3.13), and exits with status 1 when a check of the run fails or the
+off-line design cannot hold D.
 Bad arguments print one line naming what is allowed and exit with status 2.
 """
 
@@ -131,6 +133,9 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--trucks", default=None,
                     help="M trucks: the spec's four repeated in a chain (default 4, the spec's example)")
     tr.add_argument("--samples", default=None, help="closed-loop samples of 0.1 s (default 300)")
+    tr.add_argument("--max-spread", default=None, metavar="D",
+                    help="|p_i − p_{i+1}| ≤ D m for consecutive trucks on the true positions at every "
+                         "sample (DPC's regional constraints; exit 1 if the off-line design cannot)")
     tr.add_argument("--out", default="hdmpc-trucks", help="folder for results.json, trucks.csv and PNG files")
     tr.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     return p
@@ -508,12 +513,21 @@ def trucks(args: argparse.Namespace) -> int:
     samples = _count("--samples", args.samples, MAX_SAMPLES)
     out = _writable_folder(args.out)
     print(f"hdmpc trucks: {n_trucks or TrucksParams().n_trucks} trucks, results in {out}", file=sys.stderr)
+    spread = None if args.max_spread is None else \
+        _number("--max-spread", args.max_spread, "a distance D > 0 m", lambda v: v > 0)
+    if spread is not None and n_trucks == 1:
+        _usage_error("--max-spread: needs at least two trucks (--trucks M ≥ 2)")
     given: dict[str, Any] = {}  # only what was asked for: run_trucks' defaults are the spec's
     if n_trucks is not None:
         given["params"] = TrucksParams.platoon(n_trucks)
-    if samples is not None:
-        given["experiment"] = TrucksExperiment(n_samples=samples)
-    result = run_trucks(**given)
+    if samples is not None or spread is not None:
+        given["experiment"] = TrucksExperiment(n_samples=samples or TrucksExperiment().n_samples,
+                                               max_spread_m=spread)
+    try:
+        result = run_trucks(**given)
+    except ValueError as exc:  # the off-line design says what it cannot hold
+        print(f"hdmpc trucks: the off-line DPC design failed: {exc}", file=sys.stderr)
+        return 1
     with open(os.path.join(out, "results.json"), "w") as fh:
         json.dump(result.to_json_dict(), fh, indent=2)
     result.write_csv(os.path.join(out, "trucks.csv"))

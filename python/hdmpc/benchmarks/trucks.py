@@ -24,6 +24,7 @@ import numpy as np
 from .._validate import FloatArray, positive_float, positive_int
 from ..controllers.base import ControllerReport
 from ..controllers.dpc import DpcController, DpcDesign, DpcTuning, LocalDesign
+from ..models import JointConstraint
 from ..plants import Trucks, TrucksParams
 from ..sets import Polytope
 
@@ -50,11 +51,16 @@ class TrucksExperiment:
     """Seed of the initial estimation errors σ_0."""
     converged_norm: float = 1e-3
     """The run converged if ‖x‖ (m, m/s stacked) at the last sample is below this."""
+    max_spread_m: Optional[float] = None
+    """D: |p_i − p_{i+1}| ≤ D m for every pair of consecutive trucks, on the true positions at
+    every sample, as regional state constraints of DPC (3.13) (`spread_rows`); None: free."""
 
     def __post_init__(self) -> None:
         positive_int("n_samples", self.n_samples)
         positive_int("seed", self.seed, minimum=0)
         positive_float("converged_norm", self.converged_norm)
+        if self.max_spread_m is not None:
+            positive_float("max_spread_m", self.max_spread_m)
         if not 0.0 < self.reference_decay < 1.0:
             raise ValueError(f"reference_decay: expected a value in (0, 1), got {self.reference_decay}")
         for name in ("sigma_box", "deviation_box"):
@@ -63,15 +69,37 @@ class TrucksExperiment:
                 raise ValueError(f"{name}: expected two half-widths > 0 (m, m/s), got {getattr(self, name)}")
 
 
+def spread_rows(n_trucks: int, max_spread_m: float) -> JointConstraint:
+    """|p_i − p_{i+1}| ≤ D for i = 1..M−1 as 2(M − 1) rows on the state (p_1, v_1, ..., p_M, v_M):
+    p_i − p_{i+1} ≤ D and p_{i+1} − p_i ≤ D, m."""
+    pairs = n_trucks - 1
+    if pairs < 1:
+        raise ValueError(f"max_spread_m: needs at least two trucks, got {n_trucks}")
+    gx = np.zeros((2 * pairs, 2 * n_trucks))
+    for i in range(pairs):
+        gx[2 * i, [2 * i, 2 * i + 2]] = (1.0, -1.0)
+        gx[2 * i + 1, [2 * i, 2 * i + 2]] = (-1.0, 1.0)
+    return JointConstraint(gx=gx, limit=np.full(2 * pairs, max_spread_m))
+
+
 def trucks_design(params: TrucksParams, experiment: TrucksExperiment,
                   tuning: Optional[DpcTuning] = None) -> DpcDesign:
-    """DPC design for the trucks: U_i = [−u_max_i, u_max_i], no state constraints (spec 3.5)."""
+    """DPC design for the trucks: U_i = [−u_max_i, u_max_i], no state constraints (spec 3.5), and
+    the spread rows if `experiment.max_spread_m` is set."""
     plant = Trucks(params)
     sigma = Polytope.from_box(-np.array(experiment.sigma_box), np.array(experiment.sigma_box))
     dev = Polytope.from_box(-np.array(experiment.deviation_box), np.array(experiment.deviation_box))
     inputs = [Polytope.from_box([-u], [u]) for u in params.u_max]
     n = params.n_trucks
-    return DpcDesign.build(plant.partition(), inputs, [sigma] * n, [dev] * n, tuning=tuning)
+    joint = () if experiment.max_spread_m is None else (spread_rows(n, experiment.max_spread_m),)
+    return DpcDesign.build(plant.partition(), inputs, [sigma] * n, [dev] * n, tuning=tuning, joint=joint)
+
+
+def max_spread(x: FloatArray) -> float:
+    """max over the samples and consecutive trucks of |p_i − p_{i+1}| (m), for states (p_1, v_1,
+    ..., p_M, v_M) by row; 0 for one truck."""
+    p = x[:, 0::2]
+    return float(np.abs(np.diff(p, axis=1)).max()) if p.shape[1] > 1 else 0.0
 
 
 def exponential_reference(xbar0: FloatArray, decay: float, ts_s: float, horizon: int) -> FloatArray:
@@ -112,6 +140,10 @@ class TrucksChecks:
     """x̄ − x̃ against 𝓔_i (section 3.3)."""
     final_state_norm: float
     converged_norm: float
+    max_spread_m: float
+    """max |p_i − p_{i+1}| over the samples and consecutive trucks, true positions (m)."""
+    spread_limit_m: Optional[float] = None
+    """D of `TrucksExperiment.max_spread_m` (None: no spread rows)."""
     membership_tolerance: float = MEMBERSHIP_TOL
 
     @property
@@ -126,9 +158,13 @@ class TrucksChecks:
         return self.final_state_norm <= self.converged_norm
 
     @property
+    def spread_within_limit(self) -> bool:
+        return self.spread_limit_m is None or self.max_spread_m <= self.spread_limit_m + MEMBERSHIP_TOL
+
+    @property
     def passed(self) -> bool:
         return (self.inputs_within_limits and self.inside(self.sigma_excess)
-                and self.inside(self.z_excess) and self.converged)
+                and self.inside(self.z_excess) and self.converged and self.spread_within_limit)
 
     def to_json_dict(self) -> dict[str, object]:
         return {
@@ -139,6 +175,7 @@ class TrucksChecks:
             "xhat_minus_xref_in_e": self.inside(self.e_excess),
             "xbar_minus_xref_in_deviation_set": self.inside(self.deviation_excess),
             "converged": self.converged,
+            "spread_within_limit": self.spread_within_limit,
             "passed": self.passed,
         }
 
@@ -162,6 +199,9 @@ class TrucksChecks:
             f"(largest facet excess {max(self.z_excess):.3g})",
             f"  final ‖x‖      {self.final_state_norm:.3g} "
             f"({'converged' if self.converged else 'NOT converged'}, threshold {self.converged_norm:g})",
+            f"  max spread     {self.max_spread_m:.4f} m "
+            + ("(free)" if self.spread_limit_m is None else
+               f"(limit {self.spread_limit_m:g} m: {verdict(self.spread_within_limit)})"),
         ]
 
 
@@ -199,6 +239,8 @@ class TrucksResult:
             deviation_excess=self._excess("deviation", self.xbar, self.x_ref),
             final_state_norm=float(np.linalg.norm(self.x_final)),
             converged_norm=self.experiment.converged_norm,
+            max_spread_m=max_spread(self.x),
+            spread_limit_m=self.experiment.max_spread_m,
         )
 
     def _excess(self, attr: str, left: FloatArray, right: FloatArray) -> list[float]:
@@ -214,12 +256,22 @@ class TrucksResult:
         """Closed-loop wall time per sample, s."""
         return self.wall_s / len(self.t)
 
+    @property
+    def cost(self) -> float:
+        """J = Σ_t Σ_i l_i(x_t^[i], u_t^[i]) = Σ_t (q ‖x_t‖² + r ‖u_t‖²), the stage cost of (3.15)
+        on the true states and the applied inputs (q, r: `DpcTuning.state_weight`,
+        `input_weight`; x in m and m/s)."""
+        t = self.design.tuning
+        return float(t.state_weight * (self.x ** 2).sum() + t.input_weight * (self.u ** 2).sum())
+
     def to_json_dict(self) -> dict[str, object]:
         d, r = self.design, self.report
         return {
             "trucks": self.params.n_trucks,
             "design_s": self.design_s,
             "per_sample_s": self.per_sample_s,
+            "J": self.cost,
+            "max_spread_m": self.checks.max_spread_m,
             "checks": self.checks.to_json_dict(),
             "events": r.events,
             "communication": {"floats_per_agent_per_sample": r.floats,
@@ -256,6 +308,7 @@ class TrucksResult:
             f"hdmpc trucks: {self.params.n_trucks} trucks, {len(self.t)} samples, "
             f"N = {self.design.tuning.horizon}",
             f"  design         {self.design_s:.2f} s off-line",
+            f"  J              {self.cost:.6g} (Σ_t q ‖x_t‖² + r ‖u_t‖², true states)",
             f"  on-line        {1e3 * self.per_sample_s:.2f} ms per sample (wall {self.wall_s:.2f} s, "
             f"solver {r.solver_time_s:.2f} s)",
             *self.checks.lines(),
@@ -273,6 +326,9 @@ def _local_summary(loc: LocalDesign) -> dict[str, object]:
         "facets": {name: len(s.b) for name, s in sets.items()},
         "u_hat_interval": None if loc.u_hat is None else
         [-float(loc.u_hat.support(np.array([-1.0]))), float(loc.u_hat.support(np.array([1.0])))],
+        "joint": None if loc.joint is None else
+        {name: {"tightening_m": float(t), "tightened_limit_m": float(b)}
+         for name, t, b in zip(loc.joint.names, loc.joint.tightening, loc.joint.limit)},
     }
 
 

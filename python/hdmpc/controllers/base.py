@@ -48,6 +48,28 @@ class JointRows:
         return f"joint[{k}] row {row - int(np.flatnonzero(self.constraint == k)[0])}"
 
 
+def stack_joint(joint: Sequence[JointConstraint], nx: int, nu: int) -> JointRows:
+    """The rows of `joint` stacked, each constraint checked (`JointConstraint.rows`; errors
+    name it as joint[k])."""
+    if isinstance(joint, JointConstraint) or not isinstance(joint, Sequence):
+        raise TypeError(f"joint: expected a sequence of JointConstraint, got {type(joint).__name__}")
+    parts = []
+    for k, jc in enumerate(joint):
+        if not isinstance(jc, JointConstraint):
+            raise TypeError(f"joint[{k}]: expected a JointConstraint, got {type(jc).__name__}")
+        try:
+            parts.append(jc.rows(nx, nu))
+        except ValueError as exc:
+            raise ValueError(f"joint[{k}]: {exc}") from None
+    if not parts:
+        return JointRows(np.zeros((0, nx)), np.zeros((0, nu)), np.zeros(0), np.zeros(0, dtype=np.int64),
+                         np.zeros(0, dtype=bool))
+    return JointRows(np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts]),
+                     np.concatenate([p[2] for p in parts]),
+                     np.concatenate([np.full(len(p[2]), k) for k, p in enumerate(parts)]),
+                     np.concatenate([~p[0].any(axis=1) for p in parts]))
+
+
 def _least_over_box(gu: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
     """min over lo ≤ u ≤ hi of each row of gu u (−inf where an unbounded side lets it fall)."""
     with np.errstate(invalid="ignore"):
@@ -99,22 +121,7 @@ class PlantDesign:
     def _stack_joint(self) -> JointRows:
         """The joint constraints' rows, checked: shapes, finite entries, no all-zero row, and
         hard rows that inputs inside the limits satisfy, one by one and together."""
-        nx, nu = self.model.nx, self.model.nu
-        parts = []
-        for k, jc in enumerate(self.joint):
-            if not isinstance(jc, JointConstraint):
-                raise TypeError(f"joint[{k}]: expected a JointConstraint, got {type(jc).__name__}")
-            try:
-                parts.append(jc.rows(nx, nu))
-            except ValueError as exc:
-                raise ValueError(f"joint[{k}]: {exc}") from None
-        if not parts:
-            return JointRows(np.zeros((0, nx)), np.zeros((0, nu)), np.zeros(0), np.zeros(0, dtype=np.int64),
-                             np.zeros(0, dtype=bool))
-        rows = JointRows(np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts]),
-                         np.concatenate([p[2] for p in parts]),
-                         np.concatenate([np.full(len(p[2]), k) for k, p in enumerate(parts)]),
-                         np.concatenate([~p[0].any(axis=1) for p in parts]))
+        rows = stack_joint(self.joint, self.model.nx, self.model.nu)
         least = _least_over_box(rows.gu, self.u_min, self.u_max)
         for r in np.flatnonzero(rows.hard & (least > rows.limit)):
             raise ValueError(f"{rows.name(int(r))}: no input inside the limits u_min..u_max satisfies it "

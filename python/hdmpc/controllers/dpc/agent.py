@@ -45,7 +45,7 @@ class DpcAgent:
     def receive_initial_references(self) -> None:
         msgs = {m.sender: m for m in self.channel.receive(self.name, "initial-reference")}
         self.neighbour_refs = {
-            j: deque(msgs[j].payload.reshape(self.N, -1)) for j in self.loc.couplings
+            j: deque(msgs[j].payload.reshape(self.N, -1)) for j in self.loc.sources
         }
 
     def _coupling(self) -> FloatArray:
@@ -55,11 +55,22 @@ class DpcAgent:
             out += np.array(self.neighbour_refs[j]) @ a_ij.T
         return out
 
+    def _joint_refs(self) -> Optional[FloatArray]:
+        """Σ_{j ∈ 𝓗_i} G_j x̃_k^[j], k = t..t+N−1 (N × r): the neighbours' part of the regional
+        constraints (3.13), None without rows."""
+        joint = self.loc.joint
+        if joint is None:
+            return None
+        out = np.zeros((self.N, len(joint.limit)))
+        for j, g_j in joint.reference.items():
+            out += np.array(self.neighbour_refs[j]) @ g_j.T
+        return out
+
     def plan_and_send(self) -> FloatArray:
         """Steps 1–4 of the algorithm box; returns u_t^[i]."""
         loc = self.loc
         coupling = self._coupling()
-        plan = self.qp.solve(self.xbar, np.array(self.reference), coupling)
+        plan = self.qp.solve(self.xbar, np.array(self.reference), coupling, self._joint_refs())
         solved = plan is not None
         if plan is None:
             self.events["infeasible"] += 1
@@ -73,6 +84,7 @@ class DpcAgent:
         self.reference.append(new_ref)
         for other in loc.receivers:
             self.channel.send(self.name, other, "reference", new_ref)
+        for other in loc.estimate_receivers:
             self.channel.send(self.name, other, "estimate", self.xbar)
         return self.u
 
@@ -112,8 +124,9 @@ class DpcAgent:
         x_next = loc.a @ self.xbar + loc.b @ self.u - loc.l_obs @ (y - loc.c @ self.xbar)
         for j, a_ij in loc.couplings.items():
             x_next += a_ij @ estimates[j]
-            self.neighbour_refs[j].popleft()
-            self.neighbour_refs[j].append(refs[j])
+        for j, ref in self.neighbour_refs.items():
+            ref.popleft()
+            ref.append(refs[j])
         self.reference.popleft()
         self.xbar = x_next
 

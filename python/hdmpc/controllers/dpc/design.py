@@ -10,9 +10,17 @@ from typing import Optional
 import numpy as np
 
 from ..._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
-from ...models import PartitionedModel, connected_groups, coupled_blocks, dlyap, spectral_radius
+from ...models import (
+    JointConstraint,
+    PartitionedModel,
+    connected_groups,
+    coupled_blocks,
+    dlyap,
+    spectral_radius,
+)
 from ...mpc import ConicProgram
 from ...sets import Polytope, max_positively_invariant, mrpi_outer
+from ..base import stack_joint
 
 MIN_SCALING = 1e-6
 """Lower bound of the LP scalings: keeps every designed set a neighbourhood of the origin."""
@@ -186,6 +194,32 @@ class DpcTuning:
 
 
 @dataclass(frozen=True)
+class LocalJoint:
+    """Subsystem i's rows of the regional constraints (3.13), as its i-DPC problem holds them at
+    every stage k = t..t+N−1:
+
+        gx x̂_k + gu û_k + Σ_{j ∈ 𝓗_i} reference[j] x̃_k^[j] ≤ limit,
+
+    with `limit` the user's limit less `tightening`, the support of the tube sets along the row:
+    h_{Z_i}(gxᵀ + K_iᵀ guᵀ) + h_{Σ_i}(gxᵀ) + Σ_{j≠i} [h_{𝓔_j ⊕ Σ_j}(gx_jᵀ) + h_{U_j}(gu_jᵀ)]. Then
+    x_k ∈ x̂_k ⊕ Z_i ⊕ Σ_i, x_k^[j] ∈ x̃_k^[j] ⊕ 𝓔_j ⊕ Σ_j and u_j ∈ U_j give the row on the true
+    states and the applied inputs (the property below (3.13))."""
+
+    names: tuple[str, ...]
+    """Each row's name in the user's `joint` ("joint[k] row r")."""
+    gx: FloatArray
+    """(r × n_i) the row's entries on i's states."""
+    gu: FloatArray
+    """(r × m_i) the row's entries on i's inputs."""
+    reference: Mapping[str, FloatArray]
+    """(r × n_j) the row's entries on the states of each constraint neighbour j."""
+    limit: FloatArray
+    """(r,) the tightened limit, in the model's units."""
+    tightening: FloatArray
+    """(r,) the user's limit minus `limit`, in the model's units."""
+
+
+@dataclass(frozen=True)
 class LocalDesign:
     """What subsystem i's agent knows: its own model and sets, and the couplings A_ij of its
     dynamic neighbours j ∈ N_i (through which it reads their transmitted references)."""
@@ -223,6 +257,14 @@ class LocalDesign:
     terminal: Polytope
     """X̂_i^F (3.14)."""
 
+    sources: tuple[str, ...] = ()
+    """N_i ∪ 𝓗_i: the subsystems whose references i reads (dynamic and constraint neighbours)."""
+    estimate_receivers: tuple[str, ...] = ()
+    """The subsystems that have i as a dynamic neighbour: they also receive i's estimate x̄_t,
+    which their observer (3.3) reads."""
+    joint: Optional[LocalJoint] = None
+    """The regional constraints on i (3.13); None if it has none."""
+
     @property
     def nx(self) -> int:
         return int(self.a.shape[0])
@@ -259,6 +301,7 @@ class DpcDesign:
         state_sets: Optional[Sequence[Optional[Polytope]]] = None,
         tuning: Optional[DpcTuning] = None,
         gains: Optional[Sequence[tuple[object, object]]] = None,
+        joint: Sequence[JointConstraint] = (),
     ) -> DpcDesign:
         """Designs DPC for `partition` (a discrete model, one entry per subsystem in every
         sequence, in the partition's order). Raises ValueError naming the assumption or the set
@@ -266,10 +309,14 @@ class DpcDesign:
 
         input_sets: U_i (None: unconstrained). sigma_bounds: the region each Σ_i must fit in.
         deviation_shapes: 𝓔_i⁰, the largest 𝓔_i allowed. state_sets: X_i (None: unconstrained).
-        gains: (K_i, L_i) per subsystem instead of pole placement.
+        gains: (K_i, L_i) per subsystem instead of pole placement. joint: the regional
+        constraints H_s(x) ≤ 0 of section 3.2 as `models.JointConstraint` rows gx x + gu u ≤
+        limit over the whole model's state and input (the model's units), held on the true
+        states and the applied inputs at every sample (3.13); ValueError naming the row
+        ("joint[k] row r") for a row DPC cannot hold.
         """
         return _Builder(partition, input_sets, sigma_bounds, deviation_shapes, state_sets,
-                        tuning or DpcTuning(), gains).build()
+                        tuning or DpcTuning(), gains, joint).build()
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -300,7 +347,7 @@ class _Builder:
     def __init__(self, partition: PartitionedModel, input_sets: Sequence[Optional[Polytope]],
                  sigma_bounds: Sequence[Polytope], deviation_shapes: Sequence[Polytope],
                  state_sets: Optional[Sequence[Optional[Polytope]]], tuning: DpcTuning,
-                 gains: Optional[Sequence[tuple[object, object]]]) -> None:
+                 gains: Optional[Sequence[tuple[object, object]]], joint: Sequence[JointConstraint]) -> None:
         if not isinstance(partition, PartitionedModel):
             raise TypeError(f"partition: expected a PartitionedModel, got {type(partition).__name__}")
         if partition.model.ts_s == 0.0:
@@ -323,11 +370,24 @@ class _Builder:
         self.in_neighbours: list[list[int]] = [[] for _ in range(self.m)]
         """N_i: the j whose state enters i's dynamics (|A_ij| > coupling_tol, section 3.2)."""
         self.receivers: list[list[int]] = [[] for _ in range(self.m)]
-        """The i that have j as a neighbour, by j."""
+        """The i that have j as a dynamic neighbour (their observers read j's estimate), by j."""
         for i, j in coupled_blocks(partition, "a", partition.coupling_tol):
             self.in_neighbours[i].append(j)
             self.receivers[j].append(i)
-        self.batches = _batches(connected_groups(self.m, a_pairs), BATCH_SUBSYSTEMS)
+        self.rows = stack_joint(joint, partition.model.nx, partition.model.nu)
+        self.row_agents = self._row_agents()
+        self.constraint_neighbours: list[list[int]] = [[] for _ in range(self.m)]
+        """𝓗_i: the j ≠ i whose states enter a regional constraint on i (section 3.2)."""
+        for agents, by_state in self.row_agents:
+            for i in agents:
+                for j in by_state:
+                    if j != i and j not in self.constraint_neighbours[i]:
+                        self.constraint_neighbours[i].append(j)
+        self.sources = [sorted(set(self.in_neighbours[i]) | set(self.constraint_neighbours[i]))
+                        for i in range(self.m)]
+        """N_i ∪ 𝓗_i: the edges (j, i) of the graph of section 3.2, by i."""
+        row_pairs = [(agents[0], j) for agents, _ in self.row_agents for j in agents[1:]]
+        self.batches = _batches(connected_groups(self.m, [*a_pairs, *row_pairs]), BATCH_SUBSYSTEMS)
         self._check_structure()
         self.k, self.l = self._gains(gains)
         a, lam = partition.model.a, tuning.contraction
@@ -343,6 +403,29 @@ class _Builder:
     @property
     def names(self) -> list[str]:
         return [s.name for s in self.subs]
+
+    def _row_agents(self) -> list[tuple[list[int], list[int]]]:
+        """Per joint row: the subsystems it is a constraint on (states or inputs in it) and those
+        whose states are in it. A neighbour's input enters as its worst case over U_j, so U_j
+        must be bounded."""
+        owners = self.part.owners
+        out = []
+        for r in range(len(self.rows)):
+            if self.rows.limit[r] <= 0.0:  # every tightening is > 0, and X̂^F holds the origin
+                raise ValueError(f"Assumption 3 (ii): {self.rows.name(r)} fails at the origin, where every "
+                                 f"terminal set lies (limit {self.rows.limit[r]:.4g} ≤ 0, and the tube sets "
+                                 f"tighten it further); dpc cannot hold this joint row")
+            by_state = sorted(set(owners["states"][np.flatnonzero(self.rows.gx[r])].tolist()))
+            by_input = sorted(set(owners["inputs"][np.flatnonzero(self.rows.gu[r])].tolist()))
+            agents = sorted(set(by_state) | set(by_input))
+            if len(agents) > 1:
+                for j in by_input:
+                    if self.u_sets[j] is None:
+                        raise ValueError(f"{self.rows.name(r)}: dpc cannot hold this joint row: it bounds "
+                                         f"{self.names[j]}'s input by U_j for the other subsystems, and "
+                                         f"{self.names[j]} has no input set")
+            out.append((agents, by_state))
+        return out
 
     def blk(self, m: FloatArray, i: int, j: int) -> FloatArray:
         return m[np.ix_(self.subs[i].states, self.subs[j].states)]
@@ -442,13 +525,16 @@ class _Builder:
         e = [self._e_set(i, deviation[i], z[i]) for i in range(self.m)]
         u_hat = [self._tightened_input(i, z[i]) for i in range(self.m)]
         x_hat = [self._tightened_state(i, z[i], sigma[i]) for i in range(self.m)]
-        terminal, f = self._terminal_sets(x_hat, u_hat)
+        joints = [self._local_joint(i, sigma, deviation, z[i]) for i in range(self.m)]
+        terminal, f = self._terminal_sets(x_hat, u_hat, joints)
         p, gamma = self._terminal_weights()
         locals_ = tuple(
             LocalDesign(
                 name=self.names[i], a=self.blk(self.part.model.a, i, i), b=self.b[i], c=self.c[i],
                 couplings={self.names[j]: self.a_off[i][j] for j in self.in_neighbours[i]},
-                receivers=tuple(self.names[j] for j in self.receivers[i]),
+                receivers=tuple(self.names[j] for j in range(self.m) if i in self.sources[j]),
+                estimate_receivers=tuple(self.names[j] for j in self.receivers[i]),
+                sources=tuple(self.names[j] for j in self.sources[i]), joint=joints[i],
                 k_aux=self.k[i], l_obs=self.l[i],
                 q=t.state_weight * np.eye(len(self.subs[i].states)),
                 r=t.input_weight * np.eye(len(self.subs[i].inputs)), p=p[i],
@@ -518,9 +604,93 @@ class _Builder:
             rows.append((g, share * x.b - beta - np.asarray(sigma[i].support(x.A))))
         return rows
 
+    def _joint_deviation_rows(self, i: int, sigma: list[Polytope]) -> LpRows:
+        """Subsystem i's rows of the 𝓔 LP for its regional constraints: each row's tightening
+        (`LocalJoint`) within `tube_share` of its limit, linear in μ through h_{Z_i} (as in
+        `_tube_support`) and h_{𝓔_j} = μ_j h_{𝓔_j⁰}. ValueError naming the row if the part no
+        scaling changes already exceeds that share."""
+        share = self.tuning.tube_share
+        rows: LpRows = []
+        for r in self._rows_on(i):
+            g, beta = self._tube_support(i, self._own_direction(i, r)[None, :], sigma)
+            fixed = beta + self._fixed_tightening(i, r, sigma)
+            room = share * self.rows.limit[r] - fixed
+            if room[0] <= 0.0:
+                raise ValueError(
+                    f"{self.rows.name(r)}: dpc cannot hold this joint row: on {self.names[i]}, the "
+                    f"estimation error sets alone (Σ, the part of Z_i that Σ_i drives, and the "
+                    f"neighbours' input sets) tighten it by {fixed[0]:.4g}, more than tube_share = "
+                    f"{share:g} of its limit {self.rows.limit[r]:.4g}")
+            for j, gx_j in self._neighbour_entries(i, r).items():
+                g[j] = g.get(j, 0.0) + np.asarray(self.shapes[j].support(gx_j[None, :]))
+            rows.append((g, room))
+        return rows
+
+    def _rows_on(self, i: int) -> list[int]:
+        """The regional constraints on subsystem i (its 𝒞_i, section 3.2)."""
+        return [r for r, (agents, _) in enumerate(self.row_agents) if i in agents]
+
+    def _own_direction(self, i: int, r: int) -> FloatArray:
+        """gx_iᵀ + K_iᵀ gu_iᵀ: the row's direction on z_i = x̄_i − x̂_i, which moves x_i by z_i and
+        u_i by K_i z_i (3.16)."""
+        sub = self.subs[i]
+        return self.rows.gx[r, list(sub.states)] + self.k[i].T @ self.rows.gu[r, list(sub.inputs)]
+
+    def _neighbour_entries(self, i: int, r: int) -> dict[int, FloatArray]:
+        """gx_j of row r for the constraint neighbours j ≠ i with states in it."""
+        return {j: self.rows.gx[r, list(self.subs[j].states)] for j in self.row_agents[r][1] if j != i}
+
+    def _fixed_tightening(self, i: int, r: int, sigma: list[Polytope]) -> FloatArray:
+        """The part of row r's tightening on i that no 𝓔 scaling changes: h_{Σ_i}(gx_iᵀ) +
+        Σ_{j≠i} [h_{Σ_j}(gx_jᵀ) + h_{U_j}(gu_jᵀ)] ((1,) array)."""
+        gx, gu = self.rows.gx[r], self.rows.gu[r]
+        out = np.asarray(sigma[i].support(gx[None, list(self.subs[i].states)]), dtype=float)
+        for j in self.row_agents[r][0]:
+            if j == i:
+                continue
+            out = out + np.asarray(sigma[j].support(gx[None, list(self.subs[j].states)]))
+            us = list(self.subs[j].inputs)
+            u_j = self.u_sets[j]
+            if u_j is not None and np.any(gu[us]):
+                out = out + np.asarray(u_j.support(gu[None, us]))
+        return out
+
+    def _local_joint(self, i: int, sigma: list[Polytope], deviation: list[Polytope], z: Polytope
+                     ) -> Optional[LocalJoint]:
+        """Subsystem i's rows (3.13), tightened by the designed sets (LocalJoint)."""
+        rows = self._rows_on(i)
+        if not rows:
+            return None
+        tight = np.empty(len(rows))
+        for k, r in enumerate(rows):
+            t = float(np.asarray(z.support(self._own_direction(i, r)[None, :]))[0])
+            t += float(self._fixed_tightening(i, r, sigma)[0])
+            t += sum(float(np.asarray(deviation[j].support(g[None, :]))[0])
+                     for j, g in self._neighbour_entries(i, r).items())
+            tight[k] = t
+        sub = self.subs[i]
+        refs = {self.names[j]: self.rows.gx[np.ix_(rows, list(self.subs[j].states))]
+                for j in self.constraint_neighbours[i]}
+        return LocalJoint(names=tuple(self.rows.name(r) for r in rows),
+                          gx=self.rows.gx[np.ix_(rows, list(sub.states))],
+                          gu=self.rows.gu[np.ix_(rows, list(sub.inputs))], reference=refs,
+                          limit=self.rows.limit[rows] - tight, tightening=tight)
+
     def _deviation_sets(self, sigma: list[Polytope]) -> tuple[list[Polytope], FloatArray]:
-        mu = self._scalings([self._deviation_rows(i, sigma) for i in range(self.m)],
-                            "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i")
+        what = "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i"
+        rows = [self._deviation_rows(i, sigma) for i in range(self.m)]
+        joint = [self._joint_deviation_rows(i, sigma) for i in range(self.m)]
+        try:
+            mu = self._scalings([own + extra for own, extra in zip(rows, joint)],
+                                what + ", and the joint rows' tightening within tube_share of their limits")
+        except ValueError:
+            if not len(self.rows):
+                raise
+            self._scalings(rows, what)  # raises if the rows are not the cause
+            names = ", ".join(self.rows.name(r) for r in range(len(self.rows)))
+            raise ValueError(f"{names}: dpc cannot hold these joint rows: no scaling of the sets 𝓔_i "
+                             f"meets Assumption 4 with every row's tightening within tube_share = "
+                             f"{self.tuning.tube_share:g} of its limit") from None
         return [shape.scale(mi) for shape, mi in zip(self.shapes, mu)], mu
 
     def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
@@ -566,8 +736,8 @@ class _Builder:
                              "around the origin")
         return x_hat
 
-    def _terminal_sets(self, x_hat: list[Optional[Polytope]], u_hat: list[Optional[Polytope]]
-                       ) -> tuple[list[Polytope], FloatArray]:
+    def _terminal_sets(self, x_hat: list[Optional[Polytope]], u_hat: list[Optional[Polytope]],
+                       joints: list[Optional[LocalJoint]]) -> tuple[list[Polytope], FloatArray]:
         shapes = []
         for i in range(self.m):
             u_hat_i = u_hat[i]
@@ -579,9 +749,31 @@ class _Builder:
             bound = admissible[0] if len(admissible) == 1 else admissible[0].intersect(admissible[1])
             shapes.append(self._contractive_shape(self.f_ctrl[i], bound))
         blocks = self._blocks(self.f_ctrl)
-        f = self._scalings([_invariance_rows(i, blocks[i], shapes, np.zeros(len(shapes[i].b)))
-                            for i in range(self.m)], "Assumption 3 (iii): X̂^F invariant for A + B K")
+        rows = [_invariance_rows(i, blocks[i], shapes, np.zeros(len(shapes[i].b)))
+                + self._terminal_joint_rows(i, shapes, joints[i]) for i in range(self.m)]
+        f = self._scalings(rows, "Assumption 3 (ii)–(iii): X̂^F invariant for A + B K, and inside the "
+                                 "tightened regional constraints")
         return [shape.scale(fi) for shape, fi in zip(shapes, f)], f
+
+    def _terminal_joint_rows(self, i: int, shapes: Sequence[Polytope], joint: Optional[LocalJoint]) -> LpRows:
+        """Assumption 3 (ii) as rows of the terminal LP: on Π f_j T_j, the tightened row of i with
+        the neighbours' references at their terminal states (x̃_{t+N}^[j] = x̂_{t+N/t}^[j], (3.17))
+        and û = K_i x̂: f_i h_{T_i}(gx_iᵀ + K_iᵀ gu_iᵀ) + Σ_{j ∈ 𝓗_i} f_j h_{T_j}(gx_jᵀ) ≤ limit.
+        Exact for the product set; ValueError naming the row if the origin itself violates it."""
+        if joint is None:
+            return []
+        out: LpRows = []
+        for k, r in enumerate(self._rows_on(i)):
+            if joint.limit[k] <= INTERIOR_MARGIN:
+                raise ValueError(
+                    f"Assumption 3 (ii): {joint.names[k]} fails at the origin for {self.names[i]}: "
+                    f"its tube sets tighten it by {joint.tightening[k]:.4g}, leaving {joint.limit[k]:.4g} "
+                    f"of its limit {self.rows.limit[r]:.4g}; dpc cannot hold this joint row")
+            coeffs = {i: np.asarray(shapes[i].support(self._own_direction(i, r)[None, :]))}
+            for j, g in self._neighbour_entries(i, r).items():
+                coeffs[j] = np.asarray(shapes[j].support(g[None, :]))
+            out.append((coeffs, joint.limit[k:k + 1]))
+        return out
 
     def _terminal_weights(self) -> tuple[list[FloatArray], float]:
         """P_i = γ P_i⁰ with γ the least scale meeting (3.18) for the coupled F = A + B K."""
