@@ -338,7 +338,8 @@ def run_trucks(
     tuning: Optional[DpcTuning] = None,
 ) -> TrucksResult:
     """Designs DPC off-line (timed), then runs the closed loop on the trucks for `n_samples`
-    samples (timed); the default is the spec's four trucks."""
+    samples (timed); the default is the spec's four trucks. ValueError if the design fails or if
+    the start is infeasible for some truck's i-DPC problem (`DpcController.infeasible_start`)."""
     experiment = experiment or TrucksExperiment()
     params = params or TrucksParams()
     start = time.perf_counter()
@@ -355,6 +356,14 @@ def run_trucks(
     logs_u = {k: np.empty((n, params.n_trucks)) for k in ("u", "u_hat")}
     start = time.perf_counter()
     controller.start(xbar0, ref0)
+    infeasible = controller.infeasible_start()
+    if infeasible:  # Theorem 1 needs a feasible start: say so before running without it
+        raise ValueError(
+            f"the start (x̄_0 = {experiment.xbar0} per truck, the exponential reference) is outside the "
+            f"feasible region of the i-DPC problems of {', '.join(infeasible)} at t = 0 (Definition 1)"
+            + ("" if experiment.max_spread_m is None else
+               f"; the spread rows |p_i − p_(i+1)| ≤ {experiment.max_spread_m:g} m shrink 𝓔_i and "
+               f"X̂_i^F below what that start needs"))
     for k in range(n):
         u = controller.step(plant.measure(x))
         snap = controller.last

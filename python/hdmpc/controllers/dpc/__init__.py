@@ -6,11 +6,12 @@ algorithm, which cross a counting `Channel`.
 
 The algorithm, for every subsystem i at every sample t (spec section 3.3):
 
-    given the estimate x̄_t^[i] and the reference pieces x̃_[t:t+N−1]^[j], j ∈ N_i ∪ {i}:
+    given the estimate x̄_t^[i] and the reference pieces x̃_[t:t+N−1]^[j], j ∈ N_i ∪ 𝓗_i ∪ {i}:
     1. solve the i-DPC problem (3.10)–(3.15) for x̂_{t/t} and û_[t:t+N−1]/t;
     2. apply u_t^[i] = û_{t/t} + K_i (x̄_t − x̂_{t/t})                         (3.16);
     3. append x̃_{t+N}^[i] = x̂_{t+N/t} to the own reference                    (3.17);
-    4. send x̃_{t+N}^[i] and x̄_t^[i] to every subsystem that has i as a neighbour;
+    4. send x̃_{t+N}^[i] to every subsystem that has i as a neighbour (N_j ∪ 𝓗_j), and x̄_t^[i]
+       to those that have i as a dynamic neighbour (N_j);
     5. with y_t^[i] and the neighbours' x̄_t^[j], update the observer              (3.3).
 
 At t = 0 every subsystem also sends its initial reference x̃_[0:N−1]^[i] to the same receivers.
@@ -52,7 +53,15 @@ shared/notes/sets-and-dpc.md §6.3–6.4, and each is a field of `DpcTuning` or 
   couplings are read from the model's nonzero pattern, so the design's cost grows linearly
   with M for bounded groups.
 - Initial reference: the caller's, or by default x̃_k = (A + B K)^k x̄_0 (notes §6.5).
-- Not supported: the regional (coupled) state constraints (3.13), i.e. n_c = 0.
+- Regional constraints (3.13): `DpcDesign.build(..., joint=...)` takes the rows gx x + gu u ≤
+  limit of `models.JointConstraint` (the whole model's vectors, its units). Subsystem i holds
+  each row on it at k = t..t+N−1 through its constraint neighbours' references x̃^[j], j ∈ 𝓗_i
+  (a row makes neighbours without A_ij; they send references, not estimates), tightened by the
+  support of Z_i and Σ_i along its own entries (u_i = û_i + K_i z_i), of 𝓔_j ⊕ Σ_j along the
+  neighbours' states and of U_j along their inputs, so the true states and applied inputs meet
+  the row (the property stated below (3.13); `LocalJoint`). The 𝓔 LP keeps each row's predicted
+  tightening within `tube_share` of its limit; the terminal LP puts Π X̂_i^F inside the tightened
+  rows (Assumption 3 (ii), exact on the product set); a row DPC cannot hold is refused by name.
 - Input coupling. The chapter assumes B = diag(B_i) (section 3.2), but a ZOH of coupled
   continuous dynamics (the trucks) is not exactly block diagonal. A partition with B_ij ≠ 0 is
   accepted: the observer (3.3) does not model those terms, so they enter only the estimation
@@ -61,7 +70,8 @@ shared/notes/sets-and-dpc.md §6.3–6.4, and each is a field of `DpcTuning` or 
 
 An infeasible i-DPC problem never stops the loop. The agent applies the shifted previous plan
 (the candidate of the feasibility proof, section 3.6.2), or the auxiliary law scaled into U_i
-when it has no plan, and counts the event.
+when it has no plan, and counts the event. The regional rows are guaranteed only while
+the problems are feasible.
 
 The package: `design` (off-line: gains, weights, sets), `qp` (the i-DPC problem), `agent` (on-line:
 the agents and the controller).
@@ -70,7 +80,7 @@ the agents and the controller).
 from __future__ import annotations
 
 from .agent import DpcAgent, DpcController, DpcSnapshot
-from .design import BATCH_SUBSYSTEMS, THIN_IMAGE, DpcDesign, DpcTuning, LocalDesign, place_poles
+from .design import BATCH_SUBSYSTEMS, THIN_IMAGE, DpcDesign, DpcTuning, LocalDesign, LocalJoint, place_poles
 from .qp import DpcQp
 
 __all__ = [
@@ -83,5 +93,6 @@ __all__ = [
     "DpcSnapshot",
     "DpcTuning",
     "LocalDesign",
+    "LocalJoint",
     "place_poles",
 ]

@@ -66,6 +66,11 @@ class DpcAgent:
             out += np.array(self.neighbour_refs[j]) @ g_j.T
         return out
 
+    def feasible(self) -> bool:
+        """Whether the i-DPC problem of this sample has a solution (solved, not counted)."""
+        return self.qp.solve(self.xbar, np.array(self.reference), self._coupling(), self._joint_refs(),
+                             record=False) is not None
+
     def plan_and_send(self) -> FloatArray:
         """Steps 1–4 of the algorithm box; returns u_t^[i]."""
         loc = self.loc
@@ -173,6 +178,14 @@ class DpcController:
         for agent in self.agents:
             agent.receive_initial_references()
         self._started = True
+
+    def infeasible_start(self) -> list[str]:
+        """After `start`: the subsystems whose i-DPC problem has no solution at t = 0, i.e. the
+        start (x̄_0, x̃_[0:N−1]) lies outside the region of initial conditions of Theorem 1 for
+        them (Definition 1). Solves without counting; the first `step` then falls back there."""
+        if not self._started:
+            raise ValueError("start: call start(xbar0, reference) before infeasible_start")
+        return [a.name for a in self.agents if not a.feasible()]
 
     def step(self, y: object) -> FloatArray:
         """One sample: every agent plans and sends, then every agent receives and updates its

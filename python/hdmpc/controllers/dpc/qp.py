@@ -78,11 +78,13 @@ class DpcQp:
         return np.vstack(rows), np.concatenate(rhs)
 
     def solve(self, xbar: FloatArray, own_ref: FloatArray, coupling: FloatArray,
-              joint_refs: Optional[FloatArray] = None) -> Optional[tuple[FloatArray, FloatArray]]:
+              joint_refs: Optional[FloatArray] = None, record: bool = True
+              ) -> Optional[tuple[FloatArray, FloatArray]]:
         """(x̂_[t:t+N], û_[t:t+N−1]) or None if the problem is infeasible or unsolved.
         own_ref: x̃_[t:t+N−1] (N × n); coupling: Σ_j A_ij x̃_k^[j] (N × n); joint_refs: the
         neighbours' part of the regional rows, Σ_{j ∈ 𝓗_i} reference[j] x̃_k^[j] (N × r), if the
-        subsystem has rows."""
+        subsystem has rows. record: count the solve in `counters` (False for a check that is no
+        step of the algorithm)."""
         loc, n, N = self.loc, self.n, self.N
         b = self.b.copy()
         b[: self.n_dyn] = coupling.ravel()
@@ -95,7 +97,8 @@ class DpcQp:
             b[len(b) - self.n_joint:] = (loc.joint.limit - joint_refs).ravel()
         self.program.update(b=b)
         sol = self.program.solve()
-        self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved)
+        if record:
+            self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved)
         if not sol.solved:
             return None
         return sol.x[: (N + 1) * n].reshape(N + 1, n), sol.x[(N + 1) * n:].reshape(N, self.m)
