@@ -189,9 +189,8 @@ def test_spread_rows_and_measure():
 
 def test_trucks_spread_within_a_feasible_limit():
     """D = 4 m: with the spec's sets (𝓔_i at full scale) each row is tightened by about 1.33 m,
-    and the terminal sets shrink into the tightened rows; below about 4 m they no longer hold
-    the spec's start (the initial reference reaches 1.47 m at k = N), so the i-DPC problems
-    start infeasible. The run holds D and reports the measured spread."""
+    and the terminal sets shrink into the tightened rows; below 3.98 m they no longer hold the
+    spec's start (next test). The run holds D and reports the measured spread."""
     free = run_trucks(TrucksExperiment(n_samples=60))
     held = run_trucks(TrucksExperiment(n_samples=60, max_spread_m=4.0))
     for r in (free, held):
@@ -204,6 +203,25 @@ def test_trucks_spread_within_a_feasible_limit():
     assert d["max_spread_m"] == held.checks.max_spread_m and d["J"] == pytest.approx(held.cost)
     assert d["design"]["subsystems"]["truck2"]["joint"]["joint[0] row 0"]["tightening_m"] > 0.5
     assert free.to_json_dict()["design"]["subsystems"]["truck1"]["joint"] is None
+
+
+def test_trucks_start_outside_the_feasible_region_refused():
+    """D = 2 m designs (𝓔_i, X̂_i^F shrunk), but the spec's start is then infeasible at t = 0."""
+    with pytest.raises(ValueError, match=r"outside the feasible region of the i-DPC problems of truck"):
+        run_trucks(TrucksExperiment(n_samples=5, max_spread_m=2.0))
+
+
+def test_infeasible_start_names_the_subsystems(joint_masses):
+    _, design = joint_masses
+    ctrl = DpcController(design)
+    with pytest.raises(ValueError, match="start"):
+        ctrl.infeasible_start()
+    ctrl.start(XBAR0)
+    assert ctrl.infeasible_start() == []
+    bad = DpcController(design)
+    bad.start(np.array([0.3, 0.0, 0.0, 0.0, -0.3, 0.0]))  # p1 − p3 = 0.6: no room for the tube
+    assert bad.infeasible_start() == ["m1", "m3"]
+    assert all(a.qp.counters.solves == 0 for a in bad.agents)  # a check, not a step: not counted
 
 
 def test_cli_trucks_max_spread_0_1_refused_off_line(tmp_path, capsys):
