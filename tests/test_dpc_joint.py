@@ -34,11 +34,14 @@ def joint_masses():
     return part, DpcDesign.build(part, **_masses_sets(), tuning=MASSES_TUNING, joint=_rows())
 
 
-def _closed_loop(part, design, xbar0, samples=150):
-    """True states x and applied inputs u by sample, and the controller; σ_0 drawn in Σ_i."""
-    rng = np.random.default_rng(3)
-    x = xbar0 + np.concatenate([rng.dirichlet(np.ones(len(v))) @ v
-                                for v in (loc.sigma.vertices() for loc in design.locals)])
+def _closed_loop(part, design, xbar0, samples=150, sigma0=None):
+    """True states x and applied inputs u by sample, and the controller; x_0 = x̄_0 + σ_0 with σ_0
+    given or drawn in Π Σ_i (seeded)."""
+    if sigma0 is None:
+        rng = np.random.default_rng(3)
+        sigma0 = np.concatenate([rng.dirichlet(np.ones(len(v))) @ v
+                                 for v in (loc.sigma.vertices() for loc in design.locals)])
+    x = xbar0 + sigma0
     ctrl = DpcController(design)
     ctrl.start(xbar0)
     xs, us, nominal = [], [], []
@@ -130,6 +133,19 @@ def test_rows_hold_on_the_true_states_and_inputs_in_closed_loop(joint_masses):
     for sub in part.subsystems:  # the state sets still hold
         assert np.all(np.abs(x[:, list(sub.states)]) <= 3.0)
     assert np.linalg.norm(x[-1]) < 1e-3
+
+
+@pytest.mark.parametrize("corner", range(4))
+def test_rows_hold_from_the_corners_of_the_initial_error_sets(joint_masses, corner):
+    """σ_0 at vertices of Σ_i (the spec's initial-condition sets), each mass at a different one:
+    the worst starts for the tube."""
+    part, design = joint_masses
+    sigma0 = np.concatenate([(v := loc.sigma.vertices())[(corner + 3 * k) % len(v)]
+                             for k, loc in enumerate(design.locals)])
+    x, u, nominal, ctrl = _closed_loop(part, design, XBAR0, samples=80, sigma0=sigma0)
+    assert ctrl.report().events["infeasible"] == 0
+    assert np.abs(x[:, 0] - x[:, 4]).max() <= D and (x[:, 0] + x[:, 4]).max() <= D
+    assert (-u[:, 0]).max() <= U1 + 1e-7 and nominal.max() <= 1e-7
 
 
 def test_assumption_3_ii_refuses_a_row_the_origin_breaks():
