@@ -63,6 +63,9 @@ XBAR0 = np.array([0.0, 0.3, 0.0, 0.0, 0.0, -0.3])
 def test_rows_create_constraint_neighbours_without_a_dynamic_link(joint_masses):
     part, design = joint_masses
     assert not np.any(part.model.a[np.ix_([0, 1], [4, 5])])  # m1 and m3: no A_ij
+    free = DpcDesign.build(part, **_masses_sets(), tuning=MASSES_TUNING)
+    chain = {("m2", "m1"), ("m1", "m2"), ("m3", "m2"), ("m2", "m3")}
+    assert set(free.edges) == chain and set(design.edges) == chain | {("m3", "m1"), ("m1", "m3")}
     by = {loc.name: loc for loc in design.locals}
     assert by["m1"].sources == ("m2", "m3") and by["m3"].sources == ("m1", "m2")
     assert by["m1"].receivers == ("m2", "m3") and by["m3"].receivers == ("m1", "m2")

@@ -49,7 +49,10 @@ BATCH_SUBSYSTEMS = 64
 on batches of whole coupled groups of subsystems (connected components of A_ij ≠ 0), at most this
 many subsystems per batch unless one group is larger. Groups share no variable, so per batch the
 result is exact; the batches keep the dense matrices small, so the design's cost grows linearly
-with the number of subsystems. A system of at most this many subsystems is one batch."""
+with the number of subsystems. A system of at most this many subsystems is one batch. The LPs'
+groups also join subsystems that share a regional row (3.13): a chain of rows through every
+subsystem (the trucks' --max-spread) makes them one LP, whose size grows with the number of
+subsystems."""
 
 
 def place_poles(a: object, b: object, poles: Sequence[complex]) -> FloatArray:
@@ -221,8 +224,9 @@ class LocalJoint:
 
 @dataclass(frozen=True)
 class LocalDesign:
-    """What subsystem i's agent knows: its own model and sets, and the couplings A_ij of its
-    dynamic neighbours j ∈ N_i (through which it reads their transmitted references)."""
+    """What subsystem i's agent knows: its own model and sets, the couplings A_ij of its
+    dynamic neighbours j ∈ N_i (through which it reads their transmitted references), and its
+    regional constraints with the entries of its constraint neighbours j ∈ 𝓗_i."""
 
     name: str
     a: FloatArray
@@ -234,7 +238,8 @@ class LocalDesign:
     couplings: Mapping[str, FloatArray]
     """A_ij for j ∈ N_i."""
     receivers: tuple[str, ...]
-    """The subsystems that have i as a neighbour: they receive i's reference and estimate."""
+    """The subsystems that have i as a dynamic or constraint neighbour: they receive i's
+    reference (`estimate_receivers` also its estimate)."""
     k_aux: FloatArray
     l_obs: FloatArray
     q: FloatArray
@@ -322,6 +327,11 @@ class DpcDesign:
     def names(self) -> tuple[str, ...]:
         return tuple(loc.name for loc in self.locals)
 
+    @property
+    def edges(self) -> tuple[tuple[str, str], ...]:
+        """The edges (j, i) of the graph 𝓖 of section 3.2, j ∈ N_i ∪ 𝓗_i: j sends i its references."""
+        return tuple((j, loc.name) for loc in self.locals for j in loc.sources)
+
     def collective(self, which: str) -> FloatArray:
         """A + B K ("controller") or A + L C ("observer") of the model with B's diagonal blocks."""
         if which not in ("controller", "observer"):
@@ -387,7 +397,10 @@ class _Builder:
                         for i in range(self.m)]
         """N_i ∪ 𝓗_i: the edges (j, i) of the graph of section 3.2, by i."""
         row_pairs = [(agents[0], j) for agents, _ in self.row_agents for j in agents[1:]]
-        self.batches = _batches(connected_groups(self.m, [*a_pairs, *row_pairs]), BATCH_SUBSYSTEMS)
+        self.batches = _batches(connected_groups(self.m, a_pairs), BATCH_SUBSYSTEMS)
+        """Groups coupled by A_ij: the Schur checks and γ of (3.18) need no more."""
+        self.lp_batches = _batches(connected_groups(self.m, [*a_pairs, *row_pairs]), BATCH_SUBSYSTEMS)
+        """Groups coupled by A_ij or by a regional row: a row on i reads μ_j, f_j of its 𝓗_i."""
         self._check_structure()
         self.k, self.l = self._gains(gains)
         a, lam = partition.model.a, tuning.contraction
@@ -501,7 +514,7 @@ class _Builder:
         """The scalings of `_max_scalings` for the LP of every subsystem's `rows`, one LP per
         batch: batches share no scaling, so together they solve the LP over all subsystems."""
         out = np.empty(self.m)
-        for batch in self.batches:
+        for batch in self.lp_batches:
             at = {i: k for k, i in enumerate(batch)}
             mats, rhs = [], []
             for i in batch:
