@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from test_dpc import MASSES_TUNING, _masses_sets, _three_masses
 
 from hdmpc.benchmarks.trucks import TrucksExperiment, max_spread, run_trucks, spread_rows
@@ -149,6 +151,31 @@ def test_rows_hold_from_the_corners_of_the_initial_error_sets(joint_masses, corn
     assert ctrl.report().events["infeasible"] == 0
     assert np.abs(x[:, 0] - x[:, 4]).max() <= D and (x[:, 0] + x[:, 4]).max() <= D
     assert (-u[:, 0]).max() <= U1 + 1e-7 and nominal.max() <= 1e-7
+
+
+@settings(max_examples=8, deadline=None)
+@given(cols=st.lists(st.integers(0, 5), min_size=1, max_size=3, unique=True),
+       coeffs=st.lists(st.floats(-1.0, 1.0).filter(lambda c: abs(c) > 0.05), min_size=3, max_size=3),
+       limit=st.floats(0.05, 2.0))
+def test_a_random_row_is_held_on_the_true_states_or_refused_by_name(cols, coeffs, limit):
+    """One row over the masses' states: the design refuses it naming it, or every sample of the
+    closed loop from a feasible start meets it on the true states (Theorem 1: no fallback)."""
+    part = _three_masses()
+    gx = np.zeros((1, 6))
+    gx[0, cols] = coeffs[:len(cols)]
+    try:
+        design = DpcDesign.build(part, **_masses_sets(), tuning=MASSES_TUNING,
+                                 joint=(JointConstraint(gx=gx, limit=[limit]),))
+    except ValueError as exc:
+        assert "joint[0] row 0" in str(exc) and "dpc cannot hold" in str(exc)
+        return
+    xbar0 = 0.2 * XBAR0
+    probe = DpcController(design)
+    probe.start(xbar0)
+    assume(not probe.infeasible_start())
+    x, _, nominal, ctrl = _closed_loop(part, design, xbar0, samples=60)
+    assert ctrl.report().events["infeasible"] == 0
+    assert (x @ gx[0]).max() <= limit and nominal.max() <= 1e-7
 
 
 def test_assumption_3_ii_refuses_a_row_the_origin_breaks():

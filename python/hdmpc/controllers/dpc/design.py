@@ -534,10 +534,18 @@ class _Builder:
             _require_schur("Assumption 3 (i): A + B K", self._collective(self.f_ctrl, batch))
         sigma, s = self._sigma_sets()
         deviation, mu = self._deviation_sets(sigma)
-        z = [self._z_set(i, sigma, deviation) for i in range(self.m)]
-        e = [self._e_set(i, deviation[i], z[i]) for i in range(self.m)]
-        u_hat = [self._tightened_input(i, z[i]) for i in range(self.m)]
-        x_hat = [self._tightened_state(i, z[i], sigma[i]) for i in range(self.m)]
+        try:
+            z = [self._z_set(i, sigma, deviation) for i in range(self.m)]
+            e = [self._e_set(i, deviation[i], z[i]) for i in range(self.m)]
+            u_hat = [self._tightened_input(i, z[i]) for i in range(self.m)]
+            x_hat = [self._tightened_state(i, z[i], sigma[i]) for i in range(self.m)]
+        except ValueError as exc:
+            if not (mu < self.free_mu - MIN_SCALING).any():
+                raise
+            # the LP's bound of Z_i is not Z_i (thin couplings, THIN_IMAGE): the 𝓔_i the rows
+            # shrank can be too small for the Z_i computed from them
+            raise ValueError(f"{self._row_names()}: dpc cannot hold these joint rows: the sets 𝓔_i they "
+                             f"shrink fail: {exc}") from None
         joints = [self._local_joint(i, sigma, deviation, z[i]) for i in range(self.m)]
         terminal, f = self._terminal_sets(x_hat, u_hat, joints)
         p, gamma = self._terminal_weights()
@@ -690,21 +698,24 @@ class _Builder:
                           limit=self.rows.limit[rows] - tight, tightening=tight)
 
     def _deviation_sets(self, sigma: list[Polytope]) -> tuple[list[Polytope], FloatArray]:
-        what = "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i"
+        """𝓔_i = μ_i 𝓔_i⁰ from the 𝓔 LP; with regional rows also `free_mu`, the μ of the LP without
+        them (a failure of that LP is not the rows')."""
         rows = [self._deviation_rows(i, sigma) for i in range(self.m)]
-        joint = [self._joint_deviation_rows(i, sigma) for i in range(self.m)]
-        try:
-            mu = self._scalings([own + extra for own, extra in zip(rows, joint)],
-                                what + ", and the joint rows' tightening within tube_share of their limits")
-        except ValueError:
-            if not len(self.rows):
-                raise
-            self._scalings(rows, what)  # raises if the rows are not the cause
-            names = ", ".join(self.rows.name(r) for r in range(len(self.rows)))
-            raise ValueError(f"{names}: dpc cannot hold these joint rows: no scaling of the sets 𝓔_i "
-                             f"meets Assumption 4 with every row's tightening within tube_share = "
-                             f"{self.tuning.tube_share:g} of its limit") from None
+        self.free_mu = mu = self._scalings(
+            rows, "Assumption 4: 𝓔_i ⊇ Z_i with room, and the tube inside U_i, X_i")
+        if len(self.rows):
+            joint = [self._joint_deviation_rows(i, sigma) for i in range(self.m)]
+            try:
+                mu = self._scalings([own + extra for own, extra in zip(rows, joint)],
+                                    "Assumption 4 with the joint rows")
+            except ValueError:
+                raise ValueError(f"{self._row_names()}: dpc cannot hold these joint rows: no scaling of the "
+                                 f"sets 𝓔_i meets Assumption 4 with every row's tightening within "
+                                 f"tube_share = {self.tuning.tube_share:g} of its limit") from None
         return [shape.scale(mi) for shape, mi in zip(self.shapes, mu)], mu
+
+    def _row_names(self) -> str:
+        return ", ".join(self.rows.name(r) for r in range(len(self.rows)))
 
     def _z_set(self, i: int, sigma: list[Polytope], deviation: list[Polytope]) -> Polytope:
         """Z_i: ε-outer minimal RPI set of (3.7) for W_i = ⊕_j A_ij 𝓔_j ⊕ (−L_i C_i) Σ_i, or for an
