@@ -215,6 +215,12 @@ def test_admm_takes_the_exchange_form_for_joint_rows(coupled):
                           ExchangeAdmm)
 
 
+def test_admm_with_joint_rows_keeps_its_agents_in_one_process():
+    design, _ = binding_design(0, coupled=True)
+    assert CONTROLLERS["admm"].placeable_on(replace(design, joint=()))
+    assert not CONTROLLERS["admm"].placeable_on(design)
+
+
 def test_admm_refuses_joint_rows_with_states_by_name():
     design = random_design(0, 3)
     rows = JointConstraint(gx=np.ones((1, design.model.nx)), limit=[0.5])

@@ -160,8 +160,8 @@ class RayAgents:
     def build(self, cls: type[Controller], design: PlantDesign, tuning: MpcTuning,
               **options: Any) -> Controller:
         """`cls(design, tuning, **options)` with its agents on the actors (`hosts`); a controller
-        that has none to place is built in this process."""
-        if not self.hosts(cls):
+        that has none to place, or cannot place them for `design`, is built in this process."""
+        if not (self.hosts(cls) and cls.placeable_on(design)):
             return cls(design, tuning, **options)
         controller = ShardedController(self._ray, cls, design, tuning, options, self.workers, *self.timeouts)
         self._pids.update(controller.pids)

@@ -103,6 +103,11 @@ class Admm(EngineRounds):
             return super().__new__(ExchangeAdmm)
         return super().__new__(cls)
 
+    @classmethod
+    def placeable_on(cls, design: PlantDesign) -> bool:
+        """Not with joint rows: `ExchangeAdmm`'s coordinator reads the agents between rounds."""
+        return cls.placeable and not design.joint
+
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False) -> None:
         """`penalty`: ρ, per (unit of the coupling variables)²; `tolerance`: ε of the residual

@@ -51,6 +51,12 @@ class DistributedController(Controller):
 
     services: ClassVar[tuple[str, ...]] = ()
     """Channel participants besides the agents and the target layer."""
+
+    @classmethod
+    def placeable_on(cls, design: PlantDesign) -> bool:
+        """Whether its agents can be hosted by several processes for `design`."""
+        return cls.placeable
+
     joint_policy: ClassVar[JointPolicy] = "none"
     """Which joint rows the scheme holds (`views.JointPolicy`); it refuses the others."""
     has_engine: ClassVar[bool] = False
