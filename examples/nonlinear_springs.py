@@ -1,7 +1,12 @@
 """Three masses on a line, joined to a wall and to each other by hardening springs (force
 k1 d + k3 d³: at 0.5 m the cubic term equals the linear one), each pushed by its own force
-(|u| ≤ 2 N). Started far from rest, where the linearisation is poor; the nonlinear MPC (real-time
-iteration) beside the linear MPCs designed on the linearisation at rest.
+(|u| ≤ 2 N). Started far from rest, where the linearisation is poor; the nonlinear MPCs
+(real-time iteration: centralized, and distributed by ADMM with one agent per mass) beside the
+linear MPCs designed on the linearisation at rest.
+
+The agents' coupling graph is found by `PartitionedModel` from the sampled sensitivities of one
+sample of the model (here every mass with every other: the RK4 substeps carry a push along the
+chain within a sample).
 Run: python examples/nonlinear_springs.py
 """
 
@@ -9,7 +14,7 @@ import numpy as np
 
 from hdmpc import compare, format_table
 from hdmpc.controllers import MpcTuning, PlantDesign
-from hdmpc.models import NonlinearModel
+from hdmpc.models import NonlinearModel, PartitionedModel, Subsystem
 
 MASSES = 3
 K1, K3 = 1.0, 4.0          # N/m, N/m³
@@ -42,14 +47,20 @@ def jacobian(x, u):
 
 
 model = NonlinearModel(f, nx=2 * MASSES, nu=MASSES, ts_s=0.2, jacobian=jacobian, substeps=4)
+agents = tuple(Subsystem(f"mass{i + 1}", (i, MASSES + i), (i,), (i, MASSES + i)) for i in range(MASSES))
 design = PlantDesign(model=model, x_op=np.zeros(2 * MASSES), u_op=np.zeros(MASSES),
                      x_min=np.full(2 * MASSES, -3.0), x_max=np.full(2 * MASSES, 3.0),
                      u_min=np.full(MASSES, -U_MAX), u_max=np.full(MASSES, U_MAX),
-                     tracked=np.eye(2 * MASSES)[:MASSES])
+                     tracked=np.eye(2 * MASSES)[:MASSES], partition=PartitionedModel(model, agents))
+X0 = np.array([1.2, -0.4, 0.9, 0.0, 0.0, 0.0])
+"""The start (m, m/s): far from rest, the springs at up to 1.6 m of stretch."""
+SAMPLES, TUNING = 60, MpcTuning(horizon=15)
+ADMM_ITERATIONS = 200
+"""admm-nmpc's iterations per sample at most (its tolerance ends most samples sooner)."""
 
 if __name__ == "__main__":
-    x0 = np.array([1.2, -0.4, 0.9, 0.0, 0.0, 0.0])
-    rows = compare(design, model, x0, np.zeros(MASSES), 60, MpcTuning(horizon=15),
-                   names=["centralized-regulation", "centralized-tracking", "centralized-nmpc"])
-    print(f"{MASSES} masses on hardening springs, N = 15, 60 samples of 0.2 s from {x0[:MASSES]} m")
+    rows = compare(design, model, X0, np.zeros(MASSES), SAMPLES, TUNING,
+                   names=["centralized-regulation", "centralized-tracking", "admm", "centralized-nmpc",
+                          "admm-nmpc"], max_iterations=ADMM_ITERATIONS)
+    print(f"{MASSES} masses on hardening springs, N = 15, {SAMPLES} samples of 0.2 s from {X0[:MASSES]} m")
     print(format_table(rows))

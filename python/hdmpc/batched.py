@@ -191,6 +191,23 @@ class AdmmGroup(EngineGroup):
         assert isinstance(self._core, _core.AdmmGroup)
         return _bulk(self._core.solve(list(active), parallel))
 
+    def step_terms(self, k: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Agent k's step a for a local QP solved elsewhere (`controllers.admm_nmpc`): the
+        linear terms on its QP's inputs (N, width) and on x_1..x_N (N, n_x), its iterate (its
+        plan with the values it heard of its copies' owners in their columns, (N, width)) and
+        its states x_1..x_N (N, n_x), all flattened row by row."""
+        assert isinstance(self._core, _core.AdmmGroup)
+        return self._core.step_terms(k)
+
+    def take_solutions(self, active: Sequence[bool],
+                       solutions: Sequence[tuple[FloatArray, FloatArray]]) -> Bulk:
+        """Step a with the local QPs solved elsewhere: each working agent, in the group's order,
+        takes its (inputs and copies, states x_1..x_N), flattened; the copies for their owners."""
+        assert isinstance(self._core, _core.AdmmGroup)
+        return _bulk(self._core.take_solutions(list(active), [(np.ascontiguousarray(u, dtype=np.float64),
+                                                                np.ascontiguousarray(x, dtype=np.float64))
+                                                               for u, x in solutions]))
+
     def average(self, active: Sequence[bool], copies: Bulk) -> tuple[FloatArray, Bulk]:
         """Step b: (r², s², entries) per working agent, and their consensus values."""
         assert isinstance(self._core, _core.AdmmGroup)

@@ -111,3 +111,9 @@ class OffsetFreeEstimator:
 
     def predict(self, u: object) -> None:
         self._filter.predict(np.asarray(u, dtype=np.float64))
+
+    def predict_state(self, x_next: object) -> None:
+        """The time update with a prediction made elsewhere (a nonlinear model's, B_d d̂
+        included): the prior x̂⁺ = `x_next`, d̂⁺ = d̂; the next `correct` applies the
+        filter's gain to it as to its own prediction."""
+        self._filter.reset(np.concatenate([as_vector("x_next", x_next, self.nx), self.d_hat]))

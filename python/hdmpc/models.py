@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Optional
+from typing import Any, Optional, Union
 
 import numpy as np
 
@@ -328,10 +328,7 @@ class CouplingGraph:
 
     def __init__(self, partition: PartitionedModel) -> None:
         self.agents = tuple(s.name for s in partition.subsystems)
-        tol = partition.coupling_tol
-        m = partition.model
-        by_x = partition.agent_pairs(m.a, "states", "states", tol)
-        by_u = partition.agent_pairs(m.b, "states", "inputs", tol)
+        by_x, by_u = partition.coupled_pairs()
         # Found from the non-zero pattern, not by visiting all M² pairs; sorted so that the
         # links keep the partition's order (target, then source).
         self.links: dict[tuple[str, str], Link] = {}
@@ -383,19 +380,53 @@ class CouplingGraph:
         return [tuple(a for a in self.agents if colour[a] == c) for c in range(max(colour.values()) + 1)]
 
 
+COUPLING_SAMPLES = 32
+"""Points of the state and input box (besides its centre) at which `PartitionedModel` samples a
+nonlinear model's Jacobians for its coupling graph."""
+
+
+def _box_points(lo: FloatArray, hi: FloatArray, centre: FloatArray, count: int, seed: int) -> FloatArray:
+    """`centre`, then `count` points uniform in [lo, hi] (a fixed seed: the same graph every
+    run); an infinite side is replaced by centre ∓ max(1, |centre|) (model units)."""
+    reach = np.maximum(1.0, np.abs(centre))
+    lo_, hi_ = np.where(np.isfinite(lo), lo, centre - reach), np.where(np.isfinite(hi), hi, centre + reach)
+    rng = np.random.default_rng(seed)
+    return np.vstack([centre[None, :], lo_ + (hi_ - lo_) * rng.random((count, lo.size))])
+
+
 @dataclass(frozen=True)
 class PartitionedModel:
     """A discrete LTI model split into non-overlapping subsystems (spec chapter 3, eq. 3.2).
 
     Subsystem i sees x_i⁺ = A_ii x_i + B_ii u_i + Σ_j (A_ij x_j + B_ij u_j); j is a neighbour of i
-    when A_ij or B_ij is non-zero.
+    when A_ij or B_ij is non-zero (magnitude above `coupling_tol`).
+
+    `model` may also be a `NonlinearModel`; a `PlantDesign` built from that model then finds
+    the graph (`linearized`). The graph is of the model's one-sample map F (the RK4 map of a
+    continuous f, f itself for a discrete one: what the controllers predict with), not of f:
+    j's states enter i's dynamics when ∂F_i/∂x_j has an entry that is non-zero at one of
+    1 + `COUPLING_SAMPLES` points (the operating point and 32 uniform ones of the design's state
+    and input box, drawn with a fixed seed), likewise for its inputs. A structurally zero
+    entry is one that is exactly zero at every sample. For a continuous f each RK4 stage
+    reaches one neighbour further, so F usually couples agents that f's Jacobian does not
+    (a chain of masses with 4 substeps: every mass within 16 links). Sampling cannot prove a
+    zero: a coupling that only acts outside the samples is missed, so declare it.
+
+    `coupling`: the graph declared instead, as (target, source, "states" | "inputs") triples
+    (source's states or inputs enter target's dynamics). It must cover the pattern found
+    (the matrices' above `coupling_tol`, or the sampled Jacobians'; ValueError naming the first
+    missing link otherwise) and may add links (they carry zero blocks where the model has none).
     """
 
-    model: LinearModel
+    model: Union[LinearModel, NonlinearModel]
     subsystems: tuple[Subsystem, ...]
     coupling_tol: float = field(default=0.0)
+    coupling: Optional[Iterable[tuple[str, str, str]]] = None
 
     def __post_init__(self) -> None:
+        if not isinstance(self.model, (LinearModel, NonlinearModel)):
+            raise TypeError(f"model: expected a LinearModel or a NonlinearModel, got "
+                            f"{type(self.model).__name__}")
         if not self.subsystems:
             raise ValueError("subsystems: expected at least one subsystem")
         names = [s.name for s in self.subsystems]
@@ -409,6 +440,108 @@ class PartitionedModel:
         bad = [s.name for s in self.subsystems if any(not 0 <= i < self.model.ny for i in s.outputs)]
         if bad:
             raise ValueError(f"subsystems: outputs of {bad} outside 0..{self.model.ny - 1}")
+        if self.coupling is not None:
+            object.__setattr__(self, "coupling", self._declared(self.coupling))
+            if isinstance(self.model, LinearModel):
+                self._check_declared(self._matrix_pairs(), "the model's A_ij, B_ij")
+
+    @property
+    def linear(self) -> bool:
+        return isinstance(self.model, LinearModel)
+
+    def _linear_model(self) -> LinearModel:
+        if not isinstance(self.model, LinearModel):
+            raise ValueError("model: this partition is of a NonlinearModel; its blocks are those of the "
+                             "linearisation a PlantDesign makes (`design.partition`)")
+        return self.model
+
+    def _declared(self, coupling: Iterable[tuple[str, str, str]]) -> tuple[tuple[str, str, str], ...]:
+        """The declared links as (target, source, kind) triples, checked."""
+        names = [s.name for s in self.subsystems]
+        out = []
+        for k, item in enumerate(coupling):
+            if not (isinstance(item, (tuple, list)) and len(item) == 3):
+                raise ValueError(f"coupling[{k}]: expected (target, source, 'states' or 'inputs'), "
+                                 f"got {item!r}")
+            target, source, kind = item
+            for role, name in (("target", target), ("source", source)):
+                if name not in names:
+                    raise ValueError(f"coupling[{k}]: {role} {name!r} is not a subsystem ({names})")
+            if kind not in ("states", "inputs"):
+                raise ValueError(f"coupling[{k}]: expected kind 'states' or 'inputs', got {kind!r}")
+            if target == source:
+                raise ValueError(f"coupling[{k}]: an agent is not its own neighbour ({target!r})")
+            out.append((str(target), str(source), str(kind)))
+        return tuple(sorted(set(out)))
+
+    def _declared_pairs(self) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
+        assert self.coupling is not None
+        order = {s.name: k for k, s in enumerate(self.subsystems)}
+        by = {"states": set(), "inputs": set()}
+        for target, source, kind in self.coupling:
+            by[kind].add((order[target], order[source]))
+        return by["states"], by["inputs"]
+
+    def _matrix_pairs(self) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
+        m = self.model
+        assert isinstance(m, LinearModel)
+        return (self.agent_pairs(m.a, "states", "states", self.coupling_tol),
+                self.agent_pairs(m.b, "states", "inputs", self.coupling_tol))
+
+    def _check_declared(self, found: tuple[set[tuple[int, int]], set[tuple[int, int]]], where: str) -> None:
+        """ValueError naming the first link of `found` that the declared `coupling` lacks."""
+        declared = self._declared_pairs()
+        for kind, have, need in zip(("states", "inputs"), declared, found):
+            missing = sorted(need - have)
+            if missing:
+                t, src = missing[0]
+                raise ValueError(f"coupling: misses ({self.subsystems[t].name!r}, "
+                                 f"{self.subsystems[src].name!r}, {kind!r}): {where} couple them "
+                                 f"({len(missing)} such link(s) missing)")
+
+    def coupled_pairs(self) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
+        """(i, j), i ≠ j, agent indices: j's states enter i's dynamics (first set), j's inputs do
+        (second): the declared `coupling` where given, else the matrices' pattern."""
+        if not self.linear:
+            raise ValueError("model: a PartitionedModel of a NonlinearModel has its coupling graph once a "
+                             "PlantDesign takes it (`linearized`, over the design's box)")
+        return self._declared_pairs() if self.coupling is not None else self._matrix_pairs()
+
+    def sampled_pairs(self, x_box: tuple[object, object], u_box: tuple[object, object], x_op: object,
+                      u_op: object) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
+        """The coupling of a nonlinear model's one-sample map found from its sensitivities at
+        (x_op, u_op) and `COUPLING_SAMPLES` points of the box x_box = (x_min, x_max), u_box =
+        (u_min, u_max) (absolute units; the class docstring says how)."""
+        m = self.model
+        if not isinstance(m, NonlinearModel):
+            raise ValueError("model: sampling a coupling graph needs a NonlinearModel")
+        xs = _box_points(as_vector("x_box[0]", x_box[0], m.nx, allow_inf=True),
+                         as_vector("x_box[1]", x_box[1], m.nx, allow_inf=True),
+                         as_vector("x_op", x_op, m.nx), COUPLING_SAMPLES, 0)
+        us = _box_points(as_vector("u_box[0]", u_box[0], m.nu, allow_inf=True),
+                         as_vector("u_box[1]", u_box[1], m.nu, allow_inf=True),
+                         as_vector("u_op", u_op, m.nu), COUPLING_SAMPLES, 1)
+        _, ax, au = m.shoot(xs, us)
+        return (self.agent_pairs(np.abs(ax).max(axis=0), "states", "states"),
+                self.agent_pairs(np.abs(au).max(axis=0), "states", "inputs"))
+
+    def linearized(self, linear: LinearModel, x_box: tuple[object, object], u_box: tuple[object, object],
+                   x_op: object, u_op: object) -> PartitionedModel:
+        """The partition of `linear`, the linearisation of this partition's nonlinear model,
+        with the nonlinear graph: the declared `coupling` (checked to cover the sampled one) or
+        the sampled one (`sampled_pairs`), joined by the links `linear` itself has above
+        `coupling_tol` (so the linear schemes keep every block of their model)."""
+        found = self.sampled_pairs(x_box, u_box, x_op, u_op)
+        if self.coupling is not None:
+            self._check_declared(found, f"the model's sensitivities sampled at {COUPLING_SAMPLES + 1} points")
+            found = self._declared_pairs()
+        names = [s.name for s in self.subsystems]
+        base = PartitionedModel(linear, self.subsystems, self.coupling_tol)
+        lin_x, lin_u = base._matrix_pairs()
+        triples = [(names[t], names[src], kind) for kind, pairs in (("states", found[0] | lin_x),
+                                                                    ("inputs", found[1] | lin_u))
+                   for t, src in pairs]
+        return PartitionedModel(linear, self.subsystems, self.coupling_tol, coupling=triples)
 
     def _check_cover(self, kind: str, size: int) -> None:
         """Each of the model's states (inputs) in exactly one agent; the error names the agents."""
@@ -469,15 +602,15 @@ class PartitionedModel:
 
     def a_block(self, i: str | int, j: str | int) -> FloatArray:
         si, sj = self.subsystem(i), self.subsystem(j)
-        return self.model.a[np.ix_(si.states, sj.states)]
+        return self._linear_model().a[np.ix_(si.states, sj.states)]
 
     def b_block(self, i: str | int, j: str | int) -> FloatArray:
         si, sj = self.subsystem(i), self.subsystem(j)
-        return self.model.b[np.ix_(si.states, sj.inputs)]
+        return self._linear_model().b[np.ix_(si.states, sj.inputs)]
 
     def c_block(self, i: str | int) -> FloatArray:
         s = self.subsystem(i)
-        return self.model.c[np.ix_(s.outputs, s.states)]
+        return self._linear_model().c[np.ix_(s.outputs, s.states)]
 
     def neighbours(self, i: str | int) -> tuple[str, ...]:
         """Subsystems whose state or input enters subsystem i's dynamics (its in-neighbours)."""
@@ -487,7 +620,7 @@ class PartitionedModel:
         """(A_ii, B_ii, C_i): the subsystem alone, couplings dropped."""
         s = self.subsystem(i)
         c = self.c_block(i) if s.outputs else np.eye(len(s.states))
-        return LinearModel(self.a_block(i, i), self.b_block(i, i), c, self.model.ts_s)
+        return LinearModel(self.a_block(i, i), self.b_block(i, i), c, self._linear_model().ts_s)
 
 
 @dataclass(frozen=True)
@@ -576,6 +709,53 @@ class AdmissibleTarget:
         """Whether a steady state lies inside the limits (to `tol`)."""
         z = np.concatenate([x_s, u_s])
         return bool(np.all(z >= self.lower - tol) and np.all(z <= self.upper + tol))
+
+
+TARGET_NEWTON_STEPS = 5
+"""Most Newton steps of `NonlinearTarget` per call (it starts from the last target, so one
+step is usually enough once the set-point is held)."""
+TARGET_TOL = 1e-10
+"""A Newton step of `NonlinearTarget` smaller than this (state units) ends the steps."""
+
+
+class NonlinearTarget:
+    """The steady-state target of a nonlinear model under limits, in deviations ξ = x − x_op,
+    ν = u − u_op: ξ_s = F(ξ_s, ν_s) + c, H ξ_s = r, with F one sample of `model`, by Newton
+    steps from the last target, each the admissible target (`AdmissibleTarget`) of the model
+    linearised at the last iterate (at most `TARGET_NEWTON_STEPS`, until a step is below
+    `TARGET_TOL`). Bounds are deviations (x_bounds, u_bounds); c is an additive term per
+    sample (the disturbance's B_d d̂)."""
+
+    def __init__(self, model: NonlinearModel, x_op: FloatArray, u_op: FloatArray, tracked: FloatArray,
+                 x_bounds: tuple[FloatArray, FloatArray], u_bounds: tuple[FloatArray, FloatArray]) -> None:
+        self.model, self.x_op, self.u_op, self.tracked = model, x_op, u_op, tracked
+        self.x_bounds, self.u_bounds = x_bounds, u_bounds
+        self.reset()
+
+    def reset(self) -> None:
+        self.last = (np.zeros(self.model.nx), np.zeros(self.model.nu))
+
+    def sensitivities(self, xi: FloatArray, nu: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """F and its sensitivities from nodes ξ (K × n_x) with inputs ν (K × n_u), in deviations."""
+        nxt, a, b = self.model.shoot(self.x_op + xi, self.u_op + nu)
+        return nxt - self.x_op, a, b
+
+    def target(self, r: FloatArray, c: FloatArray) -> tuple[FloatArray, FloatArray, bool]:
+        """(ξ_s, ν_s) for the tracked deviation r and the additive term c, and whether the last
+        Newton step's target left the limits (the closest admissible one was taken)."""
+        xi_s, nu_s = self.last
+        (x_lo, x_hi), (u_lo, u_hi) = self.x_bounds, self.u_bounds
+        h = self.tracked
+        outside = False
+        for _ in range(TARGET_NEWTON_STEPS):
+            nxt, a, b = (v[0] for v in self.sensitivities(xi_s[None, :], nu_s[None, :]))
+            local = AdmissibleTarget(a, b, h, (x_lo - xi_s, x_hi - xi_s), (u_lo - nu_s, u_hi - nu_s))
+            dx, du, outside = local.target(r - h @ xi_s, nxt + c - xi_s)
+            xi_s, nu_s = xi_s + dx, nu_s + du
+            if max(np.abs(dx).max(), np.abs(du).max()) < TARGET_TOL:
+                break
+        self.last = (xi_s, nu_s)
+        return xi_s, nu_s, bool(outside)
 
 
 @dataclass(frozen=True)

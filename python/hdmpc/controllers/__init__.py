@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .admm import Admm
+from .admm_nmpc import AdmmNmpc
 from .bargaining import BargainingGame
 from .base import Controller, ControllerReport, MpcTuning, PlantDesign
 from .centralized_nmpc import CentralizedNmpc
@@ -28,16 +29,18 @@ CONTROLLERS: dict[str, type[Controller]] = {
         SerialDmpc,
         Admm,
         CentralizedNmpc,
+        AdmmNmpc,
         DualDecomposition,
     )
 }
-"""Controller classes by CLI name, in the order of Table 2.2 (then ADMM and the nonlinear MPC,
+"""Controller classes by CLI name, in the order of Table 2.2 (then ADMM and the nonlinear MPCs,
 which the spec does not have). DPC (chapter 3, `hdmpc trucks`) is
 not among them: it is designed from sets and an output-feedback partition, not a `PlantDesign`."""
 
 __all__ = [
     "CONTROLLERS",
     "Admm",
+    "AdmmNmpc",
     "BargainingGame",
     "CentralizedNmpc",
     "CentralizedRegulation",

@@ -110,9 +110,12 @@ class Admm(EngineRounds):
         super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.penalty = positive_float("penalty", penalty)
-        self.agents = [AdmmAgent(v, tuning, self.channel, self.penalty, self.terminal_weight)
-                       for v in self.views]
+        self.agents = [self.make_agent(v, tuning) for v in self.views]
         self.group = AdmmGroup(self.penalty, [a.engine_spec() for a in self.agents])
+
+    def make_agent(self, view: LocalView, tuning: MpcTuning) -> AdmmAgent:
+        """Agent `view.name` of this scheme (`admm_nmpc` builds its nonlinear agents here)."""
+        return AdmmAgent(view, tuning, self.channel, self.penalty, self.terminal_weight)
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         self.begin_sample(y, setpoint)

@@ -87,6 +87,9 @@ class PlantDesign:
     def __post_init__(self) -> None:
         if isinstance(self.model, NonlinearModel):
             self._linearise(self.model)
+        elif self.partition is not None and not self.partition.linear:
+            raise ValueError("partition: a PartitionedModel of a NonlinearModel needs that model as the "
+                             "design's `model` (the design linearises both)")
         nx, nu = self.model.nx, self.model.nu
         for name, n in (("x_op", nx), ("u_op", nu)):
             object.__setattr__(self, name, as_vector(name, getattr(self, name), n))
@@ -159,7 +162,18 @@ class PlantDesign:
         x_op, u_op = as_vector("x_op", self.x_op, model.nx), as_vector("u_op", self.u_op, model.nu)
         model.check_equilibrium(x_op, u_op)
         object.__setattr__(self, "nonlinear", model)
-        object.__setattr__(self, "model", model.linearize(x_op, u_op))
+        linear = model.linearize(x_op, u_op)
+        object.__setattr__(self, "model", linear)
+        part = self.partition
+        if part is not None and not part.linear:
+            if part.model is not model:
+                raise ValueError("partition: its NonlinearModel is not the design's `model` (expected "
+                                 "PartitionedModel(model, subsystems) of the same object)")
+            x_box = (as_vector("x_min", self.x_min, model.nx, allow_inf=True),
+                     as_vector("x_max", self.x_max, model.nx, allow_inf=True))
+            u_box = (as_vector("u_min", self.u_min, model.nu, allow_inf=True),
+                     as_vector("u_max", self.u_max, model.nu, allow_inf=True))
+            object.__setattr__(self, "partition", part.linearized(linear, x_box, u_box, x_op, u_op))
 
     @property
     def y_op(self) -> FloatArray:

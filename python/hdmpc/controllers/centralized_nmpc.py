@@ -12,7 +12,7 @@ f), in deviations ξ = x − x_op, ν = u − u_op. Per sample:
    disturbance model, `MpcTuning(disturbance=...)` as for the linear MPCs (`hdmpc.disturbance`;
    the four-tank's is B_d = I, C_d = 0), so agents that measure some states only are served
 2. (ξ_s, ν_s) ← ξ_s = F(ξ_s, ν_s) + B_d d̂, H ξ_s = s − T C_d d̂: Newton steps, each the
-   admissible target of the model linearised at the last target (`models.AdmissibleTarget`)
+   admissible target of the model linearised at the last target (`models.NonlinearTarget`)
 3. the shooting nodes (ξ̄_k, ν̄_k): last sample's plan shifted (the RTI's initialisation)
 4. one QP in (ν_0..ν_{N−1}, ξ_1..ξ_N): ξ_{k+1} = A_k ξ_k + B_k ν_k + c_k, with (A_k, B_k) the
    sensitivities of F at the nodes and c_k = F(ξ̄_k, ν̄_k) + B_d d̂ − A_k ξ̄_k − B_k ν̄_k (multiple
@@ -36,15 +36,9 @@ import numpy as np
 from .._validate import FloatArray, positive_int
 from ..disturbance import DisturbanceModel
 from ..estimators import KalmanFilter
-from ..models import AdmissibleTarget, NonlinearModel
+from ..models import NonlinearModel, NonlinearTarget
 from ..mpc import ConicProgram, SolveCounters, SparseMatrix
 from .base import Accounted, Controller, MpcTuning, PlantDesign
-
-TARGET_NEWTON_STEPS = 5
-"""Most Newton steps of the steady-state target per sample (it starts from the last target, so
-one step is usually enough once the set-point is held)."""
-TARGET_TOL = 1e-10
-"""A Newton step of the target smaller than this (state units) ends the steps."""
 
 
 class ShootingQp:
@@ -159,15 +153,20 @@ class ShootingQp:
                 np.asarray(vals), np.asarray(rhs))
 
     def solve(self, xi0: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray, xi_s: FloatArray,
-              nu_s: FloatArray) -> Optional[tuple[FloatArray, FloatArray]]:
+              nu_s: FloatArray, extra: Optional[FloatArray] = None
+              ) -> Optional[tuple[FloatArray, FloatArray]]:
         """(ν_0..ν_{N−1}, ξ_1..ξ_N) of the QP with sensitivities a (N, n_x, n_x), b (N, n_x, n_u)
-        and offsets c (N, n_x) for the initial state ξ_0 = xi0; None if it failed (counted)."""
+        and offsets c (N, n_x) for the initial state ξ_0 = xi0; None if it failed (counted).
+        `extra`: a linear term added to the cost on (ν_0..ν_{N−1}, ξ_1..ξ_N) (a distributed
+        scheme's multipliers and penalties, `admm_nmpc`)."""
         n, nx = self.horizon, self.nx
         rhs = c.copy()
         rhs[0] += a[0] @ xi0
-        linear = np.concatenate([np.concatenate([-w @ ref for w, ref in
-                                                 zip(self._hessian_blocks, [nu_s] * n + [xi_s] * n)]),
-                                 self._linear_slack])
+        references = np.concatenate([-w @ ref for w, ref in
+                                     zip(self._hessian_blocks, [nu_s] * n + [xi_s] * n)])
+        if extra is not None:
+            references = references + extra
+        linear = np.concatenate([references, self._linear_slack])
         self.program.update(q=linear,
                             a=SparseMatrix(self._a_rows, self._a_cols, self._values(a, b), self._shape),
                             b=np.concatenate([rhs.ravel(), self._bound_rhs]))
@@ -197,6 +196,8 @@ class CentralizedNmpc(Controller):
         self._u_bounds = u_bounds
         self.disturbance = tuning.disturbance_model(design)
         self._gain = self._estimator_gain(design, tuning, self.disturbance)
+        self.target = NonlinearTarget(self.model, design.x_op, design.u_op, design.tracked, x_bounds,
+                                      u_bounds)
         self.targets_outside_bounds = 0
         self.reset()
 
@@ -229,7 +230,8 @@ class CentralizedNmpc(Controller):
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
         xi_hat, d_hat = self._correct(y - self.design.y_op)
         r = setpoint - self.design.tracked @ self.design.x_op - self.disturbance.tracked_term(d_hat)
-        xi_s, nu_s = self._steady_target(r, d_hat)
+        xi_s, nu_s, outside = self.target.target(r, self.disturbance.state_term(d_hat))
+        self.targets_outside_bounds += outside
         plan_u, plan_x = self._initial_nodes(xi_hat, nu_s)
         for _ in range(self.sqp_iterations):
             solved = self._sqp_step(xi_hat, d_hat, plan_u, plan_x, xi_s, nu_s)
@@ -259,28 +261,7 @@ class CentralizedNmpc(Controller):
         return self.model.step(g.x_op + xi, g.u_op + nu) - g.x_op
 
     def _sensitivities(self, xi: FloatArray, nu: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """F and its sensitivities from nodes ξ (K × n_x) with inputs ν (K × n_u), in deviations."""
-        g = self.design
-        nxt, a, b = self.model.shoot(g.x_op + xi, g.u_op + nu)
-        return nxt - g.x_op, a, b
-
-    def _steady_target(self, r: FloatArray, d: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Newton on ξ_s = F(ξ_s, ν_s) + B_d d, H ξ_s = r: each step the admissible target of the
-        model linearised at the last one."""
-        xi_s, nu_s = self._last_target
-        (x_lo, x_hi), (u_lo, u_hi) = self.design.deviation_bounds()
-        h = self.design.tracked
-        outside = False
-        for _ in range(TARGET_NEWTON_STEPS):
-            nxt, a, b = (v[0] for v in self._sensitivities(xi_s[None, :], nu_s[None, :]))
-            local = AdmissibleTarget(a, b, h, (x_lo - xi_s, x_hi - xi_s), (u_lo - nu_s, u_hi - nu_s))
-            dx, du, outside = local.target(r - h @ xi_s, nxt + self.disturbance.state_term(d) - xi_s)
-            xi_s, nu_s = xi_s + dx, nu_s + du
-            if max(np.abs(dx).max(), np.abs(du).max()) < TARGET_TOL:
-                break
-        self.targets_outside_bounds += bool(outside)
-        self._last_target = (xi_s, nu_s)
-        return xi_s, nu_s
+        return self.target.sensitivities(xi, nu)
 
     def _initial_nodes(self, xi0: FloatArray, nu_s: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Last plan shifted (its last input held, its last state shot once more), or the steady
@@ -316,7 +297,6 @@ class CentralizedNmpc(Controller):
         return {"targets_outside_bounds": self.targets_outside_bounds}
 
     def reset(self) -> None:
-        m = self.design.model
         self._prior: Optional[FloatArray] = None
         self._plan: Optional[tuple[FloatArray, FloatArray]] = None
-        self._last_target = (np.zeros(m.nx), np.zeros(m.nu))
+        self.target.reset()

@@ -48,8 +48,16 @@ pub struct AdmmAgent {
 }
 
 impl AdmmAgent {
-    /// Step a: the local QP with y_iᵀZ_i − ρ z_iᵀZ_i and, per copy, y_ijᵀṽ_ij − ρ z_jᵀṽ_ij.
+    /// Step a: the local QP with the linear terms of `terms`.
     fn solve(&mut self) -> Result<()> {
+        let (lin, lin_x) = self.terms();
+        self.core.solve(lin, &lin_x)
+    }
+
+    /// Step a's linear terms: the copying core's (`CopyingCore::base_terms`) plus
+    /// y_iᵀZ_i − ρ z_iᵀZ_i and, per copy, y_ijᵀṽ_ij − ρ z_jᵀṽ_ij; (on the QP's inputs (N, width),
+    /// on x_1..x_N (N, n_x)).
+    fn terms(&self) -> (Vec<f64>, Vec<f64>) {
         let (rho, c) = (self.rho, &self.core);
         let (n, nx, nu, w) = (c.horizon, c.nx, c.nu, c.width);
         let (mut lin, mut lin_x) = c.base_terms();
@@ -84,7 +92,7 @@ impl AdmmAgent {
                 }
             }
         }
-        self.core.solve(lin, &lin_x)
+        (lin, lin_x)
     }
 
     /// Step b: z ← the mean of the own value and the copies received; returns (r², s²,
@@ -322,6 +330,58 @@ impl Group<AdmmAgent> {
     /// Step a for the agents in `mask`; the copies for their owners.
     pub fn solve(&mut self, mask: &[bool], parallel: bool) -> Result<Bulk> {
         self.each(mask, parallel, AdmmAgent::solve)?;
+        self.copies(mask)
+    }
+
+    /// Agent k's step a as a caller solving its local QP elsewhere needs it (the nonlinear
+    /// agents of `hdmpc.controllers.admm_nmpc`): the linear terms (`AdmmAgent::terms`, on the
+    /// inputs (N, width) and on x_1..x_N (N, n_x)), and the iterate: its plan with the values
+    /// it heard of its copies' owners in their columns (N, width), and its states x_1..x_N.
+    pub fn step_terms(&self, k: usize) -> Result<[Vec<f64>; 4]> {
+        let a = self.member(k)?;
+        let (lin, lin_x) = a.terms();
+        let c = &a.core;
+        let (n, nu, w) = (c.horizon, c.nu, c.width);
+        let mut point = vec![0.0; n * w];
+        for kk in 0..n {
+            point[kk * w..kk * w + nu].copy_from_slice(&c.plan[kk * nu..(kk + 1) * nu]);
+        }
+        for (b, blk) in c.spec.blocks.iter().enumerate() {
+            let (value, bw) = (c.peer_value(b), blk.columns.len());
+            for kk in 0..n {
+                point[kk * w + blk.columns.start..kk * w + blk.columns.end]
+                    .copy_from_slice(&value[kk * bw..(kk + 1) * bw]);
+            }
+        }
+        Ok([lin, lin_x, point, c.states.clone()])
+    }
+
+    /// Step a with the local QPs solved elsewhere: each agent in `mask`, in the group's order,
+    /// takes its solution (inputs and copies (N, width), states x_1..x_N (N, n_x)) from
+    /// `solutions`; the copies for their owners.
+    pub fn take_solutions(
+        &mut self,
+        mask: &[bool],
+        solutions: &[(Vec<f64>, Vec<f64>)],
+    ) -> Result<Bulk> {
+        self.check(mask)?;
+        let taking = mask.iter().filter(|&&on| on).count();
+        if solutions.len() != taking {
+            return Err(HdmpcError::dimension(
+                "solutions",
+                format!("{taking} (one per agent in the mask)"),
+                format!("{}", solutions.len()),
+            ));
+        }
+        let agents = self.agents.iter_mut().zip(mask).filter(|(_, &on)| on);
+        for ((a, _), (full, states)) in agents.zip(solutions) {
+            a.core.take_solution(full, states)?;
+        }
+        self.copies(mask)
+    }
+
+    /// The copies the agents in `mask` send their owners.
+    fn copies(&self, mask: &[bool]) -> Result<Bulk> {
         self.gather(mask, |a, out| {
             let mut owners: Vec<usize> = Vec::new();
             for b in &a.core.spec.blocks {

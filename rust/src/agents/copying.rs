@@ -290,6 +290,32 @@ impl CopyingCore {
     }
 }
 
+impl CopyingCore {
+    /// A solution found outside the core (inputs and copies (N, width), states x_1..x_N
+    /// (N, n_x)) as if `solve` had found it.
+    pub fn take_solution(&mut self, full: &[f64], states: &[f64]) -> Result<()> {
+        let (n, nx, nu, w) = (self.horizon, self.nx, self.nu, self.width);
+        for (arg, v, len) in [("full", full, n * w), ("states", states, n * nx)] {
+            if v.len() != len {
+                return Err(HdmpcError::dimension(
+                    arg,
+                    format!("({len},)"),
+                    format!("({},)", v.len()),
+                ));
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(HdmpcError::invalid(arg, "finite entries"));
+            }
+        }
+        for k in 0..n {
+            self.plan[k * nu..(k + 1) * nu].copy_from_slice(&full[k * w..k * w + nu]);
+        }
+        self.full = full.to_vec();
+        self.states = states.to_vec();
+        Ok(())
+    }
+}
+
 /// A scheme whose agents decide copies (serial, ADMM): its agent is a `CopyingCore` and the
 /// iteration state it carries from sample to sample.
 pub trait CopyingScheme: Send {

@@ -61,6 +61,13 @@ impl<A: Member> Group<A> {
         self.agents.is_empty()
     }
 
+    pub(crate) fn member(&self, k: usize) -> Result<&A> {
+        let n = self.agents.len();
+        self.agents
+            .get(k)
+            .ok_or_else(|| HdmpcError::invalid("k", format!("an agent of the group, < {n}")))
+    }
+
     fn agent(&mut self, k: usize) -> Result<&mut A> {
         let n = self.agents.len();
         self.agents

@@ -283,6 +283,41 @@ group_class!(AdmmGroup, {
         bulk_out(py, &out)
     }
 
+    /// Agent k's step a for a local QP solved in Python (`hdmpc.controllers.admm_nmpc`): the
+    /// linear terms on the inputs (N·width) and on x_1..x_N (N·n_x), its plan with the values
+    /// it heard of its copies' owners in their columns (N·width), its states x_1..x_N (N·n_x).
+    #[allow(clippy::type_complexity)]
+    fn step_terms<'py>(
+        &self,
+        py: Python<'py>,
+        k: usize,
+    ) -> PyResult<(Vec1<'py>, Vec1<'py>, Vec1<'py>, Vec1<'py>)> {
+        let [lin, lin_x, point, states] = self.inner.step_terms(k).py()?;
+        Ok((
+            PyArray1::from_vec(py, lin),
+            PyArray1::from_vec(py, lin_x),
+            PyArray1::from_vec(py, point),
+            PyArray1::from_vec(py, states),
+        ))
+    }
+
+    /// Step a with the local QPs solved in Python: (inputs and copies (N·width), states
+    /// x_1..x_N (N·n_x)) for each agent in `active`, in the group's order; the copies each
+    /// sends its owners.
+    fn take_solutions<'py>(
+        &mut self,
+        py: Python<'py>,
+        active: Vec<bool>,
+        solutions: Vec<(PyReadonlyArray1<'_, f64>, PyReadonlyArray1<'_, f64>)>,
+    ) -> PyResult<BulkArrays<'py>> {
+        let owned: Vec<(Vec<f64>, Vec<f64>)> = solutions
+            .iter()
+            .map(|(f, x)| (values(f), values(x)))
+            .collect();
+        let out = self.inner.take_solutions(&active, &owned).py()?;
+        bulk_out(py, &out)
+    }
+
     /// Step b: (r², s², entries) per working agent, and the consensus values they send.
     #[allow(clippy::type_complexity)]
     fn average<'py>(

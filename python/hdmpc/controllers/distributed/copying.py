@@ -75,6 +75,10 @@ class CopyingQp:
         (x_lo, x_hi), (u_lo, u_hi) = view.local.deviation_bounds()
         lower = np.concatenate([u_lo] + [b.lower for b in self.blocks])
         upper = np.concatenate([u_hi] + [b.upper for b in self.blocks])
+        self.weights = (q, r, agent.cost.p)
+        """(Q, R, P) of the QP: the augmented inputs' R and the states' Q with the penalties in."""
+        self.bounds = ((x_lo, x_hi), (lower, upper))
+        """The QP's state limits and its augmented inputs' (deviations; copies of states free)."""
         self.qp = MpcProblem(LinearModel(m.a, b_aug, m.c, m.ts_s), tuning.horizon, q, r, (x_lo, x_hi),
                              (lower, upper), p=agent.cost.p, form=tuning.form_for(at), solver=tuning.solver,
                              soft_penalty=tuning.soft_penalty)
