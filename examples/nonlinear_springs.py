@@ -54,13 +54,14 @@ design = PlantDesign(model=model, x_op=np.zeros(2 * MASSES), u_op=np.zeros(MASSE
                      tracked=np.eye(2 * MASSES)[:MASSES], partition=PartitionedModel(model, agents))
 X0 = np.array([1.2, -0.4, 0.9, 0.0, 0.0, 0.0])
 """The start (m, m/s): far from rest, the springs at up to 1.6 m of stretch."""
-SAMPLES, TUNING = 60, MpcTuning(horizon=15)
-ADMM_ITERATIONS = 200
-"""admm-nmpc's iterations per sample at most (its tolerance ends most samples sooner)."""
+SAMPLES, TUNING = 40, MpcTuning(horizon=10)
+ADMM_ITERATIONS = 100
+"""The ADMM schemes' iterations per sample at most (their tolerance ends most samples sooner)."""
 
 if __name__ == "__main__":
     rows = compare(design, model, X0, np.zeros(MASSES), SAMPLES, TUNING,
                    names=["centralized-regulation", "centralized-tracking", "admm", "centralized-nmpc",
                           "admm-nmpc"], max_iterations=ADMM_ITERATIONS)
-    print(f"{MASSES} masses on hardening springs, N = 15, {SAMPLES} samples of 0.2 s from {X0[:MASSES]} m")
+    print(f"{MASSES} masses on hardening springs, N = {TUNING.horizon}, {SAMPLES} samples of 0.2 s "
+          f"from {X0[:MASSES]} m")
     print(format_table(rows))

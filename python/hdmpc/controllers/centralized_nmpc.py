@@ -72,6 +72,7 @@ class ShootingQp:
                                     np.concatenate([np.zeros(eq), rhs_b]),
                                     [("zero", eq), ("nonneg", len(rhs_b))])
         self.counters = SolveCounters()
+        self._last_dynamics: Optional[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = None
         self.n_variables, self.n_constraints = n_var, self._shape[0]
         self.solver_name = "clarabel"
 
@@ -167,9 +168,18 @@ class ShootingQp:
         if extra is not None:
             references = references + extra
         linear = np.concatenate([references, self._linear_slack])
-        self.program.update(q=linear,
-                            a=SparseMatrix(self._a_rows, self._a_cols, self._values(a, b), self._shape),
-                            b=np.concatenate([rhs.ravel(), self._bound_rhs]))
+        # The same dynamics as the last solve (a distributed agent's iterations within a sample)
+        # keep the program's rows: only the linear term changes.
+        last = self._last_dynamics
+        same = last is not None and a is last[0] and b is last[1] and c is last[2] and \
+            np.array_equal(xi0, last[3])
+        if same:
+            self.program.update(q=linear)
+        else:
+            self.program.update(q=linear,
+                                a=SparseMatrix(self._a_rows, self._a_cols, self._values(a, b), self._shape),
+                                b=np.concatenate([rhs.ravel(), self._bound_rhs]))
+            self._last_dynamics = (a, b, c, xi0.copy())
         sol = self.program.solve()
         leans_on_slack = sol.solved and self.n_s > 0 and sol.x[self.n_u + self.n_x:].max() > 1e-6
         self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved, leans_on_slack)
