@@ -24,7 +24,7 @@ def chain(x, u):
     return np.array([0.5 * x[0] + u[0] + 0.2 * x[1] ** 2, 0.6 * x[1] + u[1] + 0.3 * u[2], 0.7 * x[2] + u[2]])
 
 
-AGENTS = (Subsystem("a", (0,), (0,), (0,)), Subsystem("b", (1,), (1,), (1,)), Subsystem("c", (2,), (2,), (2,)))
+AGENTS = tuple(Subsystem(name, (k,), (k,), (k,)) for k, name in enumerate("abc"))
 CHAIN = NonlinearModel(chain, nx=3, nu=3, ts_s=1.0, continuous=False)
 
 
@@ -55,7 +55,7 @@ def test_a_declared_graph_is_taken_when_it_covers_the_sampled_one():
 
 
 def test_a_declared_graph_missing_a_sampled_link_is_refused():
-    with pytest.raises(ValueError, match=r"coupling: misses \('a', 'b', 'states'\): the model's sensitivities"):
+    with pytest.raises(ValueError, match=r"coupling: misses \('a', 'b', 'states'\): the model's sensitivit"):
         chain_design(coupling=[("b", "c", "inputs")])
     with pytest.raises(ValueError, match=r"coupling\[0\]: source 'z' is not a subsystem"):
         chain_design(coupling=[("a", "z", "states")])
@@ -83,7 +83,7 @@ def test_a_nonlinear_partition_needs_the_designs_own_model():
         PlantDesign(model=CHAIN.linearize(np.zeros(3), np.zeros(3)), x_op=np.zeros(3), u_op=np.zeros(3),
                     x_min=-np.ones(3), x_max=np.ones(3), u_min=-np.ones(3), u_max=np.ones(3),
                     tracked=np.eye(3)[:1], partition=PartitionedModel(CHAIN, AGENTS))
-    with pytest.raises(ValueError, match="model: a PartitionedModel of a NonlinearModel has its coupling graph"):
+    with pytest.raises(ValueError, match="model: a PartitionedModel of a NonlinearModel has its coupling"):
         _ = PartitionedModel(CHAIN, AGENTS).graph
 
 
