@@ -193,3 +193,14 @@ def test_fourtank_admm_nmpc_row_follows_centralized_nmpc():
     assert distributed.report.fallbacks == 0 and distributed.spills() == 0
     assert abs(distributed.J - central.J) <= 1e-3 * central.J
     assert distributed.report.floats > 0  # its messages went through the channel
+
+
+def test_admm_nmpc_refuses_a_partition_of_the_linearisation_that_misses_a_coupling():
+    # the linearisation at the operating point has no a ← b link (∂f_a/∂x_b = 0.4 x_b = 0 there)
+    linear_part = PartitionedModel(CHAIN.linearize(np.zeros(3), np.zeros(3)), AGENTS)
+    design = PlantDesign(model=CHAIN, x_op=np.zeros(3), u_op=np.zeros(3), x_min=np.full(3, -2.0),
+                         x_max=np.full(3, 2.0), u_min=-np.ones(3), u_max=np.ones(3), tracked=np.eye(3)[:1],
+                         partition=linear_part)
+    with pytest.raises(ValueError, match=r"design.partition: its graph lacks \('a', 'b', 'states'\)"):
+        CONTROLLERS["admm-nmpc"](design, MpcTuning(horizon=4))
+    CONTROLLERS["admm"](design, MpcTuning(horizon=4))  # the linear scheme runs on the linearisation

@@ -488,16 +488,23 @@ class PartitionedModel:
         return (self.agent_pairs(m.a, "states", "states", self.coupling_tol),
                 self.agent_pairs(m.b, "states", "inputs", self.coupling_tol))
 
+    def missing_links(self, found: tuple[set[tuple[int, int]], set[tuple[int, int]]],
+                      have: Optional[tuple[set[tuple[int, int]], set[tuple[int, int]]]] = None
+                      ) -> list[tuple[str, str, str]]:
+        """The links of `found` ((i, j) pairs by states, by inputs) that `have` (default: this
+        partition's graph, `coupled_pairs`) lacks, as (target, source, kind) triples."""
+        have = self.coupled_pairs() if have is None else have
+        names = [s.name for s in self.subsystems]
+        return [(names[t], names[src], kind) for kind, h, need in zip(("states", "inputs"), have, found)
+                for t, src in sorted(need - h)]
+
     def _check_declared(self, found: tuple[set[tuple[int, int]], set[tuple[int, int]]], where: str) -> None:
         """ValueError naming the first link of `found` that the declared `coupling` lacks."""
-        declared = self._declared_pairs()
-        for kind, have, need in zip(("states", "inputs"), declared, found):
-            missing = sorted(need - have)
-            if missing:
-                t, src = missing[0]
-                raise ValueError(f"coupling: misses ({self.subsystems[t].name!r}, "
-                                 f"{self.subsystems[src].name!r}, {kind!r}): {where} couple them "
-                                 f"({len(missing)} such link(s) missing)")
+        missing = self.missing_links(found, self._declared_pairs())
+        if missing:
+            t, src, kind = missing[0]
+            raise ValueError(f"coupling: misses ({t!r}, {src!r}, {kind!r}): {where} couple them "
+                             f"({len(missing)} such link(s) missing)")
 
     def coupled_pairs(self) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
         """(i, j), i ≠ j, agent indices: j's states enter i's dynamics (first set), j's inputs do
@@ -521,9 +528,12 @@ class PartitionedModel:
         us = _box_points(as_vector("u_box[0]", u_box[0], m.nu, allow_inf=True),
                          as_vector("u_box[1]", u_box[1], m.nu, allow_inf=True),
                          as_vector("u_op", u_op, m.nu), COUPLING_SAMPLES, 1)
-        _, ax, au = m.shoot(xs, us)
-        return (self.agent_pairs(np.abs(ax).max(axis=0), "states", "states"),
-                self.agent_pairs(np.abs(au).max(axis=0), "states", "inputs"))
+        by_x, by_u = np.zeros((m.nx, m.nx)), np.zeros((m.nx, m.nu))
+        # Point by point: K dense n_x × n_x blocks at once would not fit a large plant.
+        for x, u in zip(xs, us):
+            _, ax, au = m.step_sensitivities(x, u)
+            by_x, by_u = np.maximum(by_x, np.abs(ax)), np.maximum(by_u, np.abs(au))
+        return self.agent_pairs(by_x, "states", "states"), self.agent_pairs(by_u, "states", "inputs")
 
     def linearized(self, linear: LinearModel, x_box: tuple[object, object], u_box: tuple[object, object],
                    x_op: object, u_op: object) -> PartitionedModel:

@@ -119,7 +119,8 @@ def measure_properties(run: RunResult, design: PlantDesign) -> Properties:
     h, s = np.array(GAP_STATE_M), np.array(GAP_SETPOINT_M)
     u = controller.step(h, s)
     reference = CentralizedRegulation(design, tuning).step(h, s)
-    states = [p.model.nx for p in _programs(controller) if isinstance(p, MpcProblem)]
+    states = [p.model.nx if isinstance(p, MpcProblem) else p.nx for p in _programs(controller)
+              if isinstance(p, (MpcProblem, ShootingQp))]
     return Properties(
         name=run.name,
         model_states=max(states) if states else design.model.nx,

@@ -47,7 +47,8 @@ BASELINE = "centralized-regulation"
 SCALE_CONTROLLERS: dict[str, type[Controller]] = {
     BASELINE: CentralizedOverAgents,
     **{name: CONTROLLERS[name] for name in ("decentralized", "sd-dmpc", "sd-dmpc-kf", "serial", "admm",
-                                            "cooperative-game", "bargaining-game")},
+                                            "cooperative-game", "bargaining-game", "centralized-nmpc",
+                                            "admm-nmpc")},
 }
 """The schemes `hdmpc scale` runs, the baseline first, by the names `hdmpc fourtank` gives them."""
 
@@ -62,6 +63,10 @@ def scheme_name(name: str) -> str:
 LIMITS: dict[str, tuple[int, str]] = {
     "bargaining-game": (4, "each agent predicts the whole plant, so a sample costs ~M³ "
                            "(measured 78 ms per sample at M = 4, 2.8 s at M = 10)"),
+    "centralized-nmpc": (100, "its shooting QP holds dense sensitivity blocks (N·(2M)² entries) and "
+                              "its Newton target is dense (O(M³) per step)"),
+    "admm-nmpc": (100, "each agent shoots the whole ring for its rows (O(M) per agent, O(M²) per "
+                       "sample) and the target layer's Newton target is dense (O(M³) per step)"),
 }
 """The largest M a scheme runs at, and why (beyond it the run is skipped, not started)."""
 
@@ -112,7 +117,8 @@ class RingExperiment:
 
 def ring_design(ring: TankRing, ts_s: float, supply_limit_m3h: Optional[float] = None) -> PlantDesign:
     """The ring's linear model at its operating point, limits, tracked lower tanks, one agent
-    per unit; with `supply_limit_m3h` Q the joint row Σ_i q_i ≤ Q (m³/h)."""
+    per unit, the native nonlinear model for the nonlinear MPCs; with `supply_limit_m3h` Q the
+    joint row Σ_i q_i ≤ Q (m³/h)."""
     assert ring.params is not None
     p = ring.params
     model = ring.linear_model(ts_s)
@@ -121,7 +127,7 @@ def ring_design(ring: TankRing, ts_s: float, supply_limit_m3h: Optional[float] =
     return PlantDesign(model=model, x_op=np.array(p.h0_m), u_op=np.array(p.q0_m3h),
                        x_min=np.array(p.h_min_m), x_max=np.array(p.h_max_m), u_min=np.array(p.q_min_m3h),
                        u_max=np.array(p.q_max_m3h), tracked=np.eye(ring.units, 2 * ring.units),
-                       partition=ring.partition(model), joint=joint)
+                       partition=ring.partition(model), joint=joint, nonlinear=ring.nonlinear_model(ts_s))
 
 
 @dataclass(frozen=True)

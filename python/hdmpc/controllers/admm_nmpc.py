@@ -41,7 +41,7 @@ import numpy as np
 
 from .._validate import FloatArray
 from ..comm import Channel
-from ..models import NonlinearModel, NonlinearTarget
+from ..models import NonlinearModel, NonlinearTarget, PartitionedModel
 from .admm import Admm, AdmmAgent
 from .base import Accounted, MpcTuning, PlantDesign
 from .centralized_nmpc import ShootingQp
@@ -173,9 +173,27 @@ class AdmmNmpc(Admm):
         self._model: NonlinearModel = design.nonlinear
         self.relinearise = bool(relinearise)
         super().__init__(design, tuning, max_iterations, tolerance, penalty, threads)
+        self._check_graph(design)
         x_bounds, u_bounds = design.deviation_bounds()
         self.targets.calculation = NonlinearTarget(  # type: ignore[assignment]
             self._model, design.x_op, design.u_op, design.tracked, x_bounds, u_bounds)
+
+    def _check_graph(self, design: PlantDesign) -> None:
+        """An agent evaluates its rows of F with the states and inputs of agents outside its
+        in-neighbours at the operating point: ValueError naming `design.partition` unless its
+        graph covers the coupling sampled from F (a partition of the linearisation may miss one
+        that vanishes at the operating point)."""
+        part = design.partition
+        assert part is not None
+        probe = PartitionedModel(self._model, part.subsystems)
+        x_box, u_box = (design.x_min, design.x_max), (design.u_min, design.u_max)
+        missing = part.missing_links(probe.sampled_pairs(x_box, u_box, design.x_op, design.u_op))
+        if missing:
+            t, src, kind = missing[0]
+            raise ValueError(f"design.partition: its graph lacks ({t!r}, {src!r}, {kind!r}), a coupling "
+                             f"of the nonlinear model ({len(missing)} missing); partition the nonlinear "
+                             f"model itself, PlantDesign(model=f_model, "
+                             f"partition=PartitionedModel(f_model, subsystems))")
 
     def make_agent(self, view: LocalView, tuning: MpcTuning) -> NmpcAgent:
         return NmpcAgent(view, tuning, self.channel, self.penalty, self.terminal_weight, self.design,
