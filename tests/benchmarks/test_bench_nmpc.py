@@ -1,6 +1,7 @@
-"""pytest-benchmark: the nonlinear MPC (real-time iteration) on the four-tank against the linear
-regulation MPC, both whole runs of the benchmark (2400 samples), and one sample of each on the
-user-model path (Python f and Jacobian). Run with `pytest tests/benchmarks --benchmark-only`."""
+"""pytest-benchmark: the nonlinear MPCs (real-time iteration, centralized and distributed by
+ADMM) on the four-tank against the linear regulation MPC, whole runs of the benchmark (2400
+samples), and one sample of each centralized one on the user-model path (Python f and
+Jacobian). Run with `pytest tests/benchmarks --benchmark-only`."""
 
 import numpy as np
 import pytest
@@ -10,10 +11,11 @@ from hdmpc.controllers import CONTROLLERS, MpcTuning, PlantDesign
 from hdmpc.models import NonlinearModel
 
 
-@pytest.mark.parametrize("name", ["centralized-regulation", "centralized-nmpc"])
+@pytest.mark.parametrize("name", ["centralized-regulation", "centralized-nmpc", "admm-nmpc"])
 def test_bench_fourtank_run(benchmark, name):
     run = benchmark.pedantic(run_controller, args=(name,), rounds=3, iterations=1)
     benchmark.extra_info["J"] = run.J
+    benchmark.extra_info["iterations_per_sample"] = run.report.events.get("iterations_total", 0) / len(run.t)
     benchmark.extra_info["us_per_sample"] = 1e6 * run.wall_s / len(run.t)
     benchmark.extra_info["solver_us_per_sample"] = 1e6 * run.report.solver_time_s / len(run.t)
     assert np.isfinite(run.J)
