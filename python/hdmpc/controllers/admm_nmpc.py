@@ -11,7 +11,8 @@ the graph of F's sampled sensitivities, so F_i depends on nothing else). Per sam
    x̂_i⁺ = F_i(x̂_i, u_i, x̂_j, u_j) + B_d d̂_i from what it and its in-neighbours applied
    (changed: the linear filter's gain, the nonlinear model's prediction, as the centralized
    NMPC does); the target layer's targets are the nonlinear steady state
-   ξ_s = F(ξ_s, ν_s) + B_d d̂ of `models.NonlinearTarget` (changed)
+   ξ_s = F(ξ_s, ν_s) + B_d d̂ of `models.NonlinearTarget` (changed; a target that left the
+   limits counts as an unreachable set-point, `unreachable_setpoints`)
 2. z, the scaled duals and the peers' consensus values ← the previous sample's, shifted
 3. each agent linearises F_i along its shifted plan and its in-neighbours' shifted consensus
    values (the shooting nodes: x̂_i, then its predicted states; multiple shooting, the gaps
