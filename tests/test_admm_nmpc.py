@@ -204,3 +204,18 @@ def test_admm_nmpc_refuses_a_partition_of_the_linearisation_that_misses_a_coupli
     with pytest.raises(ValueError, match=r"design.partition: its graph lacks \('a', 'b', 'states'\)"):
         CONTROLLERS["admm-nmpc"](design, MpcTuning(horizon=4))
     CONTROLLERS["admm"](design, MpcTuning(horizon=4))  # the linear scheme runs on the linearisation
+
+
+def test_on_the_ring_admm_nmpc_matches_centralized_nmpc_and_voids_lossy_rounds():
+    from hdmpc.benchmarks.scale import RingExperiment, run_ring
+    from hdmpc.comm import Faults
+
+    central = run_ring("centralized-nmpc", RingExperiment(units=3, samples=24))
+    distributed = run_ring("admm-nmpc", RingExperiment(units=3, samples=24))
+    assert abs(distributed.J - central.J) <= 1e-3 * central.J
+    assert distributed.floats > 0 and distributed.iterations > 1
+    faults = Faults(message_loss=0.2, seed=1)
+    lossy = run_ring("admm-nmpc", RingExperiment(units=3, samples=24, faults=faults))
+    assert lossy.messages_lost > 0 and lossy.events["rounds_void_by_loss"] > 0
+    assert lossy.max_level_violation_m < 0.01
+    assert abs(lossy.J - central.J) <= 0.05 * central.J
