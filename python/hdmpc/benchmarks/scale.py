@@ -63,10 +63,12 @@ def scheme_name(name: str) -> str:
 LIMITS: dict[str, tuple[int, str]] = {
     "bargaining-game": (4, "each agent predicts the whole plant, so a sample costs ~M³ "
                            "(measured 78 ms per sample at M = 4, 2.8 s at M = 10)"),
-    "centralized-nmpc": (100, "its shooting QP holds dense sensitivity blocks (N·(2M)² entries) and "
-                              "its Newton target is dense (O(M³) per step)"),
-    "admm-nmpc": (100, "each agent shoots the whole ring for its rows (O(M) per agent, O(M²) per "
-                       "sample) and the target layer's Newton target is dense (O(M³) per step)"),
+    "centralized-nmpc": (10, "its shooting QP holds dense sensitivity blocks (N·(2M)² entries) and its "
+                             "Newton target is dense (O(M³) per step): 46 ms per sample at M = 10; at "
+                             "M = 100 its set-up (the Kalman gain of 400 states) took 201 s and a "
+                             "sample 8.5 s"),
+    "admm-nmpc": (10, "each agent shoots the whole ring for its rows (O(M²) per sample) and the target "
+                      "layer's Newton target is dense (O(M³) per step): 149 ms per sample at M = 10"),
 }
 """The largest M a scheme runs at, and why (beyond it the run is skipped, not started)."""
 
