@@ -130,6 +130,13 @@ class NmpcAgent(AdmmAgent):
             return point.ravel(), states.ravel()
         return sol[0].ravel(), sol[1].ravel()
 
+    def apply(self) -> FloatArray:
+        """u_i(0) of the plan inside the input limits, as `centralized-nmpc` applies its own: the
+        interior-point solution meets an active limit to its tolerance only (1.1e-9 m³/h over
+        the four-tank's pump limit measured at empty tanks)."""
+        assert self.plan is not None
+        return self.applied(np.clip(self.plan[0], *self.view.local.deviation_bounds()[1]))
+
     def applied(self, u_own: FloatArray) -> FloatArray:
         """The estimator's time update by the nonlinear model (step 1); the own absolute input."""
         nu = np.zeros((1, self.local.width))
@@ -163,12 +170,12 @@ class AdmmNmpc(Admm):
         """`max_iterations`, `tolerance` (in the coupling variables' units), `penalty` ρ: as
         `admm`'s; `relinearise`: the agents linearise again before every iteration (module doc,
         step 4); `threads`: refused (the local QPs are solved one after the other here)."""
-        if design.nonlinear is None:
-            raise ValueError("design: admm-nmpc needs a design built from a NonlinearModel "
-                             "(PlantDesign(model=NonlinearModel(...), ...))")
         if design.joint:
             raise ValueError("joint: admm-nmpc cannot hold joint constraints (its agents' shooting QPs "
                              "have no rows for them)")
+        if design.nonlinear is None:
+            raise ValueError("design: admm-nmpc needs a design built from a NonlinearModel "
+                             "(PlantDesign(model=NonlinearModel(...), ...))")
         if threads:
             raise ValueError("threads: admm-nmpc solves its agents' QPs in Python, one after the other")
         self._model: NonlinearModel = design.nonlinear
