@@ -315,7 +315,8 @@ def coupled_blocks(partition: PartitionedModel, matrix: str, tol: float = 0.0) -
     (`PartitionedModel.agent_pairs`)."""
     if matrix not in ("a", "b"):
         raise ValueError(f"matrix: expected 'a' or 'b', got {matrix!r}")
-    m = partition.model.a if matrix == "a" else partition.model.b
+    lti = partition.linear_model()
+    m = lti.a if matrix == "a" else lti.b
     return sorted(partition.agent_pairs(m, "states", "states" if matrix == "a" else "inputs", tol))
 
 
@@ -449,7 +450,9 @@ class PartitionedModel:
     def linear(self) -> bool:
         return isinstance(self.model, LinearModel)
 
-    def _linear_model(self) -> LinearModel:
+    def linear_model(self) -> LinearModel:
+        """`model`, which must be linear (ValueError naming `model` for a NonlinearModel's
+        partition, whose blocks are its design's linearisation's)."""
         if not isinstance(self.model, LinearModel):
             raise ValueError("model: this partition is of a NonlinearModel; its blocks are those of the "
                              "linearisation a PlantDesign makes (`design.partition`)")
@@ -477,7 +480,7 @@ class PartitionedModel:
     def _declared_pairs(self) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
         assert self.coupling is not None
         order = {s.name: k for k, s in enumerate(self.subsystems)}
-        by = {"states": set(), "inputs": set()}
+        by: dict[str, set[tuple[int, int]]] = {"states": set(), "inputs": set()}
         for target, source, kind in self.coupling:
             by[kind].add((order[target], order[source]))
         return by["states"], by["inputs"]
@@ -612,15 +615,15 @@ class PartitionedModel:
 
     def a_block(self, i: str | int, j: str | int) -> FloatArray:
         si, sj = self.subsystem(i), self.subsystem(j)
-        return self._linear_model().a[np.ix_(si.states, sj.states)]
+        return self.linear_model().a[np.ix_(si.states, sj.states)]
 
     def b_block(self, i: str | int, j: str | int) -> FloatArray:
         si, sj = self.subsystem(i), self.subsystem(j)
-        return self._linear_model().b[np.ix_(si.states, sj.inputs)]
+        return self.linear_model().b[np.ix_(si.states, sj.inputs)]
 
     def c_block(self, i: str | int) -> FloatArray:
         s = self.subsystem(i)
-        return self._linear_model().c[np.ix_(s.outputs, s.states)]
+        return self.linear_model().c[np.ix_(s.outputs, s.states)]
 
     def neighbours(self, i: str | int) -> tuple[str, ...]:
         """Subsystems whose state or input enters subsystem i's dynamics (its in-neighbours)."""
@@ -630,7 +633,7 @@ class PartitionedModel:
         """(A_ii, B_ii, C_i): the subsystem alone, couplings dropped."""
         s = self.subsystem(i)
         c = self.c_block(i) if s.outputs else np.eye(len(s.states))
-        return LinearModel(self.a_block(i, i), self.b_block(i, i), c, self._linear_model().ts_s)
+        return LinearModel(self.a_block(i, i), self.b_block(i, i), c, self.linear_model().ts_s)
 
 
 @dataclass(frozen=True)
@@ -805,7 +808,8 @@ def structured_terminal(partition: PartitionedModel, q: FloatArray, r: FloatArra
 
     Raises ValueError when no margin passes (the agents are coupled too strongly for a
     block-diagonal terminal weight)."""
-    a, b = partition.model.a, partition.model.b
+    lti = partition.linear_model()
+    a, b = lti.a, lti.b
     subs = partition.subsystems
     scale = max(float(np.abs(q).max()), 1e-12)
     graph = partition.graph
@@ -840,7 +844,8 @@ def structured_terminal(partition: PartitionedModel, q: FloatArray, r: FloatArra
 def _decrease_check(partition: PartitionedModel, q: FloatArray, r: FloatArray, p_blocks: list[FloatArray],
                     k_blocks: list[FloatArray], rows: list[list[int]]) -> float:
     """max over agents j of λ_max(M_jj) + Σ_{k≠j} ‖M_jk‖₂ for M = A_clᵀ P A_cl − P + Q + KᵀRK."""
-    a, b = partition.model.a, partition.model.b
+    lti = partition.linear_model()
+    a, b = lti.a, lti.b
     subs = partition.subsystems
     blocks: list[dict[int, FloatArray]] = [{} for _ in subs]
     for i, neighbours in enumerate(rows):

@@ -162,7 +162,8 @@ class AdmmNmpc(Admm):
     name = "admm-nmpc"
     needs_nonlinear_model = True
     placeable = False
-    """Its local QPs are solved in this process (Clarabel, per agent), not in a hosted engine."""
+    """Its step a addresses the engine's agents by their place in the partition and solves their
+    QPs beside it: one process holds them all."""
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False,
@@ -215,7 +216,7 @@ class AdmmNmpc(Admm):
         self.channel.send_bulk("copies", self.group.take_solutions(self.mask(agents), solutions))
 
     def problems(self) -> list[Accounted]:
-        return [a.shooting for a in self.hosted()]
+        return [a.shooting for a in self.hosted() if isinstance(a, NmpcAgent)]
 
     def reset(self) -> None:
         super().reset()
