@@ -29,9 +29,11 @@ the Channel) are `admm`'s engine's (`batched.AdmmGroup`); only step a's QP is so
 Clarabel (`centralized_nmpc.ShootingQp`), with the engine's linear terms (multipliers, consensus
 values, the stage references and the terminal cross terms). With the same linearisation the
 QPs of all agents are a splitting of the centralized RTI QP, so enough iterations reach its
-plan; the linearisation points differ from `centralized-nmpc`'s only where the consensus values
-have not converged (and at node 0 of a neighbour's states: its shifted consensus value, where
-the centralized QP has the estimate).
+plan. The linearisation points are not quite `centralized-nmpc`'s: at node 0 an agent
+linearises in its neighbours' states at their shifted consensus values (the centralized QP at
+their estimates), and on the first sample at the steady targets held (the centralized RTI
+shoots its nodes forward from the estimate); with `relinearise` both reach the same KKT point.
+On the four-tank the closed loops agree to the digits `hdmpc fourtank` prints (J 20.3283 both).
 """
 
 from __future__ import annotations
