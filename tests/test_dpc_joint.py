@@ -282,6 +282,7 @@ def test_cli_trucks_max_spread_0_1_refused_off_line(tmp_path, capsys):
 def test_cli_trucks_max_spread_writes_the_spread(tmp_path, run_cli):
     proc = run_cli("trucks", "--max-spread", "4", "--samples", "30", "--out", str(tmp_path), "--no-plots")
     assert proc.returncode == 1, proc.stderr  # 3 s cannot converge; the spread check passes
+    assert (tmp_path / "results.json").exists(), (proc.stdout, proc.stderr)
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["checks"]["spread_within_limit"] and res["checks"]["spread_limit_m"] == 4.0
     assert 0.0 < res["max_spread_m"] <= 4.0 and res["J"] > 0
