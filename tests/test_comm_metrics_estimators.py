@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from hdmpc import Channel, FourTank, OffsetFreeEstimator
+from hdmpc.comm import Faults, Outage
 from hdmpc.metrics import change_times, settling_times, transient_index
 
 
@@ -18,6 +19,28 @@ def test_channel_counts_floats_and_transmissions_per_agent_per_sample():
     with pytest.raises(ValueError, match="receiver"):
         ch.send("a", "c", "x", 1.0)
 
+
+
+@pytest.mark.parametrize("outages", [(), (Outage("b", 10.0, 25.0),)])
+def test_end_samples_closes_what_as_many_end_sample_calls_would(outages):
+    """A run kept in Rust closes its samples in one call (the regulation MPC's `simulate`)."""
+    def channel():
+        ch = Channel(["a", "b"], faults=Faults(outages=outages), ts_s=5.0)
+        ch.send("a", "b", "plan", np.zeros(3))
+        ch.end_sample()
+        ch.send("b", "a", "cost", 1.0)
+        return ch
+
+    one_by_one, at_once = channel(), channel()
+    for _ in range(7):
+        one_by_one.end_sample()
+    at_once.end_samples(7)
+    at_once.end_samples(0)
+    counters = ("samples", "floats_total", "transmissions_total", "outage_samples", "messages_sent")
+    assert [getattr(at_once, c) for c in counters] == [getattr(one_by_one, c) for c in counters]
+    assert at_once.samples == 8 and at_once.outage_samples == (3 if outages else 0)
+    with pytest.raises(ValueError, match="count"):
+        at_once.end_samples(-1)
 
 def test_settling_is_measured_against_the_final_value():
     t = np.arange(0, 100.0, 1.0)

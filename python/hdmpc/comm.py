@@ -301,6 +301,22 @@ class Channel:
         with self._lock:
             self._close_sample()
 
+    def end_samples(self, count: int) -> None:
+        """Closes `count` samples, as `count` calls of `end_sample` would, for a run kept outside
+        the channel (nothing is sent after the first). Without outages this is O(1): a Python
+        call per sample cost the Rust-side regulation run more than its own sample did."""
+        if count < 0:
+            raise ValueError(f"count: expected a number of samples ≥ 0, got {count}")
+        with self._lock:
+            if count == 0:
+                return
+            self._close_sample()
+            if self.faults.outages:
+                for _ in range(count - 1):
+                    self._close_sample()
+            else:
+                self._samples += count - 1
+
     def _close_sample(self) -> None:
         self.outage_samples += sum(self.down(a) for a in self.agents)
         self._samples += 1

@@ -60,6 +60,5 @@ class CentralizedRegulation(Controller):
         tank m³) per sample; the controller measures levels + `noise_m` (n, 4) when given."""
         h, q, spilled = self.core.simulate_fourtank(plant, setpoints, h0_m, ts_s, noise_m)
         self.samples += len(setpoints)
-        for _ in range(len(setpoints)):
-            self.channel.end_sample()
+        self.channel.end_samples(len(setpoints))
         return h, q, spilled
