@@ -11,8 +11,8 @@ and the event is counted.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Literal, Optional, Union
+from dataclasses import FrozenInstanceError, dataclass
+from typing import Generic, Literal, Optional, TypeVar, Union, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,21 +50,81 @@ class SolveCounters:
         self.soft_violations += int(soft_violation)
 
 
-@dataclass(frozen=True)
-class Plan:
-    """An input plan u_0..u_{N−1} (N, nu) with its predicted states x_1..x_N (N, nx)."""
+_T = TypeVar("_T")
 
-    inputs: FloatArray
-    states: FloatArray
-    objective: float
-    status: str
-    slack: float
-    x_s: FloatArray = field(default_factory=lambda: np.zeros(0))
-    u_s: FloatArray = field(default_factory=lambda: np.zeros(0))
-    fallback: bool = False
+
+class _SolutionField(Generic[_T]):
+    """A `Plan` field read from the Rust solution on first access and kept in the plan: a solve
+    builds no array that its caller does not read."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, plan: None, owner: type) -> _SolutionField[_T]: ...
+    @overload
+    def __get__(self, plan: Plan, owner: type) -> _T: ...
+
+    def __get__(self, plan: Optional[Plan], owner: type) -> Union[_SolutionField[_T], _T]:
+        if plan is None:
+            return self
+        value: _T = getattr(plan._solution, self.name)
+        plan.__dict__[self.name] = value
+        return value
+
+
+class Plan:
+    """An input plan u_0..u_{N−1} (N, nu) with its predicted states x_1..x_N (N, nx). Read-only
+    (assigning a field raises `dataclasses.FrozenInstanceError`). `MpcProblem.solve` returns
+    plans whose arrays are made on first access."""
+
+    inputs: _SolutionField[FloatArray] = _SolutionField()
+    states: _SolutionField[FloatArray] = _SolutionField()
+    objective: _SolutionField[float] = _SolutionField()
+    status: _SolutionField[str] = _SolutionField()
+    slack: _SolutionField[float] = _SolutionField()
+    x_s: _SolutionField[FloatArray] = _SolutionField()
+    u_s: _SolutionField[FloatArray] = _SolutionField()
+    fallback: _SolutionField[bool] = _SolutionField()
     """The solver gave no usable plan (`status` says why); this is the previous plan shifted."""
-    state_multipliers: FloatArray = field(default_factory=lambda: np.zeros(0))
+    state_multipliers: _SolutionField[FloatArray] = _SolutionField()
     """(N, nx): ∂(optimal cost)/∂x_k through the active state bounds (Σ sign·λ of their rows)."""
+
+    _solution: _core.MpcSolution
+    """Where the fields come from, for a plan `MpcProblem.solve` made (set in `_of`)."""
+
+    _FIELDS = ("inputs", "states", "objective", "status", "slack", "x_s", "u_s", "fallback",
+               "state_multipliers")
+
+    def __init__(self, inputs: FloatArray, states: FloatArray, objective: float, status: str,
+                 slack: float, x_s: Optional[FloatArray] = None, u_s: Optional[FloatArray] = None,
+                 fallback: bool = False, state_multipliers: Optional[FloatArray] = None) -> None:
+        empty = np.zeros(0)
+        self.__dict__.update(
+            inputs=inputs, states=states, objective=objective, status=status, slack=slack,
+            x_s=empty if x_s is None else x_s, u_s=empty if u_s is None else u_s, fallback=fallback,
+            state_multipliers=empty if state_multipliers is None else state_multipliers,
+        )
+
+    @classmethod
+    def _of(cls, solution: _core.MpcSolution) -> Plan:
+        plan = object.__new__(cls)
+        plan.__dict__["_solution"] = solution
+        return plan
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __delattr__(self, name: str) -> None:
+        raise FrozenInstanceError(f"cannot delete field {name!r}")
+
+    def __reduce__(self) -> tuple[type[Plan], tuple[object, ...]]:
+        # Pickled with its values (to other processes), not the Rust solution.
+        return Plan, tuple(getattr(self, name) for name in self._FIELDS)
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._FIELDS)
+        return f"Plan({fields})"
 
 
 def _vec(name: str, value: Optional[object]) -> Optional[FloatArray]:
@@ -193,7 +253,11 @@ class MpcProblem:
             stage_gu=stage_gu,
             stage_g=stage_g,
         )
-        self.counters = SolveCounters()
+
+    @property
+    def counters(self) -> SolveCounters:
+        """What every `solve` so far did (counted in the Rust core)."""
+        return SolveCounters(*self._qp.counters())
 
     @property
     def n_variables(self) -> int:
@@ -240,18 +304,16 @@ class MpcProblem:
         c_ss: Optional[object] = None,
     ) -> Plan:
         """Solve for the current state; a failed solve returns the shifted previous plan."""
-        sol = self._qp.solve(
+        # Counted in Rust (`counters`); the plan's arrays are made when read.
+        return Plan._of(self._qp.solve(
             _vec("x0", x0),
-            _vec("x_ref", x_ref),
-            _vec("u_ref", u_ref),
-            _vec("c", c),
-            _vec("u_lin", u_lin),
-            _vec("y_target", y_target),
-            _vec("c_ss", c_ss),
-        )
-        self.counters.record(sol.iterations, sol.solve_time_s, sol.fallback, sol.soft_violation)
-        return Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s,
-                    sol.fallback, sol.state_multipliers)
+            None if x_ref is None else _vec("x_ref", x_ref),
+            None if u_ref is None else _vec("u_ref", u_ref),
+            None if c is None else _vec("c", c),
+            None if u_lin is None else _vec("u_lin", u_lin),
+            None if y_target is None else _vec("y_target", y_target),
+            None if c_ss is None else _vec("c_ss", c_ss),
+        ))
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,29 @@ def test_bench_hdmpc(benchmark, horizon, form, solver):
     benchmark.extra_info["iterations_mean"] = float(np.mean([s.iterations for s in sols]))
 
 
+@pytest.mark.parametrize("horizon", HORIZONS)
+def test_bench_mpc_problem_solve(benchmark, horizon):
+    """The public Python call, `MpcProblem.solve` (plan object and counters included), on the
+    same QPs as `test_bench_hdmpc`'s engine call: their difference is the Python layer's cost."""
+    prob, xs = problem(horizon), states()
+
+    def cycle():
+        return [prob.solve(x) for x in xs]
+
+    plans = benchmark.pedantic(cycle, rounds=ROUNDS[horizon], iterations=1, warmup_rounds=1)
+    _per_solve(benchmark, xs)
+    assert prob.counters.solves % len(xs) == 0 and prob.counters.fallbacks == 0
+    # The plans' fields are the engine's: a second problem solving the same sequence from cold
+    # gives the very same numbers (the warm start is tested to change no solution).
+    engine = problem(horizon).core
+    for plan, x in zip(plans, xs):
+        sol = engine.solve(x)
+        assert plan.status == sol.status == "solved" and not plan.fallback
+        np.testing.assert_allclose(plan.inputs, sol.inputs, atol=1e-9)
+        np.testing.assert_allclose(plan.states, sol.states, atol=1e-9)
+        assert plan.inputs.shape == (horizon, 2) and plan.states.shape == (horizon, 4)
+
+
 def _daqp_problem(core, xs):
     """The condensed QP as DAQP takes it: the single-variable rows as its simple bounds (the
     input box, the slack's sign), the rest as general rows, with the (f, b) of every state."""

@@ -1,6 +1,7 @@
 use super::convert::{
     matrix, py_matrix, py_rows, py_vector, values, vec_of, vector, IntoPyResult, Mat, Vec1,
 };
+use crate::agents::peers::Counters;
 use crate::error::HdmpcError;
 use crate::qp::active_set::ActiveSetQp as CoreActiveSet;
 use crate::qp::{
@@ -55,6 +56,9 @@ pub struct MpcQp {
     /// None once handed to an agent engine (`take_solver`), which then solves it.
     solver: Option<QpSolver>,
     summary: QpSummary,
+    /// Every solve through `solve`, counted here: Python reads the sums (`counters`) instead
+    /// of four attributes of every solution.
+    counters: Counters,
     // Kept so that composite controllers (the Rust regulator) can be built from a validated QP.
     pub spec: MpcSpec,
     pub form: Form,
@@ -219,6 +223,7 @@ impl MpcQp {
             form: qp.form,
             solver: Some(solver),
             summary,
+            counters: Counters::default(),
             spec,
             options,
         })
@@ -252,7 +257,21 @@ impl MpcQp {
         let (nx, nu) = (self.summary.nx, self.summary.nu);
         let solver = self.solver_mut()?;
         let inner = py.detach(|| solver.solve(&params)).py()?;
+        self.counters.record(&inner);
         Ok(MpcSolution { inner, nx, nu })
+    }
+
+    /// (solves, solver iterations, solver time in s, fallbacks, plans on the state-bound
+    /// slack) over every `solve` so far.
+    fn counters(&self) -> (u64, u64, f64, u64, u64) {
+        let c = &self.counters;
+        (
+            c.solves,
+            c.iterations,
+            c.solve_time_s,
+            c.fallbacks,
+            c.soft_violations,
+        )
     }
 
     /// The QP a solve from x0 (the other parameters zero) hands its engine, dense:
