@@ -1,10 +1,14 @@
+import pickle
+from dataclasses import FrozenInstanceError
+
 import numpy as np
 import pytest
 from hypothesis import assume, event, example, given
 from hypothesis import strategies as st
 
-from hdmpc import LinearModel, MpcProblem
+from hdmpc import LinearModel, MpcProblem, Plan
 from hdmpc.models import dare
+from hdmpc.mpc import SolveCounters
 
 
 @st.composite
@@ -223,6 +227,34 @@ def test_soft_state_bound_violation_is_counted_not_fatal():
     assert plan.slack > 0 and prob.counters.soft_violations == 1
     assert abs(plan.inputs).max() <= 0.1 + 1e-7
 
+
+def test_a_solved_plan_is_a_read_only_plan_of_the_solution():
+    """`solve` makes the plan's arrays when they are read (issue 21); what it holds is what the
+    solution holds, typed as before, read-only, and pickled by value."""
+    model = _double_integrator()
+    prob = MpcProblem(model, 4, np.eye(2), np.eye(1), ([-1.0, -1.0], [1.0, 1.0]), ([-0.1], [0.1]),
+                      form="condensed", solver="active-set")
+    x0 = np.array([0.5, 0.2])
+    sol = MpcProblem(model, 4, np.eye(2), np.eye(1), ([-1.0, -1.0], [1.0, 1.0]), ([-0.1], [0.1]),
+                     form="condensed", solver="active-set").core.solve(x0)
+    plan = prob.solve(x0)
+    for name in ("inputs", "states", "x_s", "u_s", "state_multipliers"):
+        np.testing.assert_array_equal(getattr(plan, name), getattr(sol, name))
+        assert getattr(plan, name) is getattr(plan, name)  # made once, then kept
+    assert plan.inputs.shape == (4, 1) and plan.states.shape == (4, 2)
+    assert (plan.objective, plan.status, plan.slack, plan.fallback) == \
+        (sol.objective, sol.status, sol.slack, sol.fallback)
+    assert [type(v) for v in (plan.objective, plan.status, plan.slack, plan.fallback)] == \
+        [float, str, float, bool]
+    with pytest.raises(FrozenInstanceError):
+        plan.inputs = np.zeros((4, 1))
+    copy = pickle.loads(pickle.dumps(plan))
+    np.testing.assert_array_equal(copy.states, plan.states)
+    assert copy.status == plan.status and "Plan(inputs=" in repr(copy)
+    by_hand = Plan(plan.inputs, plan.states, 1.0, "solved", 0.0)
+    assert by_hand.x_s.shape == (0,) and by_hand.fallback is False
+    assert prob.counters == SolveCounters(1, sol.iterations, prob.counters.solver_time_s, 0, 0)
+    assert prob.counters.solver_time_s > 0
 
 def test_unconstrained_plan_matches_lqr_when_p_is_the_riccati_solution():
     model = _double_integrator()
