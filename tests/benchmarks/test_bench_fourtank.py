@@ -3,8 +3,34 @@
 
 import numpy as np
 
-from hdmpc.benchmarks.fourtank import run_controller
-from hdmpc.controllers import MpcTuning
+from hdmpc.benchmarks.fourtank import FourTankExperiment, fourtank_design, run_controller
+from hdmpc.controllers import CONTROLLERS, MpcTuning
+from hdmpc.plants import FourTank, FourTankParams
+
+
+def test_bench_regulation_sample(benchmark):
+    """The speed reference's whole sample (filter, target, QP and plant): a round is the
+    2400-sample run of a built controller, kept in Rust (`simulate`: one call), without the
+    set-up. In CI's benchmark list (.ci/run): run once, it checks that the loop gives
+    `run_controller`'s run bit for bit (J 20.45) and closes every sample on the channel;
+    timed, benches/ci_ratios.py compares it with the engine's QP call of the same run."""
+    experiment, params = FourTankExperiment(), FourTankParams()
+    reference = run_controller("centralized-regulation")
+    cls = CONTROLLERS["centralized-regulation"]
+    ctrl = cls(fourtank_design(params, experiment.ts_s, experiment.linearize_at), cls.default_tuning())
+    plant, s, h0 = FourTank(params), experiment.setpoints(), np.asarray(params.h0_m, dtype=float)
+
+    def run():
+        ctrl.reset()
+        return ctrl.simulate(plant, s, h0, experiment.ts_s)
+
+    levels, flows, _ = benchmark.pedantic(run, rounds=30, iterations=1, warmup_rounds=1)
+    np.testing.assert_array_equal(levels, reference.h)
+    np.testing.assert_array_equal(flows, reference.q)
+    assert f"{reference.J:.2f}" == "20.45"
+    assert ctrl.samples > 0 and ctrl.samples % len(s) == 0 and ctrl.channel.samples == ctrl.samples
+    if benchmark.stats is not None:  # None with --benchmark-disable
+        benchmark.extra_info["us_per_sample"] = 1e6 * benchmark.stats.stats.median / len(s)
 
 
 def test_bench_centralized_regulation_run(benchmark):

@@ -33,7 +33,8 @@ def problem(horizon, **kwargs):
 
 
 def _per_solve(benchmark, xs):
-    benchmark.extra_info["us_per_solve_median"] = 1e6 * benchmark.stats.stats.median / len(xs)
+    if benchmark.stats is not None:  # None with --benchmark-disable (CI: one round, the checks)
+        benchmark.extra_info["us_per_solve_median"] = 1e6 * benchmark.stats.stats.median / len(xs)
 
 
 @pytest.mark.parametrize("horizon", HORIZONS)
