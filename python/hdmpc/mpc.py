@@ -10,7 +10,7 @@ and the event is counted.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import FrozenInstanceError, dataclass
 from typing import Generic, Literal, Optional, TypeVar, Union, overload
 
@@ -91,7 +91,7 @@ class Plan:
     """(N, nx): ∂(optimal cost)/∂x_k through the active state bounds (Σ sign·λ of their rows)."""
 
     _solution: _core.MpcSolution
-    """Where the fields come from, for a plan `MpcProblem.solve` made (set in `_of`)."""
+    """Where the fields come from, for a plan `MpcProblem.solve` made (set by `_plan_of`)."""
 
     _FIELDS = ("inputs", "states", "objective", "status", "slack", "x_s", "u_s", "fallback",
                "state_multipliers")
@@ -105,12 +105,6 @@ class Plan:
             x_s=empty if x_s is None else x_s, u_s=empty if u_s is None else u_s, fallback=fallback,
             state_multipliers=empty if state_multipliers is None else state_multipliers,
         )
-
-    @classmethod
-    def _of(cls, solution: _core.MpcSolution) -> Plan:
-        plan = object.__new__(cls)
-        plan.__dict__["_solution"] = solution
-        return plan
 
     def __setattr__(self, name: str, value: object) -> None:
         raise FrozenInstanceError(f"cannot assign to field {name!r}")
@@ -127,10 +121,21 @@ class Plan:
         return f"Plan({fields})"
 
 
+def _plan_of(solution: _core.MpcSolution, _new: Callable[[type[Plan]], Plan] = object.__new__) -> Plan:
+    """The plan of a solution, its fields read when first asked for (the default argument and
+    the direct dict entry keep this a few bytecodes: it runs once per solve)."""
+    plan = _new(Plan)
+    plan.__dict__["_solution"] = solution
+    return plan
+
+
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _vec(name: str, value: Optional[object]) -> Optional[FloatArray]:
     if value is None:
         return None
-    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.ndim == 1:
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.ndim == 1:
         return value
     return as_vector(name, value)
 
@@ -305,7 +310,7 @@ class MpcProblem:
     ) -> Plan:
         """Solve for the current state; a failed solve returns the shifted previous plan."""
         # Counted in Rust (`counters`); the plan's arrays are made when read.
-        return Plan._of(self._qp.solve(
+        return _plan_of(self._qp.solve(
             _vec("x0", x0),
             None if x_ref is None else _vec("x_ref", x_ref),
             None if u_ref is None else _vec("u_ref", u_ref),
