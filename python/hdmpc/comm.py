@@ -169,6 +169,7 @@ class Channel:
         self.set_faults(faults or Faults())
         self.ts_s = ts_s
         self.messages_sent = 0
+        self._sent_at_close = 0
         self.messages_lost = 0
         self.outage_samples = 0
         self._lost_in_sample = 0
@@ -318,16 +319,21 @@ class Channel:
                 self._samples += count - 1
 
     def _close_sample(self) -> None:
-        self.outage_samples += sum(self.down(a) for a in self.agents)
+        if self.faults.outages:
+            self.outage_samples += sum(self.down(a) for a in self.agents)
         self._samples += 1
         self._lost_in_sample = 0
         self._link_counts.clear()
-        agents = len(self.agents)
-        self._total_floats += int(self._floats[:agents].sum())
-        self._total_messages += int(self._messages[:agents].sum())
-        self.service_floats += int(self._floats[agents:].sum())
-        self._floats[:] = 0
-        self._messages[:] = 0
+        # Every message sent counts in messages_sent: a sample without one has no counts to
+        # fold (the numpy sums cost a sample of the controllers that send nothing ~5 µs).
+        if self.messages_sent != self._sent_at_close:
+            self._sent_at_close = self.messages_sent
+            agents = len(self.agents)
+            self._total_floats += int(self._floats[:agents].sum())
+            self._total_messages += int(self._messages[:agents].sum())
+            self.service_floats += int(self._floats[agents:].sum())
+            self._floats[:] = 0
+            self._messages[:] = 0
         self._inbox.clear()
         self._bulk.clear()
 
