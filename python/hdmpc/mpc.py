@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import FrozenInstanceError, dataclass
-from typing import Generic, Literal, Optional, TypeVar, Union, overload
+from typing import Literal, Optional, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,25 +50,18 @@ class SolveCounters:
         self.soft_violations += int(soft_violation)
 
 
-_T = TypeVar("_T")
+class _SolutionField:
+    """A `Plan` field read from the Rust solution on first access and kept in the plan's dict
+    (a non-data descriptor: later reads find the value there), so that a solve builds no array
+    its caller does not read."""
 
-
-class _SolutionField(Generic[_T]):
-    """A `Plan` field read from the Rust solution on first access and kept in the plan: a solve
-    builds no array that its caller does not read."""
-
-    def __set_name__(self, owner: type, name: str) -> None:
+    def __init__(self, name: str) -> None:
         self.name = name
 
-    @overload
-    def __get__(self, plan: None, owner: type) -> _SolutionField[_T]: ...
-    @overload
-    def __get__(self, plan: Plan, owner: type) -> _T: ...
-
-    def __get__(self, plan: Optional[Plan], owner: type) -> Union[_SolutionField[_T], _T]:
+    def __get__(self, plan: Optional[Plan], owner: type) -> object:
         if plan is None:
             return self
-        value: _T = getattr(plan._solution, self.name)
+        value = getattr(plan._solution, self.name)
         plan.__dict__[self.name] = value
         return value
 
@@ -78,16 +71,16 @@ class Plan:
     (assigning a field raises `dataclasses.FrozenInstanceError`). `MpcProblem.solve` returns
     plans whose arrays are made on first access."""
 
-    inputs: _SolutionField[FloatArray] = _SolutionField()
-    states: _SolutionField[FloatArray] = _SolutionField()
-    objective: _SolutionField[float] = _SolutionField()
-    status: _SolutionField[str] = _SolutionField()
-    slack: _SolutionField[float] = _SolutionField()
-    x_s: _SolutionField[FloatArray] = _SolutionField()
-    u_s: _SolutionField[FloatArray] = _SolutionField()
-    fallback: _SolutionField[bool] = _SolutionField()
+    inputs: FloatArray
+    states: FloatArray
+    objective: float
+    status: str
+    slack: float
+    x_s: FloatArray
+    u_s: FloatArray
+    fallback: bool
     """The solver gave no usable plan (`status` says why); this is the previous plan shifted."""
-    state_multipliers: _SolutionField[FloatArray] = _SolutionField()
+    state_multipliers: FloatArray
     """(N, nx): ∂(optimal cost)/∂x_k through the active state bounds (Σ sign·λ of their rows)."""
 
     _solution: _core.MpcSolution
@@ -119,6 +112,13 @@ class Plan:
     def __repr__(self) -> str:
         fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._FIELDS)
         return f"Plan({fields})"
+
+
+# The fields' descriptors, set after the class body so that the class declares each field with
+# its type (what readers, type checkers and the API pages see).
+for _name in Plan._FIELDS:
+    setattr(Plan, _name, _SolutionField(_name))
+del _name
 
 
 def _plan_of(solution: _core.MpcSolution, _new: Callable[[type[Plan]], Plan] = object.__new__) -> Plan:
