@@ -10,8 +10,8 @@ and the event is counted.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import FrozenInstanceError, dataclass
 from typing import Literal, Optional, Union
 
 import numpy as np
@@ -50,27 +50,92 @@ class SolveCounters:
         self.soft_violations += int(soft_violation)
 
 
-@dataclass(frozen=True)
+class _SolutionField:
+    """A `Plan` field read from the Rust solution on first access and kept in the plan's dict
+    (a non-data descriptor: later reads find the value there), so that a solve builds no array
+    its caller does not read."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, plan: Optional[Plan], owner: type) -> object:
+        if plan is None:
+            return self
+        value = getattr(plan._solution, self.name)
+        plan.__dict__[self.name] = value
+        return value
+
+
 class Plan:
-    """An input plan u_0..u_{N−1} (N, nu) with its predicted states x_1..x_N (N, nx)."""
+    """An input plan u_0..u_{N−1} (N, nu) with its predicted states x_1..x_N (N, nx). Read-only
+    (assigning a field raises `dataclasses.FrozenInstanceError`). `MpcProblem.solve` returns
+    plans whose arrays are made on first access."""
 
     inputs: FloatArray
     states: FloatArray
     objective: float
     status: str
     slack: float
-    x_s: FloatArray = field(default_factory=lambda: np.zeros(0))
-    u_s: FloatArray = field(default_factory=lambda: np.zeros(0))
-    fallback: bool = False
+    x_s: FloatArray
+    u_s: FloatArray
+    fallback: bool
     """The solver gave no usable plan (`status` says why); this is the previous plan shifted."""
-    state_multipliers: FloatArray = field(default_factory=lambda: np.zeros(0))
+    state_multipliers: FloatArray
     """(N, nx): ∂(optimal cost)/∂x_k through the active state bounds (Σ sign·λ of their rows)."""
+
+    _solution: _core.MpcSolution
+    """Where the fields come from, for a plan `MpcProblem.solve` made (set by `_plan_of`)."""
+
+    _FIELDS = ("inputs", "states", "objective", "status", "slack", "x_s", "u_s", "fallback",
+               "state_multipliers")
+
+    def __init__(self, inputs: FloatArray, states: FloatArray, objective: float, status: str,
+                 slack: float, x_s: Optional[FloatArray] = None, u_s: Optional[FloatArray] = None,
+                 fallback: bool = False, state_multipliers: Optional[FloatArray] = None) -> None:
+        empty = np.zeros(0)
+        self.__dict__.update(
+            inputs=inputs, states=states, objective=objective, status=status, slack=slack,
+            x_s=empty if x_s is None else x_s, u_s=empty if u_s is None else u_s, fallback=fallback,
+            state_multipliers=empty if state_multipliers is None else state_multipliers,
+        )
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __delattr__(self, name: str) -> None:
+        raise FrozenInstanceError(f"cannot delete field {name!r}")
+
+    def __reduce__(self) -> tuple[type[Plan], tuple[object, ...]]:
+        # Pickled with its values (to other processes), not the Rust solution.
+        return Plan, tuple(getattr(self, name) for name in self._FIELDS)
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._FIELDS)
+        return f"Plan({fields})"
+
+
+# The fields' descriptors, set after the class body so that the class declares each field with
+# its type (what readers, type checkers and the API pages see).
+for _name in Plan._FIELDS:
+    setattr(Plan, _name, _SolutionField(_name))
+del _name
+
+
+def _plan_of(solution: _core.MpcSolution, _new: Callable[[type[Plan]], Plan] = object.__new__) -> Plan:
+    """The plan of a solution, its fields read when first asked for (the default argument and
+    the direct dict entry keep this a few bytecodes: it runs once per solve)."""
+    plan = _new(Plan)
+    plan.__dict__["_solution"] = solution
+    return plan
+
+
+_FLOAT64 = np.dtype(np.float64)
 
 
 def _vec(name: str, value: Optional[object]) -> Optional[FloatArray]:
     if value is None:
         return None
-    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.ndim == 1:
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.ndim == 1:
         return value
     return as_vector(name, value)
 
@@ -193,7 +258,11 @@ class MpcProblem:
             stage_gu=stage_gu,
             stage_g=stage_g,
         )
-        self.counters = SolveCounters()
+
+    @property
+    def counters(self) -> SolveCounters:
+        """What every `solve` so far did (counted in the Rust core)."""
+        return SolveCounters(*self._qp.counters())
 
     @property
     def n_variables(self) -> int:
@@ -240,18 +309,16 @@ class MpcProblem:
         c_ss: Optional[object] = None,
     ) -> Plan:
         """Solve for the current state; a failed solve returns the shifted previous plan."""
-        sol = self._qp.solve(
+        # Counted in Rust (`counters`); the plan's arrays are made when read.
+        return _plan_of(self._qp.solve(
             _vec("x0", x0),
-            _vec("x_ref", x_ref),
-            _vec("u_ref", u_ref),
-            _vec("c", c),
-            _vec("u_lin", u_lin),
-            _vec("y_target", y_target),
-            _vec("c_ss", c_ss),
-        )
-        self.counters.record(sol.iterations, sol.solve_time_s, sol.fallback, sol.soft_violation)
-        return Plan(sol.inputs, sol.states, sol.objective, sol.status, sol.slack, sol.x_s, sol.u_s,
-                    sol.fallback, sol.state_multipliers)
+            None if x_ref is None else _vec("x_ref", x_ref),
+            None if u_ref is None else _vec("u_ref", u_ref),
+            None if c is None else _vec("c", c),
+            None if u_lin is None else _vec("u_lin", u_lin),
+            None if y_target is None else _vec("y_target", y_target),
+            None if c_ss is None else _vec("c_ss", c_ss),
+        ))
 
 
 @dataclass(frozen=True)
