@@ -159,7 +159,7 @@ class Plant(CasadiModel):
         return 0
 
 
-def admm_agent(agent: int, iterations: int, penalty: float, results_dir: str | None) -> dict:
+def admm_agent(agent: int, iterations: int, penalty: float, shooting: bool, results_dir: str | None) -> dict:
     """Agent 1 (h1, h3, qa) or 2 (h2, h4, qb): the example's ADMM module with our model."""
     own, other = ("qa", "qb") if agent == 1 else ("qb", "qa")
     low, up = (1, 3) if agent == 1 else (2, 4)
@@ -167,7 +167,8 @@ def admm_agent(agent: int, iterations: int, penalty: float, results_dir: str | N
     backend = {
         "type": "casadi_admm",
         "model": {"type": {"file": os.path.abspath(__file__), "class_name": f"Agent{agent}Model"}},
-        "discretization_options": {"collocation_order": 2, "collocation_method": "legendre"},
+        "discretization_options": ({"method": "multiple_shooting"} if shooting
+                                   else {"collocation_order": 2, "collocation_method": "legendre"}),
         "solver": {"name": "ipopt", "options": {"ipopt.print_level": 0}},
     }
     if results_dir is not None:
@@ -253,6 +254,9 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=20)
     ap.add_argument("--penalty", type=float, default=10.0,
                     help="ADMM penalty factor (AgentLib's default 10, which its two-agent example keeps)")
+    ap.add_argument("--multiple-shooting", action="store_true",
+                    help="multiple shooting instead of collocation (the variant its coordinated "
+                         "two-agent example has commented out)")
     ap.add_argument("--results-file", action="store_true",
                     help="write the backend's results CSV every iteration, as AgentLib's example does")
     args = ap.parse_args()
@@ -263,8 +267,8 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         results_dir = tmp if args.results_file else None
-        configs = [admm_agent(1, args.iterations, args.penalty, results_dir),
-                   admm_agent(2, args.iterations, args.penalty, results_dir),
+        configs = [admm_agent(1, args.iterations, args.penalty, args.multiple_shooting, results_dir),
+                   admm_agent(2, args.iterations, args.penalty, args.multiple_shooting, results_dir),
                    simulator_agent()]
         t0 = time.perf_counter()
         mas = LocalMASAgency(agent_configs=configs, env={"rt": False, "t_sample": TS}, variable_logging=False)
@@ -290,6 +294,7 @@ def main() -> None:
     iters = statistics.median(nlp_counts[tail]) / 2
     print(f"agentlib-mpc 1.1.1 (casadi {ca.__version__}), N = 5, ts = {TS} s, {args.steps} steps, "
           f"max_iterations {args.iterations}, penalty factor {args.penalty:g}, "
+          f"{'multiple shooting' if args.multiple_shooting else 'collocation (order 2, Legendre)'}, "
           f"results file {'on' if args.results_file else 'off'}")
     print(f"set-up (agents, models, NLPs) {setup_s:.2f} s; first step {1e3 * steps[0]:.0f} ms")
     print(f"median per control step {1e3 * med_step:.1f} ms (min {1e3 * min(steps[tail]):.1f}, "
