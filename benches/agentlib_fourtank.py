@@ -5,7 +5,10 @@ only in a bench environment of its own,
     python3 -m venv /work/bench-agentlib
     /work/bench-agentlib/bin/pip install agentlib-mpc==1.1.1     # brings agentlib, casadi (ipopt)
     /work/bench-agentlib/bin/python benches/agentlib_fourtank.py [--steps 30] [--iterations 20]
-        [--results-file]
+        [--penalty 10] [--multiple-shooting] [--results-file]
+
+Results and the hdmpc side of the comparison: benches/README.md, "AgentLib-MPC 1.1.1 nonlinear
+ADMM against admm-nmpc (issue 20)".
 
 The plant is eq. (2.1) with hdmpc's numbers (`hdmpc.plants.FourTankParams`, copied below as
 numbers, levels in m, flows in m³/h, time in s), split as `hdmpc.plants.FOURTANK_AGENTS`:
