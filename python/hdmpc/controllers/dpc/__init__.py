@@ -73,15 +73,16 @@ An infeasible i-DPC problem never stops the loop. The agent applies the shifted 
 when it has no plan, and counts the event. The regional rows are guaranteed only while
 the problems are feasible.
 
-The package: `design` (off-line: gains, weights, sets), `qp` (the i-DPC problem), `agent` (on-line:
-the agents and the controller).
+The package: `design` (off-line: gains, weights, sets), `regional` (the regional rows (3.13) in
+the design), `qp` (the i-DPC problem), `agent` (on-line: the agents and the controller).
 """
 
 from __future__ import annotations
 
 from .agent import DpcAgent, DpcController, DpcSnapshot
-from .design import BATCH_SUBSYSTEMS, THIN_IMAGE, DpcDesign, DpcTuning, LocalDesign, LocalJoint, place_poles
+from .design import BATCH_SUBSYSTEMS, THIN_IMAGE, DpcDesign, DpcTuning, LocalDesign, place_poles
 from .qp import DpcQp
+from .regional import LocalJoint
 
 __all__ = [
     "BATCH_SUBSYSTEMS",
