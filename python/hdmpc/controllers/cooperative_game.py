@@ -80,7 +80,6 @@ drops the wish.
 
 from __future__ import annotations
 
-import itertools
 from typing import Optional
 
 import numpy as np
@@ -109,6 +108,10 @@ class GameAgent(DistributedAgent):
         m = view.local.model
         self.own_qp = tuning.problem(view.local, p=self.cost.p)
         self.prediction = Prediction(m.a, m.b, tuning.horizon, tuning.horizon)
+        self.peer_predictions = {j: Prediction(m.a, link.b, tuning.horizon, tuning.horizon)
+                                 for j, link in view.in_links.items() if link.through_inputs}
+        """The responses of this agent's states to the inputs of the peers whose inputs enter its
+        dynamics (`scores`)."""
         self.wish_qps: dict[str, MpcProblem] = {}
         if wish:
             (x_lo, x_hi), _ = view.local.deviation_bounds()
@@ -145,12 +148,37 @@ class GameAgent(DistributedAgent):
         """The game of an agent on no edge (alone in the partition, or coupled to nobody): its
         options are the current plan and the selfish one, scored by its own cost."""
         assert self.plan is not None
-        c = self.coupling()
-        selfish = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c.ravel()).inputs
-        costs = [self.cost.value(self.x_hat, self.prediction.states(self.x_hat, plan, c), plan,
-                                 self.x_s, self.u_s, {}) for plan in (self.plan, selfish)]
+        c = self.coupling().ravel()
+        selfish = self.own_qp.solve(self.x_hat, x_ref=self.x_s, u_ref=self.u_s, c=c).inputs
+        costs = self.scores({self.name: [self.plan, selfish]})
         if costs[1] < costs[0]:
             self.plan = selfish
+
+    def scores(self, options: dict[str, list[FloatArray]]) -> FloatArray:
+        """This agent's cost J_i on every combination of the players' `options` ((N, n_u) plans;
+        one axis per player, in the order of `options`), everyone else at its current plan
+        (this agent at its own where it does not play). The predicted states are affine in each
+        player's inputs: each option's response is computed once, and the combinations are
+        summed by broadcasting (a player whose inputs do not enter this agent's dynamics moves
+        no state)."""
+        assert self.plan is not None
+        shape = tuple(len(o) for o in options.values())
+        n, nx = self.horizon, len(self.view.states)
+        x = self.prediction.free(self.x_hat, self.coupling({p: None for p in options if p != self.name}))
+        inputs = self.plan
+        if self.name not in options:
+            x = x + self.prediction.responses(self.plan[None])[0]
+        for axis, (player, plans) in enumerate(options.items()):
+            stacked = np.stack(plans)
+            axes = (1,) * axis + (len(plans),) + (1,) * (len(shape) - axis - 1)
+            if player == self.name:
+                inputs = stacked.reshape(axes + stacked.shape[1:])
+            prediction = self.prediction if player == self.name else self.peer_predictions.get(player)
+            if prediction is not None:
+                x = x + prediction.responses(stacked).reshape((*axes, n * nx))
+        states = x.reshape((*x.shape[:-1], n, nx))
+        costs = self.cost.values(self.x_hat, states, inputs, self.x_s, self.u_s, {})
+        return np.broadcast_to(costs, shape)
 
     def propose(self, partner: str, audience: list[str]) -> None:
         """The selfish plan against the peers' current plans and the wish for the partner."""
@@ -207,14 +235,8 @@ class GameAgent(DistributedAgent):
     def evaluate(self, first: str, second: str, deciders: list[str]) -> None:
         """This agent's cost on every pair of the players' options, sent to the players."""
         self.edge_options = self.options(first, second)
-        table = []
-        for a, b in itertools.product(*self.edge_options):
-            pair = {first: a, second: b}
-            own = pair.get(self.name, self.plan)
-            others = {j: u for j, u in pair.items() if j != self.name}
-            states = self.prediction.states(self.x_hat, own, self.coupling(others))
-            table.append(self.cost.value(self.x_hat, states, own, self.x_s, self.u_s, {}))
-        self.own_table = np.array(table)
+        # Flattened in the order of the pairs' index (`_take`: first player's option major).
+        self.own_table = self.scores(dict(zip((first, second), self.edge_options))).ravel()
         self.expected_tables = self.affected_count - 1
         # Without a proposal this table scores other option sets than the players' (of the
         # same length, possibly): an empty table says so, and the deciders fall back.

@@ -55,6 +55,8 @@ class DistributedAgent:
             self.cost = LocalCost(q, r, terminal_weight[np.ix_(view.states, view.states)],
                                   {j: p for j, p in view.terminal.items()})
         self.horizon = tuning.horizon
+        self._no_terms = np.zeros((self.horizon, len(view.states)))
+        """Zero additive terms, which `coupling` adds d̂_i to (cheaper than tiling it, per call)."""
         self._y_op = view.local.y_op
         self.last_input = view.local.u_op.copy()
         self.was_down = False
@@ -149,7 +151,7 @@ class DistributedAgent:
     def coupling(self, inputs: Optional[dict[str, Optional[FloatArray]]] = None) -> FloatArray:
         """(N, n_x) c_k = Σ_j A_ij x_j,k + B_ij u_j,k + d̂_i from the peers' latest plans, or
         with the peers' inputs in `inputs` instead (None: that peer's inputs left out)."""
-        c = np.tile(self.d_hat, (self.horizon, 1))
+        c = self.d_hat + self._no_terms
         for j, link in self.view.in_links.items():
             plan = self.book[j]
             if link.through_inputs:

@@ -28,10 +28,15 @@ class Prediction:
         self.gamma_moves = self.gamma @ np.kron(blocking, np.eye(nu))
         self.horizon, self.nx, self.nu, self.control_horizon = n, nx, nu, control_horizon
 
-    def states(self, x0: FloatArray, moves: FloatArray, c: FloatArray) -> FloatArray:
-        """(N, n_x) predicted x_1..x_N for (N_c, n_u) free moves and (N, n_x) additive terms."""
-        x = self.phi @ x0 + self.gamma_moves @ moves[: self.control_horizon].ravel() + self.g @ c.ravel()
-        return x.reshape(self.horizon, self.nx)
+    def free(self, x0: FloatArray, c: FloatArray) -> FloatArray:
+        """(N·n_x,) stacked x_1..x_N for zero moves and (N, n_x) additive terms: Φ x_0 + G c."""
+        return self.phi @ x0 + self.g @ c.ravel()
+
+    def responses(self, moves: FloatArray) -> FloatArray:
+        """(k, N·n_x) Γ U of each of k move sequences stacked as (k, ≥ N_c, n_u) (rows past N_c
+        unused): the predictions are affine in U, so the states of any combination of plans are
+        `free` plus their responses."""
+        return moves[:, : self.control_horizon].reshape(len(moves), -1) @ self.gamma_moves.T
 
 
 class LocalCost:
@@ -55,10 +60,16 @@ class LocalCost:
             out += 2.0 * p_ij @ ends[j]
         return out
 
-    def value(self, x0: FloatArray, states: FloatArray, inputs: FloatArray, x_s: FloatArray,
-              u_s: FloatArray, ends: dict[str, FloatArray]) -> float:
-        dx = np.vstack([x0, states]) - x_s
-        du = inputs - u_s
-        stage = np.einsum("ki,ij,kj->", dx[:-1], self.q, dx[:-1]) + np.einsum("ki,ij,kj->", du, self.r, du)
-        cross = sum(float(dx[-1] @ p_ij @ ends[j]) for j, p_ij in self.terminal.items())
-        return float(stage + dx[-1] @ self.p @ dx[-1] + cross)
+    def values(self, x0: FloatArray, states: FloatArray, inputs: FloatArray, x_s: FloatArray,
+               u_s: FloatArray, ends: dict[str, FloatArray]) -> FloatArray:
+        """J_i of plans stacked along leading axes: (..., N, n_x) states x_1..x_N and (..., N, n_u)
+        inputs u_0..u_{N−1}, whose leading axes broadcast against each other, from x_0 and the
+        peers' terminal states `ends` (one each); the result has the broadcast leading shape."""
+        dx, d0, du = states - x_s, x0 - x_s, inputs - u_s
+        stage = (d0 @ self.q @ d0 + ((dx[..., :-1, :] @ self.q) * dx[..., :-1, :]).sum(axis=(-2, -1))
+                 + ((du @ self.r) * du).sum(axis=(-2, -1)))
+        end = dx[..., -1, :]
+        out = stage + ((end @ self.p) * end).sum(axis=-1)
+        for j, p_ij in self.terminal.items():
+            out = out + end @ (p_ij @ ends[j])
+        return np.asarray(out)
