@@ -1,5 +1,7 @@
 """The distributed schemes on any partitioned plant: M agents, any coupling graph."""
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -255,3 +257,47 @@ def test_the_coupling_graph_and_its_colouring():
     for (target, source), link in graph.links.items():
         assert source in graph.in_neighbours(target) and target in graph.out_neighbours(source)
         assert link.through_states or link.through_inputs
+
+
+def _loop_cost(agent, pick):
+    """The reference for `GameAgent.scores`: J_i of one combination `pick` (player -> plan;
+    everyone else at its booked plan, the agent at its own), by stepping the agent's dynamics
+    x_{k+1} = A_ii x_k + B_ii u_k + d̂ + Σ_j B_ij u_j,k + A_ij x_j,k and summing the stage and
+    terminal terms."""
+    m, cost = agent.view.local.model, agent.cost
+    own = pick.get(agent.name, agent.plan)
+    x, total = agent.x_hat, 0.0
+    for k in range(agent.horizon):
+        dx, du = x - agent.x_s, own[k] - agent.u_s
+        total += dx @ cost.q @ dx + du @ cost.r @ du
+        x_next = m.a @ x + m.b @ own[k] + agent.d_hat
+        for j, link in agent.view.in_links.items():
+            if link.through_inputs:
+                x_next = x_next + link.b @ pick.get(j, agent.book[j].inputs)[k]
+            if link.through_states:
+                x_next = x_next + link.a @ agent.book[j].states[k]
+        x = x_next
+    dx = x - agent.x_s
+    return total + dx @ cost.p @ dx
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), agents=st.integers(2, 4), data=st.data())
+def test_cooperative_game_option_tables_equal_the_loop_over_pairs(seed, agents, data):
+    """The broadcast table (`GameAgent.scores`, each option's response computed once) equals the
+    loop over every combination of random options to round-off, for players coupled to the
+    agent or not, with the agent among them or observing, one player (`play_alone`) or two."""
+    design, y, s = _draw(seed, agents)
+    ctrl = CONTROLLERS["cooperative-game"](design, MpcTuning(horizon=5))
+    ctrl.step(y, s)
+    rng = np.random.default_rng(seed)
+    names = [a.name for a in ctrl.agents]
+    agent = ctrl.by_name[data.draw(st.sampled_from(names))]
+    players = data.draw(st.lists(st.sampled_from(names), min_size=1, max_size=2, unique=True))
+    options = {p: [rng.uniform(-1, 1, (agent.horizon, agent.input_sizes[p]))
+                   for _ in range(data.draw(st.integers(1, 3)))] for p in players}
+    table = agent.scores(options)
+    expected = np.array([_loop_cost(agent, dict(zip(players, combo)))
+                         for combo in itertools.product(*options.values())]).reshape(table.shape)
+    assert table.shape == tuple(len(o) for o in options.values())
+    np.testing.assert_allclose(table, expected, rtol=1e-12, atol=0.0)
