@@ -5,9 +5,13 @@ import sys
 import pytest
 from hypothesis import settings
 
-settings.register_profile("ci", max_examples=40, deadline=None)
-settings.register_profile("dev", max_examples=25, deadline=None)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+# The suite's draws are fixed (derandomized): the README's test command and CI pass or fail on
+# the same examples, on any machine. New draws come from HYPOTHESIS_PROFILE=explore, which is
+# how draws such as test_disturbance's (2914, 3, True) were found: a find is pinned with
+# @example once fixed.
+settings.register_profile("ci", max_examples=40, deadline=None, derandomize=True)
+settings.register_profile("explore", max_examples=200, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture(scope="session", autouse=True)
