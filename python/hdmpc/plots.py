@@ -76,8 +76,10 @@ def _overlay(
 ) -> str:
     fig, axes = plt.subplots(len(columns), 1, figsize=(9, 2.6 * len(columns)), sharex=True)
     for ax, (attr, label, col), (lo, hi) in zip(axes, columns, limits):
-        for name, run in runs.items():
-            ax.plot(run.t, getattr(run, attr)[:, col], label=name, linewidth=1.1)
+        for k, (name, run) in enumerate(runs.items()):
+            # Ten colours in the cycle: from the eleventh run on, the colours repeat dashed.
+            ax.plot(run.t, getattr(run, attr)[:, col], label=name, linewidth=1.1, color=f"C{k % 10}",
+                    linestyle="-" if k < 10 else "--")
         if setpoints:
             first = next(iter(runs.values()))
             ax.step(first.t, first.s[:, col], where="post", color="k", linestyle=":", label="set-point")
