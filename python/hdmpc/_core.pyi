@@ -20,6 +20,7 @@ __all__ = [
     "Polytope",
     "SensitivityGroup",
     "SerialGroup",
+    "ShootingQp",
     "TankRing",
     "Zonotope",
     "__version__",
@@ -216,6 +217,31 @@ class ActiveSetQp:
     def solve(
         self, g: _F, b_eq: _F, b_in: _F, warm: Optional[list[int]] = None
     ) -> tuple[_F, str, list[int], _F, int, bool]: ...
+
+@final
+class ShootingQp:
+    def __new__(
+        cls,
+        horizon: int,
+        q: _F,
+        r: _F,
+        p: _F,
+        x_min: _F,
+        x_max: _F,
+        u_min: _F,
+        u_max: _F,
+        soft_linear: float = 1e4,
+        soft_quadratic: float = 1e2,
+        max_iter: int = 1000,
+    ) -> ShootingQp: ...
+    def set_dynamics(self, x0: _F, a: _F, b: _F, c: _F) -> None: ...
+    def solve(
+        self, xi_s: _F, nu_s: _F, extra: Optional[_F] = None
+    ) -> tuple[_F, _F, str, int, float, float]: ...
+    @property
+    def n_variables(self) -> int: ...
+    @property
+    def n_constraints(self) -> int: ...
 
 @final
 class AdmissibleTarget:

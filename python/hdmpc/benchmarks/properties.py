@@ -25,9 +25,9 @@ import numpy as np
 
 from ..batched import EngineGroup
 from ..controllers import CONTROLLERS, CentralizedRegulation, Controller, PlantDesign
-from ..controllers.centralized_nmpc import ShootingQp
 from ..metrics import input_activity
 from ..mpc import MpcProblem
+from ..shooting import ShootingQp
 from .fourtank import ROW_OPTIONS, RunResult
 
 PUBLISHED_TABLE_2_1 = {

@@ -25,8 +25,9 @@ the graph of F's sampled sensitivities, so F_i depends on nothing else). Per sam
 5. apply u_i(0)
 
 The consensus, the duals, the residuals and the messages (copies, consensus values, counted by
-the Channel) are `admm`'s engine's (`batched.AdmmGroup`); only step a's QP is solved here, on
-Clarabel (`centralized_nmpc.ShootingQp`), with the engine's linear terms (multipliers, consensus
+the Channel) are `admm`'s engine's (`batched.AdmmGroup`); only step a's QP is solved here
+(`hdmpc.shooting`: condensed once per linearisation on the Rust core's dense active-set method,
+warm-started from the agent's last active set), with the engine's linear terms (multipliers, consensus
 values, the stage references and the terminal cross terms). With the same linearisation the
 QPs of all agents are a splitting of the centralized RTI QP, so enough iterations reach its
 plan. The linearisation points are not quite `centralized-nmpc`'s: at node 0 an agent
@@ -45,9 +46,9 @@ import numpy as np
 from .._validate import FloatArray
 from ..comm import Channel
 from ..models import NonlinearModel, NonlinearTarget, PartitionedModel
+from ..shooting import shooting_qp
 from .admm import Admm, AdmmAgent
 from .base import Accounted, MpcTuning, PlantDesign
-from .centralized_nmpc import ShootingQp
 from .distributed import LocalView
 
 
@@ -96,8 +97,9 @@ class NmpcAgent(AdmmAgent):
         self.dynamics = AgentDynamics(design, model, self)
         q, r, p = self.local.weights
         x_bounds, u_bounds = self.local.bounds
-        self.shooting = ShootingQp(len(view.states), self.local.width, tuning.horizon, q, r, p, x_bounds,
-                                   u_bounds, tuning.soft_penalty)
+        width = self.local.width
+        self.shooting = shooting_qp(tuning.form_for(width), len(view.states), width, tuning.horizon, q, r, p,
+                                    x_bounds, u_bounds, tuning.soft_penalty)
         self.relinearise = relinearise
         self._linear: Optional[tuple[FloatArray, FloatArray, FloatArray]] = None
         # The estimator's rows of the peers (`peer_rows`: inputs of the in-neighbours whose

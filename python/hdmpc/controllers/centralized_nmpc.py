@@ -21,8 +21,9 @@ f), in deviations ξ = x − x_op, ν = u − u_op. Per sample:
    hard, state limits soft (exact penalty, as in the linear MPCs)
 5. apply ν_0; with `sqp_iterations` > 1, steps 3–4 repeat from the new plan (full SQP steps)
 
-The QP is one Clarabel program whose pattern is built once; each iteration updates its
-dynamics blocks, right-hand side and linear term. A failed QP applies the shifted plan's first
+The QP is `hdmpc.shooting`'s, in the form `MpcTuning.form` picks: condensed on the Rust core's
+dense active-set method (the default up to 350 inputs over the horizon), or one sparse
+Clarabel program whose pattern is built once. A failed QP applies the shifted plan's first
 input (counted).
 """
 
@@ -37,155 +38,8 @@ from .._validate import FloatArray, positive_int
 from ..disturbance import DisturbanceModel
 from ..estimators import KalmanFilter
 from ..models import NonlinearModel, NonlinearTarget
-from ..mpc import ConicProgram, SolveCounters, SparseMatrix
+from ..shooting import shooting_qp
 from .base import Accounted, Controller, MpcTuning, PlantDesign
-
-
-class ShootingQp:
-    """The RTI's QP over N shooting intervals: variables (ν_0..ν_{N−1}, ξ_1..ξ_N, slacks of the
-    bounded states); rows: the linearised dynamics (equalities), input limits, the state limits
-    softened by the slacks, slacks ≥ 0."""
-
-    def __init__(self, nx: int, nu: int, horizon: int, q: FloatArray, r: FloatArray, p: FloatArray,
-                 x_bounds: tuple[FloatArray, FloatArray], u_bounds: tuple[FloatArray, FloatArray],
-                 soft_penalty: float) -> None:
-        n = horizon
-        self.nx, self.nu, self.horizon = nx, nu, n
-        soft = np.flatnonzero(np.isfinite(x_bounds[0]) | np.isfinite(x_bounds[1]))
-        self._soft = soft
-        self.n_u, self.n_x, self.n_s = n * nu, n * nx, n * len(soft)
-        n_var = self.n_u + self.n_x + self.n_s
-        weights = [2.0 * r] * n + [2.0 * q] * (n - 1) + [2.0 * p]
-        self._hessian_blocks = weights
-        self._dyn_rows, self._dyn_cols = self._dynamics_pattern()
-        rows_b, cols_b, vals_b, rhs_b = self._bound_rows(x_bounds, u_bounds)
-        eq = n * nx
-        a_rows = np.concatenate([self._dyn_rows, eq + rows_b])
-        a_cols = np.concatenate([self._dyn_cols, cols_b])
-        self._bound_values, self._bound_rhs = vals_b, rhs_b
-        self._linear_slack = np.full(self.n_s, soft_penalty)
-        self._shape = (eq + len(rhs_b), n_var)
-        self._a_rows, self._a_cols = a_rows, a_cols
-        a = SparseMatrix(a_rows, a_cols, self._values(np.zeros((n, nx, nx)), np.zeros((n, nx, nu))),
-                         self._shape)
-        self.program = ConicProgram(self._hessian(n_var), np.zeros(n_var), a,
-                                    np.concatenate([np.zeros(eq), rhs_b]),
-                                    [("zero", eq), ("nonneg", len(rhs_b))])
-        self.counters = SolveCounters()
-        self._last_dynamics: Optional[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = None
-        self.n_variables, self.n_constraints = n_var, self._shape[0]
-        self.solver_name = "clarabel"
-
-    def u(self, k: int) -> slice:
-        return slice(k * self.nu, (k + 1) * self.nu)
-
-    def x(self, k: int) -> slice:
-        """ξ_k for k = 1..N."""
-        at = self.n_u + (k - 1) * self.nx
-        return slice(at, at + self.nx)
-
-    def _hessian(self, n_var: int) -> SparseMatrix:
-        rows, cols, vals = [], [], []
-        at = 0
-        for w in self._hessian_blocks:
-            r_, c_ = np.nonzero(np.ones_like(w))
-            rows.append(at + r_)
-            cols.append(at + c_)
-            vals.append(w[r_, c_])
-            at += w.shape[0]
-        return SparseMatrix(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), (n_var, n_var))
-
-    def _dynamics_pattern(self) -> tuple[FloatArray, FloatArray]:
-        """Rows k·n_x.. of ξ_{k+1} − A_k ξ_k − B_k ν_k: the identity, then A_k (k ≥ 1), then B_k."""
-        nx, nu, n = self.nx, self.nu, self.horizon
-        rows, cols = [], []
-        grid_x = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-        grid_u = np.meshgrid(np.arange(nx), np.arange(nu), indexing="ij")
-        for k in range(n):
-            base = k * nx
-            rows.append(base + np.arange(nx))
-            cols.append(self.x(k + 1).start + np.arange(nx))
-            if k >= 1:
-                rows.append(base + grid_x[0].ravel())
-                cols.append(self.x(k).start + grid_x[1].ravel())
-            rows.append(base + grid_u[0].ravel())
-            cols.append(self.u(k).start + grid_u[1].ravel())
-        return np.concatenate(rows), np.concatenate(cols)
-
-    def _values(self, a: FloatArray, b: FloatArray) -> FloatArray:
-        vals = []
-        for k in range(self.horizon):
-            vals.append(np.ones(self.nx))
-            if k >= 1:
-                vals.append(-a[k].ravel())
-            vals.append(-b[k].ravel())
-        return np.concatenate([*vals, self._bound_values])
-
-    def _bound_rows(self, x_bounds: tuple[FloatArray, FloatArray], u_bounds: tuple[FloatArray, FloatArray]
-                    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        rows: list[int] = []
-        cols: list[int] = []
-        vals: list[float] = []
-        rhs: list[float] = []
-
-        def row(entries: Sequence[tuple[int, float]], bound: float) -> None:
-            for col, val in entries:
-                rows.append(len(rhs))
-                cols.append(col)
-                vals.append(val)
-            rhs.append(bound)
-
-        slack_at = self.n_u + self.n_x
-        for k in range(self.horizon):
-            for j in range(self.nu):
-                col = self.u(k).start + j
-                if np.isfinite(u_bounds[1][j]):
-                    row([(col, 1.0)], u_bounds[1][j])
-                if np.isfinite(u_bounds[0][j]):
-                    row([(col, -1.0)], -u_bounds[0][j])
-            for s, j in enumerate(self._soft):
-                col, slack = self.x(k + 1).start + j, slack_at + k * len(self._soft) + s
-                if np.isfinite(x_bounds[1][j]):
-                    row([(col, 1.0), (slack, -1.0)], x_bounds[1][j])
-                if np.isfinite(x_bounds[0][j]):
-                    row([(col, -1.0), (slack, -1.0)], -x_bounds[0][j])
-                row([(slack, -1.0)], 0.0)
-        return (np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64),
-                np.asarray(vals), np.asarray(rhs))
-
-    def solve(self, xi0: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray, xi_s: FloatArray,
-              nu_s: FloatArray, extra: Optional[FloatArray] = None
-              ) -> Optional[tuple[FloatArray, FloatArray]]:
-        """(ν_0..ν_{N−1}, ξ_1..ξ_N) of the QP with sensitivities a (N, n_x, n_x), b (N, n_x, n_u)
-        and offsets c (N, n_x) for the initial state ξ_0 = xi0; None if it failed (counted).
-        `extra`: a linear term added to the cost on (ν_0..ν_{N−1}, ξ_1..ξ_N) (a distributed
-        scheme's multipliers and penalties, `admm_nmpc`)."""
-        n, nx = self.horizon, self.nx
-        rhs = c.copy()
-        rhs[0] += a[0] @ xi0
-        references = np.concatenate([-w @ ref for w, ref in
-                                     zip(self._hessian_blocks, [nu_s] * n + [xi_s] * n)])
-        if extra is not None:
-            references = references + extra
-        linear = np.concatenate([references, self._linear_slack])
-        # The same dynamics as the last solve (a distributed agent's iterations within a sample)
-        # keep the program's rows: only the linear term changes.
-        last = self._last_dynamics
-        same = last is not None and a is last[0] and b is last[1] and c is last[2] and \
-            np.array_equal(xi0, last[3])
-        if same:
-            self.program.update(q=linear)
-        else:
-            self.program.update(q=linear,
-                                a=SparseMatrix(self._a_rows, self._a_cols, self._values(a, b), self._shape),
-                                b=np.concatenate([rhs.ravel(), self._bound_rhs]))
-            self._last_dynamics = (a, b, c, xi0.copy())
-        sol = self.program.solve()
-        leans_on_slack = sol.solved and self.n_s > 0 and sol.x[self.n_u + self.n_x:].max() > 1e-6
-        self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved, leans_on_slack)
-        if not sol.solved:
-            return None
-        return sol.x[: self.n_u].reshape(n, self.nu), sol.x[self.n_u: self.n_u + self.n_x].reshape(n, nx)
 
 
 class CentralizedNmpc(Controller):
@@ -201,8 +55,8 @@ class CentralizedNmpc(Controller):
         m = design.model
         q, r = tuning.weights(design)
         x_bounds, u_bounds = design.deviation_bounds()
-        self.qp = ShootingQp(m.nx, m.nu, tuning.horizon, q, r, tuning.terminal_weight(design),
-                             x_bounds, u_bounds, tuning.soft_penalty)
+        self.qp = shooting_qp(tuning.form_for(m.nu), m.nx, m.nu, tuning.horizon, q, r,
+                              tuning.terminal_weight(design), x_bounds, u_bounds, tuning.soft_penalty)
         self._u_bounds = u_bounds
         self.disturbance = tuning.disturbance_model(design)
         self._gain = self._estimator_gain(design, tuning, self.disturbance)

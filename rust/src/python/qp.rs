@@ -4,6 +4,7 @@ use super::convert::{
 use crate::agents::peers::Counters;
 use crate::error::HdmpcError;
 use crate::qp::active_set::ActiveSetQp as CoreActiveSet;
+use crate::qp::shooting::{ShootingQp as CoreShooting, ShootingSpec};
 use crate::qp::{
     csc_from_dense, csc_from_triplets, csc_to_dense, Backend, Cone, ConicProgram as CoreConic,
 };
@@ -12,7 +13,7 @@ use crate::qp::{
     StageConstraints, Terminal, TerminalSet, TrackingSpec,
 };
 use clarabel::algebra::CscMatrix;
-use numpy::{PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 
 pub fn parse_form(form: &str) -> PyResult<Form> {
@@ -435,6 +436,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<MpcQp>()?;
     m.add_class::<MpcSolution>()?;
     m.add_class::<ActiveSetQp>()?;
+    m.add_class::<ShootingQp>()?;
     m.add_class::<ConicProgram>()
 }
 
@@ -612,5 +614,107 @@ impl ConicProgram {
             sol.iterations,
             sol.solve_time_s,
         )
+    }
+}
+
+/// The real-time iteration's QP over N shooting intervals, condensed onto the inputs and solved
+/// by the dense active-set method (`crate::qp::shooting`). Per linearisation `set_dynamics`,
+/// per solve the references and a linear term.
+#[pyclass(module = "hdmpc._core")]
+pub struct ShootingQp {
+    inner: CoreShooting,
+}
+
+#[pymethods]
+impl ShootingQp {
+    #[new]
+    #[pyo3(signature = (horizon, q, r, p, x_min, x_max, u_min, u_max, soft_linear=1e4, soft_quadratic=1e2, max_iter=1000))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        horizon: usize,
+        q: PyReadonlyArray2<'_, f64>,
+        r: PyReadonlyArray2<'_, f64>,
+        p: PyReadonlyArray2<'_, f64>,
+        x_min: PyReadonlyArray1<'_, f64>,
+        x_max: PyReadonlyArray1<'_, f64>,
+        u_min: PyReadonlyArray1<'_, f64>,
+        u_max: PyReadonlyArray1<'_, f64>,
+        soft_linear: f64,
+        soft_quadratic: f64,
+        max_iter: u32,
+    ) -> PyResult<Self> {
+        let spec = ShootingSpec {
+            horizon,
+            q: matrix(&q),
+            r: matrix(&r),
+            p: matrix(&p),
+            x_min: values(&x_min),
+            x_max: values(&x_max),
+            u_min: values(&u_min),
+            u_max: values(&u_max),
+            soft_linear,
+            soft_quadratic,
+            max_iter,
+        };
+        Ok(Self {
+            inner: CoreShooting::new(spec).py()?,
+        })
+    }
+
+    /// ξ_0 (n_x,), A (N, n_x, n_x), B (N, n_x, n_u), c (N, n_x).
+    fn set_dynamics(
+        &mut self,
+        x0: PyReadonlyArray1<'_, f64>,
+        a: PyReadonlyArray3<'_, f64>,
+        b: PyReadonlyArray3<'_, f64>,
+        c: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<()> {
+        let flat = |v: numpy::ndarray::ArrayViewD<'_, f64>| v.iter().copied().collect::<Vec<f64>>();
+        self.inner
+            .set_dynamics(
+                &values(&x0),
+                &flat(a.as_array().into_dyn()),
+                &flat(b.as_array().into_dyn()),
+                &flat(c.as_array().into_dyn()),
+            )
+            .py()
+    }
+
+    /// Returns (inputs (N, n_u), states ξ_1..ξ_N (N, n_x), status, iterations, solve_time_s,
+    /// slack); status "solved" or "max_iterations". `extra`: a linear term on (ν, ξ).
+    #[pyo3(signature = (xi_s, nu_s, extra=None))]
+    #[allow(clippy::type_complexity)]
+    fn solve<'py>(
+        &mut self,
+        py: Python<'py>,
+        xi_s: PyReadonlyArray1<'_, f64>,
+        nu_s: PyReadonlyArray1<'_, f64>,
+        extra: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<(Mat<'py>, Mat<'py>, &'static str, u32, f64, f64)> {
+        let (xi_s, nu_s) = (values(&xi_s), values(&nu_s));
+        let sol = self.inner.solve(&xi_s, &nu_s, &vec_of(&extra)).py()?;
+        let status = if sol.converged {
+            "solved"
+        } else {
+            "max_iterations"
+        };
+        Ok((
+            py_rows(py, &sol.inputs, nu_s.len())?,
+            py_rows(py, &sol.states, xi_s.len())?,
+            status,
+            sol.iterations,
+            sol.solve_time_s,
+            sol.slack,
+        ))
+    }
+
+    #[getter]
+    fn n_variables(&self) -> usize {
+        self.inner.n_variables()
+    }
+
+    #[getter]
+    fn n_constraints(&self) -> usize {
+        self.inner.n_constraints()
     }
 }

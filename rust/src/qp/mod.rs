@@ -12,6 +12,7 @@ mod conic;
 mod csc;
 mod problem;
 pub mod riccati;
+pub mod shooting;
 mod solver;
 
 pub use conic::{Cone, ConicProgram, ConicSolution};
