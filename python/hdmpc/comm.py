@@ -16,9 +16,7 @@ from typing import Optional
 import numpy as np
 from numpy.typing import NDArray
 
-from ._validate import FloatArray
-
-IntArray = NDArray[np.int64]
+from ._validate import FloatArray, IntArray
 
 
 @dataclass(frozen=True)

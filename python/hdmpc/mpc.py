@@ -15,10 +15,9 @@ from dataclasses import FrozenInstanceError, dataclass
 from typing import Literal, Optional, Union
 
 import numpy as np
-from numpy.typing import NDArray
 
 from . import _core
-from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from ._validate import FloatArray, IntArray, as_matrix, as_vector, positive_float, positive_int
 from .disturbance import DisturbanceModel
 from .models import LinearModel, dare
 from .plants import FourTank
@@ -336,8 +335,6 @@ class ConicSolution:
     def solved(self) -> bool:
         return self.status in ("solved", "almost_solved")
 
-
-IntArray = NDArray[np.int64]
 
 
 def _index_array(name: str, value: object) -> IntArray:

@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 
 from . import _core
-from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from ._validate import FloatArray, IntArray, as_matrix, as_vector, positive_float, positive_int
 from .models import LinearModel, NonlinearModel, PartitionedModel, Subsystem, connected_groups, discretize_zoh
 
 
@@ -291,6 +291,41 @@ class TankRingModel(NonlinearModel):
     def shoot(self, x: object, u: object) -> tuple[FloatArray, FloatArray, FloatArray]:
         xs = as_matrix("x", x, cols=self.nx)
         return self._core.shoot(xs, as_matrix("u", u, rows=xs.shape[0], cols=self.nu), self.ts_s)
+
+    def shoot_local(self, rows: IntArray, x_cols: IntArray, u_cols: IntArray, x_local: FloatArray,
+                    u_local: FloatArray, x_base: FloatArray, u_base: FloatArray
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """`NonlinearModel.shoot_local` for rows that are whole units (L_i and U_i together):
+        a unit's levels depend on its own levels and on its pump's and its feeder's flows only,
+        so only those units are integrated (`TankRing.shoot_units`), O(|rows|) per node. Other
+        rows take the general route."""
+        m = self._core.units
+        units = sorted({int(r) % m for r in rows})
+        pos_x = {int(c): j for j, c in enumerate(x_cols)}
+        pos_u = {int(c): j for j, c in enumerate(u_cols)}
+        whole = sorted(int(r) for r in rows) == sorted(units + [m + i for i in units])
+        if not (whole and all(i in pos_x and m + i in pos_x for i in units)):
+            return super().shoot_local(rows, x_cols, u_cols, x_local, u_local, x_base, u_base)
+        k = x_local.shape[0]
+        feeders = [(i - 1) % m for i in units]
+        h = np.stack([x_local[:, [pos_x[i], pos_x[m + i]]] for i in units], axis=1)
+
+        def flow(j: int) -> FloatArray:
+            return u_local[:, pos_u[j]] if j in pos_u else np.full(k, u_base[j])
+
+        q = np.stack([np.stack([flow(i), flow(f)], axis=1) for i, f in zip(units, feeders)], axis=1)
+        nxt, a, b = self._core.shoot_units(units, h, q, self.ts_s)
+        out_x, out_a = np.empty((k, len(rows))), np.zeros((k, len(rows), len(x_cols)))
+        out_b = np.zeros((k, len(rows), len(u_cols)))
+        for r, row in enumerate(int(v) for v in rows):
+            s, level = units.index(row % m), int(row >= m)
+            i = units[s]
+            out_x[:, r] = nxt[:, s, level]
+            out_a[:, r, pos_x[i]], out_a[:, r, pos_x[m + i]] = a[:, s, level, 0], a[:, s, level, 1]
+            for j, col in ((i, 0), (feeders[s], 1)):
+                if j in pos_u:
+                    out_b[:, r, pos_u[j]] += b[:, s, level, col]
+        return out_x, out_a, out_b
 
 
 FOURTANK_AGENTS = (

@@ -14,7 +14,7 @@ from typing import Any, Optional
 import numpy as np
 
 from . import _core, integrate
-from ._validate import FloatArray, as_matrix, as_vector, positive_float, positive_int
+from ._validate import FloatArray, IntArray, as_matrix, as_vector, positive_float, positive_int
 
 
 def expm(a: object) -> FloatArray:
@@ -231,6 +231,22 @@ class NonlinearModel:
         parts = [self.step_sensitivities(xk, uk) for xk, uk in zip(xs, us)]
         return (np.array([p[0] for p in parts]), np.array([p[1] for p in parts]),
                 np.array([p[2] for p in parts]))
+
+    def shoot_local(self, rows: IntArray, x_cols: IntArray, u_cols: IntArray, x_local: FloatArray,
+                    u_local: FloatArray, x_base: FloatArray, u_base: FloatArray
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """`shoot`'s rows `rows` from K nodes equal to (x_base, u_base) but in the state columns
+        `x_cols` (values x_local, K × |x_cols|) and the input columns `u_cols` (u_local,
+        K × |u_cols|), with the sensitivities to those columns alone: (K × |rows|,
+        K × |rows| × |x_cols|, K × |rows| × |u_cols|). It is F_i of an agent whose rows depend
+        on no other column (a partition whose graph covers F's coupling). This one shoots the
+        whole model, O(n_x) per node whatever the rows; native models (`plants.TankRingModel`)
+        integrate only what the rows need."""
+        k = x_local.shape[0]
+        x, u = np.tile(x_base, (k, 1)), np.tile(u_base, (k, 1))
+        x[:, x_cols], u[:, u_cols] = x_local, u_local
+        nxt, ax, au = self.shoot(x, u)
+        return nxt[:, rows], ax[:, rows][:, :, x_cols], au[:, rows][:, :, u_cols]
 
     def residual(self, x: object, u: object) -> FloatArray:
         """How far (x, u) is from an equilibrium: f(x, u) (continuous) or f(x, u) − x (discrete)."""

@@ -56,34 +56,39 @@ class AgentDynamics:
     """Agent i's rows of the plant's one-sample map F, in deviations, as a function of its own
     states, its inputs and the columns of its QP's copies (`CopyingQp`'s layout: own inputs
     first, then each copy block of an in-neighbour's inputs or states). The plant's other
-    states and inputs are held at the operating point: F_i does not depend on them."""
+    states and inputs are held at the operating point: F_i does not depend on them, so the
+    model integrates only what F_i needs where it can (`NonlinearModel.shoot_local`)."""
 
     def __init__(self, design: PlantDesign, model: NonlinearModel, agent: AdmmAgent) -> None:
         view = agent.view
         self.model, self.x_op, self.u_op = model, design.x_op, design.u_op
-        self.states, self.inputs = np.asarray(view.states), np.asarray(view.inputs)
-        self.nu, self.width = agent.local.nu, agent.local.width
-        self.blocks = [(b.kind == "states", np.asarray(getattr(view.peers[b.owner], b.kind)), b.columns)
-                       for b in agent.local.blocks]
-        """(a block of states?, the owner's global indices, its columns in the QP's inputs)."""
+        self.states = np.asarray(view.states)
+        nu, width = agent.local.nu, agent.local.width
+        state_blocks, input_blocks = [], []
+        for b in agent.local.blocks:
+            owner = np.asarray(getattr(view.peers[b.owner], b.kind))
+            (state_blocks if b.kind == "states" else input_blocks).append((owner, np.arange(width)[b.columns]))
+        self.x_cols = np.concatenate([self.states, *(idx for idx, _ in state_blocks)]).astype(np.int64)
+        self.u_cols = np.concatenate([np.asarray(view.inputs), *(idx for idx, _ in input_blocks)]).astype(np.int64)
+        self._x_from_nu = np.concatenate([np.zeros(0, dtype=np.int64), *(c for _, c in state_blocks)])
+        self._u_from_nu = np.concatenate([np.arange(nu), *(c for _, c in input_blocks)]).astype(np.int64)
+        """The QP's input columns that are F_i's state columns past the own states, and its input
+        columns, in the order of `x_cols` and `u_cols`."""
+        self.width = width
 
     def shoot(self, xi: FloatArray, nu: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """From K nodes: own states ξ_i (K, n_x,i) and the QP's inputs (K, width); the next own
         states (K, n_x,i) and the sensitivities to the own states (K, n_x,i, n_x,i) and to the
         QP's inputs (K, n_x,i, width)."""
-        k = xi.shape[0]
-        x, u = np.tile(self.x_op, (k, 1)), np.tile(self.u_op, (k, 1))
-        x[:, self.states] += xi
-        u[:, self.inputs] += nu[:, : self.nu]
-        for is_state, idx, cols in self.blocks:
-            (x if is_state else u)[:, idx] += nu[:, cols]
-        nxt, ax, au = self.model.shoot(x, u)
-        rows_x, rows_u = ax[:, self.states], au[:, self.states]
-        b = np.zeros((k, len(self.states), self.width))
-        b[:, :, : self.nu] = rows_u[:, :, self.inputs]
-        for is_state, idx, cols in self.blocks:
-            b[:, :, cols] = (rows_x if is_state else rows_u)[:, :, idx]
-        return nxt[:, self.states] - self.x_op[self.states], rows_x[:, :, self.states], b
+        x_local = self.x_op[self.x_cols] + np.hstack([xi, nu[:, self._x_from_nu]])
+        u_local = self.u_op[self.u_cols] + nu[:, self._u_from_nu]
+        nxt, ax, au = self.model.shoot_local(self.states, self.x_cols, self.u_cols, x_local, u_local,
+                                             self.x_op, self.u_op)
+        own = len(self.states)
+        b = np.zeros((xi.shape[0], own, self.width))
+        b[:, :, self._x_from_nu] = ax[:, :, own:]
+        b[:, :, self._u_from_nu] += au
+        return nxt - self.x_op[self.states], ax[:, :, :own], b
 
 
 class NmpcAgent(AdmmAgent):

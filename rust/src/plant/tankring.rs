@@ -143,24 +143,34 @@ impl TankRing {
         (dt / self.max_substep_s).ceil().max(1.0) as usize
     }
 
-    /// dh/dt in m/s for levels h (m) and flows q (m³/h), into `out`. A level outside
-    /// [0, height] (only reachable inside an integrator stage) drains as at the nearer end: the
-    /// square root never sees a negative number, and a tank at its rim drains at the rim's head.
+    /// dh/dt in m/s for levels h (m) and flows q (m³/h), into `out`.
     fn derivative_into(&self, h: &[f64], q: &[f64], out: &mut [f64]) {
+        let m = self.units();
+        for i in 0..m {
+            let [lower, upper] =
+                self.unit_derivative(i, [h[i], h[m + i]], [q[i], q[self.feeder(i)]]);
+            out[i] = lower;
+            out[m + i] = upper;
+        }
+    }
+
+    /// Unit i's (dL_i/dt, dU_i/dt) in m/s for its levels (L_i, U_i) in m and the flows (q_i, q
+    /// of its feeder) in m³/h: no other level enters. A level outside [0, height] (only reachable
+    /// inside an integrator stage) drains as at the nearer end: the square root never sees a
+    /// negative number, and a tank at its rim drains at the rim's head.
+    fn unit_derivative(&self, i: usize, h: [f64; 2], q: [f64; 2]) -> [f64; 2] {
         let p = &self.params;
         let m = self.units();
-        let drain = |tank: usize, a: f64| {
-            a * (2.0 * p.gravity_m_s2 * h[tank].clamp(0.0, p.height_m[tank])).sqrt()
+        let drain = |tank: usize, level: f64, a: f64| {
+            a * (2.0 * p.gravity_m_s2 * level.clamp(0.0, p.height_m[tank])).sqrt()
         };
-        for i in 0..m {
-            let lower = drain(i, p.outlet_lower_m2[i]);
-            let upper = drain(m + i, p.outlet_upper_m2[i]);
-            let f = self.feeder(i);
-            let own = q[i] / SECONDS_PER_HOUR;
-            let fed = q[f] / SECONDS_PER_HOUR;
-            out[i] = (-lower + upper + p.gamma[i] * own) / p.area_m2;
-            out[m + i] = (-upper + (1.0 - p.gamma[f]) * fed) / p.area_m2;
-        }
+        let lower = drain(i, h[0], p.outlet_lower_m2[i]);
+        let upper = drain(m + i, h[1], p.outlet_upper_m2[i]);
+        let (own, fed) = (q[0] / SECONDS_PER_HOUR, q[1] / SECONDS_PER_HOUR);
+        [
+            (-lower + upper + p.gamma[i] * own) / p.area_m2,
+            (-upper + (1.0 - p.gamma[self.feeder(i)]) * fed) / p.area_m2,
+        ]
     }
 
     /// dh/dt in m/s (`derivative_into`).
@@ -335,6 +345,160 @@ impl TankRing {
                 format!("{} and {}", h.len(), q.len()),
             ));
         }
+        self.check_shoot_args(h, q, dt)?;
+        let n = 2 * m;
+        let (mut next, mut a_all, mut b_all) = (
+            vec![0.0; nodes * n],
+            vec![0.0; nodes * n * n],
+            vec![0.0; nodes * n * m],
+        );
+        // The units' levels are decoupled: the whole ring's sensitivities are the units' blocks.
+        for node in 0..nodes {
+            let (hn, qn) = (&h[node * n..(node + 1) * n], &q[node * m..(node + 1) * m]);
+            let (a, b) = (&mut a_all[node * n * n..], &mut b_all[node * n * m..]);
+            for i in 0..m {
+                let f = self.feeder(i);
+                let (x, sx, su) = self.unit_shoot(i, [hn[i], hn[m + i]], [qn[i], qn[f]], dt);
+                next[node * n + i] = x[0];
+                next[node * n + m + i] = x[1];
+                for (r, row) in [i, m + i].into_iter().enumerate() {
+                    a[row * n + i] = sx[2 * r];
+                    a[row * n + m + i] = sx[2 * r + 1];
+                    b[row * m + i] += su[2 * r];
+                    b[row * m + f] += su[2 * r + 1];
+                }
+            }
+        }
+        Ok((next, a_all, b_all))
+    }
+
+    /// ∂f/∂h (1/s) of `derivative_into` at h.
+    fn state_jacobian_into(&self, h: &[f64], a: &mut DMatrix<f64>) {
+        let m = self.units();
+        a.fill(0.0);
+        for i in 0..m {
+            let [[ll, lu], [_, uu]] = self.unit_jacobian(i, [h[i], h[m + i]]);
+            a[(i, i)] = ll;
+            a[(i, m + i)] = lu;
+            a[(m + i, m + i)] = uu;
+        }
+    }
+
+    /// ∂(dL_i/dt, dU_i/dt)/∂(L_i, U_i) (1/s): a level clamped there (outside [0, height]) has
+    /// no slope, and one inside drains with slope a √(g / (2h)) / S.
+    fn unit_jacobian(&self, i: usize, h: [f64; 2]) -> [[f64; 2]; 2] {
+        let p = &self.params;
+        let m = self.units();
+        let slope = |tank: usize, level: f64, outlet: f64| {
+            if level <= 0.0 || level > p.height_m[tank] {
+                0.0
+            } else {
+                outlet / p.area_m2 * (p.gravity_m_s2 / (2.0 * level)).sqrt()
+            }
+        };
+        let lower = slope(i, h[0], p.outlet_lower_m2[i]);
+        let upper = slope(m + i, h[1], p.outlet_upper_m2[i]);
+        [[-lower, upper], [0.0, -upper]]
+    }
+
+    /// ∂f/∂q (m/s per m³/h): constant, the pumps enter linearly.
+    fn input_jacobian(&self) -> DMatrix<f64> {
+        let m = self.units();
+        let mut b = DMatrix::zeros(2 * m, m);
+        for i in 0..m {
+            let unit = self.unit_input_jacobian(i);
+            b[(i, i)] += unit[(0, 0)];
+            b[(m + i, self.feeder(i))] += unit[(1, 1)];
+        }
+        b
+    }
+
+    /// ∂(dL_i/dt, dU_i/dt)/∂(q_i, q of the feeder) (m/s per m³/h).
+    fn unit_input_jacobian(&self, i: usize) -> DMatrix<f64> {
+        let p = &self.params;
+        let s = SECONDS_PER_HOUR * p.area_m2;
+        DMatrix::from_row_slice(
+            2,
+            2,
+            &[
+                p.gamma[i] / s,
+                0.0,
+                0.0,
+                (1.0 - p.gamma[self.feeder(i)]) / s,
+            ],
+        )
+    }
+
+    /// One sample of unit i's prediction model (`shoot`'s) from its levels (L_i, U_i) with the
+    /// flows (q_i, q of its feeder) held: its next levels and the sensitivities to its levels
+    /// and to the two flows (2 × 2 each, row-major).
+    fn unit_shoot(
+        &self,
+        i: usize,
+        h: [f64; 2],
+        q: [f64; 2],
+        dt: f64,
+    ) -> ([f64; 2], [f64; 4], [f64; 4]) {
+        let (x, sx, su) = rk4_sensitivities(
+            |x, dx| dx.copy_from_slice(&self.unit_derivative(i, [x[0], x[1]], q)),
+            |x, a| {
+                let j = self.unit_jacobian(i, [x[0], x[1]]);
+                a.copy_from(&DMatrix::from_row_slice(
+                    2,
+                    2,
+                    &[j[0][0], j[0][1], j[1][0], j[1][1]],
+                ));
+            },
+            &self.unit_input_jacobian(i),
+            &h,
+            dt,
+            self.substeps(dt),
+        );
+        let rows = |m: &DMatrix<f64>| [m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]];
+        ([x[0], x[1]], rows(&sx), rows(&su))
+    }
+
+    /// `shoot` for the units `units` alone, which no other unit's levels enter: per node and
+    /// unit its levels (L_i, U_i) and flows (q_i, q of its feeder) in `h` and `q` (nodes ×
+    /// |units| × 2 each); returns the next levels (nodes × |units| × 2) and the sensitivities to
+    /// the levels and to the two flows (nodes × |units| × 2 × 2 each, row-major): the rows of
+    /// `shoot`'s for these units, at O(|units|) instead of O(M²) per node.
+    pub fn shoot_units(
+        &self,
+        units: &[usize],
+        h: &[f64],
+        q: &[f64],
+        dt: f64,
+    ) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>)> {
+        let m = self.units();
+        if let Some(&bad) = units.iter().find(|&&i| i >= m) {
+            return Err(HdmpcError::invalid(
+                "units",
+                format!("units below {m} (got {bad})"),
+            ));
+        }
+        let width = 2 * units.len();
+        let nodes = h.len().checked_div(width).unwrap_or(0);
+        if units.is_empty() || h.len() != nodes * width || q.len() != h.len() || nodes == 0 {
+            return Err(HdmpcError::dimension(
+                "h, q",
+                format!("nodes × {} units × 2 levels and as many flows", units.len()),
+                format!("{} and {}", h.len(), q.len()),
+            ));
+        }
+        self.check_shoot_args(h, q, dt)?;
+        let (mut next, mut a, mut b) = (Vec::new(), Vec::new(), Vec::new());
+        for (k, &i) in (0..nodes).flat_map(|_| units.iter()).enumerate() {
+            let (x, sx, su) =
+                self.unit_shoot(i, [h[2 * k], h[2 * k + 1]], [q[2 * k], q[2 * k + 1]], dt);
+            next.extend(x);
+            a.extend(sx);
+            b.extend(su);
+        }
+        Ok((next, a, b))
+    }
+
+    fn check_shoot_args(&self, h: &[f64], q: &[f64], dt: f64) -> Result<()> {
         ensure_finite("h", h.iter())?;
         ensure_finite("q", q.iter())?;
         if !(dt.is_finite() && dt > 0.0 && dt <= MAX_STEP_S) {
@@ -343,58 +507,7 @@ impl TankRing {
                 format!("a step in (0, {MAX_STEP_S}] s"),
             ));
         }
-        let b = self.input_jacobian();
-        let (mut next, mut a_all, mut b_all) = (Vec::new(), Vec::new(), Vec::new());
-        for node in 0..nodes {
-            let qn = &q[node * m..(node + 1) * m];
-            let (x, sx, su) = rk4_sensitivities(
-                |x, dx| self.derivative_into(x, qn, dx),
-                |x, a| self.state_jacobian_into(x, a),
-                &b,
-                &h[node * 2 * m..(node + 1) * 2 * m],
-                dt,
-                self.substeps(dt),
-            );
-            next.extend(x);
-            a_all.extend(sx.transpose().iter());
-            b_all.extend(su.transpose().iter());
-        }
-        Ok((next, a_all, b_all))
-    }
-
-    /// ∂f/∂h (1/s) of `derivative_into` at h: a level clamped there (outside [0, height]) has no
-    /// slope, and one inside drains with slope a √(g / (2h)) / S.
-    fn state_jacobian_into(&self, h: &[f64], a: &mut DMatrix<f64>) {
-        let p = &self.params;
-        let m = self.units();
-        let slope = |tank: usize, outlet: f64| {
-            let level = h[tank];
-            if level <= 0.0 || level > p.height_m[tank] {
-                0.0
-            } else {
-                outlet / p.area_m2 * (p.gravity_m_s2 / (2.0 * level)).sqrt()
-            }
-        };
-        a.fill(0.0);
-        for i in 0..m {
-            let upper = slope(m + i, p.outlet_upper_m2[i]);
-            a[(i, i)] = -slope(i, p.outlet_lower_m2[i]);
-            a[(m + i, m + i)] = -upper;
-            a[(i, m + i)] = upper;
-        }
-    }
-
-    /// ∂f/∂q (m/s per m³/h): constant, the pumps enter linearly.
-    fn input_jacobian(&self) -> DMatrix<f64> {
-        let p = &self.params;
-        let m = self.units();
-        let s = SECONDS_PER_HOUR * p.area_m2;
-        let mut b = DMatrix::zeros(2 * m, m);
-        for i in 0..m {
-            b[(i, i)] = p.gamma[i] / s;
-            b[(m + (i + 1) % m, i)] += (1.0 - p.gamma[i]) / s;
-        }
-        b
+        Ok(())
     }
 
     /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 > 0 m.
@@ -531,6 +644,40 @@ mod tests {
                 assert!(((fu[i] - fd[i]) / (2.0 * eps_q) - b[i * 3 + j]).abs() < 1e-9);
             }
         }
+    }
+
+    #[test]
+    fn shoot_units_are_the_rows_of_the_whole_rings_shoot() {
+        let plant = ring(4, [0.3, 0.4]);
+        let h = [0.6, 0.7, 0.8, 0.5, 0.4, 0.9, 0.3, 0.65];
+        let q = [1.0, 2.0, 1.5, 2.5];
+        let (next, a, b) = plant.shoot(&h, &q, 5.0).unwrap();
+        let units = [2, 0];
+        let local_h: Vec<f64> = units.iter().flat_map(|&i| [h[i], h[4 + i]]).collect();
+        let local_q: Vec<f64> = units
+            .iter()
+            .flat_map(|&i| [q[i], q[plant.feeder(i)]])
+            .collect();
+        let (ln, la, lb) = plant.shoot_units(&units, &local_h, &local_q, 5.0).unwrap();
+        for (s, &i) in units.iter().enumerate() {
+            let f = plant.feeder(i);
+            for (r, row) in [i, 4 + i].into_iter().enumerate() {
+                assert_eq!(ln[2 * s + r], next[row]);
+                assert_eq!(la[4 * s + 2 * r], a[row * 8 + i]);
+                assert_eq!(la[4 * s + 2 * r + 1], a[row * 8 + 4 + i]);
+                assert_eq!(lb[4 * s + 2 * r], b[row * 4 + i]);
+                assert_eq!(lb[4 * s + 2 * r + 1], b[row * 4 + f]);
+            }
+        }
+        assert!(plant
+            .shoot_units(&[4], &[0.5, 0.5], &[1.0, 1.0], 5.0)
+            .is_err());
+        assert!(plant
+            .shoot_units(&[1], &[0.5, 0.5, 0.5], &[1.0, 1.0], 5.0)
+            .is_err());
+        assert!(plant
+            .shoot_units(&[1], &[0.5, f64::NAN], &[1.0, 1.0], 5.0)
+            .is_err());
     }
 
     #[test]

@@ -1,7 +1,8 @@
 use super::convert::{py_matrix, py_vector, values, IntoPyResult, Mat, Vec1};
 use crate::plant::{TankRing as CoreTankRing, TankRingParams};
 use numpy::{
-    PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+    PyArray1, PyArray3, PyArray4, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray3, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
 
@@ -147,6 +148,36 @@ impl TankRing {
         let a = PyArray1::from_vec(py, a).reshape([nodes, n, n])?;
         let b = PyArray1::from_vec(py, b).reshape([nodes, n, m])?;
         Ok((next, a, b))
+    }
+
+    /// `shoot` for some units alone (their levels decoupled from the others'): `h` and `q`
+    /// (nodes × |units| × 2) hold each unit's levels (L_i, U_i) in m and flows (q_i, q of the
+    /// unit feeding U_i) in m³/h; returns the next levels (nodes × |units| × 2) and the
+    /// sensitivities to the levels and to the two flows (nodes × |units| × 2 × 2 each).
+    #[allow(clippy::type_complexity)]
+    fn shoot_units<'py>(
+        &self,
+        py: Python<'py>,
+        units: Vec<usize>,
+        h: PyReadonlyArray3<'py, f64>,
+        q: PyReadonlyArray3<'py, f64>,
+        dt: f64,
+    ) -> PyResult<(
+        Bound<'py, PyArray3<f64>>,
+        Bound<'py, PyArray4<f64>>,
+        Bound<'py, PyArray4<f64>>,
+    )> {
+        let (nodes, count) = (h.shape()[0], units.len());
+        let (hv, qv): (Vec<f64>, Vec<f64>) = (
+            h.as_array().iter().copied().collect(),
+            q.as_array().iter().copied().collect(),
+        );
+        let (next, a, b) = self.inner.shoot_units(&units, &hv, &qv, dt).py()?;
+        Ok((
+            PyArray1::from_vec(py, next).reshape([nodes, count, 2])?,
+            PyArray1::from_vec(py, a).reshape([nodes, count, 2, 2])?,
+            PyArray1::from_vec(py, b).reshape([nodes, count, 2, 2])?,
+        ))
     }
 
     /// Continuous-time Jacobians (A in 1/s, B in m/s per m³/h) at levels h0 (m).
