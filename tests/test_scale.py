@@ -72,7 +72,7 @@ def test_the_sparse_target_qp_is_the_least_squares_target_when_it_is_admissible(
     ring = TankRing(40)
     design = ring_design(ring, 5.0)
     assert design.model.nx > DENSE_TARGET_MAX_STATES
-    target = SteadyTargetQp(design)
+    target = SteadyTargetQp(design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
     rng = np.random.default_rng(1)
     for _ in range(3):
         r = rng.uniform(-0.1, 0.1, 40)

@@ -9,7 +9,7 @@ import numpy as np
 from . import _core
 from ._validate import FloatArray, as_matrix, as_vector, positive_float
 from .disturbance import DisturbanceModel, no_disturbance
-from .models import LinearModel
+from .models import LinearModel, connected_groups
 
 
 class KalmanFilter:
@@ -46,6 +46,32 @@ class KalmanFilter:
 
     def predict(self, u: object) -> None:
         self._core.predict(np.asarray(u, dtype=np.float64))
+
+
+def steady_kalman_gain(a: object, c: object, w: object, v: object) -> FloatArray:
+    """The steady-state Kalman gain (n_x × n_y) of x⁺ = A x + w, y = C x + v, block by block:
+    states and outputs split into the connected components of the nonzero patterns of A, C, W
+    and V, and each component's filter is computed alone. A system that is block-diagonal
+    under a permutation has a block-diagonal Riccati solution, so the gain is that of the whole
+    (a ring of M units: M small Riccati equations instead of one of 4M states)."""
+    a_ = as_matrix("a", a)
+    nx = a_.shape[0]
+    c_ = as_matrix("c", c, cols=nx)
+    ny = c_.shape[0]
+    w_, v_ = as_matrix("w", w, nx, nx), as_matrix("v", v, ny, ny)
+    pairs = [*zip(*np.nonzero(a_)), *zip(*np.nonzero(w_))]
+    pairs += [(nx + r, j) for r, j in zip(*np.nonzero(c_))]
+    pairs += [(nx + r, nx + q) for r, q in zip(*np.nonzero(v_))]
+    gain = np.zeros((nx, ny))
+    for group in connected_groups(nx + ny, ((int(i), int(j)) for i, j in pairs)):
+        states = [i for i in group if i < nx]
+        outputs = [i - nx for i in group if i >= nx]
+        if states and outputs:
+            block = KalmanFilter(a_[np.ix_(states, states)], np.zeros((len(states), 1)),
+                                 c_[np.ix_(outputs, states)], w_[np.ix_(states, states)],
+                                 v_[np.ix_(outputs, outputs)])
+            gain[np.ix_(states, outputs)] = block.gain
+    return gain
 
 
 class OffsetFreeEstimator:

@@ -7,8 +7,9 @@ Matrices are numpy arrays; the numerics run in the Rust core.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -171,9 +172,14 @@ class NonlinearTarget:
     sample (the disturbance's B_d d̂)."""
 
     def __init__(self, model: NonlinearModel, x_op: FloatArray, u_op: FloatArray, tracked: FloatArray,
-                 x_bounds: tuple[FloatArray, FloatArray], u_bounds: tuple[FloatArray, FloatArray]) -> None:
+                 x_bounds: tuple[FloatArray, FloatArray], u_bounds: tuple[FloatArray, FloatArray],
+                 linear_target: Callable[..., Any] = AdmissibleTarget) -> None:
+        """`linear_target`: each Newton step's admissible target, built from (A, B, H, x_bounds,
+        u_bounds) of the linearisation (default `AdmissibleTarget`, dense; large plants take
+        a sparse one, `controllers.distributed.SteadyTargetQp`)."""
         self.model, self.x_op, self.u_op, self.tracked = model, x_op, u_op, tracked
         self.x_bounds, self.u_bounds = x_bounds, u_bounds
+        self.linear_target = linear_target
         self.reset()
 
     def reset(self) -> None:
@@ -193,7 +199,7 @@ class NonlinearTarget:
         outside = False
         for _ in range(TARGET_NEWTON_STEPS):
             nxt, a, b = (v[0] for v in self.sensitivities(xi_s[None, :], nu_s[None, :]))
-            local = AdmissibleTarget(a, b, h, (x_lo - xi_s, x_hi - xi_s), (u_lo - nu_s, u_hi - nu_s))
+            local = self.linear_target(a, b, h, (x_lo - xi_s, x_hi - xi_s), (u_lo - nu_s, u_hi - nu_s))
             dx, du, outside = local.target(r - h @ xi_s, nxt + c - xi_s)
             xi_s, nu_s = xi_s + dx, nu_s + du
             if max(np.abs(dx).max(), np.abs(du).max()) < TARGET_TOL:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+from numpy.typing import NDArray
 
 from . import _core
 from ._validate import FloatArray, IntArray, as_matrix, as_vector, positive_float, positive_int
@@ -291,6 +292,17 @@ class TankRingModel(NonlinearModel):
     def shoot(self, x: object, u: object) -> tuple[FloatArray, FloatArray, FloatArray]:
         xs = as_matrix("x", x, cols=self.nx)
         return self._core.shoot(xs, as_matrix("u", u, rows=xs.shape[0], cols=self.nu), self.ts_s)
+
+    def sensitivity_pattern(self) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Unit i's levels move with its own levels and with its pump's and its feeder's flows
+        only (`TankRing.shoot_units`)."""
+        m = self._core.units
+        pa, pb = np.zeros((2 * m, 2 * m), bool), np.zeros((2 * m, m), bool)
+        for i in range(m):
+            unit = [i, m + i]
+            pa[np.ix_(unit, unit)] = True
+            pb[unit, i] = pb[unit, (i - 1) % m] = True
+        return pa, pb
 
     def shoot_local(self, rows: IntArray, x_cols: IntArray, u_cols: IntArray, x_local: FloatArray,
                     u_local: FloatArray, x_base: FloatArray, u_base: FloatArray

@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from typing import Optional
 
 import numpy as np
+from numpy.typing import NDArray
 
 from . import _core
 from ._validate import FloatArray
@@ -39,6 +40,9 @@ SOFT_QUADRATIC = 1e2
 
 Bounds = tuple[FloatArray, FloatArray]
 Plan = tuple[FloatArray, FloatArray]
+Pattern = tuple[NDArray[np.bool_], NDArray[np.bool_]]
+"""Where ∂x⁺/∂x (n_x × n_x) and ∂x⁺/∂u (n_x × n_u) may be nonzero
+(`NonlinearModel.sensitivity_pattern`)."""
 
 
 class ShootingQp(ABC):
@@ -109,13 +113,17 @@ class CondensedShootingQp(ShootingQp):
 
 class SparseShootingQp(ShootingQp):
     """The sparse form on Clarabel: variables (ν_0..ν_{N−1}, ξ_1..ξ_N, ε); rows: the linearised
-    dynamics (equalities), the input limits, the soft state limits, ε ≥ 0."""
+    dynamics (equalities), the input limits, the soft state limits, ε ≥ 0. The sensitivity
+    blocks hold the entries of `pattern` only (default: all)."""
 
     solver_name = "clarabel"
 
     def __init__(self, nx: int, nu: int, horizon: int, q: FloatArray, r: FloatArray, p: FloatArray,
-                 x_bounds: Bounds, u_bounds: Bounds, soft_penalty: float) -> None:
+                 x_bounds: Bounds, u_bounds: Bounds, soft_penalty: float,
+                 pattern: Optional[Pattern] = None) -> None:
         super().__init__(nx, nu, horizon)
+        pa, pb = pattern if pattern is not None else (np.ones((nx, nx), bool), np.ones((nx, nu), bool))
+        self._pattern_a, self._pattern_b = np.nonzero(pa), np.nonzero(pb)
         n = horizon
         soft = bool(np.isfinite(x_bounds[0]).any() or np.isfinite(x_bounds[1]).any())
         self.n_u, self.n_x, self.n_s = n * nu, n * nx, int(soft)
@@ -148,7 +156,7 @@ class SparseShootingQp(ShootingQp):
         rows, cols, vals = [], [], []
         at = 0
         for w in [*self._hessian_blocks, np.full((self.n_s, self.n_s), 2.0 * SOFT_QUADRATIC)]:
-            r_, c_ = np.nonzero(np.ones_like(w))
+            r_, c_ = np.nonzero(w)
             rows.append(at + r_)
             cols.append(at + c_)
             vals.append(w[r_, c_])
@@ -156,20 +164,19 @@ class SparseShootingQp(ShootingQp):
         return SparseMatrix(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), (n_var, n_var))
 
     def _dynamics_pattern(self) -> tuple[FloatArray, FloatArray]:
-        """Rows k·n_x.. of ξ_{k+1} − A_k ξ_k − B_k ν_k: the identity, then A_k (k ≥ 1), then B_k."""
-        nx, nu, n = self.nx, self.nu, self.horizon
+        """Rows k·n_x.. of ξ_{k+1} − A_k ξ_k − B_k ν_k: the identity, then A_k (k ≥ 1), then B_k,
+        each on its pattern."""
+        nx, n = self.nx, self.horizon
         rows, cols = [], []
-        grid_x = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-        grid_u = np.meshgrid(np.arange(nx), np.arange(nu), indexing="ij")
         for k in range(n):
             base = k * nx
             rows.append(base + np.arange(nx))
             cols.append(self.x(k + 1).start + np.arange(nx))
             if k >= 1:
-                rows.append(base + grid_x[0].ravel())
-                cols.append(self.x(k).start + grid_x[1].ravel())
-            rows.append(base + grid_u[0].ravel())
-            cols.append(self.u(k).start + grid_u[1].ravel())
+                rows.append(base + self._pattern_a[0])
+                cols.append(self.x(k).start + self._pattern_a[1])
+            rows.append(base + self._pattern_b[0])
+            cols.append(self.u(k).start + self._pattern_b[1])
         return np.concatenate(rows), np.concatenate(cols)
 
     def _values(self, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -177,8 +184,8 @@ class SparseShootingQp(ShootingQp):
         for k in range(self.horizon):
             vals.append(np.ones(self.nx))
             if k >= 1:
-                vals.append(-a[k].ravel())
-            vals.append(-b[k].ravel())
+                vals.append(-a[k][self._pattern_a])
+            vals.append(-b[k][self._pattern_b])
         return np.concatenate([*vals, self._bound_values])
 
     def _bound_rows(self, x_bounds: Bounds, u_bounds: Bounds
@@ -236,9 +243,12 @@ class SparseShootingQp(ShootingQp):
 
 
 def shooting_qp(form: Form, nx: int, nu: int, horizon: int, q: FloatArray, r: FloatArray, p: FloatArray,
-                x_bounds: Bounds, u_bounds: Bounds, soft_penalty: float) -> ShootingQp:
+                x_bounds: Bounds, u_bounds: Bounds, soft_penalty: float,
+                pattern: Optional[Pattern] = None) -> ShootingQp:
     """The module's QP in `form` ("condensed" or "sparse"; `MpcTuning.form_for(nu)` resolves
     "auto"). Weights Q, R, P in the cost's units per squared deviation, bounds in deviations
-    (±inf where none), `soft_penalty` ρ₁ per unit of ε."""
-    cls = CondensedShootingQp if form == "condensed" else SparseShootingQp
-    return cls(nx, nu, horizon, q, r, p, x_bounds, u_bounds, soft_penalty)
+    (±inf where none), `soft_penalty` ρ₁ per unit of ε; `pattern`: the sensitivities' nonzeros
+    (the sparse form stores only those)."""
+    if form == "condensed":
+        return CondensedShootingQp(nx, nu, horizon, q, r, p, x_bounds, u_bounds, soft_penalty)
+    return SparseShootingQp(nx, nu, horizon, q, r, p, x_bounds, u_bounds, soft_penalty, pattern)

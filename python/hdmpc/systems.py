@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Optional
 
 import numpy as np
+from numpy.typing import NDArray
 
 from . import _core, integrate
 from ._validate import FloatArray, IntArray, as_matrix, as_vector, positive_float, positive_int
@@ -247,6 +248,11 @@ class NonlinearModel:
         x[:, x_cols], u[:, u_cols] = x_local, u_local
         nxt, ax, au = self.shoot(x, u)
         return nxt[:, rows], ax[:, rows][:, :, x_cols], au[:, rows][:, :, u_cols]
+
+    def sensitivity_pattern(self) -> Optional[tuple[NDArray[np.bool_], NDArray[np.bool_]]]:
+        """Where ∂x⁺/∂x (n_x × n_x) and ∂x⁺/∂u (n_x × n_u) can be nonzero anywhere, or None
+        (unknown: dense). A user's f gives no structure to trust; native models know theirs."""
+        return None
 
     def residual(self, x: object, u: object) -> FloatArray:
         """How far (x, u) is from an equilibrium: f(x, u) (continuous) or f(x, u) − x (discrete)."""

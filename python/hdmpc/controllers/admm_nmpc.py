@@ -50,6 +50,7 @@ from ..shooting import shooting_qp
 from .admm import Admm, AdmmAgent
 from .base import Accounted, MpcTuning, PlantDesign
 from .distributed import LocalView
+from .distributed.targets import target_calculation
 
 
 class AgentDynamics:
@@ -66,10 +67,11 @@ class AgentDynamics:
         nu, width = agent.local.nu, agent.local.width
         state_blocks, input_blocks = [], []
         for b in agent.local.blocks:
-            owner = np.asarray(getattr(view.peers[b.owner], b.kind))
-            (state_blocks if b.kind == "states" else input_blocks).append((owner, np.arange(width)[b.columns]))
+            block = (np.asarray(getattr(view.peers[b.owner], b.kind)), np.arange(width)[b.columns])
+            (state_blocks if b.kind == "states" else input_blocks).append(block)
+        own_inputs = np.asarray(view.inputs)
         self.x_cols = np.concatenate([self.states, *(idx for idx, _ in state_blocks)]).astype(np.int64)
-        self.u_cols = np.concatenate([np.asarray(view.inputs), *(idx for idx, _ in input_blocks)]).astype(np.int64)
+        self.u_cols = np.concatenate([own_inputs, *(idx for idx, _ in input_blocks)]).astype(np.int64)
         self._x_from_nu = np.concatenate([np.zeros(0, dtype=np.int64), *(c for _, c in state_blocks)])
         self._u_from_nu = np.concatenate([np.arange(nu), *(c for _, c in input_blocks)]).astype(np.int64)
         """The QP's input columns that are F_i's state columns past the own states, and its input
@@ -194,7 +196,8 @@ class AdmmNmpc(Admm):
         self._check_graph(design)
         x_bounds, u_bounds = design.deviation_bounds()
         self.targets.calculation = NonlinearTarget(  # type: ignore[assignment]
-            self._model, design.x_op, design.u_op, design.tracked, x_bounds, u_bounds)
+            self._model, design.x_op, design.u_op, design.tracked, x_bounds, u_bounds,
+            target_calculation(design.model.nx))
 
     def _check_graph(self, design: PlantDesign) -> None:
         """An agent evaluates its rows of F with the states and inputs of agents outside its

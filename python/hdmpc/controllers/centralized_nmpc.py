@@ -36,10 +36,11 @@ import numpy as np
 
 from .._validate import FloatArray, positive_int
 from ..disturbance import DisturbanceModel
-from ..estimators import KalmanFilter
+from ..estimators import steady_kalman_gain
 from ..models import NonlinearModel, NonlinearTarget
 from ..shooting import shooting_qp
 from .base import Accounted, Controller, MpcTuning, PlantDesign
+from .distributed.targets import target_calculation
 
 
 class CentralizedNmpc(Controller):
@@ -56,12 +57,13 @@ class CentralizedNmpc(Controller):
         q, r = tuning.weights(design)
         x_bounds, u_bounds = design.deviation_bounds()
         self.qp = shooting_qp(tuning.form_for(m.nu), m.nx, m.nu, tuning.horizon, q, r,
-                              tuning.terminal_weight(design), x_bounds, u_bounds, tuning.soft_penalty)
+                              tuning.terminal_weight(design), x_bounds, u_bounds, tuning.soft_penalty,
+                              self.model.sensitivity_pattern())
         self._u_bounds = u_bounds
         self.disturbance = tuning.disturbance_model(design)
         self._gain = self._estimator_gain(design, tuning, self.disturbance)
         self.target = NonlinearTarget(self.model, design.x_op, design.u_op, design.tracked, x_bounds,
-                                      u_bounds)
+                                      u_bounds, target_calculation(m.nx))
         self.targets_outside_bounds = 0
         self.reset()
 
@@ -79,7 +81,8 @@ class CentralizedNmpc(Controller):
     @staticmethod
     def _estimator_gain(design: PlantDesign, tuning: MpcTuning, dist: DisturbanceModel) -> FloatArray:
         """The filter gain of the offset-free model ξ⁺ = A ξ + B ν + B_d d, d⁺ = d,
-        y = C ξ + C_d d at the operating point (variances of `tuning`); `dist` has passed the
+        y = C ξ + C_d d at the operating point (variances of `tuning`), block by block where the
+        model's pattern splits (`estimators.steady_kalman_gain`); `dist` has passed the
         detectability checks of `hdmpc.disturbance`."""
         m = design.model
         nx, nd = m.nx, dist.nd
@@ -87,7 +90,7 @@ class CentralizedNmpc(Controller):
         c_aug = np.hstack([m.c, dist.c_d])
         w = np.diag(np.concatenate([np.full(nx, tuning.state_noise), np.full(nd, tuning.disturbance_noise)]))
         v = tuning.measurement_noise * np.eye(m.ny)
-        return KalmanFilter(a_aug, np.zeros((nx + nd, 1)), c_aug, w, v).gain
+        return steady_kalman_gain(a_aug, c_aug, w, v)
 
     # -- the algorithm box ----------------------------------------------------------------------
 

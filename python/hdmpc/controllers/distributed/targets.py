@@ -41,12 +41,13 @@ class SteadyTargetQp:
 
     EPSILON = 1e-8
 
-    def __init__(self, design: PlantDesign) -> None:
-        m = design.model
-        nx, nu = m.nx, m.nu
+    def __init__(self, a: FloatArray, b: FloatArray, h: FloatArray, x_bounds: tuple[FloatArray, FloatArray],
+                 u_bounds: tuple[FloatArray, FloatArray]) -> None:
+        """The model x⁺ = A x + B u (+ c per solve), the tracked outputs H x, the bounds in the
+        model's (deviation) units: `AdmissibleTarget`'s arguments."""
+        nx, nu = b.shape
         n = nx + nu
-        h = design.tracked
-        (x_lo, x_hi), (u_lo, u_hi) = design.deviation_bounds()
+        (x_lo, x_hi), (u_lo, u_hi) = x_bounds, u_bounds
         lo, hi = np.concatenate([x_lo, u_lo]), np.concatenate([x_hi, u_hi])
         upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
         tracked = SparseMatrix.from_dense(2.0 * h.T @ h)
@@ -55,7 +56,7 @@ class SteadyTargetQp:
                                np.concatenate([tracked.values, np.full(n, 2.0 * self.EPSILON)]), (n, n))
         bounds = [SparseMatrix(np.arange(len(idx)), idx, np.full(len(idx), sign), (len(idx), n))
                   for idx, sign in ((upper, 1.0), (lower, -1.0))]
-        steady = SparseMatrix.from_dense(np.hstack([np.eye(nx) - m.a, -m.b]))
+        steady = SparseMatrix.from_dense(np.hstack([np.eye(nx) - a, -b]))
         self._limits = np.concatenate([hi[upper], -lo[lower]])
         self._h, self.nx, self._no_input_term = h, nx, np.zeros(nu)
         self._qp = ConicProgram(hessian, np.zeros(n), SparseMatrix.stack([steady, *bounds]),
@@ -73,6 +74,11 @@ class SteadyTargetQp:
             return np.zeros(self.nx), np.zeros_like(self._no_input_term), True
         x_s = sol.x[: self.nx]
         return x_s, sol.x[self.nx:], bool(np.abs(self._h @ x_s - r).max() > UNREACHABLE_TOL)
+
+
+def target_calculation(nx: int) -> type[Union[AdmissibleTarget, SteadyTargetQp]]:
+    """The target calculation for a plant of `nx` states (`DENSE_TARGET_MAX_STATES`)."""
+    return AdmissibleTarget if nx <= DENSE_TARGET_MAX_STATES else SteadyTargetQp
 
 
 class TargetLayer:
@@ -94,9 +100,8 @@ class TargetLayer:
         """The last T_i C_d d̂ each agent reported, on its tracked rows: what its disturbance
         estimate adds to its tracked outputs (zero for agents whose C_d is zero, which send none)."""
         self._tracked_rows = {v.name: design.tracked_rows(v.name) for v in views}
-        self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = (
-            AdmissibleTarget(design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
-            if design.model.nx <= DENSE_TARGET_MAX_STATES else SteadyTargetQp(design))
+        self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = target_calculation(design.model.nx)(
+            design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
         self.unreachable = 0
         """Samples whose set-point had no admissible steady state (the closest one was used)."""
         nx = design.model.nx
