@@ -219,12 +219,3 @@ def test_on_the_ring_admm_nmpc_matches_centralized_nmpc_and_voids_lossy_rounds()
     assert lossy.messages_lost > 0 and lossy.events["rounds_void_by_loss"] > 0
     assert lossy.max_level_violation_m < 0.01
     assert abs(lossy.J - central.J) <= 0.05 * central.J
-
-
-def test_hdmpc_scale_skips_the_nonlinear_schemes_above_ten_units_saying_why():
-    from hdmpc.benchmarks.scale import skip_reason
-
-    for name in ("centralized-nmpc", "admm-nmpc"):
-        assert skip_reason(name, 10) is None
-        reason = skip_reason(name, 100)
-        assert reason is not None and "M = 10" in reason and "dense" in reason

@@ -486,7 +486,8 @@ def scale(args: argparse.Namespace) -> int:
         faults=Faults(loss, outages, seed),
     )
     sizes = [u for u in units if u is not None]
-    runs = sum(skip_reason(n, m, supply) is None for m in sizes for n in names)
+    explicit = args.controllers is not None
+    runs = sum(skip_reason(n, m, supply, explicit) is None for m in sizes for n in names)
     out = _writable_folder(args.out)
     with _runner(args, runs, smallest, 1) as runner:
         print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "
@@ -495,7 +496,8 @@ def scale(args: argparse.Namespace) -> int:
         agents = runner if isinstance(runner, RayAgents) else None
         with tqdm(total=len(units) * len(names), desc="runs", unit="run", file=sys.stderr) as bar:
             result = run_scale(sizes, names, experiment, on_done=lambda: bar.update(1),
-                               engine=runner if isinstance(runner, Engine) else None, transport=agents)
+                               engine=runner if isinstance(runner, Engine) else None, transport=agents,
+                               explicit=explicit)
         _write_results(out, result.to_json_dict(), runner.info())
     if not args.no_plots:
         from .plots import plot_scale

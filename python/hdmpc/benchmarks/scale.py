@@ -63,14 +63,17 @@ def scheme_name(name: str) -> str:
 LIMITS: dict[str, tuple[int, str]] = {
     "bargaining-game": (4, "each agent predicts the whole plant, so a sample costs ~M³ "
                            "(measured 78 ms per sample at M = 4, 2.8 s at M = 10)"),
-    "centralized-nmpc": (10, "its shooting QP holds dense sensitivity blocks (N·(2M)² entries) and its "
-                             "Newton target is dense (O(M³) per step): 46 ms per sample at M = 10; at "
-                             "M = 100 its set-up (the Kalman gain of 400 states) took 201 s and a "
-                             "sample 8.5 s"),
-    "admm-nmpc": (10, "each agent shoots the whole ring for its rows (O(M²) per sample) and the target "
-                      "layer's Newton target is dense (O(M³) per step): 149 ms per sample at M = 10"),
 }
 """The largest M a scheme runs at, and why (beyond it the run is skipped, not started)."""
+
+SWEEP_LIMITS: dict[str, tuple[int, str]] = {
+    "centralized-nmpc": (100, "its shooting QP takes the whole ring's dense sensitivities, N·(2M)² "
+                              "entries (1.1 GB and ~2 s per sample at M = 1000)"),
+    "admm-nmpc": (100, "its Newton target and its agents' Python QP calls take ~1.8 s per sample at "
+                       "M = 1000"),
+}
+"""The largest M a scheme runs at in the default sweep (no `--controllers`), and why; named
+explicitly it runs at any size."""
 
 
 @dataclass(frozen=True)
@@ -218,12 +221,18 @@ def _run_ring(name: str, controller: Controller, ring: TankRing, experiment: Rin
                     report.messages_lost, report.outage_samples, dict(report.events), supply)
 
 
-def skip_reason(name: str, units: int, supply_limit_m3h: Optional[float] = None) -> Optional[str]:
-    """Why scheme `name` does not run on `units` units (None: it runs): too large a ring, or a
-    supply limit it refuses (its ValueError, from building it on min(M, 2) units)."""
+def skip_reason(name: str, units: int, supply_limit_m3h: Optional[float] = None,
+                explicit: bool = False) -> Optional[str]:
+    """Why scheme `name` does not run on `units` units (None: it runs): too large a ring (for
+    the default sweep, `SWEEP_LIMITS`, unless the scheme was named `explicit`ly), or a supply
+    limit it refuses (its ValueError, from building it on min(M, 2) units)."""
     limit = LIMITS.get(name)
     if limit is not None and units > limit[0]:
         return f"skipped above M = {limit[0]}: {limit[1]}"
+    sweep = None if explicit else SWEEP_LIMITS.get(name)
+    if sweep is not None and units > sweep[0]:
+        return (f"skipped above M = {sweep[0]} in the default sweep: {sweep[1]}; name it in "
+                f"--controllers to run it")
     if supply_limit_m3h is not None:
         return _refuses_supply(name, min(units, 2), supply_limit_m3h)
     return None
@@ -271,8 +280,9 @@ class ScaleResult:
 
 def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperiment,
               on_done: Optional[Callable[[], None]] = None, engine: Optional[Engine] = None,
-              transport: Optional[RayAgents] = None) -> ScaleResult:
-    """Every scheme of `names` on rings of each size in `units`, each run in a fresh process of
+              transport: Optional[RayAgents] = None, explicit: bool = False) -> ScaleResult:
+    """Every scheme of `names` (`explicit`: named by the user, so `SWEEP_LIMITS` do not apply)
+    on rings of each size in `units`, each run in a fresh process of
     `engine` (default: the local pool, one run at a time, so that timings do not share the
     cores), or, with a `transport`, in this process one after another, each run's agents placed
     by it (its `peak_rss_mb` is then this process's). `on_done()` after each run, skipped ones
@@ -284,7 +294,7 @@ def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperi
     skipped, tasks = [], []
     for m in units:
         for name in names:
-            reason = skip_reason(name, m, experiment.supply_limit_m3h)
+            reason = skip_reason(name, m, experiment.supply_limit_m3h, explicit)
             if reason is not None:
                 skipped.append(Skipped(m, name, reason))
             else:
