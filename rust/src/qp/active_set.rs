@@ -24,7 +24,7 @@
 //! pricing it costs O(1); the state-bound rows of a condensed MPC can be priced through the
 //! model recursion (`price_by_stages`).
 
-use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use nalgebra::{Cholesky, DMatrix};
 use std::cmp::Reverse;
 
@@ -467,14 +467,7 @@ impl ActiveSetQp {
             ("b_eq", b_eq, self.m_eq),
             ("b_in", b_in, self.m_in),
         ] {
-            if v.len() != len {
-                return Err(HdmpcError::dimension(
-                    arg,
-                    format!("({len},)"),
-                    format!("({},)", v.len()),
-                ));
-            }
-            ensure_finite(arg, v.iter())?;
+            ensure_vector(arg, v, len)?;
         }
         if let Some(&row) = warm.iter().find(|&&row| row >= self.m_in) {
             return Err(HdmpcError::invalid(

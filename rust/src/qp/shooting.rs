@@ -19,7 +19,7 @@
 //! warm-starts the next solve: a distributed agent's iterations within a sample change l alone.
 
 use super::active_set::ActiveSetQp;
-use crate::error::{ensure_finite, HdmpcError, Result};
+use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use nalgebra::DMatrix;
 use std::time::Instant;
 
@@ -160,14 +160,7 @@ impl ShootingQp {
             ("b", b, n * nx * nu),
             ("c", c, n * nx),
         ] {
-            if v.len() != len {
-                return Err(HdmpcError::dimension(
-                    arg,
-                    format!("({len},) values"),
-                    format!("{}", v.len()),
-                ));
-            }
-            ensure_finite(arg, v.iter())?;
+            ensure_vector(arg, v, len)?;
         }
         self.condense(x0, a, b, c);
         let h = self.hessian();
@@ -283,24 +276,11 @@ impl ShootingQp {
     /// (ν_0..ν_{N−1}, ξ_1..ξ_N) (empty for none), from the last solve's active set.
     pub fn solve(&mut self, xi_s: &[f64], nu_s: &[f64], extra: &[f64]) -> Result<ShootingSolution> {
         let (nx, nu, n) = (self.nx, self.nu, self.spec.horizon);
-        for (arg, v, len) in [("xi_s", xi_s, nx), ("nu_s", nu_s, nu)] {
-            if v.len() != len {
-                return Err(HdmpcError::dimension(
-                    arg,
-                    format!("({len},)"),
-                    format!("({},)", v.len()),
-                ));
-            }
-            ensure_finite(arg, v.iter())?;
+        ensure_vector("xi_s", xi_s, nx)?;
+        ensure_vector("nu_s", nu_s, nu)?;
+        if !extra.is_empty() {
+            ensure_vector("extra", extra, n * (nu + nx))?;
         }
-        if !(extra.is_empty() || extra.len() == n * (nu + nx)) {
-            return Err(HdmpcError::dimension(
-                "extra",
-                format!("({},) or empty", n * (nu + nx)),
-                format!("({},)", extra.len()),
-            ));
-        }
-        ensure_finite("extra", extra.iter())?;
         let g = self.gradient(xi_s, nu_s, extra);
         let Some(solver) = self.solver.as_mut() else {
             return Err(HdmpcError::invalid(
