@@ -236,16 +236,15 @@ def test_bargaining_solution_satisfies_the_kkt_conditions_of_the_log_sum_problem
     for (u, models, d, costs, status), _, nbs in records:
         if u is None or status != "solved":
             continue
-        lo, hi = -nbs.b[nbs.n : 2 * nbs.n], nbs.b[: nbs.n]  # the box rows: U ≤ hi, −U ≤ −lo
+        lo, hi = nbs.lo, nbs.hi
         terms = [(2 * h @ u + g) / (dk - jk) for (h, g, _), dk, jk in zip(models, d, costs)]
         grad = sum(terms)  # ∇ of −Σ log(d_k − J_k)
         scale = max(np.abs(t).max() for t in terms)
-        # Clarabel meets its 1e-8 gap on the conic form; mapped back through 1/(d_k − J_k) that
-        # leaves stationarity residuals up to ~3e-4 of the largest term (measured): 1e-3 bounds it.
-        tol = 1e-3 * scale
-        # An interior point stops up to ~√gap short of a weakly active bound (1.3e-6 here on one
-        # sample, measured): a bound counts as active within 1e-4.
-        near = 1e-4
+        # The barrier method ends at μ = 1e-11: stationarity residuals up to 1.9e-6 of the largest
+        # term (measured over the run; Clarabel's conic form left 3e-4), bounded by 1e-5.
+        tol = 1e-5 * scale
+        # A central point stops ~μ/|∂| short of an active bound: a bound counts as active within 1e-6.
+        near = 1e-6
         inside = (u > lo + near) & (u < hi - near)
         assert np.abs(grad[inside]).max(initial=0.0) <= tol
         assert (grad[u >= hi - near] <= tol).all()  # pushing up is blocked by the upper bound

@@ -16,6 +16,7 @@ __all__ = [
     "KalmanFilter",
     "MpcQp",
     "MpcSolution",
+    "NashBargaining",
     "OffsetFreeRegulator",
     "Polytope",
     "SensitivityGroup",
@@ -218,6 +219,13 @@ class ActiveSetQp:
     def solve(
         self, g: _F, b_eq: _F, b_in: _F, warm: Optional[list[int]] = None
     ) -> tuple[_F, str, list[int], _F, int, bool]: ...
+
+@final
+class NashBargaining:
+    def __new__(cls, hessians: list[_F], lo: _F, hi: _F) -> NashBargaining: ...
+    def solve(
+        self, linear: list[_F], constants: list[float], disagreement: list[float], start: _F
+    ) -> tuple[Optional[_F], str, int, float]: ...
 
 @final
 class ShootingQp:

@@ -440,6 +440,45 @@ class ConicProgram:
         return ConicSolution(x, z, status, iterations, seconds)
 
 
+BARGAIN_MIN_GAIN = 1e-8
+"""A bargain that lowers some player's cost by no more than this fraction of its disagreement
+value is not taken (`NashBargaining`; the Rust core's `qp::nash::STRICT`)."""
+
+
+class NashBargaining:
+    """max Σ_k log(d_k − J_k(U)) over lo ≤ U ≤ hi, J_k(U) = UᵀH_kU + g_kᵀU + c_k (the players'
+    costs, H_k positive semidefinite), by the Rust core's two-phase barrier method: phase I
+    finds a plan that lowers every player's cost by more than `BARGAIN_MIN_GAIN` of its d_k or
+    proves there is none, phase II follows the central path to within 2n·1e-11 of the optimum's
+    value (`qp::nash`). H_k and the box are fixed; g_k, c_k and d_k change per solve."""
+
+    solver_name = "barrier"
+
+    def __init__(self, hessians: Sequence[FloatArray], u_min: FloatArray, u_max: FloatArray) -> None:
+        n = len(u_min)
+        self.lo = as_vector("u_min", u_min, n, allow_inf=True)
+        self.hi = as_vector("u_max", u_max, n, allow_inf=True)
+        matrices = [as_matrix("hessians", h, n, n) for h in hessians]
+        self._core = _core.NashBargaining(matrices, self.lo, self.hi)
+        self.n, self.k = n, len(hessians)
+        self.counters = SolveCounters()
+        self.n_variables, self.n_constraints = n, 2 * n + self.k
+
+    def reset(self) -> None:
+        """Nothing to forget: every solve starts from the point it is given."""
+
+    def solve(self, linear: Sequence[FloatArray], constants: Sequence[float], disagreement: Sequence[float],
+              start: FloatArray) -> tuple[Optional[FloatArray], str, float]:
+        """U at the bargaining solution (None if no plan is strictly better for every player),
+        the status ("solved" or "infeasible") and the solve time (s); phase I starts from
+        `start` (the disagreement plan, moved inside the box)."""
+        u, status, steps, seconds = self._core.solve(
+            [as_vector("linear", g, self.n) for g in linear], [float(c) for c in constants],
+            [float(d) for d in disagreement], as_vector("start", start, self.n))
+        self.counters.record(steps, seconds, u is None)
+        return u, status, seconds
+
+
 class OffsetFreeRegulator:
     """The offset-free regulation MPC as one Rust object: steady-state Kalman filter on the model
     augmented with `disturbance` (`disturbance.choose_disturbance`), target calculation (least

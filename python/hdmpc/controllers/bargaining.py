@@ -12,31 +12,32 @@ For M agents (M players) on any coupling graph. Per sample, each agent i:
 4. disagreement points d_k = J_k(U_1^d..U_M^d); every agent solves the same Nash bargaining
    problem
        max_U Σ_k log(d_k − J_k(U))   s.t. every agent's input limits
-   exactly, as a conic program (Clarabel): max Σ t_k with (t_k, 1, s_k) ∈ K_exp (t_k ≤ log s_k)
-   and s_k ≤ d_k − J_k(U) written as the second-order cone ‖(2 L_k U, r_k − 1)‖ ≤ r_k + 1,
-   r_k = d_k − c_k − g_kᵀU − s_k, H_k = L_kᵀL_k
+   exactly, by a two-phase barrier method (`mpc.NashBargaining`, Rust): phase I from U^d finds
+   a plan strictly better for every player or proves there is none, phase II follows the
+   central path to the optimum
 5. feasible cooperation: when the bargaining problem has a solution that leaves every agent
    strictly below its disagreement point, apply it; otherwise each agent applies U_i^d (counted)
 
-Size: with n = N Σ_i n_u,i joint inputs the program has n + 2M variables, 2n bound rows, M
-second-order cones of dimension n + 2 (each dense in U) and M exponential cones: its matrix grows
-as M·n, i.e. as M² for agents of a fixed size, and each of the M agents solves it, so a sample
-costs O(M³) or more; every agent also needs every other agent's cost (all-to-all messages, the
+Size: with n = N Σ_i n_u,i joint inputs each Newton step of the program forms M dense n × n
+terms and solves one n × n system, so a sample costs O(M·n²) per step and agent, O(M⁴) for the
+M agents of a fixed size; every agent also needs every other agent's cost (all-to-all messages, the
 "full model" of the spec's Table 2.1). J_i is written with the whole plant's prediction, so it
 is exact under state coupling too; the best reply of step 2 holds the others' states at their
 estimates x̂_j (`DistributedAgent.book_estimates`), which the estimator also takes as applied.
 
 The paper solves an NLP; the problem is convex (a sum of logarithms of concave functions), so
-the conic form finds its exact optimum. Choices of ours: the disagreement point (the best
-replies), the terminal costs, and exchanging the cost models (the paper's messages are not
+a barrier method finds its exact optimum (before: the same program as one Clarabel conic
+program with M exponential and M second-order cones, 8× slower per solve and failing on some
+feasible programs). Choices of ours: the disagreement point (the best replies), the terminal
+costs, and exchanging the cost models (the paper's messages are not
 public). Terminal costs: each agent's own LQR cost-to-go of (A_ii, B_ii). It is the cause of
-the slow drift in phases 3 and 4 (measured, nominal four-tank run): the levels are still 5 cm and
-6 cm off their set-points at the ends of those phases (J 34.82). With the blocks P_ii of the
+the slow drift in phases 3 and 4 (measured, nominal four-tank run): the levels are still 5.0 and
+4.3 cm off their set-points at the end of phase 3, 6.8 and 5.8 cm at the end of phase 4 (J 34.71). With the blocks P_ii of the
 centralized cost-to-go they are 5 mm and 2 mm off and J is 22.01, but the inputs no longer come
 to rest (mean |Δq| over the last 1000 s of a phase 0.034 m³/h against the 0.02 the benchmark's
 properties ask, tests/test_properties.py), so the local weights stay. The disagreement spikes right after a
 set-point change are samples where no joint plan is better for both agents than their best
-replies (the program is infeasible: Clarabel reports it failed), e.g. the first ten samples
+replies (the program is infeasible: phase I proves it), e.g. the first ten samples
 after the step at 3000 s.
 """
 
@@ -49,74 +50,9 @@ import numpy as np
 
 from .._validate import FloatArray
 from ..comm import Channel
-from ..mpc import ConicProgram, SolveCounters
+from ..mpc import NashBargaining
 from .base import MpcTuning, PlantDesign
 from .distributed import DistributedAgent, DistributedController, LocalView, Prediction
-
-
-class NashBargaining:
-    """max Σ_k log(d_k − UᵀH_kU − g_kᵀU − c_k) over U in a box, built once per controller."""
-
-    def __init__(self, hessians: list[FloatArray], u_min: FloatArray, u_max: FloatArray) -> None:
-        n, k = len(u_min), len(hessians)
-        self.n, self.k = n, k
-        self.factors = []
-        for h in hessians:
-            lam, vec = np.linalg.eigh(0.5 * (h + h.T))
-            self.factors.append(np.sqrt(np.clip(lam, 0.0, None))[:, None] * vec.T)
-        nz = n + 2 * k  # U, t_1..t_k, s_1..s_k
-        t, s = n, n + k
-        rows, rhs, dense = [], [], []
-        eye = np.eye(nz)
-        for sign, bound in ((1.0, u_max), (-1.0, -u_min)):
-            rows.append(sign * eye[:n]), rhs.append(bound), dense.append(np.zeros((n, nz), bool))
-        self._g_rows = []
-        for i, factor in enumerate(self.factors):
-            block = np.zeros((n + 2, nz))
-            block[0, s + i] = block[-1, s + i] = 1.0
-            block[1:-1, :n] = -2.0 * factor
-            mask = np.zeros((n + 2, nz), bool)
-            mask[[0, -1], :n] = True  # the g_k rows change every sample
-            mask[1:-1, :n] = True
-            self._g_rows.append(sum(len(r) for r in rows) + np.array([0, n + 1]))
-            rows.append(block), rhs.append(np.zeros(n + 2)), dense.append(mask)
-        for i in range(k):
-            block = np.zeros((3, nz))
-            block[0, t + i], block[2, s + i] = -1.0, -1.0
-            rows.append(block), rhs.append(np.array([0.0, 1.0, 0.0])), dense.append(np.zeros((3, nz), bool))
-        self.a = np.vstack(rows)
-        self.b = np.concatenate(rhs)
-        structure = (self.a != 0) | np.vstack(dense)
-        q = np.zeros(nz)
-        q[t:s] = -1.0
-        cones = [("nonneg", 2 * n)] + [("soc", n + 2)] * k + [("exp", k)]
-        self.program = ConicProgram(np.zeros((nz, nz)), q, self.a, self.b, cones,
-                                    structure=structure.astype(float))
-        self.counters = SolveCounters()
-        self.n_variables, self.n_constraints = nz, len(self.b)
-        self.solver_name = "clarabel"
-
-    def reset(self) -> None:
-        """Nothing to forget: Clarabel starts every solve afresh."""
-
-    def solve(self, linear: list[FloatArray], constants: list[float], disagreement: list[float]
-              ) -> tuple[FloatArray | None, str, float]:
-        """U at the bargaining solution (None if there is none), the solver status, time (s).
-
-        Each player's cost enters divided by its disagreement value, max Σ_k log(1 − J_k/d_k):
-        the same optimum (log(d − J) = log d + log(1 − J/d)), but the cone rows are of order one
-        whatever the costs' units. Unscaled (costs of 1e-4 m² here), Clarabel stopped at
-        "almost solved" in 595 of the first phase's 600 samples and failed in 62 of the second's."""
-        players = zip(self._g_rows, self.factors, linear, constants, disagreement)
-        for (first, last), factor, g, c, d in players:
-            scale = 1.0 / d if d > 0 else 1.0
-            self.a[first + 1: last, : self.n] = -2.0 * np.sqrt(scale) * factor
-            self.a[first, : self.n] = self.a[last, : self.n] = scale * g
-            self.b[first], self.b[last] = scale * (d - c) + 1.0, scale * (d - c) - 1.0
-        self.program.update(a=self.a, b=self.b)
-        sol = self.program.solve()
-        self.counters.record(sol.iterations, sol.solve_time_s, not sol.solved)
-        return (sol.x[: self.n] if sol.solved else None), sol.status, sol.solve_time_s
 
 
 class BargainingAgent(DistributedAgent):
@@ -173,7 +109,7 @@ class BargainingAgent(DistributedAgent):
         h = np.triu(h) + np.triu(h, 1).T
         self.hessian = h[np.ix_(self._back, self._back)]
 
-    def problems(self) -> list:  # the QP and, once built, the conic program
+    def problems(self) -> list:  # the QP and, once built, the bargaining program
         return [self.own_qp] + ([self.bargaining] if self.bargaining is not None else [])
 
     def share_state(self) -> None:
@@ -256,7 +192,8 @@ class BargainingAgent(DistributedAgent):
             self.bargaining = NashBargaining([f[0] for f in forms], *self._joint_bounds())
         joint = np.concatenate(replies)
         disagreement = [float(joint @ h @ joint + g @ joint + c) for h, g, c in forms]
-        u, status, _ = self.bargaining.solve([f[1] for f in forms], [f[2] for f in forms], disagreement)
+        u, status, _ = self.bargaining.solve([f[1] for f in forms], [f[2] for f in forms], disagreement,
+                                             joint)
         costs = None if u is None else [float(u @ h @ u + g @ u + c) for h, g, c in forms]
         self.last = (u, forms, disagreement, costs, status)
         if costs is not None and all(jk < dk for jk, dk in zip(costs, disagreement)):

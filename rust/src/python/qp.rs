@@ -4,6 +4,7 @@ use super::convert::{
 use crate::agents::peers::Counters;
 use crate::error::HdmpcError;
 use crate::qp::active_set::ActiveSetQp as CoreActiveSet;
+use crate::qp::nash::NashBargaining as CoreNash;
 use crate::qp::shooting::{ShootingQp as CoreShooting, ShootingSpec};
 use crate::qp::{
     csc_from_dense, csc_from_triplets, csc_to_dense, Backend, Cone, ConicProgram as CoreConic,
@@ -437,6 +438,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<MpcSolution>()?;
     m.add_class::<ActiveSetQp>()?;
     m.add_class::<ShootingQp>()?;
+    m.add_class::<NashBargaining>()?;
     m.add_class::<ConicProgram>()
 }
 
@@ -716,5 +718,56 @@ impl ShootingQp {
     #[getter]
     fn n_constraints(&self) -> usize {
         self.inner.n_constraints()
+    }
+}
+
+/// The Nash bargaining program max Σ_k log(d_k − J_k(U)) over a box, J_k(U) = UᵀH_kU + g_kᵀU
+/// + c_k, by a two-phase barrier method (`crate::qp::nash`).
+#[pyclass(module = "hdmpc._core")]
+pub struct NashBargaining {
+    inner: CoreNash,
+}
+
+#[pymethods]
+impl NashBargaining {
+    #[new]
+    fn new(
+        hessians: Vec<PyReadonlyArray2<'_, f64>>,
+        lo: PyReadonlyArray1<'_, f64>,
+        hi: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Self> {
+        let hessians = hessians.iter().map(matrix).collect();
+        Ok(Self {
+            inner: CoreNash::new(hessians, values(&lo), values(&hi)).py()?,
+        })
+    }
+
+    /// Returns (plan or None, status "solved" | "infeasible", Newton steps, solve_time_s);
+    /// phase I starts from `start`.
+    #[allow(clippy::type_complexity)]
+    fn solve<'py>(
+        &self,
+        py: Python<'py>,
+        linear: Vec<PyReadonlyArray1<'_, f64>>,
+        constants: Vec<f64>,
+        disagreement: Vec<f64>,
+        start: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<(Option<Vec1<'py>>, &'static str, u32, f64)> {
+        let linear: Vec<Vec<f64>> = linear.iter().map(values).collect();
+        let sol = self
+            .inner
+            .solve(&linear, &constants, &disagreement, &values(&start))
+            .py()?;
+        let status = if sol.infeasible {
+            "infeasible"
+        } else {
+            "solved"
+        };
+        Ok((
+            sol.plan.map(|u| py_vector(py, &u)),
+            status,
+            sol.newton_steps,
+            sol.solve_time_s,
+        ))
     }
 }
