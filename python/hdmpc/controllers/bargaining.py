@@ -33,8 +33,8 @@ costs, and exchanging the cost models (the paper's messages are not
 public). Terminal costs: each agent's own LQR cost-to-go of (A_ii, B_ii). It is the cause of
 the slow drift in phases 3 and 4 (measured, nominal four-tank run): the levels are still 5.0 and
 4.3 cm off their set-points at the end of phase 3, 6.8 and 5.8 cm at the end of phase 4
-(J 34.71). With the blocks P_ii of the centralized cost-to-go they are 5 mm and 2 mm off and J is 22.01, but the inputs no longer come
-to rest (mean |Δq| over the last 1000 s of a phase 0.034 m³/h against the 0.02 the benchmark's
+(J 34.71). With the blocks P_ii of the centralized cost-to-go they are 5 mm and 2 mm off and
+J is 22.01, but the inputs no longer come to rest (mean |Δq| over the last 1000 s of a phase 0.034 m³/h against the 0.02 the benchmark's
 properties ask, tests/test_properties.py), so the local weights stay. The disagreement spikes right after a
 set-point change are samples where no joint plan is better for both agents than their best
 replies (the program is infeasible: phase I proves it), e.g. the first ten samples
