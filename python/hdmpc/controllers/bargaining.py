@@ -25,19 +25,19 @@ M agents of a fixed size; every agent also needs every other agent's cost (all-t
 is exact under state coupling too; the best reply of step 2 holds the others' states at their
 estimates x̂_j (`DistributedAgent.book_estimates`), which the estimator also takes as applied.
 
-The paper solves an NLP; the problem is convex (a sum of logarithms of concave functions), so
-a barrier method finds its exact optimum (before: the same program as one Clarabel conic
-program with M exponential and M second-order cones, 8× slower per solve and failing on some
-feasible programs). Choices of ours: the disagreement point (the best replies), the terminal
-costs, and exchanging the cost models (the paper's messages are not
-public). Terminal costs: each agent's own LQR cost-to-go of (A_ii, B_ii). It is the cause of
-the slow drift in phases 3 and 4 (measured, nominal four-tank run): the levels are still 5.0 and
-4.3 cm off their set-points at the end of phase 3, 6.8 and 5.8 cm at the end of phase 4
-(J 34.71). With the blocks P_ii of the centralized cost-to-go they are 5 mm and 2 mm off and
-J is 22.01, but the inputs no longer come to rest (mean |Δq| over the last 1000 s of a phase 0.034 m³/h against the 0.02 the benchmark's
-properties ask, tests/test_properties.py), so the local weights stay. The disagreement spikes right after a
-set-point change are samples where no joint plan is better for both agents than their best
-replies (the program is infeasible: phase I proves it), e.g. the first ten samples
+The paper solves an NLP; the problem is convex (a sum of logarithms of concave functions), so a
+barrier method finds its exact optimum (before: the same program as one Clarabel conic program
+with M exponential and M second-order cones, 8× slower per solve and failing on some feasible
+programs). Choices of ours: the disagreement point (the best replies), the terminal costs, and
+exchanging the cost models (the paper's messages are not public). Terminal costs: each agent's
+own LQR cost-to-go of (A_ii, B_ii). It is the cause of the slow drift in phases 3 and 4
+(measured, nominal four-tank run): the levels are still 5.0 and 4.3 cm off their set-points at
+the end of phase 3, 6.8 and 5.8 cm at the end of phase 4 (J 34.71). With the blocks P_ii of the
+centralized cost-to-go they are 5 mm and 2 mm off and J is 22.01, but the inputs no longer come
+to rest (mean |Δq| over the last 1000 s of a phase 0.034 m³/h against the 0.02 the benchmark's
+properties ask, tests/test_properties.py), so the local weights stay. The disagreement spikes
+right after a set-point change are samples where no joint plan is better for both agents than
+their best replies (the program is infeasible: phase I proves it), e.g. the first ten samples
 after the step at 3000 s.
 """
 
