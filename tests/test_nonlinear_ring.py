@@ -32,9 +32,9 @@ def test_the_rings_local_shooting_is_the_general_route(seed, units, data):
     x_cols = np.array(list(rows) + sorted(set(extra_x) - set(rows)), dtype=np.int64)
     u_cols = np.array(sorted(data.draw(st.sets(st.integers(0, units - 1)))), dtype=np.int64)
     x_base, u_base = h[0], q[0]
-    args = (rows, x_cols, u_cols, h[:, x_cols], q[:, u_cols], x_base, u_base)
-    native = model.shoot_local(*args)
-    general = NonlinearModel.shoot_local(model, *args)
+    local = (h[:, x_cols], q[:, u_cols])
+    native = model.local_shooting(rows, x_cols, u_cols, x_base, u_base)(*local)
+    general = NonlinearModel.local_shooting(model, rows, x_cols, u_cols, x_base, u_base)(*local)
     for got, want in zip(native, general):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
 

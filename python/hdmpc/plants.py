@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from . import _core
 from ._validate import FloatArray, IntArray, as_matrix, as_vector, positive_float, positive_int
 from .models import LinearModel, NonlinearModel, PartitionedModel, Subsystem, connected_groups, discretize_zoh
+from .systems import LocalShooting
 
 
 @dataclass(frozen=True)
@@ -304,40 +305,47 @@ class TankRingModel(NonlinearModel):
             pb[unit, i] = pb[unit, (i - 1) % m] = True
         return pa, pb
 
-    def shoot_local(self, rows: IntArray, x_cols: IntArray, u_cols: IntArray, x_local: FloatArray,
-                    u_local: FloatArray, x_base: FloatArray, u_base: FloatArray
-                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """`NonlinearModel.shoot_local` for rows that are whole units (L_i and U_i together):
+    def local_shooting(self, rows: IntArray, x_cols: IntArray, u_cols: IntArray, x_base: FloatArray,
+                       u_base: FloatArray) -> LocalShooting:
+        """`NonlinearModel.local_shooting` for rows that are whole units (L_i and U_i together):
         a unit's levels depend on its own levels and on its pump's and its feeder's flows only,
-        so only those units are integrated (`TankRing.shoot_units`), O(|rows|) per node. Other
-        rows take the general route."""
+        so only those units are integrated (`TankRing.shoot_units`), O(|rows|) per node, with
+        the gathers and scatters indexed once here. Other rows take the general route."""
         m = self._core.units
         units = sorted({int(r) % m for r in rows})
         pos_x = {int(c): j for j, c in enumerate(x_cols)}
         pos_u = {int(c): j for j, c in enumerate(u_cols)}
         whole = sorted(int(r) for r in rows) == sorted(units + [m + i for i in units])
         if not (whole and all(i in pos_x and m + i in pos_x for i in units)):
-            return super().shoot_local(rows, x_cols, u_cols, x_local, u_local, x_base, u_base)
-        k = x_local.shape[0]
-        feeders = [(i - 1) % m for i in units]
-        h = np.stack([x_local[:, [pos_x[i], pos_x[m + i]]] for i in units], axis=1)
+            return super().local_shooting(rows, x_cols, u_cols, x_base, u_base)
+        flows = [(i, (i - 1) % m) for i in units]
+        levels = np.array([[pos_x[i], pos_x[m + i]] for i in units])
+        q_cols = np.array([[pos_u.get(j, -1) for j in pair] for pair in flows])
+        q_base = np.array([[u_base[j] for j in pair] for pair in flows], dtype=float)
+        given = q_cols >= 0
+        unit = np.array([units.index(int(r) % m) for r in rows])
+        level = np.array([int(int(r) >= m) for r in rows])
+        out = np.arange(len(rows))
+        sens_x = levels[unit]  # the columns of the row's unit's (L, U)
+        sens_u = q_cols[unit]  # the columns of its (own, feeder) flows, −1 where held
+        core, units_, ts = self._core, units, self.ts_s
 
-        def flow(j: int) -> FloatArray:
-            return u_local[:, pos_u[j]] if j in pos_u else np.full(k, u_base[j])
+        def shoot(x_local: FloatArray, u_local: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+            k = x_local.shape[0]
+            q = np.repeat(q_base[None], k, axis=0)
+            q[:, given] = u_local[:, q_cols[given]]
+            nxt, a, b = core.shoot_units(units_, x_local[:, levels], q, ts)
+            out_x = nxt[:, unit, level]
+            out_a = np.zeros((k, len(out), x_local.shape[1]))
+            out_a[:, out, sens_x[:, 0]] = a[:, unit, level, 0]
+            out_a[:, out, sens_x[:, 1]] = a[:, unit, level, 1]
+            out_b = np.zeros((k, len(out), u_local.shape[1]))
+            for col in (0, 1):  # separate statements: a ring of one unit feeds itself
+                hit = sens_u[:, col] >= 0
+                out_b[:, out[hit], sens_u[hit, col]] += b[:, unit[hit], level[hit], col]
+            return out_x, out_a, out_b
 
-        q = np.stack([np.stack([flow(i), flow(f)], axis=1) for i, f in zip(units, feeders)], axis=1)
-        nxt, a, b = self._core.shoot_units(units, h, q, self.ts_s)
-        out_x, out_a = np.empty((k, len(rows))), np.zeros((k, len(rows), len(x_cols)))
-        out_b = np.zeros((k, len(rows), len(u_cols)))
-        for r, row in enumerate(int(v) for v in rows):
-            s, level = units.index(row % m), int(row >= m)
-            i = units[s]
-            out_x[:, r] = nxt[:, s, level]
-            out_a[:, r, pos_x[i]], out_a[:, r, pos_x[m + i]] = a[:, s, level, 0], a[:, s, level, 1]
-            for j, col in ((i, 0), (feeders[s], 1)):
-                if j in pos_u:
-                    out_b[:, r, pos_u[j]] += b[:, s, level, col]
-        return out_x, out_a, out_b
+        return shoot
 
 
 FOURTANK_AGENTS = (

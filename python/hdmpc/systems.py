@@ -154,6 +154,9 @@ class LinearModel:
         return LinearModel(ad, bd, self.c, ts_s)
 
 
+LocalShooting = Callable[[FloatArray, FloatArray], tuple[FloatArray, FloatArray, FloatArray]]
+"""An agent's rows of a model's one-sample map over K nodes (`NonlinearModel.local_shooting`)."""
+
 EQUILIBRIUM_TOL = 1e-8
 """Largest |f(x_op, u_op)| (state units per s; per sample for a discrete f) of an operating point
 accepted as an equilibrium by `NonlinearModel.check_equilibrium`."""
@@ -233,21 +236,24 @@ class NonlinearModel:
         return (np.array([p[0] for p in parts]), np.array([p[1] for p in parts]),
                 np.array([p[2] for p in parts]))
 
-    def shoot_local(self, rows: IntArray, x_cols: IntArray, u_cols: IntArray, x_local: FloatArray,
-                    u_local: FloatArray, x_base: FloatArray, u_base: FloatArray
-                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """`shoot`'s rows `rows` from K nodes equal to (x_base, u_base) but in the state columns
-        `x_cols` (values x_local, K × |x_cols|) and the input columns `u_cols` (u_local,
-        K × |u_cols|), with the sensitivities to those columns alone: (K × |rows|,
-        K × |rows| × |x_cols|, K × |rows| × |u_cols|). It is F_i of an agent whose rows depend
-        on no other column (a partition whose graph covers F's coupling). This one shoots the
-        whole model, O(n_x) per node whatever the rows; native models (`plants.TankRingModel`)
-        integrate only what the rows need."""
-        k = x_local.shape[0]
-        x, u = np.tile(x_base, (k, 1)), np.tile(u_base, (k, 1))
-        x[:, x_cols], u[:, u_cols] = x_local, u_local
-        nxt, ax, au = self.shoot(x, u)
-        return nxt[:, rows], ax[:, rows][:, :, x_cols], au[:, rows][:, :, u_cols]
+    def local_shooting(self, rows: IntArray, x_cols: IntArray, u_cols: IntArray, x_base: FloatArray,
+                       u_base: FloatArray) -> LocalShooting:
+        """`shoot`'s rows `rows` as a function of the state columns `x_cols` and the input
+        columns `u_cols` alone, the others held at (x_base, u_base): a function of K nodes
+        (x_local K × |x_cols|, u_local K × |u_cols|) returning (K × |rows|,
+        K × |rows| × |x_cols|, K × |rows| × |u_cols|), the next states and the sensitivities to
+        those columns. It is F_i of an agent whose rows depend on no other column (a partition
+        whose graph covers F's coupling). This one shoots the whole model, O(n_x) per node
+        whatever the rows; native models (`plants.TankRingModel`) integrate only what the rows
+        need."""
+        def shoot(x_local: FloatArray, u_local: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+            k = x_local.shape[0]
+            x, u = np.tile(x_base, (k, 1)), np.tile(u_base, (k, 1))
+            x[:, x_cols], u[:, u_cols] = x_local, u_local
+            nxt, ax, au = self.shoot(x, u)
+            return nxt[:, rows], ax[:, rows][:, :, x_cols], au[:, rows][:, :, u_cols]
+
+        return shoot
 
     def sensitivity_pattern(self) -> Optional[tuple[NDArray[np.bool_], NDArray[np.bool_]]]:
         """Where ∂x⁺/∂x (n_x × n_x) and ∂x⁺/∂u (n_x × n_u) can be nonzero anywhere, or None

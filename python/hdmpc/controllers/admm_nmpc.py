@@ -58,7 +58,7 @@ class AgentDynamics:
     states, its inputs and the columns of its QP's copies (`CopyingQp`'s layout: own inputs
     first, then each copy block of an in-neighbour's inputs or states). The plant's other
     states and inputs are held at the operating point: F_i does not depend on them, so the
-    model integrates only what F_i needs where it can (`NonlinearModel.shoot_local`)."""
+    model integrates only what F_i needs where it can (`NonlinearModel.local_shooting`)."""
 
     def __init__(self, design: PlantDesign, model: NonlinearModel, agent: AdmmAgent) -> None:
         view = agent.view
@@ -77,6 +77,7 @@ class AgentDynamics:
         """The QP's input columns that are F_i's state columns past the own states, and its input
         columns, in the order of `x_cols` and `u_cols`."""
         self.width = width
+        self._shoot = model.local_shooting(self.states, self.x_cols, self.u_cols, self.x_op, self.u_op)
 
     def shoot(self, xi: FloatArray, nu: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """From K nodes: own states ξ_i (K, n_x,i) and the QP's inputs (K, width); the next own
@@ -84,8 +85,7 @@ class AgentDynamics:
         QP's inputs (K, n_x,i, width)."""
         x_local = self.x_op[self.x_cols] + np.hstack([xi, nu[:, self._x_from_nu]])
         u_local = self.u_op[self.u_cols] + nu[:, self._u_from_nu]
-        nxt, ax, au = self.model.shoot_local(self.states, self.x_cols, self.u_cols, x_local, u_local,
-                                             self.x_op, self.u_op)
+        nxt, ax, au = self._shoot(x_local, u_local)
         own = len(self.states)
         b = np.zeros((xi.shape[0], own, self.width))
         b[:, :, self._x_from_nu] = ax[:, :, own:]
