@@ -3,7 +3,7 @@ on the centralized, decentralized and distributed controllers."""
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from partitioned_plants import measured_design, random_design
 
@@ -18,7 +18,7 @@ from hdmpc.controllers import (
     PlantDesign,
 )
 from hdmpc.disturbance import choose_disturbance
-from hdmpc.estimators import OffsetFreeEstimator
+from hdmpc.estimators import KalmanFilter, OffsetFreeEstimator
 
 
 def _design(a, b, c, tracked, u_lim=1.0) -> PlantDesign:
@@ -174,6 +174,18 @@ def _reachable(design: PlantDesign, delta: np.ndarray, r: np.ndarray) -> bool:
     return bool(ok and np.abs(z[nx:]).max() < 0.8 and np.abs(z[:nx]).max() < 50)
 
 
+def _estimator_pole(design: PlantDesign, tuning: MpcTuning) -> float:
+    """|λ|max of the offset-free estimator's error dynamics (I − L C) A of the augmented model
+    with the tuning's disturbance model: offsets decay no faster than this per sample."""
+    m, dist = design.model, tuning.disturbance_model(design)
+    nx, nd = m.nx, dist.nd
+    a = np.block([[m.a, dist.b_d], [np.zeros((nd, nx)), np.eye(nd)]])
+    c = np.hstack([m.c, dist.c_d])
+    w = np.diag(np.r_[np.full(nx, tuning.state_noise), np.full(nd, tuning.disturbance_noise)])
+    gain = KalmanFilter(a, np.zeros((nx + nd, 1)), c, w, tuning.measurement_noise * np.eye(m.ny)).gain
+    return float(np.abs(np.linalg.eigvals((np.eye(nx + nd) - gain @ c) @ a)).max())
+
+
 def _builds_or_names(build, model: LinearModel, tracked: np.ndarray, who: str):
     """The controller, or None after checking that the refusal names `who` and is justified."""
     try:
@@ -190,17 +202,24 @@ PLANTS = st.tuples(st.integers(0, 10_000), st.integers(1, 3), st.booleans())
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(PLANTS)
+# An integrating plant whose estimator's slowest error pole is 0.999897: its offset decays at
+# that rate, 6.6e-3 after 400 samples and 5.0e-3 after 3000 (measured, as 0.999897^2600
+# predicts), so 400 samples cannot show it gone.
+@example((2914, 3, True))
 def test_centralized_regulation_builds_or_names_the_reason_and_removes_offsets(draw):
     seed, agents, integrating = draw
     design = measured_design(seed, agents, integrating)
     rng = np.random.default_rng(seed)
     delta = rng.uniform(-0.05, 0.05, design.model.nu)
     r = rng.uniform(-0.1, 0.1, design.tracked.shape[0])
-    ctrl = _builds_or_names(lambda: CentralizedRegulation(design, MpcTuning(horizon=8)), design.model,
+    tuning = MpcTuning(horizon=8)
+    ctrl = _builds_or_names(lambda: CentralizedRegulation(design, tuning), design.model,
                             design.tracked, "centralized")
     if ctrl is None:
         return
     assume(_reachable(design, delta, r))
+    # Offsets vanish at the estimator's rate: 0.98^400 < 1e-3 of the initial error.
+    assume(_estimator_pole(design, tuning) <= 0.98)
     np.testing.assert_allclose(_closed_loop(ctrl, design, delta, r, 400), r, atol=1e-4)
 
 
