@@ -102,3 +102,13 @@ def test_the_default_sweep_leaves_the_large_nonlinear_rings_to_an_explicit_reque
     reason = skip_reason("centralized-nmpc", 1000)
     assert reason is not None and "--controllers" in reason
     assert skip_reason("admm-nmpc", 100) is None
+
+
+@given(st.integers(0, 1000), st.integers(1, 6), st.integers(1, 9), st.floats(0.0, 1.0))
+def test_the_target_qps_tracked_weight_is_h_transpose_h(seed, rows, cols, density):
+    """The sparse target QP's 2 HᵀH, built from H's rows' nonzeros, is the dense product."""
+    from hdmpc.controllers.distributed.targets import _gram
+
+    rng = np.random.default_rng(seed)
+    h = rng.standard_normal((rows, cols)) * (rng.uniform(size=(rows, cols)) < density)
+    np.testing.assert_allclose(_gram(h, 2.0).toarray(), 2.0 * h.T @ h, rtol=0, atol=1e-12)

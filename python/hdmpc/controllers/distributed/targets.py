@@ -50,7 +50,7 @@ class SteadyTargetQp:
         (x_lo, x_hi), (u_lo, u_hi) = x_bounds, u_bounds
         lo, hi = np.concatenate([x_lo, u_lo]), np.concatenate([x_hi, u_hi])
         upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
-        tracked = SparseMatrix.from_dense(2.0 * h.T @ h)
+        tracked = _gram(h, 2.0)
         hessian = SparseMatrix(np.concatenate([tracked.rows, np.arange(n)]),
                                np.concatenate([tracked.cols, np.arange(n)]),
                                np.concatenate([tracked.values, np.full(n, 2.0 * self.EPSILON)]), (n, n))
@@ -74,6 +74,22 @@ class SteadyTargetQp:
             return np.zeros(self.nx), np.zeros_like(self._no_input_term), True
         x_s = sol.x[: self.nx]
         return x_s, sol.x[self.nx:], bool(np.abs(self._h @ x_s - r).max() > UNREACHABLE_TOL)
+
+
+def _gram(h: FloatArray, scale: float) -> SparseMatrix:
+    """scale·HᵀH from the products of H's nonzeros that share a row (repeats summed by the
+    sparse matrix): O(Σ_r nnz_r²) where the dense product costs n_x²·n_t (4·10⁹ flops for the
+    ring of 1000 units, built at every Newton step of a nonlinear target)."""
+    rows, cols = np.nonzero(h)
+    per_row = np.bincount(rows, minlength=h.shape[0])
+    first = np.concatenate([[0], np.cumsum(per_row)[:-1]])
+    # Entry e pairs with every entry of its row: partners first[row]..first[row] + per_row[row].
+    pairs = per_row[rows]
+    left = np.repeat(np.arange(len(rows)), pairs)
+    right = first[rows[left]] + np.arange(pairs.sum()) - np.repeat(np.cumsum(pairs) - pairs, pairs)
+    values = scale * h[rows[left], cols[left]] * h[rows[right], cols[right]]
+    n = h.shape[1]
+    return SparseMatrix(cols[left].astype(np.int64), cols[right].astype(np.int64), values, (n, n))
 
 
 def target_calculation(nx: int) -> type[Union[AdmissibleTarget, SteadyTargetQp]]:
