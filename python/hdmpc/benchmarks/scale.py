@@ -68,8 +68,8 @@ LIMITS: dict[str, tuple[int, str]] = {
 
 SWEEP_LIMITS: dict[str, tuple[int, str]] = {
     "centralized-nmpc": (100, "its shooting QP takes the whole ring's dense sensitivities, N·(2M)² "
-                              "entries (1.1 GB and ~2 s per sample at M = 1000)"),
-    "admm-nmpc": (100, "its Newton target and its agents' Python QP calls take ~1.8 s per sample at "
+                              "entries (1.1 GB and ~1.2 s per sample at M = 1000)"),
+    "admm-nmpc": (100, "its Newton target and its agents' Python QP calls take ~1.2 s per sample at "
                        "M = 1000"),
 }
 """The largest M a scheme runs at in the default sweep (no `--controllers`), and why; named
