@@ -102,6 +102,8 @@ def test_opposed_players_have_no_bargain_and_a_shared_gain_has_one():
 def test_bad_data_is_refused_by_name():
     with pytest.raises(ValueError, match="hessians"):
         NashBargaining([np.eye(2)], -np.ones(1), np.ones(1))
+    with pytest.raises(ValueError, match=r"hessians\[1\]: expected a symmetric positive semidefinite"):
+        NashBargaining([np.eye(2), np.diag([1.0, -1.0])], -np.ones(2), np.ones(2))
     with pytest.raises(ValueError, match="lo, hi"):
         NashBargaining([np.eye(1)], np.ones(1), -np.ones(1))
     solver = NashBargaining([np.eye(1)], -np.ones(1), np.ones(1))

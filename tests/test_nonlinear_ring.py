@@ -3,6 +3,7 @@ pattern, the block-by-block Kalman gain, the sparse Newton target; at small size
 M = 100 and 1000 are `hdmpc scale`'s)."""
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -112,3 +113,16 @@ def test_the_target_qps_tracked_weight_is_h_transpose_h(seed, rows, cols, densit
     rng = np.random.default_rng(seed)
     h = rng.standard_normal((rows, cols)) * (rng.uniform(size=(rows, cols)) < density)
     np.testing.assert_allclose(_gram(h, 2.0).toarray(), 2.0 * h.T @ h, rtol=0, atol=1e-12)
+
+
+def test_the_rings_unit_shooting_refuses_bad_input_by_name():
+    core = TankRing(3).core
+    h, q = np.full((1, 1, 2), 0.5), np.full((1, 1, 2), 1.0)
+    with pytest.raises(ValueError, match="units"):
+        core.shoot_units([3], h, q, 5.0)
+    with pytest.raises(ValueError, match="h, q"):
+        core.shoot_units([0, 1], h, q, 5.0)
+    with pytest.raises(ValueError, match=r"^h: expected finite"):
+        core.shoot_units([0], np.full((1, 1, 2), np.nan), q, 5.0)
+    with pytest.raises(ValueError, match="dt"):
+        core.shoot_units([0], h, q, -1.0)

@@ -440,6 +440,17 @@ class ConicProgram:
         return ConicSolution(x, z, status, iterations, seconds)
 
 
+def _semidefinite(name: str, h: FloatArray) -> FloatArray:
+    """h, or a ValueError naming it unless it is symmetric positive semidefinite (to 1e-9 of its
+    largest entry): a player's cost is a sum of squares."""
+    scale = max(1.0, float(np.abs(h).max()))
+    lowest = float(np.linalg.eigvalsh(0.5 * (h + h.T)).min())
+    if np.abs(h - h.T).max() > 1e-12 * scale or lowest < -1e-9 * scale:
+        raise ValueError(f"{name}: expected a symmetric positive semidefinite matrix, got least "
+                         f"eigenvalue {lowest:.3g} and asymmetry {np.abs(h - h.T).max():.3g}")
+    return h
+
+
 BARGAIN_MIN_GAIN = 1e-8
 """A bargain that lowers some player's cost by no more than this fraction of its disagreement
 value is not taken (`NashBargaining`; the Rust core's `qp::nash::STRICT`)."""
@@ -458,7 +469,8 @@ class NashBargaining:
         n = len(u_min)
         self.lo = as_vector("u_min", u_min, n, allow_inf=True)
         self.hi = as_vector("u_max", u_max, n, allow_inf=True)
-        matrices = [as_matrix("hessians", h, n, n) for h in hessians]
+        matrices = [_semidefinite(f"hessians[{k}]", as_matrix("hessians", h, n, n))
+                    for k, h in enumerate(hessians)]
         self._core = _core.NashBargaining(matrices, self.lo, self.hi)
         self.n, self.k = n, len(hessians)
         self.counters = SolveCounters()
