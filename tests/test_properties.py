@@ -50,7 +50,7 @@ def test_constraints_and_optimisation_class(rows):
         assert p.max_level_violation_m <= 0.01 and p.spills == 0
     assert rows["centralized-regulation"].commands_outside_limits is None  # its loop is in Rust
     assert rows["decentralized"].commands_outside_limits == 0
-    assert rows["bargaining-game"].optimisation == "QP + conic"
+    assert rows["bargaining-game"].optimisation == "NLP + QP"
     assert rows["serial"].optimisation == "QP"
 
 
@@ -59,7 +59,7 @@ def test_markdown_and_json_carry_ours_beside_the_published(rows):
     assert md.count("\n| ") == 1 + len(rows) and "| bargaining-game |" in md and "/ NLP |" in md
     doc = rows["bargaining-game"].to_json_dict()
     assert doc["published"]["optimisation"] == PUBLISHED_TABLE_2_1["bargaining-game"][4] == "NLP"
-    assert doc["ours"]["optimisation"] == "QP + conic"
+    assert doc["ours"]["optimisation"] == "NLP + QP"
     assert json.loads(json.dumps(doc)) == doc
 
 

@@ -12,8 +12,9 @@ Each entry comes from something the code knows or measured, printed beside the p
   saturation; n/a for the regulator, whose loop runs in Rust), and the spills over a tank's rim;
 - stability: what the run shows of it: the largest mean |Δq| per sample over the last 1000 s of
   a phase (a loop at rest: ~0; chattering: large), not a proof;
-- optimisation class: what each agent solves: a QP (`mpc.MpcProblem` or the Rust regulator), or
-  a conic program (the bargaining game's exponential-cone Nash problem; the spec says NLP).
+- optimisation class: what each agent solves: a QP (`mpc.MpcProblem`, the Rust regulator, the
+  nonlinear MPCs' shooting QP), an NLP (the bargaining game's Nash program, a convex NLP solved by
+  a barrier method; the spec says NLP), or any other conic program.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 from ..batched import EngineGroup
 from ..controllers import CONTROLLERS, CentralizedRegulation, Controller, PlantDesign
 from ..metrics import input_activity
-from ..mpc import MpcProblem
+from ..mpc import MpcProblem, NashBargaining
 from ..shooting import ShootingQp
 from .fourtank import ROW_OPTIONS, RunResult
 
@@ -94,10 +95,11 @@ class Properties:
 
 def _optimisation(controller: Controller) -> str:
     """"QP" for `MpcProblem`s, the Rust regulator's QP and the nonlinear MPC's shooting QP (one per
-    real-time iteration); any other program an agent solves is the bargaining game's conic one."""
+    real-time iteration); "NLP" for the bargaining game's Nash program; "conic" for any other."""
     if isinstance(controller, CentralizedRegulation):
         return "QP"
-    kinds = {"QP" if isinstance(p, (MpcProblem, ShootingQp)) else "conic" for p in _programs(controller)}
+    kinds = {"QP" if isinstance(p, (MpcProblem, ShootingQp)) else "NLP" if isinstance(p, NashBargaining)
+             else "conic" for p in _programs(controller)}
     return " + ".join(sorted(kinds))
 
 
