@@ -6,7 +6,9 @@ regression the ratio is there to catch: benches/README.md).
 Ratios, not times: the machines CI runs on are shared and their speed varies from run to run,
 while both sides of a ratio run in the same minute on the same machine. Each side is the
 fastest round (load only ever adds time, so the minimum is the least noisy statistic of a
-shared machine). Usage: `python benches/ci_ratios.py BENCH.json [--update]`; `--update` writes
+shared machine). The machines' speed also jumps between two levels (250 and 450 µs for the
+same 64 solves, benches/README.md), so .ci/run fails only when three attempts of the list all
+fail. Usage: `python benches/ci_ratios.py BENCH.json [--update]`; `--update` writes
 the run's ratios into the file (after a deliberate change, with the measurement in
 benches/README.md)."""
 
