@@ -121,7 +121,7 @@ pub struct MpcSpec {
 /// the controller, would be the limit.
 pub const MAX_HORIZON: usize = 1000;
 
-fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
+pub(super) fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
     if v.len() == n {
         Ok(())
     } else {
@@ -133,7 +133,11 @@ fn ensure_len(arg: &'static str, v: &DVector<f64>, n: usize) -> Result<()> {
     }
 }
 
-fn ensure_bounds(names: [&'static str; 2], lo: &DVector<f64>, hi: &DVector<f64>) -> Result<()> {
+pub(super) fn ensure_bounds(
+    names: [&'static str; 2],
+    lo: &DVector<f64>,
+    hi: &DVector<f64>,
+) -> Result<()> {
     for (arg, v) in names.into_iter().zip([lo, hi]) {
         if v.iter().any(|x| x.is_nan()) {
             return Err(HdmpcError::NonFinite { arg });

@@ -19,8 +19,9 @@
 //! warm-starts the next solve: a distributed agent's iterations within a sample change l alone.
 
 use super::active_set::ActiveSetQp;
+use super::problem::{ensure_bounds, ensure_len};
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 use std::time::Instant;
 
 /// Sizes, weights and limits of the QP, in the deviations the caller's model uses.
@@ -31,10 +32,10 @@ pub struct ShootingSpec {
     pub q: DMatrix<f64>,
     pub r: DMatrix<f64>,
     pub p: DMatrix<f64>,
-    pub x_min: Vec<f64>,
-    pub x_max: Vec<f64>,
-    pub u_min: Vec<f64>,
-    pub u_max: Vec<f64>,
+    pub x_min: DVector<f64>,
+    pub x_max: DVector<f64>,
+    pub u_min: DVector<f64>,
+    pub u_max: DVector<f64>,
     /// ρ₁ and ρ₂ of the slack.
     pub soft_linear: f64,
     pub soft_quadratic: f64,
@@ -91,25 +92,14 @@ impl ShootingQp {
             }
             ensure_finite(arg, m.iter())?;
         }
-        for (arg, v, dim) in [
-            ("x_min", &spec.x_min, nx),
-            ("x_max", &spec.x_max, nx),
-            ("u_min", &spec.u_min, nu),
-            ("u_max", &spec.u_max, nu),
-        ] {
-            if v.len() != dim {
-                return Err(HdmpcError::dimension(
-                    arg,
-                    format!("({dim},)"),
-                    format!("({},)", v.len()),
-                ));
-            }
-            if v.iter().any(|x| x.is_nan()) {
-                return Err(HdmpcError::NonFinite { arg });
-            }
-        }
-        let input_rows = box_rows(&spec.u_min, &spec.u_max, n);
-        let state_rows: Vec<StateRow> = box_rows(&spec.x_min, &spec.x_max, n)
+        ensure_len("x_min", &spec.x_min, nx)?;
+        ensure_len("x_max", &spec.x_max, nx)?;
+        ensure_len("u_min", &spec.u_min, nu)?;
+        ensure_len("u_max", &spec.u_max, nu)?;
+        ensure_bounds(["x_min", "x_max"], &spec.x_min, &spec.x_max)?;
+        ensure_bounds(["u_min", "u_max"], &spec.u_min, &spec.u_max)?;
+        let input_rows = box_rows(spec.u_min.as_slice(), spec.u_max.as_slice(), n);
+        let state_rows: Vec<StateRow> = box_rows(spec.x_min.as_slice(), spec.x_max.as_slice(), n)
             .into_iter()
             .map(|(state, sign, limit)| StateRow { state, sign, limit })
             .collect();
@@ -368,7 +358,6 @@ fn box_rows(lo: &[f64], hi: &[f64], stages: usize) -> Vec<(usize, f64, f64)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::DVector;
 
     const INF: f64 = f64::INFINITY;
 
@@ -378,10 +367,10 @@ mod tests {
             q: DMatrix::from_row_slice(2, 2, &[2.0, 0.3, 0.3, 1.0]),
             r: DMatrix::from_element(1, 1, 0.5),
             p: DMatrix::identity(2, 2) * 4.0,
-            x_min: vec![-x_lim, -INF],
-            x_max: vec![x_lim, INF],
-            u_min: vec![-u_lim],
-            u_max: vec![u_lim],
+            x_min: DVector::from_vec(vec![-x_lim, -INF]),
+            x_max: DVector::from_vec(vec![x_lim, INF]),
+            u_min: DVector::from_vec(vec![-u_lim]),
+            u_max: DVector::from_vec(vec![u_lim]),
             soft_linear: 1e4,
             soft_quadratic: 1e2,
             max_iter: 1000,
@@ -517,5 +506,10 @@ mod tests {
         let mut bad = spec(3, 1.0, 1.0);
         bad.soft_quadratic = 0.0;
         assert!(ShootingQp::new(bad).is_err());
+        let crossed = spec(3, 1.0, -1.0);
+        assert!(matches!(
+            ShootingQp::new(crossed),
+            Err(HdmpcError::InvalidValue { arg: "u_min", .. })
+        ));
     }
 }
