@@ -1,5 +1,7 @@
 """The Rust agent engines behind the Channel: bulk messages and the ADMM group's guards."""
 
+import os
+
 import numpy as np
 import pytest
 from partitioned_plants import random_design
@@ -64,14 +66,24 @@ def test_admm_group_refuses_bulks_it_cannot_read():
         group.update_duals(active, Bulk(np.array([0]), np.array([1]), np.array([0, 3]), np.zeros(1)))
 
 
-def test_parallel_local_solves_give_the_sequential_plans():
+@pytest.mark.parametrize("scheme", ["admm", "serial", "sd-dmpc-kf"])
+def test_local_solves_on_any_number_of_threads_give_the_sequential_plans(scheme):
     design = random_design(11, 4)
     y, s = np.full(design.model.ny, 0.1), np.zeros(len(design.tracked))
     runs = []
-    for threads in (False, True):
-        ctrl = CONTROLLERS["admm"](design, MpcTuning(horizon=6), threads=threads)
+    for threads in (1, 2, 3, True):
+        ctrl = CONTROLLERS[scheme](design, MpcTuning(horizon=6), threads=threads)
+        assert ctrl.threads == (os.cpu_count() if threads is True else threads)
         runs.append([ctrl.step(y, s) for _ in range(3)])
-    np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
+    for run in runs[1:]:
+        np.testing.assert_array_equal(np.array(runs[0]), np.array(run))
+
+
+def test_a_thread_count_is_checked_by_name():
+    design = random_design(3, 2)
+    for bad, error in ((0, ValueError), (-2, ValueError), (2.0, TypeError), ("2", TypeError)):
+        with pytest.raises(error, match="threads"):
+            CONTROLLERS["admm"](design, MpcTuning(horizon=4), threads=bad)
 
 
 def test_an_engine_owns_its_agents_qps_and_their_facades_say_so():

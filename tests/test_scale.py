@@ -107,6 +107,17 @@ def test_every_scale_scheme_runs_a_short_ring_within_the_limits():
         assert run.max_level_violation_m < 0.01
 
 
+def test_threads_reach_the_distributed_schemes_and_leave_their_plans_unchanged():
+    one, two = (run_ring("admm", RingExperiment(units=6, samples=8, threads=t)) for t in (1, 2))
+    assert one.J == two.J and one.iterations == two.iterations
+    # The centralized MPC has one solver: it runs as it is.
+    assert np.isfinite(run_ring("centralized-regulation", RingExperiment(units=3, samples=8, threads=2)).J)
+    assert "refuses 2 threads" in skip_reason("admm-nmpc", 3, threads=2)
+    assert skip_reason("admm", 3, threads=2) is None
+    with pytest.raises(ValueError, match="threads"):
+        RingExperiment(threads=0)
+
+
 def test_an_exponential_scheme_is_skipped_at_scale_with_a_reason():
     assert skip_reason("bargaining-game", 1000) is not None
     assert skip_reason("admm", 1000) is None
@@ -124,7 +135,8 @@ def test_scale_command_writes_results_and_refuses_bad_arguments(tmp_path, capsys
     keys = {"units", "controller", "J", "per_sample_s", "solver_s", "floats", "transmissions", "iterations",
             "max_level_violation_m", "setup_s", "peak_rss_mb"}
     assert keys <= set(runs[0])
-    for bad in (["--units", "0"], ["--controllers", "nope"], ["--samples", "2"], ["--horizon", "x"]):
+    for bad in (["--units", "0"], ["--controllers", "nope"], ["--samples", "2"], ["--horizon", "x"],
+                ["--threads", "0"], ["--threads", "2", "--backend", "ray"]):
         with pytest.raises(SystemExit) as exc:
             main(["scale", *bad, "--out", str(out)])
         assert exc.value.code == 2

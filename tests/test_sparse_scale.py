@@ -32,6 +32,20 @@ def _random_qp(seed: int):
 
 
 @given(st.integers(0, 2**31 - 1))
+def test_sparse_products_are_the_dense_ones_repeats_summed(seed):
+    rng = np.random.default_rng(seed)
+    m, n = (int(v) for v in rng.integers(1, 9, 2))
+    entries = int(rng.integers(0, 2 * m * n))
+    rows, cols = rng.integers(0, m, entries), rng.integers(0, n, entries)
+    a = SparseMatrix(rows, cols, rng.normal(size=entries), (m, n))
+    x, y = rng.normal(size=n), rng.normal(size=m)
+    np.testing.assert_allclose(a.matvec(x), a.toarray() @ x, atol=1e-12)
+    np.testing.assert_allclose(a.rmatvec(y), a.toarray().T @ y, atol=1e-12)
+    with pytest.raises(ValueError, match="x"):
+        a.matvec(np.zeros(n + 1))
+
+
+@given(st.integers(0, 2**31 - 1))
 def test_sparse_conic_program_is_the_dense_one(seed):
     p, q, a, b, cones = _random_qp(seed)
     dense = ConicProgram(p, q, a, b, cones).solve()

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Any, Optional
+import os
+from typing import Any, Optional, Union
 
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+Threads = Union[int, bool]
+"""A thread count T ≥ 1, or a bool: True for one thread per core, False for 1."""
 
 
 def as_array(
@@ -67,3 +70,10 @@ def positive_float(name: str, value: Any, allow_zero: bool = False) -> float:
         bound = "≥ 0" if allow_zero else "> 0"
         raise ValueError(f"{name}: expected a finite number {bound}, got {value}")
     return v
+
+
+def thread_count(value: Any) -> int:
+    """The threads T ≥ 1 that `value` asks for (`Threads`; True: one per core)."""
+    if isinstance(value, bool):
+        return (os.cpu_count() or 1) if value else 1
+    return positive_int("threads", value, maximum=4096)

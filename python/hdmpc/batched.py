@@ -185,11 +185,11 @@ class AdmmGroup(EngineGroup):
             core.add_agent(index, qp, nu, r, owns_inputs, owns_states, blocks, terminal, copied_by,
                            _layouts(audience), *a.peers.arguments())
 
-    def solve(self, active: Sequence[bool], parallel: bool = False) -> Bulk:
-        """Step a: the working agents' local QPs (`parallel`: on Rust threads, one per core);
+    def solve(self, active: Sequence[bool], threads: int = 1) -> Bulk:
+        """Step a: the working agents' local QPs (on `threads` Rust threads);
         the copies for their owners."""
         assert isinstance(self._core, _core.AdmmGroup)
-        return _bulk(self._core.solve(list(active), parallel))
+        return _bulk(self._core.solve(list(active), threads))
 
     def set_input_terms(self, k: int, terms: FloatArray) -> None:
         """Agent k's linear term (N, n_u) on its own inputs in its next solves (the exchange
@@ -275,11 +275,11 @@ class SensitivityGroup(EngineGroup):
         """Step 3a for the agents in `mask`."""
         return _bulk(self._sd.sensitivities(list(mask)))
 
-    def improve(self, mask: Sequence[bool], sensitivities: Bulk, damping: float, parallel: bool = False
+    def improve(self, mask: Sequence[bool], sensitivities: Bulk, damping: float, threads: int = 1
                 ) -> tuple[list[float], Bulk]:
         """Step 3b–c for the agents in `mask` (every agent keeps the sensitivities it
         received): every agent's last step (∞-norm), and the plans sent."""
-        steps, out = self._sd.improve(list(mask), sensitivities.arrays(), damping, parallel)
+        steps, out = self._sd.improve(list(mask), sensitivities.arrays(), damping, threads)
         return steps, _bulk(out)
 
     def receive_plans(self, mask: Sequence[bool], plans: Bulk, with_step: bool) -> list[float]:
@@ -318,10 +318,10 @@ class SerialGroup(EngineGroup):
         """Hands each agent the iterates sent to it (read when it next solves or updates)."""
         self._serial.deliver(iterates.arrays())
 
-    def solve(self, mask: Sequence[bool], parallel: bool = False) -> Bulk:
+    def solve(self, mask: Sequence[bool], threads: int = 1) -> Bulk:
         """One stage of the sweep: the agents in `mask` (no two coupled) read what was
         delivered and solve; their iterates."""
-        return _bulk(self._serial.solve(list(mask), parallel))
+        return _bulk(self._serial.solve(list(mask), threads))
 
     def update_multipliers(self, mask: Sequence[bool]) -> list[float]:
         """The end of a sweep for the agents in `mask`: each one's largest mismatch."""

@@ -8,7 +8,7 @@
     hdmpc faults [--loss P[,P...]] [--controllers ...] [--seeds K] [--agent-outage NAME:T0:T1]...
                  [--jobs J] [--out DIR] [--no-plots] [--backend ...] [--workers W] [--ray-address ADDRESS]
     hdmpc scale [--units M[,M...]] [--controllers ...] [--horizon N] [--max-iterations K] [--samples S]
-                [--out DIR] [--no-plots] [--message-loss P] [--agent-outage ...] [--seed S]
+                [--threads T] [--out DIR] [--no-plots] [--message-loss P] [--agent-outage ...] [--seed S]
                 [--backend ...] [--workers W] [--ray-address ADDRESS]
     hdmpc trucks [--trucks M] [--samples S] [--max-spread D] [--out DIR] [--no-plots]
 
@@ -54,6 +54,7 @@ MAX_SEEDS = 100_000
 MAX_JOBS = 1024
 MAX_TRUCKS = 100_000
 MAX_SAMPLES = 1_000_000
+MAX_THREADS = 4096
 
 
 class _Parser(argparse.ArgumentParser):
@@ -122,6 +123,9 @@ def _parser() -> argparse.ArgumentParser:
     sc.add_argument("--supply-limit", default=None, metavar="Q",
                     help="a shared supply: Σ_i q_i ≤ Q m³/h over the pumps at every sample (schemes "
                          "that cannot hold it are skipped with their reason)")
+    sc.add_argument("--threads", default=None, metavar="T",
+                    help="the distributed schemes' agents solve on T threads (default 1; the "
+                         "centralized and decentralized MPCs have one solver)")
     sc.add_argument("--out", default="hdmpc-scale", help="folder for results.json and scale.png")
     sc.add_argument("--no-plots", action="store_true", help="skip scale.png")
     scale_faults = sc.add_argument_group("faults in the agents' channel")
@@ -484,10 +488,13 @@ def scale(args: argparse.Namespace) -> int:
         horizon=_count("--horizon", args.horizon, MAX_HORIZON) or 10,
         max_iterations=_count("--max-iterations", args.max_iterations, MAX_ITERATIONS) or 10,
         faults=Faults(loss, outages, seed),
+        threads=_count("--threads", args.threads, MAX_THREADS) or 1,
     )
+    if experiment.threads > 1 and args.backend == "ray":
+        _usage_error("--threads: the Ray backend places each agent in its own task; give one or the other")
     sizes = [u for u in units if u is not None]
     explicit = args.controllers is not None
-    runs = sum(skip_reason(n, m, supply, explicit) is None for m in sizes for n in names)
+    runs = sum(skip_reason(n, m, supply, explicit, experiment.threads) is None for m in sizes for n in names)
     out = _writable_folder(args.out)
     with _runner(args, runs, smallest, 1) as runner:
         print(f"hdmpc scale: rings of {', '.join(map(str, units))} units × {len(names)} scheme(s), "

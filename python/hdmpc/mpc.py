@@ -387,6 +387,17 @@ class SparseMatrix:
                    np.concatenate([b.cols for b in blocks]), np.concatenate([b.values for b in blocks]),
                    (int(offsets[-1]), widths.pop()))
 
+    def matvec(self, x: object) -> FloatArray:
+        """A x from the triplets, O(nnz): no dense product, so no BLAS threads woken (they spin
+        for a while after each call and take the cores from the agents' Rust threads)."""
+        x_ = as_vector("x", x, self.shape[1])
+        return np.bincount(self.rows, weights=self.values * x_[self.cols], minlength=self.shape[0])
+
+    def rmatvec(self, y: object) -> FloatArray:
+        """Aᵀ y, as `matvec`."""
+        y_ = as_vector("y", y, self.shape[0])
+        return np.bincount(self.cols, weights=self.values * y_[self.rows], minlength=self.shape[1])
+
     def toarray(self) -> FloatArray:
         """The dense matrix (for small matrices: tests, inspection)."""
         out = np.zeros(self.shape)

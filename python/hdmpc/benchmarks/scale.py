@@ -22,6 +22,7 @@ reports its largest total flow `max_supply_m3h`, limited or not.
 
 from __future__ import annotations
 
+import inspect
 import resource
 import time
 from collections.abc import Callable, Sequence
@@ -90,6 +91,9 @@ class RingExperiment:
     """Message loss and agent outages on the agents' channel (`comm.Faults`; none by default)."""
     supply_limit_m3h: Optional[float] = None
     """Q of the shared supply Σ_i q_i ≤ Q, m³/h (None: no such row)."""
+    threads: int = 1
+    """The threads T the distributed schemes' agents solve on (`DistributedController`); the
+    centralized and decentralized MPCs have one solver and run as they are."""
 
     def __post_init__(self) -> None:
         positive_int("units", self.units)
@@ -98,6 +102,7 @@ class RingExperiment:
         positive_int("samples", self.samples, minimum=4)
         positive_int("horizon", self.horizon)
         positive_int("max_iterations", self.max_iterations)
+        positive_int("threads", self.threads, maximum=4096)
 
     def setpoints(self) -> FloatArray:
         """(samples, M) lower-tank set-points, m: the benchmark's phases at their fractions of
@@ -184,7 +189,7 @@ def run_ring(name: str, experiment: RingExperiment, transport: Optional[RayAgent
     design = ring_design(ring, experiment.ts_s, experiment.supply_limit_m3h)
     cls = SCALE_CONTROLLERS[name]
     start = time.perf_counter()
-    options = {"max_iterations": experiment.max_iterations} if cls.iterative else {}
+    options = _options(cls, experiment.max_iterations, experiment.threads)
     controller = cls(design, experiment.tuning(), **options) if transport is None else \
         transport.build(cls, design, experiment.tuning(), **options)
     setup = time.perf_counter() - start
@@ -192,6 +197,15 @@ def run_ring(name: str, experiment: RingExperiment, transport: Optional[RayAgent
         return _run_ring(name, controller, ring, experiment, setup)
     finally:
         controller.close()
+
+
+def _options(cls: type[Controller], max_iterations: int, threads: int) -> dict[str, int]:
+    """The experiment's options a scheme takes: its iteration limit (the iterative ones) and
+    the thread count (the schemes whose agents solve apart, which take `threads`)."""
+    options = {"max_iterations": max_iterations} if cls.iterative else {}
+    if threads > 1 and "threads" in inspect.signature(cls).parameters:
+        options["threads"] = threads
+    return options
 
 
 def _run_ring(name: str, controller: Controller, ring: TankRing, experiment: RingExperiment,
@@ -222,10 +236,10 @@ def _run_ring(name: str, controller: Controller, ring: TankRing, experiment: Rin
 
 
 def skip_reason(name: str, units: int, supply_limit_m3h: Optional[float] = None,
-                explicit: bool = False) -> Optional[str]:
+                explicit: bool = False, threads: int = 1) -> Optional[str]:
     """Why scheme `name` does not run on `units` units (None: it runs): too large a ring (for
     the default sweep, `SWEEP_LIMITS`, unless the scheme was named `explicit`ly), or a supply
-    limit it refuses (its ValueError, from building it on min(M, 2) units)."""
+    limit or thread count it refuses (its ValueError, from building it on min(M, 2) units)."""
     limit = LIMITS.get(name)
     if limit is not None and units > limit[0]:
         return f"skipped above M = {limit[0]}: {limit[1]}"
@@ -233,18 +247,22 @@ def skip_reason(name: str, units: int, supply_limit_m3h: Optional[float] = None,
     if sweep is not None and units > sweep[0]:
         return (f"skipped above M = {sweep[0]} in the default sweep: {sweep[1]}; name it in "
                 f"--controllers to run it")
-    if supply_limit_m3h is not None:
-        return _refuses_supply(name, min(units, 2), supply_limit_m3h)
+    if supply_limit_m3h is not None or threads > 1:
+        return _refuses(name, min(units, 2), supply_limit_m3h, threads)
     return None
 
 
-def _refuses_supply(name: str, units: int, supply_limit_m3h: float) -> Optional[str]:
+def _refuses(name: str, units: int, supply_limit_m3h: Optional[float], threads: int) -> Optional[str]:
     experiment = RingExperiment(units=units)
     design = ring_design(TankRing(units), experiment.ts_s, supply_limit_m3h)
+    cls = SCALE_CONTROLLERS[name]
     try:
-        SCALE_CONTROLLERS[name](design, experiment.tuning()).close()
+        cls(design, experiment.tuning(), **_options(cls, experiment.max_iterations, threads)).close()
     except ValueError as exc:
-        return f"refuses the supply limit: {exc}"
+        asked = "the supply limit" if supply_limit_m3h is not None else ""
+        if threads > 1:
+            asked += (" or " if asked else "") + f"{threads} threads"
+        return f"refuses {asked}: {exc}"
     return None
 
 
@@ -294,7 +312,7 @@ def run_scale(units: Sequence[int], names: Sequence[str], experiment: RingExperi
     skipped, tasks = [], []
     for m in units:
         for name in names:
-            reason = skip_reason(name, m, experiment.supply_limit_m3h, explicit)
+            reason = skip_reason(name, m, experiment.supply_limit_m3h, explicit, experiment.threads)
             if reason is not None:
                 skipped.append(Skipped(m, name, reason))
             else:

@@ -63,7 +63,7 @@ from typing import Any, ClassVar, Optional
 
 import numpy as np
 
-from .._validate import FloatArray, positive_float
+from .._validate import FloatArray, Threads, positive_float
 from ..batched import AdmmGroup, CopyingAgentSpec, PlanLayoutSpec
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
@@ -109,10 +109,10 @@ class Admm(EngineRounds):
         return cls.placeable and not design.joint
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
-                 tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False) -> None:
+                 tolerance: float = 1e-4, penalty: float = 0.05, threads: Threads = 1) -> None:
         """`penalty`: ρ, per (unit of the coupling variables)²; `tolerance`: ε of the residual
-        test, in the coupling variables' units (the four-tank: m³/h); `threads`: the agents'
-        local QPs solved in parallel (Rust threads, one per core)."""
+        test, in the coupling variables' units (the four-tank: m³/h); `threads`: the threads T
+        the agents' local QPs are solved on (Rust threads; True: one per core)."""
         super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.penalty = positive_float("penalty", penalty)
@@ -255,7 +255,7 @@ class ExchangeAdmm(Coordinated, Admm):
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
                  tolerance: float = 1e-4, penalty: float = 0.05, row_penalty: Optional[float] = None,
-                 threads: bool = False) -> None:
+                 threads: Threads = 1) -> None:
         """`penalty`: ρ of the consensus, per (unit of the coupling variables)²; `row_penalty`:
         ρ_e of the exchange, per (unit of the rows)² (default 100/L); `tolerance`: of every
         residual, in its variables' units."""

@@ -43,7 +43,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .._validate import FloatArray
+from .._validate import FloatArray, Threads, thread_count
 from ..comm import Channel
 from ..models import NonlinearModel, NonlinearTarget, PartitionedModel
 from ..shooting import shooting_qp
@@ -177,7 +177,7 @@ class AdmmNmpc(Admm):
     QPs beside it: one process holds them all."""
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
-                 tolerance: float = 1e-4, penalty: float = 0.05, threads: bool = False,
+                 tolerance: float = 1e-4, penalty: float = 0.05, threads: Threads = 1,
                  relinearise: bool = False) -> None:
         """`max_iterations`, `tolerance` (in the coupling variables' units), `penalty` ρ: as
         `admm`'s; `relinearise`: the agents linearise again before every iteration (module doc,
@@ -188,8 +188,9 @@ class AdmmNmpc(Admm):
         if design.nonlinear is None:
             raise ValueError("design: admm-nmpc needs a design built from a NonlinearModel "
                              "(PlantDesign(model=NonlinearModel(...), ...))")
-        if threads:
-            raise ValueError("threads: admm-nmpc solves its agents' QPs in Python, one after the other")
+        if thread_count(threads) > 1:
+            raise ValueError(f"threads: admm-nmpc solves its agents' QPs in Python, one after the other "
+                             f"(1), got {threads}")
         self._model: NonlinearModel = design.nonlinear
         self.relinearise = bool(relinearise)
         super().__init__(design, tuning, max_iterations, tolerance, penalty, threads)

@@ -48,7 +48,7 @@ from typing import Optional
 
 import numpy as np
 
-from .._validate import FloatArray
+from .._validate import FloatArray, Threads
 from ..comm import Channel
 from ..mpc import NashBargaining
 from .base import MpcTuning, PlantDesign
@@ -270,7 +270,7 @@ def _joint_prediction(view: LocalView, order: Sequence[LocalView], design: Plant
 class BargainingGame(DistributedController):
     name = "bargaining-game"
 
-    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False) -> None:
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: Threads = 1) -> None:
         super().__init__(design, tuning, threads)  # local terminal weights: see the module doc
         self.agents = [BargainingAgent(v, tuning, self.channel, design, self.views, self.terminal_weight)
                        for v in self.views]

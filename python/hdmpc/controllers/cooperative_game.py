@@ -84,7 +84,7 @@ from typing import Optional
 
 import numpy as np
 
-from .._validate import FloatArray
+from .._validate import FloatArray, Threads
 from ..comm import Channel
 from ..models import LinearModel
 from ..mpc import MpcProblem
@@ -350,8 +350,8 @@ class CooperativeGame(DistributedController):
     blocks_moves = True
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, option_set: str = "3x3",
-                 threads: bool = False, max_replays: int = REPLAYS) -> None:
-        """`threads=True`: see `DistributedController`; the inputs are the same as in-process.
+                 threads: Threads = 1, max_replays: int = REPLAYS) -> None:
+        """`threads`: see `DistributedController`; the inputs are the same as in-process.
         `max_replays`: how often an edge's round that lost a message is played again in a
         sample (module doc; 0: never)."""
         if option_set not in OPTION_SETS:

@@ -50,7 +50,7 @@ from typing import Any, ClassVar, Optional
 
 import numpy as np
 
-from .._validate import FloatArray, positive_float
+from .._validate import FloatArray, Threads, positive_float
 from ..comm import Channel
 from ..mpc import ConicProgram, MpcProblem
 from .base import MpcTuning, PlantDesign
@@ -281,7 +281,7 @@ class DualDecomposition(Coordinated):
     dynamic_coupling: ClassVar[bool] = False
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 200,
-                 tolerance: float = 1e-6, tightening: float = 0.0, threads: bool = False) -> None:
+                 tolerance: float = 1e-6, tightening: float = 0.0, threads: Threads = 1) -> None:
         """`tolerance` on the projected dual gradient and `tightening` ε, both in the rows'
         units; `max_iterations` per sample."""
         refuse_dynamic_coupling(design, self.name)

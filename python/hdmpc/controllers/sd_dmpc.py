@@ -67,7 +67,7 @@ from __future__ import annotations
 from functools import partial
 from typing import Optional
 
-from .._validate import FloatArray, positive_float
+from .._validate import FloatArray, Threads, positive_float
 from ..batched import SensitivityAgentSpec, SensitivityGroup
 from ..comm import Channel
 from ..mpc import MpcProblem
@@ -110,9 +110,9 @@ class SensitivityDrivenDmpc(EngineRounds):
     group: SensitivityGroup
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 10,
-                 tolerance: float = 1e-6, damping: float = 0.25, threads: bool = False) -> None:
-        """`threads=True` solves the agents' QPs of every iteration in parallel (Rust threads,
-        one per core)."""
+                 tolerance: float = 1e-6, damping: float = 0.25, threads: Threads = 1) -> None:
+        """`threads=T` solves the agents' QPs of every iteration on T Rust threads (True: one
+        per core)."""
         super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         self.damping = positive_float("damping", damping)

@@ -36,7 +36,7 @@ from __future__ import annotations
 from functools import partial
 from typing import Optional
 
-from .._validate import FloatArray, positive_float
+from .._validate import FloatArray, Threads, positive_float
 from ..batched import CopyingAgentSpec, PlanLayoutSpec, SerialGroup
 from ..comm import Channel
 from .base import MpcTuning, PlantDesign
@@ -72,9 +72,8 @@ class SerialDmpc(EngineRounds):
     group: SerialGroup
 
     def __init__(self, design: PlantDesign, tuning: MpcTuning, max_iterations: int = 20,
-                 tolerance: float = 1e-4, penalty: float = 0.01, threads: bool = False) -> None:
-        """`threads=True` solves the agents of a stage in parallel (Rust threads, one per
-        core)."""
+                 tolerance: float = 1e-4, penalty: float = 0.01, threads: Threads = 1) -> None:
+        """`threads=T` solves the agents of a stage on T Rust threads (True: one per core)."""
         super().__init__(design, tuning, threads, terminal="coupled")
         self.max_iterations, self.tolerance = self.iteration_limits(max_iterations, tolerance)
         penalty = positive_float("penalty", penalty)

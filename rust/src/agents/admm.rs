@@ -355,8 +355,8 @@ impl Group<AdmmAgent> {
     }
 
     /// Step a for the agents in `mask`; the copies for their owners.
-    pub fn solve(&mut self, mask: &[bool], parallel: bool) -> Result<Bulk> {
-        self.each(mask, parallel, AdmmAgent::solve)?;
+    pub fn solve(&mut self, mask: &[bool], threads: usize) -> Result<Bulk> {
+        self.each(mask, threads, AdmmAgent::solve)?;
         self.copies(mask)
     }
 

@@ -113,7 +113,7 @@ fn centralized() -> Vec<f64> {
     plan
 }
 
-fn assert_reaches_centralized(plans: [&[f64]; 2]) {
+fn assert_reaches_centralized(plans: [Vec<f64>; 2]) {
     let plan = centralized();
     for (k, mine) in plans.iter().enumerate() {
         for t in 0..N {
@@ -133,6 +133,19 @@ const TARGETS: [f64; 4] = [0.0; 4];
 
 #[test]
 fn admm_reaches_the_centralized_plan() {
+    assert_reaches_centralized(admm_plans(2000, 1));
+}
+
+#[test]
+fn admm_on_threads_finds_the_plans_of_one_thread() {
+    let one = admm_plans(50, 1);
+    for threads in [2, 3] {
+        assert_eq!(admm_plans(50, threads), one);
+    }
+}
+
+/// Both agents' plans after `rounds` ADMM rounds, their QPs solved on `threads` threads.
+fn admm_plans(rounds: usize, threads: usize) -> [Vec<f64>; 2] {
     let rho = 0.5;
     let mut group = AdmmGroup::default();
     for (me, other) in PAIRS {
@@ -151,12 +164,12 @@ fn admm_reaches_the_centralized_plan() {
             .unwrap();
     }
     let mask = [true, true];
-    for _ in 0..2000 {
-        let copies = group.solve(&mask, false).unwrap();
+    for _ in 0..rounds {
+        let copies = group.solve(&mask, threads).unwrap();
         let (_, consensus) = group.average(&mask, &copies).unwrap();
         group.update_duals(&mask, &consensus).unwrap();
     }
-    assert_reaches_centralized([group.plan(0).unwrap(), group.plan(1).unwrap()]);
+    [0, 1].map(|k| group.plan(k).unwrap().to_vec())
 }
 
 #[test]
@@ -178,12 +191,12 @@ fn serial_reaches_the_centralized_plan() {
     }
     for _ in 0..2000 {
         for stage in [[true, false], [false, true]] {
-            let iterates = group.solve(&stage, false).unwrap();
+            let iterates = group.solve(&stage, 1).unwrap();
             group.deliver(&iterates);
         }
         group.update_multipliers(&[true, true]).unwrap();
     }
-    assert_reaches_centralized([group.plan(0).unwrap(), group.plan(1).unwrap()]);
+    assert_reaches_centralized([0, 1].map(|k| group.plan(k).unwrap().to_vec()));
 }
 
 #[test]
@@ -221,8 +234,8 @@ fn the_sensitivity_scheme_reaches_the_centralized_plan() {
     group.receive_plans(&mask, &plans, false).unwrap();
     for _ in 0..3000 {
         let sensitivities = group.sensitivities(&mask).unwrap();
-        let (_, plans) = group.improve(&mask, &sensitivities, 0.25, false).unwrap();
+        let (_, plans) = group.improve(&mask, &sensitivities, 0.25, 1).unwrap();
         group.receive_plans(&mask, &plans, true).unwrap();
     }
-    assert_reaches_centralized([group.plan(0).unwrap(), group.plan(1).unwrap()]);
+    assert_reaches_centralized([0, 1].map(|k| group.plan(k).unwrap().to_vec()));
 }

@@ -28,6 +28,8 @@ pub trait Member: Send {
 pub struct Group<A> {
     pub(crate) agents: Vec<A>,
     local: HashMap<usize, usize>,
+    /// The threads of the last parallel step, kept: building a pool costs more than a round.
+    pool: Option<(usize, rayon::ThreadPool)>,
 }
 
 impl<A> Default for Group<A> {
@@ -35,6 +37,7 @@ impl<A> Default for Group<A> {
         Self {
             agents: Vec::new(),
             local: HashMap::new(),
+            pool: None,
         }
     }
 }
@@ -117,21 +120,24 @@ impl<A: Member> Group<A> {
         out
     }
 
-    /// `work` on every agent in `mask` (`parallel`: on rayon's threads, worth it once the
-    /// solves outweigh waking them).
+    /// `work` on every agent in `mask`, on `threads` threads (1: in the caller's; more are
+    /// worth it once the solves outweigh waking them).
     pub fn each(
         &mut self,
         mask: &[bool],
-        parallel: bool,
+        threads: usize,
         work: impl Fn(&mut A) -> Result<()> + Sync,
     ) -> Result<()> {
         self.check(mask)?;
-        if parallel {
-            self.agents
-                .par_iter_mut()
-                .zip(mask.par_iter())
-                .filter(|(_, &on)| on)
-                .try_for_each(|(a, _)| work(a))
+        if threads > 1 {
+            let agents = &mut self.agents;
+            Self::pool(&mut self.pool, threads)?.install(|| {
+                agents
+                    .par_iter_mut()
+                    .zip(mask.par_iter())
+                    .filter(|(_, &on)| on)
+                    .try_for_each(|(a, _)| work(a))
+            })
         } else {
             self.agents
                 .iter_mut()
@@ -139,6 +145,21 @@ impl<A: Member> Group<A> {
                 .filter(|(_, &on)| on)
                 .try_for_each(|(a, _)| work(a))
         }
+    }
+
+    /// The pool of `threads` threads: the kept one, or a new one where the count changed.
+    fn pool(
+        kept: &mut Option<(usize, rayon::ThreadPool)>,
+        threads: usize,
+    ) -> Result<&rayon::ThreadPool> {
+        if !matches!(kept, Some((n, _)) if *n == threads) {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| HdmpcError::invalid("threads", format!("threads to start ({e})")))?;
+            *kept = Some((threads, pool));
+        }
+        Ok(&kept.as_ref().expect("set above").1)
     }
 
     /// The messages every agent in `mask` sends, in the group's order.
@@ -167,7 +188,7 @@ impl<A: Member> Group<A> {
 
     /// The agents in `mask` keep what the next round changes (`Member::save`).
     pub fn save(&mut self, mask: &[bool]) -> Result<()> {
-        self.each(mask, false, |a| {
+        self.each(mask, 1, |a| {
             a.save();
             Ok(())
         })
@@ -175,7 +196,7 @@ impl<A: Member> Group<A> {
 
     /// The agents in `mask` go back to their last `save` (a void round).
     pub fn restore(&mut self, mask: &[bool]) -> Result<()> {
-        self.each(mask, false, |a| {
+        self.each(mask, 1, |a| {
             a.restore();
             Ok(())
         })

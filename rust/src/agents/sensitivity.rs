@@ -519,7 +519,7 @@ impl Group<SensitivityAgent> {
 
     /// Step 3a for the agents in `mask`.
     pub fn sensitivities(&mut self, mask: &[bool]) -> Result<Bulk> {
-        self.each(mask, false, |a| {
+        self.each(mask, 1, |a| {
             a.predict();
             Ok(())
         })?;
@@ -527,14 +527,14 @@ impl Group<SensitivityAgent> {
     }
 
     /// Every agent keeps the sensitivities it received (one that is not iterating uses them
-    /// when it wakes); the agents in `mask` take step 3b–c (`parallel`: their QPs on rayon's
+    /// when it wakes); the agents in `mask` take step 3b–c (their QPs on `threads`
     /// threads). Returns every agent's last step and the plans sent.
     pub fn improve(
         &mut self,
         mask: &[bool],
         sensitivities: &Bulk,
         damping: f64,
-        parallel: bool,
+        threads: usize,
     ) -> Result<(Vec<f64>, Bulk)> {
         self.check(mask)?;
         if !(damping > 0.0 && damping <= 1.0) {
@@ -544,7 +544,7 @@ impl Group<SensitivityAgent> {
         for (a, inbox) in self.agents.iter_mut().zip(&inboxes) {
             a.hear(inbox);
         }
-        self.each(mask, parallel, |a| a.improve(damping))?;
+        self.each(mask, threads, |a| a.improve(damping))?;
         let out = self.gather(mask, |a, out| a.announce(Some(a.step), out))?;
         Ok((self.agents.iter().map(|a| a.step).collect(), out))
     }

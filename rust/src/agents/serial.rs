@@ -308,9 +308,9 @@ impl Group<SerialAgent> {
     }
 
     /// One stage of the sweep: the agents in `mask` (not coupled to each other) read what
-    /// was delivered and solve (`parallel`: on rayon's threads); their iterates.
-    pub fn solve(&mut self, mask: &[bool], parallel: bool) -> Result<Bulk> {
-        self.each(mask, parallel, SerialAgent::solve)?;
+    /// was delivered and solve (on `threads` threads); their iterates.
+    pub fn solve(&mut self, mask: &[bool], threads: usize) -> Result<Bulk> {
+        self.each(mask, threads, SerialAgent::solve)?;
         self.gather(mask, SerialAgent::iterates)
     }
 

@@ -270,16 +270,16 @@ group_class!(AdmmGroup, {
             .py()
     }
 
-    /// Step a for the agents in `active` (`parallel`: on rayon's threads): the copies each
+    /// Step a for the agents in `active` (on `threads` threads; 1: this one): the copies each
     /// sends its owners.
     fn solve<'py>(
         &mut self,
         py: Python<'py>,
         active: Vec<bool>,
-        parallel: bool,
+        threads: usize,
     ) -> PyResult<BulkArrays<'py>> {
         let inner = &mut self.inner;
-        let out = py.detach(|| inner.solve(&active, parallel)).py()?;
+        let out = py.detach(|| inner.solve(&active, threads)).py()?;
         bulk_out(py, &out)
     }
 
@@ -428,12 +428,12 @@ group_class!(SensitivityGroup, {
         mask: Vec<bool>,
         bulk: BulkIn<'_>,
         damping: f64,
-        parallel: bool,
+        threads: usize,
     ) -> PyResult<(Vec<f64>, BulkArrays<'py>)> {
         let received = bulk.bulk()?;
         let inner = &mut self.inner;
         let (steps, out) = py
-            .detach(|| inner.improve(&mask, &received, damping, parallel))
+            .detach(|| inner.improve(&mask, &received, damping, threads))
             .py()?;
         Ok((steps, bulk_out(py, &out)?))
     }
@@ -516,10 +516,10 @@ group_class!(SerialGroup, {
         &mut self,
         py: Python<'py>,
         mask: Vec<bool>,
-        parallel: bool,
+        threads: usize,
     ) -> PyResult<BulkArrays<'py>> {
         let inner = &mut self.inner;
-        let out = py.detach(|| inner.solve(&mask, parallel)).py()?;
+        let out = py.detach(|| inner.solve(&mask, threads)).py()?;
         bulk_out(py, &out)
     }
 

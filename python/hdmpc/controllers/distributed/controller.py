@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, ClassVar, Optional, TypeVar, Union, cast
 
 import numpy as np
 
-from ..._validate import FloatArray, positive_float, positive_int
+from ..._validate import FloatArray, Threads, positive_float, positive_int, thread_count
 from ...batched import (
     AdmmGroup,
     SensitivityGroup,
@@ -33,8 +32,10 @@ def _agent_of(item: Any) -> Any:
 class DistributedController(Controller):
     """M agents over a partition; iterative schemes count their iterations.
 
-    `threads=True` runs the agents' parts of every phase in a thread pool (the agents still share
-    nothing but the channel; the QP solves release the GIL, so they overlap).
+    `threads=T` (T > 1, or True for one per core) runs the agents' parts of every phase on T
+    threads: the local QPs on Rust threads for the schemes with an engine, the agents on a
+    Python thread pool otherwise (the agents still share nothing but the channel; the QP solves
+    release the GIL, so they overlap).
 
     In several processes (`transport`, after `host`): every process builds the controller and
     runs `compute`, but each round (`phase`, `batch`, `serve`, `each_agent`) runs only the
@@ -62,7 +63,7 @@ class DistributedController(Controller):
     has_engine: ClassVar[bool] = False
     """Whether the agents' iterations run in a Rust engine (`batched`, the attribute `group`)."""
 
-    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: bool = False,
+    def __init__(self, design: PlantDesign, tuning: MpcTuning, threads: Threads = 1,
                  terminal: str = "local") -> None:
         """`terminal`: the agents' terminal weights. "local": each agent's own LQR cost-to-go of
         (A_ii, B_ii); "blocks": the P_ii blocks of the centralized LQR cost-to-go, no cross terms
@@ -85,20 +86,21 @@ class DistributedController(Controller):
         self.early_stops = 0
         self.void_rounds = 0
         """Rounds voided by a lost message and played again (the schemes that do so)."""
-        self.threads = bool(threads)
-        """Whether the agents' parts of a round run in parallel: their local QPs on Rust threads
-        for the schemes with an engine (`group`), the agents on a Python thread pool otherwise."""
-        self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), os.cpu_count() or 1)) \
-            if threads and not self.has_engine else None
+        self.threads = thread_count(threads)
+        """The threads the agents' parts of a round run on (1: one after the other): their local
+        QPs on Rust threads for the schemes with an engine (`group`), the agents on a Python
+        thread pool otherwise."""
+        self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), self.threads)) \
+            if self.threads > 1 and not self.has_engine else None
         self.shard: Optional[Shard] = None
         self._working: Optional[tuple[tuple[int, int, int], list[Any], list[bool]]] = None
 
     def host(self, shard: Shard) -> None:
         """Keeps the agents of `shard` in this process and routes the channel to the other
         shards' processes (`transport.ShardChannel`); the other agents become `RemoteAgent`s."""
-        if self.threads:
+        if self.threads > 1:
             raise ValueError("threads: a controller whose agents are in several processes runs "
-                             "without threads")
+                             f"on one thread each, got threads={self.threads}")
         channel = shard.channel_like(self.channel)
         channel.set_faults(self.channel.faults)
         agents: list[Any] = []

@@ -58,7 +58,7 @@ class SteadyTargetQp:
                   for idx, sign in ((upper, 1.0), (lower, -1.0))]
         steady = SparseMatrix.from_dense(np.hstack([np.eye(nx) - a, -b]))
         self._limits = np.concatenate([hi[upper], -lo[lower]])
-        self._h, self.nx, self._no_input_term = h, nx, np.zeros(nu)
+        self._h, self.nx, self._no_input_term = SparseMatrix.from_dense(h), nx, np.zeros(nu)
         self._qp = ConicProgram(hessian, np.zeros(n), SparseMatrix.stack([steady, *bounds]),
                                 np.concatenate([np.zeros(nx), self._limits]),
                                 [("zero", nx), ("nonneg", len(upper) + len(lower))])
@@ -67,13 +67,13 @@ class SteadyTargetQp:
         """(x_s, u_s) and whether the set-point was unreachable: its closest admissible steady
         state misses it by more than `UNREACHABLE_TOL`, or there is none (then the operating
         point)."""
-        self._qp.update(q=np.concatenate([-2.0 * self._h.T @ r, self._no_input_term]),
+        self._qp.update(q=np.concatenate([-2.0 * self._h.rmatvec(r), self._no_input_term]),
                         b=np.concatenate([c, self._limits]))
         sol = self._qp.solve()
         if not sol.solved:
             return np.zeros(self.nx), np.zeros_like(self._no_input_term), True
         x_s = sol.x[: self.nx]
-        return x_s, sol.x[self.nx:], bool(np.abs(self._h @ x_s - r).max() > UNREACHABLE_TOL)
+        return x_s, sol.x[self.nx:], bool(np.abs(self._h.matvec(x_s) - r).max() > UNREACHABLE_TOL)
 
 
 def _gram(h: FloatArray, scale: float) -> SparseMatrix:
@@ -116,6 +116,8 @@ class TargetLayer:
         """The last T_i C_d d̂ each agent reported, on its tracked rows: what its disturbance
         estimate adds to its tracked outputs (zero for agents whose C_d is zero, which send none)."""
         self._tracked_rows = {v.name: design.tracked_rows(v.name) for v in views}
+        self._tracked_op = design.tracked @ design.x_op
+        """H x_op: the tracked outputs at the operating point (the set-points' origin)."""
         self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = target_calculation(design.model.nx)(
             design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
         self.unreachable = 0
@@ -132,7 +134,6 @@ class TargetLayer:
                           np.zeros(0))
 
     def publish(self, setpoint: FloatArray) -> None:
-        g = self.design
         d = self.disturbance
         if self.reports_disturbance:
             received = self.channel.collect(TARGET_LAYER, "disturbance")
@@ -142,7 +143,7 @@ class TargetLayer:
                     d[v.states] = report[:k]
                     if report.size > k:
                         self.tracked_offset[self._tracked_rows[v.name]] = report[k:]
-        r = setpoint - g.tracked @ g.x_op - self.tracked_offset
+        r = setpoint - self._tracked_op - self.tracked_offset
         x_s, u_s, unreachable = self.calculation.target(r, d)
         self.unreachable += unreachable
         self.channel.send_bulk("targets", replace(self._bulk, data=np.concatenate([x_s, u_s])[self._rows]))
