@@ -18,6 +18,9 @@ from numpy.typing import NDArray
 
 from ._validate import FloatArray, IntArray
 
+SMALL_BULK = 16
+"""Bulks of up to this many messages are counted one by one (`Channel.send_bulk`)."""
+
 
 @dataclass(frozen=True)
 class Message:
@@ -59,7 +62,7 @@ class Bulk:
 
     @property
     def sizes(self) -> IntArray:
-        return np.diff(self.offsets)
+        return self.offsets[1:] - self.offsets[:-1]  # np.diff costs ~7 µs a call on a few messages
 
     def select(self, keep: NDArray[np.bool_]) -> Bulk:
         """The messages where `keep` is true, in their order."""
@@ -195,11 +198,10 @@ class Channel:
     def send_bulk(self, topic: str, bulk: Bulk) -> None:
         """Sends every message of `bulk` on `topic`, counted and exposed to faults one by one
         exactly as `send` would (the same draws, in the bulk's order)."""
-        sizes = np.diff(bulk.offsets) if bulk.checked else self._check_bulk(topic, bulk)
+        if not bulk.checked:
+            self._check_bulk(topic, bulk)
         with self._lock:
-            everyone = len(self.names)
-            self._floats += np.bincount(bulk.senders, weights=sizes, minlength=everyone).astype(np.int64)
-            self._messages += np.bincount(bulk.senders, minlength=everyone)
+            self._count(bulk)
             if self.faults.message_loss == 0.0 and not self.faults.outages:
                 self.messages_sent += len(bulk)
                 arrived = bulk
@@ -211,6 +213,20 @@ class Channel:
             if len(arrived):
                 self._post_bulk(topic, arrived)
 
+    def _count(self, bulk: Bulk) -> None:
+        """Adds a bulk's floats and messages to its senders' counts (under the lock): one by one
+        for the few messages of a small plant's round (numpy's fixed cost per call would be most
+        of the round's time there), by bincount for many."""
+        if len(bulk) <= SMALL_BULK:
+            at = bulk.offsets.tolist()
+            for k, s in enumerate(bulk.senders.tolist()):
+                self._floats[s] += at[k + 1] - at[k]
+                self._messages[s] += 1
+            return
+        everyone = len(self.names)
+        self._floats += np.bincount(bulk.senders, weights=bulk.sizes, minlength=everyone).astype(np.int64)
+        self._messages += np.bincount(bulk.senders, minlength=everyone)
+
     def _post(self, msg: Message) -> None:
         """Puts a message that arrives into its receiver's mailbox (under the lock; a channel
         between processes routes it instead, `transport.ShardChannel`)."""
@@ -220,8 +236,8 @@ class Channel:
         """Keeps the messages of a bulk that arrive for `receive_bulk` (under the lock)."""
         self._bulk[topic].append(bulk)
 
-    def _check_bulk(self, topic: str, bulk: Bulk) -> IntArray:
-        """The messages' sizes, once the layout, the indices and the data are checked."""
+    def _check_bulk(self, topic: str, bulk: Bulk) -> None:
+        """Checks the layout, the indices and the data."""
         n, offsets = len(bulk.senders), bulk.offsets
         if len(bulk.receivers) != n or len(offsets) != n + 1 or offsets[0] != 0 \
                 or offsets[-1] != len(bulk.data):
@@ -239,7 +255,6 @@ class Channel:
                 raise ValueError(f"bulk.receivers: on {topic!r}, an agent does not message itself")
         if not np.isfinite(bulk.data).all():
             raise ValueError(f"bulk.data: on {topic!r}, holds NaN or inf")
-        return sizes
 
     def _arrives(self, sender: str, receiver: str, topic: str) -> bool:
         """Counts one message sent and draws its fate (under the lock)."""
