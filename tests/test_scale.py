@@ -8,7 +8,7 @@ import pytest
 from partitioned_plants import random_design
 
 from hdmpc.benchmarks.fourtank import FourTankExperiment
-from hdmpc.benchmarks.scale import RingExperiment, ring_design, run_ring, skip_reason
+from hdmpc.benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, _options, ring_design, run_ring, skip_reason
 from hdmpc.cli import main
 from hdmpc.controllers import MpcTuning
 from hdmpc.controllers.distributed import DENSE_TARGET_MAX_STATES, SteadyTargetQp
@@ -110,6 +110,10 @@ def test_every_scale_scheme_runs_a_short_ring_within_the_limits():
 def test_threads_reach_the_distributed_schemes_and_leave_their_plans_unchanged():
     one, two = (run_ring("admm", RingExperiment(units=6, samples=8, threads=t)) for t in (1, 2))
     assert one.J == two.J and one.iterations == two.iterations
+    for name in ("sd-dmpc", "sd-dmpc-kf", "serial", "admm", "cooperative-game"):
+        assert _options(SCALE_CONTROLLERS[name], 10, 2).get("threads") == 2, name
+    for name in ("centralized-regulation", "decentralized"):
+        assert "threads" not in _options(SCALE_CONTROLLERS[name], 10, 2), name
     # The centralized MPC has one solver: it runs as it is.
     assert np.isfinite(run_ring("centralized-regulation", RingExperiment(units=3, samples=8, threads=2)).J)
     assert "refuses 2 threads" in skip_reason("admm-nmpc", 3, threads=2)

@@ -203,7 +203,7 @@ def _options(cls: type[Controller], max_iterations: int, threads: int) -> dict[s
     """The experiment's options a scheme takes: its iteration limit (the iterative ones) and
     the thread count (the schemes whose agents solve apart, which take `threads`)."""
     options = {"max_iterations": max_iterations} if cls.iterative else {}
-    if threads > 1 and "threads" in inspect.signature(cls).parameters:
+    if threads > 1 and "threads" in inspect.signature(cls.__init__).parameters:
         options["threads"] = threads
     return options
 
