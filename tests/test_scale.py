@@ -8,7 +8,14 @@ import pytest
 from partitioned_plants import random_design
 
 from hdmpc.benchmarks.fourtank import FourTankExperiment
-from hdmpc.benchmarks.scale import SCALE_CONTROLLERS, RingExperiment, _options, ring_design, run_ring, skip_reason
+from hdmpc.benchmarks.scale import (
+    SCALE_CONTROLLERS,
+    RingExperiment,
+    _options,
+    ring_design,
+    run_ring,
+    skip_reason,
+)
 from hdmpc.cli import main
 from hdmpc.controllers import MpcTuning
 from hdmpc.controllers.distributed import DENSE_TARGET_MAX_STATES, SteadyTargetQp
