@@ -3,6 +3,7 @@ import pytest
 
 from hdmpc import Channel, FourTank, OffsetFreeEstimator
 from hdmpc.comm import Faults, Outage
+from hdmpc.estimators import EstimatorBank
 from hdmpc.metrics import change_times, settling_times, transient_index
 
 
@@ -81,3 +82,31 @@ def test_estimator_accepts_strided_arrays():
     assert not u.flags.c_contiguous
     est.correct(y)
     est.predict(u)
+
+
+def test_a_bank_of_estimators_corrects_each_as_its_own_estimator_would():
+    plant = FourTank()
+    model = plant.linear_model(5.0)
+    rng = np.random.default_rng(3)
+    alone = [OffsetFreeEstimator(model) for _ in range(3)]
+    banked = [OffsetFreeEstimator(model) for _ in range(3)]
+    outputs = [np.array([0, 1, 2, 3]), np.array([3, 2, 1, 0]), np.array([1, 0, 3, 2])]
+    y_op = [rng.normal(size=4) for _ in range(3)]
+    bank = EstimatorBank(banked, outputs, y_op)
+    for _ in range(5):
+        y = np.asfortranarray(rng.normal(size=(2, 4)))[1]  # strided, as a row of a log
+        got = bank.correct([2, 0], y)
+        for (x, d), k in zip(got, [2, 0]):
+            x_alone, d_alone = alone[k].correct(y[outputs[k]] - y_op[k])
+            np.testing.assert_array_equal(x, x_alone)
+            np.testing.assert_array_equal(d, d_alone)
+        u = rng.normal(size=2)
+        for e in (*alone, *banked):
+            e.predict(u)
+    assert not bank.correct([], np.zeros(4))
+    bad = (([3], np.zeros(4), "agents"), ([0], np.zeros(3), "y"), ([1], np.full(4, np.nan), "y"))
+    for agents, y, name in bad:
+        with pytest.raises(ValueError, match=name):
+            bank.correct(agents, y)
+    with pytest.raises(ValueError, match="y_op"):
+        EstimatorBank(banked, outputs, y_op[:2])

@@ -13,6 +13,7 @@ __all__ = [
     "AdmissibleTarget",
     "AdmmGroup",
     "ConicProgram",
+    "FilterBank",
     "KalmanFilter",
     "MpcQp",
     "MpcSolution",
@@ -96,6 +97,13 @@ class KalmanFilter:
     def restart(self) -> None: ...
     def correct(self, y: _F) -> _F: ...
     def predict(self, u: _F) -> None: ...
+
+@final
+class FilterBank:
+    def __new__(
+        cls, filters: list[KalmanFilter], outputs: list[list[int]], y_op: list[list[float]]
+    ) -> FilterBank: ...
+    def correct(self, agents: list[int], y: _F) -> tuple[_F, _I]: ...
 
 @final
 class MpcSolution:

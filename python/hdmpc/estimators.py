@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Union
 
 import numpy as np
 
 from . import _core
-from ._validate import FloatArray, as_matrix, as_vector, positive_float
+from ._validate import FloatArray, IntArray, as_matrix, as_vector, positive_float
 from .disturbance import DisturbanceModel, no_disturbance
 from .models import LinearModel, connected_groups
 
@@ -125,7 +126,10 @@ class OffsetFreeEstimator:
     def correct(self, y: object) -> tuple[FloatArray, FloatArray]:
         """Measurement update: returns (x̂, B_d d̂), the state and the disturbance's additive term
         of the model (zeros without a disturbance model); d̂ itself is `d_hat`."""
-        est = self._filter.correct(np.asarray(y, dtype=np.float64))
+        return self._estimate(self._filter.correct(np.asarray(y, dtype=np.float64)))
+
+    def _estimate(self, est: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(x̂, B_d d̂) from the filter's augmented estimate; keeps d̂."""
         if not self.nd:
             return est, self._zero_d
         self.d_hat = est[self.nx :]
@@ -143,3 +147,27 @@ class OffsetFreeEstimator:
         included): the prior x̂⁺ = `x_next`, d̂⁺ = d̂; the next `correct` applies the
         filter's gain to it as to its own prediction."""
         self._filter.reset(np.concatenate([as_vector("x_next", x_next, self.nx), self.d_hat]))
+
+
+class EstimatorBank:
+    """The measurement updates of many agents' estimators in one Rust call (`correct`): the
+    same filters their `OffsetFreeEstimator`s hold, so each estimator stays the agent's own
+    (its reset, restart and time update act on the filter the bank corrects). Agent k measures
+    `y[outputs[k]]`, deviations from `y_op[k]` (the plant's units: m for the tanks)."""
+
+    def __init__(self, estimators: Sequence[OffsetFreeEstimator], outputs: Sequence[IntArray],
+                 y_op: Sequence[FloatArray]) -> None:
+        self._estimators = list(estimators)
+        self._core = _core.FilterBank([e._filter for e in self._estimators],
+                                      [[int(r) for r in rows] for rows in outputs],
+                                      [[float(v) for v in as_vector("y_op", op)] for op in y_op])
+
+    def __len__(self) -> int:
+        return len(self._estimators)
+
+    def correct(self, agents: Sequence[int], y: object) -> list[tuple[FloatArray, FloatArray]]:
+        """(x̂, B_d d̂) of the estimators `agents` (indices into the bank, in that order) from
+        the plant's outputs y."""
+        flat, starts = self._core.correct(list(agents), np.ascontiguousarray(y, dtype=np.float64))
+        at = starts.tolist()
+        return [self._estimators[k]._estimate(flat[at[i]: at[i + 1]]) for i, k in enumerate(agents)]

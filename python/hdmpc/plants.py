@@ -322,28 +322,37 @@ class TankRingModel(NonlinearModel):
         levels = np.array([[pos_x[i], pos_x[m + i]] for i in units])
         q_cols = np.array([[pos_u.get(j, -1) for j in pair] for pair in flows])
         q_base = np.array([[u_base[j] for j in pair] for pair in flows], dtype=float)
-        given = q_cols >= 0
+        given = (q_cols >= 0).ravel()
+        q_from = q_cols.ravel()[given]
         unit = np.array([units.index(int(r) % m) for r in rows])
         level = np.array([int(int(r) >= m) for r in rows])
-        out = np.arange(len(rows))
+        # Flat gathers and scatters, indexed once: the units' (k, U, 2[, 2]) results to the rows'
+        # (k, R) values and (k, R, width) sensitivities.
+        n_rows, n_x, n_u = len(rows), len(x_cols), len(u_cols)
+        out = np.arange(n_rows)
+        at = 2 * unit + level  # the row's (unit, level) among the units' outputs
         sens_x = levels[unit]  # the columns of the row's unit's (L, U)
+        a_from = np.concatenate([2 * at, 2 * at + 1])
+        a_to = np.concatenate([out * n_x + sens_x[:, 0], out * n_x + sens_x[:, 1]])
         sens_u = q_cols[unit]  # the columns of its (own, feeder) flows, −1 where held
-        core, units_, ts = self._core, units, self.ts_s
+        b_moves = []
+        for col in (0, 1):
+            hit = sens_u[:, col] >= 0
+            b_moves.append((2 * at[hit] + col, out[hit] * n_u + sens_u[hit, col]))
+        core, units_, ts, q_flat = self._core, units, self.ts_s, q_base.ravel()
 
         def shoot(x_local: FloatArray, u_local: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
             k = x_local.shape[0]
-            q = np.repeat(q_base[None], k, axis=0)
-            q[:, given] = u_local[:, q_cols[given]]
-            nxt, a, b = core.shoot_units(units_, x_local[:, levels], q, ts)
-            out_x = nxt[:, unit, level]
-            out_a = np.zeros((k, len(out), x_local.shape[1]))
-            out_a[:, out, sens_x[:, 0]] = a[:, unit, level, 0]
-            out_a[:, out, sens_x[:, 1]] = a[:, unit, level, 1]
-            out_b = np.zeros((k, len(out), u_local.shape[1]))
-            for col in (0, 1):  # separate statements: a ring of one unit feeds itself
-                hit = sens_u[:, col] >= 0
-                out_b[:, out[hit], sens_u[hit, col]] += b[:, unit[hit], level[hit], col]
-            return out_x, out_a, out_b
+            q = np.tile(q_flat, (k, 1))
+            q[:, given] = u_local[:, q_from]
+            nxt, a, b = core.shoot_units(units_, x_local[:, levels], q.reshape(k, -1, 2), ts)
+            out_a = np.zeros((k, n_rows * n_x))
+            out_a[:, a_to] = a.reshape(k, -1)[:, a_from]
+            out_b = np.zeros((k, n_rows * n_u))
+            b_flat = b.reshape(k, -1)
+            for b_from, b_to in b_moves:  # separate statements: a ring of one unit feeds itself
+                out_b[:, b_to] += b_flat[:, b_from]
+            return nxt.reshape(k, -1)[:, at], out_a.reshape(k, n_rows, n_x), out_b.reshape(k, n_rows, n_u)
 
         return shoot
 

@@ -78,19 +78,21 @@ class AgentDynamics:
         columns, in the order of `x_cols` and `u_cols`."""
         self.width = width
         self._shoot = model.local_shooting(self.states, self.x_cols, self.u_cols, self.x_op, self.u_op)
+        self._x_base, self._u_base = self.x_op[self.x_cols], self.u_op[self.u_cols]
+        self._own_op = self.x_op[self.states]
 
     def shoot(self, xi: FloatArray, nu: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """From K nodes: own states ξ_i (K, n_x,i) and the QP's inputs (K, width); the next own
         states (K, n_x,i) and the sensitivities to the own states (K, n_x,i, n_x,i) and to the
         QP's inputs (K, n_x,i, width)."""
-        x_local = self.x_op[self.x_cols] + np.hstack([xi, nu[:, self._x_from_nu]])
-        u_local = self.u_op[self.u_cols] + nu[:, self._u_from_nu]
+        x_local = self._x_base + np.hstack([xi, nu[:, self._x_from_nu]])
+        u_local = self._u_base + nu[:, self._u_from_nu]
         nxt, ax, au = self._shoot(x_local, u_local)
         own = len(self.states)
         b = np.zeros((xi.shape[0], own, self.width))
         b[:, :, self._x_from_nu] = ax[:, :, own:]
         b[:, :, self._u_from_nu] += au
-        return nxt - self.x_op[self.states], ax[:, :, :own], b
+        return nxt - self._own_op, ax[:, :, :own], b
 
 
 class NmpcAgent(AdmmAgent):
@@ -115,10 +117,10 @@ class NmpcAgent(AdmmAgent):
         self._peer_columns = [cols[(j, "inputs")] for j in self._known_u] + \
                              [cols[(j, "states")] for j in self._known_x]
 
-    def measure(self, y_local: FloatArray) -> None:
+    def take_estimate(self, x_hat: FloatArray, d_hat: FloatArray) -> Optional[FloatArray]:
         """As every agent's, and the sample's linearisation is yet to be made (step 3)."""
-        super().measure(y_local)
         self._linear = None
+        return super().take_estimate(x_hat, d_hat)
 
     def local_solve(self, terms: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
                     ) -> tuple[FloatArray, FloatArray]:

@@ -57,7 +57,6 @@ class DistributedAgent:
         self.horizon = tuning.horizon
         self._no_terms = np.zeros((self.horizon, len(view.states)))
         """Zero additive terms, which `coupling` adds d̂_i to (cheaper than tiling it, per call)."""
-        self._y_op = view.local.y_op
         self.last_input = view.local.u_op.copy()
         self.was_down = False
         """The absolute input applied last (held by the actuators while the agent is down)."""
@@ -75,16 +74,15 @@ class DistributedAgent:
 
     # -- one sample: estimate, report, targets ------------------------------------------------
 
-    def measure(self, y_local: FloatArray) -> None:
-        """x̂_i and the disturbance's additive term `d_hat` = B_d d̂_i from the local measurement;
-        `d_hat` goes to the target layer (if modelled), followed by T_i C_d d̂_i, what d̂_i adds
-        to the agent's tracked outputs, where that is not zero by construction (C_d ≠ 0)."""
-        self.x_hat, self.d_hat = self.estimator.correct(y_local - self._y_op)
+    def take_estimate(self, x_hat: FloatArray, d_hat: FloatArray) -> Optional[FloatArray]:
+        """The sample's x̂_i and the disturbance's additive term `d_hat` = B_d d̂_i (from the
+        local measurement, `EstimatorBank`); returns the report to the target layer: `d_hat`
+        (if modelled), followed by T_i C_d d̂_i, what d̂_i adds to the agent's tracked outputs,
+        where that is not zero by construction (C_d ≠ 0); None without a disturbance model."""
+        self.x_hat, self.d_hat = x_hat, d_hat
         if self._reports_offset:
-            self.channel.send(self.name, TARGET_LAYER, "disturbance",
-                              np.concatenate([self.d_hat, self.estimator.tracked_offset()]))
-        elif self.offset_free:
-            self.channel.send(self.name, TARGET_LAYER, "disturbance", self.d_hat)
+            return np.concatenate([d_hat, self.estimator.tracked_offset()])
+        return d_hat if self.offset_free else None
 
     def receive_targets(self, received: dict[str, FloatArray]) -> None:
         """x_s, u_s of this agent and of its peers, from the target layer's message among

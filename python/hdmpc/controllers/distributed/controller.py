@@ -15,6 +15,8 @@ from ...batched import (
     SensitivityGroup,
     SerialGroup,
 )
+from ...comm import Bulk
+from ...estimators import EstimatorBank
 from ...shards import SERVICE_SHARD, Shard
 from ..base import Controller, MpcTuning, PlantDesign
 from .agents import DistributedAgent, EngineAgent, RemoteAgent
@@ -93,6 +95,7 @@ class DistributedController(Controller):
         self._pool = ThreadPoolExecutor(max_workers=min(len(self.views), self.threads)) \
             if self.threads > 1 and not self.has_engine else None
         self.shard: Optional[Shard] = None
+        self._bank: Optional[tuple[EstimatorBank, dict[str, int]]] = None
         self._working: Optional[tuple[tuple[int, int, int], list[Any], list[bool]]] = None
 
     def host(self, shard: Shard) -> None:
@@ -114,6 +117,7 @@ class DistributedController(Controller):
         self.targets.channel = channel
         self.channel = channel
         self.shard = shard
+        self._bank = None  # rebuilt over the agents this process keeps
 
     def hosted(self) -> list[DistributedAgent]:
         """The agents this process runs (all of them in one process)."""
@@ -230,10 +234,37 @@ class DistributedController(Controller):
             if a.was_down and not down:
                 a.reset()
             a.was_down = down
-        self.phase(lambda a: a.measure(y[a.view.outputs]))
+        self.batch(lambda agents: self.measure(agents, y))
         self.serve(lambda: self.targets.publish(setpoint))
         targets = self.channel.collect_bulk("targets")
         self.phase(lambda a: (a.receive_targets(targets.get(a.name, {})), a.start_book()))
+
+    def measure(self, agents: list[DistributedAgent], y: FloatArray) -> None:
+        """The working agents' estimates from the plant's outputs y (each agent reads its own
+        rows: one Rust call for the group, `EstimatorBank`) and their reports to the target
+        layer, sent in one bulk (counted and exposed to faults message by message)."""
+        bank, place = self._estimator_bank()
+        estimates = bank.correct([place[a.name] for a in agents], y)
+        reports = [(a, r) for a, (x, d) in zip(agents, estimates)
+                   if (r := a.take_estimate(x, d)) is not None]
+        if reports:
+            index, layer = self.channel.index, self.channel.index[TARGET_LAYER]
+            sizes = [len(r) for _, r in reports]
+            self.channel.send_bulk("disturbance", Bulk(
+                np.array([index[a.name] for a, _ in reports], dtype=np.int64),
+                np.full(len(reports), layer, dtype=np.int64),
+                np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                np.concatenate([r for _, r in reports])))
+
+    def _estimator_bank(self) -> tuple[EstimatorBank, dict[str, int]]:
+        """The bank of this process's agents' estimators, built at the first sample (after
+        `host`), and each agent's place in it."""
+        if self._bank is None:
+            hosted = self.hosted()
+            self._bank = (EstimatorBank([a.estimator for a in hosted], [a.view.outputs for a in hosted],
+                                        [a.view.local.y_op for a in hosted]),
+                          {a.name: k for k, a in enumerate(hosted)})
+        return self._bank
 
     @staticmethod
     def iteration_limits(max_iterations: int, tolerance: float) -> tuple[int, float]:

@@ -9,7 +9,7 @@ from typing import Union
 
 import numpy as np
 
-from ..._validate import FloatArray
+from ..._validate import FloatArray, IntArray
 from ...comm import Bulk, Channel
 from ...models import AdmissibleTarget
 from ...mpc import ConicProgram, SparseMatrix
@@ -76,6 +76,14 @@ class SteadyTargetQp:
         return x_s, sol.x[self.nx:], bool(np.abs(self._h.matvec(x_s) - r).max() > UNREACHABLE_TOL)
 
 
+def _destination(report_to: tuple[int, IntArray], size: int, sender: int) -> IntArray:
+    states, rows = report_to
+    if size not in (states, len(rows)):
+        raise ValueError(f"disturbance: a report of {states} or {len(rows)} entries from participant "
+                         f"{sender} expected, got {size}")
+    return rows[:size]
+
+
 def _gram(h: FloatArray, scale: float) -> SparseMatrix:
     """scale·HᵀH from the products of H's nonzeros that share a row (repeats summed by the
     sparse matrix): O(Σ_r nnz_r²) where the dense product costs n_x²·n_t (4·10⁹ flops for the
@@ -110,19 +118,24 @@ class TargetLayer:
                  reports_disturbance: bool) -> None:
         self.design, self.views, self.channel = design, views, channel
         self.reports_disturbance = reports_disturbance
-        self.disturbance = np.zeros(design.model.nx)
+        nx = design.model.nx
+        self._reports = np.zeros(nx + design.tracked.shape[0])
+        self.disturbance = self._reports[:nx]
         """The last B_d d̂ each agent reported, on its states (a lost report leaves its last one)."""
-        self.tracked_offset = np.zeros(design.tracked.shape[0])
+        self.tracked_offset = self._reports[nx:]
         """The last T_i C_d d̂ each agent reported, on its tracked rows: what its disturbance
         estimate adds to its tracked outputs (zero for agents whose C_d is zero, which send none)."""
-        self._tracked_rows = {v.name: design.tracked_rows(v.name) for v in views}
+        self._report_to = {channel.index[v.name]: (len(v.states), np.concatenate(
+            [v.states, nx + np.asarray(design.tracked_rows(v.name), dtype=np.int64)]).astype(np.int64))
+            for v in views}
+        """Per agent (by channel index): where its report's entries go in (B_d d̂, T C_d d̂), its
+        states', then its tracked rows' where it sends T_i C_d d̂."""
         self._tracked_op = design.tracked @ design.x_op
         """H x_op: the tracked outputs at the operating point (the set-points' origin)."""
         self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = target_calculation(design.model.nx)(
             design.model.a, design.model.b, design.tracked, *design.deviation_bounds())
         self.unreachable = 0
         """Samples whose set-point had no admissible steady state (the closest one was used)."""
-        nx = design.model.nx
         rows = [np.concatenate([v.states, nx + np.asarray(v.inputs, dtype=np.int64)]
                                + [np.concatenate([p.states, nx + np.asarray(p.inputs, dtype=np.int64)])
                                   for p in v.peers.values()]).astype(np.int64) for v in views]
@@ -133,17 +146,23 @@ class TargetLayer:
                           np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64),
                           np.zeros(0))
 
+    def _take(self, reports: Bulk) -> None:
+        """Each sender's newest report into (B_d d̂, T C_d d̂): its states', then its tracked
+        rows' entries."""
+        senders = reports.senders.tolist()
+        newest = list({s: k for k, s in enumerate(senders)}.values())
+        if len(newest) < len(senders):
+            reports = reports.select(np.isin(np.arange(len(senders)), newest))
+            senders = reports.senders.tolist()
+        self._reports[np.concatenate([_destination(self._report_to[s], n, s)
+                                      for s, n in zip(senders, reports.sizes.tolist())])] = reports.data
+
     def publish(self, setpoint: FloatArray) -> None:
-        d = self.disturbance
         if self.reports_disturbance:
-            received = self.channel.collect(TARGET_LAYER, "disturbance")
-            for v in self.views:
-                if v.name in received:
-                    report, k = received[v.name], len(v.states)
-                    d[v.states] = report[:k]
-                    if report.size > k:
-                        self.tracked_offset[self._tracked_rows[v.name]] = report[k:]
+            reports = self.channel.receive_bulk("disturbance")
+            if len(reports):
+                self._take(reports)
         r = setpoint - self._tracked_op - self.tracked_offset
-        x_s, u_s, unreachable = self.calculation.target(r, d)
+        x_s, u_s, unreachable = self.calculation.target(r, self.disturbance)
         self.unreachable += unreachable
         self.channel.send_bulk("targets", replace(self._bulk, data=np.concatenate([x_s, u_s])[self._rows]))
