@@ -93,3 +93,23 @@ def test_an_engine_owns_its_agents_qps_and_their_facades_say_so():
     with pytest.raises(ValueError, match="handed to an agent engine"):
         qp.solve(np.zeros(qp.model.nx))
     ctrl.reset()  # nothing to forget in the façade: no error
+
+
+def test_the_target_layer_takes_each_senders_newest_report_and_refuses_a_malformed_one():
+    ctrl = CONTROLLERS["admm"](random_design(4, 3), MpcTuning(horizon=4))
+    layer, channel = ctrl.targets, ctrl.channel
+    view = ctrl.views[1]
+    sender, receiver = channel.index[view.name], channel.index["targets"]
+    k = len(view.states)
+
+    def reports(*payloads):
+        sizes = [len(p) for p in payloads]
+        return Bulk(np.full(len(payloads), sender), np.full(len(payloads), receiver),
+                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), np.concatenate(payloads))
+
+    channel.send_bulk("disturbance", reports(np.full(k, 1.0), np.full(k, 2.0)))
+    layer.publish(np.zeros(len(ctrl.design.tracked)))
+    np.testing.assert_array_equal(layer.disturbance[view.states], np.full(k, 2.0))
+    channel.send_bulk("disturbance", reports(np.zeros(k + 7)))
+    with pytest.raises(ValueError, match="disturbance: a report of"):
+        layer.publish(np.zeros(len(ctrl.design.tracked)))
