@@ -5,6 +5,7 @@ from hypothesis import strategies as st
 
 from hdmpc import FourTank, FourTankParams
 from hdmpc.models import LinearModel
+from hdmpc.plants import TankRing
 
 PLANT = FourTank()
 levels = st.tuples(*[st.floats(0.2, 1.36)] * 4).map(np.array)
@@ -176,3 +177,12 @@ def test_ring_refuses_bad_input():
         ring.steady_state([0.5, 0.5])
     with pytest.raises(ValueError, match="setpoint"):
         ring.steady_state([0.5, 0.5, -0.1])
+
+
+def test_the_rings_models_share_one_read_only_output_map():
+    ring = TankRing(5)
+    linear, nonlinear = ring.linear_model(5.0), ring.nonlinear_model(5.0)
+    assert linear.c is nonlinear.c is ring.output_map
+    np.testing.assert_array_equal(linear.c, np.eye(10))
+    with pytest.raises(ValueError, match="read-only"):
+        linear.c[0, 0] = 2.0

@@ -8,6 +8,7 @@ flows in m³/h, time in s.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Optional
@@ -194,6 +195,14 @@ class TankRing:
     def nx(self) -> int:
         return 2 * self.units
 
+    @functools.cached_property
+    def output_map(self) -> FloatArray:
+        """C = I (every level measured): one read-only array, shared by the ring's linear and
+        nonlinear models (at M = 1000 each copy would be 32 MB)."""
+        c = np.eye(self.nx)
+        c.flags.writeable = False
+        return c
+
     @property
     def core(self) -> _core.TankRing:
         return self._core
@@ -247,7 +256,7 @@ class TankRing:
             phi, psi = discretize_zoh(block, np.eye(2), ts)
             a_d[np.ix_(rows, rows)] = phi
             b_d[rows] = psi @ b[rows]
-        return LinearModel(a_d, b_d, np.eye(self.nx), ts)
+        return LinearModel(a_d, b_d, self.output_map, ts)
 
     def state_bounds(self) -> tuple[FloatArray, FloatArray]:
         assert self.params is not None
@@ -274,7 +283,8 @@ class TankRingModel(NonlinearModel):
     def __init__(self, ring: TankRing, ts_s: float) -> None:
         core = ring.core
         m = core.units
-        super().__init__(core.derivative, 2 * m, m, ts_s, jacobian=lambda h, q: core.linearize(h),
+        super().__init__(core.derivative, 2 * m, m, ts_s, c=ring.output_map,
+                         jacobian=lambda h, q: core.linearize(h),
                          substeps=max(1, math.ceil(ts_s / core.max_substep_s)))
         object.__setattr__(self, "_ring", ring)
         object.__setattr__(self, "_core", core)
