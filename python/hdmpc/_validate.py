@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any, Optional, Union
 
@@ -41,8 +40,7 @@ def as_array(
             if want is not None and want != got:
                 expected = tuple("n" if s is None else s for s in shape)
                 raise ValueError(f"{name}: expected shape {expected}, got {arr.shape} (axis {axis})")
-    # A finite sum has no NaN or inf in it: one pass; the exact test only where it is not.
-    if not math.isfinite(arr.sum()) and (np.isnan(arr).any() or (not allow_inf and np.isinf(arr).any())):
+    if np.isnan(arr).any() if allow_inf else not np.isfinite(arr).all():
         what = "no NaN" if allow_inf else "finite values"
         raise ValueError(f"{name}: expected {what}, got NaN or inf")
     return np.ascontiguousarray(arr)

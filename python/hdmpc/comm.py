@@ -181,19 +181,20 @@ class Channel:
         self._lock = threading.Lock()
 
     def send(self, sender: str, receiver: str, topic: str, payload: object) -> None:
-        for role, name in (("sender", sender), ("receiver", receiver)):
-            if name not in self.index:
-                raise ValueError(f"{role}: expected one of {list(self.agents)}, got {name!r}")
+        at = self.index.get(sender)
+        if at is None or receiver not in self.index:
+            role, name = ("sender", sender) if at is None else ("receiver", receiver)
+            raise ValueError(f"{role}: expected one of {list(self.agents)}, got {name!r}")
         if sender == receiver:
             raise ValueError(f"receiver: an agent does not message itself ({sender!r})")
-        msg = Message(sender, receiver, topic, np.array(payload, dtype=np.float64, ndmin=1))
-        if not np.isfinite(msg.payload).all():
+        data = np.array(payload, dtype=np.float64, ndmin=1)  # a copy: the sender may write on
+        if not np.isfinite(data).all():
             raise ValueError(f"payload: {sender!r} → {receiver!r} on {topic!r} holds NaN or inf")
         with self._lock:
-            self._floats[self.index[sender]] += msg.floats
-            self._messages[self.index[sender]] += 1
+            self._floats[at] += data.size
+            self._messages[at] += 1
             if self._arrives(sender, receiver, topic):
-                self._post(msg)
+                self._post(Message(sender, receiver, topic, data))
 
     def send_bulk(self, topic: str, bulk: Bulk) -> None:
         """Sends every message of `bulk` on `topic`, counted and exposed to faults one by one
