@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from partitioned_plants import random_design
 
-from hdmpc.comm import Bulk, Channel, Faults
+from hdmpc.comm import Bulk, Channel, Faults, offsets_of
 from hdmpc.controllers import CONTROLLERS, MpcTuning
 
 
 def _bulk(pairs, sizes):
     senders = np.array([s for s, _ in pairs], dtype=np.int64)
     receivers = np.array([r for _, r in pairs], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    offsets = offsets_of(sizes)
     return Bulk(senders, receivers, offsets, np.arange(offsets[-1], dtype=np.float64))
 
 
@@ -103,9 +103,7 @@ def test_the_target_layer_takes_each_senders_newest_report_and_refuses_a_malform
     k = len(view.states)
 
     def reports(*payloads):
-        sizes = [len(p) for p in payloads]
-        return Bulk(np.full(len(payloads), sender), np.full(len(payloads), receiver),
-                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), np.concatenate(payloads))
+        return Bulk.of([sender] * len(payloads), [receiver] * len(payloads), payloads)
 
     channel.send_bulk("disturbance", reports(np.full(k, 1.0), np.full(k, 2.0)))
     layer.publish(np.zeros(len(ctrl.design.tracked)))

@@ -22,6 +22,11 @@ SMALL_BULK = 16
 """Bulks of up to this many messages are counted one by one (`Channel.send_bulk`)."""
 
 
+def offsets_of(sizes: Sequence[int]) -> IntArray:
+    """Where each of messages of `sizes` floats starts in their joined data, and the end."""
+    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+
 @dataclass(frozen=True)
 class Message:
     sender: str
@@ -49,6 +54,13 @@ class Bulk:
     took the indices from this channel's `index`: the channel then skips its own checks."""
 
     @classmethod
+    def of(cls, senders: Sequence[int], receivers: Sequence[int], payloads: Sequence[FloatArray]) -> Bulk:
+        """Message k from participant `senders[k]` to `receivers[k]` carrying `payloads[k]`."""
+        return cls(np.asarray(senders, dtype=np.int64), np.asarray(receivers, dtype=np.int64),
+                   offsets_of([len(p) for p in payloads]),
+                   np.concatenate(payloads) if len(payloads) else np.zeros(0))
+
+    @classmethod
     def empty(cls) -> Bulk:
         none = np.zeros(0, dtype=np.int64)
         return cls(none, none, np.zeros(1, dtype=np.int64), np.zeros(0))
@@ -72,8 +84,7 @@ class Bulk:
         starts = self.offsets[:-1][keep]
         data = np.concatenate([self.data[a: a + n] for a, n in zip(starts, sizes)]) if len(sizes) \
             else np.zeros(0)
-        return Bulk(self.senders[keep], self.receivers[keep],
-                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), data, self.checked)
+        return Bulk(self.senders[keep], self.receivers[keep], offsets_of(sizes), data, self.checked)
 
     @staticmethod
     def join(parts: Sequence[Bulk]) -> Bulk:
@@ -82,9 +93,8 @@ class Bulk:
             return Bulk.empty()
         if len(parts) == 1:
             return parts[0]
-        sizes = np.concatenate([p.sizes for p in parts])
         return Bulk(np.concatenate([p.senders for p in parts]), np.concatenate([p.receivers for p in parts]),
-                    np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                    offsets_of(np.concatenate([p.sizes for p in parts])),
                     np.concatenate([p.data for p in parts]), all(p.checked for p in parts))
 
 

@@ -248,13 +248,10 @@ class DistributedController(Controller):
         reports = [(a, r) for a, (x, d) in zip(agents, estimates)
                    if (r := a.take_estimate(x, d)) is not None]
         if reports:
-            index, layer = self.channel.index, self.channel.index[TARGET_LAYER]
-            sizes = [len(r) for _, r in reports]
-            self.channel.send_bulk("disturbance", Bulk(
-                np.array([index[a.name] for a, _ in reports], dtype=np.int64),
-                np.full(len(reports), layer, dtype=np.int64),
-                np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-                np.concatenate([r for _, r in reports])))
+            index = self.channel.index
+            self.channel.send_bulk("disturbance", Bulk.of([index[a.name] for a, _ in reports],
+                                                          [index[TARGET_LAYER]] * len(reports),
+                                                          [r for _, r in reports]))
 
     def _estimator_bank(self) -> tuple[EstimatorBank, dict[str, int]]:
         """The bank of this process's agents' estimators, built at the first sample (after

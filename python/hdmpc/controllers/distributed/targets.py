@@ -10,7 +10,7 @@ from typing import Union
 import numpy as np
 
 from ..._validate import FloatArray, IntArray
-from ...comm import Bulk, Channel
+from ...comm import Bulk, Channel, offsets_of
 from ...models import AdmissibleTarget
 from ...mpc import ConicProgram, SparseMatrix
 from ..base import PlantDesign
@@ -143,7 +143,7 @@ class TargetLayer:
         """Each agent's message: its rows of (x_s, u_s), then its peers', in the views' order."""
         self._bulk = Bulk(np.full(len(views), channel.index[TARGET_LAYER], dtype=np.int64),
                           np.array([channel.index[v.name] for v in views], dtype=np.int64),
-                          np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64),
+                          offsets_of([len(r) for r in rows]),
                           np.zeros(0))
 
     def _take(self, reports: Bulk) -> None:
