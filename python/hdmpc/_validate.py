@@ -12,6 +12,8 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 Threads = Union[int, bool]
 """A thread count T ≥ 1, or a bool: True for one thread per core, False for 1."""
+MAX_THREADS = 4096
+"""The most threads a controller or a command is given (a count beyond is a typing error)."""
 
 
 def as_array(
@@ -76,4 +78,4 @@ def thread_count(value: Any) -> int:
     """The threads T ≥ 1 that `value` asks for (`Threads`; True: one per core)."""
     if isinstance(value, bool):
         return (os.cpu_count() or 1) if value else 1
-    return positive_int("threads", value, maximum=4096)
+    return positive_int("threads", value, maximum=MAX_THREADS)

@@ -39,6 +39,7 @@ import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, NoReturn, Optional, Union
 
+from ._validate import MAX_THREADS
 from .comm import Faults, Outage
 from .controllers import CONTROLLERS
 from .engines import BackendInfo, Engine, EngineError, LocalPool, RayEngine
@@ -54,7 +55,6 @@ MAX_SEEDS = 100_000
 MAX_JOBS = 1024
 MAX_TRUCKS = 100_000
 MAX_SAMPLES = 1_000_000
-MAX_THREADS = 4096
 
 
 class _Parser(argparse.ArgumentParser):

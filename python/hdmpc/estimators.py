@@ -162,9 +162,6 @@ class EstimatorBank:
                                       [[int(r) for r in rows] for rows in outputs],
                                       [[float(v) for v in as_vector("y_op", op)] for op in y_op])
 
-    def __len__(self) -> int:
-        return len(self._estimators)
-
     def correct(self, agents: Sequence[int], y: object) -> list[tuple[FloatArray, FloatArray]]:
         """(x̂, B_d d̂) of the estimators `agents` (indices into the bank, in that order) from
         the plant's outputs y."""

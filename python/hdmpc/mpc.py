@@ -456,9 +456,10 @@ def _semidefinite(name: str, h: FloatArray) -> FloatArray:
     largest entry): a player's cost is a sum of squares."""
     scale = max(1.0, float(np.abs(h).max()))
     lowest = float(np.linalg.eigvalsh(0.5 * (h + h.T)).min())
-    if np.abs(h - h.T).max() > 1e-12 * scale or lowest < -1e-9 * scale:
+    asymmetry = float(np.abs(h - h.T).max())
+    if asymmetry > 1e-12 * scale or lowest < -1e-9 * scale:
         raise ValueError(f"{name}: expected a symmetric positive semidefinite matrix, got least "
-                         f"eigenvalue {lowest:.3g} and asymmetry {np.abs(h - h.T).max():.3g}")
+                         f"eigenvalue {lowest:.3g} and asymmetry {asymmetry:.3g}")
     return h
 
 

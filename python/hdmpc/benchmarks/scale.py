@@ -31,7 +31,7 @@ from typing import Optional
 
 import numpy as np
 
-from .._validate import FloatArray, positive_float, positive_int
+from .._validate import MAX_THREADS, FloatArray, positive_float, positive_int
 from ..comm import Faults
 from ..controllers import CONTROLLERS, Controller, MpcTuning, PlantDesign
 from ..controllers.centralized_agents import CentralizedOverAgents
@@ -102,7 +102,7 @@ class RingExperiment:
         positive_int("samples", self.samples, minimum=4)
         positive_int("horizon", self.horizon)
         positive_int("max_iterations", self.max_iterations)
-        positive_int("threads", self.threads, maximum=4096)
+        positive_int("threads", self.threads, maximum=MAX_THREADS)
 
     def setpoints(self) -> FloatArray:
         """(samples, M) lower-tank set-points, m: the benchmark's phases at their fractions of
