@@ -109,10 +109,12 @@ def test_the_default_sweep_leaves_the_large_nonlinear_rings_to_an_explicit_reque
 def test_the_target_qps_tracked_weight_is_h_transpose_h(seed, rows, cols, density):
     """The sparse target QP's 2 HᵀH, built from H's rows' nonzeros, is the dense product."""
     from hdmpc.controllers.distributed.targets import _gram
+    from hdmpc.mpc import SparseMatrix
 
     rng = np.random.default_rng(seed)
     h = rng.standard_normal((rows, cols)) * (rng.uniform(size=(rows, cols)) < density)
-    np.testing.assert_allclose(_gram(h, 2.0).toarray(), 2.0 * h.T @ h, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(_gram(SparseMatrix.from_dense(h), 2.0).toarray(), 2.0 * h.T @ h, rtol=0,
+                               atol=1e-12)
 
 
 def test_the_rings_unit_shooting_refuses_bad_input_by_name():

@@ -50,7 +50,8 @@ class SteadyTargetQp:
         (x_lo, x_hi), (u_lo, u_hi) = x_bounds, u_bounds
         lo, hi = np.concatenate([x_lo, u_lo]), np.concatenate([x_hi, u_hi])
         upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
-        tracked = _gram(h, 2.0)
+        self._h = SparseMatrix.from_dense(h)
+        tracked = _gram(self._h, 2.0)
         hessian = SparseMatrix(np.concatenate([tracked.rows, np.arange(n)]),
                                np.concatenate([tracked.cols, np.arange(n)]),
                                np.concatenate([tracked.values, np.full(n, 2.0 * self.EPSILON)]), (n, n))
@@ -58,7 +59,7 @@ class SteadyTargetQp:
                   for idx, sign in ((upper, 1.0), (lower, -1.0))]
         steady = SparseMatrix.from_dense(np.hstack([np.eye(nx) - a, -b]))
         self._limits = np.concatenate([hi[upper], -lo[lower]])
-        self._h, self.nx, self._no_input_term = SparseMatrix.from_dense(h), nx, np.zeros(nu)
+        self.nx, self._no_input_term = nx, np.zeros(nu)
         self._qp = ConicProgram(hessian, np.zeros(n), SparseMatrix.stack([steady, *bounds]),
                                 np.concatenate([np.zeros(nx), self._limits]),
                                 [("zero", nx), ("nonneg", len(upper) + len(lower))])
@@ -84,18 +85,19 @@ def _destination(report_to: tuple[int, IntArray], size: int, sender: int) -> Int
     return rows[:size]
 
 
-def _gram(h: FloatArray, scale: float) -> SparseMatrix:
+def _gram(h: SparseMatrix, scale: float) -> SparseMatrix:
     """scale·HᵀH from the products of H's nonzeros that share a row (repeats summed by the
     sparse matrix): O(Σ_r nnz_r²) where the dense product costs n_x²·n_t (4·10⁹ flops for the
-    ring of 1000 units, built at every Newton step of a nonlinear target)."""
-    rows, cols = np.nonzero(h)
+    ring of 1000 units, built at every Newton step of a nonlinear target). `h`'s entries come
+    row by row without repeats, as `SparseMatrix.from_dense` gives them."""
+    rows, cols, entries = h.rows, h.cols, h.values
     per_row = np.bincount(rows, minlength=h.shape[0])
     first = np.concatenate([[0], np.cumsum(per_row)[:-1]])
     # Entry e pairs with every entry of its row: partners first[row]..first[row] + per_row[row].
     pairs = per_row[rows]
     left = np.repeat(np.arange(len(rows)), pairs)
     right = first[rows[left]] + np.arange(pairs.sum()) - np.repeat(np.cumsum(pairs) - pairs, pairs)
-    values = scale * h[rows[left], cols[left]] * h[rows[right], cols[right]]
+    values = scale * entries[left] * entries[right]
     n = h.shape[1]
     return SparseMatrix(cols[left].astype(np.int64), cols[right].astype(np.int64), values, (n, n))
 
