@@ -364,8 +364,11 @@ class CooperativeGame(DistributedController):
         self.agents = [GameAgent(v, tuning, self.channel, option_set == "3x3", sizes, self.terminal_weight)
                        for v in self.views]
         self.by_name = {a.name: a for a in self.agents}
+        self.position = {a.name: k for k, a in enumerate(self.agents)}
         self.rounds = self._edge_rounds()
-        on_edges = {p for edges in self.rounds for edge in edges for p in edge}
+        """The rounds of plays: each play an edge and its affected agents, in the partition's
+        order (built once: the graph does not change)."""
+        on_edges = {p for plays in self.rounds for edge, _ in plays for p in edge}
         self.lonely = [a.name for a in self.agents if a.name not in on_edges]
         """Agents on no edge, which play the game alone (`GameAgent.play_alone`): without it
         they would hold their first plan (measured: an offset of 0.97 on a one-agent plant)."""
@@ -379,26 +382,27 @@ class CooperativeGame(DistributedController):
         names = set(edge)
         for player in edge:
             names |= set(self.by_name[player].view.out_links)
-        return [a.name for a in self.agents if a.name in names]
+        return sorted(names, key=self.position.__getitem__)
 
-    def _edge_rounds(self) -> list[list[tuple[str, str]]]:
-        """The graph's edges, greedily grouped into rounds of edges with disjoint affected sets."""
-        order = [a.name for a in self.agents]
-        edges = [(a, b) for a in order for b in order
-                 if order.index(a) < order.index(b) and b in self.by_name[a].view.peers
-                 and (b in self.by_name[a].view.in_links or b in self.by_name[a].view.out_links)]
-        rounds: list[list[tuple[str, str]]] = []
+    def _edge_rounds(self) -> list[list[tuple[tuple[str, str], list[str]]]]:
+        """The graph's edges, in the partition's order, greedily grouped into rounds of edges
+        with disjoint affected sets."""
+        edges = [(a.name, b) for a in self.agents
+                 for b in sorted(a.view.peers, key=self.position.__getitem__)
+                 if self.position[a.name] < self.position[b]
+                 and (b in a.view.in_links or b in a.view.out_links)]
+        rounds: list[list[tuple[tuple[str, str], list[str]]]] = []
         used: list[set[str]] = []
         for e in edges:
-            affected = set(self._affected(e))
-            for r, taken in zip(rounds, used):
-                if not affected & taken:
-                    r.append(e)
-                    taken |= affected
+            affected = self._affected(e)
+            for plays, taken in zip(rounds, used):
+                if not taken.intersection(affected):
+                    plays.append((e, affected))
+                    taken.update(affected)
                     break
             else:
-                rounds.append([e])
-                used.append(affected)
+                rounds.append([(e, affected)])
+                used.append(set(affected))
         return rounds
 
     def compute(self, y: FloatArray, setpoint: FloatArray) -> FloatArray:
@@ -407,8 +411,7 @@ class CooperativeGame(DistributedController):
         if self.state_coupled:
             self.phase(lambda a: a.share_estimate())
             self.phase(lambda a: a.book_estimates(a.channel.collect(a.name, "estimate")))
-        for edges in self.rounds:
-            plays = [(e, self._affected(e)) for e in edges]
+        for plays in self.rounds:
             for _, aff in plays:
                 for k in aff:
                     self.by_name[k].affected_count = len(aff)
