@@ -360,6 +360,14 @@ impl<T: CopyingScheme> Member for T {
         &self.core().counters
     }
 
+    fn solver(&self) -> &QpSolver {
+        &self.core().solver
+    }
+
+    fn solver_mut(&mut self) -> &mut QpSolver {
+        &mut self.core_mut().solver
+    }
+
     fn save(&mut self) {
         CopyingScheme::save(self);
     }

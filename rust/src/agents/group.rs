@@ -1,6 +1,7 @@
 use super::peers::{Book, Counters, Sample};
 use super::Bulk;
 use crate::error::{HdmpcError, Result};
+use crate::qp::QpSolver;
 use rayon::prelude::*;
 use std::collections::HashMap;
 
@@ -18,6 +19,8 @@ pub trait Member: Send {
     /// No plan any more, and none for the solver's fallback.
     fn restart(&mut self);
     fn counters(&self) -> &Counters;
+    fn solver(&self) -> &QpSolver;
+    fn solver_mut(&mut self) -> &mut QpSolver;
     /// Keeps what a round changes (plan, book, the scheme's carried state), for `restore`.
     fn save(&mut self);
     /// Goes back to the last `save`: a round that lost a message is void.
@@ -28,6 +31,8 @@ pub trait Member: Send {
 pub struct Group<A> {
     pub(crate) agents: Vec<A>,
     local: HashMap<usize, usize>,
+    /// The agents whose QP data the others share, by `QpSolver::fingerprint`.
+    kinds: HashMap<u64, Vec<usize>>,
     /// The threads of the last parallel step, kept: building a pool costs more than a round.
     pool: Option<(usize, rayon::ThreadPool)>,
 }
@@ -37,19 +42,30 @@ impl<A> Default for Group<A> {
         Self {
             agents: Vec::new(),
             local: HashMap::new(),
+            kinds: HashMap::new(),
             pool: None,
         }
     }
 }
 
 impl<A: Member> Group<A> {
-    pub fn insert(&mut self, agent: A) -> Result<()> {
+    /// Adds `agent`; its QP data become those of an earlier agent with an equal QP
+    /// (`QpSolver::share_data`): the ring's thousand agents are of two kinds.
+    pub fn insert(&mut self, mut agent: A) -> Result<()> {
         let index = agent.index();
         if self.local.contains_key(&index) {
             return Err(HdmpcError::invalid(
                 "index",
                 format!("a new agent, {index} is here"),
             ));
+        }
+        let kind = self.kinds.entry(agent.solver().fingerprint()).or_default();
+        let agents = &self.agents;
+        if !kind
+            .iter()
+            .any(|&k| agent.solver_mut().share_data(agents[k].solver()))
+        {
+            kind.push(self.agents.len());
         }
         self.local.insert(index, self.agents.len());
         self.agents.push(agent);

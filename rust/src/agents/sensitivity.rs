@@ -470,6 +470,14 @@ impl Member for SensitivityAgent {
         &self.counters
     }
 
+    fn solver(&self) -> &QpSolver {
+        &self.solver
+    }
+
+    fn solver_mut(&mut self) -> &mut QpSolver {
+        &mut self.solver
+    }
+
     fn save(&mut self) {
         self.saved = Round {
             plan: self.plan.clone(),

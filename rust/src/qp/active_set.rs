@@ -27,6 +27,7 @@
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use nalgebra::{Cholesky, DMatrix};
 use std::cmp::Reverse;
+use std::sync::Arc;
 
 /// Violation allowed on a row, relative to ‖aᵢ‖·max(1, ‖x‖∞) + |bᵢ|: far above the rounding in
 /// aᵢᵀx − bᵢ for n ≤ ~100, so a row just added never looks violated again, yet far below any
@@ -42,7 +43,7 @@ const SYM_TOL: f64 = 1e-10;
 
 /// Each row's nonzero envelope, stored contiguously: pricing streams through memory and skips
 /// the zeros outside the envelope.
-#[derive(Default)]
+#[derive(Clone, Default, PartialEq)]
 struct Envelope {
     first: Vec<usize>,
     start: Vec<usize>,
@@ -69,8 +70,12 @@ impl Envelope {
     }
 }
 
-/// The dual active-set solver for one fixed (H, A_eq, A_in); g, b_eq and b_in change per solve.
-pub struct ActiveSetQp {
+/// What an `ActiveSetQp` is for its (H, A_eq, A_in): fixed once built, so agents whose QPs are
+/// equal hold one copy (`ActiveSetQp::share_data`), which keeps a thousand agents' solves in
+/// the caches (measured: the same agent QP took 1.3 µs solved by one instance, 3.8–4.0 µs
+/// round-robin over 1000 instances with their own copies).
+#[derive(Clone, PartialEq)]
+struct Shared {
     n: usize,
     m_eq: usize,
     m_in: usize,
@@ -89,10 +94,18 @@ pub struct ActiveSetQp {
     /// entry) in O(1), the rest by their envelopes unless `stages` prices them.
     bounds: Vec<(usize, usize, f64)>,
     general: Vec<usize>,
-    /// 1/‖nᵢ‖ (∞ for a zero row), and FEAS_TOL·‖nᵢ‖ and FEAS_TOL·|βᵢ| of `tolerance`, so that
-    /// pricing a row is a few loads and no division.
+    /// 1/‖nᵢ‖ (∞ for a zero row), and FEAS_TOL·‖nᵢ‖ of `tolerance`, so that pricing a row is a
+    /// few loads and no division.
     inv_norm: Vec<f64>,
     tol_norm: Vec<f64>,
+    /// Rows priced through the model recursion instead of their envelopes (`price_by_stages`).
+    stages: Option<StagePricing>,
+}
+
+/// The dual active-set solver for one fixed (H, A_eq, A_in); g, b_eq and b_in change per solve.
+pub struct ActiveSetQp {
+    s: Arc<Shared>,
+    /// FEAS_TOL·|βᵢ| of `tolerance`.
     tol_beta: Vec<f64>,
     /// βᵢ = −bᵢ and g of the current solve, g in internal order, and v = Tᵀg.
     beta: Vec<f64>,
@@ -125,8 +138,8 @@ pub struct ActiveSetQp {
     floor_at: Vec<f64>,
     drift: f64,
     floors_valid: bool,
-    /// Rows priced through the model recursion instead of their envelopes (`price_by_stages`).
-    stages: Option<StagePricing>,
+    /// Scratch of the stage pricing: the input part of x_1..x_N.
+    stage_states: Vec<f64>,
 }
 
 /// Rows of a condensed MPC that bound one predicted state: aᵢᵀx = σᵢ·(x_{k+1})ⱼ + cᵢ·s with
@@ -147,6 +160,7 @@ pub struct StageRows {
     pub rows: Vec<(usize, usize, f64)>,
 }
 
+#[derive(Clone, PartialEq)]
 struct StagePricing {
     nx: usize,
     nu: usize,
@@ -158,16 +172,16 @@ struct StagePricing {
     slack: Option<usize>,
     /// (constraint row, state, σ, slack coefficient), the last two negated as the normals are.
     rows: Vec<(usize, usize, f64, f64)>,
-    /// Scratch: the input part of x_1..x_N.
-    states: Vec<f64>,
+    /// K in x_1..x_K.
+    stages: usize,
 }
 
 impl StagePricing {
     /// The input part of x_1..x_K into `states` (K·n_x).
-    fn run(&mut self, x: &[f64], stages: usize) {
+    fn run(&self, x: &[f64], states: &mut [f64]) {
         let (nx, nu) = (self.nx, self.nu);
-        for k in 0..stages {
-            let (done, next) = self.states.split_at_mut(k * nx);
+        for k in 0..self.stages {
+            let (done, next) = states.split_at_mut(k * nx);
             let u = &self.inputs[k * nu..(k + 1) * nu];
             for (i, out) in next[..nx].iter_mut().enumerate() {
                 let bu: f64 = self.b[i * nu..(i + 1) * nu]
@@ -312,20 +326,23 @@ impl ActiveSetQp {
         let inv_norm = row_norm.iter().map(|v| 1.0 / v).collect();
         let tol_norm = row_norm.iter().map(|v| FEAS_TOL * v).collect();
         Ok(Self {
-            n,
-            m_eq,
-            m_in: a_in.nrows(),
-            max_iter,
-            perm,
-            t,
-            normals,
-            m_rows,
-            m_sq,
-            row_norm,
-            bounds,
-            general,
-            inv_norm,
-            tol_norm,
+            s: Arc::new(Shared {
+                n,
+                m_eq,
+                m_in: a_in.nrows(),
+                max_iter,
+                perm,
+                t,
+                normals,
+                m_rows,
+                m_sq,
+                row_norm,
+                bounds,
+                general,
+                inv_norm,
+                tol_norm,
+                stages: None,
+            }),
             tol_beta: vec![0.0; m],
             beta: vec![0.0; m],
             g: vec![0.0; n],
@@ -346,7 +363,7 @@ impl ActiveSetQp {
             floor_at: vec![0.0; m],
             drift: 0.0,
             floors_valid: false,
-            stages: None,
+            stage_states: Vec::new(),
         })
     }
 
@@ -355,7 +372,7 @@ impl ActiveSetQp {
     /// its largest coefficient) stays priced by its envelope: the description can only change
     /// the cost of pricing, never the problem.
     pub fn price_by_stages(&mut self, rows: &StageRows) -> Result<()> {
-        let n = self.n;
+        let n = self.s.n;
         let (nx, nu) = (rows.a.nrows(), rows.b.ncols());
         if rows.a.ncols() != nx || rows.b.nrows() != nx || nx == 0 || nu == 0 {
             return Err(HdmpcError::dimension(
@@ -366,7 +383,7 @@ impl ActiveSetQp {
         }
         let stages = rows.inputs.len() / nu;
         let mut internal = vec![0; n];
-        for (k, &v) in self.perm.iter().enumerate() {
+        for (k, &v) in self.s.perm.iter().enumerate() {
             internal[v] = k;
         }
         let out_of_range = rows.inputs.len() != stages * nu
@@ -374,7 +391,7 @@ impl ActiveSetQp {
             || rows
                 .rows
                 .iter()
-                .any(|&(r, state, _)| r >= self.m_in || state >= stages * nx);
+                .any(|&(r, state, _)| r >= self.s.m_in || state >= stages * nx);
         if out_of_range {
             return Err(HdmpcError::invalid(
                 "stage rows",
@@ -409,12 +426,12 @@ impl ActiveSetQp {
             inputs,
             slack,
             rows: Vec::with_capacity(rows.rows.len()),
-            states: vec![0.0; stages * nx],
+            stages,
         };
         let mut dense = vec![0.0; n];
         for &(r, state, sign) in &rows.rows {
-            let i = self.m_eq + r;
-            let (first, values) = self.normals.row(i);
+            let i = self.s.m_eq + r;
+            let (first, values) = self.s.normals.row(i);
             dense.fill(0.0);
             dense[first..first + values.len()].copy_from_slice(values);
             let coef = slack.map_or(0.0, |s| dense[s]);
@@ -428,23 +445,36 @@ impl ActiveSetQp {
                 pricing.rows.push((i, state, -sign, coef));
             }
         }
-        if let Some(st) = &self.stages {
-            self.general.extend(st.rows.iter().map(|r| r.0));
+        let shared = Arc::make_mut(&mut self.s);
+        if let Some(st) = &shared.stages {
+            shared.general.extend(st.rows.iter().map(|r| r.0));
         }
-        self.general
+        shared
+            .general
             .retain(|i| !pricing.rows.iter().any(|r| r.0 == *i));
-        self.general.sort_unstable();
-        self.stages = Some(pricing);
+        shared.general.sort_unstable();
+        shared.stages = Some(pricing);
+        self.stage_states = vec![0.0; stages * nx];
         Ok(())
     }
 
     pub fn n_variables(&self) -> usize {
-        self.n
+        self.s.n
+    }
+
+    /// Takes `other`'s data where it is the same problem (H, A_eq, A_in and the pricing): one
+    /// copy for both from then on. Returns whether it did.
+    pub fn share_data(&mut self, other: &ActiveSetQp) -> bool {
+        let same = Arc::ptr_eq(&self.s, &other.s) || *self.s == *other.s;
+        if same {
+            self.s = Arc::clone(&other.s);
+        }
+        same
     }
 
     /// Equality plus inequality rows.
     pub fn n_constraints(&self) -> usize {
-        self.m_eq + self.m_in
+        self.s.m_eq + self.s.m_in
     }
 
     /// Solves with new vectors, starting from the working set `warm` (rows of A_in, e.g. the
@@ -463,16 +493,16 @@ impl ActiveSetQp {
         warm: &[usize],
     ) -> Result<ActiveSetSolution> {
         for (arg, v, len) in [
-            ("g", g, self.n),
-            ("b_eq", b_eq, self.m_eq),
-            ("b_in", b_in, self.m_in),
+            ("g", g, self.s.n),
+            ("b_eq", b_eq, self.s.m_eq),
+            ("b_in", b_in, self.s.m_in),
         ] {
             ensure_vector(arg, v, len)?;
         }
-        if let Some(&row) = warm.iter().find(|&&row| row >= self.m_in) {
+        if let Some(&row) = warm.iter().find(|&&row| row >= self.s.m_in) {
             return Err(HdmpcError::invalid(
                 "warm",
-                format!("row indices below {} (got {row})", self.m_in),
+                format!("row indices below {} (got {row})", self.s.m_in),
             ));
         }
         for ((beta, tol), b) in self
@@ -484,11 +514,11 @@ impl ActiveSetQp {
             *beta = -b;
             *tol = FEAS_TOL * b.abs();
         }
-        for (gk, &k) in self.g.iter_mut().zip(&self.perm) {
+        for (gk, &k) in self.g.iter_mut().zip(&self.s.perm) {
             *gk = g[k];
         }
-        let n = self.n;
-        let ts = self.t.as_slice();
+        let n = self.s.n;
+        let ts = self.s.t.as_slice();
         for (c, vc) in self.v.iter_mut().enumerate() {
             *vc = dot(&ts[c * n + c..(c + 1) * n], &self.g[c..]);
         }
@@ -503,18 +533,18 @@ impl ActiveSetQp {
         let mut active: Vec<usize> = self
             .active
             .iter()
-            .filter(|&&i| i >= self.m_eq)
-            .map(|&i| i - self.m_eq)
+            .filter(|&&i| i >= self.s.m_eq)
+            .map(|&i| i - self.s.m_eq)
             .collect();
         active.sort_unstable();
-        let mut multipliers = vec![0.0; self.m_in];
+        let mut multipliers = vec![0.0; self.s.m_in];
         for (&row, &u) in self.active.iter().zip(&self.u) {
-            if row >= self.m_eq {
-                multipliers[row - self.m_eq] = u;
+            if row >= self.s.m_eq {
+                multipliers[row - self.s.m_eq] = u;
             }
         }
-        let mut x = vec![0.0; self.n];
-        for (&k, &v) in self.perm.iter().zip(&self.x) {
+        let mut x = vec![0.0; self.s.n];
+        for (&k, &v) in self.s.perm.iter().zip(&self.x) {
             x[k] = v;
         }
         Ok(ActiveSetSolution {
@@ -541,7 +571,7 @@ impl ActiveSetQp {
         self.skipped_eq.clear();
         self.floors_valid = false;
         self.drift = 0.0;
-        for e in 0..self.m_eq {
+        for e in 0..self.s.m_eq {
             // A dependent equality is implied by the earlier ones or contradicts them: the
             // solution tells which.
             if !self.append(e, 0.0) {
@@ -550,13 +580,13 @@ impl ActiveSetQp {
         }
         self.n_eq_active = self.active.len();
         for &row in warm {
-            let i = self.m_eq + row;
+            let i = self.s.m_eq + row;
             if !self.is_active[i] {
                 self.append(i, 0.0);
             }
         }
         loop {
-            if *iterations >= self.max_iter {
+            if *iterations >= self.s.max_iter {
                 // x of the last dual-feasible λ.
                 self.primal();
                 return Outcome::IterationLimit;
@@ -592,7 +622,7 @@ impl ActiveSetQp {
                 lambda_j += t;
                 self.remove(pos);
                 *iterations += 1;
-                if *iterations >= self.max_iter {
+                if *iterations >= self.s.max_iter {
                     self.primal();
                     return Outcome::IterationLimit;
                 }
@@ -650,7 +680,7 @@ impl ActiveSetQp {
 
     /// lam[..q] ← (L D Lᵀ)⁻¹ lam[..q].
     fn ldl_solve(&mut self) {
-        let (n, q) = (self.n, self.active.len());
+        let (n, q) = (self.s.n, self.active.len());
         let lam = &mut self.lam[..q];
         for r in 0..q {
             lam[r] -= dot(&self.l[r * n..r * n + r], &lam[..r]);
@@ -663,7 +693,7 @@ impl ActiveSetQp {
 
     /// lam[..q] ← L⁻ᵀ lam[..q].
     fn back_substitute(&mut self) {
-        let (n, q) = (self.n, self.active.len());
+        let (n, q) = (self.s.n, self.active.len());
         for r in (0..q).rev() {
             let (head, rest) = self.lam.split_at_mut(r);
             let v = rest[0];
@@ -734,21 +764,21 @@ impl ActiveSetQp {
     /// the pivot ‖mⱼ‖² − Σ yₖ²/Dₖ. Returns false, leaving the working set as it was and y in
     /// `self.y`, when the pivot shows mⱼ dependent on the working set's rows.
     fn append(&mut self, j: usize, lambda_j: f64) -> bool {
-        let (n, q) = (self.n, self.active.len());
-        let (_, mj) = self.m_rows.row(j);
+        let (n, q) = (self.s.n, self.active.len());
+        let (_, mj) = self.s.m_rows.row(j);
         for k in 0..q {
-            let (_, mk) = self.m_rows.row(self.active[k]);
+            let (_, mk) = self.s.m_rows.row(self.active[k]);
             let len = mk.len().min(mj.len());
             let row = &self.l[k * n..k * n + k];
             self.y[k] = dot(&mk[..len], &mj[..len]) - dot(row, &self.y[..k]);
         }
-        let pivot = self.m_sq[j]
+        let pivot = self.s.m_sq[j]
             - self.y[..q]
                 .iter()
                 .zip(&self.diag)
                 .map(|(y, dk)| y * y / dk)
                 .sum::<f64>();
-        if q == n || pivot <= DEP_TOL * self.m_sq[j] || self.m_sq[j] == 0.0 {
+        if q == n || pivot <= DEP_TOL * self.s.m_sq[j] || self.s.m_sq[j] == 0.0 {
             return false;
         }
         for k in 0..q {
@@ -767,7 +797,7 @@ impl ActiveSetQp {
     /// L₂₂D₂₂L₂₂ᵀ + D_pos·l lᵀ for the trailing block (l the deleted column below the diagonal),
     /// restored to LDLᵀ form by a rank-one update (Gill et al. 1974, method C1).
     fn remove(&mut self, pos: usize) {
-        let (n, q) = (self.n, self.active.len());
+        let (n, q) = (self.s.n, self.active.len());
         let tail = q - pos - 1;
         let w = &mut self.y[..tail];
         for (k, wk) in w.iter_mut().enumerate() {
@@ -800,25 +830,25 @@ impl ActiveSetQp {
 
     /// u = −v − M_Wᵀλ and x = T u, and the drift of x for the pricing floors.
     fn primal(&mut self) {
-        let n = self.n;
+        let n = self.s.n;
         for (w, v) in self.w.iter_mut().zip(&self.v) {
             *w = -v;
         }
         for (&i, &lambda) in self.active.iter().zip(&self.u) {
             if lambda != 0.0 {
-                let (_, mi) = self.m_rows.row(i);
+                let (_, mi) = self.s.m_rows.row(i);
                 axpy(-lambda, mi, &mut self.w[..mi.len()]);
             }
         }
         std::mem::swap(&mut self.x, &mut self.x_prev);
         self.x.fill(0.0);
-        let ts = self.t.as_slice();
+        let ts = self.s.t.as_slice();
         for (c, &wc) in self.w.iter().enumerate() {
             if wc != 0.0 {
                 axpy(wc, &ts[c * n + c..(c + 1) * n], &mut self.x[c..]);
             }
         }
-        if !self.general.is_empty() {
+        if !self.s.general.is_empty() {
             let step: f64 = self
                 .x_prev
                 .iter()
@@ -834,12 +864,12 @@ impl ActiveSetQp {
     }
 
     fn tolerance(&self, i: usize, x_scale: f64) -> f64 {
-        FEAS_TOL * (self.row_norm[i] * x_scale + self.beta[i].abs())
+        FEAS_TOL * (self.s.row_norm[i] * x_scale + self.beta[i].abs())
     }
 
     /// nᵢᵀx − βᵢ = bᵢ − aᵢᵀx: negative when row i is violated.
     fn slack(&self, i: usize) -> f64 {
-        let (first, values) = self.normals.row(i);
+        let (first, values) = self.s.normals.row(i);
         dot(values, &self.x[first..first + values.len()]) - self.beta[i]
     }
 
@@ -854,9 +884,9 @@ impl ActiveSetQp {
         macro_rules! consider {
             ($i:expr, $slack:expr) => {{
                 let (i, v): (usize, f64) = ($i, -$slack);
-                if v > self.tol_norm[i] * x_scale + self.tol_beta[i] && !self.is_active[i] {
+                if v > self.s.tol_norm[i] * x_scale + self.tol_beta[i] && !self.is_active[i] {
                     // A zero row with bᵢ < 0 scores ∞: it proves infeasibility at once.
-                    let score = v * self.inv_norm[i];
+                    let score = v * self.s.inv_norm[i];
                     if score > worst || (score == worst && i < best) {
                         worst = score;
                         best = i;
@@ -864,24 +894,24 @@ impl ActiveSetQp {
                 }
             }};
         }
-        for &(i, col, coef) in &self.bounds {
+        for &(i, col, coef) in &self.s.bounds {
             consider!(i, coef * self.x[col] - self.beta[i]);
         }
-        if let Some(st) = self.stages.as_mut() {
-            st.run(&self.x, st.states.len() / st.nx);
+        if let Some(st) = &self.s.stages {
+            st.run(&self.x, &mut self.stage_states);
             let s = st.slack.map_or(0.0, |c| self.x[c]);
             for &(i, state, sign, coef) in &st.rows {
-                consider!(i, sign * st.states[state] + coef * s - self.beta[i]);
+                consider!(i, sign * self.stage_states[state] + coef * s - self.beta[i]);
             }
         }
         let drift = self.drift;
-        for &i in &self.general {
-            if self.floors_valid && self.floor_at[i] >= self.row_norm[i] * drift {
+        for &i in &self.s.general {
+            if self.floors_valid && self.floor_at[i] >= self.s.row_norm[i] * drift {
                 continue;
             }
-            let (first, values) = self.normals.row(i);
+            let (first, values) = self.s.normals.row(i);
             let slack = dot(values, &self.x[first..first + values.len()]) - self.beta[i];
-            self.floor_at[i] = slack + self.row_norm[i] * drift;
+            self.floor_at[i] = slack + self.s.row_norm[i] * drift;
             consider!(i, slack);
         }
         self.floors_valid = true;
@@ -1005,10 +1035,10 @@ pub(crate) mod tests {
 
         let mut grad = &pb.h * &x + DVector::from_column_slice(g);
         for (&i, &u) in qp.active.iter().zip(&qp.u) {
-            if i < qp.m_eq {
+            if i < qp.s.m_eq {
                 grad += pb.a_eq.row(i).transpose() * u;
             } else {
-                let k = i - qp.m_eq;
+                let k = i - qp.s.m_eq;
                 assert!(u >= -1e-10, "negative multiplier {u} on row {k}");
                 assert!((u * r_in[k]).abs() <= 1e-8, "complementarity on row {k}");
                 assert_eq!(sol.multipliers[k], u, "reported multiplier of row {k}");
@@ -1019,8 +1049,8 @@ pub(crate) mod tests {
         let mut reported: Vec<usize> = qp
             .active
             .iter()
-            .filter(|&&i| i >= qp.m_eq)
-            .map(|&i| i - qp.m_eq)
+            .filter(|&&i| i >= qp.s.m_eq)
+            .map(|&i| i - qp.s.m_eq)
             .collect();
         reported.sort_unstable();
         assert_eq!(reported, sol.active);
@@ -1234,13 +1264,13 @@ pub(crate) mod tests {
         let mut plain = ActiveSetQp::new(h.clone(), none(7), a_in.clone(), 100).unwrap();
         let mut priced = ActiveSetQp::new(h.clone(), none(7), a_in.clone(), 100).unwrap();
         priced.price_by_stages(&stages).unwrap();
-        assert_eq!(priced.stages.as_ref().unwrap().rows.len(), 12);
+        assert_eq!(priced.s.stages.as_ref().unwrap().rows.len(), 12);
         let mut wrong = ActiveSetQp::new(h.clone(), none(7), a_in.clone(), 100).unwrap();
         let mut bad = stages.clone();
         bad.a[(0, 0)] = 0.5;
         wrong.price_by_stages(&bad).unwrap();
         // Stage 0's rows do not involve A, so only they pass the check.
-        assert_eq!(wrong.stages.as_ref().unwrap().rows.len(), 2);
+        assert_eq!(wrong.s.stages.as_ref().unwrap().rows.len(), 2);
         let pb = Problem {
             h,
             a_eq: none(7),

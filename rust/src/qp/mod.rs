@@ -75,6 +75,35 @@ mod tests {
     }
 
     #[test]
+    fn equal_problems_share_their_data_and_solve_alike() {
+        let active_set = SolverOptions {
+            backend: Backend::ActiveSet,
+            ..SolverOptions::default()
+        };
+        let build = |s: &MpcSpec| QpSolver::build(s, Form::Condensed, &active_set).unwrap();
+        let (first, mut second, mut alone) = (build(&spec(8)), build(&spec(8)), build(&spec(8)));
+        let mut other_spec = spec(8);
+        other_spec.r[(0, 0)] = 0.2;
+        let mut other = build(&other_spec);
+        assert_eq!(first.fingerprint(), second.fingerprint());
+        assert_ne!(first.fingerprint(), other.fingerprint());
+        assert!(second.share_data(&first));
+        assert!(std::ptr::eq(first.qp(), second.qp()));
+        assert!(!other.share_data(&first));
+        let mut first = first;
+        // Each keeps its own warm start and buffers: another solve of the data's owner in
+        // between changes nothing.
+        for x0 in [[0.3, 0.2], [0.45, -1.0], [0.44, -0.9], [-0.2, 2.0]] {
+            first.solve(&params([-x0[0], x0[1]])).unwrap();
+            let shared = second.solve(&params(x0)).unwrap();
+            let own = alone.solve(&params(x0)).unwrap();
+            assert_eq!(shared.inputs, own.inputs);
+            assert_eq!(shared.states, own.states);
+            assert_eq!(shared.iterations, own.iterations);
+        }
+    }
+
+    #[test]
     fn condensed_and_sparse_agree() {
         let s = spec(8);
         for x0 in [[0.3, 0.2], [0.45, -1.0], [-0.2, 2.0]] {

@@ -373,7 +373,7 @@ pub struct VarLayout {
 }
 
 /// The stacked QP: min ½zᵀHz + (q0 + F p)ᵀz + pᵀKp s.t. A z + s = b0 + E p, s ∈ {0}^n_eq × ℝ₊^n_ineq.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ParametricQp {
     pub form: Form,
     pub vars: VarLayout,
@@ -412,7 +412,7 @@ pub struct ParametricQp {
 /// The hard stage rows G u ≤ g with the input box: what every applied input must satisfy, and
 /// the projection onto them that repairs a plan an interior-point solver left outside by its
 /// tolerance.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct InputRows {
     /// [G; I; −I] on the finite bounds, and its right-hand side.
     rows: DMatrix<f64>,
@@ -504,7 +504,7 @@ impl InputRows {
 /// q += G_w s + Γᵀ G_x s for the free response s, with Γ (x_1..x_N's input part, the state
 /// map's block on the moves) applied by the adjoint of x_{k+1} = A x_k + B u_k: O(N·n_x²)
 /// where F's dense block on s costs O(N²·n_x·n_u).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct FreeGradient {
     pub g_w: CscMatrix<f64>,
     pub g_x: CscMatrix<f64>,
@@ -524,7 +524,7 @@ fn csc_matvec_t_add(m: &CscMatrix<f64>, x: &[f64], y: &mut [f64]) {
 /// active-set solver. A bound active at stage k is expected at stage k − 1 next sample, and one
 /// at the last stage at both (the shifted plan repeats its last move); rows without a stage (the
 /// slack's sign, the steady-state bounds) stay.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct RowShift {
     earlier: Vec<Option<usize>>,
     stays: Vec<bool>,

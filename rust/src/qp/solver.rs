@@ -11,6 +11,9 @@ use clarabel::solver::{
     SolverStatus, SupportedConeT, ZeroConeT,
 };
 use nalgebra::DMatrix;
+use std::collections::hash_map::DefaultHasher;
+use std::hash::{Hash, Hasher};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Which algorithm solves the QP.
@@ -221,8 +224,8 @@ impl MpcSolution {
 
 struct DenseEngine {
     solver: ActiveSetQp,
-    hessian: DMatrix<f64>,
-    row_shift: RowShift,
+    hessian: Arc<DMatrix<f64>>,
+    row_shift: Arc<RowShift>,
     warm_start: bool,
     /// Active rows of the last usable solve, empty after a failure or a reset.
     last_active: Vec<usize>,
@@ -305,8 +308,8 @@ impl Engine {
                 }
                 Ok(Self::ActiveSet(Box::new(DenseEngine {
                     solver,
-                    hessian,
-                    row_shift: qp.row_shift.clone(),
+                    hessian: Arc::new(hessian),
+                    row_shift: Arc::new(qp.row_shift.clone()),
                     warm_start: options.warm_start,
                     last_active: Vec::new(),
                     warm: Vec::new(),
@@ -417,7 +420,8 @@ impl Engine {
 }
 
 pub struct QpSolver {
-    qp: ParametricQp,
+    /// Shared with the solvers of equal problems (`share_data`).
+    qp: Arc<ParametricQp>,
     engine: Engine,
     p: Vec<f64>,
     q: Vec<f64>,
@@ -469,7 +473,7 @@ impl QpSolver {
             p: vec![0.0; qp.params.len],
             q: qp.q0.clone(),
             b: qp.b0.clone(),
-            qp,
+            qp: Arc::new(qp),
             engine,
             last: None,
             last_x0: Vec::new(),
@@ -485,6 +489,58 @@ impl QpSolver {
 
     pub fn qp(&self) -> &ParametricQp {
         &self.qp
+    }
+
+    /// Takes `other`'s stacked QP and engine data where `other` solves the same problem with the
+    /// same engine, so that the two hold one copy (a thousand agents of a few kinds then solve
+    /// from the caches; `ActiveSetQp::share_data`). What changes per solve stays each one's.
+    /// Returns whether it did.
+    pub fn share_data(&mut self, other: &QpSolver) -> bool {
+        if !(Arc::ptr_eq(&self.qp, &other.qp) || *self.qp == *other.qp) {
+            return false;
+        }
+        match (&mut self.engine, &other.engine) {
+            (Engine::ActiveSet(mine), Engine::ActiveSet(theirs)) => {
+                if mine.warm_start != theirs.warm_start || !mine.solver.share_data(&theirs.solver) {
+                    return false;
+                }
+                mine.hessian = Arc::clone(&theirs.hessian);
+                mine.row_shift = Arc::clone(&theirs.row_shift);
+            }
+            // Clarabel's and the Riccati method's data are their own (they hold factorisations).
+            (Engine::Clarabel(_), Engine::Clarabel(_))
+            | (Engine::Riccati(_), Engine::Riccati(_)) => {}
+            _ => return false,
+        }
+        self.qp = Arc::clone(&other.qp);
+        true
+    }
+
+    /// A hash of the stacked QP's sizes and values: solvers that can share their data
+    /// (`share_data`) have equal ones.
+    pub fn fingerprint(&self) -> u64 {
+        let qp = &self.qp;
+        let mut h = DefaultHasher::new();
+        (
+            qp.form == Form::Sparse,
+            qp.n_variables(),
+            qp.n_eq,
+            qp.n_ineq,
+            self.backend_name(),
+        )
+            .hash(&mut h);
+        let values = [
+            &qp.q0,
+            &qp.b0,
+            &qp.hessian_upper.nzval,
+            &qp.f.nzval,
+            &qp.e.nzval,
+            &qp.a.nzval,
+        ];
+        for v in values.iter().flat_map(|v| v.iter()) {
+            v.to_bits().hash(&mut h);
+        }
+        h.finish()
     }
 
     /// The algorithm actually in use ("clarabel" or "active-set").
