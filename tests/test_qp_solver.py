@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from hdmpc import _core
 from hdmpc.benchmarks.fourtank import FourTankExperiment, fourtank_design
 from hdmpc.controllers import MpcTuning
+from hdmpc.mpc import ConicProgram
 from hdmpc.plants import FourTank
 
 KKT_TOL = 1e-9
@@ -110,6 +111,58 @@ def test_warm_and_cold_starts_give_the_same_solution(qp, seed):
         assert status == "solved" and not cold_restart
         np.testing.assert_allclose(x, cold[0], rtol=0, atol=1e-9 * max(1.0, np.abs(cold[0]).max()))
         _assert_kkt(h, g, a_eq, b_eq, a_in, b_in, x, lam)
+
+
+def _conic(h, g, a_eq, b_eq, a_in, b_in, keep):
+    return ConicProgram(h, g, np.vstack([a_eq, a_in]), np.concatenate([b_eq, b_in]),
+                        [("zero", len(b_eq)), ("nonneg", len(b_in))], tolerance=1e-10, keep_active_set=keep)
+
+
+@given(qps(), st.integers(0, 2**31 - 1))
+def test_the_kept_active_set_gives_kkt_points_as_the_data_move(qp, seed):
+    """Re-solves on the last active rows (degenerate ones included: tied, redundant, pinned)
+    return optimal points, with their multipliers, whether they took the kept factor or went
+    back to Clarabel."""
+    h, g, a_eq, b_eq, a_in, b_in = qp
+    prog = _conic(h, g, a_eq, b_eq, a_in, b_in, keep=True)
+    rng = np.random.default_rng(seed)
+    m_eq = len(b_eq)
+    for step in range(4):
+        sol = prog.solve()
+        assert sol.status == "solved"
+        event("kept" if sol.iterations == 0 else "clarabel")
+        _assert_kkt(h, g, a_eq, b_eq, a_in, b_in, sol.x, sol.z[m_eq:])
+        # The data drift a little (the in rows only relax, so the program stays feasible).
+        g = g + 1e-3 * step * rng.normal(size=len(g))
+        b_in = b_in + 1e-3 * rng.random(len(b_in))
+        prog.update(q=g, b=np.concatenate([b_eq, b_in]))
+
+
+def test_the_kept_active_set_is_taken_while_it_holds_and_left_when_it_does_not():
+    # min ‖x − t‖² in the box [−1, 1]²: t's first entry beyond 1 keeps the bound x₁ ≤ 1 active.
+    h, a_in, b_in = 2.0 * np.eye(2), np.vstack([np.eye(2), -np.eye(2)]), np.ones(4)
+    prog = ConicProgram(h, np.zeros(2), a_in, b_in, [("nonneg", 4)], keep_active_set=True)
+    plain = ConicProgram(h, np.zeros(2), a_in, b_in, [("nonneg", 4)])
+
+    def solve(t):
+        for p in (prog, plain):
+            p.update(q=-2.0 * np.asarray(t))
+        return prog.solve(), plain.solve()
+
+    first, _ = solve([2.0, 0.3])
+    assert first.iterations > 0  # nothing kept yet: Clarabel
+    for t, kept in (([2.5, -0.2], True), ([0.5, 0.1], False), ([0.6, 0.2], True), ([0.7, 3.0], False)):
+        sol, ref = solve(t)
+        assert (sol.iterations == 0) == kept
+        np.testing.assert_allclose(sol.x, np.clip(t, -1.0, 1.0), atol=1e-9)
+        np.testing.assert_allclose(sol.z, ref.z, atol=1e-6)
+
+
+def test_the_kept_active_set_is_for_quadratic_programs_only():
+    with pytest.raises(ValueError, match="keep_active_set"):
+        ConicProgram(np.eye(3), np.zeros(3), -np.eye(3), np.zeros(3), [("soc", 3)], keep_active_set=True)
+    with pytest.raises(TypeError, match="keep_active_set"):
+        ConicProgram(np.eye(1), np.zeros(1), np.eye(1), np.ones(1), [("nonneg", 1)], keep_active_set=1)
 
 
 def test_infeasible_data_give_a_status_never_a_panic():

@@ -382,6 +382,7 @@ class ConicProgram:
         structure: Optional[_Matrix] = None,
         max_iter: int = 100,
         tolerance: float = 1e-8,
+        keep_active_set: bool = False,
     ) -> ConicProgram: ...
     def update(
         self, q: Optional[_F] = None, a: Optional[_Matrix] = None, b: Optional[_F] = None

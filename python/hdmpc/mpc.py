@@ -428,10 +428,19 @@ class ConicProgram:
     are dense arrays or `SparseMatrix` (never made dense): P is the whole symmetric matrix,
     not a triangle. `structure` (dense or sparse) marks entries of A that later updates may
     fill; default: the nonzeros of a dense `a`, the triplets of a sparse one. `update(a=...)`
-    takes either kind, inside the structure."""
+    takes either kind, inside the structure.
+
+    `keep_active_set` (quadratic programs: a zero cone first, then non-negative ones): each
+    solve first solves the KKT system on the rows active at the last interior-point solution,
+    with its LDLᵀ factor kept while those rows stay, and takes that point only if it is
+    optimal (the other rows hold, the multipliers are ≥ 0 and the KKT residual is within 1e-9
+    of the data's scale, tighter than Clarabel's 1e-8); otherwise Clarabel solves. A solve of
+    0 iterations was such a solve. For programs re-solved with data that move little (the
+    steady-state target of a large plant: `controllers.distributed.SteadyTargetQp`)."""
 
     def __init__(self, p: object, q: object, a: object, b: object, cones: list[tuple[str, int]],
-                 structure: Optional[object] = None, tolerance: float = 1e-8) -> None:
+                 structure: Optional[object] = None, tolerance: float = 1e-8,
+                 keep_active_set: bool = False) -> None:
         a_ = _matrix_arg("a", a)
         m, n = a_[3] if isinstance(a_, tuple) else a_.shape
         self._shape = (m, n)
@@ -439,6 +448,7 @@ class ConicProgram:
             _matrix_arg("p", p, n, n), as_vector("q", q, n), a_, as_vector("b", b, m), cones,
             structure=None if structure is None else _matrix_arg("structure", structure, m, n),
             tolerance=positive_float("tolerance", tolerance),
+            keep_active_set=keep_active_set,
         )
 
     def update(self, q: Optional[object] = None, a: Optional[object] = None,

@@ -559,7 +559,7 @@ pub struct ConicProgram {
 #[pymethods]
 impl ConicProgram {
     #[new]
-    #[pyo3(signature = (p, q, a, b, cones, structure=None, max_iter=100, tolerance=1e-8))]
+    #[pyo3(signature = (p, q, a, b, cones, structure=None, max_iter=100, tolerance=1e-8, keep_active_set=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         p: MatrixArg<'_>,
@@ -570,16 +570,17 @@ impl ConicProgram {
         structure: Option<MatrixArg<'_>>,
         max_iter: u32,
         tolerance: f64,
+        keep_active_set: bool,
     ) -> PyResult<Self> {
-        let a = a.csc("a")?;
+        let (p, a) = (p.csc("p")?, a.csc("a")?);
         let structure = structure.map_or_else(|| Ok(a.clone()), |s| s.csc("structure"))?;
         let options = SolverOptions {
             max_iter,
             tolerance,
             ..Default::default()
         };
-        let inner = CoreConic::new(
-            &p.csc("p")?,
+        let mut inner = CoreConic::new(
+            &p,
             &values(&q),
             &a,
             &structure,
@@ -588,6 +589,9 @@ impl ConicProgram {
             &options,
         )
         .py()?;
+        if keep_active_set {
+            inner.keep_active_set(&p).py()?;
+        }
         Ok(Self { inner })
     }
 

@@ -3,6 +3,7 @@
 //! The bargaining DMPC solves its Nash bargaining problem (a sum of logarithms) with it.
 
 use super::csc::{ensure_blockwise, entries};
+use super::kept_active::{KeptActiveSet, RowMajor};
 use super::solver::{QpStatus, SolverOptions};
 use crate::error::{ensure_finite, ensure_vector, HdmpcError, Result};
 use clarabel::algebra::CscMatrix;
@@ -56,6 +57,41 @@ pub struct ConicProgram {
     pattern: CscMatrix<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
+    cones: Vec<Cone>,
+    kept: Option<KeptPath>,
+}
+
+/// What `ConicProgram::keep_active_set` re-solves with.
+struct KeptPath {
+    p: CscMatrix<f64>,
+    a: RowMajor,
+    n_eq: usize,
+    /// The active inequality rows of the last interior-point solution: those whose dual
+    /// exceeds their slack (the pair's larger member tells which side of complementarity a
+    /// row is on).
+    active: Option<Vec<usize>>,
+    factor: Option<KeptActiveSet>,
+}
+
+impl KeptPath {
+    fn remember(&mut self, z: &[f64], s: &[f64]) {
+        self.active = Some((self.n_eq..z.len()).filter(|&i| z[i] > s[i]).collect());
+    }
+
+    /// The optimum on the remembered rows, if it is one. Their factor is built when a solve
+    /// first needs it (a program solved once never pays for it).
+    fn solve(&mut self, q: &[f64], b: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
+        let active = self.active.as_ref()?;
+        if !matches!(&self.factor, Some(f) if f.holds(self.n_eq, active)) {
+            let m = self.a.rows();
+            self.factor = KeptActiveSet::new(&self.p, &self.a, self.n_eq, m, active);
+            if self.factor.is_none() {
+                self.active = None; // not tried again on the same rows
+            }
+        }
+        let (p, a, n_eq) = (&self.p, &self.a, self.n_eq);
+        self.factor.as_mut()?.solve(p, a, q, b, n_eq)
+    }
 }
 
 fn ensure_csc_shape(arg: &'static str, m: &CscMatrix<f64>, rows: usize, cols: usize) -> Result<()> {
@@ -119,7 +155,46 @@ impl ConicProgram {
             pattern,
             q: q.to_vec(),
             b: b.to_vec(),
+            cones: cones.to_vec(),
+            kept: None,
         })
+    }
+
+    /// From now on a solve first tries the rows active at the last interior-point solution
+    /// (`kept_active`: exact, taken only where it is optimal; `iterations` 0 marks such a
+    /// solve), and runs Clarabel only where they no longer give the optimum. `p`: the program's
+    /// P again (the whole symmetric matrix). For quadratic programs only: zero and non-negative
+    /// cones.
+    pub fn keep_active_set(&mut self, p: &CscMatrix<f64>) -> Result<()> {
+        let n = self.q.len();
+        ensure_csc_shape("p", p, n, n)?;
+        let zero_first = self
+            .cones
+            .iter()
+            .skip(1)
+            .all(|c| matches!(c, Cone::Nonnegative(_)))
+            && self
+                .cones
+                .iter()
+                .all(|c| matches!(c, Cone::Zero(_) | Cone::Nonnegative(_)));
+        if !zero_first {
+            return Err(HdmpcError::invalid(
+                "keep_active_set",
+                "a quadratic program: at most one zero cone, first, then non-negative cones",
+            ));
+        }
+        let n_eq = match self.cones.first() {
+            Some(Cone::Zero(rows)) => *rows,
+            _ => 0,
+        };
+        self.kept = Some(KeptPath {
+            p: p.clone(),
+            a: RowMajor::new(&self.pattern),
+            n_eq,
+            active: None,
+            factor: None,
+        });
+        Ok(())
     }
 
     /// New data for the next solve; `None` keeps the current one.
@@ -140,6 +215,12 @@ impl ConicProgram {
             ensure_finite("a", a.nzval.iter())?;
             let values = values_in_pattern(&self.pattern, a)?;
             self.solver.update_A(&values).map_err(upd)?;
+            self.pattern.nzval = values;
+            if let Some(kept) = &mut self.kept {
+                kept.a = RowMajor::new(&self.pattern);
+                kept.factor = None;
+                kept.active = None;
+            }
         }
         if let Some(b) = b {
             ensure_vector("b", b, self.b.len())?;
@@ -151,15 +232,29 @@ impl ConicProgram {
 
     pub fn solve(&mut self) -> ConicSolution {
         let start = Instant::now();
+        if let Some(kept) = &mut self.kept {
+            if let Some((x, z)) = kept.solve(&self.q, &self.b) {
+                return ConicSolution {
+                    x,
+                    z,
+                    status: QpStatus::Solved,
+                    iterations: 0,
+                    solve_time_s: start.elapsed().as_secs_f64(),
+                };
+            }
+        }
         self.solver.solve();
-        let solve_time_s = start.elapsed().as_secs_f64();
         let sol = &self.solver.solution;
+        let status = QpStatus::from_clarabel(sol.status);
+        if let (Some(kept), QpStatus::Solved) = (&mut self.kept, status) {
+            kept.remember(&sol.z, &sol.s);
+        }
         ConicSolution {
             x: sol.x.clone(),
             z: sol.z.clone(),
-            status: QpStatus::from_clarabel(sol.status),
+            status,
             iterations: sol.iterations,
-            solve_time_s,
+            solve_time_s: start.elapsed().as_secs_f64(),
         }
     }
 }

@@ -10,6 +10,7 @@
 pub mod active_set;
 mod conic;
 mod csc;
+mod kept_active;
 pub mod nash;
 mod problem;
 pub mod riccati;
