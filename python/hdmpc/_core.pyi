@@ -310,10 +310,10 @@ class AdmmGroup(_Group):
         self, active: list[bool], solutions: list[tuple[_F, _F]]
     ) -> _Bulk: ...
     def average(
-        self, active: list[bool], bulk: _Bulk
+        self, active: list[bool], bulk: _Bulk, threads: int = 1
     ) -> tuple[_F, _Bulk]: ...
     def update_duals(
-        self, active: list[bool], bulk: _Bulk
+        self, active: list[bool], bulk: _Bulk, threads: int = 1
     ) -> None: ...
 
 @final

@@ -214,16 +214,17 @@ class AdmmGroup(EngineGroup):
                                                                 np.ascontiguousarray(x, dtype=np.float64))
                                                                for u, x in solutions]))
 
-    def average(self, active: Sequence[bool], copies: Bulk) -> tuple[FloatArray, Bulk]:
-        """Step b: (r², s², entries) per working agent, and their consensus values."""
+    def average(self, active: Sequence[bool], copies: Bulk, threads: int = 1) -> tuple[FloatArray, Bulk]:
+        """Step b (on `threads` Rust threads): (r², s², entries) per working agent, and their
+        consensus values."""
         assert isinstance(self._core, _core.AdmmGroup)
-        residuals, out = self._core.average(list(active), copies.arrays())
+        residuals, out = self._core.average(list(active), copies.arrays(), threads)
         return residuals, _bulk(out)
 
-    def update_duals(self, active: Sequence[bool], consensus: Bulk) -> None:
-        """Step c, from the consensus values that arrived."""
+    def update_duals(self, active: Sequence[bool], consensus: Bulk, threads: int = 1) -> None:
+        """Step c (on `threads` Rust threads), from the consensus values that arrived."""
         assert isinstance(self._core, _core.AdmmGroup)
-        self._core.update_duals(list(active), consensus.arrays())
+        self._core.update_duals(list(active), consensus.arrays(), threads)
 
 
 @dataclass(frozen=True)

@@ -149,7 +149,7 @@ class Admm(EngineRounds):
     def average(self, mask: list[bool]) -> list[tuple[float, float, float]]:
         """Step b: (r², s², entries) of every agent ((0, 0, 0) outside `mask`); the consensus
         values to the agents that copy them."""
-        residuals, consensus = self.group.average(mask, self.channel.receive_bulk("copies"))
+        residuals, consensus = self.group.average(mask, self.channel.receive_bulk("copies"), self.threads)
         self.channel.send_bulk("consensus", consensus)
         out = [(0.0, 0.0, 0.0)] * len(mask)
         for k, row in zip((k for k, on in enumerate(mask) if on), residuals.tolist()):
@@ -158,7 +158,7 @@ class Admm(EngineRounds):
 
     def update_duals(self, agents: list[AdmmAgent]) -> None:
         """Step c for a group's working agents."""
-        self.group.update_duals(self.mask(agents), self.channel.receive_bulk("consensus"))
+        self.group.update_duals(self.mask(agents), self.channel.receive_bulk("consensus"), self.threads)
 
 
 class ExchangeAgent(RowsAgent, AdmmAgent):

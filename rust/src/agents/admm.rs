@@ -422,19 +422,16 @@ impl Group<AdmmAgent> {
         })
     }
 
-    /// Step b for the agents in `mask`: (r², s², entries) each, and the consensus values for
-    /// their audiences.
-    pub fn average(&mut self, mask: &[bool], copies: &Bulk) -> Result<(Vec<[f64; 3]>, Bulk)> {
-        self.check(mask)?;
+    /// Step b for the agents in `mask` (on `threads` threads): (r², s², entries) each, and the
+    /// consensus values for their audiences.
+    pub fn average(
+        &mut self,
+        mask: &[bool],
+        copies: &Bulk,
+        threads: usize,
+    ) -> Result<(Vec<[f64; 3]>, Bulk)> {
         let inboxes = self.inboxes(copies);
-        let residuals = self
-            .agents
-            .iter_mut()
-            .zip(mask)
-            .zip(&inboxes)
-            .filter(|((_, &on), _)| on)
-            .map(|((a, _), inbox)| a.average(inbox))
-            .collect::<Result<Vec<_>>>()?;
+        let residuals = self.each_with(mask, threads, &inboxes, |a, inbox| a.average(inbox))?;
         let out = self.gather(mask, |a, out| {
             for layout in &a.audience {
                 out.push(a.core.spec.index, layout.peer, a.consensus_for(layout));
@@ -443,15 +440,10 @@ impl Group<AdmmAgent> {
         Ok((residuals, out))
     }
 
-    /// Step c for the agents in `mask`.
-    pub fn update_duals(&mut self, mask: &[bool], consensus: &Bulk) -> Result<()> {
-        self.check(mask)?;
+    /// Step c for the agents in `mask` (on `threads` threads).
+    pub fn update_duals(&mut self, mask: &[bool], consensus: &Bulk, threads: usize) -> Result<()> {
         let inboxes = self.inboxes(consensus);
-        for ((a, &on), inbox) in self.agents.iter_mut().zip(mask).zip(&inboxes) {
-            if on {
-                a.update_duals(inbox)?;
-            }
-        }
-        Ok(())
+        self.each_with(mask, threads, &inboxes, |a, inbox| a.update_duals(inbox))
+            .map(drop)
     }
 }

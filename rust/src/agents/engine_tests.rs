@@ -144,7 +144,7 @@ fn admm_on_threads_finds_the_plans_of_one_thread() {
     }
 }
 
-/// Both agents' plans after `rounds` ADMM rounds, their QPs solved on `threads` threads.
+/// Both agents' plans after `rounds` ADMM rounds, their steps on `threads` threads.
 fn admm_plans(rounds: usize, threads: usize) -> [Vec<f64>; 2] {
     let rho = 0.5;
     let mut group = AdmmGroup::default();
@@ -166,8 +166,8 @@ fn admm_plans(rounds: usize, threads: usize) -> [Vec<f64>; 2] {
     let mask = [true, true];
     for _ in 0..rounds {
         let copies = group.solve(&mask, threads).unwrap();
-        let (_, consensus) = group.average(&mask, &copies).unwrap();
-        group.update_duals(&mask, &consensus).unwrap();
+        let (_, consensus) = group.average(&mask, &copies, threads).unwrap();
+        group.update_duals(&mask, &consensus, threads).unwrap();
     }
     [0, 1].map(|k| group.plan(k).unwrap().to_vec())
 }

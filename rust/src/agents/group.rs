@@ -144,22 +144,41 @@ impl<A: Member> Group<A> {
         threads: usize,
         work: impl Fn(&mut A) -> Result<()> + Sync,
     ) -> Result<()> {
+        let nothing = vec![(); self.agents.len()];
+        self.each_with(mask, threads, &nothing, |a, _| work(a))
+            .map(drop)
+    }
+
+    /// `work` on every agent k in `mask` with `inputs[k]`, on `threads` threads; the results
+    /// in the group's order.
+    pub fn each_with<I: Sync, R: Send>(
+        &mut self,
+        mask: &[bool],
+        threads: usize,
+        inputs: &[I],
+        work: impl Fn(&mut A, &I) -> Result<R> + Sync,
+    ) -> Result<Vec<R>> {
         self.check(mask)?;
+        debug_assert_eq!(inputs.len(), self.agents.len());
         if threads > 1 {
             let agents = &mut self.agents;
             Self::pool(&mut self.pool, threads)?.install(|| {
                 agents
                     .par_iter_mut()
                     .zip(mask.par_iter())
-                    .filter(|(_, &on)| on)
-                    .try_for_each(|(a, _)| work(a))
+                    .zip(inputs.par_iter())
+                    .filter(|((_, &on), _)| on)
+                    .map(|((a, _), input)| work(a, input))
+                    .collect()
             })
         } else {
             self.agents
                 .iter_mut()
                 .zip(mask)
-                .filter(|(_, &on)| on)
-                .try_for_each(|(a, _)| work(a))
+                .zip(inputs)
+                .filter(|((_, &on), _)| on)
+                .map(|((a, _), input)| work(a, input))
+                .collect()
         }
     }
 

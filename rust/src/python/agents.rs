@@ -325,24 +325,39 @@ group_class!(AdmmGroup, {
         bulk_out(py, &out)
     }
 
-    /// Step b: (r², s², entries) per working agent, and the consensus values they send.
+    /// Step b (on `threads` threads): (r², s², entries) per working agent, and the consensus
+    /// values they send.
     #[allow(clippy::type_complexity)]
+    #[pyo3(signature = (active, bulk, threads=1))]
     fn average<'py>(
         &mut self,
         py: Python<'py>,
         active: Vec<bool>,
         bulk: BulkIn<'_>,
+        threads: usize,
     ) -> PyResult<(Mat<'py>, BulkArrays<'py>)> {
         let copies = bulk.bulk()?;
-        let (residuals, out) = self.inner.average(&active, &copies).py()?;
+        let inner = &mut self.inner;
+        let (residuals, out) = py
+            .detach(|| inner.average(&active, &copies, threads))
+            .py()?;
         let flat: Vec<f64> = residuals.iter().flatten().copied().collect();
         Ok((py_rows(py, &flat, 3)?, bulk_out(py, &out)?))
     }
 
-    /// Step c, from the consensus values that arrived.
-    fn update_duals(&mut self, active: Vec<bool>, bulk: BulkIn<'_>) -> PyResult<()> {
+    /// Step c (on `threads` threads), from the consensus values that arrived.
+    #[pyo3(signature = (active, bulk, threads=1))]
+    fn update_duals(
+        &mut self,
+        py: Python<'_>,
+        active: Vec<bool>,
+        bulk: BulkIn<'_>,
+        threads: usize,
+    ) -> PyResult<()> {
         let consensus = bulk.bulk()?;
-        self.inner.update_duals(&active, &consensus).py()
+        let inner = &mut self.inner;
+        py.detach(|| inner.update_duals(&active, &consensus, threads))
+            .py()
     }
 });
 
