@@ -118,6 +118,49 @@ def test_bench_ring_target(benchmark, units):
     assert sol.solved
 
 
+def drifting_setpoints(units: int, count: int = 8) -> list[np.ndarray]:
+    """The target's right-hand side over `count` samples: the set-point of `steady_state_target`
+    drifting by up to 1 mm per sample, as a disturbance estimate moves it."""
+    base = steady_state_target(units)["b"]
+    rng = np.random.default_rng(3)
+    nx = 2 * units
+    out = []
+    b = base.copy()
+    for _ in range(count):
+        b = b.copy()
+        b[nx:nx + units] += rng.uniform(-1e-3, 1e-3, units)
+        out.append(b)
+    return out
+
+
+@pytest.mark.parametrize("keep", [False, True], ids=["clarabel", "kept-active-set"])
+@pytest.mark.parametrize("units", [100, 1000])
+def test_bench_ring_target_resolve(benchmark, units, keep):
+    """Eight re-solves of the ring's target with a drifting set-point: Clarabel each time, or
+    the factor on the kept active rows (`ConicProgram(keep_active_set=True)`); the same optima."""
+    args = steady_state_target(units)
+    prog = ConicProgram(**args, keep_active_set=keep)
+    plain = ConicProgram(**args)
+    rhs = drifting_setpoints(units)
+
+    def cycle():
+        out = []
+        for b in rhs:
+            prog.update(b=b)
+            out.append(prog.solve())
+        return out
+
+    sols = benchmark.pedantic(cycle, rounds=3, iterations=1, warmup_rounds=1)
+    for b, sol in zip(rhs, sols):
+        plain.update(b=b)
+        ref = plain.solve()
+        assert sol.solved and ref.solved
+        np.testing.assert_allclose(sol.x, ref.x, atol=1e-6)
+    if keep:
+        assert sum(sol.iterations == 0 for sol in sols) >= len(sols) - 1
+    benchmark.extra_info["s_per_solve_median"] = benchmark.stats.stats.median / len(rhs)
+
+
 def measure_target(units: int) -> None:
     start = time.perf_counter()
     prog = ConicProgram(**steady_state_target(units))
