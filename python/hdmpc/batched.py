@@ -272,9 +272,9 @@ class SensitivityGroup(EngineGroup):
         """The plans of the agents in `mask`, without a step (the start of the sample)."""
         return _bulk(self._sd.announce(list(mask)))
 
-    def sensitivities(self, mask: Sequence[bool]) -> Bulk:
-        """Step 3a for the agents in `mask`."""
-        return _bulk(self._sd.sensitivities(list(mask)))
+    def sensitivities(self, mask: Sequence[bool], threads: int = 1) -> Bulk:
+        """Step 3a for the agents in `mask` (on `threads` Rust threads)."""
+        return _bulk(self._sd.sensitivities(list(mask), threads))
 
     def improve(self, mask: Sequence[bool], sensitivities: Bulk, damping: float, threads: int = 1
                 ) -> tuple[list[float], Bulk]:
@@ -283,9 +283,11 @@ class SensitivityGroup(EngineGroup):
         steps, out = self._sd.improve(list(mask), sensitivities.arrays(), damping, threads)
         return steps, _bulk(out)
 
-    def receive_plans(self, mask: Sequence[bool], plans: Bulk, with_step: bool) -> list[float]:
-        """The agents in `mask` take their peers' newest plans: the largest step each heard."""
-        return self._sd.receive_plans(list(mask), plans.arrays(), with_step)
+    def receive_plans(self, mask: Sequence[bool], plans: Bulk, with_step: bool,
+                      threads: int = 1) -> list[float]:
+        """The agents in `mask` take their peers' newest plans (on `threads` Rust threads): the
+        largest step each heard."""
+        return self._sd.receive_plans(list(mask), plans.arrays(), with_step, threads)
 
     @property
     def damping_reductions(self) -> int:
@@ -324,6 +326,7 @@ class SerialGroup(EngineGroup):
         delivered and solve; their iterates."""
         return _bulk(self._serial.solve(list(mask), threads))
 
-    def update_multipliers(self, mask: Sequence[bool]) -> list[float]:
-        """The end of a sweep for the agents in `mask`: each one's largest mismatch."""
-        return self._serial.update_multipliers(list(mask))
+    def update_multipliers(self, mask: Sequence[bool], threads: int = 1) -> list[float]:
+        """The end of a sweep for the agents in `mask` (on `threads` Rust threads): each one's
+        largest mismatch."""
+        return self._serial.update_multipliers(list(mask), threads)

@@ -168,12 +168,12 @@ class SensitivityDrivenDmpc(EngineRounds):
 
     def receive_plans(self, mask: list[bool], with_step: bool) -> list[float]:
         """The agents in `mask` take their peers' newest plans: the largest step each heard."""
-        return self.group.receive_plans(mask, self.channel.receive_bulk("plan"), with_step)
+        return self.group.receive_plans(mask, self.channel.receive_bulk("plan"), with_step, self.threads)
 
     def send_sensitivities(self, agents: list[SensitivityAgent], active: list[bool]) -> None:
         """Step 3a for the group's agents still iterating."""
         mask = [m and a for m, a in zip(self.mask(agents), active)]
-        self.channel.send_bulk("sensitivity", self.group.sensitivities(mask))
+        self.channel.send_bulk("sensitivity", self.group.sensitivities(mask, self.threads))
 
     def improve(self, mask: list[bool], active: list[bool]) -> list[float]:
         """Step 3b–c for the group's agents still iterating: every agent's last step."""

@@ -94,7 +94,7 @@ class SerialDmpc(EngineRounds):
             for stage in self.stages:
                 self.batch(partial(self.solve_stage, stage=stage))
                 self.batch(self.deliver)
-            mismatches = self.per_agent(self.group.update_multipliers)
+            mismatches = self.per_agent(partial(self.group.update_multipliers, threads=self.threads))
             s += 1
             if self.void_round(lost):
                 continue

@@ -66,6 +66,19 @@ impl Bulk {
         self.offsets.push(self.data.len());
     }
 
+    /// The messages of `parts`, in order.
+    pub fn concat(parts: Vec<Bulk>) -> Self {
+        let mut out = Self::default();
+        for part in parts {
+            let at = out.data.len();
+            out.senders.extend(part.senders);
+            out.receivers.extend(part.receivers);
+            out.offsets.extend(part.offsets[1..].iter().map(|o| o + at));
+            out.data.extend(part.data);
+        }
+        out
+    }
+
     /// (sender, receiver, data) of message k.
     pub fn message(&self, k: usize) -> (usize, usize, &[f64]) {
         (

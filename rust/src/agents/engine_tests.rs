@@ -194,13 +194,20 @@ fn serial_reaches_the_centralized_plan() {
             let iterates = group.solve(&stage, 1).unwrap();
             group.deliver(&iterates);
         }
-        group.update_multipliers(&[true, true]).unwrap();
+        group.update_multipliers(&[true, true], 1).unwrap();
     }
     assert_reaches_centralized([0, 1].map(|k| group.plan(k).unwrap().to_vec()));
 }
 
 #[test]
-fn the_sensitivity_scheme_reaches_the_centralized_plan() {
+fn the_sensitivity_scheme_reaches_the_centralized_plan_on_any_threads() {
+    let one = sensitivity_plans(1);
+    assert_eq!(sensitivity_plans(2), one);
+    assert_reaches_centralized(one);
+}
+
+/// Both agents' plans after 3000 sensitivity-driven iterations, their steps on `threads` threads.
+fn sensitivity_plans(threads: usize) -> [Vec<f64>; 2] {
     let mut group = SensitivityGroup::default();
     for (me, other) in PAIRS {
         let local = spec(
@@ -231,11 +238,11 @@ fn the_sensitivity_scheme_reaches_the_centralized_plan() {
     }
     let mask = [true, true];
     let plans = group.announce(&mask).unwrap();
-    group.receive_plans(&mask, &plans, false).unwrap();
+    group.receive_plans(&mask, &plans, false, threads).unwrap();
     for _ in 0..3000 {
-        let sensitivities = group.sensitivities(&mask).unwrap();
-        let (_, plans) = group.improve(&mask, &sensitivities, 0.25, 1).unwrap();
-        group.receive_plans(&mask, &plans, true).unwrap();
+        let sensitivities = group.sensitivities(&mask, threads).unwrap();
+        let (_, plans) = group.improve(&mask, &sensitivities, 0.25, threads).unwrap();
+        group.receive_plans(&mask, &plans, true, threads).unwrap();
     }
-    assert_reaches_centralized([0, 1].map(|k| group.plan(k).unwrap().to_vec()));
+    [0, 1].map(|k| group.plan(k).unwrap().to_vec())
 }

@@ -182,6 +182,37 @@ impl<A: Member> Group<A> {
         }
     }
 
+    /// `each_with`'s results as a value for every agent: `off` for those outside `mask`.
+    pub fn spread<R: Copy>(mask: &[bool], results: Vec<R>, off: R) -> Vec<R> {
+        let mut results = results.into_iter();
+        mask.iter()
+            .map(|&on| {
+                if on {
+                    results.next().unwrap_or(off)
+                } else {
+                    off
+                }
+            })
+            .collect()
+    }
+
+    /// `send` of every agent in `mask` (on `threads` threads), their messages in the group's
+    /// order.
+    pub fn gather_each(
+        &mut self,
+        mask: &[bool],
+        threads: usize,
+        send: impl Fn(&mut A, &mut Bulk) -> Result<()> + Sync,
+    ) -> Result<Bulk> {
+        let nothing = vec![(); self.agents.len()];
+        let parts = self.each_with(mask, threads, &nothing, |a, _| {
+            let mut out = Bulk::default();
+            send(a, &mut out)?;
+            Ok(out)
+        })?;
+        Ok(Bulk::concat(parts))
+    }
+
     /// The pool of `threads` threads: the kept one, or a new one where the count changed.
     fn pool(
         kept: &mut Option<(usize, rayon::ThreadPool)>,

@@ -525,13 +525,13 @@ impl Group<SensitivityAgent> {
         self.gather(mask, |a, out| a.announce(None, out))
     }
 
-    /// Step 3a for the agents in `mask`.
-    pub fn sensitivities(&mut self, mask: &[bool]) -> Result<Bulk> {
-        self.each(mask, 1, |a| {
+    /// Step 3a for the agents in `mask`, on `threads` threads.
+    pub fn sensitivities(&mut self, mask: &[bool], threads: usize) -> Result<Bulk> {
+        self.gather_each(mask, threads, |a, out| {
             a.predict();
+            a.sensitivities(out);
             Ok(())
-        })?;
-        self.gather(mask, SensitivityAgent::sensitivities)
+        })
     }
 
     /// Every agent keeps the sensitivities it received (one that is not iterating uses them
@@ -552,8 +552,11 @@ impl Group<SensitivityAgent> {
         for (a, inbox) in self.agents.iter_mut().zip(&inboxes) {
             a.hear(inbox);
         }
-        self.each(mask, threads, |a| a.improve(damping))?;
-        let out = self.gather(mask, |a, out| a.announce(Some(a.step), out))?;
+        let out = self.gather_each(mask, threads, |a, out| {
+            a.improve(damping)?;
+            a.announce(Some(a.step), out);
+            Ok(())
+        })?;
         Ok((self.agents.iter().map(|a| a.step).collect(), out))
     }
 
@@ -567,27 +570,19 @@ impl Group<SensitivityAgent> {
         self.agents.iter().map(|a| a.damping).collect()
     }
 
-    /// The agents in `mask` take their peers' newest plans; returns the largest step each
-    /// heard (0 for the others).
+    /// The agents in `mask` take their peers' newest plans (on `threads` threads); returns
+    /// the largest step each heard (0 for the others).
     pub fn receive_plans(
         &mut self,
         mask: &[bool],
         plans: &Bulk,
         with_step: bool,
+        threads: usize,
     ) -> Result<Vec<f64>> {
-        self.check(mask)?;
         let inboxes = self.inboxes(plans);
-        self.agents
-            .iter_mut()
-            .zip(mask)
-            .zip(&inboxes)
-            .map(|((a, &on), inbox)| {
-                if on {
-                    a.receive_plans(inbox, with_step)
-                } else {
-                    Ok(0.0)
-                }
-            })
-            .collect()
+        let heard = self.each_with(mask, threads, &inboxes, |a, inbox| {
+            a.receive_plans(inbox, with_step)
+        })?;
+        Ok(Self::spread(mask, heard, 0.0))
     }
 }

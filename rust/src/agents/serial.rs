@@ -310,17 +310,18 @@ impl Group<SerialAgent> {
     /// One stage of the sweep: the agents in `mask` (not coupled to each other) read what
     /// was delivered and solve (on `threads` threads); their iterates.
     pub fn solve(&mut self, mask: &[bool], threads: usize) -> Result<Bulk> {
-        self.each(mask, threads, SerialAgent::solve)?;
-        self.gather(mask, SerialAgent::iterates)
+        self.gather_each(mask, threads, |a, out| {
+            a.solve()?;
+            a.iterates(out);
+            Ok(())
+        })
     }
 
-    /// The end of a sweep for the agents in `mask`: the mismatch of each (0 for the others).
-    pub fn update_multipliers(&mut self, mask: &[bool]) -> Result<Vec<f64>> {
-        self.check(mask)?;
-        self.agents
-            .iter_mut()
-            .zip(mask)
-            .map(|(a, &on)| if on { a.update_multipliers() } else { Ok(0.0) })
-            .collect()
+    /// The end of a sweep for the agents in `mask` (on `threads` threads): the mismatch of
+    /// each (0 for the others).
+    pub fn update_multipliers(&mut self, mask: &[bool], threads: usize) -> Result<Vec<f64>> {
+        let nothing = vec![(); self.agents.len()];
+        let mismatches = self.each_with(mask, threads, &nothing, |a, _| a.update_multipliers())?;
+        Ok(Self::spread(mask, mismatches, 0.0))
     }
 }

@@ -425,13 +425,17 @@ group_class!(SensitivityGroup, {
         bulk_out(py, &self.inner.announce(&mask).py()?)
     }
 
-    /// Step 3a for the agents in `mask`.
+    /// Step 3a for the agents in `mask` (on `threads` threads).
+    #[pyo3(signature = (mask, threads=1))]
     fn sensitivities<'py>(
         &mut self,
         py: Python<'py>,
         mask: Vec<bool>,
+        threads: usize,
     ) -> PyResult<BulkArrays<'py>> {
-        bulk_out(py, &self.inner.sensitivities(&mask).py()?)
+        let inner = &mut self.inner;
+        let out = py.detach(|| inner.sensitivities(&mask, threads)).py()?;
+        bulk_out(py, &out)
     }
 
     /// Step 3b–c for the agents in `mask` (every agent keeps the sensitivities it received):
@@ -463,16 +467,21 @@ group_class!(SensitivityGroup, {
         self.inner.dampings()
     }
 
-    /// The agents in `mask` take their peers' newest plans: the largest step each heard.
-    #[allow(clippy::too_many_arguments)]
+    /// The agents in `mask` take their peers' newest plans (on `threads` threads): the
+    /// largest step each heard.
+    #[pyo3(signature = (mask, bulk, with_step, threads=1))]
     fn receive_plans(
         &mut self,
+        py: Python<'_>,
         mask: Vec<bool>,
         bulk: BulkIn<'_>,
         with_step: bool,
+        threads: usize,
     ) -> PyResult<Vec<f64>> {
         let plans = bulk.bulk()?;
-        self.inner.receive_plans(&mask, &plans, with_step).py()
+        let inner = &mut self.inner;
+        py.detach(|| inner.receive_plans(&mask, &plans, with_step, threads))
+            .py()
     }
 });
 
@@ -538,9 +547,17 @@ group_class!(SerialGroup, {
         bulk_out(py, &out)
     }
 
-    /// The end of a sweep for the agents in `mask`: each one's largest mismatch.
-    fn update_multipliers(&mut self, mask: Vec<bool>) -> PyResult<Vec<f64>> {
-        self.inner.update_multipliers(&mask).py()
+    /// The end of a sweep for the agents in `mask` (on `threads` threads): each one's largest
+    /// mismatch.
+    #[pyo3(signature = (mask, threads=1))]
+    fn update_multipliers(
+        &mut self,
+        py: Python<'_>,
+        mask: Vec<bool>,
+        threads: usize,
+    ) -> PyResult<Vec<f64>> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.update_multipliers(&mask, threads)).py()
     }
 });
 
