@@ -51,6 +51,19 @@ pub struct AdmmAgent {
 }
 
 impl AdmmAgent {
+    /// Its copies to their owners, one message per owner.
+    fn send_copies(&self, out: &mut Bulk) {
+        let mut owners: Vec<usize> = Vec::new();
+        for b in &self.core.spec.blocks {
+            if !owners.contains(&b.owner) {
+                owners.push(b.owner);
+            }
+        }
+        for o in owners {
+            out.push(self.core.spec.index, o, self.core.copies_of(o));
+        }
+    }
+
     /// Step a: the local QP with the linear terms of `terms`.
     fn solve(&mut self) -> Result<()> {
         let (lin, lin_x) = self.terms();
@@ -356,8 +369,11 @@ impl Group<AdmmAgent> {
 
     /// Step a for the agents in `mask`; the copies for their owners.
     pub fn solve(&mut self, mask: &[bool], threads: usize) -> Result<Bulk> {
-        self.each(mask, threads, AdmmAgent::solve)?;
-        self.copies(mask)
+        self.gather_each(mask, threads, |a, out| {
+            a.solve()?;
+            a.send_copies(out);
+            Ok(())
+        })
     }
 
     /// Agent k's step a as a caller solving its local QP elsewhere needs it (the nonlinear
@@ -409,17 +425,7 @@ impl Group<AdmmAgent> {
 
     /// The copies the agents in `mask` send their owners.
     fn copies(&self, mask: &[bool]) -> Result<Bulk> {
-        self.gather(mask, |a, out| {
-            let mut owners: Vec<usize> = Vec::new();
-            for b in &a.core.spec.blocks {
-                if !owners.contains(&b.owner) {
-                    owners.push(b.owner);
-                }
-            }
-            for o in owners {
-                out.push(a.core.spec.index, o, a.core.copies_of(o));
-            }
-        })
+        self.gather(mask, AdmmAgent::send_copies)
     }
 
     /// Step b for the agents in `mask` (on `threads` threads): (r², s², entries) each, and the
