@@ -437,13 +437,18 @@ impl Group<AdmmAgent> {
         threads: usize,
     ) -> Result<(Vec<[f64; 3]>, Bulk)> {
         let inboxes = self.inboxes(copies);
-        let residuals = self.each_with(mask, threads, &inboxes, |a, inbox| a.average(inbox))?;
-        let out = self.gather(mask, |a, out| {
-            for layout in &a.audience {
-                out.push(a.core.spec.index, layout.peer, a.consensus_for(layout));
-            }
-        })?;
-        Ok((residuals, out))
+        let (residuals, parts): (Vec<_>, Vec<_>) = self
+            .each_with(mask, threads, &inboxes, |a, inbox| {
+                let residual = a.average(inbox)?;
+                let mut out = Bulk::default();
+                for layout in &a.audience {
+                    out.push(a.core.spec.index, layout.peer, a.consensus_for(layout));
+                }
+                Ok((residual, out))
+            })?
+            .into_iter()
+            .unzip();
+        Ok((residuals, Bulk::concat(parts)))
     }
 
     /// Step c for the agents in `mask` (on `threads` threads).
