@@ -2,7 +2,7 @@
 
 use super::active_set::{ActiveSetQp, StageRows};
 use super::csc::{csc_to_dense, entries};
-use super::problem::{Form, MpcParams, MpcSpec, ParametricQp, RowShift};
+use super::problem::{Form, MpcParams, MpcSpec, ParametricQp};
 use super::riccati::RiccatiIpm;
 use crate::error::{HdmpcError, Result};
 use clarabel::algebra::CscMatrix;
@@ -225,7 +225,6 @@ impl MpcSolution {
 struct DenseEngine {
     solver: ActiveSetQp,
     hessian: Arc<DMatrix<f64>>,
-    row_shift: Arc<RowShift>,
     warm_start: bool,
     /// Active rows of the last usable solve, empty after a failure or a reset.
     last_active: Vec<usize>,
@@ -309,7 +308,6 @@ impl Engine {
                 Ok(Self::ActiveSet(Box::new(DenseEngine {
                     solver,
                     hessian: Arc::new(hessian),
-                    row_shift: Arc::new(qp.row_shift.clone()),
                     warm_start: options.warm_start,
                     last_active: Vec::new(),
                     warm: Vec::new(),
@@ -325,18 +323,20 @@ impl Engine {
         }
     }
 
-    /// `new_sample`: the initial state moved since the last solve, so the active set's warm
-    /// start shifts the last active set by one stage; a re-solve of the same sample (an
-    /// iteration of a distributed scheme) starts from that set as it is.
+    /// `qp`'s data q and b; `new_sample`: the initial state moved since the last solve, so the
+    /// active set's warm start shifts the last active set by one stage (`qp.row_shift`); a
+    /// re-solve of the same sample (an iteration of a distributed scheme) starts from that set
+    /// as it is.
     // Vec, not a slice: Clarabel's update_* are generic over a Sized data type.
     #[allow(clippy::ptr_arg)]
     fn solve(
         &mut self,
+        qp: &ParametricQp,
         q: &Vec<f64>,
         b: &Vec<f64>,
-        n_eq: usize,
         new_sample: bool,
     ) -> Result<EngineResult> {
+        let n_eq = qp.n_eq;
         match self {
             Self::Clarabel(solver) => {
                 solver
@@ -373,13 +373,12 @@ impl Engine {
                 let DenseEngine {
                     solver,
                     hessian,
-                    row_shift,
                     warm_start,
                     last_active,
                     warm,
                 } = dense.as_mut();
                 if new_sample {
-                    row_shift.shifted(last_active, warm);
+                    qp.row_shift.shifted(last_active, warm);
                 } else {
                     warm.clone_from(last_active);
                 }
@@ -505,7 +504,6 @@ impl QpSolver {
                     return false;
                 }
                 mine.hessian = Arc::clone(&theirs.hessian);
-                mine.row_shift = Arc::clone(&theirs.row_shift);
             }
             // Clarabel's and the Riccati method's data are their own (they hold factorisations).
             (Engine::Clarabel(_), Engine::Clarabel(_))
@@ -578,7 +576,7 @@ impl QpSolver {
             self.last_x0.clear();
             self.last_x0.extend_from_slice(x0);
         }
-        let sol = self.engine.solve(&self.q, &self.b, qp.n_eq, new_sample)?;
+        let sol = self.engine.solve(qp, &self.q, &self.b, new_sample)?;
         let solve_time_s = start.elapsed().as_secs_f64();
         let z = &sol.z;
         let constant = quadratic_form(&qp.k, &self.p);
