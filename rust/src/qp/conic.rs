@@ -83,8 +83,7 @@ impl KeptPath {
     fn solve(&mut self, q: &[f64], b: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
         let active = self.active.as_ref()?;
         if !matches!(&self.factor, Some(f) if f.holds(self.n_eq, active)) {
-            let m = self.a.rows();
-            self.factor = KeptActiveSet::new(&self.p, &self.a, self.n_eq, m, active);
+            self.factor = KeptActiveSet::new(&self.p, &self.a, self.n_eq, active);
             if self.factor.is_none() {
                 self.active = None; // not tried again on the same rows
             }
@@ -168,25 +167,16 @@ impl ConicProgram {
     pub fn keep_active_set(&mut self, p: &CscMatrix<f64>) -> Result<()> {
         let n = self.q.len();
         ensure_csc_shape("p", p, n, n)?;
-        let zero_first = self
-            .cones
-            .iter()
-            .skip(1)
-            .all(|c| matches!(c, Cone::Nonnegative(_)))
-            && self
-                .cones
-                .iter()
-                .all(|c| matches!(c, Cone::Zero(_) | Cone::Nonnegative(_)));
-        if !zero_first {
+        let (n_eq, rest) = match self.cones.split_first() {
+            Some((Cone::Zero(rows), rest)) => (*rows, rest),
+            _ => (0, &self.cones[..]),
+        };
+        if !rest.iter().all(|c| matches!(c, Cone::Nonnegative(_))) {
             return Err(HdmpcError::invalid(
                 "keep_active_set",
                 "a quadratic program: at most one zero cone, first, then non-negative cones",
             ));
         }
-        let n_eq = match self.cones.first() {
-            Some(Cone::Zero(rows)) => *rows,
-            _ => 0,
-        };
         self.kept = Some(KeptPath {
             p: p.clone(),
             a: RowMajor::new(&self.pattern),

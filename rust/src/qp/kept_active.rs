@@ -83,13 +83,8 @@ impl KeptActiveSet {
     /// The factor for the equalities and the inequality rows `active` (indices of A's rows,
     /// each ≥ n_eq); None if it cannot be factored (then every solve goes to the caller's
     /// method).
-    pub fn new(
-        p: &CscMatrix<f64>,
-        a: &RowMajor,
-        n_eq: usize,
-        m: usize,
-        active: &[usize],
-    ) -> Option<Self> {
+    pub fn new(p: &CscMatrix<f64>, a: &RowMajor, n_eq: usize, active: &[usize]) -> Option<Self> {
+        let m = a.rows();
         let n = p.n;
         let rows: Vec<usize> = (0..n_eq).chain(active.iter().copied()).collect();
         let mut kept = vec![false; m];
@@ -206,18 +201,18 @@ mod tests {
     use nalgebra::DMatrix;
 
     /// min ‖x − t‖² s.t. x₁ + x₂ = 1, x ≤ 0.8: t = (2, 0) puts x₁ on its bound.
-    fn problem() -> (CscMatrix<f64>, RowMajor, usize) {
+    fn problem() -> (CscMatrix<f64>, RowMajor) {
         let p = csc_from_dense(&(DMatrix::identity(2, 2) * 2.0), false);
         let a = DMatrix::from_row_slice(3, 2, &[1.0, 1.0, 1.0, 0.0, 0.0, 1.0]);
-        (p, RowMajor::new(&csc_from_dense(&a, false)), 3)
+        (p, RowMajor::new(&csc_from_dense(&a, false)))
     }
 
     #[test]
     fn the_optimum_on_the_active_rows_and_none_where_they_are_wrong() {
-        let (p, a, m) = problem();
+        let (p, a) = problem();
         let b = [1.0, 0.8, 0.8];
         let q = |t: [f64; 2]| vec![-2.0 * t[0], -2.0 * t[1]];
-        let mut bound = KeptActiveSet::new(&p, &a, 1, m, &[1]).unwrap();
+        let mut bound = KeptActiveSet::new(&p, &a, 1, &[1]).unwrap();
         let (x, z) = bound.solve(&p, &a, &q([2.0, 0.0]), &b, 1).unwrap();
         assert!((x[0] - 0.8).abs() < 1e-12 && (x[1] - 0.2).abs() < 1e-12);
         // Stationarity 2(x − t) + z₀(1, 1) + z₁(1, 0) = 0: z₀ = −0.4, z₁ = 2.8.
@@ -225,7 +220,7 @@ mod tests {
         // At t = (0.5, 0.5) the bound's multiplier would be negative: not the optimum.
         assert!(bound.solve(&p, &a, &q([0.5, 0.5]), &b, 1).is_none());
         // Without the bound, t = (2, 0) violates it: not the optimum either.
-        let mut free = KeptActiveSet::new(&p, &a, 1, m, &[]).unwrap();
+        let mut free = KeptActiveSet::new(&p, &a, 1, &[]).unwrap();
         assert!(free.solve(&p, &a, &q([2.0, 0.0]), &b, 1).is_none());
         let (x, _) = free.solve(&p, &a, &q([0.5, 0.5]), &b, 1).unwrap();
         assert!((x[0] - 0.5).abs() < 1e-12 && (x[1] - 0.5).abs() < 1e-12);
