@@ -144,9 +144,18 @@ impl<A: Member> Group<A> {
         threads: usize,
         work: impl Fn(&mut A) -> Result<()> + Sync,
     ) -> Result<()> {
+        self.each_map(mask, threads, work).map(drop)
+    }
+
+    /// `work` on every agent in `mask`, on `threads` threads; the results in the group's order.
+    pub fn each_map<R: Send>(
+        &mut self,
+        mask: &[bool],
+        threads: usize,
+        work: impl Fn(&mut A) -> Result<R> + Sync,
+    ) -> Result<Vec<R>> {
         let nothing = vec![(); self.agents.len()];
         self.each_with(mask, threads, &nothing, |a, _| work(a))
-            .map(drop)
     }
 
     /// `work` on every agent k in `mask` with `inputs[k]`, on `threads` threads; the results
@@ -204,8 +213,7 @@ impl<A: Member> Group<A> {
         threads: usize,
         send: impl Fn(&mut A, &mut Bulk) -> Result<()> + Sync,
     ) -> Result<Bulk> {
-        let nothing = vec![(); self.agents.len()];
-        let parts = self.each_with(mask, threads, &nothing, |a, _| {
+        let parts = self.each_map(mask, threads, |a| {
             let mut out = Bulk::default();
             send(a, &mut out)?;
             Ok(out)

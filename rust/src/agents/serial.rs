@@ -320,8 +320,7 @@ impl Group<SerialAgent> {
     /// The end of a sweep for the agents in `mask` (on `threads` threads): the mismatch of
     /// each (0 for the others).
     pub fn update_multipliers(&mut self, mask: &[bool], threads: usize) -> Result<Vec<f64>> {
-        let nothing = vec![(); self.agents.len()];
-        let mismatches = self.each_with(mask, threads, &nothing, |a, _| a.update_multipliers())?;
+        let mismatches = self.each_map(mask, threads, SerialAgent::update_multipliers)?;
         Ok(Self::spread(mask, mismatches, 0.0))
     }
 }
