@@ -35,9 +35,10 @@ to build and O(n²) per sample."""
 class SteadyTargetQp:
     """The admissible steady-state target of `models.AdmissibleTarget` (Muske & Badgwell 2002,
     eq. 13: min ‖H x_s − r‖² + ε(‖x_s‖² + ‖u_s‖²), ε = 1e-8, s.t. the steady state of the model
-    with the additive term c, and the limits) as one Clarabel QP, built once from the plant's
-    non-zeros and re-solved per sample with new r and c: 26 ms in Clarabel at 3000 unknowns (the
-    tank ring of 1000 units) against seconds for the dense route."""
+    with the additive term c, and the limits) as one sparse QP, built once from the plant's
+    non-zeros and re-solved per sample with new r and c, on its kept active set where that is
+    still optimal, else by Clarabel (`ConicProgram(keep_active_set=True)`): 0.25 ms against
+    12 ms per solve at 3000 unknowns (the tank ring of 1000 units), seconds for the dense route."""
 
     EPSILON = 1e-8
 
@@ -61,8 +62,7 @@ class SteadyTargetQp:
         self._limits = np.concatenate([hi[upper], -lo[lower]])
         self.nx, self._no_input_term = nx, np.zeros(nu)
         # The disturbance estimate drifts and the set-point steps now and then: the active
-        # bounds mostly stay, and the kept factor re-solves exactly (~1 ms at the ring of 1000
-        # units, where Clarabel took ~11 ms).
+        # bounds mostly stay.
         self._qp = ConicProgram(hessian, np.zeros(n), SparseMatrix.stack([steady, *bounds]),
                                 np.concatenate([np.zeros(nx), self._limits]),
                                 [("zero", nx), ("nonneg", len(upper) + len(lower))], keep_active_set=True)
@@ -135,6 +135,9 @@ class TargetLayer:
             for v in views}
         """Per agent (by channel index): where its report's entries go in (B_d d̂, T C_d d̂), its
         states', then its tracked rows' where it sends T_i C_d d̂."""
+        self._destinations: tuple[bytes, IntArray] = (b"", np.zeros(0, dtype=np.int64))
+        """The last sample's reports' layout (senders and sizes) and where their entries went:
+        the same every sample unless a report was lost or its size changed."""
         self._tracked_op = design.tracked @ design.x_op
         """H x_op: the tracked outputs at the operating point (the set-points' origin)."""
         self.calculation: Union[AdmissibleTarget, SteadyTargetQp] = target_calculation(design.model.nx)(
@@ -159,8 +162,11 @@ class TargetLayer:
         if len(newest) < len(senders):
             reports = reports.select(np.isin(np.arange(len(senders)), newest))
             senders = reports.senders.tolist()
-        self._reports[np.concatenate([_destination(self._report_to[s], n, s)
-                                      for s, n in zip(senders, reports.sizes.tolist())])] = reports.data
+        layout = b"".join(v.dtype.str.encode() + v.tobytes() for v in (reports.senders, reports.offsets))
+        if layout != self._destinations[0]:
+            self._destinations = (layout, np.concatenate(
+                [_destination(self._report_to[s], n, s) for s, n in zip(senders, reports.sizes.tolist())]))
+        self._reports[self._destinations[1]] = reports.data
 
     def publish(self, setpoint: FloatArray) -> None:
         if self.reports_disturbance:
