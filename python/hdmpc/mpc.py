@@ -433,8 +433,9 @@ class ConicProgram:
     `keep_active_set` (quadratic programs: a zero cone first, then non-negative ones): each
     solve first solves the KKT system on the rows active at the last interior-point solution,
     with its LDLᵀ factor kept while those rows stay, and takes that point only if it is
-    optimal (the other rows hold, the multipliers are ≥ 0 and the KKT residual is within 1e-9
-    of the data's scale, tighter than Clarabel's 1e-8); otherwise Clarabel solves. A solve of
+    optimal (the other rows hold and the multipliers are ≥ 0 to 1e-10, the KKT residual is
+    within 1e-11, both relative to the data's scale: tighter than Clarabel's 1e-8); otherwise
+    Clarabel solves. A solve of
     0 iterations was such a solve. For programs re-solved with data that move little (the
     steady-state target of a large plant: `controllers.distributed.SteadyTargetQp`)."""
 
